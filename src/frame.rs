@@ -1,0 +1,287 @@
+//! Frames and the small shared types every stage speaks: grains, walls, contacts.
+//!
+//! Image coordinates are (u right, v down) in pixels, pixel (c, r) covering [c, c+1) x [r, r+1);
+//! the physical frame is x = u s, y = (H - v) s in metres (DESIGN.md section 3). Angles are
+//! radians, counter-clockwise positive in the physical frame (which is clockwise on screen
+//! because v points down).
+
+use std::fmt;
+
+/// A 2D vector in metres (or pixels where a name says so).
+pub type Vec2 = [f64; 2];
+
+/// The mapping between the picture and the physical frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PixelFrame {
+    /// Pixel size s in metres per pixel.
+    pub pixel_size_m: f64,
+    /// Picture height H in pixels.
+    pub height_px: f64,
+}
+
+impl PixelFrame {
+    /// Physical position (m) of the image point (u, v) (px).
+    pub fn to_metres(&self, u: f64, v: f64) -> Vec2 {
+        [
+            u * self.pixel_size_m,
+            (self.height_px - v) * self.pixel_size_m,
+        ]
+    }
+
+    /// Image point (u, v) (px) of the physical position (x, y) (m).
+    pub fn to_pixels(&self, p: Vec2) -> Vec2 {
+        [
+            p[0] / self.pixel_size_m,
+            self.height_px - p[1] / self.pixel_size_m,
+        ]
+    }
+}
+
+/// One of the four rigid walls of the apparatus.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum WallSide {
+    Left,
+    Right,
+    Bottom,
+    Top,
+}
+
+impl WallSide {
+    pub const ALL: [WallSide; 4] = [
+        WallSide::Left,
+        WallSide::Right,
+        WallSide::Bottom,
+        WallSide::Top,
+    ];
+
+    /// The name used in CSV files (`wall_left`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            WallSide::Left => "wall_left",
+            WallSide::Right => "wall_right",
+            WallSide::Bottom => "wall_bottom",
+            WallSide::Top => "wall_top",
+        }
+    }
+
+    /// Outward unit normal of the wall as seen from a grain inside the box (grain toward wall).
+    pub fn normal(self) -> Vec2 {
+        match self {
+            WallSide::Left => [-1.0, 0.0],
+            WallSide::Right => [1.0, 0.0],
+            WallSide::Bottom => [0.0, -1.0],
+            WallSide::Top => [0.0, 1.0],
+        }
+    }
+
+    pub fn from_name(s: &str) -> Option<WallSide> {
+        WallSide::ALL.into_iter().find(|w| w.name() == s)
+    }
+}
+
+/// The walls' inner faces in the physical frame (m), as machine.csv gives them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Walls {
+    pub x_left: f64,
+    pub x_right: f64,
+    pub y_bottom: f64,
+    pub y_top: f64,
+}
+
+impl Walls {
+    pub fn width(&self) -> f64 {
+        self.x_right - self.x_left
+    }
+    pub fn height(&self) -> f64 {
+        self.y_top - self.y_bottom
+    }
+    /// Area inside the walls (m^2).
+    pub fn area(&self) -> f64 {
+        self.width() * self.height()
+    }
+    /// Signed distance from a disk's surface to a wall's face (negative = overlap).
+    pub fn gap(&self, side: WallSide, centre: Vec2, radius: f64) -> f64 {
+        match side {
+            WallSide::Left => centre[0] - radius - self.x_left,
+            WallSide::Right => self.x_right - centre[0] - radius,
+            WallSide::Bottom => centre[1] - radius - self.y_bottom,
+            WallSide::Top => self.y_top - centre[1] - radius,
+        }
+    }
+    /// Length of a wall's face (m): the lateral walls span the height, the others the width.
+    pub fn length(&self, side: WallSide) -> f64 {
+        match side {
+            WallSide::Left | WallSide::Right => self.height(),
+            WallSide::Bottom | WallSide::Top => self.width(),
+        }
+    }
+}
+
+/// A disk in the physical frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Grain {
+    /// Centre (m).
+    pub centre: Vec2,
+    /// Radius (m).
+    pub radius: f64,
+    /// Rotation since the first state (rad, counter-clockwise).
+    pub theta: f64,
+}
+
+/// The second body of a contact: another grain (by index) or a wall.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Body {
+    Grain(usize),
+    Wall(WallSide),
+}
+
+impl fmt::Display for Body {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Body::Grain(j) => write!(f, "{j}"),
+            Body::Wall(w) => f.write_str(w.name()),
+        }
+    }
+}
+
+impl std::str::FromStr for Body {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if let Some(w) = WallSide::from_name(s) {
+            return Ok(Body::Wall(w));
+        }
+        s.parse::<usize>().map(Body::Grain).map_err(|_| {
+            format!("'{s}' is neither a grain id nor one of wall_left, wall_right, wall_bottom, wall_top")
+        })
+    }
+}
+
+/// A contact (i, j): unit normal n from the centre of i toward j (toward the wall for a wall),
+/// tangent t = n rotated +90 degrees. Forces on it are fn n + ft t, exerted by i on j.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Contact {
+    pub i: usize,
+    pub j: Body,
+    /// Contact point (m): the middle of the overlap or gap along the normal.
+    pub point: Vec2,
+    /// Unit normal from i toward j.
+    pub normal: Vec2,
+    /// Surface gap (m); negative is an overlap.
+    pub gap: f64,
+}
+
+impl Contact {
+    /// Tangent t = n rotated by +90 degrees.
+    pub fn tangent(&self) -> Vec2 {
+        [-self.normal[1], self.normal[0]]
+    }
+
+    /// Build the contact between two disks from their geometry.
+    pub fn between_grains(i: usize, gi: &Grain, j: usize, gj: &Grain) -> Contact {
+        let d = [gj.centre[0] - gi.centre[0], gj.centre[1] - gi.centre[1]];
+        let dist = d[0].hypot(d[1]);
+        let normal = if dist > 0.0 {
+            [d[0] / dist, d[1] / dist]
+        } else {
+            [1.0, 0.0]
+        };
+        let gap = dist - gi.radius - gj.radius;
+        let s = gi.radius + 0.5 * gap;
+        Contact {
+            i,
+            j: Body::Grain(j),
+            point: [gi.centre[0] + s * normal[0], gi.centre[1] + s * normal[1]],
+            normal,
+            gap,
+        }
+    }
+
+    /// Build the contact between a disk and a wall.
+    pub fn with_wall(i: usize, gi: &Grain, side: WallSide, walls: &Walls) -> Contact {
+        let normal = side.normal();
+        let gap = walls.gap(side, gi.centre, gi.radius);
+        let s = gi.radius + 0.5 * gap;
+        Contact {
+            i,
+            j: Body::Wall(side),
+            point: [gi.centre[0] + s * normal[0], gi.centre[1] + s * normal[1]],
+            normal,
+            gap,
+        }
+    }
+}
+
+/// The force a contact carries, in its own frame (N per rod): f = fn n + ft t, on j by i.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ContactForce {
+    pub fn_: f64,
+    pub ft: f64,
+}
+
+impl ContactForce {
+    /// The force vector exerted by i on j.
+    pub fn vector(&self, c: &Contact) -> Vec2 {
+        let t = c.tangent();
+        [
+            self.fn_ * c.normal[0] + self.ft * t[0],
+            self.fn_ * c.normal[1] + self.ft * t[1],
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pixel_frame_round_trip_and_orientation() {
+        let f = PixelFrame {
+            pixel_size_m: 1e-4,
+            height_px: 1000.0,
+        };
+        let p = f.to_metres(10.5, 990.5);
+        assert!((p[0] - 1.05e-3).abs() < 1e-15 && (p[1] - 0.95e-3).abs() < 1e-15);
+        let q = f.to_pixels(p);
+        assert!((q[0] - 10.5).abs() < 1e-9 && (q[1] - 990.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn body_names_round_trip() {
+        for b in [
+            Body::Grain(17),
+            Body::Wall(WallSide::Top),
+            Body::Wall(WallSide::Left),
+        ] {
+            assert_eq!(b.to_string().parse::<Body>().unwrap(), b);
+        }
+        assert!("wall_middle".parse::<Body>().is_err());
+    }
+
+    #[test]
+    fn contact_geometry_between_grains_and_with_walls() {
+        let a = Grain {
+            centre: [0.0, 0.0],
+            radius: 1.0,
+            theta: 0.0,
+        };
+        let b = Grain {
+            centre: [0.0, 1.9],
+            radius: 1.0,
+            theta: 0.0,
+        };
+        let c = Contact::between_grains(0, &a, 1, &b);
+        assert!((c.gap + 0.1).abs() < 1e-12);
+        assert_eq!(c.normal, [0.0, 1.0]);
+        assert_eq!(c.tangent(), [-1.0, 0.0]);
+        assert!((c.point[1] - 0.95).abs() < 1e-12);
+        let walls = Walls {
+            x_left: -1.05,
+            x_right: 5.0,
+            y_bottom: -5.0,
+            y_top: 5.0,
+        };
+        let w = Contact::with_wall(0, &a, WallSide::Left, &walls);
+        assert!((w.gap - 0.05).abs() < 1e-12);
+        assert!((w.point[0] + 1.025).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,172 @@
+//! The CSV tables of the data contract (DESIGN.md sections 4-5), as serde rows.
+//!
+//! One struct per file so that every writer and reader agrees on the columns; optional
+//! numbers are written as empty cells ("a force column is empty where that method did not
+//! run"). Readers use the headers, so extra columns are ignored.
+
+use super::{IoError, atomic_write};
+use serde::{Deserialize, Serialize, de::DeserializeOwned};
+use std::path::Path;
+
+/// A row of `grains.csv` (and of `truth/grains.csv`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GrainRow {
+    pub state: usize,
+    pub image: String,
+    pub grain: usize,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub radius_m: f64,
+    pub theta_rad: f64,
+    pub dx_m: f64,
+    pub dy_m: f64,
+    pub dtheta_rad: f64,
+    pub x_px: f64,
+    pub y_px: f64,
+    pub radius_px: f64,
+    pub zncc: Option<f64>,
+    /// `ok`, `rescued` or `lost`.
+    pub status: String,
+}
+
+/// A row of `contacts.csv` written by `run`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContactRow {
+    pub state: usize,
+    pub i: usize,
+    /// A grain id or `wall_left`, `wall_right`, `wall_bottom`, `wall_top`.
+    pub j: String,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub nx: f64,
+    pub ny: f64,
+    pub gap_m: f64,
+    pub fn_cem_n: Option<f64>,
+    pub ft_cem_n: Option<f64>,
+    pub fn_cdm_n: Option<f64>,
+    pub ft_cdm_n: Option<f64>,
+}
+
+/// A row of `truth/contacts.csv`: the same geometry, the true forces.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TruthContactRow {
+    pub state: usize,
+    pub i: usize,
+    pub j: String,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub nx: f64,
+    pub ny: f64,
+    /// Negative: the overlap of the soft contact.
+    pub gap_m: f64,
+    pub fn_n: f64,
+    pub ft_n: f64,
+}
+
+/// A row of `machine.csv`: what the apparatus measured when a picture was taken.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MachineRow {
+    pub image: String,
+    pub time_s: f64,
+    pub sigma_xx_pa: f64,
+    pub sigma_yy_pa: f64,
+    pub x_left_m: f64,
+    pub x_right_m: f64,
+    pub y_bottom_m: f64,
+    pub y_top_m: f64,
+}
+
+impl MachineRow {
+    pub fn walls(&self) -> crate::frame::Walls {
+        crate::frame::Walls {
+            x_left: self.x_left_m,
+            x_right: self.x_right_m,
+            y_bottom: self.y_bottom_m,
+            y_top: self.y_top_m,
+        }
+    }
+}
+
+/// Write rows with a header, atomically.
+pub fn write_csv<T: Serialize>(path: &Path, rows: &[T]) -> Result<(), IoError> {
+    atomic_write(path, |w| {
+        let mut out = csv::Writer::from_writer(w);
+        for r in rows {
+            out.serialize(r).map_err(std::io::Error::other)?;
+        }
+        out.flush()
+    })
+}
+
+/// Read every row of a headed CSV; an error names the file and the line.
+pub fn read_csv<T: DeserializeOwned>(path: &Path) -> Result<Vec<T>, IoError> {
+    let mut rdr = csv::Reader::from_path(path).map_err(|e| csv_error(path, e))?;
+    rdr.deserialize()
+        .map(|r| r.map_err(|e| csv_error(path, e)))
+        .collect()
+}
+
+fn csv_error(path: &Path, e: csv::Error) -> IoError {
+    let message = match (e.position(), e.kind()) {
+        (_, csv::ErrorKind::Io(io)) => io.to_string(),
+        (Some(p), _) => format!(
+            "line {}: {e}; fix that row or regenerate the file",
+            p.line()
+        ),
+        (None, _) => e.to_string(),
+    };
+    IoError::Csv {
+        path: path.to_path_buf(),
+        message,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn contact_rows_round_trip_with_empty_force_cells() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("contacts.csv");
+        let row = ContactRow {
+            state: 3,
+            i: 1,
+            j: "wall_top".into(),
+            x_m: 0.1,
+            y_m: 0.2,
+            nx: 0.0,
+            ny: 1.0,
+            gap_m: -1e-6,
+            fn_cem_n: Some(12.5),
+            ft_cem_n: Some(-0.5),
+            fn_cdm_n: None,
+            ft_cdm_n: None,
+        };
+        write_csv(&p, std::slice::from_ref(&row)).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(
+            text.starts_with("state,i,j,x_m,y_m,nx,ny,gap_m,fn_cem_n,ft_cem_n,fn_cdm_n,ft_cdm_n\n")
+        );
+        assert!(text.trim_end().ends_with(",,"));
+        let back: Vec<ContactRow> = read_csv(&p).unwrap();
+        assert_eq!(back, vec![row]);
+    }
+
+    #[test]
+    fn malformed_csv_names_file_and_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("machine.csv");
+        std::fs::write(
+            &p,
+            "image,time_s,sigma_xx_pa,sigma_yy_pa,x_left_m,x_right_m,y_bottom_m,y_top_m\n\
+             a.png,0,1,1,0,1,0,1\nb.png,zero,1,1,0,1,0,1\n",
+        )
+        .unwrap();
+        let err = read_csv::<MachineRow>(&p).unwrap_err().to_string();
+        assert!(
+            err.contains("machine.csv") && err.contains("line 3"),
+            "{err}"
+        );
+    }
+}

@@ -1,0 +1,166 @@
+//! The mechanics that judge a set of contact forces: Weber stress, per-grain distance from
+//! equilibrium, and the network statistics of the paper's Table 1 (z, rattlers, h).
+//!
+//! These functions take plain geometry and forces, so the same code scores the MD ground
+//! truth, CEM and CDM alike.
+
+pub mod network;
+
+use crate::frame::{Body, Contact, ContactForce, Grain, Vec2, Walls};
+
+/// Weber (1966) stress sigma_ab = (1/V) sum_c f_a l_b, compression positive, with V the area
+/// inside the walls times the rod length (DESIGN.md section 3). l is the branch vector from
+/// the centre of i to the centre of j, or to the contact point for a wall. Returns
+/// [[sxx, sxy], [syx, syy]] in Pa.
+pub fn weber_stress(
+    grains: &[Grain],
+    contacts: &[Contact],
+    forces: &[ContactForce],
+    walls: &Walls,
+    rod_length_m: f64,
+) -> [[f64; 2]; 2] {
+    let mut s = [[0.0; 2]; 2];
+    for (c, f) in contacts.iter().zip(forces) {
+        let f = f.vector(c);
+        let l = branch_vector(grains, c);
+        for a in 0..2 {
+            for b in 0..2 {
+                s[a][b] += f[a] * l[b];
+            }
+        }
+    }
+    let v = walls.area() * rod_length_m;
+    s.map(|row| row.map(|x| x / v))
+}
+
+/// Branch vector of a contact: centre of i to centre of j, or to the contact point for a wall.
+pub fn branch_vector(grains: &[Grain], c: &Contact) -> Vec2 {
+    let xi = grains[c.i].centre;
+    let xj = match c.j {
+        Body::Grain(j) => grains[j].centre,
+        Body::Wall(_) => c.point,
+    };
+    [xj[0] - xi[0], xj[1] - xi[1]]
+}
+
+/// Net force (N) and torque (N m) that the contacts exert on each grain.
+pub fn grain_resultants(
+    grains: &[Grain],
+    contacts: &[Contact],
+    forces: &[ContactForce],
+) -> Vec<(Vec2, f64)> {
+    let mut out = vec![([0.0, 0.0], 0.0); grains.len()];
+    for (c, f) in contacts.iter().zip(forces) {
+        let fv = f.vector(c);
+        let mut push = |g: usize, sign: f64| {
+            let r = [
+                c.point[0] - grains[g].centre[0],
+                c.point[1] - grains[g].centre[1],
+            ];
+            let (force, torque) = &mut out[g];
+            force[0] += sign * fv[0];
+            force[1] += sign * fv[1];
+            *torque += sign * (r[0] * fv[1] - r[1] * fv[0]);
+        };
+        push(c.i, -1.0);
+        if let Body::Grain(j) = c.j {
+            push(j, 1.0);
+        }
+    }
+    out
+}
+
+/// Mean normal force over the contacts that carry load (fn > 0); 0 when none does.
+pub fn mean_normal_force(forces: &[ContactForce]) -> f64 {
+    let (sum, n) = forces
+        .iter()
+        .filter(|f| f.fn_ > 0.0)
+        .fold((0.0, 0usize), |(s, n), f| (s + f.fn_, n + 1));
+    if n == 0 { 0.0 } else { sum / n as f64 }
+}
+
+/// The paper's distance from equilibrium per grain: |F_i| / <f_n>, with F_i the unbalanced
+/// force on grain i and <f_n> the mean normal force over the network.
+pub fn distance_from_equilibrium(
+    grains: &[Grain],
+    contacts: &[Contact],
+    forces: &[ContactForce],
+) -> Vec<f64> {
+    let mean = mean_normal_force(forces);
+    grain_resultants(grains, contacts, forces)
+        .into_iter()
+        .map(|(f, _)| {
+            if mean > 0.0 {
+                f[0].hypot(f[1]) / mean
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::WallSide;
+
+    /// One disk squeezed between the left and right walls by force P.
+    fn squeezed_disk(p: f64) -> (Vec<Grain>, Vec<Contact>, Vec<ContactForce>, Walls) {
+        let walls = Walls {
+            x_left: 0.0,
+            x_right: 2.0,
+            y_bottom: 0.0,
+            y_top: 4.0,
+        };
+        let g = vec![Grain {
+            centre: [1.0, 2.0],
+            radius: 1.0,
+            theta: 0.0,
+        }];
+        let c: Vec<Contact> = [WallSide::Left, WallSide::Right]
+            .into_iter()
+            .map(|w| Contact::with_wall(0, &g[0], w, &walls))
+            .collect();
+        let f = vec![ContactForce { fn_: p, ft: 0.0 }; 2];
+        (g, c, f, walls)
+    }
+
+    #[test]
+    fn weber_stress_of_a_squeezed_disk_is_force_over_wall_area() {
+        let (g, c, f, walls) = squeezed_disk(10.0);
+        let s = weber_stress(&g, &c, &f, &walls, 0.5);
+        // sigma_xx = 2 * P * R / (A * L) = 2*10*1/(8*0.5) = 5 = P / (wall length * L)
+        assert!((s[0][0] - 5.0).abs() < 1e-12);
+        assert!(s[1][1].abs() < 1e-12 && s[0][1].abs() < 1e-12);
+    }
+
+    #[test]
+    fn balanced_disk_has_zero_distance_from_equilibrium() {
+        let (g, c, mut f, _) = squeezed_disk(10.0);
+        assert!(distance_from_equilibrium(&g, &c, &f)[0] < 1e-12);
+        f[1].fn_ = 5.0;
+        let d = distance_from_equilibrium(&g, &c, &f)[0];
+        assert!((d - 5.0 / 7.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn tangential_force_makes_torque_with_the_right_sign() {
+        let a = Grain {
+            centre: [0.0, 0.0],
+            radius: 1.0,
+            theta: 0.0,
+        };
+        let b = Grain {
+            centre: [2.0, 0.0],
+            radius: 1.0,
+            theta: 0.0,
+        };
+        let c = Contact::between_grains(0, &a, 1, &b);
+        // ft > 0 pushes j along +y at its left side: counter-clockwise? r_j = (-1, 0), f = (0, ft)
+        // torque_j = rx fy - ry fx = -ft (clockwise); i gets -f at r_i = (1, 0): also -ft.
+        let r = grain_resultants(&[a, b], &[c], &[ContactForce { fn_: 0.0, ft: 2.0 }]);
+        assert!((r[0].1 + 2.0).abs() < 1e-12 && (r[1].1 + 2.0).abs() < 1e-12);
+        assert_eq!(r[0].0, [0.0, -2.0]);
+        assert_eq!(r[1].0, [0.0, 2.0]);
+    }
+}

@@ -1,0 +1,340 @@
+//! Pictures: read 8/16-bit gray or RGB PNG/TIFF into f32 luma, write 8/16-bit gray PNG/TIFF.
+//!
+//! Every stage after this one sees a [`Picture`]: row-major f32 luma in 0..1 with pixel
+//! (c, r) covering [c, c+1) x [r, r+1) (DESIGN.md section 3). Reading lifts the image crate's
+//! default 512 MiB decode cap, because 80-Mpixel 16-bit TIFFs are the normal input. Every error
+//! names the file and what went wrong (missing, corrupt or truncated, unsupported, wrong size).
+//! Writing goes through [`atomic_write`], so a killed run never leaves half a picture.
+
+use std::io::{Cursor, Write};
+use std::path::{Path, PathBuf};
+
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use image::codecs::tiff::TiffEncoder;
+use image::{ExtendedColorType, ImageEncoder, ImageError, ImageReader};
+use serde::Deserialize;
+
+use super::{IoError, atomic_write};
+
+/// A gray picture: f32 luma in 0..1, row-major, `width` x `height` pixels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Picture {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<f32>,
+}
+
+impl Picture {
+    /// A picture filled with one gray level.
+    pub fn filled(width: usize, height: usize, value: f32) -> Picture {
+        Picture {
+            width,
+            height,
+            data: vec![value; width * height],
+        }
+    }
+
+    /// Gray level of pixel (column c, row r).
+    #[inline]
+    pub fn get(&self, c: usize, r: usize) -> f32 {
+        self.data[r * self.width + c]
+    }
+
+    /// One row of pixels.
+    pub fn row(&self, r: usize) -> &[f32] {
+        &self.data[r * self.width..(r + 1) * self.width]
+    }
+}
+
+/// Bits per sample of a written picture.
+#[derive(Deserialize, Clone, Copy, Debug, PartialEq, Eq)]
+#[serde(try_from = "u32")]
+pub enum BitDepth {
+    Eight,
+    Sixteen,
+}
+
+impl BitDepth {
+    /// The largest code value (255 or 65535).
+    pub fn max_code(self) -> f32 {
+        match self {
+            BitDepth::Eight => 255.0,
+            BitDepth::Sixteen => 65535.0,
+        }
+    }
+}
+
+impl TryFrom<u32> for BitDepth {
+    type Error = String;
+    fn try_from(bits: u32) -> Result<Self, String> {
+        match bits {
+            8 => Ok(BitDepth::Eight),
+            16 => Ok(BitDepth::Sixteen),
+            other => Err(format!("bit depth must be 8 or 16, not {other}")),
+        }
+    }
+}
+
+/// File format of a written picture.
+#[derive(Deserialize, Clone, Copy, Debug, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum PictureFormat {
+    Png,
+    Tiff,
+}
+
+impl PictureFormat {
+    /// The file name extension (without the dot).
+    pub fn extension(self) -> &'static str {
+        match self {
+            PictureFormat::Png => "png",
+            PictureFormat::Tiff => "tif",
+        }
+    }
+}
+
+/// Errors reading or checking a picture; each names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum PictureError {
+    #[error("{path}: picture not found (check the images folder)")]
+    Missing { path: PathBuf },
+    #[error("{path}: cannot open the picture: {source}")]
+    Open {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: corrupt or truncated picture ({message}); re-export or remove it")]
+    Corrupt { path: PathBuf, message: String },
+    #[error("{path}: unsupported picture ({message}); use 8/16-bit gray or RGB PNG or TIFF")]
+    Unsupported { path: PathBuf, message: String },
+    #[error(
+        "{path}: picture is {found_w} x {found_h} px but the first picture is {expected_w} x {expected_h} px; all pictures of an experiment must have one size"
+    )]
+    SizeMismatch {
+        path: PathBuf,
+        expected_w: usize,
+        expected_h: usize,
+        found_w: usize,
+        found_h: usize,
+    },
+    #[error("{path}: cannot encode the picture: {message}")]
+    Encode { path: PathBuf, message: String },
+    #[error(transparent)]
+    Write(#[from] IoError),
+}
+
+/// Read a PNG or TIFF (8/16-bit, gray or RGB/RGBA) as f32 luma in 0..1, with no decode cap.
+pub fn read_picture(path: &Path) -> Result<Picture, PictureError> {
+    if !path.exists() {
+        return Err(PictureError::Missing {
+            path: path.to_path_buf(),
+        });
+    }
+    let open_err = |source| PictureError::Open {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut reader = ImageReader::open(path)
+        .map_err(open_err)?
+        .with_guessed_format()
+        .map_err(open_err)?;
+    reader.no_limits();
+    let decoded = reader.decode().map_err(|e| decode_error(path, e))?;
+    let luma = decoded.to_luma32f();
+    let (w, h) = luma.dimensions();
+    Ok(Picture {
+        width: w as usize,
+        height: h as usize,
+        data: luma.into_raw(),
+    })
+}
+
+/// Sort an image-crate decode error into the kinds a user can act on.
+fn decode_error(path: &Path, e: ImageError) -> PictureError {
+    let path = path.to_path_buf();
+    match e {
+        ImageError::Unsupported(u) => PictureError::Unsupported {
+            path,
+            message: u.to_string(),
+        },
+        ImageError::IoError(io) => PictureError::Corrupt {
+            path,
+            message: io.to_string(),
+        },
+        other => PictureError::Corrupt {
+            path,
+            message: other.to_string(),
+        },
+    }
+}
+
+/// Check that a picture has the size of the first picture of its sequence.
+pub fn check_size(
+    path: &Path,
+    picture: &Picture,
+    expected: (usize, usize),
+) -> Result<(), PictureError> {
+    if (picture.width, picture.height) == expected {
+        return Ok(());
+    }
+    Err(PictureError::SizeMismatch {
+        path: path.to_path_buf(),
+        expected_w: expected.0,
+        expected_h: expected.1,
+        found_w: picture.width,
+        found_h: picture.height,
+    })
+}
+
+/// Quantise luma (clamped to 0..1) to integer codes of the given depth, as f32 codes.
+fn codes(picture: &Picture, depth: BitDepth) -> impl Iterator<Item = f32> + '_ {
+    let max = depth.max_code();
+    picture
+        .data
+        .iter()
+        .map(move |&v| (v.clamp(0.0, 1.0) * max).round())
+}
+
+/// Encode the picture as gray samples in the given format into `w`.
+fn encode<W: Write + std::io::Seek>(
+    w: W,
+    picture: &Picture,
+    depth: BitDepth,
+    format: PictureFormat,
+) -> Result<(), ImageError> {
+    let (pw, ph) = (picture.width as u32, picture.height as u32);
+    let (bytes, color): (Vec<u8>, ExtendedColorType) = match depth {
+        BitDepth::Eight => (
+            codes(picture, depth).map(|c| c as u8).collect(),
+            ExtendedColorType::L8,
+        ),
+        BitDepth::Sixteen => (
+            codes(picture, depth)
+                .flat_map(|c| (c as u16).to_ne_bytes())
+                .collect(),
+            ExtendedColorType::L16,
+        ),
+    };
+    match format {
+        PictureFormat::Png => {
+            PngEncoder::new_with_quality(w, CompressionType::Fast, FilterType::Adaptive)
+                .write_image(&bytes, pw, ph, color)
+        }
+        PictureFormat::Tiff => TiffEncoder::new(w).write_image(&bytes, pw, ph, color),
+    }
+}
+
+/// Write the picture as an 8- or 16-bit gray PNG or TIFF, atomically.
+pub fn write_gray(
+    path: &Path,
+    picture: &Picture,
+    depth: BitDepth,
+    format: PictureFormat,
+) -> Result<(), PictureError> {
+    let mut buf = Cursor::new(Vec::new());
+    encode(&mut buf, picture, depth, format).map_err(|e| PictureError::Encode {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    atomic_write(path, |w| w.write_all(buf.get_ref()))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ramp(w: usize, h: usize) -> Picture {
+        let data = (0..w * h)
+            .map(|i| ((i * 37) % 1000) as f32 / 999.0)
+            .collect();
+        Picture {
+            width: w,
+            height: h,
+            data,
+        }
+    }
+
+    #[test]
+    fn round_trip_8_and_16_bit_png_and_tiff() {
+        let dir = tempfile::tempdir().unwrap();
+        let pic = ramp(37, 23);
+        for depth in [BitDepth::Eight, BitDepth::Sixteen] {
+            for format in [PictureFormat::Png, PictureFormat::Tiff] {
+                let path = dir
+                    .path()
+                    .join(format!("a{:?}.{}", depth, format.extension()));
+                write_gray(&path, &pic, depth, format).unwrap();
+                let back = read_picture(&path).unwrap();
+                assert_eq!((back.width, back.height), (37, 23));
+                let tol = 0.5 / depth.max_code() + 1e-6;
+                let worst = pic
+                    .data
+                    .iter()
+                    .zip(&back.data)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max);
+                assert!(worst <= tol, "{depth:?} {format:?}: worst {worst}");
+            }
+        }
+    }
+
+    #[test]
+    fn rgb_is_read_as_luma() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rgb.png");
+        let img = image::RgbImage::from_fn(4, 3, |c, _| {
+            if c < 2 {
+                image::Rgb([255, 255, 255])
+            } else {
+                image::Rgb([0, 255, 0])
+            }
+        });
+        img.save(&path).unwrap();
+        let pic = read_picture(&path).unwrap();
+        assert!((pic.get(0, 0) - 1.0).abs() < 1e-6);
+        let g = pic.get(3, 2);
+        assert!(g > 0.5 && g < 0.9, "green luma {g}");
+    }
+
+    #[test]
+    fn bad_files_give_errors_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("nope.png");
+        let e = read_picture(&missing).unwrap_err();
+        assert!(matches!(e, PictureError::Missing { .. }));
+        assert!(e.to_string().contains("nope.png"));
+
+        let good = dir.path().join("good.png");
+        write_gray(&good, &ramp(64, 64), BitDepth::Eight, PictureFormat::Png).unwrap();
+        let bytes = std::fs::read(&good).unwrap();
+        let cut = dir.path().join("cut.png");
+        std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+        let e = read_picture(&cut).unwrap_err();
+        assert!(matches!(e, PictureError::Corrupt { .. }), "{e}");
+        assert!(e.to_string().contains("cut.png"));
+
+        let text = dir.path().join("notes.tif");
+        std::fs::write(&text, b"this is not a picture at all").unwrap();
+        let e = read_picture(&text).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                PictureError::Unsupported { .. } | PictureError::Corrupt { .. }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("notes.tif"));
+    }
+
+    #[test]
+    fn size_mismatch_names_the_file() {
+        let pic = ramp(10, 8);
+        let p = Path::new("imgs/IMG_10.tif");
+        assert!(check_size(p, &pic, (10, 8)).is_ok());
+        let e = check_size(p, &pic, (10, 9)).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("IMG_10.tif") && msg.contains("10 x 8") && msg.contains("10 x 9"));
+    }
+}

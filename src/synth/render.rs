@@ -241,33 +241,38 @@ impl Speckle {
         }
     }
 
-    /// Darkness (0 = face, 1 = blob) at body point (x, y): the union of the blobs' sample-cell
-    /// coverages, taken as independent where two rims cross one cell (1 - prod(1 - c)); (cos,
-    /// sin) of the grain's rotation orient the cell.
+    /// The blobs that can darken any point of a pixel whose centre is at body point (x, y).
     #[inline]
-    fn darkness(&self, x: f64, y: f64, blob: &Rim, cos: f64, sin: f64) -> f64 {
+    fn blobs_near(&self, x: f64, y: f64) -> &[[f32; 2]] {
         let (cx, _) = self.cell_range(x, x);
         let (cy, _) = self.cell_range(y, y);
         let k = cy * self.n + cx;
-        let (a, b) = (self.starts[k] as usize, self.starts[k + 1] as usize);
-        let mut light = 1.0f64;
-        for p in &self.blobs[a..b] {
-            let dx = x - p[0] as f64;
-            let dy = y - p[1] as f64;
-            let d2 = dx * dx + dy * dy;
-            if d2 >= blob.outer2 {
-                continue;
-            }
-            if d2 <= blob.inner2 {
-                return 1.0;
-            }
-            // The cell is square in the image frame: rotate the offset back to it.
-            let du = cos * dx - sin * dy;
-            let dv = sin * dx + cos * dy;
-            light *= 1.0 - blob.coverage(d2, du, dv);
-        }
-        1.0 - light
+        &self.blobs[self.starts[k] as usize..self.starts[k + 1] as usize]
     }
+}
+
+/// Darkness (0 = face, 1 = blob) at body point (x, y) under the given blobs: the union of
+/// their sample-cell coverages, taken as independent where two rims cross one cell
+/// (1 - prod(1 - c)); (cos, sin) of the grain's rotation orient the cell.
+#[inline]
+fn darkness(blobs: &[[f32; 2]], x: f64, y: f64, blob: &Rim, cos: f64, sin: f64) -> f64 {
+    let mut light = 1.0f64;
+    for p in blobs {
+        let dx = x - p[0] as f64;
+        let dy = y - p[1] as f64;
+        let d2 = dx * dx + dy * dy;
+        if d2 >= blob.outer2 {
+            continue;
+        }
+        if d2 <= blob.inner2 {
+            return 1.0;
+        }
+        // The cell is square in the image frame: rotate the offset back to it.
+        let du = cos * dx - sin * dy;
+        let dv = sin * dx + cos * dy;
+        light *= 1.0 - blob.coverage(d2, du, dv);
+    }
+    1.0 - light
 }
 
 /// A circular rim of radius r seen by square sample cells of side h: the exact area of the cell
@@ -434,7 +439,8 @@ impl Prepared<'_> {
             // Body frame: physical offset (du, -dv) rotated by -theta.
             let bx = g.cos * du - g.sin * dv;
             let by = -g.sin * du - g.cos * dv;
-            let dark = g.speckle.darkness(bx, by, &self.blob, g.cos, g.sin);
+            let blobs = g.speckle.blobs_near(bx, by);
+            let dark = darkness(blobs, bx, by, &self.blob, g.cos, g.sin);
             let face =
                 self.opts.grain_level + (self.opts.speckle_level - self.opts.grain_level) * dark;
             if d2 <= g.rim.inner2 {
@@ -448,23 +454,88 @@ impl Prepared<'_> {
 
     /// Render one row of pixels.
     fn row(&self, r: usize, out: &mut [f32]) {
-        let ss = self.opts.supersample as usize;
-        let step = 1.0 / ss as f64;
-        let norm = 1.0 / (ss * ss) as f64;
         for (c, px) in out.iter_mut().enumerate() {
             let near = self.grid.near(c, r);
-            let mut acc = 0.0;
-            for j in 0..ss {
-                let v = r as f64 + (j as f64 + 0.5) * step;
-                for i in 0..ss {
-                    let u = c as f64 + (i as f64 + 0.5) * step;
-                    acc += self.sample(u, v, near);
-                }
-            }
-            *px = (acc * norm) as f32;
+            let (uc, vc) = (c as f64 + 0.5, r as f64 + 0.5);
+            let value = match self.sole_cover(uc, vc, near) {
+                Some(g) => self.interior_pixel(g, uc, vc),
+                None => None,
+            };
+            *px = value.unwrap_or_else(|| self.supersampled(c, r, near)) as f32;
         }
     }
+
+    /// The grain covering the whole pixel centred at (uc, vc), if one does.
+    #[inline]
+    fn sole_cover(&self, uc: f64, vc: f64, near: &[u32]) -> Option<&PixGrain> {
+        near.iter().map(|&i| &self.grains[i as usize]).find(|g| {
+            let inner = g.rim.r - PIXEL_REACH;
+            let d2 = (uc - g.u).powi(2) + (vc - g.v).powi(2);
+            inner > 0.0 && d2 <= inner * inner
+        })
+    }
+
+    /// A pixel inside one grain: uniform if no blob rim crosses it, else supersampled over only
+    /// the few blobs whose rim does. None if too many rims cross it (then the general path).
+    fn interior_pixel(&self, g: &PixGrain, uc: f64, vc: f64) -> Option<f64> {
+        let (du, dv) = (uc - g.u, vc - g.v);
+        let bx = g.cos * du - g.sin * dv;
+        let by = -g.sin * du - g.cos * dv;
+        let rb = self.blob.r;
+        let (full, clear) = (
+            (rb - PIXEL_REACH).max(0.0).powi(2),
+            (rb + PIXEL_REACH).powi(2),
+        );
+        let mut crossing = [[0.0f32; 2]; 16];
+        let mut n = 0;
+        for p in g.speckle.blobs_near(bx, by) {
+            let d2 = (bx - p[0] as f64).powi(2) + (by - p[1] as f64).powi(2);
+            if d2 <= full {
+                return Some(self.opts.speckle_level);
+            }
+            if d2 < clear {
+                *crossing.get_mut(n)? = *p;
+                n += 1;
+            }
+        }
+        let (face, speck) = (self.opts.grain_level, self.opts.speckle_level);
+        if n == 0 {
+            return Some(face);
+        }
+        let ss = self.opts.supersample as usize;
+        let step = 1.0 / ss as f64;
+        let mut acc = 0.0;
+        for j in 0..ss {
+            let ov = (j as f64 + 0.5) * step - 0.5;
+            for i in 0..ss {
+                let ou = (i as f64 + 0.5) * step - 0.5;
+                let x = bx + g.cos * ou - g.sin * ov;
+                let y = by - g.sin * ou - g.cos * ov;
+                acc += darkness(&crossing[..n], x, y, &self.blob, g.cos, g.sin);
+            }
+        }
+        Some(face + (speck - face) * acc / (ss * ss) as f64)
+    }
+
+    /// The general pixel (grain rims, walls, several grains): every sample point evaluated.
+    fn supersampled(&self, c: usize, r: usize, near: &[u32]) -> f64 {
+        let ss = self.opts.supersample as usize;
+        let step = 1.0 / ss as f64;
+        let mut acc = 0.0;
+        for j in 0..ss {
+            let v = r as f64 + (j as f64 + 0.5) * step;
+            for i in 0..ss {
+                let u = c as f64 + (i as f64 + 0.5) * step;
+                acc += self.sample(u, v, near);
+            }
+        }
+        acc / (ss * ss) as f64
+    }
 }
+
+/// Distance from a pixel's centre to its corners (plus rounding room): a rim farther than
+/// this from the centre does not cross the pixel.
+const PIXEL_REACH: f64 = std::f64::consts::FRAC_1_SQRT_2 + 1e-9;
 
 /// Bring the scene to pixel units and build the patterns and the grid.
 fn prepare<'a>(scene: &Scene, opts: &'a RenderOptions) -> Prepared<'a> {
@@ -487,7 +558,7 @@ fn prepare<'a>(scene: &Scene, opts: &'a RenderOptions) -> Prepared<'a> {
                     r,
                     opts.speckle_radius_px,
                     opts.fill_fraction,
-                    h,
+                    PIXEL_REACH + 0.01,
                     mix(opts.seed ^ mix(g.id)),
                 ),
             }
@@ -519,7 +590,7 @@ pub fn render(scene: &Scene, opts: &RenderOptions) -> Picture {
         .enumerate()
         .for_each(|(r, row)| prepared.row(r, row));
     if opts.blur_sigma_px > 0.0 {
-        pic = gaussian_blur(&pic, opts.blur_sigma_px);
+        gaussian_blur(&mut pic, opts.blur_sigma_px);
     }
     add_noise_and_quantise(&mut pic, opts, scene.picture_index);
     pic
@@ -535,8 +606,8 @@ fn gaussian_kernel(sigma: f64) -> Vec<f32> {
     k.iter().map(|x| (x / sum) as f32).collect()
 }
 
-/// Separable Gaussian blur with clamped edges, parallel over rows in both passes.
-fn gaussian_blur(pic: &Picture, sigma: f64) -> Picture {
+/// Separable Gaussian blur with clamped edges, in place, parallel over rows in both passes.
+fn gaussian_blur(pic: &mut Picture, sigma: f64) {
     let k = gaussian_kernel(sigma);
     let half = (k.len() / 2) as isize;
     let (w, h) = (pic.width, pic.height);
@@ -554,8 +625,8 @@ fn gaussian_blur(pic: &Picture, sigma: f64) -> Picture {
                 .sum();
         }
     });
-    let mut out = Picture::filled(w, h, 0.0);
-    out.data.par_chunks_mut(w).enumerate().for_each(|(r, o)| {
+    pic.data.par_chunks_mut(w).enumerate().for_each(|(r, o)| {
+        o.fill(0.0);
         for (t, kt) in k.iter().enumerate() {
             let rr = (r as isize + t as isize - half).clamp(0, h as isize - 1);
             for (x, s) in o.iter_mut().zip(tmp.row(rr as usize)) {
@@ -563,7 +634,6 @@ fn gaussian_blur(pic: &Picture, sigma: f64) -> Picture {
             }
         }
     });
-    out
 }
 
 /// Add Gaussian camera noise (per-row deterministic streams) and quantise to the bit depth.
@@ -741,6 +811,33 @@ mod tests {
     }
 
     #[test]
+    fn interior_fast_path_equals_every_sample_evaluated() {
+        let opts = quiet();
+        let sc = scene(vec![grain_px(5, 40.3, 39.8, 35.0, 0.7, 80)], 80, 80);
+        let prep = prepare(&sc, &opts);
+        let mut checked = 0;
+        for r in 0..80 {
+            for c in 0..80 {
+                let near = prep.grid.near(c, r);
+                let (uc, vc) = (c as f64 + 0.5, r as f64 + 0.5);
+                let Some(g) = prep.sole_cover(uc, vc, near) else {
+                    continue;
+                };
+                let Some(fast) = prep.interior_pixel(g, uc, vc) else {
+                    continue;
+                };
+                let slow = prep.supersampled(c, r, near);
+                assert!(
+                    (fast - slow).abs() < 1e-12,
+                    "pixel ({c}, {r}): {fast} vs {slow}"
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 3000, "only {checked} interior pixels");
+    }
+
+    #[test]
     fn sub_pixel_shift_changes_pixels_smoothly() {
         let opts = quiet();
         let at = |du: f64| {
@@ -866,7 +963,8 @@ mod tests {
                 pic.data[r * 40 + c] = 1.0;
             }
         }
-        let b = gaussian_blur(&pic, 1.5);
+        let mut b = pic.clone();
+        gaussian_blur(&mut b, 1.5);
         let mean = |p: &Picture| p.data.iter().sum::<f32>() / p.data.len() as f32;
         assert!((mean(&b) - mean(&pic)).abs() < 1e-4);
         assert!((b.get(19, 5) + b.get(20, 5) - 1.0).abs() < 1e-4);

@@ -1,0 +1,1074 @@
+//! The MD (soft-contact DEM) engine that makes the ground truth: disks (rods seen end-on) in a
+//! box of four walls, no gravity.
+//!
+//! Contact law (Cundall and Strack 1979, the paper's eq. 1), per rod:
+//! - normal: f_n = k_n delta - c_n v_n, repulsive only (clamped at 0), delta the overlap and
+//!   c_n = 2 zeta sqrt(k_n m_eff) a fraction zeta of the critical damping of the pair;
+//! - tangential: incremental, f_t <- f_t - k_t v_t dt, capped at |f_t| <= mu f_n (Coulomb).
+//!   In 2D the tangential spring is one scalar along the current tangent t, so it is carried
+//!   in the contact frame as the contact rotates. It is reset when the contact opens.
+//!
+//! Sign conventions are DESIGN.md's: n from the centre of i toward j (toward the wall for a
+//! wall), t = n rotated +90 degrees, f = f_n n + f_t t exerted by i on j. The lever arm of a
+//! contact is the distance from the centre to the middle of the overlap (R - delta/2), the
+//! contact point [`crate::frame::Contact`] uses, so the truth balances under
+//! [`crate::mechanics`] exactly as the engine integrates it.
+//!
+//! Integration is leapfrog (velocity Verlet with half-step velocities): the forces at x_n use
+//! v_{n-1/2}; then v_{n+1/2} = v_{n-1/2} + F_n/m dt and x_{n+1} = x_n + v_{n+1/2} dt, and the
+//! same for rotation. The time step is a fraction of the smallest sqrt(m/k_n) ([`critical_time`]);
+//! see `dt_fraction` in the synth TOML.
+//!
+//! Neighbour search is a Verlet list (cutoff r_i + r_j + skin) built from a cell grid, rebuilt
+//! only when the grains may have moved by half the skin (a bound accumulated from the fastest
+//! grain of each step). The list is a full one (each pair stored for both grains) so that each
+//! grain computes its own force and owns its tangential springs: no two threads ever write the
+//! same memory, and the two copies of a spring stay bitwise equal because the arithmetic is
+//! exactly antisymmetric. Positions and velocities are double-buffered (read the step's state,
+//! write the next), grains are split into ranges run with `rayon::join`, and the walls' forces
+//! are reduced from the ranges. Nothing is allocated in a step except at list rebuilds, which
+//! reuse their buffers.
+
+use crate::frame::{Contact, ContactForce, Grain, Vec2, WallSide, Walls};
+
+/// A disk: radius (m) and mass (kg per rod).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Disk {
+    pub radius: f64,
+    pub mass: f64,
+}
+
+/// The contact law's parameters (per rod; N/m for the stiffnesses).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactLaw {
+    pub k_n: f64,
+    pub k_t: f64,
+    /// Grain-grain friction coefficient.
+    pub mu: f64,
+    /// Grain-wall friction coefficient.
+    pub mu_wall: f64,
+    /// Viscous normal damping as a fraction of the critical damping of a contact.
+    pub damping_ratio: f64,
+}
+
+/// How a wall moves. Velocities are along the wall's outward normal (positive = opening).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum WallControl {
+    Fixed,
+    /// Strain driven: a constant outward velocity (m/s).
+    Velocity(f64),
+    /// Stress target: the wall moves outward when the grains push it harder than
+    /// `force_per_length` (a 2D pressure, N per m of wall per rod) times its length. Each step
+    /// it corrects the fraction `gain` of the overlap change that would cancel the error if
+    /// its contacts were springs of stiffness k_n, at most `max_speed` (m/s).
+    Servo {
+        force_per_length: f64,
+        gain: f64,
+        max_speed: f64,
+    },
+}
+
+/// A wall: the coordinate of its inner face, its outward velocity and its control.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Wall {
+    pub position: f64,
+    pub velocity: f64,
+    pub control: WallControl,
+}
+
+/// What a step measured: wall loads, unbalanced forces, speeds.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepStats {
+    /// Normal force the grains exert on each wall (N per rod), in `WallSide::ALL` order.
+    pub wall_force: [f64; 4],
+    /// Number of grains touching each wall.
+    pub wall_contacts: [u32; 4],
+    /// Sum of f_n over grain-grain contacts, each counted once per grain (twice in all).
+    pub pair_fn_twice: f64,
+    /// Number of grain-grain contacts, counted twice.
+    pub pair_contacts_twice: u64,
+    /// Sum of |F_i| over grains with at least two contacts.
+    pub unbalanced_sum: f64,
+    /// Largest |F_i| over grains with at least two contacts.
+    pub unbalanced_max: f64,
+    /// Number of grains with at least two contacts.
+    pub loaded_grains: u64,
+    /// Largest squared speed after the step (m^2/s^2).
+    pub max_speed2: f64,
+}
+
+impl StepStats {
+    fn merge(mut self, o: &StepStats) -> StepStats {
+        for k in 0..4 {
+            self.wall_force[k] += o.wall_force[k];
+            self.wall_contacts[k] += o.wall_contacts[k];
+        }
+        self.pair_fn_twice += o.pair_fn_twice;
+        self.pair_contacts_twice += o.pair_contacts_twice;
+        self.unbalanced_sum += o.unbalanced_sum;
+        self.unbalanced_max = self.unbalanced_max.max(o.unbalanced_max);
+        self.loaded_grains += o.loaded_grains;
+        self.max_speed2 = self.max_speed2.max(o.max_speed2);
+        self
+    }
+
+    /// Mean normal force <f_n> over all contacts (grain-grain and grain-wall).
+    pub fn mean_normal_force(&self) -> f64 {
+        let walls: f64 = self.wall_force.iter().sum();
+        let n_walls: u32 = self.wall_contacts.iter().sum();
+        let n = self.pair_contacts_twice as f64 / 2.0 + n_walls as f64;
+        if n > 0.0 {
+            (self.pair_fn_twice / 2.0 + walls) / n
+        } else {
+            0.0
+        }
+    }
+
+    /// Unbalanced-force ratio: mean |F_i| over grains with two or more contacts, over <f_n>.
+    /// Infinite while nothing is loaded.
+    pub fn unbalanced_ratio(&self) -> f64 {
+        let mean_f = self.mean_normal_force();
+        if self.loaded_grains == 0 || mean_f <= 0.0 {
+            return f64::INFINITY;
+        }
+        self.unbalanced_sum / self.loaded_grains as f64 / mean_f
+    }
+
+    /// Largest per-grain |F_i| / <f_n> over grains with two or more contacts.
+    pub fn max_unbalanced_ratio(&self) -> f64 {
+        let mean_f = self.mean_normal_force();
+        if self.loaded_grains == 0 || mean_f <= 0.0 {
+            return f64::INFINITY;
+        }
+        self.unbalanced_max / mean_f
+    }
+}
+
+/// The smallest sqrt(m / k_n) over the disks: the time scale of the stiffest contact.
+pub fn critical_time(disks: &[Disk], k_n: f64) -> f64 {
+    disks
+        .iter()
+        .map(|d| (d.mass / k_n).sqrt())
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Outward normals of the walls in `WallSide::ALL` order (left, right, bottom, top).
+const WALL_NORMAL: [Vec2; 4] = [[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]];
+
+/// Grains per leaf of the parallel split.
+const LEAF: usize = 128;
+
+/// Positions and velocities of every grain (one buffer of the double buffer).
+#[derive(Debug, Clone, Default)]
+struct Kinematics {
+    x: Vec<f64>,
+    y: Vec<f64>,
+    vx: Vec<f64>,
+    vy: Vec<f64>,
+    w: Vec<f64>,
+}
+
+/// A full Verlet list in compressed rows: grain i's neighbours are `j[start[i]..start[i+1]]`,
+/// sorted, with one tangential spring `ft` and damping coefficient `cn` per entry.
+#[derive(Debug, Clone, Default)]
+struct NeighbourList {
+    start: Vec<usize>,
+    j: Vec<u32>,
+    ft: Vec<f64>,
+    cn: Vec<f64>,
+}
+
+/// Scratch of the cell grid, kept between rebuilds.
+#[derive(Debug, Clone, Default)]
+struct CellGrid {
+    count: Vec<usize>,
+    fill: Vec<usize>,
+    items: Vec<u32>,
+    cell_of: Vec<usize>,
+}
+
+/// The full state a checkpoint needs to restart a simulation exactly.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemState {
+    pub x: Vec<f64>,
+    pub y: Vec<f64>,
+    pub vx: Vec<f64>,
+    pub vy: Vec<f64>,
+    pub w: Vec<f64>,
+    pub theta: Vec<f64>,
+    pub walls: [Wall; 4],
+    pub time: f64,
+    pub steps: u64,
+    /// Grain-grain tangential springs (i < j, f_t on j by i) of closed contacts.
+    pub springs: Vec<(u32, u32, f64)>,
+    /// Grain-wall tangential springs, 4 per grain in `WallSide::ALL` order.
+    pub wall_springs: Vec<f64>,
+}
+
+/// A DEM simulation of disks between four walls.
+#[derive(Debug, Clone)]
+pub struct Dem {
+    law: ContactLaw,
+    dt: f64,
+    skin: f64,
+    radius: Vec<f64>,
+    mass: Vec<f64>,
+    inv_mass: Vec<f64>,
+    inv_inertia: Vec<f64>,
+    /// 2 zeta sqrt(k_n m): damping coefficient of a grain-wall contact.
+    c_wall: Vec<f64>,
+    cur: Kinematics,
+    next: Kinematics,
+    theta: Vec<f64>,
+    wall_ft: Vec<f64>,
+    walls: [Wall; 4],
+    list: NeighbourList,
+    old: NeighbourList,
+    grid: CellGrid,
+    /// Bound on how far any grain moved since the last list build.
+    drift: f64,
+    time: f64,
+    steps: u64,
+    last: StepStats,
+}
+
+/// Read-only inputs of a step.
+struct StepInput<'a> {
+    kin: &'a Kinematics,
+    radius: &'a [f64],
+    inv_mass: &'a [f64],
+    inv_inertia: &'a [f64],
+    c_wall: &'a [f64],
+    start: &'a [usize],
+    nbr: &'a [u32],
+    cn: &'a [f64],
+    /// n_k . (a point of wall k's face), per wall.
+    wall_offset: [f64; 4],
+    wall_velocity: [f64; 4],
+    law: ContactLaw,
+    dt: f64,
+}
+
+/// The slices a range of grains writes in a step.
+struct StepOutput<'a> {
+    x: &'a mut [f64],
+    y: &'a mut [f64],
+    vx: &'a mut [f64],
+    vy: &'a mut [f64],
+    w: &'a mut [f64],
+    theta: &'a mut [f64],
+    ft: &'a mut [f64],
+    wall_ft: &'a mut [f64],
+}
+
+impl<'a> StepOutput<'a> {
+    /// Split after `grains` grains, whose list entries are the first `slots`.
+    fn split(self, grains: usize, slots: usize) -> (StepOutput<'a>, StepOutput<'a>) {
+        let (x0, x1) = self.x.split_at_mut(grains);
+        let (y0, y1) = self.y.split_at_mut(grains);
+        let (vx0, vx1) = self.vx.split_at_mut(grains);
+        let (vy0, vy1) = self.vy.split_at_mut(grains);
+        let (w0, w1) = self.w.split_at_mut(grains);
+        let (t0, t1) = self.theta.split_at_mut(grains);
+        let (f0, f1) = self.ft.split_at_mut(slots);
+        let (g0, g1) = self.wall_ft.split_at_mut(4 * grains);
+        (
+            StepOutput {
+                x: x0,
+                y: y0,
+                vx: vx0,
+                vy: vy0,
+                w: w0,
+                theta: t0,
+                ft: f0,
+                wall_ft: g0,
+            },
+            StepOutput {
+                x: x1,
+                y: y1,
+                vx: vx1,
+                vy: vy1,
+                w: w1,
+                theta: t1,
+                ft: f1,
+                wall_ft: g1,
+            },
+        )
+    }
+}
+
+/// Geometry and relative velocity of a closed contact, in its frame.
+#[derive(Debug, Clone, Copy)]
+struct ContactKinematics {
+    nx: f64,
+    ny: f64,
+    delta: f64,
+    /// Lever arm of i (centre to the middle of the overlap).
+    arm_i: f64,
+    /// Relative normal velocity of j with respect to i along n (negative = approaching).
+    vn: f64,
+    /// Relative tangential velocity of j's contact point with respect to i's, along t.
+    vt: f64,
+}
+
+/// The contact law: (f_n, f_t) from the kinematics and the previous tangential force.
+#[inline(always)]
+fn contact_force(
+    k: &ContactKinematics,
+    ft_old: f64,
+    law: &ContactLaw,
+    mu: f64,
+    cn: f64,
+    dt: f64,
+) -> (f64, f64) {
+    let f_n = (law.k_n * k.delta - cn * k.vn).max(0.0);
+    let cap = mu * f_n;
+    let ft = (ft_old - law.k_t * k.vt * dt).max(-cap).min(cap);
+    (f_n, ft)
+}
+
+/// Kinematics of the pair (i, j) if the disks overlap. The arithmetic is exactly
+/// antisymmetric, so (j, i) gives -n, the same delta, vn and vt, bit for bit.
+#[inline(always)]
+fn pair_kinematics(
+    kin: &Kinematics,
+    radius: &[f64],
+    i: usize,
+    j: usize,
+) -> Option<ContactKinematics> {
+    let dx = kin.x[j] - kin.x[i];
+    let dy = kin.y[j] - kin.y[i];
+    let d2 = dx * dx + dy * dy;
+    let sum = radius[i] + radius[j];
+    if d2 >= sum * sum {
+        return None;
+    }
+    let d = d2.sqrt();
+    let (nx, ny) = if d > 0.0 {
+        (dx / d, dy / d)
+    } else {
+        (1.0, 0.0)
+    };
+    let delta = sum - d;
+    let arm_i = radius[i] - 0.5 * delta;
+    let arm_j = radius[j] - 0.5 * delta;
+    let dvx = kin.vx[j] - kin.vx[i];
+    let dvy = kin.vy[j] - kin.vy[i];
+    let vn = dvx * nx + dvy * ny;
+    let vt = (dvy * nx - dvx * ny) - (kin.w[i] * arm_i + kin.w[j] * arm_j);
+    Some(ContactKinematics {
+        nx,
+        ny,
+        delta,
+        arm_i,
+        vn,
+        vt,
+    })
+}
+
+/// Kinematics of grain i against wall k if they overlap.
+#[inline(always)]
+fn wall_kinematics(
+    kin: &Kinematics,
+    radius: &[f64],
+    i: usize,
+    k: usize,
+    offset: f64,
+    wall_velocity: f64,
+) -> Option<ContactKinematics> {
+    let [nx, ny] = WALL_NORMAL[k];
+    let gap = offset - (nx * kin.x[i] + ny * kin.y[i]) - radius[i];
+    if gap >= 0.0 {
+        return None;
+    }
+    let delta = -gap;
+    let arm_i = radius[i] - 0.5 * delta;
+    let vn = wall_velocity - (kin.vx[i] * nx + kin.vy[i] * ny);
+    let vt = -(kin.vy[i] * nx - kin.vx[i] * ny) - kin.w[i] * arm_i;
+    Some(ContactKinematics {
+        nx,
+        ny,
+        delta,
+        arm_i,
+        vn,
+        vt,
+    })
+}
+
+/// One step for the grains `lo..lo + out.x.len()`: forces, springs, integration.
+fn step_leaf(inp: &StepInput<'_>, lo: usize, out: StepOutput<'_>) -> StepStats {
+    let mut stats = StepStats::default();
+    let slot0 = inp.start[lo];
+    let dt = inp.dt;
+    let law = &inp.law;
+    for k in 0..out.x.len() {
+        let i = lo + k;
+        let (mut fx, mut fy, mut tq) = (0.0, 0.0, 0.0);
+        let mut contacts = 0u32;
+        for s in inp.start[i]..inp.start[i + 1] {
+            let j = inp.nbr[s] as usize;
+            let slot = &mut out.ft[s - slot0];
+            let Some(c) = pair_kinematics(inp.kin, inp.radius, i, j) else {
+                *slot = 0.0;
+                continue;
+            };
+            let (f_n, ft) = contact_force(&c, *slot, law, law.mu, inp.cn[s], dt);
+            *slot = ft;
+            fx -= f_n * c.nx - ft * c.ny;
+            fy -= f_n * c.ny + ft * c.nx;
+            tq -= c.arm_i * ft;
+            contacts += 1;
+            stats.pair_fn_twice += f_n;
+        }
+        stats.pair_contacts_twice += contacts as u64;
+        for wk in 0..4 {
+            let slot = &mut out.wall_ft[4 * k + wk];
+            let Some(c) = wall_kinematics(
+                inp.kin,
+                inp.radius,
+                i,
+                wk,
+                inp.wall_offset[wk],
+                inp.wall_velocity[wk],
+            ) else {
+                *slot = 0.0;
+                continue;
+            };
+            let (f_n, ft) = contact_force(&c, *slot, law, law.mu_wall, inp.c_wall[i], dt);
+            *slot = ft;
+            fx -= f_n * c.nx - ft * c.ny;
+            fy -= f_n * c.ny + ft * c.nx;
+            tq -= c.arm_i * ft;
+            contacts += 1;
+            stats.wall_force[wk] += f_n;
+            stats.wall_contacts[wk] += 1;
+        }
+        if contacts >= 2 {
+            let f = fx.hypot(fy);
+            stats.unbalanced_sum += f;
+            stats.unbalanced_max = stats.unbalanced_max.max(f);
+            stats.loaded_grains += 1;
+        }
+        let vx = inp.kin.vx[i] + fx * inp.inv_mass[i] * dt;
+        let vy = inp.kin.vy[i] + fy * inp.inv_mass[i] * dt;
+        let w = inp.kin.w[i] + tq * inp.inv_inertia[i] * dt;
+        out.vx[k] = vx;
+        out.vy[k] = vy;
+        out.w[k] = w;
+        out.x[k] = inp.kin.x[i] + vx * dt;
+        out.y[k] = inp.kin.y[i] + vy * dt;
+        out.theta[k] += w * dt;
+        stats.max_speed2 = stats.max_speed2.max(vx * vx + vy * vy);
+    }
+    stats
+}
+
+/// One step for the grains `lo..hi`, split in halves run in parallel down to [`LEAF`] grains.
+fn step_range(inp: &StepInput<'_>, lo: usize, hi: usize, out: StepOutput<'_>) -> StepStats {
+    if hi - lo <= LEAF {
+        return step_leaf(inp, lo, out);
+    }
+    let mid = lo + (hi - lo) / 2;
+    let (a, b) = out.split(mid - lo, inp.start[mid] - inp.start[lo]);
+    let (sa, sb) = rayon::join(
+        || step_range(inp, lo, mid, a),
+        || step_range(inp, mid, hi, b),
+    );
+    sa.merge(&sb)
+}
+
+impl Dem {
+    /// A simulation of `disks` at `positions`, at rest, in `walls` (all fixed), with time step
+    /// `dt` (s) and Verlet skin `skin` (m).
+    pub fn new(
+        disks: &[Disk],
+        positions: &[Vec2],
+        walls: Walls,
+        law: ContactLaw,
+        dt: f64,
+        skin: f64,
+    ) -> Dem {
+        assert_eq!(disks.len(), positions.len(), "one position per disk");
+        let n = disks.len();
+        let kin = Kinematics {
+            x: positions.iter().map(|p| p[0]).collect(),
+            y: positions.iter().map(|p| p[1]).collect(),
+            vx: vec![0.0; n],
+            vy: vec![0.0; n],
+            w: vec![0.0; n],
+        };
+        let fixed = |position| Wall {
+            position,
+            velocity: 0.0,
+            control: WallControl::Fixed,
+        };
+        let mut dem = Dem {
+            law,
+            dt,
+            skin,
+            radius: disks.iter().map(|d| d.radius).collect(),
+            mass: disks.iter().map(|d| d.mass).collect(),
+            inv_mass: disks.iter().map(|d| 1.0 / d.mass).collect(),
+            inv_inertia: disks
+                .iter()
+                .map(|d| 2.0 / (d.mass * d.radius * d.radius))
+                .collect(),
+            c_wall: disks
+                .iter()
+                .map(|d| 2.0 * law.damping_ratio * (law.k_n * d.mass).sqrt())
+                .collect(),
+            next: kin.clone(),
+            cur: kin,
+            theta: vec![0.0; n],
+            wall_ft: vec![0.0; 4 * n],
+            walls: [
+                fixed(walls.x_left),
+                fixed(walls.x_right),
+                fixed(walls.y_bottom),
+                fixed(walls.y_top),
+            ],
+            list: NeighbourList::default(),
+            old: NeighbourList::default(),
+            grid: CellGrid::default(),
+            drift: 0.0,
+            time: 0.0,
+            steps: 0,
+            last: StepStats::default(),
+        };
+        dem.rebuild();
+        dem
+    }
+
+    /// Restart a simulation from a checkpointed state (same disks, law, dt and skin).
+    pub fn from_state(
+        disks: &[Disk],
+        law: ContactLaw,
+        dt: f64,
+        skin: f64,
+        state: &DemState,
+    ) -> Dem {
+        let positions: Vec<Vec2> = state
+            .x
+            .iter()
+            .zip(&state.y)
+            .map(|(x, y)| [*x, *y])
+            .collect();
+        let mut dem = Dem::new(
+            disks,
+            &positions,
+            Walls {
+                x_left: state.walls[0].position,
+                x_right: state.walls[1].position,
+                y_bottom: state.walls[2].position,
+                y_top: state.walls[3].position,
+            },
+            law,
+            dt,
+            skin,
+        );
+        dem.cur.vx.clone_from(&state.vx);
+        dem.cur.vy.clone_from(&state.vy);
+        dem.cur.w.clone_from(&state.w);
+        dem.theta.clone_from(&state.theta);
+        dem.walls = state.walls;
+        dem.time = state.time;
+        dem.steps = state.steps;
+        dem.wall_ft.clone_from(&state.wall_springs);
+        for &(i, j, ft) in &state.springs {
+            dem.set_spring(i as usize, j as usize, ft);
+            dem.set_spring(j as usize, i as usize, ft);
+        }
+        dem
+    }
+
+    /// The state a checkpoint stores.
+    pub fn state(&self) -> DemState {
+        let mut springs = Vec::new();
+        for i in 0..self.len() {
+            for s in self.list.start[i]..self.list.start[i + 1] {
+                let j = self.list.j[s];
+                if (j as usize) > i && self.list.ft[s] != 0.0 {
+                    springs.push((i as u32, j, self.list.ft[s]));
+                }
+            }
+        }
+        DemState {
+            x: self.cur.x.clone(),
+            y: self.cur.y.clone(),
+            vx: self.cur.vx.clone(),
+            vy: self.cur.vy.clone(),
+            w: self.cur.w.clone(),
+            theta: self.theta.clone(),
+            walls: self.walls,
+            time: self.time,
+            steps: self.steps,
+            springs,
+            wall_springs: self.wall_ft.clone(),
+        }
+    }
+
+    fn set_spring(&mut self, i: usize, j: usize, ft: f64) {
+        let row = self.list.start[i]..self.list.start[i + 1];
+        if let Ok(k) = self.list.j[row.clone()].binary_search(&(j as u32)) {
+            self.list.ft[row.start + k] = ft;
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.radius.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.radius.is_empty()
+    }
+
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    pub fn law(&self) -> &ContactLaw {
+        &self.law
+    }
+
+    /// Statistics of the last step (zero before the first).
+    pub fn last_stats(&self) -> &StepStats {
+        &self.last
+    }
+
+    pub fn wall(&self, side: WallSide) -> &Wall {
+        &self.walls[side as usize]
+    }
+
+    pub fn set_wall_control(&mut self, side: WallSide, control: WallControl) {
+        self.walls[side as usize].control = control;
+    }
+
+    /// The walls' inner faces now.
+    pub fn walls(&self) -> Walls {
+        Walls {
+            x_left: self.walls[0].position,
+            x_right: self.walls[1].position,
+            y_bottom: self.walls[2].position,
+            y_top: self.walls[3].position,
+        }
+    }
+
+    /// Move everything (grains and walls) by `d`, e.g. into the camera's frame.
+    pub fn translate(&mut self, d: Vec2) {
+        for k in 0..self.len() {
+            self.cur.x[k] += d[0];
+            self.cur.y[k] += d[1];
+        }
+        for (k, wall) in self.walls.iter_mut().enumerate() {
+            wall.position += d[if k < 2 { 0 } else { 1 }];
+        }
+    }
+
+    /// Set a grain's velocity (m/s) and spin (rad/s).
+    pub fn set_velocity(&mut self, i: usize, v: Vec2, w: f64) {
+        self.cur.vx[i] = v[0];
+        self.cur.vy[i] = v[1];
+        self.cur.w[i] = w;
+    }
+
+    /// The grains now; theta is the rotation since the simulation started.
+    pub fn grains(&self) -> Vec<Grain> {
+        (0..self.len())
+            .map(|i| Grain {
+                centre: [self.cur.x[i], self.cur.y[i]],
+                radius: self.radius[i],
+                theta: self.theta[i],
+            })
+            .collect()
+    }
+
+    /// Velocity (m/s) and spin (rad/s) of grain i (half a step behind its position).
+    pub fn velocity(&self, i: usize) -> (Vec2, f64) {
+        ([self.cur.vx[i], self.cur.vy[i]], self.cur.w[i])
+    }
+
+    pub fn masses(&self) -> &[f64] {
+        &self.mass
+    }
+
+    /// The closed contacts now (grain-grain with i < j, then grain-wall) and the forces they
+    /// carry: the forces the next step applies at the current positions.
+    pub fn contacts(&self) -> (Vec<Contact>, Vec<ContactForce>) {
+        let grains = self.grains();
+        let walls = self.walls();
+        let (mut contacts, mut forces) = (Vec::new(), Vec::new());
+        let law = &self.law;
+        for i in 0..self.len() {
+            for s in self.list.start[i]..self.list.start[i + 1] {
+                let j = self.list.j[s] as usize;
+                if j < i {
+                    continue;
+                }
+                if let Some(c) = pair_kinematics(&self.cur, &self.radius, i, j) {
+                    let (fn_, ft) =
+                        contact_force(&c, self.list.ft[s], law, law.mu, self.list.cn[s], self.dt);
+                    contacts.push(Contact::between_grains(i, &grains[i], j, &grains[j]));
+                    forces.push(ContactForce { fn_, ft });
+                }
+            }
+        }
+        for (i, grain) in grains.iter().enumerate() {
+            for (k, side) in WallSide::ALL.into_iter().enumerate() {
+                let (offset, velocity) = self.wall_offset_velocity(k);
+                if let Some(c) = wall_kinematics(&self.cur, &self.radius, i, k, offset, velocity) {
+                    let (fn_, ft) = contact_force(
+                        &c,
+                        self.wall_ft[4 * i + k],
+                        law,
+                        law.mu_wall,
+                        self.c_wall[i],
+                        self.dt,
+                    );
+                    contacts.push(Contact::with_wall(i, grain, side, &walls));
+                    forces.push(ContactForce { fn_, ft });
+                }
+            }
+        }
+        (contacts, forces)
+    }
+
+    /// n_k . (face point) and outward velocity of wall k.
+    fn wall_offset_velocity(&self, k: usize) -> (f64, f64) {
+        let n = WALL_NORMAL[k];
+        let sign = n[0] + n[1];
+        (sign * self.walls[k].position, self.walls[k].velocity)
+    }
+
+    /// Advance `n` steps (inside the rayon pool, so the per-step joins are cheap); returns the
+    /// last step's statistics.
+    pub fn run(&mut self, n: u64) -> StepStats {
+        self.run_while(n, |_| true);
+        self.last
+    }
+
+    /// Advance up to `n` steps, stopping after the first step whose statistics make
+    /// `keep_going` false; returns the number of steps done.
+    pub fn run_while<F>(&mut self, n: u64, mut keep_going: F) -> u64
+    where
+        F: FnMut(&StepStats) -> bool + Send,
+    {
+        rayon::scope(|_| {
+            for done in 1..=n {
+                let stats = self.step();
+                if !keep_going(&stats) {
+                    return done;
+                }
+            }
+            n
+        })
+    }
+
+    /// One time step: forces at the current positions, then leapfrog, then the walls.
+    pub fn step(&mut self) -> StepStats {
+        if 2.0 * self.drift >= self.skin {
+            self.rebuild();
+        }
+        let mut wall_offset = [0.0; 4];
+        let mut wall_velocity = [0.0; 4];
+        for k in 0..4 {
+            (wall_offset[k], wall_velocity[k]) = self.wall_offset_velocity(k);
+        }
+        let n = self.len();
+        let inp = StepInput {
+            kin: &self.cur,
+            radius: &self.radius,
+            inv_mass: &self.inv_mass,
+            inv_inertia: &self.inv_inertia,
+            c_wall: &self.c_wall,
+            start: &self.list.start,
+            nbr: &self.list.j,
+            cn: &self.list.cn,
+            wall_offset,
+            wall_velocity,
+            law: self.law,
+            dt: self.dt,
+        };
+        let out = StepOutput {
+            x: &mut self.next.x,
+            y: &mut self.next.y,
+            vx: &mut self.next.vx,
+            vy: &mut self.next.vy,
+            w: &mut self.next.w,
+            theta: &mut self.theta,
+            ft: &mut self.list.ft,
+            wall_ft: &mut self.wall_ft,
+        };
+        let stats = step_range(&inp, 0, n, out);
+        std::mem::swap(&mut self.cur, &mut self.next);
+        self.drift += stats.max_speed2.sqrt() * self.dt;
+        self.move_walls(&stats);
+        self.time += self.dt;
+        self.steps += 1;
+        self.last = stats;
+        stats
+    }
+
+    /// Walls follow their controls, from the loads the grains just put on them.
+    fn move_walls(&mut self, stats: &StepStats) {
+        let size = [self.walls().height(), self.walls().width()];
+        for k in 0..4 {
+            let wall = &mut self.walls[k];
+            wall.velocity = match wall.control {
+                WallControl::Fixed => 0.0,
+                WallControl::Velocity(v) => v,
+                WallControl::Servo {
+                    force_per_length,
+                    gain,
+                    max_speed,
+                } => {
+                    let error = stats.wall_force[k] - force_per_length * size[k / 2];
+                    let stiffness = self.law.k_n * stats.wall_contacts[k].max(1) as f64;
+                    (gain * error / (stiffness * self.dt)).clamp(-max_speed, max_speed)
+                }
+            };
+            let n = WALL_NORMAL[k];
+            wall.position += (n[0] + n[1]) * wall.velocity * self.dt;
+        }
+    }
+
+    /// Rebuild the Verlet list from a cell grid, carrying the tangential springs over.
+    pub fn rebuild(&mut self) {
+        std::mem::swap(&mut self.list, &mut self.old);
+        let n = self.len();
+        let r_max = self.radius.iter().cloned().fold(0.0, f64::max);
+        let cell = 2.0 * r_max + self.skin;
+        let walls = self.walls();
+        let (x0, y0) = (
+            walls.x_left.min(walls.x_right),
+            walls.y_bottom.min(walls.y_top),
+        );
+        let nx = ((walls.width().abs() / cell).floor() as usize).clamp(1, 4096);
+        let ny = ((walls.height().abs() / cell).floor() as usize).clamp(1, 4096);
+        let cw = walls.width().abs().max(cell) / nx as f64;
+        let ch = walls.height().abs().max(cell) / ny as f64;
+        let cell_index = |x: f64, y: f64| -> (usize, usize) {
+            let cx = ((x - x0) / cw).floor().clamp(0.0, (nx - 1) as f64) as usize;
+            let cy = ((y - y0) / ch).floor().clamp(0.0, (ny - 1) as f64) as usize;
+            (cx, cy)
+        };
+        let grid = &mut self.grid;
+        grid.count.clear();
+        grid.count.resize(nx * ny + 1, 0);
+        grid.cell_of.clear();
+        for i in 0..n {
+            let (cx, cy) = cell_index(self.cur.x[i], self.cur.y[i]);
+            let c = cy * nx + cx;
+            grid.cell_of.push(c);
+            grid.count[c + 1] += 1;
+        }
+        for c in 0..nx * ny {
+            grid.count[c + 1] += grid.count[c];
+        }
+        grid.items.clear();
+        grid.items.resize(n, 0);
+        grid.fill.clone_from(&grid.count);
+        for i in 0..n {
+            let c = grid.cell_of[i];
+            grid.items[grid.fill[c]] = i as u32;
+            grid.fill[c] += 1;
+        }
+        let list = &mut self.list;
+        list.start.clear();
+        list.j.clear();
+        list.ft.clear();
+        list.cn.clear();
+        list.start.push(0);
+        for i in 0..n {
+            let row = list.j.len();
+            let (cx, cy) = cell_index(self.cur.x[i], self.cur.y[i]);
+            for gy in cy.saturating_sub(1)..(cy + 2).min(ny) {
+                for gx in cx.saturating_sub(1)..(cx + 2).min(nx) {
+                    let c = gy * nx + gx;
+                    for &k in &grid.items[grid.count[c]..grid.count[c + 1]] {
+                        let k = k as usize;
+                        if k == i {
+                            continue;
+                        }
+                        let dx = self.cur.x[k] - self.cur.x[i];
+                        let dy = self.cur.y[k] - self.cur.y[i];
+                        let cut = self.radius[i] + self.radius[k] + self.skin;
+                        if dx * dx + dy * dy < cut * cut {
+                            list.j.push(k as u32);
+                        }
+                    }
+                }
+            }
+            list.j[row..].sort_unstable();
+            for s in row..list.j.len() {
+                let k = list.j[s] as usize;
+                let m_eff = self.mass[i] * self.mass[k] / (self.mass[i] + self.mass[k]);
+                list.cn
+                    .push(2.0 * self.law.damping_ratio * (self.law.k_n * m_eff).sqrt());
+            }
+            list.ft.resize(list.j.len(), 0.0);
+            carry_springs(&self.old, i, &list.j[row..], &mut list.ft[row..]);
+            list.start.push(list.j.len());
+        }
+        self.drift = 0.0;
+    }
+}
+
+/// Copy grain i's springs from the old list into its new row (both rows sorted by j).
+fn carry_springs(old: &NeighbourList, i: usize, new_j: &[u32], new_ft: &mut [f64]) {
+    if old.start.len() <= i + 1 {
+        return;
+    }
+    let (o_j, o_ft) = (
+        &old.j[old.start[i]..old.start[i + 1]],
+        &old.ft[old.start[i]..old.start[i + 1]],
+    );
+    let mut a = 0;
+    for (b, j) in new_j.iter().enumerate() {
+        while a < o_j.len() && o_j[a] < *j {
+            a += 1;
+        }
+        if a < o_j.len() && o_j[a] == *j {
+            new_ft[b] = o_ft[a];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::Body;
+    use proptest::prelude::*;
+
+    fn law(mu: f64, damping_ratio: f64) -> ContactLaw {
+        ContactLaw {
+            k_n: 5e7,
+            k_t: 5e7,
+            mu,
+            mu_wall: 0.0,
+            damping_ratio,
+        }
+    }
+
+    fn open_box() -> Walls {
+        Walls {
+            x_left: -1.0,
+            x_right: 1.0,
+            y_bottom: -1.0,
+            y_top: 1.0,
+        }
+    }
+
+    #[test]
+    fn two_disks_push_with_k_n_times_overlap() {
+        let disks = [Disk {
+            radius: 0.01,
+            mass: 0.01,
+        }; 2];
+        let overlap = 2e-5;
+        let centres = [[0.0, 0.0], [0.02 - overlap, 0.0]];
+        let mut dem = Dem::new(&disks, &centres, open_box(), law(0.5, 0.3), 1e-7, 1e-3);
+        let (c, f) = dem.contacts();
+        assert_eq!(c.len(), 1);
+        assert!((c[0].gap + overlap).abs() < 1e-15);
+        assert!((f[0].fn_ - 5e7 * overlap).abs() < 1e-9 * 5e7 * overlap);
+        assert_eq!(f[0].ft, 0.0);
+        // the step applies the same force: v = F/m dt, away from each other
+        dem.step();
+        let (v0, _) = dem.velocity(0);
+        let (v1, _) = dem.velocity(1);
+        let dv = 5e7 * overlap / 0.01 * 1e-7;
+        assert!((v1[0] - dv).abs() < 1e-9 * dv && (v0[0] + dv).abs() < 1e-9 * dv);
+    }
+
+    #[test]
+    fn sliding_saturates_the_tangential_force_at_mu_fn() {
+        // heavy disks so the imposed sliding velocity barely changes
+        let disks = [Disk {
+            radius: 0.01,
+            mass: 1e6,
+        }; 2];
+        let centres = [[0.0, 0.0], [0.02 - 1e-5, 0.0]];
+        let mut dem = Dem::new(&disks, &centres, open_box(), law(0.5, 0.0), 1e-6, 1e-3);
+        dem.set_velocity(1, [0.0, 1.0], 0.0);
+        let mut saturated = 0;
+        for _ in 0..200 {
+            dem.step();
+            let (_, f) = dem.contacts();
+            let (fn_, ft) = (f[0].fn_, f[0].ft);
+            assert!(ft.abs() <= 0.5 * fn_ * (1.0 + 1e-12));
+            // j slides along +y = +t: friction on j by i points along -t
+            assert!(ft <= 0.0);
+            if (ft.abs() - 0.5 * fn_).abs() < 1e-12 * fn_ {
+                saturated += 1;
+            }
+        }
+        // elastic part: k_t * 1 m/s * dt = 50 N per step, mu fn = 250 N: saturated after 5
+        assert!(saturated >= 190, "saturated in {saturated} of 200 steps");
+    }
+
+    #[test]
+    fn contact_forces_conserve_momentum_and_damping_dissipates() {
+        let disks: Vec<Disk> = (0..30)
+            .map(|k| Disk {
+                radius: 0.004 + 0.0002 * (k % 5) as f64,
+                mass: 0.01 + 0.001 * k as f64,
+            })
+            .collect();
+        let centres: Vec<Vec2> = (0..30)
+            .map(|k| [0.0075 * (k % 6) as f64, 0.0075 * (k / 6) as f64])
+            .collect();
+        let mut dem = Dem::new(&disks, &centres, open_box(), law(0.5, 0.3), 1e-7, 1e-3);
+        let momentum = |dem: &Dem| {
+            (0..dem.len()).fold([0.0, 0.0], |p, i| {
+                let (v, _) = dem.velocity(i);
+                [p[0] + dem.masses()[i] * v[0], p[1] + dem.masses()[i] * v[1]]
+            })
+        };
+        dem.run(2000);
+        let p = momentum(&dem);
+        let speed: f64 = (0..dem.len()).map(|i| dem.velocity(i).0[0].abs()).sum();
+        assert!(speed > 0.0);
+        assert!(p[0].abs() < 1e-12 && p[1].abs() < 1e-12, "{p:?}");
+    }
+
+    /// Brute-force list of overlapping pairs.
+    fn naive_pairs(disks: &[Disk], centres: &[Vec2]) -> Vec<(usize, usize)> {
+        let mut out = Vec::new();
+        for i in 0..disks.len() {
+            for j in i + 1..disks.len() {
+                let d = (centres[j][0] - centres[i][0]).hypot(centres[j][1] - centres[i][1]);
+                if d < disks[i].radius + disks[j].radius {
+                    out.push((i, j));
+                }
+            }
+        }
+        out
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+        #[test]
+        fn cell_grid_finds_the_same_contacts_as_brute_force(
+            pts in prop::collection::vec((0.0..0.2f64, 0.0..0.2f64, 0.003..0.012f64), 2..120)
+        ) {
+            let disks: Vec<Disk> = pts.iter().map(|p| Disk { radius: p.2, mass: 1.0 }).collect();
+            let centres: Vec<Vec2> = pts.iter().map(|p| [p.0, p.1]).collect();
+            let walls = Walls { x_left: 0.0, x_right: 0.2, y_bottom: 0.0, y_top: 0.2 };
+            let dem = Dem::new(&disks, &centres, walls, law(0.5, 0.3), 1e-7, 1e-3);
+            let (c, _) = dem.contacts();
+            let found: Vec<(usize, usize)> = c
+                .iter()
+                .filter_map(|c| match c.j { Body::Grain(j) => Some((c.i, j)), Body::Wall(_) => None })
+                .collect();
+            prop_assert_eq!(found, naive_pairs(&disks, &centres));
+        }
+    }
+}

@@ -14,3 +14,4 @@
 pub mod frame;
 pub mod io;
 pub mod mechanics;
+pub mod track;

@@ -1,0 +1,257 @@
+//! Particle image tracking (PIT): every grain's sub-pixel displacement and rotation from one
+//! picture to the next (Tolomeo et al. 2019, section 2.2; the method of TRACKER, Combe &
+//! Richefeu 2013), done with FFTs instead of a brute-force search.
+//!
+//! For one grain and one picture pair the steps are:
+//! 1. [`pattern`]: the reference pattern, the pixels of the disk of radius 0.8 R about the
+//!    grain's centre in picture k, with a smooth taper at its edge;
+//! 2. [`search`]: the rotation from the Fourier magnitude (translation invariant) resampled in
+//!    polar coordinates, where a rotation is a cyclic shift found by a 1D FFT correlation;
+//!    then the pixel-level translation as the peak of the masked zero-normalised
+//!    cross-correlation (ZNCC) of the pre-rotated pattern over a search window, computed with
+//!    FFTs (Padfield 2012); then the angle again about the matched centres;
+//! 3. [`refine`]: Gauss-Newton on (u, v, theta) and an affine gray-level change, which is the
+//!    maximisation of ZNCC, with the picture interpolated by prefiltered cubic B-splines
+//!    ([`interp`]);
+//! 4. a grain whose ZNCC is low is searched again over a wider window, every angle hypothesis
+//!    and away from its well-tracked neighbours; still low, it is `lost`, and said so.
+//!
+//! [`sequence`] carries grain identities through a whole sequence in parallel (rayon) and
+//! turns the results into the rows of `grains.csv`.
+//!
+//! Angles: `theta` is counter-clockwise positive in the physical frame (y up), which is
+//! clockwise on screen in (u right, v down). A pattern offset p = (du, dv) about the centre
+//! moves to R(theta) p with R = [[cos, sin], [-sin, cos]] in (u, v).
+
+pub mod interp;
+pub mod pattern;
+pub mod refine;
+pub mod search;
+pub mod sequence;
+
+use std::fmt;
+
+/// A gray-level picture (luma, any scale; 8-bit pictures are usually divided by 255).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Picture {
+    pub width: usize,
+    pub height: usize,
+    /// Row-major, `width * height` values; pixel (c, r) covers [c, c+1) x [r, r+1) in (u, v).
+    pub pixels: Vec<f32>,
+}
+
+/// Errors of the tracking stage.
+#[derive(Debug, thiserror::Error)]
+pub enum TrackError {
+    #[error("a {width} x {height} picture needs {expected} pixels, got {got}")]
+    PictureSize {
+        width: usize,
+        height: usize,
+        expected: usize,
+        got: usize,
+    },
+    #[error(
+        "picture {index} is {got_w} x {got_h} but the sequence started with {want_w} x {want_h}; every picture of a sequence must have the same size"
+    )]
+    SequenceSize {
+        index: usize,
+        got_w: usize,
+        got_h: usize,
+        want_w: usize,
+        want_h: usize,
+    },
+    #[error("tracking parameter {name} = {value}: {reason}")]
+    Parameter {
+        name: &'static str,
+        value: f64,
+        reason: &'static str,
+    },
+    #[error("loading picture {index}: {message}")]
+    Load { index: usize, message: String },
+}
+
+impl Picture {
+    pub fn new(width: usize, height: usize, pixels: Vec<f32>) -> Result<Picture, TrackError> {
+        if pixels.len() != width * height || width == 0 || height == 0 {
+            return Err(TrackError::PictureSize {
+                width,
+                height,
+                expected: width * height,
+                got: pixels.len(),
+            });
+        }
+        Ok(Picture {
+            width,
+            height,
+            pixels,
+        })
+    }
+
+    /// Pixel (c, r).
+    pub fn at(&self, c: usize, r: usize) -> f32 {
+        self.pixels[r * self.width + c]
+    }
+}
+
+/// Tracking settings (the TOML `[tracking]` table maps onto these).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackParams {
+    /// Pattern radius as a fraction of the grain radius.
+    pub pattern_ratio: f64,
+    /// Width of the pattern's edge taper, as a fraction of the pattern radius.
+    pub taper: f64,
+    /// Half-width (px) of the pixel-level search window about the predicted position.
+    pub search_px: usize,
+    /// Half-width (px) of the rescue search window.
+    pub rescue_px: usize,
+    /// Below this ZNCC a grain is searched again (rescue).
+    pub rescue_below: f64,
+    /// Below this ZNCC after the rescue a grain is `lost`.
+    pub lost_below: f64,
+    /// Minimum fraction of the pattern's weight that must stay inside the picture.
+    pub min_visible: f64,
+    /// Gauss-Newton stops when the step is below this (px, and px at the pattern's rim).
+    pub tolerance_px: f64,
+    /// Gauss-Newton iteration cap.
+    pub max_iterations: usize,
+    /// Reference picture: the previous one (incremental) or the first one.
+    pub reference: Reference,
+    /// Show a progress bar (it is hidden anyway when stderr is not a terminal).
+    pub progress: bool,
+}
+
+/// Which picture a grain's pattern comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reference {
+    /// Picture k for the pair (k, k+1): robust to large cumulated rotations.
+    Previous,
+    /// The first picture for every pair: no accumulation of per-step errors.
+    First,
+}
+
+impl Default for TrackParams {
+    fn default() -> Self {
+        TrackParams {
+            pattern_ratio: 0.8,
+            taper: 0.1,
+            search_px: 12,
+            rescue_px: 40,
+            rescue_below: 0.9,
+            lost_below: 0.75,
+            min_visible: 0.7,
+            tolerance_px: 2e-5,
+            max_iterations: 30,
+            reference: Reference::Previous,
+            progress: true,
+        }
+    }
+}
+
+impl TrackParams {
+    /// Check ranges; the error names the parameter.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        let bad = |name, value: f64, reason| {
+            Err(TrackError::Parameter {
+                name,
+                value,
+                reason,
+            })
+        };
+        if !(0.2..=1.0).contains(&self.pattern_ratio) {
+            return bad("pattern_ratio", self.pattern_ratio, "must be in [0.2, 1]");
+        }
+        if !(0.0..0.5).contains(&self.taper) {
+            return bad("taper", self.taper, "must be in [0, 0.5)");
+        }
+        if self.search_px == 0 || self.rescue_px < self.search_px {
+            return bad(
+                "rescue_px",
+                self.rescue_px as f64,
+                "search_px must be >= 1 and rescue_px >= search_px",
+            );
+        }
+        if !(self.lost_below <= self.rescue_below && self.rescue_below <= 1.0) {
+            return bad(
+                "lost_below",
+                self.lost_below,
+                "must be <= rescue_below <= 1",
+            );
+        }
+        if !(0.0..=1.0).contains(&self.min_visible) {
+            return bad("min_visible", self.min_visible, "must be in [0, 1]");
+        }
+        if self.tolerance_px.is_nan() || self.tolerance_px <= 0.0 || self.max_iterations == 0 {
+            return bad(
+                "tolerance_px",
+                self.tolerance_px,
+                "must be > 0 with max_iterations >= 1",
+            );
+        }
+        Ok(())
+    }
+}
+
+/// How far a grain's measurement can be trusted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Status {
+    /// Found by the normal search with a high ZNCC.
+    Ok,
+    /// Found only by the rescue search, with a ZNCC above `lost_below`.
+    Rescued,
+    /// Not found: no position or rotation is given.
+    Lost,
+}
+
+impl Status {
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::Ok => "ok",
+            Status::Rescued => "rescued",
+            Status::Lost => "lost",
+        }
+    }
+
+    /// A measurement that can be used (ok or rescued).
+    pub fn is_found(self) -> bool {
+        self != Status::Lost
+    }
+}
+
+impl fmt::Display for Status {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A grain in one picture: centre (u, v) and radius in pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GrainPx {
+    pub u: f64,
+    pub v: f64,
+    pub radius: f64,
+}
+
+/// The result of tracking one grain over one picture pair.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PairTrack {
+    /// Displacement (px) of the centre from the reference picture to the target.
+    pub du: f64,
+    pub dv: f64,
+    /// Rotation (rad, CCW in the physical frame) from the reference picture to the target.
+    pub dtheta: f64,
+    /// ZNCC of the normal search (after refinement).
+    pub zncc: f64,
+    /// ZNCC after the rescue, if one was run.
+    pub zncc_rescue: Option<f64>,
+    pub status: Status,
+}
+
+impl PairTrack {
+    /// The best ZNCC reached.
+    pub fn best_zncc(&self) -> f64 {
+        self.zncc_rescue.map_or(self.zncc, |r| r.max(self.zncc))
+    }
+}
+
+pub use search::Tracker;
+pub use sequence::{GrainState, Kinematics, track_sequence};

@@ -14,4 +14,5 @@
 pub mod frame;
 pub mod io;
 pub mod mechanics;
+pub mod synth;
 pub mod track;

@@ -54,7 +54,7 @@ impl SplineTile {
         for r in 0..height as isize {
             let row = mirror(y0 + r, pic.height) * pic.width;
             for c in 0..width as isize {
-                coef.push(pic.pixels[row + mirror(x0 + c, pic.width)]);
+                coef.push(pic.data[row + mirror(x0 + c, pic.width)]);
             }
         }
         let mut tile = SplineTile {
@@ -214,7 +214,11 @@ mod tests {
                 pixels.push(f(c as f64, r as f64) as f32);
             }
         }
-        Picture::new(width, height, pixels).unwrap()
+        Picture {
+            width,
+            height,
+            data: pixels,
+        }
     }
 
     #[test]
@@ -234,7 +238,7 @@ mod tests {
             for r in 4..=25 {
                 for c in 5..=30 {
                     let v = tile.value(c as f64, r as f64);
-                    prop_assert!((v - pic.pixels[r * 40 + c] as f64).abs() < 2e-6);
+                    prop_assert!((v - pic.data[r * 40 + c] as f64).abs() < 2e-6);
                 }
             }
         }

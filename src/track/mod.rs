@@ -29,27 +29,12 @@ pub mod refine;
 pub mod search;
 pub mod sequence;
 
+pub use crate::io::image::Picture;
 use std::fmt;
-
-/// A gray-level picture (luma, any scale; 8-bit pictures are usually divided by 255).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Picture {
-    pub width: usize,
-    pub height: usize,
-    /// Row-major, `width * height` values; pixel (c, r) covers [c, c+1) x [r, r+1) in (u, v).
-    pub pixels: Vec<f32>,
-}
 
 /// Errors of the tracking stage.
 #[derive(Debug, thiserror::Error)]
 pub enum TrackError {
-    #[error("a {width} x {height} picture needs {expected} pixels, got {got}")]
-    PictureSize {
-        width: usize,
-        height: usize,
-        expected: usize,
-        got: usize,
-    },
     #[error(
         "picture {index} is {got_w} x {got_h} but the sequence started with {want_w} x {want_h}; every picture of a sequence must have the same size"
     )]
@@ -68,29 +53,6 @@ pub enum TrackError {
     },
     #[error("loading picture {index}: {message}")]
     Load { index: usize, message: String },
-}
-
-impl Picture {
-    pub fn new(width: usize, height: usize, pixels: Vec<f32>) -> Result<Picture, TrackError> {
-        if pixels.len() != width * height || width == 0 || height == 0 {
-            return Err(TrackError::PictureSize {
-                width,
-                height,
-                expected: width * height,
-                got: pixels.len(),
-            });
-        }
-        Ok(Picture {
-            width,
-            height,
-            pixels,
-        })
-    }
-
-    /// Pixel (c, r).
-    pub fn at(&self, c: usize, r: usize) -> f32 {
-        self.pixels[r * self.width + c]
-    }
 }
 
 /// Tracking settings (the TOML `[tracking]` table maps onto these).

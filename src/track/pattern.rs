@@ -54,7 +54,7 @@ impl Pattern {
                     c >= 0 && r >= 0 && (c as usize) < pic.width && (r as usize) < pic.height;
                 if inside {
                     pattern.offsets.push(d);
-                    pattern.values.push(pic.at(c as usize, r as usize) as f64);
+                    pattern.values.push(pic.get(c as usize, r as usize) as f64);
                     pattern.weights.push(w);
                 }
             }
@@ -101,7 +101,11 @@ mod tests {
 
     #[test]
     fn pattern_is_the_tapered_disk_and_knows_what_is_cut() {
-        let pic = Picture::new(100, 100, (0..10_000).map(|i| (i % 7) as f32).collect()).unwrap();
+        let pic = Picture {
+            width: 100,
+            height: 100,
+            data: (0..10_000).map(|i| (i % 7) as f32).collect(),
+        };
         let p = Pattern::new(&pic, [50.3, 49.8], 25.0, 0.8, 0.1);
         assert!((p.radius - 20.0).abs() < 1e-12);
         assert!(p.offsets.iter().all(|d| d[0].hypot(d[1]) < 20.0));
@@ -111,7 +115,7 @@ mod tests {
         assert!((p.visible() - 1.0).abs() < 1e-12);
         let (i, d) = p.offsets.iter().enumerate().next().unwrap();
         let (c, r) = ((50.3 + d[0] - 0.5) as usize, (49.8 + d[1] - 0.5) as usize);
-        assert_eq!(p.values[i], pic.at(c, r) as f64);
+        assert_eq!(p.values[i], pic.get(c, r) as f64);
         let cut = Pattern::new(&pic, [5.0, 50.0], 25.0, 0.8, 0.1);
         // Centre 5 px from the border: the chord 5 px left of it cuts off a third of the disk.
         assert!(

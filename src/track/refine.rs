@@ -250,7 +250,11 @@ mod tests {
                 px.push(f(c as f64 + 0.5, r as f64 + 0.5) as f32);
             }
         }
-        Picture::new(width, height, px).unwrap()
+        Picture {
+            width,
+            height,
+            data: px,
+        }
     }
 
     #[test]

@@ -452,7 +452,7 @@ impl Tracker {
         for r in 0..n {
             let row = clamp(y0 + r as isize, target.height) * target.width;
             for col in 0..n {
-                window[r * n + col] = target.pixels[row + clamp(x0 + col as isize, target.width)];
+                window[r * n + col] = target.data[row + clamp(x0 + col as isize, target.width)];
             }
         }
         let mean_f = window.iter().map(|&v| v as f64).sum::<f64>() / (n * n) as f64;
@@ -556,7 +556,7 @@ impl Tracker {
             pattern.radius,
         );
         let tile_ok = |x: f64, y: f64| {
-            target.pixels[clamp(y.round() as isize, target.height) * target.width
+            target.data[clamp(y.round() as isize, target.height) * target.width
                 + clamp(x.round() as isize, target.width)] as f64
         };
         let b = self.log_spectrum_polar(n, tile_ok, c1, pattern.radius);
@@ -877,19 +877,19 @@ mod tests {
             let mut rng = Pcg64::seed_from_u64(seed);
             let size = 40;
             let reference: Vec<f32> = (0..size * size).map(|_| rng.random::<f32>()).collect();
-            let reference = Picture::new(size, size, reference).unwrap();
+            let reference = Picture { width: size, height: size, data: reference };
             // Target: the reference shifted by an integer (du, dv), plus noise.
             let mut target = vec![0.0f32; size * size];
             for r in 0..size {
                 for c in 0..size {
                     let (sc, sr) = (c as i32 - du, r as i32 - dv);
                     let base = if (0..size as i32).contains(&sc) && (0..size as i32).contains(&sr) {
-                        reference.at(sc as usize, sr as usize)
+                        reference.get(sc as usize, sr as usize)
                     } else { 0.5 };
                     target[r * size + c] = base + 0.3 * rng.random::<f32>();
                 }
             }
-            let target = Picture::new(size, size, target).unwrap();
+            let target = Picture { width: size, height: size, data: target };
             let params = TrackParams { taper: 0.3, ..TrackParams::default() };
             let mut tracker = Tracker::new(params);
             let grain = GrainPx { u: 20.0, v: 20.0, radius: 8.0 };
@@ -907,10 +907,10 @@ mod tests {
                 for i in 0..p {
                     let q = [i as f64 - h as f64 + 0.5, j as f64 - h as f64 + 0.5];
                     mask[j * p + i] = taper_weight(q[0].hypot(q[1]), pattern.radius, 0.3);
-                    tpl[j * p + i] = reference.at(20 - h + i, 20 - h + j) as f64;
+                    tpl[j * p + i] = reference.get(20 - h + i, 20 - h + j) as f64;
                 }
             }
-            let win: Vec<f64> = target.pixels.iter().map(|&v| v as f64).collect();
+            let win: Vec<f64> = target.data.iter().map(|&v| v as f64).collect();
             let mut best = (0, 0, f64::NEG_INFINITY);
             for sy in 0..=8 {
                 for sx in 0..=8 {

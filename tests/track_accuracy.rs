@@ -1,0 +1,101 @@
+//! Accuracy of the tracker on rendered ground truth: bias and standard deviation of the
+//! displacement and rotation errors over random sub-pixel steps (up to 8 px) and rotations
+//! (up to +-15 degrees), for grain radii 40, 80 and 160 px (issue 3's acceptance figures).
+
+mod track_scenes;
+
+use grainforce::synth::render::RenderOptions;
+use grainforce::track::search::Prediction;
+use grainforce::track::{Status, TrackParams, Tracker};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+use track_scenes::{Pose, mean_std, picture};
+
+struct Errors {
+    du: Vec<f64>,
+    dv: Vec<f64>,
+    dtheta: Vec<f64>,
+}
+
+/// Track `trials` random steps of one grain of radius `radius`; the errors (found - true).
+fn measure(radius: f64, trials: usize, seed: u64) -> Errors {
+    let opts = RenderOptions::default();
+    let size = (2.0 * radius + 60.0).ceil() as usize;
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let mut tracker = Tracker::new(TrackParams::default());
+    let mut e = Errors {
+        du: vec![],
+        dv: vec![],
+        dtheta: vec![],
+    };
+    for k in 0..trials {
+        let step: f64 = rng.random_range(0.0..8.0);
+        let dir: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        let rot: f64 = rng.random_range(-15f64..15.0).to_radians();
+        let before = Pose {
+            id: 7 + k as u64,
+            u: size as f64 / 2.0 + rng.random_range(-4.0..4.0),
+            v: size as f64 / 2.0 + rng.random_range(-4.0..4.0),
+            radius,
+            theta: rng.random_range(-3.0..3.0),
+        };
+        let after = Pose {
+            u: before.u + step * dir.cos(),
+            v: before.v + step * dir.sin(),
+            theta: before.theta + rot,
+            ..before
+        };
+        let p0 = picture(size, size, &[before], 2 * k as u64, &opts);
+        let p1 = picture(size, size, &[after], 2 * k as u64 + 1, &opts);
+        let r = tracker.track(&p0, &p1, before.grain(), Prediction::default(), &[]);
+        assert_eq!(r.status, Status::Ok, "trial {k}: {r:?}");
+        e.du.push(r.du - (after.u - before.u));
+        e.dv.push(r.dv - (after.v - before.v));
+        e.dtheta.push(r.dtheta - rot);
+    }
+    e
+}
+
+fn report(radius: f64, e: &Errors) -> ((f64, f64), (f64, f64), (f64, f64)) {
+    let (u, v, t) = (mean_std(&e.du), mean_std(&e.dv), mean_std(&e.dtheta));
+    println!(
+        "R = {radius} px, {} trials: du bias {:+.5} std {:.5} px; dv bias {:+.5} std {:.5} px; dtheta bias {:+.2e} std {:.2e} rad",
+        e.du.len(),
+        u.0,
+        u.1,
+        v.0,
+        v.1,
+        t.0,
+        t.1
+    );
+    (u, v, t)
+}
+
+#[test]
+fn radius_80_meets_the_displacement_and_rotation_figures() {
+    let e = measure(80.0, 30, 80);
+    let (u, v, t) = report(80.0, &e);
+    for (bias, std) in [u, v] {
+        assert!(bias.abs() <= 0.002 && std <= 0.003, "bias {bias} std {std}");
+    }
+    assert!(t.1 <= 1e-4, "rotation std {}", t.1);
+}
+
+#[test]
+fn radius_40_meets_the_displacement_figure() {
+    let e = measure(40.0, 30, 40);
+    let (u, v, _) = report(40.0, &e);
+    for (bias, std) in [u, v] {
+        assert!(bias.abs() <= 0.008 && std <= 0.008, "bias {bias} std {std}");
+    }
+}
+
+#[test]
+fn radius_160_meets_the_displacement_and_rotation_figures() {
+    let e = measure(160.0, 12, 160);
+    let (u, v, t) = report(160.0, &e);
+    for (bias, std) in [u, v] {
+        assert!(bias.abs() <= 0.002 && std <= 0.003, "bias {bias} std {std}");
+    }
+    assert!(t.1 <= 1e-4, "rotation std {}", t.1);
+}

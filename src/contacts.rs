@@ -236,15 +236,17 @@ pub fn add_contacts(
     let max_gap = contacts.iter().map(|c| c.gap).fold(0.0, f64::max);
     let mut extra = 0.05 * r_max;
     let mut candidates = Vec::new();
-    while wanted > 0 {
-        candidates = detect_contacts(grains, walls, max_gap + extra)
-            .into_iter()
-            .filter(|c| !existing.contains(&(c.i, c.j)))
-            .collect::<Vec<_>>();
-        if candidates.len() >= wanted || extra > 4.0 * r_max {
-            break;
+    if wanted > 0 {
+        loop {
+            candidates = detect_contacts(grains, walls, max_gap + extra)
+                .into_iter()
+                .filter(|c| !existing.contains(&(c.i, c.j)))
+                .collect::<Vec<_>>();
+            if candidates.len() >= wanted || extra > 4.0 * r_max {
+                break;
+            }
+            extra *= 2.0;
         }
-        extra *= 2.0;
     }
     candidates.sort_by(|a, b| a.gap.total_cmp(&b.gap).then((a.i, a.j).cmp(&(b.i, b.j))));
     candidates.truncate(wanted);

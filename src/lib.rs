@@ -12,6 +12,7 @@
 //! methods it judges. [`frame`] holds the frames and small shared types, [`io`] the files.
 
 pub mod contacts;
+pub mod forces;
 pub mod frame;
 pub mod io;
 pub mod mechanics;

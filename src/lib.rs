@@ -7,7 +7,8 @@
 //! 4. [`forces`]: CEM (contact elasticity) and CDM (non-smooth contact dynamics);
 //! 5. calibration of k_n against the machine's pressure ([`forces`]).
 //!
-//! [`mechanics`] judges any set of forces (Weber stress, equilibrium, network statistics);
+//! [`mechanics`] judges any set of forces (Weber stress, equilibrium, network statistics) and
+//! [`score`] compares them with ground truth;
 //! [`synth`] makes ground truth (MD simulation and speckle rendering) and never calls the
 //! methods it judges. [`frame`] holds the frames and small shared types, [`io`] the files.
 
@@ -16,3 +17,4 @@ pub mod forces;
 pub mod frame;
 pub mod io;
 pub mod mechanics;
+pub mod score;

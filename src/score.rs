@@ -1,0 +1,608 @@
+//! Scoring inferred forces against ground truth (paper section 3): per state and method, the
+//! inferred contacts are matched to the true ones, and the agreement is measured by Pearson's
+//! r for f_n and f_t (paper eq. 2), the normalised normal-force error |f_n - f_n,true| /
+//! <f_n,true> (mean and variance, paper Fig. 4b), found / missed / spurious contacts, and the
+//! relative error of the Weber stress.
+//!
+//! Grain ids of a result (from tracking) need not be the truth's: each result grain is mapped
+//! to the truth grain nearest its centre, within half the truth grain's radius, per state.
+//! Contacts are then keyed by their unordered pair of truth grains (or grain and wall); the
+//! force components f_n, f_t do not change when i and j swap (n and t both flip, and so does
+//! the force "of i on j"), so no sign needs fixing.
+//!
+//! The stress error is ||S - S_true||_F / ||S_true||_F with S = sum_c f (x) l over each side's
+//! own contacts and geometry: the volume divides both, so it cancels.
+
+use crate::contacts::NeighbourGrid;
+use crate::frame::{Body, Vec2};
+use crate::io::IoError;
+use crate::io::tables::{ContactRow, GrainRow, TruthContactRow, read_csv, write_csv};
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap};
+use std::fmt;
+use std::path::Path;
+
+/// Errors of scoring; each names the file and what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum ScoreError {
+    #[error(transparent)]
+    Io(#[from] IoError),
+    #[error("{file}: contact row {row} has j = '{j}': {message}")]
+    BadBody {
+        file: String,
+        row: usize,
+        j: String,
+        message: String,
+    },
+    #[error(
+        "{file}: contact row {row} names grain {grain}, absent from grains.csv at state {state}; \
+         regenerate the files together"
+    )]
+    UnknownGrain {
+        file: String,
+        row: usize,
+        state: usize,
+        grain: usize,
+    },
+    #[error(
+        "no state of the result has both CEM or CDM forces and truth contacts; check that \
+         RESULT_DIR and TRUTH_DIR belong to the same experiment"
+    )]
+    NothingToScore,
+}
+
+/// Pearson's correlation coefficient (paper eq. 2); None for fewer than 2 samples or a
+/// constant series.
+pub fn pearson(x: &[f64], y: &[f64]) -> Option<f64> {
+    let n = x.len().min(y.len());
+    if n < 2 {
+        return None;
+    }
+    let mx = x[..n].iter().sum::<f64>() / n as f64;
+    let my = y[..n].iter().sum::<f64>() / n as f64;
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in x[..n].iter().zip(&y[..n]) {
+        sxy += (a - mx) * (b - my);
+        sxx += (a - mx) * (a - mx);
+        syy += (b - my) * (b - my);
+    }
+    if sxx == 0.0 || syy == 0.0 {
+        None
+    } else {
+        Some(sxy / (sxx.sqrt() * syy.sqrt()))
+    }
+}
+
+/// One contact with its force, on either side of the comparison.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoredContact {
+    pub i: usize,
+    pub j: Body,
+    pub point: Vec2,
+    pub normal: Vec2,
+    pub fn_: f64,
+    pub ft: f64,
+}
+
+/// The agreement of one method with the truth at one state (a row of score.csv).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StateScore {
+    pub state: usize,
+    pub method: String,
+    pub truth_contacts: usize,
+    pub result_contacts: usize,
+    pub found: usize,
+    pub missed: usize,
+    pub spurious: usize,
+    pub r_fn: Option<f64>,
+    pub r_ft: Option<f64>,
+    /// Mean of |f_n - f_n,true| / <f_n,true> over the found contacts.
+    pub fn_error_mean: Option<f64>,
+    /// Variance of the same.
+    pub fn_error_var: Option<f64>,
+    /// ||S - S_true||_F / ||S_true||_F of the Weber stress sums.
+    pub stress_error: Option<f64>,
+}
+
+/// Unordered identity of a contact in truth-grain ids.
+fn pair_key(i: usize, j: Body) -> (usize, Body) {
+    match j {
+        Body::Grain(j) if j < i => (j, Body::Grain(i)),
+        _ => (i, j),
+    }
+}
+
+/// Map each result grain id to the truth grain nearest its centre, if within half that
+/// grain's radius.
+pub fn match_grains(
+    result: &BTreeMap<usize, (Vec2, f64)>,
+    truth: &BTreeMap<usize, (Vec2, f64)>,
+) -> HashMap<usize, usize> {
+    let ids: Vec<usize> = truth.keys().copied().collect();
+    let centres: Vec<Vec2> = truth.values().map(|v| v.0).collect();
+    let r_max = truth.values().map(|v| v.1).fold(0.0, f64::max);
+    let grid = NeighbourGrid::new(&centres, r_max.max(f64::MIN_POSITIVE));
+    let mut out = HashMap::new();
+    for (&id, &(c, _)) in result {
+        let mut best: Option<(f64, usize)> = None;
+        grid.for_each_near(c, |k| {
+            let d = (centres[k][0] - c[0]).hypot(centres[k][1] - c[1]);
+            if d <= 0.5 * truth[&ids[k]].1 && best.is_none_or(|b| d < b.0) {
+                best = Some((d, k));
+            }
+        });
+        if let Some((_, k)) = best {
+            out.insert(id, ids[k]);
+        }
+    }
+    out
+}
+
+/// Weber sum S = sum f (x) l of a side's contacts (no volume), l to the other centre or to the
+/// contact point for a wall.
+fn stress_sum(contacts: &[ScoredContact], centres: &BTreeMap<usize, (Vec2, f64)>) -> [f64; 4] {
+    let mut s = [0.0; 4];
+    for c in contacts {
+        let xi = centres[&c.i].0;
+        let xj = match c.j {
+            Body::Grain(j) => centres[&j].0,
+            Body::Wall(_) => c.point,
+        };
+        let l = [xj[0] - xi[0], xj[1] - xi[1]];
+        let t = [-c.normal[1], c.normal[0]];
+        let f = [
+            c.fn_ * c.normal[0] + c.ft * t[0],
+            c.fn_ * c.normal[1] + c.ft * t[1],
+        ];
+        s[0] += f[0] * l[0];
+        s[1] += f[0] * l[1];
+        s[2] += f[1] * l[0];
+        s[3] += f[1] * l[1];
+    }
+    s
+}
+
+fn mean_var(x: &[f64]) -> (Option<f64>, Option<f64>) {
+    if x.is_empty() {
+        return (None, None);
+    }
+    let m = x.iter().sum::<f64>() / x.len() as f64;
+    let v = x.iter().map(|a| (a - m) * (a - m)).sum::<f64>() / x.len() as f64;
+    (Some(m), Some(v))
+}
+
+/// One side of a state: its contacts with forces and its grains (id -> centre, radius).
+pub struct Side<'a> {
+    pub contacts: &'a [ScoredContact],
+    pub grains: &'a BTreeMap<usize, (Vec2, f64)>,
+}
+
+/// Score one method's forces at one state against the truth.
+pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> StateScore {
+    let map = match_grains(result.grains, truth.grains);
+    let truth_index: HashMap<(usize, Body), usize> = truth
+        .contacts
+        .iter()
+        .enumerate()
+        .map(|(k, c)| (pair_key(c.i, c.j), k))
+        .collect();
+    let mut matched = vec![false; truth.contacts.len()];
+    let (mut x_n, mut y_n, mut x_t, mut y_t) = (vec![], vec![], vec![], vec![]);
+    for c in result.contacts {
+        let i = map.get(&c.i).copied();
+        let j = match c.j {
+            Body::Grain(j) => map.get(&j).map(|&j| Body::Grain(j)),
+            wall => Some(wall),
+        };
+        let Some(k) = i.zip(j).and_then(|(i, j)| truth_index.get(&pair_key(i, j))) else {
+            continue;
+        };
+        if std::mem::replace(&mut matched[*k], true) {
+            continue;
+        }
+        let t = &truth.contacts[*k];
+        x_n.push(c.fn_);
+        y_n.push(t.fn_);
+        x_t.push(c.ft);
+        y_t.push(t.ft);
+    }
+    let found = x_n.len();
+    let mean_true =
+        truth.contacts.iter().map(|c| c.fn_).sum::<f64>() / truth.contacts.len().max(1) as f64;
+    let errors: Vec<f64> = if mean_true > 0.0 {
+        x_n.iter()
+            .zip(&y_n)
+            .map(|(a, b)| (a - b).abs() / mean_true)
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let (fn_error_mean, fn_error_var) = mean_var(&errors);
+    let s = stress_sum(result.contacts, result.grains);
+    let s_true = stress_sum(truth.contacts, truth.grains);
+    let norm = |v: [f64; 4]| v.iter().map(|a| a * a).sum::<f64>().sqrt();
+    let diff = norm([
+        s[0] - s_true[0],
+        s[1] - s_true[1],
+        s[2] - s_true[2],
+        s[3] - s_true[3],
+    ]);
+    StateScore {
+        state,
+        method: method.to_string(),
+        truth_contacts: truth.contacts.len(),
+        result_contacts: result.contacts.len(),
+        found,
+        missed: truth.contacts.len() - found,
+        spurious: result.contacts.len() - found,
+        r_fn: pearson(&x_n, &y_n),
+        r_ft: pearson(&x_t, &y_t),
+        fn_error_mean,
+        fn_error_var,
+        stress_error: (norm(s_true) > 0.0).then(|| diff / norm(s_true)),
+    }
+}
+
+/// Per method, the averages over the scored states (what `grainforce score` prints).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MethodSummary {
+    pub method: String,
+    pub states: usize,
+    pub r_fn: Option<f64>,
+    pub r_ft: Option<f64>,
+    pub fn_error_mean: Option<f64>,
+    pub stress_error: Option<f64>,
+    pub found: usize,
+    pub missed: usize,
+    pub spurious: usize,
+}
+
+/// The result of [`score`]: one summary per method that ran, and the per-state rows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScoreSummary {
+    pub methods: Vec<MethodSummary>,
+    pub rows: Vec<StateScore>,
+}
+
+fn mean_of(rows: &[&StateScore], f: impl Fn(&StateScore) -> Option<f64>) -> Option<f64> {
+    let v: Vec<f64> = rows.iter().filter_map(|r| f(r)).collect();
+    mean_var(&v).0
+}
+
+impl ScoreSummary {
+    fn from_rows(rows: Vec<StateScore>) -> ScoreSummary {
+        let mut methods = Vec::new();
+        for m in ["cem", "cdm"] {
+            let of: Vec<&StateScore> = rows.iter().filter(|r| r.method == m).collect();
+            if of.is_empty() {
+                continue;
+            }
+            methods.push(MethodSummary {
+                method: m.to_string(),
+                states: of.len(),
+                r_fn: mean_of(&of, |r| r.r_fn),
+                r_ft: mean_of(&of, |r| r.r_ft),
+                fn_error_mean: mean_of(&of, |r| r.fn_error_mean),
+                stress_error: mean_of(&of, |r| r.stress_error),
+                found: of.iter().map(|r| r.found).sum(),
+                missed: of.iter().map(|r| r.missed).sum(),
+                spurious: of.iter().map(|r| r.spurious).sum(),
+            });
+        }
+        ScoreSummary { methods, rows }
+    }
+}
+
+impl fmt::Display for ScoreSummary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let show = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4}"));
+        writeln!(
+            f,
+            "method  states  r_fn    r_ft    fn_err  stress_err  found  missed  spurious"
+        )?;
+        for m in &self.methods {
+            writeln!(
+                f,
+                "{:<7} {:>6}  {:<7} {:<7} {:<7} {:<11} {:>5}  {:>6}  {:>8}",
+                m.method,
+                m.states,
+                show(m.r_fn),
+                show(m.r_ft),
+                show(m.fn_error_mean),
+                show(m.stress_error),
+                m.found,
+                m.missed,
+                m.spurious
+            )?;
+        }
+        Ok(())
+    }
+}
+
+type Grains = BTreeMap<usize, BTreeMap<usize, (Vec2, f64)>>;
+
+fn read_grains(path: &Path) -> Result<Grains, ScoreError> {
+    let mut out: Grains = BTreeMap::new();
+    for g in read_csv::<GrainRow>(path)? {
+        out.entry(g.state)
+            .or_default()
+            .insert(g.grain, ([g.x_m, g.y_m], g.radius_m));
+    }
+    Ok(out)
+}
+
+fn parse_body(file: &Path, row: usize, j: &str) -> Result<Body, ScoreError> {
+    j.parse::<Body>().map_err(|message| ScoreError::BadBody {
+        file: file.display().to_string(),
+        row,
+        j: j.to_string(),
+        message,
+    })
+}
+
+/// Per state, the contacts of the file, checked against the grains of that state.
+type ByState = BTreeMap<usize, Vec<ScoredContact>>;
+
+fn check_grains(
+    file: &Path,
+    row: usize,
+    state: usize,
+    c: &ScoredContact,
+    grains: &Grains,
+) -> Result<(), ScoreError> {
+    let ids = [
+        Some(c.i),
+        match c.j {
+            Body::Grain(j) => Some(j),
+            Body::Wall(_) => None,
+        },
+    ];
+    for g in ids.into_iter().flatten() {
+        if !grains.get(&state).is_some_and(|m| m.contains_key(&g)) {
+            return Err(ScoreError::UnknownGrain {
+                file: file.display().to_string(),
+                row: row + 2,
+                state,
+                grain: g,
+            });
+        }
+    }
+    Ok(())
+}
+
+fn read_truth(path: &Path, grains: &Grains) -> Result<ByState, ScoreError> {
+    let mut out = ByState::new();
+    for (k, r) in read_csv::<TruthContactRow>(path)?.into_iter().enumerate() {
+        let c = ScoredContact {
+            i: r.i,
+            j: parse_body(path, k + 2, &r.j)?,
+            point: [r.x_m, r.y_m],
+            normal: [r.nx, r.ny],
+            fn_: r.fn_n,
+            ft: r.ft_n,
+        };
+        check_grains(path, k, r.state, &c, grains)?;
+        out.entry(r.state).or_default().push(c);
+    }
+    Ok(out)
+}
+
+/// Per method ("cem", "cdm"), per state, the result contacts that carry that method's forces.
+fn read_result(
+    path: &Path,
+    grains: &Grains,
+) -> Result<BTreeMap<&'static str, ByState>, ScoreError> {
+    let mut out: BTreeMap<&'static str, ByState> = BTreeMap::new();
+    for (k, r) in read_csv::<ContactRow>(path)?.into_iter().enumerate() {
+        let j = parse_body(path, k + 2, &r.j)?;
+        for (m, fn_, ft) in [
+            ("cem", r.fn_cem_n, r.ft_cem_n),
+            ("cdm", r.fn_cdm_n, r.ft_cdm_n),
+        ] {
+            let (Some(fn_), Some(ft)) = (fn_, ft) else {
+                continue;
+            };
+            let c = ScoredContact {
+                i: r.i,
+                j,
+                point: [r.x_m, r.y_m],
+                normal: [r.nx, r.ny],
+                fn_,
+                ft,
+            };
+            check_grains(path, k, r.state, &c, grains)?;
+            out.entry(m)
+                .or_default()
+                .entry(r.state)
+                .or_default()
+                .push(c);
+        }
+    }
+    Ok(out)
+}
+
+/// Score `RESULT_DIR/contacts.csv` (with `RESULT_DIR/grains.csv`) against
+/// `TRUTH_DIR/contacts.csv` and `TRUTH_DIR/grains.csv`; write `RESULT_DIR/score.csv`
+/// atomically, one row per state and method; return the summary to print.
+pub fn score(result_dir: &Path, truth_dir: &Path) -> Result<ScoreSummary, ScoreError> {
+    let r_grains = read_grains(&result_dir.join("grains.csv"))?;
+    let t_grains = read_grains(&truth_dir.join("grains.csv"))?;
+    let result = read_result(&result_dir.join("contacts.csv"), &r_grains)?;
+    let truth = read_truth(&truth_dir.join("contacts.csv"), &t_grains)?;
+    let mut rows = Vec::new();
+    for (method, states) in &result {
+        for (state, contacts) in states {
+            let (Some(t), Some(tg)) = (truth.get(state), t_grains.get(state)) else {
+                continue;
+            };
+            let r_side = Side {
+                contacts,
+                grains: &r_grains[state],
+            };
+            let t_side = Side {
+                contacts: t,
+                grains: tg,
+            };
+            rows.push(score_state(*state, method, &r_side, &t_side));
+        }
+    }
+    if rows.is_empty() {
+        return Err(ScoreError::NothingToScore);
+    }
+    rows.sort_by(|a, b| (a.state, &a.method).cmp(&(b.state, &b.method)));
+    write_csv(&result_dir.join("score.csv"), &rows)?;
+    Ok(ScoreSummary::from_rows(rows))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::WallSide;
+
+    #[test]
+    fn pearson_is_one_for_affine_and_minus_one_for_reversed() {
+        let x = [1.0, 2.0, 4.0, 7.0];
+        let y: Vec<f64> = x.iter().map(|v| 3.0 * v - 1.0).collect();
+        assert!((pearson(&x, &y).unwrap() - 1.0).abs() < 1e-12);
+        let z: Vec<f64> = x.iter().map(|v| -v).collect();
+        assert!((pearson(&x, &z).unwrap() + 1.0).abs() < 1e-12);
+        assert_eq!(pearson(&x, &[1.0; 4]), None);
+        assert_eq!(pearson(&[1.0], &[2.0]), None);
+    }
+
+    /// Truth: a row of 4 disks (ids 10..13) between the left and right walls, contact k
+    /// carrying fn = k + 1; the result uses other ids (0..3 reversed), lists one pair as
+    /// (j, i), misses the last wall contact and adds a spurious pair.
+    fn scene(perturb: f64) -> (ScoreSummary, tempfile::TempDir) {
+        let dir = tempfile::tempdir().unwrap();
+        let (rd, td) = (dir.path().join("out"), dir.path().join("truth"));
+        let grain_row = |id: usize, x: f64| GrainRow {
+            state: 0,
+            image: "a.png".into(),
+            grain: id,
+            x_m: x,
+            y_m: 0.0,
+            radius_m: 1.0,
+            theta_rad: 0.0,
+            dx_m: 0.0,
+            dy_m: 0.0,
+            dtheta_rad: 0.0,
+            x_px: 0.0,
+            y_px: 0.0,
+            radius_px: 0.0,
+            zncc: None,
+            status: "ok".into(),
+        };
+        let xs = [1.0, 3.0, 5.0, 7.0];
+        let tg: Vec<GrainRow> = (0..4).map(|k| grain_row(10 + k, xs[k])).collect();
+        let rg: Vec<GrainRow> = (0..4).map(|k| grain_row(3 - k, xs[k] + 0.01)).collect();
+        write_csv(&td.join("grains.csv"), &tg).unwrap();
+        write_csv(&rd.join("grains.csv"), &rg).unwrap();
+        let pairs: Vec<(usize, String, f64, f64)> = vec![
+            (10, WallSide::Left.name().into(), 0.0, -1.0),
+            (10, "11".into(), 2.0, 1.0),
+            (11, "12".into(), 4.0, 1.0),
+            (12, "13".into(), 6.0, 1.0),
+            (13, WallSide::Right.name().into(), 8.0, 1.0),
+        ];
+        let truth: Vec<TruthContactRow> = pairs
+            .iter()
+            .enumerate()
+            .map(|(k, (i, j, x, nx))| TruthContactRow {
+                state: 0,
+                i: *i,
+                j: j.clone(),
+                x_m: *x,
+                y_m: 0.0,
+                nx: *nx,
+                ny: 0.0,
+                gap_m: -1e-3,
+                fn_n: k as f64 + 1.0,
+                ft_n: 0.1 * k as f64,
+            })
+            .collect();
+        write_csv(&td.join("contacts.csv"), &truth).unwrap();
+        let to_result = |id: usize| 13 - id;
+        let mut result: Vec<ContactRow> = truth[..4]
+            .iter()
+            .enumerate()
+            .map(|(k, t)| {
+                let j =
+                    t.j.parse::<usize>()
+                        .map_or(t.j.clone(), |j| to_result(j).to_string());
+                ContactRow {
+                    state: 0,
+                    i: to_result(t.i),
+                    j,
+                    x_m: t.x_m,
+                    y_m: 0.0,
+                    nx: t.nx,
+                    ny: 0.0,
+                    gap_m: 0.0,
+                    fn_cem_n: Some(t.fn_n * 2.0 + perturb * k as f64 * k as f64),
+                    ft_cem_n: Some(t.ft_n),
+                    fn_cdm_n: None,
+                    ft_cdm_n: None,
+                }
+            })
+            .collect();
+        // list pair (11, 12) as (12, 11): same force components
+        result[2].i = to_result(12);
+        result[2].j = to_result(11).to_string();
+        result[2].nx = -1.0;
+        let mut spurious = result[1].clone();
+        spurious.j = to_result(13).to_string();
+        result.push(spurious);
+        write_csv(&rd.join("contacts.csv"), &result).unwrap();
+        (score(&rd, &td).unwrap(), dir)
+    }
+
+    #[test]
+    fn contacts_are_matched_across_ids_and_orientation() {
+        let (s, dir) = scene(0.0);
+        assert_eq!(s.rows.len(), 1);
+        let r = &s.rows[0];
+        assert_eq!((r.found, r.missed, r.spurious), (4, 1, 1));
+        assert!((r.r_fn.unwrap() - 1.0).abs() < 1e-12);
+        assert!((r.r_ft.unwrap() - 1.0).abs() < 1e-12);
+        // fn doubled: |2f - f| / <f> with <f> = 3 over the truth: mean of (1,2,3,4)/3
+        assert!((r.fn_error_mean.unwrap() - 2.5 / 3.0).abs() < 1e-12);
+        assert!(r.stress_error.unwrap() > 0.1);
+        let text = std::fs::read_to_string(dir.path().join("out/score.csv")).unwrap();
+        assert!(text.starts_with("state,method,truth_contacts"));
+        assert!(s.to_string().contains("cem"));
+        let (bent, _) = scene(1.0);
+        assert!(bent.rows[0].r_fn.unwrap() < 0.999);
+    }
+
+    #[test]
+    fn exact_forces_score_perfectly_and_bad_files_are_named() {
+        let centres: BTreeMap<usize, (Vec2, f64)> =
+            [(0, ([0.0, 0.0], 1.0)), (1, ([2.0, 0.0], 1.0))].into();
+        let c: Vec<ScoredContact> = (0..2)
+            .map(|k| ScoredContact {
+                i: 0,
+                j: if k == 0 {
+                    Body::Grain(1)
+                } else {
+                    Body::Wall(WallSide::Top)
+                },
+                point: [1.0, k as f64],
+                normal: [1.0, 0.0],
+                fn_: k as f64 + 1.0,
+                ft: -(k as f64),
+            })
+            .collect();
+        let side = Side {
+            contacts: &c,
+            grains: &centres,
+        };
+        let s = score_state(0, "cdm", &side, &side);
+        assert!((s.r_fn.unwrap() - 1.0).abs() < 1e-12);
+        assert_eq!(s.fn_error_mean, Some(0.0));
+        assert_eq!(s.stress_error, Some(0.0));
+        let dir = tempfile::tempdir().unwrap();
+        let err = score(dir.path(), dir.path()).unwrap_err().to_string();
+        assert!(err.contains("grains.csv"), "{err}");
+    }
+}

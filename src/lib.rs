@@ -7,8 +7,7 @@
 //! 4. [`forces`]: CEM (contact elasticity) and CDM (non-smooth contact dynamics);
 //! 5. calibration of k_n against the machine's pressure ([`forces`]).
 //!
-//! [`mechanics`] judges any set of forces (Weber stress, equilibrium, network statistics) and
-//! [`score`] compares them with ground truth;
+//! [`mechanics`] judges any set of forces (Weber stress, equilibrium, network statistics);
 //! [`synth`] makes ground truth (MD simulation and speckle rendering) and never calls the
 //! methods it judges. [`frame`] holds the frames and small shared types, [`io`] the files.
 

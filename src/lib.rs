@@ -17,3 +17,4 @@ pub mod frame;
 pub mod io;
 pub mod mechanics;
 pub mod score;
+pub mod synth;

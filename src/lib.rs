@@ -11,8 +11,11 @@
 //! [`synth`] makes ground truth (MD simulation and speckle rendering) and never calls the
 //! methods it judges. [`frame`] holds the frames and small shared types, [`io`] the files.
 
+pub mod contacts;
+pub mod forces;
 pub mod frame;
 pub mod io;
 pub mod mechanics;
+pub mod score;
 pub mod synth;
 pub mod track;

@@ -1,0 +1,514 @@
+//! CDM: contact forces of one state by non-smooth contact dynamics (paper section 2.2).
+//!
+//! The grains are rigid disks frozen at the measured positions, with masses
+//! density x pi R^2 x rod length; every contact of the detected network is held closed with gap
+//! 0 (a measured small gap or overlap must neither create nor destroy load), and carries
+//! velocity Signorini + Coulomb. The four walls are bodies, each free along its own normal and
+//! loaded by the machine's measured stress (force = sigma x wall length x rod length, inward).
+//!
+//! Why free loaded walls: at a static state every body, walls included, is in equilibrium, so
+//! the wall-contact forces must add up to exactly the machine's wall loads and the Weber
+//! stress of the network equals the machine's stress; the solver only has to find the
+//! internal distribution. Fixed walls with one driven wall would instead give forces set by
+//! how far the driven wall is pushed, with no link to the measured load on the other three.
+//!
+//! Time stepping is Moreau-Jean (theta-method) with frozen geometry. With frozen geometry and
+//! closed contacts the problem is homogeneous in dt (velocities and impulses scale with it),
+//! so dt = 1 and forces are the step impulses. A step from rest solved to convergence is
+//! already static (v+ = 0 gives H P = -dt F_ext); several steps with a bounded number of sweeps
+//! each carry the residual momentum forward (a dynamic relaxation of the frozen packing).
+//!
+//! Convergence is declared only when all of these hold (see [`StopCriteria`]): the relative
+//! quadratic change of impulses of the last sweep sqrt(sum dP^2 / sum P^2), the per-grain
+//! equilibrium residual |F_i| / <f_n> and torque residual |T_i| / (<f_n> R_i), and the load the
+//! network actually transmits (each wall's contact forces against its load, the Weber stress
+//! against the machine's). The impulse criterion alone is not trusted: with heavy walls it is
+//! met long before the wall load has reached the network.
+
+pub mod ensemble;
+pub mod start;
+mod system;
+
+use crate::frame::{Body, Contact, ContactForce, Grain, WallSide, Walls};
+use crate::mechanics::{
+    distance_from_equilibrium, grain_resultants, mean_normal_force, weber_stress,
+};
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use system::{ContactSpec, Inertia, System};
+use thiserror::Error;
+
+/// Material and friction of the assembly.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Material {
+    /// Grain density (kg/m^3).
+    pub density_kg_m3: f64,
+    /// Rod length along the line of sight (m).
+    pub rod_length_m: f64,
+    /// Grain-grain friction coefficient.
+    pub mu: f64,
+    /// Grain-wall friction coefficient (the walls take no tangential motion).
+    pub mu_wall: f64,
+}
+
+/// The stresses the machine measured on the walls (Pa, compression positive).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WallStress {
+    pub sigma_xx_pa: f64,
+    pub sigma_yy_pa: f64,
+}
+
+/// One state to solve: frozen geometry, detected contacts, walls and their measured load.
+#[derive(Debug, Clone, Copy)]
+pub struct CdmProblem<'a> {
+    pub grains: &'a [Grain],
+    pub contacts: &'a [Contact],
+    pub walls: Walls,
+    pub stress: WallStress,
+    pub material: Material,
+}
+
+impl CdmProblem<'_> {
+    /// Inward load (N per rod) on one wall: sigma x wall length x rod length.
+    pub fn wall_load(&self, side: WallSide) -> f64 {
+        let sigma = match side {
+            WallSide::Left | WallSide::Right => self.stress.sigma_xx_pa,
+            WallSide::Bottom | WallSide::Top => self.stress.sigma_yy_pa,
+        };
+        sigma * self.walls.length(side) * self.material.rod_length_m
+    }
+}
+
+/// Order of the contacts within a Gauss-Seidel sweep.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SweepOrder {
+    /// Fixed order, grains by increasing x; with `threads` > 1 the contacts are coloured into
+    /// independent blocks (vertical strips) swept in parallel, then the strip borders.
+    Ordered { threads: usize },
+    /// A fresh random permutation every sweep (serial), from this seed.
+    Random { seed: u64 },
+}
+
+/// Mass given to each wall body.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum WallMass {
+    /// This multiple of the total mass of the grains touching that wall.
+    TouchingGrains(f64),
+    /// This mass (kg) for every wall.
+    Kilograms(f64),
+}
+
+/// When a state counts as converged: all three must hold.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StopCriteria {
+    /// Relative quadratic change of impulses over one sweep.
+    pub impulse: f64,
+    /// Mean per-grain force residual |F_i| / <f_n> and torque residual |T_i| / (<f_n> R_i).
+    pub equilibrium: f64,
+    /// Relative error of each wall's transmitted load and of the Weber stress diagonal.
+    pub load: f64,
+}
+
+impl Default for StopCriteria {
+    fn default() -> Self {
+        StopCriteria {
+            impulse: 1e-6,
+            equilibrium: 1e-5,
+            load: 1e-3,
+        }
+    }
+}
+
+/// Solver settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CdmOptions {
+    pub order: SweepOrder,
+    /// Over-relaxation factor omega of the local updates (1 = plain Gauss-Seidel).
+    pub relaxation: f64,
+    /// Theta of the Moreau-Jean scheme, in [0.5, 1].
+    pub theta: f64,
+    /// Sweeps per time step; a step also ends when the impulse criterion is met.
+    pub sweeps_per_step: usize,
+    pub max_sweeps: usize,
+    /// How often (in sweeps) the equilibrium and load criteria are evaluated.
+    pub check_every: usize,
+    pub wall_mass: WallMass,
+    pub stop: StopCriteria,
+}
+
+impl Default for CdmOptions {
+    fn default() -> Self {
+        CdmOptions {
+            order: SweepOrder::Ordered { threads: 1 },
+            relaxation: 1.0,
+            theta: 1.0,
+            sweeps_per_step: usize::MAX,
+            max_sweeps: 200_000,
+            check_every: 20,
+            wall_mass: WallMass::TouchingGrains(1.0),
+            stop: StopCriteria::default(),
+        }
+    }
+}
+
+/// Which parts of the starting forces are held fixed (paper Fig. 5b).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Fixed {
+    #[default]
+    Nothing,
+    /// Normal forces stay at their start values; the tangential ones are solved.
+    Normal,
+    /// Tangential forces stay at their start values; the normal ones are solved.
+    Tangential,
+}
+
+/// Starting forces (N per rod, one per contact) and what is held fixed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Seed {
+    pub forces: Vec<ContactForce>,
+    pub fixed: Fixed,
+}
+
+impl Seed {
+    /// The paper's start: every force zero.
+    pub fn zero(n_contacts: usize) -> Seed {
+        Seed {
+            forces: vec![ContactForce::default(); n_contacts],
+            fixed: Fixed::Nothing,
+        }
+    }
+}
+
+/// Residuals of a set of forces against what a static solution must satisfy.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Residuals {
+    /// Relative quadratic change of impulses in the last sweep.
+    pub impulse_change: f64,
+    /// Mean and max over grains of |F_i| / <f_n>.
+    pub equilibrium_mean: f64,
+    pub equilibrium_max: f64,
+    /// Mean over grains of |T_i| / (<f_n> R_i).
+    pub torque_mean: f64,
+    /// Max over walls of |sum of contact normal forces - load| / load.
+    pub wall_load_error: f64,
+    /// Relative error of the Weber stress sigma_xx and sigma_yy against the machine's.
+    pub weber_error: [f64; 2],
+}
+
+impl Residuals {
+    /// Whether every criterion of `stop` holds.
+    pub fn meets(&self, stop: &StopCriteria) -> bool {
+        self.impulse_change <= stop.impulse
+            && self.equilibrium_mean <= stop.equilibrium
+            && self.torque_mean <= stop.equilibrium
+            && self.wall_load_error <= stop.load
+            && self.weber_error.iter().all(|e| *e <= stop.load)
+    }
+}
+
+/// Whether a state's forces can be reported as a solution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CdmStatus {
+    /// Every criterion met.
+    Converged,
+    /// The sweep budget ran out first: the forces are not a static solution.
+    NotConverged,
+}
+
+/// Forces of one state and how far they are from a static admissible solution.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CdmResult {
+    /// One per contact of the problem, in its order (N per rod).
+    pub forces: Vec<ContactForce>,
+    pub status: CdmStatus,
+    pub sweeps: usize,
+    pub steps: usize,
+    /// The sweep at which the impulse criterion alone first declared convergence.
+    pub impulse_met_at: Option<usize>,
+    pub residuals: Residuals,
+}
+
+/// Input that cannot be solved.
+#[derive(Debug, Error, PartialEq)]
+pub enum CdmError {
+    #[error(
+        "contact {contact} refers to grain {grain}, but the state has {grains} grains; rebuild the contact network from this state's grains"
+    )]
+    GrainOutOfRange {
+        contact: usize,
+        grain: usize,
+        grains: usize,
+    },
+    #[error(
+        "the start has {got} forces for {expected} contacts; give one force per contact, in the contacts' order"
+    )]
+    SeedLength { expected: usize, got: usize },
+    #[error("{0}")]
+    Setting(String),
+}
+
+/// Solve one state from a seed (use [`Seed::zero`] for the paper's start).
+pub fn solve(
+    problem: &CdmProblem,
+    seed: &Seed,
+    options: &CdmOptions,
+) -> Result<CdmResult, CdmError> {
+    validate(problem, seed, options)?;
+    let threads = match options.order {
+        SweepOrder::Ordered { threads } => threads,
+        SweepOrder::Random { .. } => 1,
+    };
+    let mut system = System::build(
+        &specs(problem, seed),
+        &inertia(problem, options),
+        options.relaxation,
+        threads,
+    );
+    let mut order: Vec<usize> = (0..problem.contacts.len()).collect();
+    let mut rng = match options.order {
+        SweepOrder::Random { seed } => Some(Pcg64::seed_from_u64(seed)),
+        SweepOrder::Ordered { .. } => None,
+    };
+    let mut out = CdmResult {
+        forces: Vec::new(),
+        status: CdmStatus::NotConverged,
+        sweeps: 0,
+        steps: 0,
+        impulse_met_at: None,
+        residuals: Residuals::default(),
+    };
+    let mut impulse_change = f64::INFINITY;
+    'steps: while out.sweeps < options.max_sweeps {
+        system.begin_step(options.theta);
+        out.steps += 1;
+        for _ in 0..options.sweeps_per_step {
+            let (dp2, p2) = match rng.as_mut() {
+                Some(r) => system.sweep_random(&mut order, r),
+                None => system.sweep(),
+            };
+            out.sweeps += 1;
+            impulse_change = if p2 > 0.0 { (dp2 / p2).sqrt() } else { 0.0 };
+            if impulse_change <= options.stop.impulse && out.impulse_met_at.is_none() {
+                out.impulse_met_at = Some(out.sweeps);
+            }
+            let last = out.sweeps >= options.max_sweeps;
+            let step_done = impulse_change <= options.stop.impulse;
+            if out.sweeps.is_multiple_of(options.check_every) || last || step_done {
+                let r = residuals(problem, &forces_of(&system), impulse_change);
+                out.residuals = r;
+                if r.meets(&options.stop) {
+                    out.status = CdmStatus::Converged;
+                    break 'steps;
+                }
+            }
+            if last {
+                break 'steps;
+            }
+            if step_done {
+                continue 'steps;
+            }
+        }
+    }
+    out.forces = forces_of(&system);
+    out.residuals = residuals(problem, &out.forces, impulse_change);
+    Ok(out)
+}
+
+fn validate(problem: &CdmProblem, seed: &Seed, options: &CdmOptions) -> Result<(), CdmError> {
+    let n = problem.grains.len();
+    for (k, c) in problem.contacts.iter().enumerate() {
+        for g in [
+            Some(c.i),
+            if let Body::Grain(j) = c.j {
+                Some(j)
+            } else {
+                None
+            },
+        ]
+        .into_iter()
+        .flatten()
+        {
+            if g >= n {
+                return Err(CdmError::GrainOutOfRange {
+                    contact: k,
+                    grain: g,
+                    grains: n,
+                });
+            }
+        }
+    }
+    if seed.forces.len() != problem.contacts.len() {
+        return Err(CdmError::SeedLength {
+            expected: problem.contacts.len(),
+            got: seed.forces.len(),
+        });
+    }
+    let m = &problem.material;
+    let checks = [
+        (
+            m.density_kg_m3 > 0.0 && m.rod_length_m > 0.0,
+            "density and rod length must be positive",
+        ),
+        (
+            m.mu >= 0.0 && m.mu_wall >= 0.0,
+            "friction coefficients must be >= 0",
+        ),
+        (
+            problem.grains.iter().all(|g| g.radius > 0.0),
+            "every grain radius must be positive",
+        ),
+        (
+            options.relaxation > 0.0 && options.relaxation < 2.0,
+            "relaxation must lie in (0, 2)",
+        ),
+        (
+            options.theta >= 0.5 && options.theta <= 1.0,
+            "theta must lie in [0.5, 1]",
+        ),
+        (
+            options.sweeps_per_step > 0 && options.check_every > 0,
+            "sweeps_per_step and check_every must be >= 1",
+        ),
+        (
+            match options.wall_mass {
+                WallMass::TouchingGrains(r) => r > 0.0,
+                WallMass::Kilograms(m) => m > 0.0,
+            },
+            "the wall mass must be positive",
+        ),
+    ];
+    match checks.iter().find(|(ok, _)| !ok) {
+        Some((_, what)) => Err(CdmError::Setting(format!("CDM setting rejected: {what}"))),
+        None => Ok(()),
+    }
+}
+
+/// Mass of a grain: density x pi R^2 x rod length.
+pub fn grain_mass(g: &Grain, m: &Material) -> f64 {
+    m.density_kg_m3 * std::f64::consts::PI * g.radius * g.radius * m.rod_length_m
+}
+
+fn inertia(problem: &CdmProblem, options: &CdmOptions) -> Inertia {
+    let grain_mass: Vec<f64> = problem
+        .grains
+        .iter()
+        .map(|g| grain_mass(g, &problem.material))
+        .collect();
+    let grain_inertia = problem
+        .grains
+        .iter()
+        .zip(&grain_mass)
+        .map(|(g, m)| 0.5 * m * g.radius * g.radius)
+        .collect();
+    let mut touching = [0.0; 4];
+    for c in problem.contacts {
+        if let Body::Wall(w) = c.j {
+            touching[w as usize] += grain_mass[c.i];
+        }
+    }
+    let mean = grain_mass.iter().sum::<f64>() / grain_mass.len().max(1) as f64;
+    let wall_mass = match options.wall_mass {
+        WallMass::TouchingGrains(r) => touching.map(|t| r * if t > 0.0 { t } else { mean }),
+        WallMass::Kilograms(m) => [m; 4],
+    };
+    Inertia {
+        grain_x: problem.grains.iter().map(|g| g.centre[0]).collect(),
+        grain_mass,
+        grain_inertia,
+        wall_mass,
+        wall_impulse: WallSide::ALL.map(|w| problem.wall_load(w)),
+    }
+}
+
+fn specs(problem: &CdmProblem, seed: &Seed) -> Vec<ContactSpec> {
+    let lever = |g: usize, p: [f64; 2]| {
+        let c = problem.grains[g].centre;
+        (p[0] - c[0]).hypot(p[1] - c[1])
+    };
+    problem
+        .contacts
+        .iter()
+        .zip(&seed.forces)
+        .map(|(c, f)| {
+            let (aj, mu) = match c.j {
+                Body::Grain(j) => (lever(j, c.point), problem.material.mu),
+                Body::Wall(_) => (0.0, problem.material.mu_wall),
+            };
+            ContactSpec {
+                i: c.i,
+                j: c.j,
+                n: c.normal,
+                ai: lever(c.i, c.point),
+                aj,
+                mu,
+                pn: f.fn_,
+                pt: f.ft,
+                fix_normal: seed.fixed == Fixed::Normal,
+                fix_tangential: seed.fixed == Fixed::Tangential,
+            }
+        })
+        .collect()
+}
+
+fn forces_of(system: &System) -> Vec<ContactForce> {
+    system
+        .impulses()
+        .into_iter()
+        .map(|(fn_, ft)| ContactForce { fn_, ft })
+        .collect()
+}
+
+/// Residuals of any set of forces on a problem (the impulse change is passed in).
+pub fn residuals(problem: &CdmProblem, forces: &[ContactForce], impulse_change: f64) -> Residuals {
+    let grains = problem.grains;
+    let eq = distance_from_equilibrium(grains, problem.contacts, forces);
+    let n = eq.len().max(1) as f64;
+    let mean_fn = mean_normal_force(forces);
+    let torque_mean = if mean_fn > 0.0 {
+        grain_resultants(grains, problem.contacts, forces)
+            .iter()
+            .zip(grains)
+            .map(|((_, t), g)| t.abs() / (mean_fn * g.radius))
+            .sum::<f64>()
+            / n
+    } else {
+        0.0
+    };
+    let mut on_wall = [0.0; 4];
+    for (c, f) in problem.contacts.iter().zip(forces) {
+        if let Body::Wall(w) = c.j {
+            on_wall[w as usize] += f.fn_;
+        }
+    }
+    let wall_load_error = WallSide::ALL
+        .into_iter()
+        .map(|w| relative_error(on_wall[w as usize], problem.wall_load(w)))
+        .fold(0.0, f64::max);
+    let s = weber_stress(
+        grains,
+        problem.contacts,
+        forces,
+        &problem.walls,
+        problem.material.rod_length_m,
+    );
+    Residuals {
+        impulse_change,
+        equilibrium_mean: eq.iter().sum::<f64>() / n,
+        equilibrium_max: eq.iter().copied().fold(0.0, f64::max),
+        torque_mean,
+        wall_load_error,
+        weber_error: [
+            relative_error(s[0][0], problem.stress.sigma_xx_pa),
+            relative_error(s[1][1], problem.stress.sigma_yy_pa),
+        ],
+    }
+}
+
+/// |got - want| / |want|, or |got| when nothing is wanted.
+fn relative_error(got: f64, want: f64) -> f64 {
+    if want != 0.0 {
+        (got - want).abs() / want.abs()
+    } else {
+        got.abs()
+    }
+}

@@ -1,0 +1,270 @@
+//! CDM on hand-built scenes whose static solution is known (a column of disks) or checkable
+//! (hexagonal packings in a box loaded by wall stresses), and on the regimes where it must
+//! flag its result.
+
+mod cdm_support;
+
+use cdm_support::{column, hexagonal};
+use grainforce::forces::cdm::ensemble::sample;
+use grainforce::forces::cdm::*;
+use grainforce::frame::ContactForce;
+use grainforce::mechanics::{distance_from_equilibrium, weber_stress};
+
+fn zero(n: usize) -> Seed {
+    Seed::zero(n)
+}
+
+fn admissible(forces: &[ContactForce], mu: f64) {
+    for f in forces {
+        assert!(f.fn_ >= 0.0, "Signorini violated: {f:?}");
+        assert!(
+            f.ft.abs() <= mu * f.fn_ * (1.0 + 1e-12),
+            "Coulomb violated: {f:?}"
+        );
+    }
+}
+
+#[test]
+fn a_column_carries_the_wall_load_through_every_contact() {
+    let s = column(6, 0.01, 1e4);
+    let r = solve(
+        &s.problem(),
+        &zero(s.contacts.len()),
+        &CdmOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(r.status, CdmStatus::Converged);
+    let want = 1e4 * s.walls.width() * s.material.rod_length_m;
+    assert_eq!(r.forces.len(), 7);
+    for f in &r.forces {
+        assert!((f.fn_ - want).abs() < 1e-4 * want, "{} vs {want}", f.fn_);
+        assert_eq!(f.ft, 0.0);
+    }
+}
+
+#[test]
+fn a_hexagonal_box_reaches_a_static_admissible_state_with_the_machine_stress() {
+    let s = hexagonal(12, 12, 0.005, 1e-3, 1e5, 3);
+    let p = s.problem();
+    for order in [
+        SweepOrder::Ordered { threads: 1 },
+        SweepOrder::Ordered { threads: 2 },
+        SweepOrder::Random { seed: 9 },
+    ] {
+        let o = CdmOptions {
+            order,
+            relaxation: 1.5,
+            ..Default::default()
+        };
+        let r = solve(&p, &zero(s.contacts.len()), &o).unwrap();
+        assert_eq!(r.status, CdmStatus::Converged, "{order:?}");
+        admissible(&r.forces, s.material.mu);
+        // Judge independently with the mechanics module.
+        let eq = distance_from_equilibrium(&s.grains, &s.contacts, &r.forces);
+        assert!(eq.iter().sum::<f64>() / (eq.len() as f64) <= 1e-5);
+        let w = weber_stress(
+            &s.grains,
+            &s.contacts,
+            &r.forces,
+            &s.walls,
+            s.material.rod_length_m,
+        );
+        assert!(
+            (w[0][0] / 1e5 - 1.0).abs() < 1e-3 && (w[1][1] / 1e5 - 1.0).abs() < 1e-3,
+            "{w:?}"
+        );
+    }
+}
+
+#[test]
+fn over_relaxation_needs_fewer_sweeps_than_plain_gauss_seidel() {
+    let s = hexagonal(16, 16, 0.005, 1e-3, 1e5, 4);
+    let run = |relaxation| {
+        let o = CdmOptions {
+            relaxation,
+            ..Default::default()
+        };
+        solve(&s.problem(), &zero(s.contacts.len()), &o).unwrap()
+    };
+    let (plain, sor) = (run(1.0), run(1.7));
+    assert_eq!(
+        (plain.status, sor.status),
+        (CdmStatus::Converged, CdmStatus::Converged)
+    );
+    assert!(
+        2 * sor.sweeps < plain.sweeps,
+        "{} vs {}",
+        sor.sweeps,
+        plain.sweeps
+    );
+}
+
+#[test]
+fn with_heavy_walls_the_impulse_criterion_alone_declares_a_state_that_is_not_loaded() {
+    let s = hexagonal(12, 12, 0.005, 1e-3, 1e5, 5);
+    let p = s.problem();
+    let heavy = WallMass::TouchingGrains(1000.0);
+    let impulse_only = StopCriteria {
+        impulse: 1e-4,
+        equilibrium: f64::INFINITY,
+        load: f64::INFINITY,
+    };
+    let o = CdmOptions {
+        wall_mass: heavy,
+        stop: impulse_only,
+        ..Default::default()
+    };
+    let lie = solve(&p, &zero(s.contacts.len()), &o).unwrap();
+    assert_eq!(lie.status, CdmStatus::Converged);
+    assert!(lie.residuals.wall_load_error > 0.05, "{:?}", lie.residuals);
+    // With every criterion the same solver keeps going until the load is through.
+    let o = CdmOptions {
+        wall_mass: heavy,
+        stop: StopCriteria {
+            impulse: 1e-4,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let honest = solve(&p, &zero(s.contacts.len()), &o).unwrap();
+    assert_eq!(honest.status, CdmStatus::Converged);
+    assert!(honest.sweeps > lie.sweeps && honest.residuals.wall_load_error <= 1e-3);
+}
+
+#[test]
+fn a_state_out_of_sweeps_is_flagged_with_its_residuals() {
+    let s = hexagonal(12, 12, 0.005, 1e-3, 1e5, 6);
+    let o = CdmOptions {
+        max_sweeps: 5,
+        ..Default::default()
+    };
+    let r = solve(&s.problem(), &zero(s.contacts.len()), &o).unwrap();
+    assert_eq!(r.status, CdmStatus::NotConverged);
+    assert_eq!(r.sweeps, 5);
+    assert!(r.residuals.wall_load_error > 1e-3 || r.residuals.equilibrium_mean > 1e-5);
+    admissible(&r.forces, s.material.mu);
+}
+
+#[test]
+fn fixing_normal_forces_solves_the_tangential_ones_and_the_reverse() {
+    let s = hexagonal(10, 10, 0.005, 2e-3, 1e5, 7);
+    let p = s.problem();
+    let o = CdmOptions {
+        relaxation: 1.5,
+        ..Default::default()
+    };
+    let full = solve(&p, &zero(s.contacts.len()), &o).unwrap();
+    assert_eq!(full.status, CdmStatus::Converged);
+    for fixed in [Fixed::Normal, Fixed::Tangential] {
+        let start: Vec<ContactForce> = full
+            .forces
+            .iter()
+            .map(|f| match fixed {
+                Fixed::Normal => ContactForce {
+                    fn_: f.fn_,
+                    ft: 0.0,
+                },
+                _ => ContactForce { fn_: 0.0, ft: f.ft },
+            })
+            .collect();
+        let r = solve(
+            &p,
+            &Seed {
+                forces: start,
+                fixed,
+            },
+            &o,
+        )
+        .unwrap();
+        assert_eq!(
+            r.status,
+            CdmStatus::Converged,
+            "{fixed:?}: {:?}",
+            r.residuals
+        );
+        for (a, b) in r.forces.iter().zip(&full.forces) {
+            match fixed {
+                Fixed::Normal => assert_eq!(a.fn_, b.fn_),
+                _ => assert_eq!(a.ft, b.ft),
+            }
+        }
+        admissible(&r.forces, s.material.mu);
+    }
+}
+
+#[test]
+fn a_converged_solution_as_warm_start_is_accepted_at_the_first_check() {
+    let s = hexagonal(12, 12, 0.005, 1e-3, 1e5, 8);
+    let o = CdmOptions {
+        relaxation: 1.5,
+        ..Default::default()
+    };
+    let first = solve(&s.problem(), &zero(s.contacts.len()), &o).unwrap();
+    let seed = Seed {
+        forces: first.forces.clone(),
+        fixed: Fixed::Nothing,
+    };
+    let again = solve(&s.problem(), &seed, &o).unwrap();
+    assert_eq!(again.status, CdmStatus::Converged);
+    assert!(
+        again.sweeps <= 2 && first.sweeps > 20,
+        "{} then {}",
+        first.sweeps,
+        again.sweeps
+    );
+}
+
+#[test]
+fn the_spread_over_random_orders_vanishes_when_forces_are_determined() {
+    let o = CdmOptions::default();
+    let c = column(5, 0.01, 1e4);
+    let e = sample(&c.problem(), &zero(c.contacts.len()), &o, 4, 1).unwrap();
+    assert_eq!(e.converged(), 4);
+    let want = 1e4 * c.walls.width() * c.material.rod_length_m;
+    assert!(e.spread.iter().all(|s| s.fn_ < 1e-4 * want));
+    // A hyperstatic hexagonal box has many admissible solutions: the orders disagree.
+    let h = hexagonal(8, 8, 0.005, 1e-3, 1e5, 2);
+    let e = sample(
+        &h.problem(),
+        &zero(h.contacts.len()),
+        &CdmOptions {
+            relaxation: 1.5,
+            ..o
+        },
+        4,
+        1,
+    )
+    .unwrap();
+    assert_eq!(e.converged(), 4);
+    let mean_fn = e.mean.iter().map(|f| f.fn_).sum::<f64>() / e.mean.len() as f64;
+    assert!(e.spread.iter().any(|s| s.fn_ > 1e-3 * mean_fn));
+    assert!(e.mean_residuals.equilibrium_mean <= 1e-5 && e.mean_residuals.wall_load_error <= 1e-3);
+    admissible(&e.mean, h.material.mu);
+}
+
+#[test]
+fn bad_input_is_a_typed_error() {
+    let s = column(3, 0.01, 1e4);
+    let p = s.problem();
+    let n = s.contacts.len();
+    assert_eq!(
+        solve(&p, &zero(n + 1), &CdmOptions::default()),
+        Err(CdmError::SeedLength {
+            expected: n,
+            got: n + 1
+        })
+    );
+    let bad = CdmOptions {
+        relaxation: 2.5,
+        ..Default::default()
+    };
+    assert!(
+        matches!(solve(&p, &zero(n), &bad), Err(CdmError::Setting(m)) if m.contains("relaxation"))
+    );
+    let grains = &s.grains[..2];
+    let q = CdmProblem { grains, ..p };
+    assert!(matches!(
+        solve(&q, &zero(n), &CdmOptions::default()),
+        Err(CdmError::GrainOutOfRange { grain: 2, .. })
+    ));
+}

@@ -25,6 +25,7 @@
 //! against the machine's). The impulse criterion alone is not trusted: with heavy walls it is
 //! met long before the wall load has reached the network.
 
+pub mod elastic;
 pub mod ensemble;
 pub mod start;
 mod system;
@@ -315,6 +316,46 @@ pub fn solve(
 }
 
 fn validate(problem: &CdmProblem, seed: &Seed, options: &CdmOptions) -> Result<(), CdmError> {
+    validate_problem(problem)?;
+    if seed.forces.len() != problem.contacts.len() {
+        return Err(CdmError::SeedLength {
+            expected: problem.contacts.len(),
+            got: seed.forces.len(),
+        });
+    }
+    let checks = [
+        (
+            options.relaxation > 0.0 && options.relaxation < 2.0,
+            "relaxation must lie in (0, 2)",
+        ),
+        (
+            options.theta >= 0.5 && options.theta <= 1.0,
+            "theta must lie in [0.5, 1]",
+        ),
+        (
+            options.sweeps_per_step > 0 && options.check_every > 0,
+            "sweeps_per_step and check_every must be >= 1",
+        ),
+        (
+            match options.wall_mass {
+                WallMass::TouchingGrains(r) => r > 0.0,
+                WallMass::Kilograms(m) => m > 0.0,
+            },
+            "the wall mass must be positive",
+        ),
+    ];
+    first_failure(&checks)
+}
+
+fn first_failure(checks: &[(bool, &str)]) -> Result<(), CdmError> {
+    match checks.iter().find(|(ok, _)| !ok) {
+        Some((_, what)) => Err(CdmError::Setting(format!("CDM setting rejected: {what}"))),
+        None => Ok(()),
+    }
+}
+
+/// Contacts that name existing grains, a usable material and positive radii.
+fn validate_problem(problem: &CdmProblem) -> Result<(), CdmError> {
     let n = problem.grains.len();
     for (k, c) in problem.contacts.iter().enumerate() {
         for g in [
@@ -337,14 +378,8 @@ fn validate(problem: &CdmProblem, seed: &Seed, options: &CdmOptions) -> Result<(
             }
         }
     }
-    if seed.forces.len() != problem.contacts.len() {
-        return Err(CdmError::SeedLength {
-            expected: problem.contacts.len(),
-            got: seed.forces.len(),
-        });
-    }
     let m = &problem.material;
-    let checks = [
+    first_failure(&[
         (
             m.density_kg_m3 > 0.0 && m.rod_length_m > 0.0,
             "density and rod length must be positive",
@@ -357,30 +392,7 @@ fn validate(problem: &CdmProblem, seed: &Seed, options: &CdmOptions) -> Result<(
             problem.grains.iter().all(|g| g.radius > 0.0),
             "every grain radius must be positive",
         ),
-        (
-            options.relaxation > 0.0 && options.relaxation < 2.0,
-            "relaxation must lie in (0, 2)",
-        ),
-        (
-            options.theta >= 0.5 && options.theta <= 1.0,
-            "theta must lie in [0.5, 1]",
-        ),
-        (
-            options.sweeps_per_step > 0 && options.check_every > 0,
-            "sweeps_per_step and check_every must be >= 1",
-        ),
-        (
-            match options.wall_mass {
-                WallMass::TouchingGrains(r) => r > 0.0,
-                WallMass::Kilograms(m) => m > 0.0,
-            },
-            "the wall mass must be positive",
-        ),
-    ];
-    match checks.iter().find(|(ok, _)| !ok) {
-        Some((_, what)) => Err(CdmError::Setting(format!("CDM setting rejected: {what}"))),
-        None => Ok(()),
-    }
+    ])
 }
 
 /// Mass of a grain: density x pi R^2 x rod length.

@@ -485,9 +485,8 @@ mod tests {
             .iter()
             .map(|c| (c.pn, c.pt.clamp(-c.mu * c.pn, c.mu * c.pn)))
             .collect();
-        for (k, w) in WallSide::ALL.into_iter().enumerate() {
+        for k in 0..4 {
             wall[k] = -m.wall_impulse[k] / m.wall_mass[k];
-            let _ = w;
         }
         let apply =
             |v: &mut Vec<[f64; 3]>, wall: &mut [f64; 4], c: &ContactSpec, dn: f64, dt: f64| {

@@ -1,0 +1,80 @@
+//! The elastically compatible start: a linear elastic network on the detected contacts.
+
+mod cdm_support;
+
+use cdm_support::{column, hexagonal};
+use grainforce::forces::cdm::elastic::{ElasticOptions, elastic_network};
+use grainforce::forces::cdm::*;
+use grainforce::mechanics::distance_from_equilibrium;
+
+#[test]
+fn the_elastic_network_of_a_column_carries_the_load_through_every_contact() {
+    let s = column(6, 0.01, 1e4);
+    let e = elastic_network(&s.problem(), &ElasticOptions::default()).unwrap();
+    let want = 1e4 * s.walls.width() * s.material.rod_length_m;
+    assert!(e.relative_residual <= 1e-10);
+    for f in &e.forces {
+        assert!(
+            (f.fn_ - want).abs() < 1e-8 * want && f.ft.abs() < 1e-8 * want,
+            "{f:?}"
+        );
+    }
+}
+
+#[test]
+fn the_elastic_network_balances_every_grain_and_seeds_cdm_close_to_a_solution() {
+    let s = hexagonal(16, 16, 0.005, 2e-3, 1e5, 11);
+    let p = s.problem();
+    let e = elastic_network(&p, &ElasticOptions::default()).unwrap();
+    let eq = distance_from_equilibrium(&s.grains, &s.contacts, &e.forces);
+    assert!(eq.iter().cloned().fold(0.0, f64::max) < 1e-7);
+    let r = residuals(&p, &e.forces, 0.0);
+    assert!(r.wall_load_error < 1e-8, "{r:?}");
+    let o = CdmOptions {
+        relaxation: 1.5,
+        ..Default::default()
+    };
+    let from_zero = solve(&p, &Seed::zero(s.contacts.len()), &o).unwrap();
+    let seeded = solve(
+        &p,
+        &Seed {
+            forces: e.forces.clone(),
+            fixed: Fixed::Nothing,
+        },
+        &o,
+    )
+    .unwrap();
+    assert_eq!(
+        (from_zero.status, seeded.status),
+        (CdmStatus::Converged, CdmStatus::Converged)
+    );
+    assert!(
+        seeded.sweeps < from_zero.sweeps,
+        "{} vs {}",
+        seeded.sweeps,
+        from_zero.sweeps
+    );
+    // The admissible solution stays near the compatible one.
+    let mean = e.forces.iter().map(|f| f.fn_.max(0.0)).sum::<f64>() / e.forces.len() as f64;
+    let moved = seeded
+        .forces
+        .iter()
+        .zip(&e.forces)
+        .map(|(a, b)| (a.fn_ - b.fn_).abs())
+        .sum::<f64>()
+        / e.forces.len() as f64;
+    assert!(moved < 0.05 * mean, "moved {moved} of {mean}");
+}
+
+#[test]
+fn bad_elastic_settings_are_rejected() {
+    let s = column(3, 0.01, 1e4);
+    let o = ElasticOptions {
+        tangential_ratio: -1.0,
+        ..Default::default()
+    };
+    assert!(matches!(
+        elastic_network(&s.problem(), &o),
+        Err(CdmError::Setting(_))
+    ));
+}

@@ -485,8 +485,8 @@ mod tests {
             .iter()
             .map(|c| (c.pn, c.pt.clamp(-c.mu * c.pn, c.mu * c.pn)))
             .collect();
-        for k in 0..4 {
-            wall[k] = -m.wall_impulse[k] / m.wall_mass[k];
+        for ((w, j), mass) in wall.iter_mut().zip(&m.wall_impulse).zip(&m.wall_mass) {
+            *w = -j / mass;
         }
         let apply =
             |v: &mut Vec<[f64; 3]>, wall: &mut [f64; 4], c: &ContactSpec, dn: f64, dt: f64| {

@@ -1,0 +1,1203 @@
+//! The campaign TOML: raw serde structs (`deny_unknown_fields`) -> a validated [`Campaign`].
+//!
+//! A campaign lists experiments (`[[experiment]]`) that share `[defaults]`; any key of
+//! `[defaults]` can be overridden per experiment, section keys one by one (an experiment's
+//! `[experiment.tracking] pattern_ratio = 0.7` keeps the other tracking defaults). Raw values
+//! keep their place in the file ([`toml::Spanned`]), so every error, unknown key or bad value,
+//! quotes the key and the line. Resolution fills the defaults we can guess, checks ranges and
+//! turns units into SI (a contact gap threshold in pixels becomes metres through the pixel
+//! size). Relative paths in the file are relative to the file's folder; the output folder
+//! defaults to `out` in the current directory.
+//!
+//! The resolved [`Experiment`] serialises back to the same schema ([`Campaign::resolved_toml`]),
+//! so the configuration written beside the results re-reads to exactly the same settings.
+
+use serde::{Deserialize, Serialize};
+use std::ops::Range;
+use std::path::{Component, Path, PathBuf};
+use toml::Spanned;
+
+/// A campaign file that cannot be used; each names the file, the line and the key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{}: cannot read the campaign file ({source}); check the path", path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: {location}{message}", path.display())]
+    Invalid {
+        path: PathBuf,
+        /// `line N: `<the line's text>`: ` or empty when the problem has no single place.
+        location: String,
+        message: String,
+    },
+}
+
+/// The two force-inference methods of the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Contact elasticity (forces from measured relative displacements).
+    Cem,
+    /// Non-smooth contact dynamics (forces from the geometry and the machine's loads).
+    Cdm,
+}
+
+/// Where an experiment's pipeline starts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Input {
+    /// From the pictures in `images/`: detection, tracking, then forces.
+    Pictures,
+    /// From kinematics already measured: a `grains.csv` in our columns.
+    GrainsCsv(PathBuf),
+    /// From kinematics already measured by TRACKER: a folder of `dic_out_N.txt` files.
+    DicOut(PathBuf),
+}
+
+/// The contact gap threshold, resolved: metres, or a fraction of the state's mean radius.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GapThreshold {
+    #[serde(rename = "m")]
+    Metres(f64),
+    RadiusFraction(f64),
+}
+
+impl GapThreshold {
+    /// The threshold in metres for a state whose grains have this mean radius (m).
+    pub fn metres(&self, mean_radius_m: f64) -> f64 {
+        match *self {
+            GapThreshold::Metres(m) => m,
+            GapThreshold::RadiusFraction(f) => f * mean_radius_m,
+        }
+    }
+}
+
+/// The range of states (picture indices, 0-based, both ends included) an experiment runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct States {
+    pub first: usize,
+    /// `None`: up to the last picture.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub last: Option<usize>,
+}
+
+impl States {
+    /// The state indices of a sequence of `n` pictures that this range selects.
+    pub fn select(&self, n: usize) -> Range<usize> {
+        let end = self.last.map_or(n, |l| (l + 1).min(n));
+        self.first.min(end)..end
+    }
+}
+
+/// Grain detection on the first picture.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Detection {
+    /// Binarisation threshold as a fraction of full scale; `None` = Otsu on the full depth.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fixed_threshold: Option<f64>,
+    /// Gaussian smoothing (sigma, px) before binarising, so the speckle does not punch holes.
+    pub smoothing_px: f64,
+    /// Smallest grain radius kept (px).
+    pub min_radius_px: f64,
+    /// Known rod diameters (m) to snap radii to; empty = keep the measured radii.
+    pub diameter_classes_m: Vec<f64>,
+    /// Sub-pixel refinement of centre and radius from the grain's edge.
+    pub edge_refinement: bool,
+}
+
+/// Which picture a grain's correlation pattern is taken from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PatternReference {
+    Previous,
+    First,
+}
+
+/// Particle image tracking between consecutive pictures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Tracking {
+    /// Pattern radius as a fraction of the grain radius (paper: 0.8).
+    pub pattern_ratio: f64,
+    /// Half-width (px) of the search window beyond the pattern.
+    pub search_window_px: f64,
+    /// Largest rotation per step the search catches (rad).
+    pub max_rotation_rad: f64,
+    /// ZNCC below which a grain is searched again over the rescue window.
+    pub zncc_rescue: f64,
+    /// ZNCC below which a rescued grain is `lost`.
+    pub zncc_lost: f64,
+    /// Half-width (px) of the rescue search window.
+    pub rescue_window_px: f64,
+    /// Stop of the sub-pixel refinement (px, and px of arc at the pattern's edge).
+    pub refine_tolerance_px: f64,
+    pub reference: PatternReference,
+}
+
+/// Contact detection.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Contacts {
+    pub gap_threshold: GapThreshold,
+}
+
+/// How CEM obtains normal forces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CemNormal {
+    /// f_n = k_n x overlap, where overlaps are observable (simulations).
+    Overlap,
+    /// delta f_n = k_n v_n dt from the measured relative displacement (experiments).
+    Incremental,
+}
+
+/// Contact elasticity method.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Cem {
+    pub normal: CemNormal,
+    /// Use every k-th state (the paper's strain window, Fig. 2).
+    pub strain_window: usize,
+}
+
+/// Order of the Gauss-Seidel sweep over contacts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SweepOrder {
+    Random,
+    Ordered,
+}
+
+/// Start of the CDM solution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WarmStart {
+    Zero,
+    Cem,
+    History,
+}
+
+/// Non-smooth contact dynamics solver.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Cdm {
+    /// Relative quadratic change of impulses between sweeps at convergence.
+    pub tolerance: f64,
+    /// Per-grain equilibrium residual |F_i| / <f_n> at convergence.
+    pub equilibrium_tolerance: f64,
+    /// Relative difference of Weber and machine stresses at convergence.
+    pub load_tolerance: f64,
+    pub max_sweeps: usize,
+    pub order: SweepOrder,
+    pub relaxation: f64,
+    pub warm_start: WarmStart,
+    /// Extra randomised solutions per state for the force-uncertainty estimate (0 = none).
+    pub uncertainty_runs: usize,
+    pub seed: u64,
+}
+
+/// Which measured pressure k_n is scaled to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Calibration {
+    /// Keep `kn_guess_n_m`.
+    None,
+    /// The peak of the first loading cycle.
+    FirstPeak,
+    /// Least squares over all states.
+    LeastSquares,
+    /// A given state.
+    State(usize),
+}
+
+/// What the pictures background is in force-chain maps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Background {
+    White,
+    Picture,
+}
+
+/// Plots and the index page.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    /// States with a force-chain map and a displacement field; `None` = the first and last.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub map_states: Option<Vec<usize>>,
+    pub background: Background,
+}
+
+/// One experiment, every setting resolved (SI units, absolute paths).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Experiment {
+    pub name: String,
+    /// The folder holding `images/` and `machine.csv`.
+    pub folder: PathBuf,
+    pub input: Input,
+    pub pixel_size_m: f64,
+    pub rod_length_m: f64,
+    pub density_kg_m3: f64,
+    /// Grain-grain friction coefficient.
+    pub friction: f64,
+    pub wall_friction: f64,
+    pub kn_guess_n_m: f64,
+    /// k_t = kt_ratio x k_n.
+    pub kt_ratio: f64,
+    pub methods: Vec<Method>,
+    pub states: States,
+    pub detection: Detection,
+    pub tracking: Tracking,
+    pub contacts: Contacts,
+    pub cem: Cem,
+    pub cdm: Cdm,
+    pub calibration: Calibration,
+    pub report: Report,
+}
+
+impl Experiment {
+    pub fn runs(&self, m: Method) -> bool {
+        self.methods.contains(&m)
+    }
+}
+
+/// A validated campaign.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Campaign {
+    /// The file it was read from.
+    pub source: PathBuf,
+    /// Results go to `out/<experiment name>/`.
+    pub out: PathBuf,
+    /// At most this many pictures decoded at once (80-Mpixel pictures are large).
+    pub max_pictures_in_flight: usize,
+    pub experiments: Vec<Experiment>,
+}
+
+/// The `[campaign]` table, as written back.
+#[derive(Serialize)]
+struct CampaignTable<'a> {
+    out: &'a Path,
+    max_pictures_in_flight: usize,
+}
+
+#[derive(Serialize)]
+struct Resolved<'a> {
+    campaign: CampaignTable<'a>,
+    experiment: [&'a Experiment; 1],
+}
+
+impl Campaign {
+    /// Read and validate a campaign file.
+    pub fn load(path: &Path) -> Result<Campaign, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Campaign::parse(&text, path)
+    }
+
+    /// Validate a campaign's text; `path` names it in errors and anchors relative paths.
+    pub fn parse(text: &str, path: &Path) -> Result<Campaign, ConfigError> {
+        let ctx = Ctx { path, text };
+        let raw: RawCampaign = toml::from_str(text)
+            .map_err(|e| ctx.error(e.span(), e.message().trim_end().to_string()))?;
+        let base = normalize(&absolute(path.parent().unwrap_or(Path::new(""))));
+        ctx.resolve(raw, &base)
+    }
+
+    /// Send the results to `out` instead (the command line's `--out`).
+    pub fn with_out(mut self, out: &Path) -> Campaign {
+        self.out = normalize(&absolute(out));
+        self
+    }
+
+    /// The results folder of an experiment.
+    pub fn experiment_dir(&self, e: &Experiment) -> PathBuf {
+        self.out.join(&e.name)
+    }
+
+    /// The resolved configuration of one experiment as a campaign file of its own, to be
+    /// written beside its results; reading it back gives the same experiment.
+    pub fn resolved_toml(&self, e: &Experiment) -> String {
+        let doc = Resolved {
+            campaign: CampaignTable {
+                out: &self.out,
+                max_pictures_in_flight: self.max_pictures_in_flight,
+            },
+            experiment: [e],
+        };
+        let body = toml::to_string(&doc).expect("resolved settings are plain TOML values");
+        format!(
+            "# Resolved configuration of experiment `{}`, read from {}.\n\
+             # Every default filled in; `grainforce run` accepts this file as it is.\n\n{body}",
+            e.name,
+            self.source.display()
+        )
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Raw file schema: every leaf optional and spanned, so defaults and overrides can be layered and
+// any value's line quoted.
+
+type S<T> = Option<Spanned<T>>;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCampaign {
+    campaign: Option<RawCampaignTable>,
+    defaults: Option<RawSettings>,
+    #[serde(default)]
+    experiment: Vec<Spanned<RawSettings>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCampaignTable {
+    out: S<PathBuf>,
+    max_pictures_in_flight: S<usize>,
+}
+
+#[derive(Deserialize, Default, Clone)]
+#[serde(deny_unknown_fields)]
+struct RawSettings {
+    name: S<String>,
+    folder: S<PathBuf>,
+    input: S<Input>,
+    pixel_size_m: S<f64>,
+    rod_length_m: S<f64>,
+    density_kg_m3: S<f64>,
+    friction: S<f64>,
+    wall_friction: S<f64>,
+    kn_guess_n_m: S<f64>,
+    kt_ratio: S<f64>,
+    methods: S<Vec<Method>>,
+    states: S<RawStates>,
+    detection: Option<RawDetection>,
+    tracking: Option<RawTracking>,
+    contacts: Option<RawContacts>,
+    cem: Option<RawCem>,
+    cdm: Option<RawCdm>,
+    calibration: S<Calibration>,
+    report: Option<RawReport>,
+}
+
+#[derive(Deserialize, Clone, Copy)]
+#[serde(deny_unknown_fields)]
+struct RawStates {
+    first: Option<usize>,
+    last: Option<usize>,
+}
+
+#[derive(Deserialize, Default, Clone)]
+#[serde(deny_unknown_fields)]
+struct RawDetection {
+    fixed_threshold: S<f64>,
+    smoothing_px: S<f64>,
+    min_radius_px: S<f64>,
+    diameter_classes_m: S<Vec<f64>>,
+    edge_refinement: S<bool>,
+}
+
+#[derive(Deserialize, Default, Clone)]
+#[serde(deny_unknown_fields)]
+struct RawTracking {
+    pattern_ratio: S<f64>,
+    search_window_px: S<f64>,
+    max_rotation_rad: S<f64>,
+    zncc_rescue: S<f64>,
+    zncc_lost: S<f64>,
+    rescue_window_px: S<f64>,
+    refine_tolerance_px: S<f64>,
+    reference: S<PatternReference>,
+}
+
+/// The gap threshold as written: in pixels, metres or a fraction of the mean radius.
+#[derive(Deserialize, Clone, Copy)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+enum RawGap {
+    Px(f64),
+    M(f64),
+    RadiusFraction(f64),
+}
+
+#[derive(Deserialize, Default, Clone)]
+#[serde(deny_unknown_fields)]
+struct RawContacts {
+    gap_threshold: S<RawGap>,
+}
+
+#[derive(Deserialize, Default, Clone)]
+#[serde(deny_unknown_fields)]
+struct RawCem {
+    normal: S<CemNormal>,
+    strain_window: S<usize>,
+}
+
+#[derive(Deserialize, Default, Clone)]
+#[serde(deny_unknown_fields)]
+struct RawCdm {
+    tolerance: S<f64>,
+    equilibrium_tolerance: S<f64>,
+    load_tolerance: S<f64>,
+    max_sweeps: S<usize>,
+    order: S<SweepOrder>,
+    relaxation: S<f64>,
+    warm_start: S<WarmStart>,
+    uncertainty_runs: S<usize>,
+    seed: S<u64>,
+}
+
+#[derive(Deserialize, Default, Clone)]
+#[serde(deny_unknown_fields)]
+struct RawReport {
+    map_states: S<Vec<usize>>,
+    background: S<Background>,
+}
+
+/// Layering of an experiment's settings over the defaults: a key set in `over` wins.
+trait Overlay {
+    fn overlay(self, over: Self) -> Self;
+}
+
+impl<T: Overlay> Overlay for Option<T> {
+    fn overlay(self, over: Self) -> Self {
+        match (self, over) {
+            (Some(a), Some(b)) => Some(a.overlay(b)),
+            (a, b) => b.or(a),
+        }
+    }
+}
+
+/// Implements [`Overlay`] for a raw struct: leaves replace, sub-tables layer key by key. The
+/// struct literal makes the compiler check that every field is listed.
+macro_rules! overlay {
+    ($ty:ident { $($leaf:ident),* $(,)? } $(tables { $($sub:ident),* })?) => {
+        impl Overlay for $ty {
+            fn overlay(self, over: Self) -> Self {
+                $ty {
+                    $($leaf: over.$leaf.or(self.$leaf),)*
+                    $($($sub: self.$sub.overlay(over.$sub),)*)?
+                }
+            }
+        }
+    };
+}
+
+overlay!(RawSettings {
+    name, folder, input, pixel_size_m, rod_length_m, density_kg_m3, friction, wall_friction,
+    kn_guess_n_m, kt_ratio, methods, states, calibration
+} tables { detection, tracking, contacts, cem, cdm, report });
+overlay!(RawDetection {
+    fixed_threshold,
+    smoothing_px,
+    min_radius_px,
+    diameter_classes_m,
+    edge_refinement
+});
+overlay!(RawTracking {
+    pattern_ratio,
+    search_window_px,
+    max_rotation_rad,
+    zncc_rescue,
+    zncc_lost,
+    rescue_window_px,
+    refine_tolerance_px,
+    reference
+});
+overlay!(RawContacts { gap_threshold });
+overlay!(RawCem {
+    normal,
+    strain_window
+});
+overlay!(RawCdm {
+    tolerance,
+    equilibrium_tolerance,
+    load_tolerance,
+    max_sweeps,
+    order,
+    relaxation,
+    warm_start,
+    uncertainty_runs,
+    seed
+});
+overlay!(RawReport {
+    map_states,
+    background
+});
+
+// ---------------------------------------------------------------------------------------------
+// Resolution: defaults, ranges, units.
+
+/// The file being resolved, for error messages.
+struct Ctx<'a> {
+    path: &'a Path,
+    text: &'a str,
+}
+
+/// A numeric range check, with its wording for the error message.
+#[derive(Clone, Copy)]
+enum Check {
+    Positive,
+    NonNegative,
+    /// 0 < x <= 1.
+    Fraction,
+    /// 0 <= x < 1.
+    Unit,
+}
+
+impl Check {
+    fn holds(self, x: f64) -> bool {
+        x.is_finite()
+            && match self {
+                Check::Positive => x > 0.0,
+                Check::NonNegative => x >= 0.0,
+                Check::Fraction => x > 0.0 && x <= 1.0,
+                Check::Unit => (0.0..1.0).contains(&x),
+            }
+    }
+    fn wording(self) -> &'static str {
+        match self {
+            Check::Positive => "a finite number > 0",
+            Check::NonNegative => "a finite number >= 0",
+            Check::Fraction => "a number in (0, 1]",
+            Check::Unit => "a number in [0, 1)",
+        }
+    }
+}
+
+impl Ctx<'_> {
+    fn error(&self, span: Option<Range<usize>>, message: String) -> ConfigError {
+        let location = span.map_or_else(String::new, |s| {
+            let line = line_of(self.text, s.start);
+            let quote = self.text.lines().nth(line - 1).unwrap_or("").trim();
+            format!("line {line}: `{quote}`: ")
+        });
+        ConfigError::Invalid {
+            path: self.path.to_path_buf(),
+            location,
+            message,
+        }
+    }
+
+    fn num(&self, v: &S<f64>, key: &str, default: f64, check: Check) -> Result<f64, ConfigError> {
+        match v {
+            None => Ok(default),
+            Some(s) if check.holds(*s.get_ref()) => Ok(*s.get_ref()),
+            Some(s) => Err(self.error(
+                Some(s.span()),
+                format!("`{key}` = {} must be {}", s.get_ref(), check.wording()),
+            )),
+        }
+    }
+
+    fn required(
+        &self,
+        v: &S<f64>,
+        key: &str,
+        table: Range<usize>,
+        check: Check,
+    ) -> Result<f64, ConfigError> {
+        if v.is_none() {
+            return Err(self.error(
+                Some(table),
+                format!("`{key}` is missing; set it in this [[experiment]] or in [defaults]"),
+            ));
+        }
+        self.num(v, key, f64::NAN, check)
+    }
+
+    fn resolve(&self, raw: RawCampaign, base: &Path) -> Result<Campaign, ConfigError> {
+        let table = raw.campaign.unwrap_or(RawCampaignTable {
+            out: None,
+            max_pictures_in_flight: None,
+        });
+        let out = table.out.map_or_else(
+            || normalize(&absolute(Path::new("out"))),
+            |o| normalize(&base.join(o.get_ref())),
+        );
+        let max_pictures_in_flight = match table.max_pictures_in_flight {
+            None => 2,
+            Some(m) if *m.get_ref() >= 1 => *m.get_ref(),
+            Some(m) => {
+                return Err(self.error(
+                    Some(m.span()),
+                    "`max_pictures_in_flight` must be at least 1".into(),
+                ));
+            }
+        };
+        let defaults = raw.defaults.unwrap_or_default();
+        for (key, span) in [
+            ("name", defaults.name.as_ref().map(Spanned::span)),
+            ("folder", defaults.folder.as_ref().map(Spanned::span)),
+        ] {
+            if let Some(span) = span {
+                return Err(self.error(
+                    Some(span),
+                    format!("`{key}` belongs in an [[experiment]], not in [defaults]"),
+                ));
+            }
+        }
+        if raw.experiment.is_empty() {
+            return Err(self.error(
+                None,
+                "no [[experiment]]; add one with `name` and `folder`".into(),
+            ));
+        }
+        let mut experiments = Vec::with_capacity(raw.experiment.len());
+        let defaults = Some(defaults);
+        for spanned in raw.experiment {
+            let span = spanned.span();
+            let merged = defaults
+                .clone()
+                .overlay(Some(spanned.into_inner()))
+                .expect("an experiment exists");
+            let e = self.experiment(merged, span.clone(), base)?;
+            if experiments.iter().any(|x: &Experiment| x.name == e.name) {
+                return Err(self.error(
+                    Some(span),
+                    format!("two experiments are named `{}`; names must differ", e.name),
+                ));
+            }
+            experiments.push(e);
+        }
+        Ok(Campaign {
+            source: normalize(&absolute(self.path)),
+            out,
+            max_pictures_in_flight,
+            experiments,
+        })
+    }
+
+    fn experiment(
+        &self,
+        r: RawSettings,
+        table: Range<usize>,
+        base: &Path,
+    ) -> Result<Experiment, ConfigError> {
+        let name = self.name(&r.name, table.clone())?;
+        let folder = match &r.folder {
+            Some(f) => normalize(&base.join(f.get_ref())),
+            None => {
+                return Err(self.error(
+                    Some(table),
+                    "`folder` is missing: the experiment folder with images/ and machine.csv"
+                        .into(),
+                ));
+            }
+        };
+        let input = match r.input.map(Spanned::into_inner) {
+            None | Some(Input::Pictures) => Input::Pictures,
+            Some(Input::GrainsCsv(p)) => Input::GrainsCsv(normalize(&base.join(p))),
+            Some(Input::DicOut(p)) => Input::DicOut(normalize(&base.join(p))),
+        };
+        let methods = self.methods(&r.methods)?;
+        let pixel_size_m = self.required(
+            &r.pixel_size_m,
+            "pixel_size_m",
+            table.clone(),
+            Check::Positive,
+        )?;
+        let kn_guess_n_m = if methods.contains(&Method::Cem) {
+            self.required(&r.kn_guess_n_m, "kn_guess_n_m", table, Check::Positive)?
+        } else {
+            self.num(&r.kn_guess_n_m, "kn_guess_n_m", 0.0, Check::NonNegative)?
+        };
+        Ok(Experiment {
+            name,
+            folder,
+            input,
+            pixel_size_m,
+            rod_length_m: self.num(&r.rod_length_m, "rod_length_m", 0.06, Check::Positive)?,
+            density_kg_m3: self.num(&r.density_kg_m3, "density_kg_m3", 700.0, Check::Positive)?,
+            friction: self.num(&r.friction, "friction", 0.5, Check::NonNegative)?,
+            wall_friction: self.num(&r.wall_friction, "wall_friction", 0.0, Check::NonNegative)?,
+            kn_guess_n_m,
+            kt_ratio: self.num(&r.kt_ratio, "kt_ratio", 1.0, Check::Positive)?,
+            methods,
+            states: self.states(&r.states)?,
+            detection: self.detection(r.detection.unwrap_or_default())?,
+            tracking: self.tracking(r.tracking.unwrap_or_default())?,
+            contacts: self.contacts(r.contacts.unwrap_or_default(), pixel_size_m)?,
+            cem: self.cem(r.cem.unwrap_or_default())?,
+            cdm: self.cdm(r.cdm.unwrap_or_default())?,
+            calibration: r
+                .calibration
+                .map_or(Calibration::FirstPeak, Spanned::into_inner),
+            report: Report {
+                map_states: r
+                    .report
+                    .as_ref()
+                    .and_then(|x| x.map_states.clone())
+                    .map(Spanned::into_inner),
+                background: r
+                    .report
+                    .and_then(|x| x.background)
+                    .map_or(Background::White, Spanned::into_inner),
+            },
+        })
+    }
+
+    fn name(&self, v: &S<String>, table: Range<usize>) -> Result<String, ConfigError> {
+        let Some(n) = v else {
+            return Err(self.error(
+                Some(table),
+                "`name` is missing: it names the results folder out/<name>/".into(),
+            ));
+        };
+        let s = n.get_ref();
+        let fine = !s.is_empty()
+            && s != "."
+            && s != ".."
+            && s.chars().all(|c| c.is_alphanumeric() || "-_.".contains(c));
+        if fine {
+            Ok(s.clone())
+        } else {
+            Err(self.error(
+                Some(n.span()),
+                format!("`name` = {s:?} must be a folder name (letters, digits, - _ .)"),
+            ))
+        }
+    }
+
+    fn methods(&self, v: &S<Vec<Method>>) -> Result<Vec<Method>, ConfigError> {
+        let Some(m) = v else {
+            return Ok(vec![Method::Cem, Method::Cdm]);
+        };
+        let list = m.get_ref();
+        let dup = list.iter().enumerate().any(|(k, x)| list[..k].contains(x));
+        if list.is_empty() || dup {
+            return Err(self.error(
+                Some(m.span()),
+                "`methods` must list \"cem\" and/or \"cdm\", each once".into(),
+            ));
+        }
+        Ok(list.clone())
+    }
+
+    fn states(&self, v: &S<RawStates>) -> Result<States, ConfigError> {
+        let Some(s) = v else {
+            return Ok(States {
+                first: 0,
+                last: None,
+            });
+        };
+        let r = *s.get_ref();
+        let first = r.first.unwrap_or(0);
+        if r.last.is_some_and(|l| l < first) {
+            return Err(self.error(
+                Some(s.span()),
+                "`states`: `last` must not come before `first`".into(),
+            ));
+        }
+        Ok(States {
+            first,
+            last: r.last,
+        })
+    }
+
+    fn detection(&self, r: RawDetection) -> Result<Detection, ConfigError> {
+        let fixed_threshold = match &r.fixed_threshold {
+            None => None,
+            t => Some(self.num(t, "detection.fixed_threshold", 0.0, Check::Unit)?),
+        };
+        let diameter_classes_m = match &r.diameter_classes_m {
+            None => Vec::new(),
+            Some(d) if d.get_ref().iter().all(|x| Check::Positive.holds(*x)) => d.get_ref().clone(),
+            Some(d) => {
+                return Err(self.error(
+                    Some(d.span()),
+                    "`detection.diameter_classes_m` must hold diameters > 0 (m)".into(),
+                ));
+            }
+        };
+        Ok(Detection {
+            fixed_threshold,
+            smoothing_px: self.num(
+                &r.smoothing_px,
+                "detection.smoothing_px",
+                2.0,
+                Check::NonNegative,
+            )?,
+            min_radius_px: self.num(
+                &r.min_radius_px,
+                "detection.min_radius_px",
+                10.0,
+                Check::Positive,
+            )?,
+            diameter_classes_m,
+            edge_refinement: r.edge_refinement.is_none_or(Spanned::into_inner),
+        })
+    }
+
+    fn tracking(&self, r: RawTracking) -> Result<Tracking, ConfigError> {
+        let t = Tracking {
+            pattern_ratio: self.num(
+                &r.pattern_ratio,
+                "tracking.pattern_ratio",
+                0.8,
+                Check::Fraction,
+            )?,
+            search_window_px: self.num(
+                &r.search_window_px,
+                "tracking.search_window_px",
+                12.0,
+                Check::Positive,
+            )?,
+            max_rotation_rad: self.num(
+                &r.max_rotation_rad,
+                "tracking.max_rotation_rad",
+                0.3,
+                Check::Positive,
+            )?,
+            zncc_rescue: self.num(&r.zncc_rescue, "tracking.zncc_rescue", 0.9, Check::Fraction)?,
+            zncc_lost: self.num(&r.zncc_lost, "tracking.zncc_lost", 0.6, Check::Fraction)?,
+            rescue_window_px: self.num(
+                &r.rescue_window_px,
+                "tracking.rescue_window_px",
+                40.0,
+                Check::Positive,
+            )?,
+            refine_tolerance_px: self.num(
+                &r.refine_tolerance_px,
+                "tracking.refine_tolerance_px",
+                1e-4,
+                Check::Positive,
+            )?,
+            reference: r
+                .reference
+                .map_or(PatternReference::Previous, Spanned::into_inner),
+        };
+        if t.zncc_lost > t.zncc_rescue {
+            let span = r.zncc_lost.or(r.zncc_rescue).map(|s| s.span());
+            return Err(self.error(
+                span,
+                format!(
+                    "`tracking.zncc_lost` = {} must not exceed `tracking.zncc_rescue` = {}",
+                    t.zncc_lost, t.zncc_rescue
+                ),
+            ));
+        }
+        if t.rescue_window_px < t.search_window_px {
+            let span = r.rescue_window_px.or(r.search_window_px).map(|s| s.span());
+            return Err(self.error(
+                span,
+                "`tracking.rescue_window_px` must be at least `tracking.search_window_px`".into(),
+            ));
+        }
+        Ok(t)
+    }
+
+    fn contacts(&self, r: RawContacts, pixel_size_m: f64) -> Result<Contacts, ConfigError> {
+        let Some(g) = r.gap_threshold else {
+            return Ok(Contacts {
+                gap_threshold: GapThreshold::RadiusFraction(0.02),
+            });
+        };
+        let (value, gap_threshold) = match *g.get_ref() {
+            RawGap::Px(p) => (p, GapThreshold::Metres(p * pixel_size_m)),
+            RawGap::M(m) => (m, GapThreshold::Metres(m)),
+            RawGap::RadiusFraction(f) => (f, GapThreshold::RadiusFraction(f)),
+        };
+        if !value.is_finite() {
+            return Err(self.error(
+                Some(g.span()),
+                "`contacts.gap_threshold` must be finite (negative: only overlaps count)".into(),
+            ));
+        }
+        Ok(Contacts { gap_threshold })
+    }
+
+    fn cem(&self, r: RawCem) -> Result<Cem, ConfigError> {
+        let strain_window = match r.strain_window {
+            None => 1,
+            Some(w) if *w.get_ref() >= 1 => *w.get_ref(),
+            Some(w) => {
+                return Err(self.error(
+                    Some(w.span()),
+                    "`cem.strain_window` must be at least 1 (every state)".into(),
+                ));
+            }
+        };
+        Ok(Cem {
+            normal: r.normal.map_or(CemNormal::Incremental, Spanned::into_inner),
+            strain_window,
+        })
+    }
+
+    fn cdm(&self, r: RawCdm) -> Result<Cdm, ConfigError> {
+        let max_sweeps = match r.max_sweeps {
+            None => 200_000,
+            Some(m) if *m.get_ref() >= 1 => *m.get_ref(),
+            Some(m) => {
+                return Err(
+                    self.error(Some(m.span()), "`cdm.max_sweeps` must be at least 1".into())
+                );
+            }
+        };
+        let relaxation = self.num(&r.relaxation, "cdm.relaxation", 1.0, Check::Positive)?;
+        if relaxation >= 2.0 {
+            let span = r.relaxation.map(|s| s.span());
+            return Err(self.error(
+                span,
+                "`cdm.relaxation` must be below 2 (Gauss-Seidel diverges)".into(),
+            ));
+        }
+        Ok(Cdm {
+            tolerance: self.num(&r.tolerance, "cdm.tolerance", 1e-8, Check::Positive)?,
+            equilibrium_tolerance: self.num(
+                &r.equilibrium_tolerance,
+                "cdm.equilibrium_tolerance",
+                1e-5,
+                Check::Positive,
+            )?,
+            load_tolerance: self.num(
+                &r.load_tolerance,
+                "cdm.load_tolerance",
+                1e-3,
+                Check::Positive,
+            )?,
+            max_sweeps,
+            order: r.order.map_or(SweepOrder::Random, Spanned::into_inner),
+            relaxation,
+            warm_start: r.warm_start.map_or(WarmStart::Zero, Spanned::into_inner),
+            uncertainty_runs: r.uncertainty_runs.map_or(0, Spanned::into_inner),
+            seed: r.seed.map_or(1, Spanned::into_inner),
+        })
+    }
+}
+
+/// The 1-based line of a byte offset.
+fn line_of(text: &str, offset: usize) -> usize {
+    let end = offset.min(text.len());
+    1 + text.as_bytes()[..end]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+}
+
+/// An absolute path (against the current directory), without touching the file system.
+fn absolute(p: &Path) -> PathBuf {
+    std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf())
+}
+
+/// Remove `.` and `..` components lexically, so written paths read cleanly.
+fn normalize(p: &Path) -> PathBuf {
+    let mut out = PathBuf::new();
+    for c in p.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => {
+                if !out.pop() {
+                    out.push("..");
+                }
+            }
+            other => out.push(other),
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const BASE: &str = r#"
+[defaults]
+pixel_size_m = 1e-4
+kn_guess_n_m = 5e7
+
+[defaults.tracking]
+pattern_ratio = 0.75
+zncc_rescue = 0.85
+
+[[experiment]]
+name = "a"
+folder = "data/a"
+
+[[experiment]]
+name = "b"
+folder = "/abs/b"
+friction = 0.3
+contacts = { gap_threshold = { px = 2.0 } }
+
+[experiment.tracking]
+pattern_ratio = 0.6
+"#;
+
+    fn parse(text: &str) -> Result<Campaign, String> {
+        Campaign::parse(text, Path::new("/campaigns/c.toml")).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn experiments_layer_over_defaults_key_by_key() {
+        let c = parse(BASE).unwrap();
+        let [a, b] = &c.experiments[..] else {
+            panic!("two experiments")
+        };
+        assert_eq!(a.folder, Path::new("/campaigns/data/a"));
+        assert_eq!(b.folder, Path::new("/abs/b"));
+        assert_eq!((a.friction, b.friction), (0.5, 0.3));
+        assert_eq!(a.tracking.pattern_ratio, 0.75);
+        assert_eq!(b.tracking.pattern_ratio, 0.6);
+        // A key b does not override keeps the defaults' value, not the built-in one.
+        assert_eq!(b.tracking.zncc_rescue, 0.85);
+        assert_eq!(b.tracking.search_window_px, 12.0);
+        assert_eq!(a.contacts.gap_threshold, GapThreshold::RadiusFraction(0.02));
+        // Pixels are resolved to metres through the pixel size.
+        let GapThreshold::Metres(m) = b.contacts.gap_threshold else {
+            panic!("px resolves to metres")
+        };
+        assert!((m - 2e-4).abs() < 1e-18);
+        assert_eq!(a.methods, vec![Method::Cem, Method::Cdm]);
+        assert!(c.out.is_absolute() && c.out.ends_with("out"));
+        assert_eq!(c.experiment_dir(b), c.out.join("b"));
+    }
+
+    #[test]
+    fn unknown_key_names_the_key_and_its_line() {
+        let text = BASE.replace("pattern_ratio = 0.6", "pattern_ratoi = 0.6");
+        let err = parse(&text).unwrap_err();
+        let line = 1 + text
+            .lines()
+            .position(|l| l.contains("pattern_ratoi"))
+            .unwrap();
+        assert!(err.contains("pattern_ratoi"), "{err}");
+        assert!(err.contains(&format!("line {line}:")), "{err}");
+        assert!(err.starts_with("/campaigns/c.toml"), "{err}");
+    }
+
+    #[test]
+    fn bad_values_quote_key_and_line() {
+        let cases = [
+            ("friction = 0.3", "friction = -0.3", "`friction` = -0.3"),
+            (
+                "pattern_ratio = 0.6",
+                "pattern_ratio = 1.5",
+                "tracking.pattern_ratio",
+            ),
+            ("{ px = 2.0 }", "{ inch = 2.0 }", "inch"),
+            ("friction = 0.3", "friction = \"high\"", "friction"),
+            ("friction = 0.3", "methods = [\"cem\", \"cem\"]", "methods"),
+            (
+                "friction = 0.3",
+                "states = { first = 4, last = 2 }",
+                "states",
+            ),
+            ("friction = 0.3", "name = \"../x\"", "name"),
+        ];
+        for (from, to, want) in cases {
+            let text = BASE.replace(from, to);
+            let err = parse(&text).unwrap_err();
+            let line = 1 + text.lines().position(|l| l.contains(to)).unwrap();
+            assert!(err.contains(want), "{to}: {err}");
+            assert!(err.contains(&format!("line {line}:")), "{to}: {err}");
+        }
+    }
+
+    #[test]
+    fn malformed_toml_gives_the_line() {
+        let text = "[defaults]\npixel_size_m = 1e-4\nfriction = = 2\n";
+        let err = parse(text).unwrap_err();
+        assert!(err.contains("line 3:"), "{err}");
+    }
+
+    #[test]
+    fn missing_required_keys_and_campaign_level_mistakes() {
+        let err = parse("[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cem\"]\npixel_size_m = 1e-4\n").unwrap_err();
+        assert!(
+            err.contains("kn_guess_n_m") && err.contains("line "),
+            "{err}"
+        );
+        let cdm_only = parse("[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\npixel_size_m = 1e-4\n").unwrap();
+        assert!(!cdm_only.experiments[0].runs(Method::Cem));
+        let err = parse("[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\n")
+            .unwrap_err();
+        assert!(err.contains("pixel_size_m"), "{err}");
+        let err = parse("[defaults]\npixel_size_m = 1e-4\n").unwrap_err();
+        assert!(err.contains("no [[experiment]]"), "{err}");
+        let err = parse(&format!(
+            "{BASE}\n[[experiment]]\nname = \"a\"\nfolder = \"y\"\n"
+        ))
+        .unwrap_err();
+        assert!(err.contains("two experiments are named `a`"), "{err}");
+        let err = parse(&format!("{BASE}\n[campaign]\nmax_pictures_in_flight = 0\n")).unwrap_err();
+        assert!(err.contains("max_pictures_in_flight"), "{err}");
+        let err = parse(&BASE.replace("[defaults]\n", "[defaults]\nfolder = \"z\"\n")).unwrap_err();
+        assert!(
+            err.contains("belongs in an [[experiment]]") && err.contains("line 3:"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn resolved_toml_reads_back_to_the_same_experiment() {
+        let text = BASE.replace(
+            "friction = 0.3",
+            "friction = 0.3\ncalibration = { state = 3 }\ninput = { grains_csv = \"g.csv\" }\n\
+             states = { first = 1, last = 4 }\nreport = { map_states = [1, 4], background = \"picture\" }\n\
+             detection = { fixed_threshold = 0.4, diameter_classes_m = [0.008, 0.02] }",
+        );
+        let c = parse(&text).unwrap();
+        for e in &c.experiments {
+            let written = c.resolved_toml(e);
+            let back = Campaign::parse(&written, Path::new("/elsewhere/config.toml")).unwrap();
+            assert_eq!(back.experiments, vec![e.clone()], "{written}");
+            assert_eq!(back.out, c.out);
+            assert_eq!(back.max_pictures_in_flight, c.max_pictures_in_flight);
+        }
+        assert_eq!(c.experiments[1].calibration, Calibration::State(3));
+        assert_eq!(
+            c.experiments[1].input,
+            Input::GrainsCsv("/campaigns/g.csv".into())
+        );
+    }
+
+    #[test]
+    fn the_shipped_sample_campaign_is_valid() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sample.toml");
+        let c = Campaign::load(&path).unwrap();
+        assert_eq!(c.experiments.len(), 1);
+        let e = &c.experiments[0];
+        assert_eq!(e.name, "sample");
+        assert!(
+            e.folder.ends_with("sample_images"),
+            "{}",
+            e.folder.display()
+        );
+        assert_eq!(e.cem.normal, CemNormal::Overlap);
+        let err = Campaign::load(Path::new("/no/such/campaign.toml")).unwrap_err();
+        assert!(err.to_string().contains("/no/such/campaign.toml"), "{err}");
+    }
+
+    #[test]
+    fn state_ranges_select_within_the_sequence() {
+        let all = States {
+            first: 0,
+            last: None,
+        };
+        assert_eq!(all.select(5), 0..5);
+        let some = States {
+            first: 2,
+            last: Some(3),
+        };
+        assert_eq!(some.select(5), 2..4);
+        assert_eq!(some.select(3), 2..3);
+        assert_eq!(
+            States {
+                first: 7,
+                last: None
+            }
+            .select(5),
+            5..5
+        );
+        assert_eq!(GapThreshold::RadiusFraction(0.1).metres(2.0), 0.2);
+    }
+
+    #[test]
+    fn paths_normalize_lexically() {
+        assert_eq!(normalize(Path::new("/a/b/../c/./d")), Path::new("/a/c/d"));
+        assert_eq!(line_of("a\nb\nc", 2), 2);
+        assert_eq!(line_of("a\nb\nc", 0), 1);
+    }
+}

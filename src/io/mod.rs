@@ -4,6 +4,7 @@
 //! temporary file beside the target, flushed, then renamed over it, so a run killed at any
 //! moment leaves either the old file or the new one, never half of one.
 
+pub mod experiment;
 pub mod tables;
 
 use std::fs;

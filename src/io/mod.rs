@@ -6,6 +6,7 @@
 
 pub mod image;
 pub mod tables;
+pub mod tracker;
 
 use std::fs;
 use std::io::{BufWriter, Write};

@@ -304,3 +304,42 @@ fn progress_bar(len: u64, show: bool) -> ProgressBar {
     }
     bar
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grain_rows_use_the_physical_frame() {
+        let g = GrainState {
+            u: 100.0,
+            v: 30.0,
+            radius: 40.0,
+            theta: 0.2,
+            du: 1.5,
+            dv: 2.0,
+            dtheta: 0.05,
+            zncc: Some(0.97),
+            zncc_rescue: Some(0.99),
+            status: Status::Rescued,
+        };
+        let kin = Kinematics {
+            states: vec![vec![g]],
+        };
+        let frame = PixelFrame {
+            pixel_size_m: 1e-4,
+            height_px: 500.0,
+        };
+        let rows = kin.grain_rows(&frame, &["IMG_1.tif".to_string()]);
+        let r = &rows[0];
+        assert!((r.x_m - 0.01).abs() < 1e-12 && (r.y_m - 0.047).abs() < 1e-12);
+        // v down on screen is y up in the physical frame: dv = +2 px is dy = -0.2 mm.
+        assert!((r.dx_m - 1.5e-4).abs() < 1e-15 && (r.dy_m + 2e-4).abs() < 1e-15);
+        assert_eq!((r.theta_rad, r.dtheta_rad), (0.2, 0.05));
+        assert_eq!(
+            (r.zncc, r.status.as_str(), r.image.as_str()),
+            (Some(0.99), "rescued", "IMG_1.tif")
+        );
+        assert!((r.radius_m - 4e-3).abs() < 1e-15);
+    }
+}

@@ -17,7 +17,6 @@
 
 use super::{IoError, atomic_write};
 use crate::track::{GrainState, Kinematics, Status};
-use std::io::Write;
 use std::path::Path;
 
 /// One line of a `dic_out` file.

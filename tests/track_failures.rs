@@ -180,6 +180,7 @@ fn a_grain_leaving_the_picture_is_lost() {
 }
 
 #[test]
+#[allow(clippy::needless_range_loop)] // grain i is indexed in several states at once
 fn a_dropped_frame_is_lost_then_found_again() {
     let opts = RenderOptions::default();
     let poses = block();

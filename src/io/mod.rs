@@ -7,6 +7,7 @@
 pub mod experiment;
 pub mod image;
 pub mod tables;
+pub mod tracker;
 
 use std::fs;
 use std::io::{BufWriter, Write};

@@ -83,17 +83,39 @@ pub fn weber_pressure(
 
 /// The state at the peak of the first loading cycle: the maximum of `pressure` before it
 /// first falls below 90 % of its running maximum (the unloading), or the global maximum when
-/// it never does. None for an empty series.
+/// it never does. The rule runs on a running median of 5 states, so a transient spike of one
+/// or two states (a wall starting to move, a collapse) is neither the peak nor the unloading.
+/// None for an empty series.
 pub fn first_cycle_peak(pressure: &[f64]) -> Option<usize> {
-    let mut best: Option<usize> = None;
-    for (k, &p) in pressure.iter().enumerate() {
-        match best {
-            Some(b) if p < 0.9 * pressure[b] => break,
-            Some(b) if p <= pressure[b] => {}
-            _ => best = Some(k),
+    let smooth = running_median(pressure, 2);
+    let mut running_max = f64::NEG_INFINITY;
+    let end = smooth
+        .iter()
+        .position(|&p| {
+            running_max = running_max.max(p);
+            p < 0.9 * running_max
+        })
+        .unwrap_or(smooth.len());
+    // the highest smoothed state of the cycle; among equals, the highest measured one
+    (0..end).reduce(|b, k| {
+        let key = |i: usize| (smooth[i], pressure[i]);
+        if key(k).0 > key(b).0 || (key(k).0 == key(b).0 && key(k).1 > key(b).1) {
+            k
+        } else {
+            b
         }
-    }
-    best
+    })
+}
+
+/// Median over the window k - half ..= k + half (clipped at the ends) of each sample.
+fn running_median(x: &[f64], half: usize) -> Vec<f64> {
+    (0..x.len())
+        .map(|k| {
+            let mut w = x[k.saturating_sub(half)..(k + half + 1).min(x.len())].to_vec();
+            w.sort_by(f64::total_cmp);
+            w[w.len() / 2]
+        })
+        .collect()
 }
 
 /// Calibrate k_n: `cem_pressure[s]` is the Weber pressure of CEM forces computed with
@@ -159,10 +181,14 @@ mod tests {
     use crate::frame::WallSide;
 
     #[test]
-    fn first_cycle_peak_ignores_noise_and_stops_at_unloading() {
-        let p = [0.0, 1.0, 2.0, 1.95, 3.0, 4.0, 3.0, 2.0, 5.0, 6.0];
-        assert_eq!(first_cycle_peak(&p), Some(5));
+    fn first_cycle_peak_ignores_spikes_and_stops_at_unloading() {
+        // a start-up spike at state 1, a peak at 6, unloading, then a higher second cycle
+        let p = [
+            0.0, 9.0, 1.0, 2.0, 3.0, 4.0, 5.0, 4.9, 3.0, 2.0, 1.0, 6.0, 7.0, 8.0, 9.0,
+        ];
+        assert_eq!(first_cycle_peak(&p), Some(6));
         assert_eq!(first_cycle_peak(&[1.0, 2.0, 3.0]), Some(2));
+        assert_eq!(first_cycle_peak(&[5.0]), Some(0));
         assert_eq!(first_cycle_peak(&[]), None);
     }
 

@@ -1,41 +1,109 @@
 //! CDM speed: Gauss-Seidel contact updates per second (serial, random order, two-block
 //! parallel) and the time to a converged state, on a 43 x 43 hexagonal box (1849 grains).
+//!
+//! The machine is shared, so the serial groups are measured in the benchmark thread's own CPU
+//! time (Linux /proc/thread-self/schedstat), which other processes do not inflate; the
+//! parallel ones need wall time and are only meaningful on an idle machine.
 
 #[path = "../tests/cdm_support/mod.rs"]
 mod cdm_support;
 
 use cdm_support::hexagonal;
+use criterion::measurement::{Measurement, ValueFormatter};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use grainforce::forces::cdm::*;
 use std::hint::black_box;
 
 const SWEEPS: usize = 200;
 
-fn sweeps(c: &mut Criterion) {
-    let s = hexagonal(43, 43, 0.005, 1e-3, 1e5, 1);
-    let p = s.problem();
-    let seed = Seed::zero(s.contacts.len());
-    let mut g = c.benchmark_group("cdm_contact_updates");
-    g.throughput(Throughput::Elements((SWEEPS * s.contacts.len()) as u64));
-    g.sample_size(20);
+/// CPU time of the calling thread (ns).
+struct ThreadCpu;
+
+fn thread_cpu_ns() -> f64 {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").expect("Linux schedstat");
+    s.split_whitespace()
+        .next()
+        .and_then(|v| v.parse().ok())
+        .expect("schedstat: CPU ns first")
+}
+
+impl Measurement for ThreadCpu {
+    type Intermediate = f64;
+    type Value = f64;
+    fn start(&self) -> f64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, start: f64) -> f64 {
+        thread_cpu_ns() - start
+    }
+    fn add(&self, a: &f64, b: &f64) -> f64 {
+        a + b
+    }
+    fn zero(&self) -> f64 {
+        0.0
+    }
+    fn to_f64(&self, v: &f64) -> f64 {
+        *v
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        &CpuFormatter
+    }
+}
+
+struct CpuFormatter;
+
+impl ValueFormatter for CpuFormatter {
+    fn scale_values(&self, ns: f64, values: &mut [f64]) -> &'static str {
+        let (f, unit) = if ns < 1e6 {
+            (1e-3, "us cpu")
+        } else {
+            (1e-6, "ms cpu")
+        };
+        values.iter_mut().for_each(|v| *v *= f);
+        unit
+    }
+    fn scale_throughputs(&self, _typical: f64, t: &Throughput, values: &mut [f64]) -> &'static str {
+        let n = match *t {
+            Throughput::Elements(e) | Throughput::ElementsAndBytes { elements: e, .. } => e as f64,
+            Throughput::Bytes(b) | Throughput::BytesDecimal(b) => b as f64,
+            Throughput::Bits(b) => b as f64,
+        };
+        values.iter_mut().for_each(|v| *v = n * 1e3 / *v);
+        "M/s cpu"
+    }
+    fn scale_for_machines(&self, _values: &mut [f64]) -> &'static str {
+        "ns"
+    }
+}
+
+fn options(order: SweepOrder) -> CdmOptions {
     let never = StopCriteria {
         impulse: 0.0,
         equilibrium: 0.0,
         load: 0.0,
     };
+    CdmOptions {
+        order,
+        relaxation: 1.5,
+        max_sweeps: SWEEPS,
+        check_every: SWEEPS,
+        stop: never,
+        ..Default::default()
+    }
+}
+
+fn serial_updates(c: &mut Criterion<ThreadCpu>) {
+    let s = hexagonal(43, 43, 0.005, 1e-3, 1e5, 1);
+    let p = s.problem();
+    let seed = Seed::zero(s.contacts.len());
+    let mut g = c.benchmark_group("cdm_contact_updates_cpu");
+    g.throughput(Throughput::Elements((SWEEPS * s.contacts.len()) as u64));
+    g.sample_size(20);
     for (name, order) in [
-        ("ordered_1_thread", SweepOrder::Ordered { threads: 1 }),
-        ("ordered_2_blocks", SweepOrder::Ordered { threads: 2 }),
+        ("ordered", SweepOrder::Ordered { threads: 1 }),
         ("random_order", SweepOrder::Random { seed: 1 }),
     ] {
-        let o = CdmOptions {
-            order,
-            relaxation: 1.5,
-            max_sweeps: SWEEPS,
-            check_every: SWEEPS,
-            stop: never,
-            ..Default::default()
-        };
+        let o = options(order);
         g.bench_function(name, |b| {
             b.iter(|| black_box(solve(&p, &seed, &o).unwrap().sweeps))
         });
@@ -43,30 +111,49 @@ fn sweeps(c: &mut Criterion) {
     g.finish();
 }
 
-fn converged_state(c: &mut Criterion) {
+fn parallel_updates(c: &mut Criterion) {
     let s = hexagonal(43, 43, 0.005, 1e-3, 1e5, 1);
     let p = s.problem();
     let seed = Seed::zero(s.contacts.len());
-    let mut g = c.benchmark_group("cdm_converged_state");
-    g.sample_size(10);
+    let mut g = c.benchmark_group("cdm_contact_updates_wall");
+    g.throughput(Throughput::Elements((SWEEPS * s.contacts.len()) as u64));
+    g.sample_size(20);
     for threads in [1, 2] {
-        let o = CdmOptions {
-            order: SweepOrder::Ordered { threads },
-            relaxation: 1.7,
-            ..Default::default()
-        };
-        let r = solve(&p, &seed, &o).unwrap();
-        assert_eq!(r.status, CdmStatus::Converged);
-        eprintln!(
-            "hexagonal 1849 grains, {threads} thread(s): {} sweeps",
-            r.sweeps
-        );
-        g.bench_function(format!("hexagonal_1849_{threads}_threads"), |b| {
+        let o = options(SweepOrder::Ordered { threads });
+        g.bench_function(format!("ordered_{threads}_blocks"), |b| {
             b.iter(|| black_box(solve(&p, &seed, &o).unwrap().sweeps))
         });
     }
     g.finish();
 }
 
-criterion_group!(benches, sweeps, converged_state);
-criterion_main!(benches);
+fn converged_state(c: &mut Criterion<ThreadCpu>) {
+    let s = hexagonal(43, 43, 0.005, 1e-3, 1e5, 1);
+    let p = s.problem();
+    let seed = Seed::zero(s.contacts.len());
+    let mut g = c.benchmark_group("cdm_converged_state_cpu");
+    g.sample_size(10);
+    let o = CdmOptions {
+        relaxation: 1.7,
+        ..Default::default()
+    };
+    let r = solve(&p, &seed, &o).unwrap();
+    assert_eq!(r.status, CdmStatus::Converged);
+    eprintln!(
+        "hexagonal 1849 grains, {} contacts: {} sweeps to convergence",
+        s.contacts.len(),
+        r.sweeps
+    );
+    g.bench_function("hexagonal_1849_sor_1.7", |b| {
+        b.iter(|| black_box(solve(&p, &seed, &o).unwrap().sweeps))
+    });
+    g.finish();
+}
+
+criterion_group! {
+    name = cpu;
+    config = Criterion::default().with_measurement(ThreadCpu);
+    targets = serial_updates, converged_state
+}
+criterion_group!(wall, parallel_updates);
+criterion_main!(cpu, wall);

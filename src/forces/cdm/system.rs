@@ -82,10 +82,23 @@ impl Packed {
     #[inline(always)]
     pub fn update(&mut self, v: &mut [[f64; 3]]) -> (f64, f64) {
         let (un, ut) = self.relative_velocity(v[self.i as usize], v[self.j as usize]);
-        let pn = (self.pn - self.gn * (un + self.bn)).max(self.pn_min);
+        // Plain comparisons (no NaN handling: every input is finite) keep the loop tight.
+        let trial = self.pn - self.gn * (un + self.bn);
+        let pn = if trial > self.pn_min {
+            trial
+        } else {
+            self.pn_min
+        };
         let pt = if self.gt > 0.0 {
             let bound = self.mu * pn;
-            (self.pt - self.gt * (ut + self.bt)).clamp(-bound, bound)
+            let trial = self.pt - self.gt * (ut + self.bt);
+            if trial > bound {
+                bound
+            } else if trial < -bound {
+                -bound
+            } else {
+                trial
+            }
         } else {
             self.pt
         };

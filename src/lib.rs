@@ -15,3 +15,4 @@ pub mod forces;
 pub mod frame;
 pub mod io;
 pub mod mechanics;
+pub mod synth;

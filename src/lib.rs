@@ -15,3 +15,4 @@ pub mod config;
 pub mod frame;
 pub mod io;
 pub mod mechanics;
+pub mod report;

@@ -1,0 +1,205 @@
+//! `index.md` of an experiment: the headline numbers and the plots, readable on any forge or
+//! editor without a server. Built from a [`Summary`] the pipeline fills in; the same summary
+//! gives the one line the command prints per experiment.
+
+use crate::io::{IoError, atomic_write};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Headline numbers of one force-inference method over the run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MethodSummary {
+    pub method: String,
+    /// Mean over the states of |p_Weber - p_machine| / p_machine.
+    pub stress_error: f64,
+    /// Mean over grains and states of |F_i| / <f_n>.
+    pub mean_equilibrium_distance: f64,
+    /// States the method did not solve to its criteria (flagged in states.csv).
+    pub non_converged_states: Vec<usize>,
+    /// Mean Pearson r against truth, where truth exists.
+    pub pearson_fn: Option<f64>,
+    pub pearson_ft: Option<f64>,
+}
+
+/// A plot of the experiment, relative to the experiment's folder.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlotEntry {
+    pub file: String,
+    pub caption: String,
+}
+
+/// What one experiment's run produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    pub experiment: String,
+    pub states: usize,
+    pub grains: usize,
+    /// Grains `lost` by tracking in at least one state.
+    pub lost_grains: usize,
+    pub mean_contacts: f64,
+    /// k_n used by CEM after calibration (N/m).
+    pub kn_n_m: Option<f64>,
+    pub methods: Vec<MethodSummary>,
+    /// Wall time per stage (s), in stage order.
+    pub stage_seconds: Vec<(String, f64)>,
+    pub plots: Vec<PlotEntry>,
+}
+
+impl Summary {
+    /// The line printed for this experiment at the end of a run.
+    pub fn line(&self) -> String {
+        let non_converged: usize = self
+            .methods
+            .iter()
+            .map(|m| m.non_converged_states.len())
+            .sum();
+        let seconds: f64 = self.stage_seconds.iter().map(|(_, s)| s).sum();
+        format!(
+            "{}: {} states, {} grains ({} lost), {:.1} contacts per state, {non_converged} non-converged method-states, {seconds:.1} s",
+            self.experiment, self.states, self.grains, self.lost_grains, self.mean_contacts
+        )
+    }
+}
+
+fn optional(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"))
+}
+
+fn state_list(states: &[usize]) -> String {
+    if states.is_empty() {
+        return "none".into();
+    }
+    let list: Vec<String> = states.iter().map(|s| s.to_string()).collect();
+    list.join(", ")
+}
+
+/// The Markdown of an experiment's index page.
+pub fn render_index(s: &Summary) -> String {
+    let mut md = String::new();
+    let _ = writeln!(md, "# {}\n", s.experiment);
+    let _ = writeln!(md, "| | |\n|---|---|");
+    let _ = writeln!(md, "| states | {} |", s.states);
+    let _ = writeln!(
+        md,
+        "| grains | {} ({} lost in some state) |",
+        s.grains, s.lost_grains
+    );
+    let _ = writeln!(md, "| contacts per state (mean) | {:.1} |", s.mean_contacts);
+    let kn = s
+        .kn_n_m
+        .map_or_else(|| "-".to_string(), |k| format!("{k:.4e}"));
+    let _ = writeln!(md, "| k_n used (N/m) | {kn} |\n");
+    if !s.methods.is_empty() {
+        let _ = writeln!(md, "## Forces\n");
+        let _ = writeln!(
+            md,
+            "| method | pressure error vs machine | mean distance from equilibrium | Pearson r fn | Pearson r ft | non-converged states |\n|---|---|---|---|---|---|"
+        );
+        for m in &s.methods {
+            let _ = writeln!(
+                md,
+                "| {} | {:.2} % | {:.3e} | {} | {} | {} |",
+                m.method,
+                100.0 * m.stress_error,
+                m.mean_equilibrium_distance,
+                optional(m.pearson_fn, 4),
+                optional(m.pearson_ft, 4),
+                state_list(&m.non_converged_states)
+            );
+        }
+        md.push('\n');
+    }
+    let _ = writeln!(md, "## Wall time\n\n| stage | s |\n|---|---|");
+    for (stage, t) in &s.stage_seconds {
+        let _ = writeln!(md, "| {stage} | {t:.2} |");
+    }
+    md.push('\n');
+    let _ = writeln!(
+        md,
+        "Tables: `grains.csv`, `contacts.csv`, `states.csv`; settings: `config.toml`.\n"
+    );
+    if !s.plots.is_empty() {
+        let _ = writeln!(md, "## Plots\n");
+        for p in &s.plots {
+            let _ = writeln!(md, "### {}\n\n![{}]({})\n", p.caption, p.caption, p.file);
+        }
+    }
+    md
+}
+
+/// Write `dir/index.md` atomically.
+pub fn write_index(dir: &Path, s: &Summary) -> Result<(), IoError> {
+    let md = render_index(s);
+    atomic_write(&dir.join("index.md"), |w| w.write_all(md.as_bytes()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn summary() -> Summary {
+        Summary {
+            experiment: "sample".into(),
+            states: 6,
+            grains: 210,
+            lost_grains: 1,
+            mean_contacts: 401.5,
+            kn_n_m: Some(5.1e7),
+            methods: vec![
+                MethodSummary {
+                    method: "CEM".into(),
+                    stress_error: 0.0123,
+                    mean_equilibrium_distance: 0.05,
+                    non_converged_states: vec![],
+                    pearson_fn: Some(0.9991),
+                    pearson_ft: None,
+                },
+                MethodSummary {
+                    method: "CDM".into(),
+                    stress_error: 0.0004,
+                    mean_equilibrium_distance: 2e-5,
+                    non_converged_states: vec![2, 5],
+                    pearson_fn: None,
+                    pearson_ft: None,
+                },
+            ],
+            stage_seconds: vec![("detect".into(), 1.25), ("cdm".into(), 3.0)],
+            plots: vec![PlotEntry {
+                file: "plots/stress.png".into(),
+                caption: "Stress evolution".into(),
+            }],
+        }
+    }
+
+    #[test]
+    fn index_shows_numbers_and_plots() {
+        let md = render_index(&summary());
+        assert!(md.starts_with("# sample\n"));
+        assert!(md.contains("| grains | 210 (1 lost in some state) |"));
+        assert!(
+            md.contains("| CEM | 1.23 % | 5.000e-2 | 0.9991 | - | none |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| CDM | 0.04 % | 2.000e-5 | - | - | 2, 5 |"),
+            "{md}"
+        );
+        assert!(md.contains("| detect | 1.25 |"));
+        assert!(md.contains("![Stress evolution](plots/stress.png)"));
+        let dir = tempfile::tempdir().unwrap();
+        write_index(dir.path(), &summary()).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(dir.path().join("index.md")).unwrap(),
+            md
+        );
+    }
+
+    #[test]
+    fn summary_line_counts_failures() {
+        let line = summary().line();
+        assert_eq!(
+            line,
+            "sample: 6 states, 210 grains (1 lost), 401.5 contacts per state, 2 non-converged method-states, 4.2 s"
+        );
+    }
+}

@@ -1,0 +1,949 @@
+//! The report's plots, after the paper's figures: force-chain maps (Fig. 12), stress
+//! evolution of machine and Weber stresses (Fig. 10), CDF of the distance from equilibrium
+//! (Fig. 11), Pearson r of fn and ft against strain (Figs. 2-5), and a grain displacement /
+//! rotation field.
+//!
+//! Inputs are plain data in SI units and the physical frame; a non-finite number means
+//! "missing" (a state a method did not solve, a lost grain) and is left out or drawn grey,
+//! never plotted as a value. Maps keep the walls' aspect ratio: one scale in px per metre.
+
+use super::{DrawResult, FAMILY, ReportError, render_png};
+use crate::frame::{Contact, ContactForce, Grain, PixelFrame, Vec2, Walls};
+use crate::mechanics::branch_vector;
+use plotters::chart::SeriesLabelPosition;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+
+/// Colours of the sources, shared by all plots so a method looks the same everywhere.
+pub const MACHINE: [u8; 3] = [0, 0, 0];
+pub const CEM: [u8; 3] = [31, 119, 180];
+pub const CDM: [u8; 3] = [214, 39, 40];
+pub const TRUTH: [u8; 3] = [44, 160, 44];
+
+/// Size of the charts (px).
+pub const CHART_SIZE: (u32, u32) = (1000, 700);
+
+fn rgb(c: [u8; 3]) -> RGBColor {
+    RGBColor(c[0], c[1], c[2])
+}
+
+// ---------------------------------------------------------------------------------------------
+// Maps in the physical frame.
+
+/// Margin around a map and the band above it for the title (px).
+const MARGIN: f64 = 20.0;
+const TITLE_BAND: f64 = 40.0;
+
+/// The affine map from the physical frame (m) to a map's pixels: the walls' box fills the
+/// width, y up becomes v down.
+#[derive(Debug, Clone, Copy)]
+struct BoxMap {
+    /// px per metre.
+    scale: f64,
+    x_left: f64,
+    y_top: f64,
+}
+
+impl BoxMap {
+    /// The map and the picture size for a given width.
+    fn new(walls: &Walls, width_px: u32) -> (BoxMap, (u32, u32)) {
+        let scale = (width_px as f64 - 2.0 * MARGIN).max(1.0) / walls.width();
+        let height = TITLE_BAND + 2.0 * MARGIN + scale * walls.height();
+        let map = BoxMap {
+            scale,
+            x_left: walls.x_left,
+            y_top: walls.y_top,
+        };
+        (map, (width_px, height.ceil() as u32))
+    }
+
+    fn px(&self, p: Vec2) -> (f64, f64) {
+        (
+            MARGIN + (p[0] - self.x_left) * self.scale,
+            TITLE_BAND + MARGIN + (self.y_top - p[1]) * self.scale,
+        )
+    }
+
+    fn metres(&self, (u, v): (f64, f64)) -> Vec2 {
+        [
+            self.x_left + (u - MARGIN) / self.scale,
+            self.y_top - (v - TITLE_BAND - MARGIN) / self.scale,
+        ]
+    }
+}
+
+fn ipt((u, v): (f64, f64)) -> (i32, i32) {
+    (u.round() as i32, v.round() as i32)
+}
+
+fn draw_title(root: &DrawingArea<BitMapBackend<'_>, Shift>, title: &str) -> DrawResult {
+    root.draw(&Text::new(
+        title.to_string(),
+        (MARGIN as i32, 10),
+        (FAMILY, 22).into_font(),
+    ))?;
+    Ok(())
+}
+
+fn draw_walls(root: &DrawingArea<BitMapBackend<'_>, Shift>, map: &BoxMap, w: &Walls) -> DrawResult {
+    let a = ipt(map.px([w.x_left, w.y_top]));
+    let b = ipt(map.px([w.x_right, w.y_bottom]));
+    root.draw(&Rectangle::new([a, b], BLACK.stroke_width(2)))?;
+    Ok(())
+}
+
+fn draw_outlines(
+    root: &DrawingArea<BitMapBackend<'_>, Shift>,
+    map: &BoxMap,
+    grains: impl Iterator<Item = (Vec2, f64)>,
+    colour: RGBColor,
+) -> DrawResult {
+    for (c, r) in grains {
+        let radius = (r * map.scale).round().max(1.0) as i32;
+        root.draw(&Circle::new(ipt(map.px(c)), radius, colour.stroke_width(1)))?;
+    }
+    Ok(())
+}
+
+/// A branch vector carrying a normal force: drawn from `from` to `to` with a width
+/// proportional to `fn_`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Segment {
+    pub from: Vec2,
+    pub to: Vec2,
+    pub fn_: f64,
+}
+
+/// The segments of a state: each contact's branch vector (centre to centre, or centre to the
+/// contact point for a wall) with its normal force.
+pub fn branch_segments(
+    grains: &[Grain],
+    contacts: &[Contact],
+    forces: &[ContactForce],
+) -> Vec<Segment> {
+    contacts
+        .iter()
+        .zip(forces)
+        .map(|(c, f)| {
+            let from = grains[c.i].centre;
+            let l = branch_vector(grains, c);
+            Segment {
+                from,
+                to: [from[0] + l[0], from[1] + l[1]],
+                fn_: f.fn_,
+            }
+        })
+        .collect()
+}
+
+/// The picture of a state, to draw a map over (lightened so the chains read).
+#[derive(Debug, Clone, Copy)]
+pub struct Backdrop<'a> {
+    pub picture: &'a image::GrayImage,
+    pub frame: PixelFrame,
+}
+
+/// A force-chain map (paper Fig. 12).
+#[derive(Debug, Clone, Copy)]
+pub struct ChainMap<'a> {
+    pub title: &'a str,
+    pub walls: Walls,
+    /// Grain outlines (may be empty).
+    pub grains: &'a [Grain],
+    pub segments: &'a [Segment],
+    /// `None`: on white.
+    pub backdrop: Option<Backdrop<'a>>,
+    pub width_px: u32,
+    pub colour: [u8; 3],
+}
+
+/// Draw a force-chain map: the strongest chain is 0.6 mean radii wide (at least 3 px), the
+/// others in proportion to fn; fn <= 0 or missing is not drawn.
+pub fn force_chain_map(path: &Path, m: &ChainMap) -> Result<(), ReportError> {
+    let (map, size) = BoxMap::new(&m.walls, m.width_px);
+    let background = m.backdrop.map(|b| backdrop_pixels(&b, &map, size));
+    let fn_max = m
+        .segments
+        .iter()
+        .map(|s| s.fn_)
+        .filter(|f| f.is_finite())
+        .fold(0.0, f64::max);
+    let mean_r = m.grains.iter().map(|g| g.radius).sum::<f64>() / m.grains.len().max(1) as f64;
+    let max_width = (0.6 * mean_r * map.scale).max(3.0);
+    render_png(path, size, background, |root| {
+        draw_title(root, m.title)?;
+        draw_outlines(
+            root,
+            &map,
+            m.grains.iter().map(|g| (g.centre, g.radius)),
+            RGBColor(190, 190, 190),
+        )?;
+        draw_walls(root, &map, &m.walls)?;
+        for s in m
+            .segments
+            .iter()
+            .filter(|s| s.fn_.is_finite() && s.fn_ > 0.0)
+        {
+            let width = max_width * s.fn_ / fn_max;
+            draw_bar(root, map.px(s.from), map.px(s.to), width, rgb(m.colour))?;
+        }
+        Ok(())
+    })
+}
+
+/// A straight bar of a given width (px) between two points: a 1-px line when thin.
+fn draw_bar(
+    root: &DrawingArea<BitMapBackend<'_>, Shift>,
+    a: (f64, f64),
+    b: (f64, f64),
+    width: f64,
+    colour: RGBColor,
+) -> DrawResult {
+    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+    let len = dx.hypot(dy);
+    if width < 1.5 || len == 0.0 {
+        root.draw(&PathElement::new(
+            vec![ipt(a), ipt(b)],
+            colour.stroke_width(1),
+        ))?;
+        return Ok(());
+    }
+    let (nx, ny) = (-dy / len * width / 2.0, dx / len * width / 2.0);
+    let corners = [
+        (a.0 + nx, a.1 + ny),
+        (b.0 + nx, b.1 + ny),
+        (b.0 - nx, b.1 - ny),
+        (a.0 - nx, a.1 - ny),
+    ];
+    root.draw(&Polygon::new(corners.map(ipt).to_vec(), colour.filled()))?;
+    Ok(())
+}
+
+/// The state's picture resampled (nearest pixel) into the map's frame, blended halfway to
+/// white; outside the picture stays white.
+fn backdrop_pixels(b: &Backdrop, map: &BoxMap, (w, h): (u32, u32)) -> Vec<u8> {
+    let mut out = vec![255u8; w as usize * h as usize * 3];
+    let (pw, ph) = b.picture.dimensions();
+    for v in 0..h {
+        for u in 0..w {
+            let p = map.metres((u as f64 + 0.5, v as f64 + 0.5));
+            let [pu, pv] = b.frame.to_pixels(p);
+            if pu < 0.0 || pv < 0.0 || pu >= pw as f64 || pv >= ph as f64 {
+                continue;
+            }
+            let luma = b.picture.get_pixel(pu as u32, pv as u32).0[0];
+            let k = 3 * (v as usize * w as usize + u as usize);
+            out[k..k + 3].fill(255 - (255 - luma) / 2);
+        }
+    }
+    out
+}
+
+/// A grain of a displacement / rotation field: increments since the previous state (or the
+/// first); non-finite increments mark a grain whose motion is unknown (lost).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FieldGrain {
+    pub centre: Vec2,
+    pub radius: f64,
+    pub displacement: Vec2,
+    pub rotation: f64,
+}
+
+/// A displacement / rotation field of one state.
+#[derive(Debug, Clone, Copy)]
+pub struct Field<'a> {
+    pub title: &'a str,
+    pub walls: Walls,
+    pub grains: &'a [FieldGrain],
+    pub width_px: u32,
+}
+
+/// Draw a field: disks coloured by rotation (blue clockwise, red counter-clockwise, white
+/// none, symmetric about the largest |rotation|), arrows for displacements magnified so the
+/// longest is 1.5 mean radii (the magnification is in the subtitle); unknown grains grey.
+pub fn displacement_field(path: &Path, f: &Field) -> Result<(), ReportError> {
+    let (map, size) = BoxMap::new(&f.walls, f.width_px);
+    let known =
+        |g: &&FieldGrain| g.rotation.is_finite() && g.displacement.iter().all(|d| d.is_finite());
+    let rot_max = f
+        .grains
+        .iter()
+        .filter(known)
+        .map(|g| g.rotation.abs())
+        .fold(0.0, f64::max);
+    let d_max = f
+        .grains
+        .iter()
+        .filter(known)
+        .map(|g| g.displacement[0].hypot(g.displacement[1]))
+        .fold(0.0, f64::max);
+    let mean_r = f.grains.iter().map(|g| g.radius).sum::<f64>() / f.grains.len().max(1) as f64;
+    let magnify = if d_max > 0.0 {
+        1.5 * mean_r / d_max
+    } else {
+        1.0
+    };
+    let subtitle = format!(
+        "arrows: displacement x{magnify:.3e}   colour: rotation, blue -{rot_max:.2e} rad to red +{rot_max:.2e} rad   grey: unknown"
+    );
+    render_png(path, size, None, |root| {
+        draw_title(root, f.title)?;
+        root.draw(&Text::new(
+            subtitle.clone(),
+            (MARGIN as i32, 36),
+            (FAMILY, 13).into_font(),
+        ))?;
+        for g in f.grains {
+            let fill = if known(&g) {
+                diverging(if rot_max > 0.0 {
+                    g.rotation / rot_max
+                } else {
+                    0.0
+                })
+            } else {
+                RGBColor(160, 160, 160)
+            };
+            let radius = (g.radius * map.scale).round().max(1.0) as i32;
+            root.draw(&Circle::new(ipt(map.px(g.centre)), radius, fill.filled()))?;
+        }
+        draw_outlines(
+            root,
+            &map,
+            f.grains.iter().map(|g| (g.centre, g.radius)),
+            RGBColor(120, 120, 120),
+        )?;
+        draw_walls(root, &map, &f.walls)?;
+        for g in f.grains.iter().filter(known) {
+            let d = g.displacement;
+            let tip = [g.centre[0] + magnify * d[0], g.centre[1] + magnify * d[1]];
+            draw_arrow(root, map.px(g.centre), map.px(tip))?;
+        }
+        Ok(())
+    })
+}
+
+/// Blue (-1) through white (0) to red (+1).
+fn diverging(t: f64) -> RGBColor {
+    let t = t.clamp(-1.0, 1.0);
+    let lerp =
+        |from: u8, to: u8, s: f64| (from as f64 + (to as f64 - from as f64) * s).round() as u8;
+    let (end, s) = if t < 0.0 {
+        ([33, 102, 172], -t)
+    } else {
+        ([178, 24, 43], t)
+    };
+    RGBColor(
+        lerp(255, end[0], s),
+        lerp(255, end[1], s),
+        lerp(255, end[2], s),
+    )
+}
+
+fn draw_arrow(
+    root: &DrawingArea<BitMapBackend<'_>, Shift>,
+    a: (f64, f64),
+    b: (f64, f64),
+) -> DrawResult {
+    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+    let len = dx.hypot(dy);
+    if len < 1.0 {
+        return Ok(());
+    }
+    root.draw(&PathElement::new(
+        vec![ipt(a), ipt(b)],
+        BLACK.stroke_width(1),
+    ))?;
+    let head = (0.3 * len).min(8.0);
+    let (ux, uy) = (dx / len, dy / len);
+    let back = (b.0 - head * ux, b.1 - head * uy);
+    let side = (-uy * head * 0.5, ux * head * 0.5);
+    let tri = vec![
+        ipt(b),
+        ipt((back.0 + side.0, back.1 + side.1)),
+        ipt((back.0 - side.0, back.1 - side.1)),
+    ];
+    root.draw(&Polygon::new(tri, BLACK.filled()))?;
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Charts.
+
+/// One curve of a chart; points with a non-finite coordinate are gaps.
+#[derive(Debug, Clone)]
+pub struct Series<'a> {
+    pub label: String,
+    pub x: &'a [f64],
+    pub y: &'a [f64],
+    pub colour: [u8; 3],
+    /// Line width (px).
+    pub width: u32,
+    pub dashed: bool,
+    pub markers: bool,
+}
+
+/// A chart of curves in one frame.
+#[derive(Debug, Clone)]
+pub struct LineChart<'a> {
+    pub title: &'a str,
+    pub x_label: &'a str,
+    pub y_label: &'a str,
+    pub series: Vec<Series<'a>>,
+    /// Fixed y range; `None` = fit the data.
+    pub y_range: Option<(f64, f64)>,
+    /// Logarithmic x axis (non-positive x are left out).
+    pub log_x: bool,
+    pub legend: SeriesLabelPosition,
+}
+
+/// The runs of consecutive plottable points of a series, x already on the axis' scale.
+fn runs(s: &Series, log_x: bool) -> Vec<Vec<(f64, f64)>> {
+    let mut out: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
+    for (&x, &y) in s.x.iter().zip(s.y) {
+        let x = if log_x { x.log10() } else { x };
+        if x.is_finite() && y.is_finite() {
+            out.last_mut().expect("never empty").push((x, y));
+        } else if !out.last().expect("never empty").is_empty() {
+            out.push(Vec::new());
+        }
+    }
+    out.retain(|r| !r.is_empty());
+    out
+}
+
+/// A padded range over values; a degenerate or empty one is widened to something drawable.
+fn span(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+        (a.min(v), b.max(v))
+    });
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    let d = if hi > lo {
+        (hi - lo) * pad
+    } else {
+        0.5 * lo.abs().max(1e-12)
+    };
+    (lo - d, hi + d)
+}
+
+/// Tick label of a log-scale axis at log10 value `v`.
+fn log_label(v: f64) -> String {
+    if (v - v.round()).abs() < 1e-9 {
+        format!("1e{}", v.round())
+    } else {
+        format!("{:.1e}", 10f64.powf(v))
+    }
+}
+
+/// Draw a line chart.
+pub fn line_chart(path: &Path, c: &LineChart) -> Result<(), ReportError> {
+    let all: Vec<Vec<Vec<(f64, f64)>>> = c.series.iter().map(|s| runs(s, c.log_x)).collect();
+    let points = || all.iter().flatten().flatten();
+    let xr = span(points().map(|p| p.0), 0.02);
+    let yr = c
+        .y_range
+        .unwrap_or_else(|| span(points().map(|p| p.1), 0.05));
+    render_png(path, CHART_SIZE, None, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(c.title, (FAMILY, 24))
+            .margin(15)
+            .x_label_area_size(50)
+            .y_label_area_size(80)
+            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)?;
+        let x_fmt = |v: &f64| {
+            if c.log_x {
+                log_label(*v)
+            } else {
+                format!("{v:.3}")
+            }
+        };
+        chart
+            .configure_mesh()
+            .x_desc(c.x_label)
+            .y_desc(c.y_label)
+            .label_style((FAMILY, 15))
+            .axis_desc_style((FAMILY, 17))
+            .x_label_formatter(&x_fmt)
+            .draw()?;
+        for (s, runs) in c.series.iter().zip(&all) {
+            let style = rgb(s.colour).stroke_width(s.width);
+            for (k, run) in runs.iter().enumerate() {
+                let drawn = if s.dashed {
+                    chart.draw_series(DashedLineSeries::new(run.iter().copied(), 10, 6, style))?
+                } else {
+                    chart.draw_series(LineSeries::new(run.iter().copied(), style))?
+                };
+                if k == 0 {
+                    let dashed = s.dashed;
+                    drawn.label(s.label.clone()).legend(move |(x, y)| {
+                        let end = if dashed { x + 10 } else { x + 24 };
+                        PathElement::new(vec![(x, y), (end, y)], style)
+                    });
+                }
+                if s.markers {
+                    chart.draw_series(
+                        run.iter()
+                            .map(|&p| Circle::new(p, 3, rgb(s.colour).filled())),
+                    )?;
+                }
+            }
+        }
+        chart
+            .configure_series_labels()
+            .position(c.legend.clone())
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FAMILY, 15))
+            .draw()?;
+        Ok(())
+    })
+}
+
+/// The Weber stresses of one method over the states (Pa; NaN where it did not run).
+#[derive(Debug, Clone, Copy)]
+pub struct MethodStress<'a> {
+    pub method: &'a str,
+    pub colour: [u8; 3],
+    pub sigma_xx_pa: &'a [f64],
+    pub sigma_yy_pa: &'a [f64],
+}
+
+/// Stress evolution (paper Fig. 10): machine sigma_xx (dashed) and sigma_yy (solid), wide,
+/// against each method's Weber stresses (thin, with markers), in kPa, over `x` (strain, time
+/// or state).
+pub fn stress_evolution(
+    path: &Path,
+    x_label: &str,
+    x: &[f64],
+    machine_xx_pa: &[f64],
+    machine_yy_pa: &[f64],
+    methods: &[MethodStress],
+) -> Result<(), ReportError> {
+    let kpa = |v: &[f64]| v.iter().map(|s| s / 1e3).collect::<Vec<f64>>();
+    let machine = [kpa(machine_xx_pa), kpa(machine_yy_pa)];
+    let weber: Vec<[Vec<f64>; 2]> = methods
+        .iter()
+        .map(|m| [kpa(m.sigma_xx_pa), kpa(m.sigma_yy_pa)])
+        .collect();
+    let mut series = Vec::new();
+    for (k, comp) in ["xx", "yy"].into_iter().enumerate() {
+        series.push(Series {
+            label: format!("machine σ{comp}"),
+            x,
+            y: &machine[k],
+            colour: MACHINE,
+            width: 4,
+            dashed: k == 0,
+            markers: false,
+        });
+        for (m, w) in methods.iter().zip(&weber) {
+            series.push(Series {
+                label: format!("{} σ{comp}", m.method),
+                x,
+                y: &w[k],
+                colour: m.colour,
+                width: 1,
+                dashed: k == 0,
+                markers: true,
+            });
+        }
+    }
+    line_chart(
+        path,
+        &LineChart {
+            title: "Stress: machine against Weber stress of the inferred forces",
+            x_label,
+            y_label: "stress (kPa, compression positive)",
+            series,
+            y_range: None,
+            log_x: false,
+            legend: SeriesLabelPosition::UpperLeft,
+        },
+    )
+}
+
+/// One method's values of a per-grain or per-state quantity.
+#[derive(Debug, Clone, Copy)]
+pub struct MethodValues<'a> {
+    pub method: &'a str,
+    pub colour: [u8; 3],
+    pub values: &'a [f64],
+}
+
+/// The empirical CDF of the finite values: sorted x and P(X <= x).
+pub fn empirical_cdf(values: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let mut x: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    x.sort_by(f64::total_cmp);
+    let n = x.len() as f64;
+    let p = (1..=x.len()).map(|k| k as f64 / n).collect();
+    (x, p)
+}
+
+/// CDF of the distance from equilibrium |F_i| / <f_n> per method (paper Fig. 11), log x.
+/// Zero distances (exact balance) sit at the left edge, a decade below the smallest positive.
+pub fn equilibrium_cdf(path: &Path, methods: &[MethodValues]) -> Result<(), ReportError> {
+    let floor = methods
+        .iter()
+        .flat_map(|m| m.values.iter().copied())
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .fold(f64::INFINITY, f64::min)
+        / 10.0;
+    let cdfs: Vec<(Vec<f64>, Vec<f64>)> = methods
+        .iter()
+        .map(|m| {
+            let (x, p) = empirical_cdf(m.values);
+            (
+                x.into_iter()
+                    .map(|v| if v > 0.0 { v } else { floor })
+                    .collect(),
+                p,
+            )
+        })
+        .collect();
+    let series = methods
+        .iter()
+        .zip(&cdfs)
+        .map(|(m, (x, p))| Series {
+            label: format!("{} ({} grains)", m.method, x.len()),
+            x,
+            y: p,
+            colour: m.colour,
+            width: 2,
+            dashed: false,
+            markers: false,
+        })
+        .collect();
+    line_chart(
+        path,
+        &LineChart {
+            title: "Distance from equilibrium per grain",
+            x_label: "|F_i| / <f_n>",
+            y_label: "cumulative fraction of grains",
+            series,
+            y_range: Some((0.0, 1.02)),
+            log_x: true,
+            legend: SeriesLabelPosition::UpperLeft,
+        },
+    )
+}
+
+/// Pearson r of one method's fn and ft against truth over the states (NaN where unknown).
+#[derive(Debug, Clone, Copy)]
+pub struct MethodPearson<'a> {
+    pub method: &'a str,
+    pub colour: [u8; 3],
+    pub r_fn: &'a [f64],
+    pub r_ft: &'a [f64],
+}
+
+/// Pearson r of fn (solid) and ft (dashed) per method against strain (paper Figs. 2-5).
+pub fn pearson_evolution(
+    path: &Path,
+    strain: &[f64],
+    methods: &[MethodPearson],
+) -> Result<(), ReportError> {
+    let mut series = Vec::new();
+    for m in methods {
+        for (name, r, dashed) in [("fn", m.r_fn, false), ("ft", m.r_ft, true)] {
+            series.push(Series {
+                label: format!("{} {name}", m.method),
+                x: strain,
+                y: r,
+                colour: m.colour,
+                width: 2,
+                dashed,
+                markers: true,
+            });
+        }
+    }
+    let lowest = methods
+        .iter()
+        .flat_map(|m| m.r_fn.iter().chain(m.r_ft))
+        .copied()
+        .filter(|r| r.is_finite())
+        .fold(0.0, f64::min);
+    line_chart(
+        path,
+        &LineChart {
+            title: "Pearson r of inferred against true forces",
+            x_label: "strain ε_yy",
+            y_label: "Pearson r",
+            series,
+            y_range: Some((lowest - 0.02, 1.02)),
+            log_x: false,
+            legend: SeriesLabelPosition::LowerRight,
+        },
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::testing::*;
+    use super::*;
+    use crate::frame::{Body, WallSide};
+
+    const WALLS: Walls = Walls {
+        x_left: 0.0,
+        x_right: 0.2,
+        y_bottom: 0.0,
+        y_top: 0.1,
+    };
+
+    fn grain(x: f64, y: f64) -> Grain {
+        Grain {
+            centre: [x, y],
+            radius: 0.01,
+            theta: 0.0,
+        }
+    }
+
+    #[test]
+    fn chain_map_draws_strong_chains_wide_and_skips_tensile_ones() {
+        let grains = [grain(0.05, 0.05), grain(0.07, 0.05), grain(0.15, 0.05)];
+        let c01 = Contact::between_grains(0, &grains[0], 1, &grains[1]);
+        let c2w = Contact::with_wall(2, &grains[2], WallSide::Right, &WALLS);
+        let forces = [
+            ContactForce {
+                fn_: 100.0,
+                ft: 0.0,
+            },
+            ContactForce { fn_: -5.0, ft: 0.0 },
+        ];
+        let segments = branch_segments(&grains, &[c01, c2w], &forces);
+        assert_eq!(segments[1].to, c2w.point);
+        assert_eq!(c2w.j, Body::Wall(WallSide::Right));
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("chains.png");
+        let m = ChainMap {
+            title: "state 0, CDM",
+            walls: WALLS,
+            grains: &grains,
+            segments: &segments,
+            backdrop: None,
+            width_px: 840,
+            colour: [0, 0, 0],
+        };
+        force_chain_map(&p, &m).unwrap();
+        let img = read_png(&p);
+        // 800 px over 0.2 m: 4000 px/m; the box is 400 px high under the title band.
+        assert_eq!(img.dimensions(), (840, 40 + 40 + 400));
+        let (map, _) = BoxMap::new(&WALLS, 840);
+        let (u, v) = map.px([0.06, 0.05]);
+        // The chain is 0.6 mean radii = 24 px wide: black 10 px off its axis.
+        assert_eq!(img.get_pixel(u as u32, v as u32 - 10).0, [0, 0, 0]);
+        assert_ne!(img.get_pixel(u as u32, v as u32 - 14).0, [0, 0, 0]);
+        // The tensile wall contact is not drawn: no black between grain 2 and the wall.
+        let (u2, v2) = map.px([0.165, 0.05]);
+        assert_eq!(
+            ink(
+                &img,
+                (u2 as u32 - 5, v2 as u32 - 2),
+                (u2 as u32 + 5, v2 as u32 + 2)
+            ),
+            0
+        );
+        assert!(ink(&img, (0, 0), (840, 40)) > 200, "title drawn");
+    }
+
+    #[test]
+    fn chain_map_over_the_picture_shows_the_picture() {
+        let frame = PixelFrame {
+            pixel_size_m: 5e-4,
+            height_px: 200.0,
+        };
+        let picture = image::GrayImage::from_fn(400, 200, |u, _| {
+            image::Luma([if u < 200 { 0 } else { 255 }])
+        });
+        let grains = [grain(0.05, 0.05)];
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("over.png");
+        let m = ChainMap {
+            title: "over the picture",
+            walls: WALLS,
+            grains: &grains,
+            segments: &[],
+            backdrop: Some(Backdrop {
+                picture: &picture,
+                frame,
+            }),
+            width_px: 420,
+            colour: CDM,
+        };
+        force_chain_map(&p, &m).unwrap();
+        let img = read_png(&p);
+        let (map, _) = BoxMap::new(&WALLS, 420);
+        let (ul, v) = map.px([0.03, 0.08]);
+        let (ur, _) = map.px([0.17, 0.08]);
+        assert_eq!(
+            img.get_pixel(ul as u32, v as u32).0,
+            [128, 128, 128],
+            "dark half, lightened"
+        );
+        assert_eq!(
+            img.get_pixel(ur as u32, v as u32).0,
+            [255, 255, 255],
+            "white half"
+        );
+    }
+
+    #[test]
+    fn field_colours_rotation_and_greys_lost_grains() {
+        let grains = [
+            FieldGrain {
+                centre: [0.05, 0.05],
+                radius: 0.01,
+                displacement: [1e-4, 0.0],
+                rotation: 0.01,
+            },
+            FieldGrain {
+                centre: [0.1, 0.05],
+                radius: 0.01,
+                displacement: [0.0, 0.0],
+                rotation: -0.01,
+            },
+            FieldGrain {
+                centre: [0.15, 0.05],
+                radius: 0.01,
+                displacement: [f64::NAN, 0.0],
+                rotation: 0.0,
+            },
+        ];
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("field.png");
+        displacement_field(
+            &p,
+            &Field {
+                title: "field",
+                walls: WALLS,
+                grains: &grains,
+                width_px: 820,
+            },
+        )
+        .unwrap();
+        let img = read_png(&p);
+        let (map, _) = BoxMap::new(&WALLS, 820);
+        let at = |x: f64, y: f64| {
+            let (u, v) = map.px([x, y]);
+            img.get_pixel(u as u32, v as u32).0
+        };
+        assert_eq!(at(0.05, 0.055), [178, 24, 43], "counter-clockwise: red");
+        assert_eq!(at(0.1, 0.055), [33, 102, 172], "clockwise: blue");
+        assert_eq!(at(0.15, 0.055), [160, 160, 160], "unknown: grey");
+        // The arrow of grain 0 points +x, 1.5 mean radii long: black on its axis.
+        assert_eq!(at(0.058, 0.05), [0, 0, 0]);
+    }
+
+    #[test]
+    fn charts_draw_each_series_and_break_at_missing_values() {
+        let dir = tempfile::tempdir().unwrap();
+        let x = [0.0, 0.01, 0.02, 0.03];
+        let p = dir.path().join("stress.png");
+        let nan = f64::NAN;
+        stress_evolution(
+            &p,
+            "strain",
+            &x,
+            &[1e5, 1.1e5, 1.2e5, 1.3e5],
+            &[1e5, 2e5, 3e5, 4e5],
+            &[
+                MethodStress {
+                    method: "CEM",
+                    colour: CEM,
+                    sigma_xx_pa: &[1e5, 1e5, 1e5, 1e5],
+                    sigma_yy_pa: &[1e5, 2e5, 3e5, 4e5],
+                },
+                MethodStress {
+                    method: "CDM",
+                    colour: CDM,
+                    sigma_xx_pa: &[nan; 4],
+                    sigma_yy_pa: &[nan; 4],
+                },
+            ],
+        )
+        .unwrap();
+        let img = read_png(&p);
+        assert_eq!(img.dimensions(), CHART_SIZE);
+        assert!(count_colour(&img, CEM) > 300, "CEM drawn");
+        // CDM has no finite value: only its legend swatches are red.
+        assert!(count_colour(&img, CDM) < 150, "{}", count_colour(&img, CDM));
+        let p = dir.path().join("pearson.png");
+        pearson_evolution(
+            &p,
+            &x,
+            &[MethodPearson {
+                method: "CEM",
+                colour: CEM,
+                r_fn: &[0.9, 0.95, nan, 0.99],
+                r_ft: &[0.5, 0.6, 0.7, 0.8],
+            }],
+        )
+        .unwrap();
+        assert!(count_colour(&read_png(&p), CEM) > 300);
+    }
+
+    #[test]
+    fn cdf_is_the_empirical_one_on_a_log_axis() {
+        let (x, p) = empirical_cdf(&[3.0, f64::NAN, 1.0, 2.0, 2.0]);
+        assert_eq!(x, [1.0, 2.0, 2.0, 3.0]);
+        assert_eq!(p, [0.25, 0.5, 0.75, 1.0]);
+        assert_eq!(log_label(-3.0), "1e-3");
+        assert_eq!(log_label(0.5), "3.2e0");
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("cdf.png");
+        let cem: Vec<f64> = (1..200).map(|k| 1e-3 * k as f64).collect();
+        let cdm: Vec<f64> = (0..200).map(|k| 1e-7 * k as f64).collect();
+        equilibrium_cdf(
+            &p,
+            &[
+                MethodValues {
+                    method: "CEM",
+                    colour: CEM,
+                    values: &cem,
+                },
+                MethodValues {
+                    method: "CDM",
+                    colour: CDM,
+                    values: &cdm,
+                },
+            ],
+        )
+        .unwrap();
+        let img = read_png(&p);
+        assert!(count_colour(&img, CEM) > 200 && count_colour(&img, CDM) > 200);
+        // CDM is the left curve: its pixels lie left of CEM's on average.
+        let mean_u = |c: [u8; 3]| {
+            let (mut s, mut n) = (0.0, 0.0);
+            for (u, _, px) in img.enumerate_pixels() {
+                if (0..3).all(|k| (px.0[k] as i32 - c[k] as i32).abs() <= 40) {
+                    s += u as f64;
+                    n += 1.0;
+                }
+            }
+            s / n
+        };
+        assert!(mean_u(CDM) < mean_u(CEM));
+    }
+
+    #[test]
+    fn ranges_survive_empty_and_flat_data() {
+        assert_eq!(span(std::iter::empty(), 0.1), (0.0, 1.0));
+        let (lo, hi) = span([2.0, 2.0].into_iter(), 0.1);
+        assert!(lo < 2.0 && hi > 2.0);
+        let s = Series {
+            label: String::new(),
+            x: &[1.0, 2.0, 3.0, 4.0],
+            y: &[1.0, f64::NAN, 3.0, 4.0],
+            colour: CEM,
+            width: 1,
+            dashed: false,
+            markers: false,
+        };
+        assert_eq!(
+            runs(&s, false),
+            vec![vec![(1.0, 1.0)], vec![(3.0, 3.0), (4.0, 4.0)]]
+        );
+        assert_eq!(runs(&s, true)[1][1], (4f64.log10(), 4.0));
+    }
+}

@@ -15,4 +15,5 @@ pub mod config;
 pub mod frame;
 pub mod io;
 pub mod mechanics;
+pub mod pipeline;
 pub mod report;

@@ -17,6 +17,8 @@ pub mod forces;
 pub mod frame;
 pub mod io;
 pub mod mechanics;
+pub mod pipeline;
+pub mod report;
 pub mod score;
 pub mod synth;
 pub mod track;

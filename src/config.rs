@@ -228,6 +228,18 @@ pub struct Report {
     pub background: Background,
 }
 
+impl Report {
+    /// The states that get a force-chain map and a field, among the states `run` of a run.
+    pub fn map_states_in(&self, run: Range<usize>) -> Vec<usize> {
+        match &self.map_states {
+            Some(list) => list.iter().copied().filter(|s| run.contains(s)).collect(),
+            None if run.is_empty() => Vec::new(),
+            None if run.len() == 1 => vec![run.start],
+            None => vec![run.start, run.end - 1],
+        }
+    }
+}
+
 /// One experiment, every setting resolved (SI units, absolute paths).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Experiment {
@@ -301,7 +313,8 @@ impl Campaign {
         let ctx = Ctx { path, text };
         let raw: RawCampaign = toml::from_str(text)
             .map_err(|e| ctx.error(e.span(), e.message().trim_end().to_string()))?;
-        let base = normalize(&absolute(path.parent().unwrap_or(Path::new(""))));
+        let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
+        let base = normalize(&absolute(dir.unwrap_or(Path::new("."))));
         ctx.resolve(raw, &base)
     }
 
@@ -1166,6 +1179,12 @@ pattern_ratio = 0.6
             e.folder.display()
         );
         assert_eq!(e.cem.normal, CemNormal::Overlap);
+        let bare = Campaign::parse(
+            "[[experiment]]\nname = \"a\"\nfolder = \"b\"\nmethods = [\"cdm\"]\npixel_size_m = 1e-4\n",
+            Path::new("bare.toml"),
+        )
+        .unwrap();
+        assert!(bare.experiments[0].folder.is_absolute());
         let err = Campaign::load(Path::new("/no/such/campaign.toml")).unwrap_err();
         assert!(err.to_string().contains("/no/such/campaign.toml"), "{err}");
     }
@@ -1192,6 +1211,15 @@ pattern_ratio = 0.6
             5..5
         );
         assert_eq!(GapThreshold::RadiusFraction(0.1).metres(2.0), 0.2);
+        let mut report = Report {
+            map_states: None,
+            background: Background::White,
+        };
+        assert_eq!(report.map_states_in(2..6), vec![2, 5]);
+        assert_eq!(report.map_states_in(3..4), vec![3]);
+        assert!(report.map_states_in(3..3).is_empty());
+        report.map_states = Some(vec![0, 4, 9]);
+        assert_eq!(report.map_states_in(2..6), vec![4]);
     }
 
     #[test]

@@ -9,6 +9,7 @@
 //! thread or order produced each state. The ledger carries a fingerprint of the experiment's
 //! inputs and settings: when it differs, the old parts are stale and are discarded.
 
+use crate::io::experiment::ExperimentFolder;
 use crate::io::{IoError, atomic_write};
 use serde::{Serialize, de::DeserializeOwned};
 use std::collections::{BTreeMap, BTreeSet};
@@ -250,6 +251,32 @@ pub fn fingerprint(parts: &[&[u8]]) -> String {
     format!("{h:016x}")
 }
 
+/// The fingerprint of an experiment's run: its resolved configuration, its machine.csv, and
+/// each picture's name, size and modification time (a picture replaced or touched makes the
+/// old results stale without reading 80-Mpixel files).
+pub fn experiment_fingerprint(
+    resolved_config: &str,
+    folder: &ExperimentFolder,
+) -> Result<String, IoError> {
+    let machine = fs::read(&folder.machine_csv).map_err(|e| IoError::io(&folder.machine_csv, e))?;
+    let mut pictures = Vec::new();
+    for p in &folder.pictures {
+        let meta = fs::metadata(p).map_err(|e| IoError::io(p, e))?;
+        let modified = meta
+            .modified()
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_nanos());
+        pictures.push(format!("{}\t{}\t{modified}\n", p.display(), meta.len()));
+    }
+    let pictures = pictures.concat();
+    Ok(fingerprint(&[
+        resolved_config.as_bytes(),
+        &machine,
+        pictures.as_bytes(),
+    ]))
+}
+
 /// `0-57 60 62-64`.
 fn ranges(states: &BTreeSet<usize>) -> String {
     let mut words = Vec::new();
@@ -489,6 +516,29 @@ mod tests {
         let again = Ledger::open(dir.path(), "f").unwrap();
         assert_eq!(again.resumed(), 64);
         assert!(again.pending("cdm", 0..64).is_empty());
+    }
+
+    #[test]
+    fn the_experiment_fingerprint_follows_settings_machine_data_and_pictures() {
+        let dir = tempfile::tempdir().unwrap();
+        fs::create_dir(dir.path().join("images")).unwrap();
+        fs::write(dir.path().join("images/a.png"), b"one").unwrap();
+        let machine = "image,time_s,sigma_xx_pa,sigma_yy_pa,x_left_m,x_right_m,y_bottom_m,y_top_m\n\
+                       a.png,0,1,1,0,1,0,1\n";
+        fs::write(dir.path().join("machine.csv"), machine).unwrap();
+        let folder = ExperimentFolder::open(dir.path()).unwrap();
+        let f0 = experiment_fingerprint("cfg", &folder).unwrap();
+        assert_eq!(experiment_fingerprint("cfg", &folder).unwrap(), f0);
+        assert_ne!(experiment_fingerprint("cfg2", &folder).unwrap(), f0);
+        fs::write(
+            dir.path().join("machine.csv"),
+            machine.replace(",0,1,1,", ",0,2,1,"),
+        )
+        .unwrap();
+        let f1 = experiment_fingerprint("cfg", &folder).unwrap();
+        assert_ne!(f1, f0);
+        fs::write(dir.path().join("images/a.png"), b"longer").unwrap();
+        assert_ne!(experiment_fingerprint("cfg", &folder).unwrap(), f1);
     }
 
     #[test]

@@ -138,9 +138,11 @@ fn mirror(i: isize, n: usize) -> usize {
     (if k < n as isize { k } else { period - k }) as usize
 }
 
+/// Integer and fractional parts of a local coordinate, which is >= 1 for contained points
+/// (so truncation is floor).
 fn split(x: f64) -> (usize, f64) {
-    let f = x.floor();
-    (f as usize, x - f)
+    let i = x as usize;
+    (i, x - i as f64)
 }
 
 fn dot4(row: &[f32], w: &[f64; 4]) -> f64 {

@@ -39,11 +39,33 @@ pub struct RefineSettings {
 
 /// Target position (u, v) of pattern offset `p` for displacement `t` and rotation `theta`.
 pub fn warp(centre: [f64; 2], t: [f64; 2], theta: f64, p: [f64; 2]) -> [f64; 2] {
-    let (s, c) = theta.sin_cos();
-    [
-        centre[0] + t[0] + c * p[0] + s * p[1],
-        centre[1] + t[1] - s * p[0] + c * p[1],
-    ]
+    Rigid::new(centre, t, theta).apply(p)
+}
+
+/// The rigid map p -> centre + t + R(theta) p, with its sine and cosine computed once.
+#[derive(Debug, Clone, Copy)]
+struct Rigid {
+    origin: [f64; 2],
+    sin: f64,
+    cos: f64,
+}
+
+impl Rigid {
+    fn new(centre: [f64; 2], t: [f64; 2], theta: f64) -> Rigid {
+        let (sin, cos) = theta.sin_cos();
+        Rigid {
+            origin: [centre[0] + t[0], centre[1] + t[1]],
+            sin,
+            cos,
+        }
+    }
+
+    fn apply(&self, p: [f64; 2]) -> [f64; 2] {
+        [
+            self.origin[0] + self.cos * p[0] + self.sin * p[1],
+            self.origin[1] - self.sin * p[0] + self.cos * p[1],
+        ]
+    }
 }
 
 /// Gauss-Newton from (t0, theta0); `size` is the target picture's (width, height).
@@ -105,9 +127,10 @@ fn visible_points(
     margin: f64,
 ) -> Vec<usize> {
     let (w, h) = (size.0 as f64, size.1 as f64);
+    let map = Rigid::new(pattern.centre, t, theta);
     (0..pattern.offsets.len())
         .filter(|&i| {
-            let q = warp(pattern.centre, t, theta, pattern.offsets[i]);
+            let q = map.apply(pattern.offsets[i]);
             let (x, y) = (q[0] - 0.5, q[1] - 0.5);
             x >= 1.0
                 && y >= 1.0
@@ -148,8 +171,9 @@ fn moments(
     theta: f64,
 ) -> Moments {
     let (mut sw, mut sf, mut sg, mut sff, mut sgg, mut sfg) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let map = Rigid::new(pattern.centre, t, theta);
     for &i in used {
-        let q = warp(pattern.centre, t, theta, pattern.offsets[i]);
+        let q = map.apply(pattern.offsets[i]);
         let g = tile.value(q[0] - 0.5, q[1] - 0.5);
         let (f, w) = (pattern.values[i], pattern.weights[i]);
         sw += w;
@@ -199,27 +223,46 @@ fn gauss_newton_step(
     a: f64,
     b: f64,
 ) -> Option<Vector5<f64>> {
-    let (s, c) = theta.sin_cos();
-    let mut hess = Matrix5::<f64>::zeros();
-    let mut grad = Vector5::<f64>::zeros();
+    let map = Rigid::new(pattern.centre, t, theta);
+    let (s, c) = (map.sin, map.cos);
+    // Upper triangle of the normal matrix and the gradient, accumulated in plain arrays.
+    let mut h = [0.0f64; 15];
+    let mut gr = [0.0f64; 5];
     for &i in used {
         let p = pattern.offsets[i];
-        let q = warp(pattern.centre, t, theta, p);
+        let q = map.apply(p);
         let g = tile.sample(q[0] - 0.5, q[1] - 0.5);
         let w = pattern.weights[i];
         let e = a * g.value + b - pattern.values[i];
         let du_dth = -s * p[0] + c * p[1];
         let dv_dth = -c * p[0] - s * p[1];
-        let j = Vector5::new(
+        let j = [
             a * g.dx,
             a * g.dy,
             a * (g.dx * du_dth + g.dy * dv_dth),
             g.value,
             1.0,
-        );
-        hess.syger(w, &j, &j, 1.0);
-        grad.axpy(w * e, &j, 1.0);
+        ];
+        let mut k = 0;
+        for r in 0..5 {
+            let wj = w * j[r];
+            gr[r] += wj * e;
+            for jc in &j[r..] {
+                h[k] += wj * jc;
+                k += 1;
+            }
+        }
     }
+    let mut hess = Matrix5::<f64>::zeros();
+    let mut k = 0;
+    for r in 0..5 {
+        for col in r..5 {
+            hess[(r, col)] = h[k];
+            hess[(col, r)] = h[k];
+            k += 1;
+        }
+    }
+    let grad = Vector5::from_column_slice(&gr);
     hess.cholesky().map(|ch| -ch.solve(&grad))
 }
 

@@ -156,6 +156,8 @@ const SPECTRUM_ANGLES: usize = 288;
 /// If the angle about the matched centres differs from the spectral one by more than this
 /// (rad), the translation is searched again with it.
 const ANGLE_RESEARCH: f64 = 0.05;
+/// Ring spacing (px) of the polar resampling about the matched centres.
+const POLAR_RING_STEP: f64 = 2.0;
 
 impl Tracker {
     pub fn new(params: TrackParams) -> Tracker {
@@ -203,6 +205,7 @@ impl Tracker {
         let ref_tile = reference_tile(reference, &pattern);
         let refined = self
             .locate(
+                reference,
                 &ref_tile,
                 target,
                 &pattern,
@@ -256,6 +259,7 @@ impl Tracker {
         };
         let refined = self
             .locate(
+                reference,
                 &ref_tile,
                 target,
                 &pattern,
@@ -331,6 +335,7 @@ impl Tracker {
     #[allow(clippy::too_many_arguments)]
     pub fn locate(
         &mut self,
+        reference: &Picture,
         ref_tile: &SplineTile,
         target: &Picture,
         pattern: &Pattern,
@@ -342,7 +347,7 @@ impl Tracker {
     ) -> Option<Coarse> {
         let c1 = [grain.u + prediction.du, grain.v + prediction.dv];
         let mut angles =
-            self.spectral_angles(ref_tile, target, pattern, c1, prediction.dtheta, hypotheses);
+            self.spectral_angles(reference, target, pattern, c1, prediction.dtheta, hypotheses);
         if hypotheses > 1 {
             angles.push(prediction.dtheta);
         }
@@ -541,7 +546,7 @@ impl Tracker {
     /// (predicted - pi/2, predicted + pi/2], best first.
     fn spectral_angles(
         &mut self,
-        ref_tile: &SplineTile,
+        reference: &Picture,
         target: &Picture,
         pattern: &Pattern,
         c1: [f64; 2],
@@ -551,15 +556,11 @@ impl Tracker {
         let n = fft_size(2 * pattern.radius.ceil() as usize + 2);
         let a = self.log_spectrum_polar(
             n,
-            |x, y| ref_tile.value(x, y),
+            |x, y| nearest(reference, x, y),
             pattern.centre,
             pattern.radius,
         );
-        let tile_ok = |x: f64, y: f64| {
-            target.data[clamp(y.round() as isize, target.height) * target.width
-                + clamp(x.round() as isize, target.width)] as f64
-        };
-        let b = self.log_spectrum_polar(n, tile_ok, c1, pattern.radius);
+        let b = self.log_spectrum_polar(n, |x, y| nearest(target, x, y), c1, pattern.radius);
         let corr = self.angular_correlation(&a, &b, SPECTRUM_ANGLES);
         let bin = PI / SPECTRUM_ANGLES as f64;
         peaks(&corr, count)
@@ -611,7 +612,8 @@ impl Tracker {
         let mut spec = vec![Complex32::default(); fft.spectrum_len()];
         fft.forward(&mut img, &mut spec);
         let nc = n / 2 + 1;
-        let mag = |kx: usize, ky: usize| (spec[kx * n + ky].norm() as f64 + 1e-12).ln();
+        let log_mag: Vec<f64> = spec.iter().map(|c| (c.norm() as f64 + 1e-12).ln()).collect();
+        let mag = |kx: usize, ky: usize| log_mag[kx * n + ky];
         let rings: Vec<f64> = (3..=n / 4).map(|k| k as f64).collect();
         let mut out = Vec::with_capacity(rings.len() * SPECTRUM_ANGLES);
         for &k in &rings {
@@ -656,7 +658,7 @@ impl Tracker {
             centre[1] - 0.5 - reach,
             centre[1] - 0.5 + reach,
         );
-        let angles = fft_size((2.0 * PI * pattern.radius).ceil() as usize);
+        let angles = fft_size((PI * pattern.radius).ceil() as usize);
         let r_in = 0.25 * pattern.radius;
         let r_out = pattern.radius - 1.0;
         let a = polar_grid(ref_tile, pattern.centre, r_in, r_out, angles);
@@ -705,7 +707,7 @@ impl Tracker {
 /// The spline tile of the reference picture that the pre-rotated template and the polar
 /// resampling read.
 fn reference_tile(reference: &Picture, pattern: &Pattern) -> SplineTile {
-    let reach = pattern.radius * std::f64::consts::SQRT_2 + 3.0;
+    let reach = pattern.radius + 3.0;
     let [u, v] = pattern.centre;
     SplineTile::around(
         reference,
@@ -716,7 +718,7 @@ fn reference_tile(reference: &Picture, pattern: &Pattern) -> SplineTile {
     )
 }
 
-/// Polar resampling about `centre` (u, v): rings every pixel from r_in to r_out, `angles`
+/// Polar resampling about `centre` (u, v): rings every [`POLAR_RING_STEP`] px from r_in to r_out, `angles`
 /// samples each over [0, 2 pi) (angle measured from +u toward +v), ring means removed.
 fn polar_grid(
     tile: &SplineTile,
@@ -725,13 +727,15 @@ fn polar_grid(
     r_out: f64,
     angles: usize,
 ) -> Vec<f64> {
-    let rings = ((r_out - r_in).floor() as usize).max(1);
+    let rings = ((r_out - r_in) / POLAR_RING_STEP).floor() as usize + 1;
+    let trig: Vec<(f64, f64)> = (0..angles)
+        .map(|a| (2.0 * PI * a as f64 / angles as f64).sin_cos())
+        .collect();
     let mut out = Vec::with_capacity(rings * angles);
     for ring in 0..rings {
-        let r = r_in + ring as f64;
+        let r = r_in + POLAR_RING_STEP * ring as f64;
         let start = out.len();
-        for a in 0..angles {
-            let (s, c) = (2.0 * PI * a as f64 / angles as f64).sin_cos();
+        for &(s, c) in &trig {
             let (x, y) = (centre[0] + r * c - 0.5, centre[1] + r * s - 0.5);
             out.push(if tile.contains(x, y) {
                 tile.value(x, y)
@@ -747,6 +751,11 @@ fn polar_grid(
 fn remove_mean(v: &mut [f64]) {
     let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
     v.iter_mut().for_each(|x| *x -= mean);
+}
+
+/// The pixel nearest to array coordinates (x, y), clamped to the picture.
+fn nearest(pic: &Picture, x: f64, y: f64) -> f64 {
+    pic.data[clamp(y.round() as isize, pic.height) * pic.width + clamp(x.round() as isize, pic.width)] as f64
 }
 
 fn clamp(i: isize, n: usize) -> usize {

@@ -256,6 +256,8 @@ fn report_common(rows: &[(String, f64, StateScore)]) {
         .filter(|r| r.0 == "1x" && r.2.state % widest == 0 && r.2.state > 0)
         .map(|r| r.2.state)
         .collect();
+    let stride = common.len().div_ceil(10).max(1);
+    let common: Vec<usize> = common.into_iter().rev().step_by(stride).rev().collect();
     let mut head = "run        r_ft at strain".to_string();
     for s in &common {
         let e = rows.iter().find(|r| r.2.state == *s).map_or(0.0, |r| r.1);

@@ -1,9 +1,10 @@
-//! Speed of contact detection (neighbour grid against all pairs) and of the rank of the
-//! equilibrium matrix, on a 1852-grain packing like the paper's.
+//! Speed of contact detection (neighbour grid against all pairs), of the rank of the
+//! equilibrium matrix and of one CEM step, on a 1852-grain packing like the paper's.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use grainforce::contacts::detect_contacts;
-use grainforce::frame::{Grain, Walls};
+use grainforce::forces::cem::{CemParams, CemState, NormalLaw, step};
+use grainforce::frame::{ContactForce, Grain, Walls};
 use grainforce::mechanics::network::equilibrium_rank;
 use rand::{Rng, SeedableRng};
 use std::hint::black_box;
@@ -73,6 +74,41 @@ fn bench(c: &mut Criterion) {
     });
     g.bench_function("equilibrium_rank_1852", |b| {
         b.iter(|| equilibrium_rank(black_box(&grains), &contacts, &vec![true; contacts.len()]))
+    });
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(2);
+    let moved: Vec<Grain> = grains
+        .iter()
+        .map(|g| Grain {
+            centre: [
+                g.centre[0] + rng.random_range(-1e-7..1e-7),
+                g.centre[1] + rng.random_range(-1e-7..1e-7),
+            ],
+            radius: g.radius,
+            theta: g.theta + rng.random_range(-1e-4..1e-4),
+        })
+        .collect();
+    let moved_contacts = detect_contacts(&moved, &walls, threshold);
+    let a = CemState {
+        grains: &grains,
+        walls,
+        contacts: &contacts,
+    };
+    let b = CemState {
+        grains: &moved,
+        walls,
+        contacts: &moved_contacts,
+    };
+    let forces = vec![ContactForce { fn_: 10.0, ft: 1.0 }; contacts.len()];
+    let p = CemParams {
+        k_n: 5e7,
+        k_t: 5e7,
+        mu: 0.5,
+        mu_wall: 0.0,
+        normal: NormalLaw::Incremental,
+        window: 1,
+    };
+    g.bench_function("cem_step_1852", |bch| {
+        bch.iter(|| step(black_box(&a), &forces, &b, &p))
     });
     g.finish();
 }

@@ -11,6 +11,7 @@
 //! [`synth`] makes ground truth (MD simulation and speckle rendering) and never calls the
 //! methods it judges. [`frame`] holds the frames and small shared types, [`io`] the files.
 
+pub mod detect;
 pub mod frame;
 pub mod io;
 pub mod mechanics;

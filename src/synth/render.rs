@@ -664,6 +664,78 @@ pub fn write_picture(
     write_gray(path, picture, opts.bit_depth, opts.format)
 }
 
+/// A random cluster of touching disks `[u, v, r]` (px) for tests and benches of the stages that
+/// read pictures: each disk is placed tangent to a random earlier one (overlapping it by
+/// `overlap` px), and kept if it overlaps no other by more and stays `margin` px inside the
+/// picture. Stops at `count` disks or after 200 attempts per disk.
+pub fn touching_disks(
+    width: f64,
+    height: f64,
+    radii: (f64, f64),
+    count: usize,
+    overlap: f64,
+    margin: f64,
+    seed: u64,
+) -> Vec<[f64; 3]> {
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let mut disks: Vec<[f64; 3]> = Vec::with_capacity(count);
+    let first = rng.random_range(radii.0..=radii.1);
+    disks.push([width / 2.0, height / 2.0, first]);
+    let mut attempts = 0;
+    while disks.len() < count && attempts < 200 * count {
+        attempts += 1;
+        let a = disks[rng.random_range(0..disks.len())];
+        let r = rng.random_range(radii.0..=radii.1);
+        let phi = rng.random_range(0.0..2.0 * PI);
+        let d = a[2] + r - overlap;
+        let (u, v) = (a[0] + d * phi.cos(), a[1] + d * phi.sin());
+        let inside = u - r >= margin
+            && v - r >= margin
+            && u + r <= width - margin
+            && v + r <= height - margin;
+        let free = disks
+            .iter()
+            .all(|o| (o[0] - u).hypot(o[1] - v) >= o[2] + r - overlap - 1e-9);
+        if inside && free {
+            disks.push([u, v, r]);
+        }
+    }
+    disks
+}
+
+impl Scene {
+    /// A scene of disks given in pixels `[u, v, r]` (ids in order, no rotation, no walls).
+    pub fn of_pixel_disks(
+        disks: &[[f64; 3]],
+        width: usize,
+        height: usize,
+        pixel_size_m: f64,
+    ) -> Scene {
+        let frame = PixelFrame {
+            pixel_size_m,
+            height_px: height as f64,
+        };
+        let grains = disks
+            .iter()
+            .enumerate()
+            .map(|(i, d)| SceneGrain {
+                id: i as u64,
+                centre: frame.to_metres(d[0], d[1]),
+                radius: d[2] * pixel_size_m,
+                theta: 0.0,
+            })
+            .collect();
+        Scene {
+            grains,
+            walls: None,
+            frame,
+            width_px: width,
+            height_px: height,
+            picture_index: 0,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -969,6 +1041,22 @@ mod tests {
         assert!((mean(&b) - mean(&pic)).abs() < 1e-4);
         assert!((b.get(19, 5) + b.get(20, 5) - 1.0).abs() < 1e-4);
         assert!(b.get(19, 5) > 0.2 && b.get(17, 5) > 0.0 && b.get(10, 5) < 1e-6);
+    }
+
+    #[test]
+    fn touching_disks_touch_and_do_not_overlap() {
+        let d = touching_disks(800.0, 600.0, (30.0, 60.0), 30, 0.2, 5.0, 4);
+        assert_eq!(d.len(), 30);
+        let mut contacts = 0;
+        for (i, a) in d.iter().enumerate() {
+            assert!(a[0] - a[2] >= 5.0 && a[1] + a[2] <= 595.0);
+            for b in &d[i + 1..] {
+                let gap = (a[0] - b[0]).hypot(a[1] - b[1]) - a[2] - b[2];
+                assert!(gap >= -0.2 - 1e-6, "overlap {gap}");
+                contacts += (gap < 0.0) as usize;
+            }
+        }
+        assert!(contacts >= 29, "{contacts} contacts");
     }
 
     #[test]

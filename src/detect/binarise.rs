@@ -1,0 +1,264 @@
+//! Binarisation of a speckled picture into grains (foreground) and voids, on a coarse grid.
+//!
+//! A grain's face is black speckle on white, and the voids are dark too, so a pixel-level
+//! threshold would punch the speckle out of the grains. We therefore threshold a *local
+//! maximum*: the picture is reduced to the maximum of each coarse block (which also makes the
+//! pass cheap on 80-Mpixel pictures): a block of a grain's face nearly always holds some white,
+//! a block of void never does, so the reduced picture is sharply two-level. Otsu's threshold
+//! (histogram at 16-bit resolution, so the full bit depth counts) or a fixed one cuts it; a
+//! morphological closing fills blocks that speckle covered entirely (without growing the grains'
+//! outline or filling pores between grains wider than the closing), and small holes left by
+//! large speckle clusters are filled (small enclosed background components: the pores of a
+//! packing are enclosed too, so the cap on their area matters).
+//! A local mean (box smoothing) was tried first and rejected: it fills the pores of a dense
+//! packing and merges grains. Coordinates: coarse pixel (cx, cy) covers full-resolution
+//! pixels [cx f, (cx+1) f) x [cy f, (cy+1) f).
+
+use rayon::prelude::*;
+
+use crate::io::image::Picture;
+
+/// A coarse single-channel grid (row-major).
+#[derive(Debug, Clone)]
+pub struct Grid<T> {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<T>,
+}
+
+impl<T: Copy> Grid<T> {
+    #[inline]
+    pub fn get(&self, x: usize, y: usize) -> T {
+        self.data[y * self.width + x]
+    }
+}
+
+/// Block maximum of `factor` x `factor` pixels: a block holding any white face pixel is bright,
+/// so black speckle only darkens blocks it covers entirely, while a void stays dark (its noise
+/// maximum is a few sigma above the void level).
+pub fn block_max(pic: &Picture, factor: usize) -> Grid<f32> {
+    let w = pic.width.div_ceil(factor);
+    let h = pic.height.div_ceil(factor);
+    let mut data = vec![f32::NEG_INFINITY; w * h];
+    data.par_chunks_mut(w).enumerate().for_each(|(cy, out)| {
+        let r0 = cy * factor;
+        for r in r0..(r0 + factor).min(pic.height) {
+            for (chunk, o) in pic.row(r).chunks(factor).zip(out.iter_mut()) {
+                *o = chunk.iter().copied().fold(*o, f32::max);
+            }
+        }
+    });
+    Grid {
+        width: w,
+        height: h,
+        data,
+    }
+}
+
+/// Square structuring-element filter of half-width k on a mask: dilation (`grow`) sets a pixel
+/// if any pixel within k (Chebyshev) is set, erosion clears it if any is clear. Separable.
+fn square_filter(mask: &[bool], width: usize, height: usize, k: usize, grow: bool) -> Vec<bool> {
+    let pass = |src: &[bool], w: usize, h: usize| -> Vec<bool> {
+        // along rows of a w x h grid, writing the transpose (h x w)
+        let mut out = vec![false; src.len()];
+        for y in 0..h {
+            let row = &src[y * w..(y + 1) * w];
+            for x in 0..w {
+                let win = &row[x.saturating_sub(k)..(x + k + 1).min(w)];
+                out[x * h + y] = if grow {
+                    win.iter().any(|&b| b)
+                } else {
+                    win.iter().all(|&b| b)
+                };
+            }
+        }
+        out
+    };
+    let t = pass(mask, width, height);
+    pass(&t, height, width)
+}
+
+/// Morphological closing (dilate then erode) of half-width k: fills dark gaps narrower than
+/// about 2k + 1 pixels (speckle covering whole blocks) without growing the grains' outline.
+pub fn close(mask: &[bool], width: usize, height: usize, k: usize) -> Vec<bool> {
+    if k == 0 {
+        return mask.to_vec();
+    }
+    let grown = square_filter(mask, width, height, k, true);
+    square_filter(&grown, width, height, k, false)
+}
+
+/// Otsu's threshold of the values where `inside` holds, on a 65536-bin histogram of 0..1.
+pub fn otsu(values: &[f32], inside: &[bool]) -> Option<f32> {
+    const BINS: usize = 65536;
+    let mut hist = vec![0u64; BINS];
+    let bin = |v: f32| ((v.clamp(0.0, 1.0) * (BINS - 1) as f32).round()) as usize;
+    for (v, _) in values.iter().zip(inside).filter(|(_, i)| **i) {
+        hist[bin(*v)] += 1;
+    }
+    let total: u64 = hist.iter().sum();
+    if total == 0 {
+        return None;
+    }
+    let sum_all: f64 = hist
+        .iter()
+        .enumerate()
+        .map(|(i, &n)| i as f64 * n as f64)
+        .sum();
+    let (mut w0, mut sum0) = (0.0f64, 0.0f64);
+    let (mut best, mut best_t) = (-1.0f64, None);
+    for (i, &n) in hist.iter().enumerate() {
+        w0 += n as f64;
+        sum0 += i as f64 * n as f64;
+        let w1 = total as f64 - w0;
+        if w0 == 0.0 || w1 == 0.0 {
+            continue;
+        }
+        let m0 = sum0 / w0;
+        let m1 = (sum_all - sum0) / w1;
+        let between = w0 * w1 * (m0 - m1) * (m0 - m1);
+        if between > best {
+            best = between;
+            best_t = Some((i as f32 + 0.5) / (BINS - 1) as f32);
+        }
+    }
+    best_t
+}
+
+/// Fill the holes of the mask: 4-connected background components of at most `max_area`
+/// pixels that touch neither the grid border nor the outside of `inside`. The area cap keeps
+/// the pores of a packing open: grains in contact enclose them, so they are holes of the union.
+pub fn fill_holes(
+    mask: &mut [bool],
+    inside: &[bool],
+    width: usize,
+    height: usize,
+    max_area: usize,
+) {
+    let mut seen = vec![false; mask.len()];
+    let mut component: Vec<usize> = Vec::new();
+    let mut stack: Vec<usize> = Vec::new();
+    for start in 0..mask.len() {
+        if mask[start] || seen[start] || !inside[start] {
+            continue;
+        }
+        component.clear();
+        let mut open = false;
+        seen[start] = true;
+        stack.push(start);
+        while let Some(k) = stack.pop() {
+            component.push(k);
+            let (x, y) = (k % width, k / width);
+            open |= x == 0 || y == 0 || x + 1 == width || y + 1 == height;
+            let neighbours = [
+                (x > 0).then(|| k - 1),
+                (x + 1 < width).then(|| k + 1),
+                (y > 0).then(|| k - width),
+                (y + 1 < height).then(|| k + width),
+            ];
+            for n in neighbours.into_iter().flatten() {
+                if !inside[n] {
+                    open = true;
+                } else if !mask[n] && !seen[n] {
+                    seen[n] = true;
+                    stack.push(n);
+                }
+            }
+        }
+        if !open && component.len() <= max_area {
+            for &k in &component {
+                mask[k] = true;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn block_max_takes_the_brightest_pixel_including_partial_blocks() {
+        let pic = Picture {
+            width: 5,
+            height: 3,
+            data: (0..15).map(|i| ((i * 7) % 15) as f32).collect(),
+        };
+        let g = block_max(&pic, 2);
+        assert_eq!((g.width, g.height), (3, 2));
+        for cy in 0..2 {
+            for cx in 0..3 {
+                let mut m = f32::NEG_INFINITY;
+                for r in 2 * cy..(2 * cy + 2).min(3) {
+                    for c in 2 * cx..(2 * cx + 2).min(5) {
+                        m = m.max(pic.get(c, r));
+                    }
+                }
+                assert_eq!(g.get(cx, cy), m);
+            }
+        }
+    }
+
+    #[test]
+    fn closing_matches_a_naive_dilate_then_erode() {
+        let (w, h, k) = (17usize, 11usize, 1usize);
+        let mask: Vec<bool> = (0..w * h).map(|i| (i * 7919) % 5 < 3).collect();
+        let naive = |m: &[bool], grow: bool| -> Vec<bool> {
+            (0..w * h)
+                .map(|i| {
+                    let (x, y) = ((i % w) as isize, (i / w) as isize);
+                    let mut win = (-(k as isize)..=k as isize).flat_map(|dy| {
+                        (-(k as isize)..=k as isize).filter_map(move |dx| {
+                            let (xx, yy) = (x + dx, y + dy);
+                            (xx >= 0 && yy >= 0 && xx < w as isize && yy < h as isize)
+                                .then(|| (yy as usize) * w + xx as usize)
+                        })
+                    });
+                    if grow {
+                        win.any(|j| m[j])
+                    } else {
+                        win.all(|j| m[j])
+                    }
+                })
+                .collect()
+        };
+        let expected = naive(&naive(&mask, true), false);
+        assert_eq!(close(&mask, w, h, k), expected);
+    }
+
+    #[test]
+    fn otsu_splits_two_levels() {
+        let values: Vec<f32> = (0..1000)
+            .map(|i| if i % 3 == 0 { 0.8 } else { 0.1 } + (i % 7) as f32 * 0.003)
+            .collect();
+        let inside = vec![true; values.len()];
+        let t = otsu(&values, &inside).unwrap();
+        let split = values.iter().all(|&v| (v < 0.5) == (v <= t));
+        assert!(split, "threshold {t} does not split the two levels");
+        assert!(otsu(&values, &vec![false; values.len()]).is_none());
+    }
+
+    #[test]
+    fn holes_are_filled_but_open_bays_are_not() {
+        // a ring with a hole (filled) and a U with an open bay (kept)
+        let rows = [
+            "..........",
+            ".###..###.",
+            ".#.#..#.#.",
+            ".###..#.#.",
+            "..........",
+        ];
+        let (w, h) = (10, 5);
+        let mut mask: Vec<bool> = rows
+            .iter()
+            .flat_map(|r| r.chars().map(|c| c == '#'))
+            .collect();
+        let inside = vec![true; w * h];
+        let before = mask.clone();
+        fill_holes(&mut mask, &inside, w, h, 0);
+        assert_eq!(mask, before, "a hole larger than the cap was filled");
+        fill_holes(&mut mask, &inside, w, h, 1);
+        assert!(mask[2 * w + 2], "hole not filled");
+        assert!(!mask[3 * w + 7], "open bay filled");
+    }
+}

@@ -1,0 +1,435 @@
+//! Grain detection: every disk's centre and radius in the first picture (and any later one).
+//!
+//! The paper's recipe (binarise, distance transform, one grain per maximum), made robust to the
+//! speckle and fast on 80-Mpixel pictures by splitting it in two:
+//! 1. a coarse pass ([`binarise`], [`distance`]): block maximum by the coarse factor, Otsu (or
+//!    fixed) threshold, closing and hole filling, Euclidean distance transform, one
+//!    candidate per distance-map maximum (non-maximum suppression, minimum radius);
+//! 2. a local pass at full resolution ([`refine`]): a circle fitted to the gray-level rim of
+//!    each candidate, in parallel over grains.
+//!
+//! Radii may be snapped to known diameter classes. Grains cut by the picture border or by the
+//! walls (the region of interest) are flagged, as are grains whose rim could not be refined;
+//! their numbers are never passed off as trusted. Output coordinates are image coordinates
+//! (DESIGN.md section 3: pixel (c, r) has its centre at (c + 0.5, r + 0.5)).
+
+pub mod binarise;
+pub mod distance;
+pub mod refine;
+
+use rayon::prelude::*;
+use serde::Deserialize;
+
+use crate::frame::{PixelFrame, Walls};
+use crate::io::image::Picture;
+use refine::{Disk, RayParams};
+
+/// The `[detect]` table of a campaign TOML.
+#[derive(Deserialize, Clone, Debug)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectOptions {
+    /// Block size of the coarse pass (px); 1 = full resolution.
+    pub coarse_factor: usize,
+    /// Half-width of the closing that fills speckle-covered blocks (px, full resolution).
+    pub closing_radius_px: f64,
+    /// Fixed threshold on the coarse blocks' maxima (0..1); absent = Otsu.
+    pub threshold: Option<f64>,
+    /// Smallest grain radius (px).
+    pub min_radius_px: f64,
+    /// Rim length per refinement ray (px).
+    pub ray_spacing_px: f64,
+    /// Half-width of the first edge search band about the coarse rim (px).
+    pub edge_search_px: f64,
+    /// Fewest clean edge points a refined rim may rest on.
+    pub min_edge_points: usize,
+    /// Known grain diameters (px) to snap radii to; empty = no snapping.
+    pub diameter_classes_px: Vec<f64>,
+    /// Snap only if the measured diameter is within this of a class (px).
+    pub snap_tolerance_px: f64,
+}
+
+impl Default for DetectOptions {
+    fn default() -> Self {
+        DetectOptions {
+            coarse_factor: 4,
+            closing_radius_px: 4.0,
+            threshold: None,
+            min_radius_px: 20.0,
+            ray_spacing_px: 1.0,
+            edge_search_px: 12.0,
+            min_edge_points: 16,
+            diameter_classes_px: Vec::new(),
+            snap_tolerance_px: 1.0,
+        }
+    }
+}
+
+/// A `[detect]` value out of range; names the key.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("[detect] {key}: {message}")]
+pub struct DetectOptionError {
+    pub key: &'static str,
+    pub message: String,
+}
+
+impl DetectOptions {
+    /// Check every value's range; the error names the offending key.
+    pub fn validate(&self) -> Result<(), DetectOptionError> {
+        let bad = |key, message: String| Err(DetectOptionError { key, message });
+        if !(1..=32).contains(&self.coarse_factor) {
+            return bad(
+                "coarse_factor",
+                format!("must be 1..=32, got {}", self.coarse_factor),
+            );
+        }
+        if !(self.closing_radius_px >= 0.0 && self.closing_radius_px <= 200.0) {
+            return bad(
+                "closing_radius_px",
+                format!("must be 0..=200 px, got {}", self.closing_radius_px),
+            );
+        }
+        if let Some(t) = self.threshold.filter(|t| !(0.0..=1.0).contains(t)) {
+            return bad(
+                "threshold",
+                format!("must be a gray level in 0..=1, got {t}"),
+            );
+        }
+        if self.min_radius_px.is_nan() || self.min_radius_px < 3.0 {
+            return bad(
+                "min_radius_px",
+                format!("must be at least 3 px, got {}", self.min_radius_px),
+            );
+        }
+        if self.min_radius_px < 2.0 * self.coarse_factor as f64 {
+            return bad(
+                "coarse_factor",
+                format!(
+                    "must be at most min_radius_px / 2 = {}, got {}",
+                    self.min_radius_px / 2.0,
+                    self.coarse_factor
+                ),
+            );
+        }
+        if !(self.ray_spacing_px >= 0.1 && self.ray_spacing_px <= 20.0) {
+            return bad(
+                "ray_spacing_px",
+                format!("must be 0.1..=20 px, got {}", self.ray_spacing_px),
+            );
+        }
+        if !(self.edge_search_px >= 4.0 && self.edge_search_px <= 100.0) {
+            return bad(
+                "edge_search_px",
+                format!("must be 4..=100 px, got {}", self.edge_search_px),
+            );
+        }
+        if self.min_edge_points < 5 {
+            return bad(
+                "min_edge_points",
+                format!("must be at least 5, got {}", self.min_edge_points),
+            );
+        }
+        if let Some(d) = self.diameter_classes_px.iter().find(|d| d.is_nan() || **d <= 0.0) {
+            return bad(
+                "diameter_classes_px",
+                format!("diameters must be positive, got {d}"),
+            );
+        }
+        if self.snap_tolerance_px.is_nan() || self.snap_tolerance_px < 0.0 {
+            return bad(
+                "snap_tolerance_px",
+                format!("must be >= 0, got {}", self.snap_tolerance_px),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// The part of the picture inside the walls (image coordinates, px).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Region {
+    pub u_min: f64,
+    pub u_max: f64,
+    pub v_min: f64,
+    pub v_max: f64,
+}
+
+impl Region {
+    /// The walls' inner faces seen in the picture.
+    pub fn from_walls(walls: &Walls, frame: &PixelFrame) -> Region {
+        let [u_min, v_min] = frame.to_pixels([walls.x_left, walls.y_top]);
+        let [u_max, v_max] = frame.to_pixels([walls.x_right, walls.y_bottom]);
+        Region {
+            u_min,
+            u_max,
+            v_min,
+            v_max,
+        }
+    }
+
+    pub fn contains(&self, u: f64, v: f64) -> bool {
+        u >= self.u_min && u < self.u_max && v >= self.v_min && v < self.v_max
+    }
+
+    /// How far a disk reaches beyond the region (px; <= 0 if inside).
+    fn overhang(&self, d: &Disk) -> f64 {
+        [
+            self.u_min - (d.u - d.r),
+            d.u + d.r - self.u_max,
+            self.v_min - (d.v - d.r),
+            d.v + d.r - self.v_max,
+        ]
+        .into_iter()
+        .fold(f64::NEG_INFINITY, f64::max)
+    }
+}
+
+/// Why a detected grain's numbers need care.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DetectFlags {
+    /// Part of the disk lies outside the picture.
+    pub cut_by_border: bool,
+    /// Part of the disk lies beyond the walls (more than 1 px).
+    pub cut_by_wall: bool,
+    /// The rim could not be refined: centre and radius are the coarse estimates.
+    pub unrefined: bool,
+    /// The radius was snapped to a diameter class.
+    pub snapped: bool,
+}
+
+impl DetectFlags {
+    /// Centre and radius measured on a fully visible, refined rim.
+    pub fn trusted(&self) -> bool {
+        !(self.cut_by_border || self.cut_by_wall || self.unrefined)
+    }
+}
+
+/// One detected grain in image coordinates (px).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DetectedGrain {
+    pub u: f64,
+    pub v: f64,
+    pub radius: f64,
+    pub flags: DetectFlags,
+    /// Edge points the refined rim rests on (0 if unrefined).
+    pub edge_points: usize,
+    /// RMS distance of those points to the rim (px).
+    pub edge_rms_px: f64,
+}
+
+/// The grains of one picture and the threshold the coarse pass used.
+#[derive(Debug, Clone)]
+pub struct Detection {
+    pub grains: Vec<DetectedGrain>,
+    pub threshold: f32,
+}
+
+/// A picture in which no grains can be told from voids.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum DetectError {
+    #[error("the region of interest holds no pixel of the picture")]
+    EmptyRegion,
+    #[error("the picture is uniform: no threshold separates grains from voids")]
+    Uniform,
+}
+
+/// The coarse grain mask (inside the region), its width, height and threshold.
+fn coarse_mask(
+    pic: &Picture,
+    region: Option<&Region>,
+    opts: &DetectOptions,
+) -> Result<(Vec<bool>, usize, usize, f32), DetectError> {
+    let f = opts.coarse_factor;
+    let coarse = binarise::block_max(pic, f);
+    let (w, h) = (coarse.width, coarse.height);
+    let inside: Vec<bool> = (0..w * h)
+        .map(|i| {
+            let (u, v) = (
+                ((i % w) as f64 + 0.5) * f as f64,
+                ((i / w) as f64 + 0.5) * f as f64,
+            );
+            region.is_none_or(|g| g.contains(u, v))
+        })
+        .collect();
+    if !inside.iter().any(|&b| b) {
+        return Err(DetectError::EmptyRegion);
+    }
+    let t = match opts.threshold {
+        Some(t) => t as f32,
+        None => binarise::otsu(&coarse.data, &inside).ok_or(DetectError::Uniform)?,
+    };
+    let raw: Vec<bool> = coarse
+        .data
+        .iter()
+        .zip(&inside)
+        .map(|(&x, &i)| i && x > t)
+        .collect();
+    let k = (opts.closing_radius_px / f as f64).ceil() as usize;
+    let closed = binarise::close(&raw, w, h, k);
+    let mut mask: Vec<bool> = closed.iter().zip(&inside).map(|(&m, &i)| m && i).collect();
+    // the pore between three touching disks of radius r has area (sqrt 3 - pi/2) r^2 = 0.16 r^2
+    let max_hole = (0.1 * (opts.min_radius_px / f as f64).powi(2)).floor() as usize;
+    binarise::fill_holes(&mut mask, &inside, w, h, max_hole);
+    Ok((mask, w, h, t))
+}
+
+/// Disks near `d` (whose rims could block its rays), excluding `d` itself.
+fn neighbours(all: &[Disk], i: usize, reach: f64) -> Vec<Disk> {
+    let d = all[i];
+    all.iter()
+        .enumerate()
+        .filter(|(j, o)| *j != i && (o.u - d.u).hypot(o.v - d.v) < d.r + o.r + reach)
+        .map(|(_, o)| *o)
+        .collect()
+}
+
+/// Snap a radius to the nearest diameter class within tolerance.
+fn snap(radius: f64, opts: &DetectOptions) -> Option<f64> {
+    opts.diameter_classes_px
+        .iter()
+        .map(|d| 0.5 * d)
+        .min_by(|a, b| (a - radius).abs().total_cmp(&(b - radius).abs()))
+        .filter(|r| (2.0 * (r - radius)).abs() <= opts.snap_tolerance_px)
+}
+
+/// Refine one candidate and flag it.
+fn finish(
+    pic: &Picture,
+    coarse: &[Disk],
+    i: usize,
+    region: Option<&Region>,
+    opts: &DetectOptions,
+) -> DetectedGrain {
+    let params = RayParams {
+        spacing_px: opts.ray_spacing_px,
+        band_px: opts.edge_search_px,
+        min_points: opts.min_edge_points,
+    };
+    let others = neighbours(coarse, i, opts.edge_search_px + 4.0);
+    let fit = refine::refine(pic, coarse[i], &others, region, &params);
+    let disk = fit.map_or(coarse[i], |f| f.disk);
+    let mut flags = DetectFlags {
+        unrefined: fit.is_none(),
+        cut_by_border: disk.u - disk.r < 0.0
+            || disk.v - disk.r < 0.0
+            || disk.u + disk.r > pic.width as f64
+            || disk.v + disk.r > pic.height as f64,
+        cut_by_wall: region.is_some_and(|g| g.overhang(&disk) > 1.0),
+        snapped: false,
+    };
+    let mut radius = disk.r;
+    if let Some(r) = snap(radius, opts).filter(|_| !flags.unrefined) {
+        radius = r;
+        flags.snapped = true;
+    }
+    DetectedGrain {
+        u: disk.u,
+        v: disk.v,
+        radius,
+        flags,
+        edge_points: fit.map_or(0, |f| f.points),
+        edge_rms_px: fit.map_or(f64::NAN, |f| f.rms),
+    }
+}
+
+/// Drop refined grains that are smaller than the minimum or whose centre lies inside a larger
+/// grain already kept (two candidates that converged on one rim), then order by (v, u).
+fn deduplicate(mut grains: Vec<DetectedGrain>, min_radius: f64) -> Vec<DetectedGrain> {
+    grains.retain(|g| g.radius >= min_radius);
+    grains.sort_by(|a, b| b.radius.total_cmp(&a.radius));
+    let mut kept: Vec<DetectedGrain> = Vec::with_capacity(grains.len());
+    for g in grains {
+        if !kept.iter().any(|k| (k.u - g.u).hypot(k.v - g.v) < k.radius) {
+            kept.push(g);
+        }
+    }
+    kept.sort_by(|a, b| a.v.total_cmp(&b.v).then(a.u.total_cmp(&b.u)));
+    kept
+}
+
+/// Detect the grains of a picture; `region` (the inside of the walls) limits the search.
+/// `opts` must be valid ([`DetectOptions::validate`]).
+pub fn detect(
+    pic: &Picture,
+    region: Option<&Region>,
+    opts: &DetectOptions,
+) -> Result<Detection, DetectError> {
+    let (mask, w, h, threshold) = coarse_mask(pic, region, opts)?;
+    let f = opts.coarse_factor as f64;
+    let coarse: Vec<Disk> = distance::candidates(&mask, w, h, opts.min_radius_px / f)
+        .into_iter()
+        .map(|c| Disk {
+            u: c.x * f,
+            v: c.y * f,
+            r: c.radius * f,
+        })
+        .collect();
+    let grains = (0..coarse.len())
+        .into_par_iter()
+        .map(|i| finish(pic, &coarse, i, region, opts))
+        .collect();
+    Ok(Detection {
+        grains: deduplicate(grains, opts.min_radius_px),
+        threshold,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::render::{RenderOptions, Scene, render, touching_disks};
+
+    /// Matches of truth disks to detections: (truth index, detection index) within 3 px.
+    fn matches(truth: &[[f64; 3]], found: &[DetectedGrain]) -> Vec<(usize, usize)> {
+        truth
+            .iter()
+            .enumerate()
+            .filter_map(|(i, t)| {
+                found
+                    .iter()
+                    .position(|g| (g.u - t[0]).hypot(g.v - t[1]) < 3.0)
+                    .map(|j| (i, j))
+            })
+            .collect()
+    }
+
+    fn rms(v: impl Iterator<Item = f64>) -> f64 {
+        let v: Vec<f64> = v.collect();
+        (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+    }
+
+    #[test]
+    fn touching_speckled_grains_are_all_found_to_sub_pixel_accuracy() {
+        let (w, h) = (1000usize, 800usize);
+        let truth = touching_disks(w as f64, h as f64, (30.0, 80.0), 40, 0.1, 6.0, 11);
+        let pic = render(
+            &Scene::of_pixel_disks(&truth, w, h, 1e-4),
+            &RenderOptions::default(),
+        );
+        let det = detect(&pic, None, &DetectOptions::default()).unwrap();
+        let m = matches(&truth, &det.grains);
+        for (i, t) in truth.iter().enumerate() {
+            if !m.iter().any(|&(k, _)| k == i) {
+                eprintln!("missed {t:?}");
+            }
+        }
+        for g in &det.grains {
+            eprintln!(
+                "det {:.2} {:.2} {:.2} {:?} {}",
+                g.u, g.v, g.radius, g.flags, g.edge_points
+            );
+        }
+        assert_eq!(m.len(), truth.len(), "found {} of {}", m.len(), truth.len());
+        assert_eq!(det.grains.len(), truth.len(), "spurious grains");
+        let centre = rms(m
+            .iter()
+            .map(|&(i, j)| (det.grains[j].u - truth[i][0]).hypot(det.grains[j].v - truth[i][1])));
+        let radius = rms(m.iter().map(|&(i, j)| det.grains[j].radius - truth[i][2]));
+        eprintln!(
+            "{} grains: centre RMS {centre:.4} px, radius RMS {radius:.4} px",
+            truth.len()
+        );
+        assert!(m.iter().all(|&(_, j)| det.grains[j].flags.trusted()));
+        assert!(centre <= 0.05, "centre RMS {centre} px");
+        assert!(radius <= 0.1, "radius RMS {radius} px");
+    }
+}

@@ -13,6 +13,7 @@
 
 pub mod config;
 pub mod contacts;
+pub mod detect;
 pub mod forces;
 pub mod frame;
 pub mod io;

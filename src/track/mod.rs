@@ -64,6 +64,9 @@ pub struct TrackParams {
     pub taper: f64,
     /// Half-width (px) of the pixel-level search window about the predicted position.
     pub search_px: usize,
+    /// Pattern radius (in cells) of the pixel-level search: larger patterns are searched on
+    /// f x f block means, f = ceil(pattern radius / coarse_radius).
+    pub coarse_radius: f64,
     /// Half-width (px) of the rescue search window.
     pub rescue_px: usize,
     /// Below this ZNCC a grain is searched again (rescue).
@@ -97,6 +100,7 @@ impl Default for TrackParams {
             pattern_ratio: 0.8,
             taper: 0.1,
             search_px: 12,
+            coarse_radius: 32.0,
             rescue_px: 40,
             rescue_below: 0.9,
             lost_below: 0.75,
@@ -121,6 +125,9 @@ impl TrackParams {
         };
         if !(0.2..=1.0).contains(&self.pattern_ratio) {
             return bad("pattern_ratio", self.pattern_ratio, "must be in [0.2, 1]");
+        }
+        if self.coarse_radius.is_nan() || self.coarse_radius < 8.0 {
+            return bad("coarse_radius", self.coarse_radius, "must be >= 8 cells");
         }
         if !(0.0..0.5).contains(&self.taper) {
             return bad("taper", self.taper, "must be in [0, 0.5)");

@@ -68,6 +68,11 @@ impl Rigid {
     }
 }
 
+/// Stride of the sparse point subset of the first iterations.
+const SPARSE: usize = 4;
+/// Step size (px) below which the iterations switch to every point.
+const SPARSE_UNTIL_PX: f64 = 0.02;
+
 /// Gauss-Newton from (t0, theta0); `size` is the target picture's (width, height).
 pub fn refine(
     pattern: &Pattern,
@@ -92,9 +97,15 @@ pub fn refine(
     }
     let (mut a, mut b) = gray_fit(pattern, tile, &used, t0, theta0);
     let rim = pattern.radius.max(1.0);
+    // Far from the optimum a sparse subset of the points steers as well as all of them: the
+    // first iterations use every SPARSE-th point, until the step is below SPARSE_UNTIL_PX.
+    let sparse: Vec<usize> = used.iter().step_by(SPARSE).copied().collect();
+    let mut dense = sparse.len() < 64;
     while state.iterations < settings.max_iterations {
         state.iterations += 1;
-        let Some(step) = gauss_newton_step(pattern, tile, &used, state.t, state.theta, a, b) else {
+        let points = if dense { &used } else { &sparse };
+        let Some(step) = gauss_newton_step(pattern, tile, points, state.t, state.theta, a, b)
+        else {
             break;
         };
         state.t = [state.t[0] + step[0], state.t[1] + step[1]];
@@ -105,9 +116,10 @@ pub fn refine(
         if drift > settings.max_drift_px || !a.is_finite() {
             break;
         }
-        if step[0].hypot(step[1]) < settings.tolerance_px
-            && step[2].abs() * rim < settings.tolerance_px
-        {
+        let size = step[0].hypot(step[1]).max(step[2].abs() * rim);
+        if !dense {
+            dense = size < SPARSE_UNTIL_PX;
+        } else if size < settings.tolerance_px {
             state.converged = true;
             break;
         }

@@ -215,7 +215,7 @@ impl Tracker {
                 1,
                 &|_, _| false,
             )
-            .map(|c| self.refine_from(&pattern, target, c));
+            .map(|(c, tile)| self.refine_from(&pattern, target, &tile, c));
         let (du, dv, dtheta, zncc) = match refined {
             Some(r) if self.trusted(&r) => (r.t[0], r.t[1], r.theta, r.zncc),
             Some(r) => (f64::NAN, f64::NAN, f64::NAN, r.zncc),
@@ -269,7 +269,7 @@ impl Tracker {
                 3,
                 &overlaps,
             )
-            .map(|c| self.refine_from(&pattern, target, c))
+            .map(|(c, tile)| self.refine_from(&pattern, target, &tile, c))
             .filter(|r| self.trusted(r) && !overlaps(r.t[0], r.t[1]));
         let mut out = first;
         out.zncc_rescue = Some(refined.map_or(0.0, |r| r.zncc));
@@ -304,16 +304,13 @@ impl Tracker {
         r.converged && r.visible >= self.params.min_visible && r.zncc.is_finite()
     }
 
-    fn refine_from(&self, pattern: &Pattern, target: &Picture, c: Coarse) -> Refined {
-        let centre = [pattern.centre[0] + c.t[0], pattern.centre[1] + c.t[1]];
-        let reach = pattern.radius + MAX_DRIFT_PX + 3.0;
-        let tile = SplineTile::around(
-            target,
-            centre[0] - 0.5 - reach,
-            centre[0] - 0.5 + reach,
-            centre[1] - 0.5 - reach,
-            centre[1] - 0.5 + reach,
-        );
+    fn refine_from(
+        &self,
+        pattern: &Pattern,
+        target: &Picture,
+        tile: &SplineTile,
+        c: Coarse,
+    ) -> Refined {
         let settings = RefineSettings {
             tolerance_px: self.params.tolerance_px,
             max_iterations: self.params.max_iterations,
@@ -321,7 +318,7 @@ impl Tracker {
         };
         refine(
             pattern,
-            &tile,
+            tile,
             (target.width, target.height),
             c.t,
             c.theta,
@@ -331,7 +328,8 @@ impl Tracker {
 
     /// The pixel-level match: spectral rotation hypotheses (the best `hypotheses` of them,
     /// plus the predicted angle when more than one is asked), masked-ZNCC translation for
-    /// each, the best kept; then the angle about the matched centres.
+    /// each, the best kept; then the angle about the matched centres. Also returns the
+    /// target's spline tile about the match, which the refinement reads.
     #[allow(clippy::too_many_arguments)]
     pub fn locate(
         &mut self,
@@ -344,10 +342,16 @@ impl Tracker {
         half_window: usize,
         hypotheses: usize,
         exclude: &dyn Fn(f64, f64) -> bool,
-    ) -> Option<Coarse> {
+    ) -> Option<(Coarse, SplineTile)> {
         let c1 = [grain.u + prediction.du, grain.v + prediction.dv];
-        let mut angles =
-            self.spectral_angles(reference, target, pattern, c1, prediction.dtheta, hypotheses);
+        let mut angles = self.spectral_angles(
+            reference,
+            target,
+            pattern,
+            c1,
+            prediction.dtheta,
+            hypotheses,
+        );
         if hypotheses > 1 {
             angles.push(prediction.dtheta);
         }
@@ -365,10 +369,10 @@ impl Tracker {
                 )
             })
             .max_by(|a, b| a.zncc.total_cmp(&b.zncc))?;
-        let centre = [pattern.centre[0] + best.t[0], pattern.centre[1] + best.t[1]];
-        let theta = self.polar_angle(ref_tile, target, pattern, centre, best.theta);
+        let tile = target_tile(target, pattern, best.t);
+        let theta = self.polar_angle(ref_tile, &tile, pattern, best.t, best.theta);
         if (theta - best.theta).abs() <= ANGLE_RESEARCH {
-            return Some(Coarse { theta, ..best });
+            return Some((Coarse { theta, ..best }, tile));
         }
         let again = self.translation(
             ref_tile,
@@ -379,7 +383,22 @@ impl Tracker {
             half_window,
             exclude,
         )?;
-        Some(if again.zncc > best.zncc { again } else { best })
+        if again.zncc <= best.zncc {
+            return Some((best, tile));
+        }
+        let moved = (again.t[0] - best.t[0]).hypot(again.t[1] - best.t[1]);
+        let tile = if moved > 1.0 {
+            target_tile(target, pattern, again.t)
+        } else {
+            tile
+        };
+        Some((again, tile))
+    }
+
+    /// Block size (px) of the pixel-level search: patterns wider than `coarse_radius` cells
+    /// are searched on block means, which is as reliable and f^2 times cheaper.
+    fn decimation(&self, radius: f64) -> usize {
+        ((radius / self.params.coarse_radius).ceil() as usize).max(1)
     }
 
     fn fft2(&mut self, n: usize) -> &mut Fft2 {
@@ -404,21 +423,25 @@ impl Tracker {
     ) -> Option<Coarse> {
         let c0 = pattern.centre;
         let c1 = [c0[0] + prediction.du, c0[1] + prediction.dv];
-        let h = pattern.radius.ceil() as usize + 1;
+        // Large patterns are searched on f x f block means: a cell is f pixels.
+        let f = self.decimation(pattern.radius);
+        let fi = f as isize;
+        let h = (pattern.radius / f as f64).ceil() as usize + 1;
         let p = 2 * h + 1;
-        let n = fft_size(p + 2 * half_window);
+        let n = fft_size(p + 2 * half_window.div_ceil(f));
         let m = (n - p) / 2;
         let g = [c1[0].floor() as isize, c1[1].floor() as isize];
-        // Template: the reference as it would look rotated by theta, on the target's grid.
+        // Template: the reference as it would look rotated by theta, on the target's cells.
         let mut template = vec![0.0f32; n * n];
         let mut mask = vec![0.0f32; n * n];
         let (s, c) = theta.sin_cos();
         let (mut sw, mut swt) = (0.0f64, 0.0f64);
+        let half_cell = f as f64 / 2.0;
         for j in 0..p {
             for i in 0..p {
                 let q = [
-                    (g[0] - h as isize + i as isize) as f64 + 0.5 - c1[0],
-                    (g[1] - h as isize + j as isize) as f64 + 0.5 - c1[1],
+                    (g[0] + fi * (i as isize - h as isize)) as f64 + half_cell - c1[0],
+                    (g[1] + fi * (j as isize - h as isize)) as f64 + half_cell - c1[1],
                 ];
                 let w = taper_weight(q[0].hypot(q[1]), pattern.radius, self.params.taper);
                 if w <= 0.0 {
@@ -450,14 +473,14 @@ impl Tracker {
                 *t = 0.0;
             }
         }
-        // Window of the target, mean removed for precision.
-        let x0 = g[0] - h as isize - m as isize;
-        let y0 = g[1] - h as isize - m as isize;
+        // Window of the target (block means), mean removed for precision.
+        let x0 = g[0] - fi * (h + m) as isize;
+        let y0 = g[1] - fi * (h + m) as isize;
         let mut window = vec![0.0f32; n * n];
         for r in 0..n {
-            let row = clamp(y0 + r as isize, target.height) * target.width;
             for col in 0..n {
-                window[r * n + col] = target.data[row + clamp(x0 + col as isize, target.width)];
+                window[r * n + col] =
+                    block_mean(target, x0 + fi * col as isize, y0 + fi * r as isize, f);
             }
         }
         let mean_f = window.iter().map(|&v| v as f64).sum::<f64>() / (n * n) as f64;
@@ -506,8 +529,8 @@ impl Tracker {
         // Shift s puts the grain's centre at c1 + (s - m).
         let offset = |sx: usize, sy: usize| {
             [
-                prediction.du + sx as f64 - m as f64,
-                prediction.dv + sy as f64 - m as f64,
+                prediction.du + (f * sx) as f64 - (f * m) as f64,
+                prediction.dv + (f * sy) as f64 - (f * m) as f64,
             ]
         };
         let mut best: Option<(usize, usize, f64)> = None;
@@ -536,7 +559,7 @@ impl Tracker {
         };
         let d = offset(sx, sy);
         Some(Coarse {
-            t: [d[0] + ex, d[1] + ey],
+            t: [d[0] + f as f64 * ex, d[1] + f as f64 * ey],
             theta,
             zncc: z,
         })
@@ -553,14 +576,17 @@ impl Tracker {
         predicted: f64,
         count: usize,
     ) -> Vec<f64> {
-        let n = fft_size(2 * pattern.radius.ceil() as usize + 2);
+        let f = self.decimation(pattern.radius);
+        let cells = pattern.radius / f as f64;
+        let n = fft_size(2 * cells.ceil() as usize + 2);
         let a = self.log_spectrum_polar(
             n,
-            |x, y| nearest(reference, x, y),
+            |x, y| block_at(reference, x, y, f),
             pattern.centre,
-            pattern.radius,
+            cells,
+            f as f64,
         );
-        let b = self.log_spectrum_polar(n, |x, y| nearest(target, x, y), c1, pattern.radius);
+        let b = self.log_spectrum_polar(n, |x, y| block_at(target, x, y, f), c1, cells, f as f64);
         let corr = self.angular_correlation(&a, &b, SPECTRUM_ANGLES);
         let bin = PI / SPECTRUM_ANGLES as f64;
         peaks(&corr, count)
@@ -572,28 +598,32 @@ impl Tracker {
             .collect()
     }
 
-    /// Log Fourier magnitude of the windowed grain about `centre`, on polar rings (each ring's
-    /// mean removed): `rings x SPECTRUM_ANGLES` values.
+    /// Log Fourier magnitude of the windowed grain about `centre`, sampled every `step` px
+    /// (`radius` in samples), on polar rings (each ring's mean removed):
+    /// `rings x SPECTRUM_ANGLES` values.
     fn log_spectrum_polar(
         &mut self,
         n: usize,
         sample: impl Fn(f64, f64) -> f64,
         centre: [f64; 2],
         radius: f64,
+        step: f64,
     ) -> Vec<f64> {
         let mut img = vec![0.0f32; n * n];
         let half = n as f64 / 2.0;
+        let r2 = radius * radius;
         let (mut sw, mut swv) = (0.0, 0.0);
         let mut weights = vec![0.0f64; n * n];
         for r in 0..n {
             for c in 0..n {
                 let d = [c as f64 - half, r as f64 - half];
-                let rr = d[0].hypot(d[1]);
-                if rr >= radius {
+                let rho2 = (d[0] * d[0] + d[1] * d[1]) / r2;
+                if rho2 >= 1.0 {
                     continue;
                 }
-                let w = 0.5 * (1.0 + (PI * rr / radius).cos());
-                let v = sample(centre[0] + d[0] - 0.5, centre[1] + d[1] - 0.5);
+                // A smooth window (1 - r^2)^2: no leakage from a hard rim, no trigonometry.
+                let w = (1.0 - rho2) * (1.0 - rho2);
+                let v = sample(centre[0] + step * d[0] - 0.5, centre[1] + step * d[1] - 0.5);
                 img[r * n + c] = v as f32;
                 weights[r * n + c] = w;
                 sw += w;
@@ -612,7 +642,10 @@ impl Tracker {
         let mut spec = vec![Complex32::default(); fft.spectrum_len()];
         fft.forward(&mut img, &mut spec);
         let nc = n / 2 + 1;
-        let log_mag: Vec<f64> = spec.iter().map(|c| (c.norm() as f64 + 1e-12).ln()).collect();
+        let log_mag: Vec<f64> = spec
+            .iter()
+            .map(|c| (c.norm() as f64 + 1e-12).ln())
+            .collect();
         let mag = |kx: usize, ky: usize| log_mag[kx * n + ky];
         let rings: Vec<f64> = (3..=n / 4).map(|k| k as f64).collect();
         let mut out = Vec::with_capacity(rings.len() * SPECTRUM_ANGLES);
@@ -645,24 +678,17 @@ impl Tracker {
     fn polar_angle(
         &mut self,
         ref_tile: &SplineTile,
-        target: &Picture,
+        tile: &SplineTile,
         pattern: &Pattern,
-        centre: [f64; 2],
+        t: [f64; 2],
         near: f64,
     ) -> f64 {
-        let reach = pattern.radius + 2.0;
-        let tile = SplineTile::around(
-            target,
-            centre[0] - 0.5 - reach,
-            centre[0] - 0.5 + reach,
-            centre[1] - 0.5 - reach,
-            centre[1] - 0.5 + reach,
-        );
+        let centre = [pattern.centre[0] + t[0], pattern.centre[1] + t[1]];
         let angles = fft_size((PI * pattern.radius).ceil() as usize);
         let r_in = 0.25 * pattern.radius;
         let r_out = pattern.radius - 1.0;
         let a = polar_grid(ref_tile, pattern.centre, r_in, r_out, angles);
-        let b = polar_grid(&tile, centre, r_in, r_out, angles);
+        let b = polar_grid(tile, centre, r_in, r_out, angles);
         let corr = self.angular_correlation(&a, &b, angles);
         let bin = 2.0 * PI / angles as f64;
         let wrapped = |k: f64| {
@@ -702,6 +728,20 @@ impl Tracker {
             .map(|c| c.re as f64 / (angles as f64 * norm.max(1e-300)))
             .collect()
     }
+}
+
+/// The spline tile of the target about the grain displaced by `t`, wide enough for the
+/// refinement to drift by [`MAX_DRIFT_PX`].
+fn target_tile(target: &Picture, pattern: &Pattern, t: [f64; 2]) -> SplineTile {
+    let reach = pattern.radius + MAX_DRIFT_PX + 4.0;
+    let [u, v] = [pattern.centre[0] + t[0], pattern.centre[1] + t[1]];
+    SplineTile::around(
+        target,
+        u - 0.5 - reach,
+        u - 0.5 + reach,
+        v - 0.5 - reach,
+        v - 0.5 + reach,
+    )
 }
 
 /// The spline tile of the reference picture that the pre-rotated template and the polar
@@ -753,9 +793,27 @@ fn remove_mean(v: &mut [f64]) {
     v.iter_mut().for_each(|x| *x -= mean);
 }
 
-/// The pixel nearest to array coordinates (x, y), clamped to the picture.
-fn nearest(pic: &Picture, x: f64, y: f64) -> f64 {
-    pic.data[clamp(y.round() as isize, pic.height) * pic.width + clamp(x.round() as isize, pic.width)] as f64
+/// Mean of the f x f pixels whose top-left one is (c0, r0), clamped to the picture.
+fn block_mean(pic: &Picture, c0: isize, r0: isize, f: usize) -> f32 {
+    let mut sum = 0.0f32;
+    for r in r0..r0 + f as isize {
+        let row = clamp(r, pic.height) * pic.width;
+        for c in c0..c0 + f as isize {
+            sum += pic.data[row + clamp(c, pic.width)];
+        }
+    }
+    sum / (f * f) as f32
+}
+
+/// Mean of the f x f block of pixels centred nearest to array coordinates (x, y).
+fn block_at(pic: &Picture, x: f64, y: f64, f: usize) -> f64 {
+    let back = (f as f64 - 1.0) / 2.0;
+    block_mean(
+        pic,
+        (x - back).round() as isize,
+        (y - back).round() as isize,
+        f,
+    ) as f64
 }
 
 fn clamp(i: isize, n: usize) -> usize {

@@ -2,13 +2,16 @@
 //! at the paper's strain increment 2e-5): with overlaps the normal forces are recovered
 //! (r_n >= 0.999 at every state), with the true initial tangential forces as memory the
 //! tangential ones too, and without memory r_t is lower (the paper's Fig. 2b effect). Also
-//! k_n calibration from a wrong guess against the machine's pressure.
+//! k_n calibration from a wrong guess against the machine's pressure, and the two definitions
+//! of the degree of hyperstaticity on the MD networks: eq. 3 with rattlers as the only
+//! mechanisms, and the rank of the equilibrium matrix, agree on these generic packings.
 
 use grainforce::contacts::detect_contacts;
 use grainforce::forces::calibrate::{CalibrationTarget, calibrate_kn, weber_pressure};
 use grainforce::forces::cem::{CemParams, CemState, NormalLaw, cem_sequence};
 use grainforce::frame::{Body, Contact, ContactForce, Grain, Walls};
 use grainforce::io::tables::{GrainRow, MachineRow, TruthContactRow, read_csv};
+use grainforce::mechanics::network::{equilibrium_rank, network_stats};
 use grainforce::score::{ScoredContact, Side, score_state};
 use grainforce::synth::{SynthOptions, run_text};
 use std::collections::BTreeMap;
@@ -193,6 +196,14 @@ fn cem_recovers_md_forces_on_a_quasi_static_biaxial_run() {
         if s > 0 {
             assert!(f.1.unwrap() < m.1.unwrap(), "state {s}: memory must help");
         }
+    }
+
+    for s in (0..states.len()).step_by(25) {
+        let active = vec![true; contacts[s].len()];
+        let eq3 = network_stats(&md.grains[s], &contacts[s], &active, &walls[s]).h_eq3;
+        let rank = equilibrium_rank(&md.grains[s], &contacts[s], &active);
+        assert_eq!(rank.h, eq3, "state {s}");
+        assert!(rank.h > 0, "a frictional packing is hyperstatic");
     }
 
     let mut guess = params(NormalLaw::Overlap);

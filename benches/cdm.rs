@@ -14,7 +14,7 @@ use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use grainforce::forces::cdm::*;
 use std::hint::black_box;
 
-const SWEEPS: usize = 200;
+const SWEEPS: usize = 1000;
 
 /// CPU time of the calling thread (ns).
 struct ThreadCpu;

@@ -268,3 +268,26 @@ fn bad_input_is_a_typed_error() {
         Err(CdmError::GrainOutOfRange { grain: 2, .. })
     ));
 }
+
+#[test]
+fn independent_states_solve_in_parallel_each_with_its_own_flag() {
+    let a = hexagonal(8, 8, 0.005, 1e-3, 1e5, 21);
+    let b = hexagonal(8, 8, 0.005, 1e-3, 2e5, 22);
+    let problems = [a.problem(), b.problem()];
+    let seeds = [zero(a.contacts.len()), zero(b.contacts.len())];
+    let o = CdmOptions {
+        relaxation: 1.5,
+        ..Default::default()
+    };
+    let all = solve_all(&problems, &seeds, &o);
+    for (p, r) in problems.iter().zip(&all) {
+        let r = r.as_ref().unwrap();
+        assert_eq!(r, &solve(p, &zero(p.contacts.len()), &o).unwrap());
+    }
+    let short = CdmOptions { max_sweeps: 3, ..o };
+    assert!(
+        solve_all(&problems, &seeds, &short)
+            .iter()
+            .all(|r| r.as_ref().unwrap().status == CdmStatus::NotConverged)
+    );
+}

@@ -315,6 +315,21 @@ pub fn solve(
     Ok(out)
 }
 
+/// Solve independent states in parallel (rayon), one seed per state; each keeps its own
+/// result, so one state that fails to converge is flagged without touching the others.
+pub fn solve_all(
+    problems: &[CdmProblem],
+    seeds: &[Seed],
+    options: &CdmOptions,
+) -> Vec<Result<CdmResult, CdmError>> {
+    use rayon::prelude::*;
+    problems
+        .par_iter()
+        .zip(seeds)
+        .map(|(p, s)| solve(p, s, options))
+        .collect()
+}
+
 fn validate(problem: &CdmProblem, seed: &Seed, options: &CdmOptions) -> Result<(), CdmError> {
     validate_problem(problem)?;
     if seed.forces.len() != problem.contacts.len() {

@@ -32,13 +32,6 @@ pub(crate) struct Packed {
     /// Lever arms |x_c - x_i| and |x_c - x_j| (0 for a wall).
     pub ai: f64,
     pub aj: f64,
-    /// 1/m_i; 1/m_j along n; 1/m_j along t (0 for a wall: it does not move tangentially).
-    pub wi: f64,
-    pub wjn: f64,
-    pub wjt: f64,
-    /// a_i / I_i and a_j / I_j (0 for a wall).
-    pub ri: f64,
-    pub rj: f64,
     /// Relaxation over the diagonal: omega / W_nn and omega / W_tt; 0 holds that part fixed.
     pub gn: f64,
     pub gt: f64,
@@ -65,23 +58,25 @@ impl Packed {
 
     /// Scatter impulse increments (dpn, dpt) onto the two bodies' velocities.
     #[inline(always)]
-    fn scatter(&self, v: &mut [[f64; 3]], dpn: f64, dpt: f64) {
+    fn scatter(&self, b: &mut [BodyState], dpn: f64, dpt: f64) {
         let [nx, ny] = self.n;
         let (i, j) = (self.i as usize, self.j as usize);
         let (fx, fy) = (dpn * nx - dpt * ny, dpn * ny + dpt * nx);
-        v[i][0] -= self.wi * fx;
-        v[i][1] -= self.wi * fy;
-        v[i][2] -= self.ri * dpt;
-        let (a, b) = (self.wjn * dpn, self.wjt * dpt);
-        v[j][0] += a * nx - b * ny;
-        v[j][1] += a * ny + b * nx;
-        v[j][2] -= self.rj * dpt;
+        let bi = &mut b[i];
+        bi.v[0] -= bi.inv[0] * fx;
+        bi.v[1] -= bi.inv[0] * fy;
+        bi.v[2] -= bi.inv[2] * self.ai * dpt;
+        let bj = &mut b[j];
+        let (a, t) = (bj.inv[0] * dpn, bj.inv[1] * dpt);
+        bj.v[0] += a * nx - t * ny;
+        bj.v[1] += a * ny + t * nx;
+        bj.v[2] -= bj.inv[2] * self.aj * dpt;
     }
 
     /// One local Signorini-Coulomb solve; returns (|dP|^2, |P|^2) for the impulse criterion.
     #[inline(always)]
-    pub fn update(&mut self, v: &mut [[f64; 3]]) -> (f64, f64) {
-        let (un, ut) = self.relative_velocity(v[self.i as usize], v[self.j as usize]);
+    pub fn update(&mut self, b: &mut [BodyState]) -> (f64, f64) {
+        let (un, ut) = self.relative_velocity(b[self.i as usize].v, b[self.j as usize].v);
         // Plain comparisons (no NaN handling: every input is finite) keep the loop tight.
         let trial = self.pn - self.gn * (un + self.bn);
         let pn = if trial > self.pn_min {
@@ -105,13 +100,21 @@ impl Packed {
         let (dpn, dpt) = (pn - self.pn, pt - self.pt);
         self.pn = pn;
         self.pt = pt;
-        self.scatter(v, dpn, dpt);
+        self.scatter(b, dpn, dpt);
         (dpn * dpn + dpt * dpt, pn * pn + pt * pt)
     }
 }
 
+/// A body as the inner loop sees it: velocity (vx, vy, omega) and inverse inertia
+/// (1/m along n, 1/m along t, 1/I). A wall has (1/m_w, 0, 0): it moves only along its normal.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(crate) struct BodyState {
+    pub v: [f64; 3],
+    pub inv: [f64; 3],
+}
+
 /// Sweep a run of contacts in storage order over their bodies' velocity slice.
-fn sweep_slice(contacts: &mut [Packed], v: &mut [[f64; 3]]) -> (f64, f64) {
+fn sweep_slice(contacts: &mut [Packed], v: &mut [BodyState]) -> (f64, f64) {
     let mut acc = (0.0, 0.0);
     for c in contacts {
         let (d, p) = c.update(v);
@@ -131,8 +134,8 @@ pub(crate) struct Block {
 /// The whole packed system of one state.
 #[derive(Debug, Clone)]
 pub(crate) struct System {
-    /// Velocities (vx, vy, omega) per renumbered body; a wall uses (vx, vy) along its normal.
-    pub v: Vec<[f64; 3]>,
+    /// Velocity and inverse inertia per renumbered body; a wall's (vx, vy) is along its normal.
+    pub v: Vec<BodyState>,
     pub contacts: Vec<Packed>,
     pub blocks: Vec<Block>,
     /// Contacts swept serially after the blocks, with body indices into the whole of `v`.
@@ -199,6 +202,29 @@ fn wall_strips(specs: &[ContactSpec], strip: &[usize]) -> [Option<usize>; 4] {
     owner.map(|o| o.unwrap_or(Some(0)))
 }
 
+/// Within each block, interleave `STREAMS` equal runs of the body-sorted contacts (a0, b0,
+/// c0, d0, a1, ...): consecutive updates then touch bodies far apart, so the processor
+/// overlaps them instead of waiting on the previous store, while each run still sweeps the
+/// packing in space order (which propagates load across it in one sweep, unlike a colouring).
+/// Keys are (block, low body, high body, contact), sorted by block.
+fn interleave(order: &mut [(usize, usize, usize, usize)]) {
+    const STREAMS: usize = 4;
+    let mut start = 0;
+    while start < order.len() {
+        let block = order[start].0;
+        let len = order[start..].iter().take_while(|o| o.0 == block).count();
+        let run = len.div_ceil(STREAMS);
+        let src: Vec<_> = order[start..start + len].to_vec();
+        let picked = (0..run)
+            .flat_map(|k| (0..STREAMS).map(move |s| s * run + k))
+            .filter(|&i| i < len);
+        for (dst, i) in order[start..start + len].iter_mut().zip(picked) {
+            *dst = src[i];
+        }
+        start += len;
+    }
+}
+
 impl System {
     /// Pack a state: renumber bodies strip by strip, sort contacts into blocks and interface.
     pub fn build(
@@ -252,6 +278,7 @@ impl System {
             })
             .collect();
         order.sort_unstable();
+        interleave(&mut order);
         let mut blocks = Vec::with_capacity(threads);
         let mut contacts = Vec::with_capacity(specs.len());
         let mut original = Vec::with_capacity(specs.len());
@@ -282,8 +309,16 @@ impl System {
         let wall_inv_mass = inertia
             .wall_mass
             .map(|m| if m > 0.0 { 1.0 / m } else { 0.0 });
+        let mut v = vec![BodyState::default(); next];
+        for (g, &b) in body_of_grain.iter().enumerate() {
+            let im = 1.0 / inertia.grain_mass[g];
+            v[b].inv = [im, im, 1.0 / inertia.grain_inertia[g]];
+        }
+        for (k, &b) in body_of_wall.iter().enumerate() {
+            v[b].inv = [1.0 / inertia.wall_mass[k], 0.0, 0.0];
+        }
         System {
-            v: vec![[0.0; 3]; next],
+            v,
             contacts,
             blocks,
             interface,
@@ -318,11 +353,6 @@ impl System {
             n: c.n,
             ai: c.ai,
             aj,
-            wi,
-            wjn,
-            wjt,
-            ri,
-            rj,
             gn: if c.fix_normal { 0.0 } else { relaxation / wnn },
             gt: if c.fix_tangential {
                 0.0
@@ -357,7 +387,7 @@ impl System {
         let share = (1.0 - theta) / theta;
         for k in 0..self.contacts.len() {
             let g = self.global(k);
-            let (un, ut) = g.relative_velocity(self.v[g.i as usize], self.v[g.j as usize]);
+            let (un, ut) = g.relative_velocity(self.v[g.i as usize].v, self.v[g.j as usize].v);
             self.contacts[k].bn = share * un;
             self.contacts[k].bt = share * ut;
         }
@@ -365,8 +395,8 @@ impl System {
             let dv = self.wall_impulse[k] * self.wall_inv_mass[k];
             let n = w.normal();
             let b = self.body_of_wall[k];
-            self.v[b][0] -= dv * n[0];
-            self.v[b][1] -= dv * n[1];
+            self.v[b].v[0] -= dv * n[0];
+            self.v[b].v[1] -= dv * n[1];
         }
         for k in 0..self.contacts.len() {
             let g = self.global(k);
@@ -377,7 +407,8 @@ impl System {
     /// One sweep in storage order, the blocks in parallel when there are several.
     pub fn sweep(&mut self) -> (f64, f64) {
         let (head, tail) = self.contacts.split_at_mut(self.interface.start);
-        let mut jobs: Vec<(&mut [Packed], &mut [[f64; 3]])> = Vec::with_capacity(self.blocks.len());
+        let mut jobs: Vec<(&mut [Packed], &mut [BodyState])> =
+            Vec::with_capacity(self.blocks.len());
         let (mut c_rest, mut v_rest) = (head, self.v.as_mut_slice());
         for b in &self.blocks {
             let (c, cr) = c_rest.split_at_mut(b.contacts.len());

@@ -118,23 +118,27 @@ pub enum PatternReference {
     First,
 }
 
-/// Particle image tracking between consecutive pictures.
+/// Particle image tracking between consecutive pictures (the tracker's parameters, one to
+/// one).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Tracking {
     /// Pattern radius as a fraction of the grain radius (paper: 0.8).
     pub pattern_ratio: f64,
-    /// Half-width (px) of the search window beyond the pattern.
-    pub search_window_px: f64,
-    /// Largest rotation per step the search catches (rad).
-    pub max_rotation_rad: f64,
-    /// ZNCC below which a grain is searched again over the rescue window.
-    pub zncc_rescue: f64,
-    /// ZNCC below which a rescued grain is `lost`.
-    pub zncc_lost: f64,
+    /// Width of the pattern's edge taper, as a fraction of the pattern radius.
+    pub taper: f64,
+    /// Half-width (px) of the pixel-level search window about the predicted position.
+    pub search_px: usize,
     /// Half-width (px) of the rescue search window.
-    pub rescue_window_px: f64,
-    /// Stop of the sub-pixel refinement (px, and px of arc at the pattern's edge).
-    pub refine_tolerance_px: f64,
+    pub rescue_px: usize,
+    /// ZNCC below which a grain is searched again (rescue).
+    pub rescue_below: f64,
+    /// ZNCC below which a grain is `lost` after the rescue.
+    pub lost_below: f64,
+    /// Smallest fraction of the pattern that must stay inside the picture.
+    pub min_visible: f64,
+    /// Sub-pixel refinement stops below this step (px, and px at the pattern's rim).
+    pub tolerance_px: f64,
+    pub max_iterations: usize,
     pub reference: PatternReference,
 }
 
@@ -166,8 +170,20 @@ pub struct Cem {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SweepOrder {
-    Random,
+    /// Grains by increasing x; with `threads` > 1, strips of contacts swept in parallel.
     Ordered,
+    /// A fresh random permutation every sweep, from `seed`.
+    Random,
+}
+
+/// Mass of each wall body in CDM.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum WallMass {
+    /// This multiple of the total mass of the grains touching that wall.
+    TouchingGrains(f64),
+    /// This mass (kg) for every wall.
+    Kg(f64),
 }
 
 /// Start of the CDM solution.
@@ -179,22 +195,34 @@ pub enum WarmStart {
     History,
 }
 
-/// Non-smooth contact dynamics solver.
+/// Non-smooth contact dynamics solver. A state is converged when all three tolerances hold.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Cdm {
-    /// Relative quadratic change of impulses between sweeps at convergence.
-    pub tolerance: f64,
-    /// Per-grain equilibrium residual |F_i| / <f_n> at convergence.
+    /// Relative quadratic change of impulses over one sweep.
+    pub impulse_tolerance: f64,
+    /// Mean per-grain equilibrium residual |F_i| / <f_n>.
     pub equilibrium_tolerance: f64,
-    /// Relative difference of Weber and machine stresses at convergence.
+    /// Relative error of the wall loads and Weber stress against the machine's.
     pub load_tolerance: f64,
     pub max_sweeps: usize,
+    /// Sweeps between evaluations of the equilibrium and load criteria.
+    pub check_every: usize,
+    /// Sweeps per time step; `None` = a step ends only on the impulse criterion.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sweeps_per_step: Option<usize>,
     pub order: SweepOrder,
+    /// Threads of an ordered sweep.
+    pub threads: usize,
+    /// Seed of a random sweep order (and of the uncertainty runs).
+    pub seed: u64,
+    /// Over-relaxation factor of the local updates (1 = plain Gauss-Seidel).
     pub relaxation: f64,
+    /// Theta of the Moreau-Jean scheme, in [0.5, 1].
+    pub theta: f64,
+    pub wall_mass: WallMass,
     pub warm_start: WarmStart,
     /// Extra randomised solutions per state for the force-uncertainty estimate (0 = none).
     pub uncertainty_runs: usize,
-    pub seed: u64,
 }
 
 /// Which measured pressure k_n is scaled to.
@@ -204,7 +232,7 @@ pub enum Calibration {
     /// Keep `kn_guess_n_m`.
     None,
     /// The peak of the first loading cycle.
-    FirstPeak,
+    FirstCyclePeak,
     /// Least squares over all states.
     LeastSquares,
     /// A given state.
@@ -416,12 +444,14 @@ struct RawDetection {
 #[serde(deny_unknown_fields)]
 struct RawTracking {
     pattern_ratio: S<f64>,
-    search_window_px: S<f64>,
-    max_rotation_rad: S<f64>,
-    zncc_rescue: S<f64>,
-    zncc_lost: S<f64>,
-    rescue_window_px: S<f64>,
-    refine_tolerance_px: S<f64>,
+    taper: S<f64>,
+    search_px: S<usize>,
+    rescue_px: S<usize>,
+    rescue_below: S<f64>,
+    lost_below: S<f64>,
+    min_visible: S<f64>,
+    tolerance_px: S<f64>,
+    max_iterations: S<usize>,
     reference: S<PatternReference>,
 }
 
@@ -450,15 +480,20 @@ struct RawCem {
 #[derive(Deserialize, Default, Clone)]
 #[serde(deny_unknown_fields)]
 struct RawCdm {
-    tolerance: S<f64>,
+    impulse_tolerance: S<f64>,
     equilibrium_tolerance: S<f64>,
     load_tolerance: S<f64>,
     max_sweeps: S<usize>,
+    check_every: S<usize>,
+    sweeps_per_step: S<usize>,
     order: S<SweepOrder>,
+    threads: S<usize>,
+    seed: S<u64>,
     relaxation: S<f64>,
+    theta: S<f64>,
+    wall_mass: S<WallMass>,
     warm_start: S<WarmStart>,
     uncertainty_runs: S<usize>,
-    seed: S<u64>,
 }
 
 #[derive(Deserialize, Default, Clone)]
@@ -510,12 +545,14 @@ overlay!(RawDetection {
 });
 overlay!(RawTracking {
     pattern_ratio,
-    search_window_px,
-    max_rotation_rad,
-    zncc_rescue,
-    zncc_lost,
-    rescue_window_px,
-    refine_tolerance_px,
+    taper,
+    search_px,
+    rescue_px,
+    rescue_below,
+    lost_below,
+    min_visible,
+    tolerance_px,
+    max_iterations,
     reference
 });
 overlay!(RawContacts { gap_threshold });
@@ -524,15 +561,20 @@ overlay!(RawCem {
     strain_window
 });
 overlay!(RawCdm {
-    tolerance,
+    impulse_tolerance,
     equilibrium_tolerance,
     load_tolerance,
     max_sweeps,
+    check_every,
+    sweeps_per_step,
     order,
+    threads,
+    seed,
     relaxation,
+    theta,
+    wall_mass,
     warm_start,
-    uncertainty_runs,
-    seed
+    uncertainty_runs
 });
 overlay!(RawReport {
     map_states,
@@ -557,6 +599,8 @@ enum Check {
     Fraction,
     /// 0 <= x < 1.
     Unit,
+    /// lo <= x <= hi.
+    Between(f64, f64),
 }
 
 impl Check {
@@ -567,14 +611,16 @@ impl Check {
                 Check::NonNegative => x >= 0.0,
                 Check::Fraction => x > 0.0 && x <= 1.0,
                 Check::Unit => (0.0..1.0).contains(&x),
+                Check::Between(lo, hi) => (lo..=hi).contains(&x),
             }
     }
-    fn wording(self) -> &'static str {
+    fn wording(self) -> String {
         match self {
-            Check::Positive => "a finite number > 0",
-            Check::NonNegative => "a finite number >= 0",
-            Check::Fraction => "a number in (0, 1]",
-            Check::Unit => "a number in [0, 1)",
+            Check::Positive => "a finite number > 0".into(),
+            Check::NonNegative => "a finite number >= 0".into(),
+            Check::Fraction => "a number in (0, 1]".into(),
+            Check::Unit => "a number in [0, 1)".into(),
+            Check::Between(lo, hi) => format!("a number in [{lo}, {hi}]"),
         }
     }
 }
@@ -600,6 +646,23 @@ impl Ctx<'_> {
             Some(s) => Err(self.error(
                 Some(s.span()),
                 format!("`{key}` = {} must be {}", s.get_ref(), check.wording()),
+            )),
+        }
+    }
+
+    fn count(
+        &self,
+        v: &S<usize>,
+        key: &str,
+        default: usize,
+        min: usize,
+    ) -> Result<usize, ConfigError> {
+        match v {
+            None => Ok(default),
+            Some(s) if *s.get_ref() >= min => Ok(*s.get_ref()),
+            Some(s) => Err(self.error(
+                Some(s.span()),
+                format!("`{key}` = {} must be at least {min}", s.get_ref()),
             )),
         }
     }
@@ -736,7 +799,7 @@ impl Ctx<'_> {
             cdm: self.cdm(r.cdm.unwrap_or_default())?,
             calibration: r
                 .calibration
-                .map_or(Calibration::FirstPeak, Spanned::into_inner),
+                .map_or(Calibration::FirstCyclePeak, Spanned::into_inner),
             report: Report {
                 map_states: r
                     .report
@@ -849,53 +912,45 @@ impl Ctx<'_> {
                 &r.pattern_ratio,
                 "tracking.pattern_ratio",
                 0.8,
+                Check::Between(0.2, 1.0),
+            )?,
+            taper: self.num(&r.taper, "tracking.taper", 0.1, Check::Between(0.0, 0.49))?,
+            search_px: self.count(&r.search_px, "tracking.search_px", 12, 1)?,
+            rescue_px: self.count(&r.rescue_px, "tracking.rescue_px", 40, 1)?,
+            rescue_below: self.num(
+                &r.rescue_below,
+                "tracking.rescue_below",
+                0.9,
                 Check::Fraction,
             )?,
-            search_window_px: self.num(
-                &r.search_window_px,
-                "tracking.search_window_px",
-                12.0,
+            lost_below: self.num(&r.lost_below, "tracking.lost_below", 0.75, Check::Fraction)?,
+            min_visible: self.num(&r.min_visible, "tracking.min_visible", 0.7, Check::Fraction)?,
+            tolerance_px: self.num(
+                &r.tolerance_px,
+                "tracking.tolerance_px",
+                2e-5,
                 Check::Positive,
             )?,
-            max_rotation_rad: self.num(
-                &r.max_rotation_rad,
-                "tracking.max_rotation_rad",
-                0.3,
-                Check::Positive,
-            )?,
-            zncc_rescue: self.num(&r.zncc_rescue, "tracking.zncc_rescue", 0.9, Check::Fraction)?,
-            zncc_lost: self.num(&r.zncc_lost, "tracking.zncc_lost", 0.6, Check::Fraction)?,
-            rescue_window_px: self.num(
-                &r.rescue_window_px,
-                "tracking.rescue_window_px",
-                40.0,
-                Check::Positive,
-            )?,
-            refine_tolerance_px: self.num(
-                &r.refine_tolerance_px,
-                "tracking.refine_tolerance_px",
-                1e-4,
-                Check::Positive,
-            )?,
+            max_iterations: self.count(&r.max_iterations, "tracking.max_iterations", 30, 1)?,
             reference: r
                 .reference
                 .map_or(PatternReference::Previous, Spanned::into_inner),
         };
-        if t.zncc_lost > t.zncc_rescue {
-            let span = r.zncc_lost.or(r.zncc_rescue).map(|s| s.span());
+        if t.lost_below > t.rescue_below {
+            let span = r.lost_below.or(r.rescue_below).map(|s| s.span());
             return Err(self.error(
                 span,
                 format!(
-                    "`tracking.zncc_lost` = {} must not exceed `tracking.zncc_rescue` = {}",
-                    t.zncc_lost, t.zncc_rescue
+                    "`tracking.lost_below` = {} must not exceed `tracking.rescue_below` = {}",
+                    t.lost_below, t.rescue_below
                 ),
             ));
         }
-        if t.rescue_window_px < t.search_window_px {
-            let span = r.rescue_window_px.or(r.search_window_px).map(|s| s.span());
+        if t.rescue_px < t.search_px {
+            let span = r.rescue_px.or(r.search_px).map(|s| s.span());
             return Err(self.error(
                 span,
-                "`tracking.rescue_window_px` must be at least `tracking.search_window_px`".into(),
+                "`tracking.rescue_px` must be at least `tracking.search_px`".into(),
             ));
         }
         Ok(t)
@@ -922,42 +977,35 @@ impl Ctx<'_> {
     }
 
     fn cem(&self, r: RawCem) -> Result<Cem, ConfigError> {
-        let strain_window = match r.strain_window {
-            None => 1,
-            Some(w) if *w.get_ref() >= 1 => *w.get_ref(),
-            Some(w) => {
-                return Err(self.error(
-                    Some(w.span()),
-                    "`cem.strain_window` must be at least 1 (every state)".into(),
-                ));
-            }
-        };
         Ok(Cem {
             normal: r.normal.map_or(CemNormal::Incremental, Spanned::into_inner),
-            strain_window,
+            strain_window: self.count(&r.strain_window, "cem.strain_window", 1, 1)?,
         })
     }
 
     fn cdm(&self, r: RawCdm) -> Result<Cdm, ConfigError> {
-        let max_sweeps = match r.max_sweeps {
-            None => 200_000,
-            Some(m) if *m.get_ref() >= 1 => *m.get_ref(),
-            Some(m) => {
-                return Err(
-                    self.error(Some(m.span()), "`cdm.max_sweeps` must be at least 1".into())
-                );
-            }
+        let wall_mass = match r.wall_mass {
+            None => WallMass::TouchingGrains(1.0),
+            Some(w) => match *w.get_ref() {
+                WallMass::TouchingGrains(x) | WallMass::Kg(x) if Check::Positive.holds(x) => {
+                    *w.get_ref()
+                }
+                _ => {
+                    return Err(self.error(Some(w.span()), "`cdm.wall_mass` must be > 0".into()));
+                }
+            },
         };
-        let relaxation = self.num(&r.relaxation, "cdm.relaxation", 1.0, Check::Positive)?;
-        if relaxation >= 2.0 {
-            let span = r.relaxation.map(|s| s.span());
-            return Err(self.error(
-                span,
-                "`cdm.relaxation` must be below 2 (Gauss-Seidel diverges)".into(),
-            ));
-        }
+        let sweeps_per_step = match &r.sweeps_per_step {
+            None => None,
+            s => Some(self.count(s, "cdm.sweeps_per_step", 1, 1)?),
+        };
         Ok(Cdm {
-            tolerance: self.num(&r.tolerance, "cdm.tolerance", 1e-8, Check::Positive)?,
+            impulse_tolerance: self.num(
+                &r.impulse_tolerance,
+                "cdm.impulse_tolerance",
+                1e-6,
+                Check::Positive,
+            )?,
             equilibrium_tolerance: self.num(
                 &r.equilibrium_tolerance,
                 "cdm.equilibrium_tolerance",
@@ -970,12 +1018,22 @@ impl Ctx<'_> {
                 1e-3,
                 Check::Positive,
             )?,
-            max_sweeps,
-            order: r.order.map_or(SweepOrder::Random, Spanned::into_inner),
-            relaxation,
+            max_sweeps: self.count(&r.max_sweeps, "cdm.max_sweeps", 200_000, 1)?,
+            check_every: self.count(&r.check_every, "cdm.check_every", 20, 1)?,
+            sweeps_per_step,
+            order: r.order.map_or(SweepOrder::Ordered, Spanned::into_inner),
+            threads: self.count(&r.threads, "cdm.threads", 1, 1)?,
+            seed: r.seed.map_or(1, Spanned::into_inner),
+            relaxation: self.num(
+                &r.relaxation,
+                "cdm.relaxation",
+                1.0,
+                Check::Between(0.01, 1.99),
+            )?,
+            theta: self.num(&r.theta, "cdm.theta", 1.0, Check::Between(0.5, 1.0))?,
+            wall_mass,
             warm_start: r.warm_start.map_or(WarmStart::Zero, Spanned::into_inner),
             uncertainty_runs: r.uncertainty_runs.map_or(0, Spanned::into_inner),
-            seed: r.seed.map_or(1, Spanned::into_inner),
         })
     }
 }
@@ -1022,7 +1080,7 @@ kn_guess_n_m = 5e7
 
 [defaults.tracking]
 pattern_ratio = 0.75
-zncc_rescue = 0.85
+rescue_below = 0.85
 
 [[experiment]]
 name = "a"
@@ -1054,8 +1112,8 @@ pattern_ratio = 0.6
         assert_eq!(a.tracking.pattern_ratio, 0.75);
         assert_eq!(b.tracking.pattern_ratio, 0.6);
         // A key b does not override keeps the defaults' value, not the built-in one.
-        assert_eq!(b.tracking.zncc_rescue, 0.85);
-        assert_eq!(b.tracking.search_window_px, 12.0);
+        assert_eq!(b.tracking.rescue_below, 0.85);
+        assert_eq!(b.tracking.search_px, 12);
         assert_eq!(a.contacts.gap_threshold, GapThreshold::RadiusFraction(0.02));
         // Pixels are resolved to metres through the pixel size.
         let GapThreshold::Metres(m) = b.contacts.gap_threshold else {
@@ -1098,6 +1156,31 @@ pattern_ratio = 0.6
                 "states",
             ),
             ("friction = 0.3", "name = \"../x\"", "name"),
+            (
+                "pattern_ratio = 0.6",
+                "search_px = 0",
+                "`tracking.search_px` = 0",
+            ),
+            (
+                "pattern_ratio = 0.6",
+                "lost_below = 0.95",
+                "tracking.lost_below",
+            ),
+            (
+                "friction = 0.3",
+                "cdm = { theta = 0.3 }",
+                "`cdm.theta` = 0.3 must be a number in [0.5, 1]",
+            ),
+            (
+                "friction = 0.3",
+                "cdm = { wall_mass = { kg = -1.0 } }",
+                "cdm.wall_mass",
+            ),
+            (
+                "friction = 0.3",
+                "cem = { strain_window = 0 }",
+                "cem.strain_window",
+            ),
         ];
         for (from, to, want) in cases {
             let text = BASE.replace(from, to);

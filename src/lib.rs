@@ -12,8 +12,13 @@
 //! methods it judges. [`frame`] holds the frames and small shared types, [`io`] the files.
 
 pub mod config;
+pub mod contacts;
+pub mod forces;
 pub mod frame;
 pub mod io;
 pub mod mechanics;
 pub mod pipeline;
 pub mod report;
+pub mod score;
+pub mod synth;
+pub mod track;

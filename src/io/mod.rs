@@ -5,7 +5,9 @@
 //! moment leaves either the old file or the new one, never half of one.
 
 pub mod experiment;
+pub mod image;
 pub mod tables;
+pub mod tracker;
 
 use std::fs;
 use std::io::{BufWriter, Write};

@@ -5,6 +5,10 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use grainforce::config::Campaign;
+use grainforce::pipeline::progress::{Progress, Verbosity};
+use grainforce::pipeline::campaign::{closing_report, run_campaign};
+use grainforce::pipeline::run::run_experiment;
 
 /// Contact forces from speckled photographs of 2D granular assemblies.
 #[derive(Parser)]
@@ -27,6 +31,48 @@ enum Command {
         #[arg(long)]
         max_snapshots: Option<usize>,
     },
+    /// The pipeline on a campaign: results in OUT/<experiment>/ (OUT from the TOML or --out).
+    Run {
+        /// The campaign TOML (see config/sample.toml).
+        campaign: PathBuf,
+        /// Output folder, instead of the campaign's `out`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// No progress bars.
+        #[arg(long, conflicts_with = "verbose")]
+        quiet: bool,
+        /// Stage timings as they finish.
+        #[arg(long)]
+        verbose: bool,
+    },
+    /// Score a result folder against a synthetic experiment's truth (writes score.csv).
+    Score {
+        /// An experiment's result folder (holds contacts.csv and grains.csv).
+        result_dir: PathBuf,
+        /// The truth folder (holds contacts.csv and grains.csv of the MD).
+        #[arg(long)]
+        truth: PathBuf,
+    },
+}
+
+fn run(campaign: PathBuf, out: Option<PathBuf>, verbosity: Verbosity) -> anyhow::Result<ExitCode> {
+    let mut c = Campaign::load(&campaign)?;
+    if let Some(out) = out {
+        c = c.with_out(&out);
+    }
+    let progress = Progress::new(verbosity);
+    let outcomes = run_campaign(&c, |e, dir| run_experiment(&c, e, dir, &progress));
+    let (report, code) = closing_report(&outcomes);
+    print!("{report}");
+    Ok(ExitCode::from(code as u8))
+}
+
+fn score(result_dir: PathBuf, truth: PathBuf) -> anyhow::Result<ExitCode> {
+    let s = grainforce::score::score(&result_dir, &truth)
+        .with_context(|| format!("score {} --truth {}", result_dir.display(), truth.display()))?;
+    print!("{s}");
+    println!("written {}", result_dir.join("score.csv").display());
+    Ok(ExitCode::SUCCESS)
 }
 
 fn synth(config: PathBuf, out: PathBuf, max_snapshots: Option<usize>) -> anyhow::Result<()> {
@@ -60,10 +106,24 @@ fn main() -> ExitCode {
             config,
             out,
             max_snapshots,
-        } => synth(config, out, max_snapshots),
+        } => synth(config, out, max_snapshots).map(|()| ExitCode::SUCCESS),
+        Command::Run {
+            campaign,
+            out,
+            quiet,
+            verbose,
+        } => {
+            let v = match (quiet, verbose) {
+                (true, _) => Verbosity::Quiet,
+                (_, true) => Verbosity::Verbose,
+                _ => Verbosity::Normal,
+            };
+            run(campaign, out, v)
+        }
+        Command::Score { result_dir, truth } => score(result_dir, truth),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE

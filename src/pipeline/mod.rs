@@ -9,3 +9,4 @@ pub mod budget;
 pub mod campaign;
 pub mod ledger;
 pub mod progress;
+pub mod run;

@@ -49,6 +49,11 @@ impl Progress {
         }
     }
 
+    /// Whether bars are drawn (stages with their own bars follow this).
+    pub fn shows_bars(&self) -> bool {
+        !self.multi.is_hidden()
+    }
+
     /// A bar for a stage of `experiment` that has `total` items to finish.
     pub fn stage(&self, experiment: &str, stage: &str, total: u64) -> StageBar {
         let style =

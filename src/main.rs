@@ -6,8 +6,8 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use grainforce::config::Campaign;
-use grainforce::pipeline::progress::{Progress, Verbosity};
 use grainforce::pipeline::campaign::{closing_report, run_campaign};
+use grainforce::pipeline::progress::{Progress, Verbosity};
 use grainforce::pipeline::run::run_experiment;
 
 /// Contact forces from speckled photographs of 2D granular assemblies.

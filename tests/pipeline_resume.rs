@@ -73,7 +73,11 @@ fn killed_run_resumes_to_the_same_tables() {
 
     let whole = dir.path().join("whole");
     let out = run(&c, &whole);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 
     // Kill the second run as soon as it has finished some but not all CDM states.
     let killed = dir.path().join("killed");
@@ -101,11 +105,17 @@ fn killed_run_resumes_to_the_same_tables() {
         }
         std::thread::sleep(Duration::from_millis(2));
     }
+    let _ = child.kill();
+    let _ = child.wait();
     assert!(interrupted, "the run finished before it could be killed");
     assert!(!killed.join("md/states.csv").exists());
 
     let out = run(&c, &killed);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     for table in ["grains.csv", "contacts.csv"] {
         let a = std::fs::read(whole.join("md").join(table)).unwrap();
         let b = std::fs::read(killed.join("md").join(table)).unwrap();

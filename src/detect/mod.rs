@@ -128,7 +128,11 @@ impl DetectOptions {
                 format!("must be at least 5, got {}", self.min_edge_points),
             );
         }
-        if let Some(d) = self.diameter_classes_px.iter().find(|d| d.is_nan() || **d <= 0.0) {
+        if let Some(d) = self
+            .diameter_classes_px
+            .iter()
+            .find(|d| d.is_nan() || **d <= 0.0)
+        {
             return bad(
                 "diameter_classes_px",
                 format!("diameters must be positive, got {d}"),

@@ -20,13 +20,13 @@ use crate::forces::calibrate::{CalibrationTarget, calibrate_kn, weber_pressure};
 use crate::forces::cdm::{self, CdmOptions, CdmProblem, CdmStatus, Material, Seed, WallStress};
 use crate::forces::cem::{self, CemParams, CemState, NormalLaw};
 use crate::frame::{Body, Contact, ContactForce, Grain, PixelFrame, Walls};
+use crate::io::IoError;
 use crate::io::experiment::{
     ExperimentError, ExperimentFolder, file_name, list_pictures, natural_cmp,
 };
-use crate::io::tracker::{read_dic_out as read_dic_file, states_from_dic};
 use crate::io::image::{PictureError, check_size, read_picture};
 use crate::io::tables::{ContactRow, GrainRow, MachineRow, read_csv, write_csv};
-use crate::io::IoError;
+use crate::io::tracker::{read_dic_out as read_dic_file, states_from_dic};
 use crate::mechanics::{distance_from_equilibrium, network::network_stats, weber_stress};
 use crate::report::index::{MethodSummary, PlotEntry, Summary, write_index};
 use crate::report::plots;
@@ -48,7 +48,10 @@ pub enum PipelineError {
     #[error(transparent)]
     Io(#[from] IoError),
     #[error("{stage}: {message}")]
-    Stage { stage: &'static str, message: String },
+    Stage {
+        stage: &'static str,
+        message: String,
+    },
 }
 
 fn stage_error(stage: &'static str) -> impl Fn(String) -> PipelineError {
@@ -115,11 +118,16 @@ struct StateRow {
     t_cdm_s: Option<f64>,
 }
 
+/// CEM forces per state (None where the strain window skips it).
+type CemForces = Vec<Option<Vec<ContactForce>>>;
+/// CDM forces and solver report per state.
+type CdmForces = Vec<Option<(Vec<ContactForce>, CdmInfo)>>;
+
 /// Forces of both methods, per state, aligned with that state's contacts.
 struct Forces {
-    cem: Vec<Option<Vec<ContactForce>>>,
+    cem: CemForces,
     kn: Option<f64>,
-    cdm: Vec<Option<(Vec<ContactForce>, CdmInfo)>>,
+    cdm: CdmForces,
 }
 
 /// Run one experiment into its results folder `dir` (the resolved configuration is already
@@ -186,7 +194,7 @@ pub fn run_experiment(
         .into_iter()
         .map(|s| s - range.start)
         .collect();
-    let plots = write_plots(e, dir, &maps, &rows, &machine, &geometry, &forces)?;
+    let plots = write_plots(e, dir, &maps, &rows, &state_rows, &geometry, &forces)?;
     let summary = summary(e, &rows, &geometry, &forces, &state_rows, plots);
     write_index(dir, &summary)?;
     Ok(summary)
@@ -226,10 +234,12 @@ fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, Pipel
         .iter()
         .enumerate()
         .flat_map(|(k, &s)| {
-            rows.iter().filter(move |r| r.state == s).map(move |r| GrainRow {
-                state: k,
-                ..r.clone()
-            })
+            rows.iter()
+                .filter(move |r| r.state == s)
+                .map(move |r| GrainRow {
+                    state: k,
+                    ..r.clone()
+                })
         })
         .collect())
 }
@@ -270,7 +280,8 @@ fn read_dic_out(
     let mut kin = Kinematics { states: Vec::new() };
     for &s in states {
         let dic = read_dic_file(&files[s])?;
-        kin.states.push(states_from_dic(&dic, e.tracking.lost_below));
+        kin.states
+            .push(states_from_dic(&dic, e.tracking.lost_below));
     }
     let images: Vec<String> = states
         .iter()
@@ -314,11 +325,10 @@ fn track_pictures(
         let pic = if k == 0 {
             first.clone()
         } else {
-            read_picture(paths[k])
-                .map_err(|err| crate::track::TrackError::Load {
-                    index: k,
-                    message: err.to_string(),
-                })?
+            read_picture(paths[k]).map_err(|err| crate::track::TrackError::Load {
+                index: k,
+                message: err.to_string(),
+            })?
         };
         check_size(paths[k], &pic, size).map_err(|err| crate::track::TrackError::Load {
             index: k,
@@ -428,7 +438,7 @@ fn cem_with_calibration(
     e: &Experiment,
     geometry: &[StateGeometry],
     machine: &[MachineRow],
-) -> Result<(Vec<Option<Vec<ContactForce>>>, Option<f64>), PipelineError> {
+) -> Result<(CemForces, Option<f64>), PipelineError> {
     let params = CemParams {
         k_n: e.kn_guess_n_m,
         k_t: e.kt_ratio * e.kn_guess_n_m,
@@ -514,7 +524,7 @@ fn cdm_states(
     cem_forces: &[Option<Vec<ContactForce>>],
     ledger: &Ledger,
     progress: &Progress,
-) -> Result<Vec<Option<(Vec<ContactForce>, CdmInfo)>>, PipelineError> {
+) -> Result<CdmForces, PipelineError> {
     const STAGE: &str = "cdm";
     const INFO: &str = "cdm_info";
     let options = cdm_options(&e.cdm);
@@ -749,7 +759,7 @@ fn state_rows(
 const CEM_COLOUR: [u8; 3] = [200, 80, 20];
 const CDM_COLOUR: [u8; 3] = [20, 90, 200];
 
-fn method_forces<'a>(forces: &'a Forces, k: usize) -> Vec<(&'static str, [u8; 3], &'a [ContactForce])> {
+fn method_forces(forces: &Forces, k: usize) -> Vec<(&'static str, [u8; 3], &[ContactForce])> {
     let mut out = Vec::new();
     if let Some(f) = &forces.cem[k] {
         out.push(("cem", CEM_COLOUR, f.as_slice()));
@@ -765,7 +775,7 @@ fn write_plots(
     dir: &Path,
     map_states: &[usize],
     rows: &[GrainRow],
-    machine: &[MachineRow],
+    states: &[StateRow],
     geometry: &[StateGeometry],
     forces: &Forces,
 ) -> Result<Vec<PlotEntry>, PipelineError> {
@@ -825,33 +835,24 @@ fn write_plots(
         });
     }
     let x: Vec<f64> = (0..geometry.len()).map(|k| k as f64).collect();
-    let nan = vec![f64::NAN; geometry.len()];
-    let mut stresses: Vec<(&str, [u8; 3], Vec<f64>, Vec<f64>)> = Vec::new();
-    for (name, colour) in [("cem", CEM_COLOUR), ("cdm", CDM_COLOUR)] {
-        let mut xx = nan.clone();
-        let mut yy = nan.clone();
-        for (k, g) in geometry.iter().enumerate() {
-            if let Some((_, _, f)) = method_forces(forces, k).into_iter().find(|m| m.0 == name) {
-                let s = weber_stress(&g.grains, &g.contacts, f, &g.walls, e.rod_length_m);
-                xx[k] = s[0][0];
-                yy[k] = s[1][1];
-            }
-        }
-        if xx.iter().any(|v| v.is_finite()) {
-            stresses.push((name, colour, xx, yy));
-        }
-    }
-    let method_stress: Vec<plots::MethodStress> = stresses
-        .iter()
-        .map(|(m, c, xx, yy)| plots::MethodStress {
-            method: m,
-            colour: *c,
-            sigma_xx_pa: xx,
-            sigma_yy_pa: yy,
-        })
-        .collect();
-    let sxx: Vec<f64> = machine.iter().map(|m| m.sigma_xx_pa).collect();
-    let syy: Vec<f64> = machine.iter().map(|m| m.sigma_yy_pa).collect();
+    let series = |f: fn(&StateRow) -> Option<f64>| -> Vec<f64> {
+        states.iter().map(|s| f(s).unwrap_or(f64::NAN)).collect()
+    };
+    let cem = [series(|s| s.weber_xx_cem_pa), series(|s| s.weber_yy_cem_pa)];
+    let cdm = [series(|s| s.weber_xx_cdm_pa), series(|s| s.weber_yy_cdm_pa)];
+    let method_stress: Vec<plots::MethodStress> =
+        [("cem", CEM_COLOUR, &cem), ("cdm", CDM_COLOUR, &cdm)]
+            .into_iter()
+            .filter(|(_, _, s)| s[0].iter().any(|v| v.is_finite()))
+            .map(|(method, colour, [xx, yy])| plots::MethodStress {
+                method,
+                colour,
+                sigma_xx_pa: xx,
+                sigma_yy_pa: yy,
+            })
+            .collect();
+    let sxx = series(|s| Some(s.sigma_xx_pa));
+    let syy = series(|s| Some(s.sigma_yy_pa));
     plots::stress_evolution(
         &plots_dir.join("stress_evolution.png"),
         "state",
@@ -877,7 +878,8 @@ fn write_plots(
             values: v,
         })
         .collect();
-    plots::equilibrium_cdf(&plots_dir.join("equilibrium_cdf.png"), &eq_values).map_err(report_err)?;
+    plots::equilibrium_cdf(&plots_dir.join("equilibrium_cdf.png"), &eq_values)
+        .map_err(report_err)?;
     entries.push(PlotEntry {
         file: "plots/equilibrium_cdf.png".into(),
         caption: format!("CDF of the distance from equilibrium |F_i|/<f_n>, state {last}"),
@@ -908,7 +910,10 @@ fn summary(
                 .iter()
                 .map(|s| (s.weber_xx_cem_pa, s.weber_yy_cem_pa))
                 .collect::<Vec<_>>(),
-            states.iter().map(|s| s.equilibrium_mean_cem).collect::<Vec<_>>(),
+            states
+                .iter()
+                .map(|s| s.equilibrium_mean_cem)
+                .collect::<Vec<_>>(),
             e.runs(Method::Cem),
         ),
         (
@@ -949,8 +954,14 @@ fn summary(
         });
     }
     let stage_seconds = vec![
-        ("kinematics".into(), states.iter().map(|s| s.t_kinematics_s).sum()),
-        ("contacts".into(), states.iter().map(|s| s.t_contacts_s).sum()),
+        (
+            "kinematics".into(),
+            states.iter().map(|s| s.t_kinematics_s).sum(),
+        ),
+        (
+            "contacts".into(),
+            states.iter().map(|s| s.t_contacts_s).sum(),
+        ),
         ("cem".into(), states.iter().map(|s| s.t_cem_s).sum()),
         ("cdm".into(), states.iter().filter_map(|s| s.t_cdm_s).sum()),
     ];

@@ -22,7 +22,7 @@ use serde::Deserialize;
 
 use crate::frame::{PixelFrame, Walls};
 use crate::io::image::Picture;
-use refine::{Disk, RayParams};
+use refine::{Disk, EdgeFit, RayParams};
 
 /// The `[detect]` table of a campaign TOML.
 #[derive(Deserialize, Clone, Debug)]
@@ -128,7 +128,11 @@ impl DetectOptions {
                 format!("must be at least 5, got {}", self.min_edge_points),
             );
         }
-        if let Some(d) = self.diameter_classes_px.iter().find(|d| d.is_nan() || **d <= 0.0) {
+        if let Some(d) = self
+            .diameter_classes_px
+            .iter()
+            .find(|d| d.is_nan() || **d <= 0.0)
+        {
             return bad(
                 "diameter_classes_px",
                 format!("diameters must be positive, got {d}"),
@@ -291,22 +295,15 @@ fn snap(radius: f64, opts: &DetectOptions) -> Option<f64> {
         .filter(|r| (2.0 * (r - radius)).abs() <= opts.snap_tolerance_px)
 }
 
-/// Refine one candidate and flag it.
+/// Flag a grain (refined rim `fit`, else the coarse estimate) and snap its radius.
 fn finish(
     pic: &Picture,
-    coarse: &[Disk],
-    i: usize,
+    coarse: Disk,
+    fit: Option<EdgeFit>,
     region: Option<&Region>,
     opts: &DetectOptions,
 ) -> DetectedGrain {
-    let params = RayParams {
-        spacing_px: opts.ray_spacing_px,
-        band_px: opts.edge_search_px,
-        min_points: opts.min_edge_points,
-    };
-    let others = neighbours(coarse, i, opts.edge_search_px + 4.0);
-    let fit = refine::refine(pic, coarse[i], &others, region, &params);
-    let disk = fit.map_or(coarse[i], |f| f.disk);
+    let disk = fit.map_or(coarse, |f| f.disk);
     let mut flags = DetectFlags {
         unrefined: fit.is_none(),
         cut_by_border: disk.u - disk.r < 0.0
@@ -331,23 +328,59 @@ fn finish(
     }
 }
 
-/// Drop refined grains that are smaller than the minimum or whose centre lies inside a larger
-/// grain already kept (two candidates that converged on one rim), then order by (v, u).
-fn deduplicate(mut grains: Vec<DetectedGrain>, min_radius: f64) -> Vec<DetectedGrain> {
-    grains.retain(|g| g.radius >= min_radius);
-    grains.sort_by(|a, b| b.radius.total_cmp(&a.radius));
-    let mut kept: Vec<DetectedGrain> = Vec::with_capacity(grains.len());
-    for g in grains {
-        if !kept.iter().any(|k| (k.u - g.u).hypot(k.v - g.v) < k.radius) {
-            kept.push(g);
+/// A grain between the rounds: its coarse estimate and its refined rim, if any.
+#[derive(Clone, Copy)]
+struct Estimate {
+    coarse: Disk,
+    fit: Option<EdgeFit>,
+}
+
+impl Estimate {
+    fn disk(&self) -> Disk {
+        self.fit.map_or(self.coarse, |f| f.disk)
+    }
+}
+
+/// Refine every estimate against its neighbours' current disks, in parallel.
+fn refine_round(
+    pic: &Picture,
+    est: &[Estimate],
+    region: Option<&Region>,
+    params: &RayParams,
+) -> Vec<Estimate> {
+    let disks: Vec<Disk> = est.iter().map(Estimate::disk).collect();
+    (0..est.len())
+        .into_par_iter()
+        .map(|i| {
+            let others = neighbours(&disks, i, params.band_px + params.clearance_px + 1.0);
+            let fit = refine::refine(pic, disks[i], &others, region, params).or(est[i].fit);
+            Estimate { fit, ..est[i] }
+        })
+        .collect()
+}
+
+/// Drop estimates smaller than the minimum or whose centre lies inside a larger one already
+/// kept (two candidates that converged on one rim).
+fn deduplicate(mut est: Vec<Estimate>, min_radius: f64) -> Vec<Estimate> {
+    est.retain(|e| e.disk().r >= min_radius);
+    est.sort_by(|a, b| b.disk().r.total_cmp(&a.disk().r));
+    let mut kept: Vec<Estimate> = Vec::with_capacity(est.len());
+    for e in est {
+        let d = e.disk();
+        if !kept.iter().any(|k| {
+            let k = k.disk();
+            (k.u - d.u).hypot(k.v - d.v) < k.r
+        }) {
+            kept.push(e);
         }
     }
-    kept.sort_by(|a, b| a.v.total_cmp(&b.v).then(a.u.total_cmp(&b.u)));
     kept
 }
 
 /// Detect the grains of a picture; `region` (the inside of the walls) limits the search.
-/// `opts` must be valid ([`DetectOptions::validate`]).
+/// `opts` must be valid ([`DetectOptions::validate`]). Two refinement rounds: the first
+/// against the coarse neighbours (wide band, wide clearance), the second against the refined
+/// ones (narrow band, 1 px clearance), which frees the rays near contacts.
 pub fn detect(
     pic: &Picture,
     region: Option<&Region>,
@@ -355,22 +388,42 @@ pub fn detect(
 ) -> Result<Detection, DetectError> {
     let (mask, w, h, threshold) = coarse_mask(pic, region, opts)?;
     let f = opts.coarse_factor as f64;
-    let coarse: Vec<Disk> = distance::candidates(&mask, w, h, opts.min_radius_px / f)
+    let coarse: Vec<Estimate> = distance::candidates(&mask, w, h, opts.min_radius_px / f)
         .into_iter()
-        .map(|c| Disk {
-            u: c.x * f,
-            v: c.y * f,
-            r: c.radius * f,
+        .map(|c| Estimate {
+            coarse: Disk {
+                u: c.x * f,
+                v: c.y * f,
+                r: c.radius * f,
+            },
+            fit: None,
         })
         .collect();
-    let grains = (0..coarse.len())
-        .into_par_iter()
-        .map(|i| finish(pic, &coarse, i, region, opts))
+    let wide = RayParams {
+        spacing_px: opts.ray_spacing_px,
+        band_px: opts.edge_search_px,
+        min_points: opts.min_edge_points,
+        clearance_px: 3.0,
+    };
+    let first = deduplicate(
+        refine_round(pic, &coarse, region, &wide),
+        opts.min_radius_px,
+    );
+    let narrow = RayParams {
+        band_px: 7.0,
+        clearance_px: 1.0,
+        ..wide
+    };
+    let second = deduplicate(
+        refine_round(pic, &first, region, &narrow),
+        opts.min_radius_px,
+    );
+    let mut grains: Vec<DetectedGrain> = second
+        .iter()
+        .map(|e| finish(pic, e.coarse, e.fit, region, opts))
         .collect();
-    Ok(Detection {
-        grains: deduplicate(grains, opts.min_radius_px),
-        threshold,
-    })
+    grains.sort_by(|a, b| a.v.total_cmp(&b.v).then(a.u.total_cmp(&b.u)));
+    Ok(Detection { grains, threshold })
 }
 
 #[cfg(test)]
@@ -407,17 +460,6 @@ mod tests {
         );
         let det = detect(&pic, None, &DetectOptions::default()).unwrap();
         let m = matches(&truth, &det.grains);
-        for (i, t) in truth.iter().enumerate() {
-            if !m.iter().any(|&(k, _)| k == i) {
-                eprintln!("missed {t:?}");
-            }
-        }
-        for g in &det.grains {
-            eprintln!(
-                "det {:.2} {:.2} {:.2} {:?} {}",
-                g.u, g.v, g.radius, g.flags, g.edge_points
-            );
-        }
         assert_eq!(m.len(), truth.len(), "found {} of {}", m.len(), truth.len());
         assert_eq!(det.grains.len(), truth.len(), "spurious grains");
         let centre = rms(m
@@ -431,5 +473,102 @@ mod tests {
         assert!(m.iter().all(|&(_, j)| det.grains[j].flags.trusted()));
         assert!(centre <= 0.05, "centre RMS {centre} px");
         assert!(radius <= 0.1, "radius RMS {radius} px");
+    }
+
+    #[test]
+    fn grains_cut_by_the_border_or_a_wall_are_flagged() {
+        let (w, h) = (500usize, 400usize);
+        // one grain cut by the left border, one reaching beyond the right wall, one touching
+        // the bottom wall (fully visible), one free
+        let truth = [
+            [20.0, 200.0, 45.0],
+            [415.0, 120.0, 40.0],
+            [250.0, 309.9, 40.0],
+            [230.0, 150.0, 50.0],
+        ];
+        let mut scene = Scene::of_pixel_disks(&truth, w, h, 1e-4);
+        let walls = Walls {
+            x_left: 0.0,
+            x_right: 430.0 * 1e-4,
+            y_bottom: (400.0 - 350.0) * 1e-4,
+            y_top: 400.0 * 1e-4,
+        };
+        scene.walls = Some(walls);
+        let pic = render(&scene, &RenderOptions::default());
+        let region = Region::from_walls(&walls, &scene.frame);
+        assert!((region.u_max - 430.0).abs() < 1e-9 && (region.v_max - 350.0).abs() < 1e-9);
+        let det = detect(&pic, Some(&region), &DetectOptions::default()).unwrap();
+        let find = |t: &[f64; 3]| {
+            det.grains
+                .iter()
+                .find(|g| (g.u - t[0]).hypot(g.v - t[1]) < 5.0)
+                .unwrap_or_else(|| panic!("{t:?} not found in {:?}", det.grains))
+        };
+        assert!(find(&truth[0]).flags.cut_by_border, "{:?}", find(&truth[0]));
+        assert!(find(&truth[1]).flags.cut_by_wall, "{:?}", find(&truth[1]));
+        for t in &truth[2..] {
+            let g = find(t);
+            assert!(g.flags.trusted(), "{g:?}");
+            assert!(
+                (g.u - t[0]).hypot(g.v - t[1]) < 0.1 && (g.radius - t[2]).abs() < 0.1,
+                "{g:?}"
+            );
+        }
+        assert_eq!(det.grains.len(), 4, "{:?}", det.grains);
+    }
+
+    #[test]
+    fn radii_snap_to_diameter_classes_within_tolerance() {
+        let opts = DetectOptions {
+            diameter_classes_px: vec![80.0, 120.0],
+            snap_tolerance_px: 1.0,
+            ..DetectOptions::default()
+        };
+        assert_eq!(snap(40.3, &opts), Some(40.0));
+        assert_eq!(snap(59.6, &opts), Some(60.0));
+        assert_eq!(snap(41.0, &opts), None);
+    }
+
+    #[test]
+    fn bad_options_name_the_key() {
+        assert!(DetectOptions::default().validate().is_ok());
+        let e = DetectOptions {
+            coarse_factor: 0,
+            ..DetectOptions::default()
+        };
+        assert_eq!(e.validate().unwrap_err().key, "coarse_factor");
+        let e = DetectOptions {
+            threshold: Some(1.5),
+            ..DetectOptions::default()
+        };
+        assert_eq!(e.validate().unwrap_err().key, "threshold");
+        let e = DetectOptions {
+            diameter_classes_px: vec![80.0, -1.0],
+            ..DetectOptions::default()
+        };
+        assert_eq!(e.validate().unwrap_err().key, "diameter_classes_px");
+        let parsed: Result<DetectOptions, _> = toml::from_str("min_radius = 3");
+        assert!(parsed.unwrap_err().to_string().contains("min_radius"));
+        let parsed: DetectOptions = toml::from_str("threshold = 0.3\ncoarse_factor = 2").unwrap();
+        assert_eq!((parsed.threshold, parsed.coarse_factor), (Some(0.3), 2));
+    }
+
+    #[test]
+    fn a_uniform_picture_is_an_error_not_an_empty_success() {
+        let pic = Picture::filled(64, 64, 0.5);
+        assert_eq!(
+            detect(&pic, None, &DetectOptions::default()).unwrap_err(),
+            DetectError::Uniform
+        );
+        let off = Region {
+            u_min: 100.0,
+            u_max: 200.0,
+            v_min: 0.0,
+            v_max: 10.0,
+        };
+        assert_eq!(
+            detect(&pic, Some(&off), &DetectOptions::default()).unwrap_err(),
+            DetectError::EmptyRegion
+        );
     }
 }

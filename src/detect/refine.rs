@@ -49,9 +49,16 @@ pub struct RayParams {
     pub band_px: f64,
     /// Fewest edge points a fit may rest on.
     pub min_points: usize,
+    /// Rays passing closer than this to a neighbour's rim are not cast (px): a few px while
+    /// the neighbours are coarse estimates, about 1 px once they are refined.
+    pub clearance_px: f64,
 }
 
 const STEP: f64 = 0.25;
+
+/// An edge point (u, v) in image coordinates and its weight (the step's contrast squared: the
+/// crossing's noise is inversely proportional to the contrast).
+type EdgePt = (f64, f64, f64);
 /// Half-width of the second, final search band (px): room for the blurred step and its sides.
 const FINAL_BAND: f64 = 3.5;
 
@@ -89,9 +96,11 @@ fn cast(
     band: f64,
     others: &[Disk],
     region: Option<&Region>,
-    spacing: f64,
+    params: &RayParams,
 ) -> Vec<Ray> {
-    let n = ((2.0 * std::f64::consts::PI * at.r / spacing).round() as usize).clamp(64, 1440);
+    let n =
+        ((2.0 * std::f64::consts::PI * at.r / params.spacing_px).round() as usize).clamp(64, 1440);
+    let clearance = params.clearance_px;
     let samples = (2.0 * band / STEP).round() as usize + 1;
     let rho0 = at.r - band;
     (0..n)
@@ -99,7 +108,8 @@ fn cast(
             let phi = 2.0 * std::f64::consts::PI * (k as f64 + 0.5) / n as f64;
             let dir = (phi.cos(), phi.sin());
             let blocked = others.iter().any(|o| {
-                segment_distance((o.u, o.v), (at.u, at.v), dir, at.r - 1.5, at.r + band) < o.r + 3.0
+                segment_distance((o.u, o.v), (at.u, at.v), dir, at.r - 1.5, at.r + band)
+                    < o.r + clearance
             });
             if blocked {
                 return None;
@@ -162,13 +172,13 @@ fn crossing(p: &[f32], level: f32) -> Option<f64> {
     Some(k as f64 + frac as f64)
 }
 
-/// Edge radius on one ray (relative to the ray's start). Walking in from the void, the foot of
+/// Edge radius on one ray (relative to the ray's start) and the step's contrast. Walking in from the void, the foot of
 /// the rim is the first sample clearly above the void (5 noise sigma); the edge is where the
 /// profile crosses the mean of the plateaus either side of the step, whatever the face's gray
 /// there (white face or darker speckle). The ray is kept only if both plateaus are flat over
 /// 1.5 px (within 4 noise sigma or a quarter of the step), so a step that is not a clean rim
 /// (speckle starting just inside it) gives no point rather than a biased one.
-fn edge_on_ray(p: &[f32], lv: &Levels) -> Option<f64> {
+fn edge_on_ray(p: &[f32], lv: &Levels) -> Option<(f64, f32)> {
     let rise = lv.void + (5.0 * lv.noise).max(0.02 * (lv.face - lv.void));
     let steps = |px: f64| (px / STEP).round() as isize;
     let last = p.len() as isize - 1;
@@ -201,7 +211,7 @@ fn edge_on_ray(p: &[f32], lv: &Levels) -> Option<f64> {
         hi = median(inside.to_vec());
         lo = median(outside.to_vec());
     }
-    Some(edge * STEP)
+    Some((edge * STEP, hi - lo))
 }
 
 /// Edge points (image coordinates) of the rim near `at`.
@@ -211,9 +221,9 @@ fn edge_points(
     band: f64,
     others: &[Disk],
     region: Option<&Region>,
-    spacing: f64,
-) -> (Vec<(f64, f64)>, usize) {
-    let rays = cast(pic, at, band, others, region, spacing);
+    params: &RayParams,
+) -> (Vec<EdgePt>, usize) {
+    let rays = cast(pic, at, band, others, region, params);
     if rays.is_empty() {
         return (Vec::new(), 0);
     }
@@ -224,22 +234,24 @@ fn edge_points(
     let pts = rays
         .iter()
         .filter_map(|ray| {
-            let rho = at.r - band + edge_on_ray(&ray.profile, &lv)?;
-            Some((at.u + rho * ray.dir.0, at.v + rho * ray.dir.1))
+            let (edge, contrast) = edge_on_ray(&ray.profile, &lv)?;
+            let rho = at.r - band + edge;
+            let w = (contrast as f64).powi(2);
+            Some((at.u + rho * ray.dir.0, at.v + rho * ray.dir.1, w))
         })
         .collect();
     (pts, rays.len())
 }
 
 /// Signed distances of points to a circle's rim (positive outside).
-fn residuals(pts: &[(f64, f64)], c: &Disk) -> Vec<f64> {
+fn residuals(pts: &[EdgePt], c: &Disk) -> Vec<f64> {
     pts.iter()
         .map(|p| (p.0 - c.u).hypot(p.1 - c.v) - c.r)
         .collect()
 }
 
-/// Geometric least-squares circle (Gauss-Newton from `init`); None if degenerate.
-pub fn fit_circle(pts: &[(f64, f64)], init: Disk) -> Option<Disk> {
+/// Weighted geometric least-squares circle (Gauss-Newton from `init`); None if degenerate.
+pub fn fit_circle(pts: &[EdgePt], init: Disk) -> Option<Disk> {
     if pts.len() < 3 {
         return None;
     }
@@ -251,8 +263,8 @@ pub fn fit_circle(pts: &[(f64, f64)], init: Disk) -> Option<Disk> {
             let (dx, dy) = (p.0 - c.u, p.1 - c.v);
             let d = dx.hypot(dy).max(1e-12);
             let j = Vector3::new(-dx / d, -dy / d, -1.0);
-            jtj += j * j.transpose();
-            jtr += j * (d - c.r);
+            jtj += p.2 * j * j.transpose();
+            jtr += p.2 * (d - c.r) * j;
         }
         let step = jtj.lu().solve(&(-jtr))?;
         c = Disk {
@@ -268,7 +280,7 @@ pub fn fit_circle(pts: &[(f64, f64)], init: Disk) -> Option<Disk> {
 }
 
 /// The circle through three points, if they are not collinear.
-fn circle_through(a: (f64, f64), b: (f64, f64), c: (f64, f64)) -> Option<Disk> {
+fn circle_through(a: EdgePt, b: EdgePt, c: EdgePt) -> Option<Disk> {
     let d = 2.0 * (a.0 * (b.1 - c.1) + b.0 * (c.1 - a.1) + c.0 * (a.1 - b.1));
     if d.abs() < 1e-9 {
         return None;
@@ -288,7 +300,7 @@ fn circle_through(a: (f64, f64), b: (f64, f64), c: (f64, f64)) -> Option<Disk> {
 }
 
 /// Points within `tol` of a circle's rim.
-fn inliers(pts: &[(f64, f64)], c: &Disk, tol: f64) -> Vec<(f64, f64)> {
+fn inliers(pts: &[EdgePt], c: &Disk, tol: f64) -> Vec<EdgePt> {
     pts.iter()
         .copied()
         .filter(|p| ((p.0 - c.u).hypot(p.1 - c.v) - c.r).abs() <= tol)
@@ -299,7 +311,7 @@ fn inliers(pts: &[(f64, f64)], c: &Disk, tol: f64) -> Vec<(f64, f64)> {
 /// estimate, the one most points lie on (within 0.3 px). The rim's own points agree to a few
 /// hundredths of a pixel while points on speckle inside it scatter, so the consensus is the rim
 /// even when half of the points are such outliers and only part of the rim is seen.
-fn consensus_circle(pts: &[(f64, f64)], guess: Disk, band: f64) -> Option<Disk> {
+fn consensus_circle(pts: &[EdgePt], guess: Disk, band: f64) -> Option<Disk> {
     const HYPOTHESES: usize = 128;
     const TOL: f64 = 0.3;
     if pts.len() < 3 {
@@ -330,19 +342,23 @@ fn consensus_circle(pts: &[(f64, f64)], guess: Disk, band: f64) -> Option<Disk> 
 
 /// Least-squares circle on the points within 0.5 px of `init`, then on those within 3 robust
 /// sigma of that fit: (circle, points kept, RMS residual).
-fn robust_fit(pts: &[(f64, f64)], init: Disk, min_points: usize) -> Option<(Disk, usize, f64)> {
+fn robust_fit(pts: &[EdgePt], init: Disk, min_points: usize) -> Option<(Disk, usize, f64)> {
     let near = inliers(pts, &init, 0.5);
     if near.len() < min_points {
         return None;
     }
     let c = fit_circle(&near, init)?;
-    let mut abs: Vec<f32> = residuals(&near, &c)
+    // residuals scaled to a common noise: z = e sqrt(w / median w)
+    let mut ws: Vec<f32> = near.iter().map(|p| p.2 as f32).collect();
+    let w_mid = median(std::mem::take(&mut ws)) as f64;
+    let z = |p: &EdgePt| ((p.0 - c.u).hypot(p.1 - c.v) - c.r) * (p.2 / w_mid).sqrt();
+    let sigma =
+        (1.4826 * median(near.iter().map(|p| z(p).abs() as f32).collect()) as f64).max(0.03);
+    let kept: Vec<EdgePt> = near
         .iter()
-        .map(|e| e.abs() as f32)
+        .copied()
+        .filter(|p| z(p).abs() <= 3.0 * sigma)
         .collect();
-    abs.sort_by(f32::total_cmp);
-    let sigma = (1.4826 * abs[abs.len() / 2] as f64).max(0.03);
-    let kept = inliers(pts, &c, 3.0 * sigma);
     if kept.len() < min_points {
         return None;
     }
@@ -369,7 +385,7 @@ pub fn refine(
         .enumerate()
     {
         let band = band.min(0.9 * at.r);
-        let (pts, rays) = edge_points(pic, &at, band, others, region, params.spacing_px);
+        let (pts, rays) = edge_points(pic, &at, band, others, region, params);
         let min_points = params.min_points.max(rays / 10);
         let start = if pass == 0 {
             consensus_circle(&pts, at, band)?
@@ -399,10 +415,14 @@ mod tests {
             v: -4.5,
             r: 7.7,
         };
-        let pts: Vec<(f64, f64)> = (0..40)
+        let pts: Vec<EdgePt> = (0..40)
             .map(|k| {
                 let a = k as f64 * 0.3;
-                (truth.u + truth.r * a.cos(), truth.v + truth.r * a.sin())
+                (
+                    truth.u + truth.r * a.cos(),
+                    truth.v + truth.r * a.sin(),
+                    1.0,
+                )
             })
             .collect();
         let c = fit_circle(
@@ -428,7 +448,7 @@ mod tests {
             v: 0.0,
             r: 40.0,
         };
-        let pts: Vec<(f64, f64)> = (0..200)
+        let pts: Vec<EdgePt> = (0..200)
             .map(|k| {
                 let a = k as f64 * std::f64::consts::PI / 100.0;
                 // every other point falls 0.5..4 px inside, as speckle at the rim does
@@ -437,7 +457,11 @@ mod tests {
                 } else {
                     0.5 + (k % 7) as f64 * 0.5
                 };
-                ((truth.r - depth) * a.cos(), (truth.r - depth) * a.sin())
+                (
+                    (truth.r - depth) * a.cos(),
+                    (truth.r - depth) * a.sin(),
+                    1.0,
+                )
             })
             .collect();
         let guess = Disk {

@@ -286,33 +286,72 @@ fn main() -> anyhow::Result<()> {
                 &st.truth,
             );
         }
-        let t = Instant::now();
-        let e = sample(
+        let elastic = elastic_network(&p, &ElasticOptions::default())?.forces;
+        let steps = CdmOptions {
+            sweeps_per_step: 20,
+            ..fast
+        };
+        for (label, start, o) in [
+            (
+                "ensemble 8 orders, zero",
+                &zero,
+                CdmOptions {
+                    relaxation: 1.7,
+                    ..Default::default()
+                },
+            ),
+            (
+                "ensemble 8 orders, zero, 20-sweep steps",
+                &zero,
+                CdmOptions {
+                    relaxation: 1.7,
+                    sweeps_per_step: 20,
+                    ..Default::default()
+                },
+            ),
+            (
+                "ensemble 8 orders, elastic seed",
+                &Seed {
+                    forces: elastic.clone(),
+                    fixed: Fixed::Nothing,
+                },
+                CdmOptions {
+                    relaxation: 1.7,
+                    ..Default::default()
+                },
+            ),
+        ] {
+            let t = Instant::now();
+            let e = sample(&p, start, &o, 8, 1)?;
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            let (rn, rt, err) = score(&e.mean, &st.truth);
+            let spread = e.spread.iter().map(|s| s.fn_).sum::<f64>()
+                / (n as f64 * mean_normal_force(&e.mean));
+            let abs_err: Vec<f64> = e
+                .mean
+                .iter()
+                .zip(&st.truth)
+                .map(|(a, b)| (a.fn_ - b.fn_).abs())
+                .collect();
+            let sp: Vec<f64> = e.spread.iter().map(|s| s.fn_).collect();
+            let sweeps: Vec<usize> = e.members.iter().map(|m| m.sweeps).collect();
+            println!(
+                "  {label:<34} {}/8 converged, {ms:.0} ms, sweeps {sweeps:?}; mean: r_n {rn:.3} r_t {rt:.3} err {err:.3} eq {:.1e} wall {:.1e}; spread/<fn> {spread:.3}; r(spread, |error|) {:.3}",
+                e.converged(),
+                e.mean_residuals.equilibrium_mean,
+                e.mean_residuals.wall_load_error,
+                pearson(&sp, &abs_err)
+            );
+        }
+        let (r, ms) = timed(
             &p,
-            &zero,
-            &CdmOptions {
-                relaxation: 1.7,
-                ..Default::default()
+            &Seed {
+                forces: elastic,
+                fixed: Fixed::Nothing,
             },
-            8,
-            1,
-        )?;
-        let ms = t.elapsed().as_secs_f64() * 1e3;
-        let (rn, rt, err) = score(&e.mean, &st.truth);
-        let spread =
-            e.spread.iter().map(|s| s.fn_).sum::<f64>() / (n as f64 * mean_normal_force(&e.mean));
-        let abs_err: Vec<f64> = e
-            .mean
-            .iter()
-            .zip(&st.truth)
-            .map(|(a, b)| (a.fn_ - b.fn_).abs())
-            .collect();
-        let sp: Vec<f64> = e.spread.iter().map(|s| s.fn_).collect();
-        println!(
-            "  ensemble of 8 random orders: {} converged, {ms:.0} ms; mean: r_n {rn:.3} r_t {rt:.3} err {err:.3}; mean spread/<fn> {spread:.3}; r(spread, |error|) {:.3}",
-            e.converged(),
-            pearson(&sp, &abs_err)
+            &steps,
         );
+        report("elastic seed, 20-sweep steps", &r, ms, &st.truth);
         if let Some((ps, prev)) = previous.take().filter(|(ps, _)| *ps + 1 == s) {
             let h = history(&states[ps].contacts, &prev.forces, &st.contacts);
             let (r, ms) = timed(

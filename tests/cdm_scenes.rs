@@ -291,3 +291,28 @@ fn independent_states_solve_in_parallel_each_with_its_own_flag() {
             .all(|r| r.as_ref().unwrap().status == CdmStatus::NotConverged)
     );
 }
+
+#[test]
+fn fixed_forces_that_cannot_carry_the_load_end_as_stalled_not_converged() {
+    let s = column(4, 0.01, 1e4);
+    let half = 0.5 * 1e4 * s.walls.width() * s.material.rod_length_m;
+    let forces = vec![ContactForce { fn_: half, ft: 0.0 }; s.contacts.len()];
+    let o = CdmOptions {
+        stall_sweeps: 500,
+        ..Default::default()
+    };
+    let r = solve(
+        &s.problem(),
+        &Seed {
+            forces,
+            fixed: Fixed::Normal,
+        },
+        &o,
+    )
+    .unwrap();
+    assert_eq!(r.status, CdmStatus::Stalled);
+    assert!(
+        r.sweeps < 1000 && (r.residuals.wall_load_error - 0.5).abs() < 1e-9,
+        "{r:?}"
+    );
+}

@@ -21,9 +21,11 @@
 //! Convergence is declared only when all of these hold (see [`StopCriteria`]): the relative
 //! quadratic change of impulses of the last sweep sqrt(sum dP^2 / sum P^2), the per-grain
 //! equilibrium residual |F_i| / <f_n> and torque residual |T_i| / (<f_n> R_i), and the load the
-//! network actually transmits (each wall's contact forces against its load, the Weber stress
-//! against the machine's). The impulse criterion alone is not trusted: with heavy walls it is
-//! met long before the wall load has reached the network.
+//! network actually transmits (each wall's contact forces against its load; the Weber stress
+//! against the machine's is reported with them). The impulse criterion alone is not trusted:
+//! with heavy walls it is met long before the wall load has reached the network. A state whose
+//! residuals stop improving (no static admissible set for this network and load, e.g. a state
+//! caught mid-rearrangement) ends early and is flagged.
 
 pub mod elastic;
 pub mod ensemble;
@@ -106,7 +108,10 @@ pub struct StopCriteria {
     pub impulse: f64,
     /// Mean per-grain force residual |F_i| / <f_n> and torque residual |T_i| / (<f_n> R_i).
     pub equilibrium: f64,
-    /// Relative error of each wall's transmitted load and of the Weber stress diagonal.
+    /// Relative error of each wall's transmitted load (the Weber stress is reported, not
+    /// tested: at a static solution it differs from the machine's by the wall contacts' offset
+    /// from the wall faces, about (wall overlap) / (box width), 1e-3 on a 14-grain-wide box
+    /// at kappa = 100).
     pub load: f64,
 }
 
@@ -131,6 +136,9 @@ pub struct CdmOptions {
     /// Sweeps per time step; a step also ends when the impulse criterion is met.
     pub sweeps_per_step: usize,
     pub max_sweeps: usize,
+    /// Give up (status Stalled) when the static residuals have not improved by 1 % for this
+    /// many sweeps.
+    pub stall_sweeps: usize,
     /// How often (in sweeps) the equilibrium and load criteria are evaluated.
     pub check_every: usize,
     pub wall_mass: WallMass,
@@ -145,6 +153,7 @@ impl Default for CdmOptions {
             theta: 1.0,
             sweeps_per_step: usize::MAX,
             max_sweeps: 200_000,
+            stall_sweeps: 20_000,
             check_every: 20,
             wall_mass: WallMass::TouchingGrains(1.0),
             stop: StopCriteria::default(),
@@ -197,13 +206,20 @@ pub struct Residuals {
 }
 
 impl Residuals {
+    /// How far the static criteria are from being met: the largest ratio of residual to its
+    /// tolerance (equilibrium, torque, wall loads); at most 1 when they all hold.
+    pub fn distance(&self, stop: &StopCriteria) -> f64 {
+        (self.equilibrium_mean / stop.equilibrium)
+            .max(self.torque_mean / stop.equilibrium)
+            .max(self.wall_load_error / stop.load)
+    }
+
     /// Whether every criterion of `stop` holds.
     pub fn meets(&self, stop: &StopCriteria) -> bool {
         self.impulse_change <= stop.impulse
             && self.equilibrium_mean <= stop.equilibrium
             && self.torque_mean <= stop.equilibrium
             && self.wall_load_error <= stop.load
-            && self.weber_error.iter().all(|e| *e <= stop.load)
     }
 }
 
@@ -214,6 +230,27 @@ pub enum CdmStatus {
     Converged,
     /// The sweep budget ran out first: the forces are not a static solution.
     NotConverged,
+    /// The static residuals stopped improving: no static admissible set was found for this
+    /// network and load (e.g. a state caught mid-rearrangement, or fixed forces that cannot
+    /// balance); the forces are not a static solution.
+    Stalled,
+}
+
+/// Tracks the best static residual seen and when it last improved by 1 %.
+#[derive(Debug, Default)]
+struct Stall {
+    best: Option<f64>,
+    improved_at: usize,
+}
+
+impl Stall {
+    fn stalled(&mut self, distance: f64, sweep: usize, window: usize) -> bool {
+        if self.best.is_none_or(|b| distance < 0.99 * b) {
+            self.best = Some(distance);
+            self.improved_at = sweep;
+        }
+        sweep - self.improved_at >= window
+    }
 }
 
 /// Forces of one state and how far they are from a static admissible solution.
@@ -279,6 +316,7 @@ pub fn solve(
         residuals: Residuals::default(),
     };
     let mut impulse_change = f64::INFINITY;
+    let mut stall = Stall::default();
     'steps: while out.sweeps < options.max_sweeps {
         system.begin_step(options.theta);
         out.steps += 1;
@@ -299,6 +337,10 @@ pub fn solve(
                 out.residuals = r;
                 if r.meets(&options.stop) {
                     out.status = CdmStatus::Converged;
+                    break 'steps;
+                }
+                if stall.stalled(r.distance(&options.stop), out.sweeps, options.stall_sweeps) {
+                    out.status = CdmStatus::Stalled;
                     break 'steps;
                 }
             }

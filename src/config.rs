@@ -12,6 +12,8 @@
 //! The resolved [`Experiment`] serialises back to the same schema ([`Campaign::resolved_toml`]),
 //! so the configuration written beside the results re-reads to exactly the same settings.
 
+pub use crate::contacts::GapThreshold;
+pub use crate::forces::cem::NormalLaw;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
 use std::path::{Component, Path, PathBuf};
@@ -55,25 +57,6 @@ pub enum Input {
     GrainsCsv(PathBuf),
     /// From kinematics already measured by TRACKER: a folder of `dic_out_N.txt` files.
     DicOut(PathBuf),
-}
-
-/// The contact gap threshold, resolved: metres, or a fraction of the state's mean radius.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum GapThreshold {
-    #[serde(rename = "m")]
-    Metres(f64),
-    RadiusFraction(f64),
-}
-
-impl GapThreshold {
-    /// The threshold in metres for a state whose grains have this mean radius (m).
-    pub fn metres(&self, mean_radius_m: f64) -> f64 {
-        match *self {
-            GapThreshold::Metres(m) => m,
-            GapThreshold::RadiusFraction(f) => f * mean_radius_m,
-        }
-    }
 }
 
 /// The range of states (picture indices, 0-based, both ends included) an experiment runs on.
@@ -142,26 +125,40 @@ pub struct Tracking {
     pub reference: PatternReference,
 }
 
+impl Tracking {
+    /// The tracker's parameters; `progress` says whether it may draw its own bar.
+    pub fn params(&self, progress: bool) -> crate::track::TrackParams {
+        crate::track::TrackParams {
+            pattern_ratio: self.pattern_ratio,
+            taper: self.taper,
+            search_px: self.search_px,
+            rescue_px: self.rescue_px,
+            rescue_below: self.rescue_below,
+            lost_below: self.lost_below,
+            min_visible: self.min_visible,
+            tolerance_px: self.tolerance_px,
+            max_iterations: self.max_iterations,
+            reference: match self.reference {
+                PatternReference::Previous => crate::track::Reference::Previous,
+                PatternReference::First => crate::track::Reference::First,
+            },
+            progress,
+        }
+    }
+}
+
 /// Contact detection.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Contacts {
+    /// Resolved to metres when given in pixels (`{ m = ... }`), or a fraction of the mean
+    /// radius.
     pub gap_threshold: GapThreshold,
-}
-
-/// How CEM obtains normal forces.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CemNormal {
-    /// f_n = k_n x overlap, where overlaps are observable (simulations).
-    Overlap,
-    /// delta f_n = k_n v_n dt from the measured relative displacement (experiments).
-    Incremental,
 }
 
 /// Contact elasticity method.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Cem {
-    pub normal: CemNormal,
+    pub normal: NormalLaw,
     /// Use every k-th state (the paper's strain window, Fig. 2).
     pub strain_window: usize,
 }
@@ -223,6 +220,35 @@ pub struct Cdm {
     pub warm_start: WarmStart,
     /// Extra randomised solutions per state for the force-uncertainty estimate (0 = none).
     pub uncertainty_runs: usize,
+}
+
+impl Cdm {
+    /// The solver's options.
+    pub fn options(&self) -> crate::forces::cdm::CdmOptions {
+        use crate::forces::cdm as solver;
+        solver::CdmOptions {
+            order: match self.order {
+                SweepOrder::Ordered => solver::SweepOrder::Ordered {
+                    threads: self.threads,
+                },
+                SweepOrder::Random => solver::SweepOrder::Random { seed: self.seed },
+            },
+            relaxation: self.relaxation,
+            theta: self.theta,
+            sweeps_per_step: self.sweeps_per_step.unwrap_or(usize::MAX),
+            max_sweeps: self.max_sweeps,
+            check_every: self.check_every,
+            wall_mass: match self.wall_mass {
+                WallMass::TouchingGrains(x) => solver::WallMass::TouchingGrains(x),
+                WallMass::Kg(kg) => solver::WallMass::Kilograms(kg),
+            },
+            stop: solver::StopCriteria {
+                impulse: self.impulse_tolerance,
+                equilibrium: self.equilibrium_tolerance,
+                load: self.load_tolerance,
+            },
+        }
+    }
 }
 
 /// Which measured pressure k_n is scaled to.
@@ -298,6 +324,31 @@ pub struct Experiment {
 impl Experiment {
     pub fn runs(&self, m: Method) -> bool {
         self.methods.contains(&m)
+    }
+
+    /// CEM's contact law with normal stiffness `k_n` (the guess, or the calibrated value).
+    pub fn cem_params(&self, k_n: f64) -> crate::forces::cem::CemParams {
+        crate::forces::cem::CemParams {
+            k_n,
+            k_t: self.kt_ratio * k_n,
+            mu: self.friction,
+            mu_wall: self.wall_friction,
+            normal: self.cem.normal,
+            window: self.cem.strain_window,
+        }
+    }
+}
+
+impl Calibration {
+    /// The calibration's target pressure; `None` keeps the guessed k_n.
+    pub fn target(&self) -> Option<crate::forces::calibrate::CalibrationTarget> {
+        use crate::forces::calibrate::CalibrationTarget as T;
+        match *self {
+            Calibration::None => None,
+            Calibration::FirstCyclePeak => Some(T::FirstCyclePeak),
+            Calibration::LeastSquares => Some(T::LeastSquares),
+            Calibration::State(s) => Some(T::State(s)),
+        }
     }
 }
 
@@ -455,25 +506,16 @@ struct RawTracking {
     reference: S<PatternReference>,
 }
 
-/// The gap threshold as written: in pixels, metres or a fraction of the mean radius.
-#[derive(Deserialize, Clone, Copy)]
-#[serde(rename_all = "snake_case", deny_unknown_fields)]
-enum RawGap {
-    Px(f64),
-    M(f64),
-    RadiusFraction(f64),
-}
-
 #[derive(Deserialize, Default, Clone)]
 #[serde(deny_unknown_fields)]
 struct RawContacts {
-    gap_threshold: S<RawGap>,
+    gap_threshold: S<GapThreshold>,
 }
 
 #[derive(Deserialize, Default, Clone)]
 #[serde(deny_unknown_fields)]
 struct RawCem {
-    normal: S<CemNormal>,
+    normal: S<NormalLaw>,
     strain_window: S<usize>,
 }
 
@@ -963,9 +1005,9 @@ impl Ctx<'_> {
             });
         };
         let (value, gap_threshold) = match *g.get_ref() {
-            RawGap::Px(p) => (p, GapThreshold::Metres(p * pixel_size_m)),
-            RawGap::M(m) => (m, GapThreshold::Metres(m)),
-            RawGap::RadiusFraction(f) => (f, GapThreshold::RadiusFraction(f)),
+            GapThreshold::Px(p) => (p, GapThreshold::M(p * pixel_size_m)),
+            GapThreshold::M(m) => (m, GapThreshold::M(m)),
+            GapThreshold::RadiusFraction(f) => (f, GapThreshold::RadiusFraction(f)),
         };
         if !value.is_finite() {
             return Err(self.error(
@@ -978,7 +1020,7 @@ impl Ctx<'_> {
 
     fn cem(&self, r: RawCem) -> Result<Cem, ConfigError> {
         Ok(Cem {
-            normal: r.normal.map_or(CemNormal::Incremental, Spanned::into_inner),
+            normal: r.normal.map_or(NormalLaw::Incremental, Spanned::into_inner),
             strain_window: self.count(&r.strain_window, "cem.strain_window", 1, 1)?,
         })
     }
@@ -1116,7 +1158,7 @@ pattern_ratio = 0.6
         assert_eq!(b.tracking.search_px, 12);
         assert_eq!(a.contacts.gap_threshold, GapThreshold::RadiusFraction(0.02));
         // Pixels are resolved to metres through the pixel size.
-        let GapThreshold::Metres(m) = b.contacts.gap_threshold else {
+        let GapThreshold::M(m) = b.contacts.gap_threshold else {
             panic!("px resolves to metres")
         };
         assert!((m - 2e-4).abs() < 1e-18);
@@ -1250,6 +1292,39 @@ pattern_ratio = 0.6
     }
 
     #[test]
+    fn settings_map_onto_the_stages_parameters() {
+        let c = parse(BASE).unwrap();
+        let e = &c.experiments[1];
+        let t = e.tracking.params(false);
+        assert_eq!(
+            (t.pattern_ratio, t.rescue_below, t.search_px),
+            (0.6, 0.85, 12)
+        );
+        assert!(t.validate().is_ok());
+        // The built-in tracking defaults are the tracker's own.
+        let d = parse("[[experiment]]\nname = \"a\"\nfolder = \"b\"\nmethods = [\"cdm\"]\npixel_size_m = 1e-4\n").unwrap();
+        let defaults = crate::track::TrackParams {
+            progress: false,
+            ..Default::default()
+        };
+        assert_eq!(d.experiments[0].tracking.params(false), defaults);
+        assert_eq!(
+            d.experiments[0].cdm.options(),
+            crate::forces::cdm::CdmOptions::default()
+        );
+        let p = e.cem_params(2e7);
+        assert_eq!(
+            (p.k_n, p.k_t, p.mu, p.mu_wall, p.window),
+            (2e7, 2e7, 0.3, 0.0, 1)
+        );
+        assert_eq!(Calibration::None.target(), None);
+        assert_eq!(
+            Calibration::State(4).target(),
+            Some(crate::forces::calibrate::CalibrationTarget::State(4))
+        );
+    }
+
+    #[test]
     fn the_shipped_sample_campaign_is_valid() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sample.toml");
         let c = Campaign::load(&path).unwrap();
@@ -1261,7 +1336,7 @@ pattern_ratio = 0.6
             "{}",
             e.folder.display()
         );
-        assert_eq!(e.cem.normal, CemNormal::Overlap);
+        assert_eq!(e.cem.normal, NormalLaw::Overlap);
         let bare = Campaign::parse(
             "[[experiment]]\nname = \"a\"\nfolder = \"b\"\nmethods = [\"cdm\"]\npixel_size_m = 1e-4\n",
             Path::new("bare.toml"),
@@ -1293,7 +1368,6 @@ pattern_ratio = 0.6
             .select(5),
             5..5
         );
-        assert_eq!(GapThreshold::RadiusFraction(0.1).metres(2.0), 0.2);
         let mut report = Report {
             map_states: None,
             background: Background::White,

@@ -346,8 +346,14 @@ impl Tracker {
         exclude: &dyn Fn(f64, f64) -> bool,
     ) -> Option<Coarse> {
         let c1 = [grain.u + prediction.du, grain.v + prediction.dv];
-        let mut angles =
-            self.spectral_angles(reference, target, pattern, c1, prediction.dtheta, hypotheses);
+        let mut angles = self.spectral_angles(
+            reference,
+            target,
+            pattern,
+            c1,
+            prediction.dtheta,
+            hypotheses,
+        );
         if hypotheses > 1 {
             angles.push(prediction.dtheta);
         }
@@ -612,7 +618,10 @@ impl Tracker {
         let mut spec = vec![Complex32::default(); fft.spectrum_len()];
         fft.forward(&mut img, &mut spec);
         let nc = n / 2 + 1;
-        let log_mag: Vec<f64> = spec.iter().map(|c| (c.norm() as f64 + 1e-12).ln()).collect();
+        let log_mag: Vec<f64> = spec
+            .iter()
+            .map(|c| (c.norm() as f64 + 1e-12).ln())
+            .collect();
         let mag = |kx: usize, ky: usize| log_mag[kx * n + ky];
         let rings: Vec<f64> = (3..=n / 4).map(|k| k as f64).collect();
         let mut out = Vec::with_capacity(rings.len() * SPECTRUM_ANGLES);
@@ -755,7 +764,9 @@ fn remove_mean(v: &mut [f64]) {
 
 /// The pixel nearest to array coordinates (x, y), clamped to the picture.
 fn nearest(pic: &Picture, x: f64, y: f64) -> f64 {
-    pic.data[clamp(y.round() as isize, pic.height) * pic.width + clamp(x.round() as isize, pic.width)] as f64
+    pic.data
+        [clamp(y.round() as isize, pic.height) * pic.width + clamp(x.round() as isize, pic.width)]
+        as f64
 }
 
 fn clamp(i: isize, n: usize) -> usize {

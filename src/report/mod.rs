@@ -1,4 +1,5 @@
-//! What a researcher reads: PNG plots (`plots`) and the per-experiment `index.md` (`index`).
+//! What a researcher reads: PNG plots (`plots`), `states.csv` and what derives from it
+//! (`states`), and the per-experiment `index.md` (`index`).
 //!
 //! Plots are drawn with plotters into an in-memory RGB buffer, encoded as PNG and written with
 //! [`crate::io::atomic_write`], so a killed run never leaves half a picture. Text uses DejaVu
@@ -8,6 +9,7 @@
 
 pub mod index;
 pub mod plots;
+pub mod states;
 
 use crate::io::{IoError, atomic_write};
 use plotters::coord::Shift;

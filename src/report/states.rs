@@ -1,0 +1,250 @@
+//! `states.csv`: one row per state (DESIGN.md section 5), and what the report derives from it:
+//! the stress-evolution plot and the headline numbers of `index.md`.
+//!
+//! A method's columns are empty where it did not run; a CDM state that missed any of its
+//! convergence criteria has `cdm_converged = false` and is counted as non-converged, never
+//! averaged in silently. Wall times are per stage and state (s), so this is the one table of
+//! a run that is not byte-for-byte reproducible.
+
+use super::ReportError;
+use super::index::{MethodSummary, PlotEntry, Summary};
+use super::plots::{CDM, CEM, MethodStress, stress_evolution};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// A row of `states.csv`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct StateRow {
+    pub state: usize,
+    pub image: String,
+    pub time_s: f64,
+    /// Vertical strain since the first state, from the walls, compression positive.
+    pub strain_yy: f64,
+    pub grains: usize,
+    pub lost_grains: usize,
+    pub contacts: usize,
+    /// Coordination number, rattler fraction, degree of hyperstaticity (eq. 3), packing
+    /// fraction.
+    pub z: f64,
+    pub rattler_fraction: f64,
+    pub h: f64,
+    pub phi: f64,
+    pub sigma_xx_machine_pa: f64,
+    pub sigma_yy_machine_pa: f64,
+    pub sigma_xx_cem_pa: Option<f64>,
+    pub sigma_yy_cem_pa: Option<f64>,
+    pub sigma_xx_cdm_pa: Option<f64>,
+    pub sigma_yy_cdm_pa: Option<f64>,
+    /// k_n CEM used (N/m).
+    pub kn_n_m: Option<f64>,
+    pub cdm_sweeps: Option<usize>,
+    pub cdm_impulse_change: Option<f64>,
+    pub cdm_load_error: Option<f64>,
+    pub cdm_converged: Option<bool>,
+    /// Mean and max over grains of |F_i| / <f_n>.
+    pub equilibrium_mean_cem: Option<f64>,
+    pub equilibrium_max_cem: Option<f64>,
+    pub equilibrium_mean_cdm: Option<f64>,
+    pub equilibrium_max_cdm: Option<f64>,
+    pub seconds_detect: f64,
+    pub seconds_track: f64,
+    pub seconds_contacts: f64,
+    pub seconds_cem: f64,
+    pub seconds_cdm: f64,
+}
+
+/// The stress-evolution plot of a run (paper Fig. 10) over the vertical strain.
+pub fn stress_plot(path: &Path, rows: &[StateRow]) -> Result<(), ReportError> {
+    let col = |f: fn(&StateRow) -> Option<f64>| -> Vec<f64> {
+        rows.iter().map(|r| f(r).unwrap_or(f64::NAN)).collect()
+    };
+    let strain = col(|r| Some(r.strain_yy));
+    let (mxx, myy) = (
+        col(|r| Some(r.sigma_xx_machine_pa)),
+        col(|r| Some(r.sigma_yy_machine_pa)),
+    );
+    let cem = [col(|r| r.sigma_xx_cem_pa), col(|r| r.sigma_yy_cem_pa)];
+    let cdm = [col(|r| r.sigma_xx_cdm_pa), col(|r| r.sigma_yy_cdm_pa)];
+    let ran = |c: &[Vec<f64>; 2]| c[0].iter().any(|v| v.is_finite());
+    let mut methods = Vec::new();
+    for (name, colour, c) in [("CEM", CEM, &cem), ("CDM", CDM, &cdm)] {
+        if ran(c) {
+            methods.push(MethodStress {
+                method: name,
+                colour,
+                sigma_xx_pa: &c[0],
+                sigma_yy_pa: &c[1],
+            });
+        }
+    }
+    stress_evolution(path, "vertical strain ε_yy", &strain, &mxx, &myy, &methods)
+}
+
+/// A method's headline numbers from the rows where it ran.
+fn method_summary(
+    name: &str,
+    rows: &[StateRow],
+    stress: fn(&StateRow) -> Option<[f64; 2]>,
+    equilibrium: fn(&StateRow) -> Option<f64>,
+    converged: fn(&StateRow) -> Option<bool>,
+) -> Option<MethodSummary> {
+    let errors: Vec<f64> = rows
+        .iter()
+        .filter_map(|r| {
+            let [sxx, syy] = stress(r)?;
+            let machine = 0.5 * (r.sigma_xx_machine_pa + r.sigma_yy_machine_pa);
+            Some((0.5 * (sxx + syy) - machine).abs() / machine.abs())
+        })
+        .collect();
+    if errors.is_empty() {
+        return None;
+    }
+    let eq: Vec<f64> = rows.iter().filter_map(equilibrium).collect();
+    Some(MethodSummary {
+        method: name.into(),
+        stress_error: mean(&errors),
+        mean_equilibrium_distance: mean(&eq),
+        non_converged_states: rows
+            .iter()
+            .filter(|r| converged(r) == Some(false))
+            .map(|r| r.state)
+            .collect(),
+        pearson_fn: None,
+        pearson_ft: None,
+    })
+}
+
+fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+/// The summary of a run from its states (Pearson r left empty: they come from scoring against
+/// truth, where it exists). `grains` is the number of tracked grains; `lost_grains` those
+/// lost in some state.
+pub fn summary(
+    experiment: &str,
+    rows: &[StateRow],
+    grains: usize,
+    lost_grains: usize,
+    plots: Vec<PlotEntry>,
+) -> Summary {
+    let methods = [
+        method_summary(
+            "CEM",
+            rows,
+            |r| Some([r.sigma_xx_cem_pa?, r.sigma_yy_cem_pa?]),
+            |r| r.equilibrium_mean_cem,
+            |_| None,
+        ),
+        method_summary(
+            "CDM",
+            rows,
+            |r| Some([r.sigma_xx_cdm_pa?, r.sigma_yy_cdm_pa?]),
+            |r| r.equilibrium_mean_cdm,
+            |r| r.cdm_converged,
+        ),
+    ];
+    let total = |f: fn(&StateRow) -> f64| rows.iter().map(f).sum::<f64>();
+    let contacts: Vec<f64> = rows.iter().map(|r| r.contacts as f64).collect();
+    Summary {
+        experiment: experiment.into(),
+        states: rows.len(),
+        grains,
+        lost_grains,
+        mean_contacts: mean(&contacts),
+        kn_n_m: rows.iter().rev().find_map(|r| r.kn_n_m),
+        methods: methods.into_iter().flatten().collect(),
+        stage_seconds: vec![
+            ("detect".into(), total(|r| r.seconds_detect)),
+            ("track".into(), total(|r| r.seconds_track)),
+            ("contacts".into(), total(|r| r.seconds_contacts)),
+            ("cem".into(), total(|r| r.seconds_cem)),
+            ("cdm".into(), total(|r| r.seconds_cdm)),
+        ],
+        plots,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::testing::*;
+    use super::*;
+    use crate::io::tables::{read_csv, write_csv};
+
+    fn rows() -> Vec<StateRow> {
+        (0..4)
+            .map(|k| StateRow {
+                state: k,
+                image: format!("IMG_{k}.png"),
+                time_s: k as f64,
+                strain_yy: 1e-3 * k as f64,
+                grains: 100,
+                contacts: 200 + k,
+                sigma_xx_machine_pa: 1e5,
+                sigma_yy_machine_pa: 1e5 * (1.0 + k as f64),
+                sigma_xx_cem_pa: Some(1.1e5),
+                sigma_yy_cem_pa: Some(1.1e5 * (1.0 + k as f64)),
+                sigma_xx_cdm_pa: (k != 2).then_some(1e5),
+                sigma_yy_cdm_pa: (k != 2).then_some(1e5 * (1.0 + k as f64)),
+                kn_n_m: Some(5e7),
+                cdm_converged: Some(k != 3),
+                equilibrium_mean_cem: Some(0.1),
+                equilibrium_mean_cdm: (k != 2).then_some(1e-5),
+                seconds_track: 0.5,
+                ..Default::default()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn states_table_round_trips_with_empty_method_cells() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("states.csv");
+        write_csv(&p, &rows()).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(text.starts_with("state,image,time_s,strain_yy,grains,lost_grains,contacts,z,"));
+        assert_eq!(read_csv::<StateRow>(&p).unwrap(), rows());
+    }
+
+    #[test]
+    fn summary_averages_where_a_method_ran_and_flags_non_converged_states() {
+        let s = summary("e", &rows(), 100, 2, vec![]);
+        assert_eq!((s.states, s.grains, s.lost_grains), (4, 100, 2));
+        assert!((s.mean_contacts - 201.5).abs() < 1e-12);
+        let [cem, cdm] = &s.methods[..] else {
+            panic!("two methods")
+        };
+        assert!(
+            (cem.stress_error - 0.1).abs() < 1e-12,
+            "{}",
+            cem.stress_error
+        );
+        assert!(cdm.stress_error < 1e-12);
+        assert!((cdm.mean_equilibrium_distance - 1e-5).abs() < 1e-18);
+        assert_eq!(cdm.non_converged_states, vec![3]);
+        assert!(cem.non_converged_states.is_empty());
+        assert_eq!(s.stage_seconds[1], ("track".to_string(), 2.0));
+        let cem_only: Vec<StateRow> = rows()
+            .into_iter()
+            .map(|r| StateRow {
+                sigma_xx_cdm_pa: None,
+                sigma_yy_cdm_pa: None,
+                ..r
+            })
+            .collect();
+        assert_eq!(summary("e", &cem_only, 1, 0, vec![]).methods.len(), 1);
+    }
+
+    #[test]
+    fn stress_plot_draws_the_methods_that_ran() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("stress.png");
+        stress_plot(&p, &rows()).unwrap();
+        let img = read_png(&p);
+        assert!(count_colour(&img, CEM) > 300 && count_colour(&img, CDM) > 300);
+    }
+}

@@ -143,6 +143,7 @@ impl Tracking {
                 PatternReference::First => crate::track::Reference::First,
             },
             progress,
+            ..crate::track::TrackParams::default()
         }
     }
 }
@@ -247,6 +248,7 @@ impl Cdm {
                 equilibrium: self.equilibrium_tolerance,
                 load: self.load_tolerance,
             },
+            ..solver::CdmOptions::default()
         }
     }
 }

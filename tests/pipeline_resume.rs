@@ -55,7 +55,7 @@ fn states_without_timings(path: &Path) -> Vec<Vec<String>> {
     let mut rdr = csv::Reader::from_path(path).unwrap();
     let header: Vec<String> = rdr.headers().unwrap().iter().map(String::from).collect();
     let keep: Vec<usize> = (0..header.len())
-        .filter(|&k| !header[k].starts_with("t_"))
+        .filter(|&k| !header[k].starts_with("seconds_"))
         .collect();
     rdr.records()
         .map(|r| {

@@ -16,9 +16,9 @@ use super::progress::Progress;
 use crate::config::{self, Campaign, Experiment, Input, Method};
 use crate::contacts::detect_contacts;
 use crate::detect::{self, DetectOptions, Region};
-use crate::forces::calibrate::{CalibrationTarget, calibrate_kn, weber_pressure};
-use crate::forces::cdm::{self, CdmOptions, CdmProblem, CdmStatus, Material, Seed, WallStress};
-use crate::forces::cem::{self, CemParams, CemState, NormalLaw};
+use crate::forces::calibrate::{calibrate_kn, weber_pressure};
+use crate::forces::cdm::{self, CdmProblem, CdmStatus, Material, Seed, WallStress};
+use crate::forces::cem::{self, CemState};
 use crate::frame::{Body, Contact, ContactForce, Grain, PixelFrame, Walls};
 use crate::io::IoError;
 use crate::io::experiment::{
@@ -27,10 +27,12 @@ use crate::io::experiment::{
 use crate::io::image::{PictureError, check_size, read_picture};
 use crate::io::tables::{ContactRow, GrainRow, MachineRow, read_csv, write_csv};
 use crate::io::tracker::{read_dic_out as read_dic_file, states_from_dic};
-use crate::mechanics::{distance_from_equilibrium, network::network_stats, weber_stress};
-use crate::report::index::{MethodSummary, PlotEntry, Summary, write_index};
+use crate::mechanics::network::{NetworkStats, network_stats};
+use crate::mechanics::{distance_from_equilibrium, weber_stress};
+use crate::report::index::{PlotEntry, Summary, write_index};
 use crate::report::plots;
-use crate::track::{GrainPx, Kinematics, Reference, TrackParams, sequence::track_sequence};
+use crate::report::states::{StateRow, stress_plot, summary};
+use crate::track::{GrainPx, Kinematics, sequence::track_sequence};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -83,41 +85,6 @@ struct CdmInfo {
     seconds: f64,
 }
 
-/// A row of `states.csv`.
-#[derive(Debug, Clone, Serialize)]
-struct StateRow {
-    state: usize,
-    image: String,
-    time_s: f64,
-    grains: usize,
-    lost_grains: usize,
-    contacts: usize,
-    wall_contacts: usize,
-    z: f64,
-    rattler_fraction: f64,
-    h_eq3: i64,
-    phi: f64,
-    sigma_xx_pa: f64,
-    sigma_yy_pa: f64,
-    weber_xx_cem_pa: Option<f64>,
-    weber_yy_cem_pa: Option<f64>,
-    weber_xx_cdm_pa: Option<f64>,
-    weber_yy_cdm_pa: Option<f64>,
-    kn_n_m: Option<f64>,
-    cdm_status: Option<&'static str>,
-    cdm_sweeps: Option<usize>,
-    cdm_impulse_change: Option<f64>,
-    cdm_wall_load_error: Option<f64>,
-    equilibrium_mean_cem: Option<f64>,
-    equilibrium_median_cem: Option<f64>,
-    equilibrium_mean_cdm: Option<f64>,
-    equilibrium_median_cdm: Option<f64>,
-    t_kinematics_s: f64,
-    t_contacts_s: f64,
-    t_cem_s: f64,
-    t_cdm_s: Option<f64>,
-}
-
 /// CEM forces per state (None where the strain window skips it).
 type CemForces = Vec<Option<Vec<ContactForce>>>;
 /// CDM forces and solver report per state.
@@ -156,14 +123,15 @@ pub fn run_experiment(
     let ledger = Ledger::open(dir, &experiment_fingerprint(&resolved, &folder)?)?;
     let machine: Vec<MachineRow> = states.iter().map(|&s| folder.machine[s].clone()).collect();
 
+    let n = states.len() as f64;
     let t0 = Instant::now();
-    let rows = kinematics(e, &folder, &states, &ledger, progress)?;
+    let (rows, detect) = kinematics(e, &folder, &states, &ledger, progress)?;
     write_csv(&dir.join("grains.csv"), &rows)?;
-    let t_kinematics = t0.elapsed().as_secs_f64() / states.len() as f64;
+    let track = (t0.elapsed().as_secs_f64() - detect) / n;
 
     let t0 = Instant::now();
-    let geometry = geometry(e, &rows, &machine, states.len());
-    let t_contacts = t0.elapsed().as_secs_f64() / states.len() as f64;
+    let geometry = geometry(e, &rows, &machine)?;
+    let contacts = t0.elapsed().as_secs_f64() / n;
 
     let t0 = Instant::now();
     let (cem_forces, kn) = if e.runs(Method::Cem) {
@@ -171,7 +139,7 @@ pub fn run_experiment(
     } else {
         (vec![None; states.len()], None)
     };
-    let t_cem = t0.elapsed().as_secs_f64() / states.len() as f64;
+    let cem = t0.elapsed().as_secs_f64() / n;
 
     let cdm_forces = if e.runs(Method::Cdm) {
         cdm_states(e, &geometry, &machine, &cem_forces, &ledger, progress)?
@@ -185,7 +153,12 @@ pub fn run_experiment(
     };
 
     write_contacts(dir, &geometry, &forces)?;
-    let timing = [t_kinematics, t_contacts, t_cem];
+    let timing = Timing {
+        detect,
+        track,
+        contacts,
+        cem,
+    };
     let state_rows = state_rows(e, &rows, &machine, &geometry, &forces, timing);
     write_csv(&dir.join("states.csv"), &state_rows)?;
     let maps: Vec<usize> = e
@@ -195,37 +168,46 @@ pub fn run_experiment(
         .map(|s| s - range.start)
         .collect();
     let plots = write_plots(e, dir, &maps, &rows, &state_rows, &geometry, &forces)?;
-    let summary = summary(e, &rows, &geometry, &forces, &state_rows, plots);
+    let n_grains = geometry.first().map_or(0, |g| g.grains.len());
+    let mut lost: Vec<usize> = rows
+        .iter()
+        .filter(|r| r.status == "lost")
+        .map(|r| r.grain)
+        .collect();
+    lost.sort_unstable();
+    lost.dedup();
+    let summary = summary(&e.name, &state_rows, n_grains, lost.len(), plots);
     write_index(dir, &summary)?;
     Ok(summary)
 }
 
-/// Grain kinematics of the selected states: tracked from the pictures, or read from a table.
+/// Grain kinematics of the selected states: tracked from the pictures, or read from a table;
+/// with the seconds detection took (0 when it did not run).
 fn kinematics(
     e: &Experiment,
     folder: &ExperimentFolder,
     states: &[usize],
     ledger: &Ledger,
     progress: &Progress,
-) -> Result<Vec<GrainRow>, PipelineError> {
+) -> Result<(Vec<GrainRow>, f64), PipelineError> {
     const STAGE: &str = "kinematics";
     if states.iter().all(|&s| ledger.is_done(STAGE, s)) {
         let mut rows = Vec::new();
         for &s in states {
             rows.extend(ledger.read_rows::<GrainRow>(STAGE, s)?);
         }
-        return Ok(rows);
+        return Ok((rows, 0.0));
     }
-    let rows = match &e.input {
+    let (rows, detect) = match &e.input {
         Input::Pictures => track_pictures(e, folder, states, progress)?,
-        Input::GrainsCsv(path) => read_grains_csv(path, states)?,
-        Input::DicOut(dir) => read_dic_out(e, folder, dir, states)?,
+        Input::GrainsCsv(path) => (read_grains_csv(path, states)?, 0.0),
+        Input::DicOut(dir) => (read_dic_out(e, folder, dir, states)?, 0.0),
     };
     for (k, &s) in states.iter().enumerate() {
         let of_state: Vec<&GrainRow> = rows.iter().filter(|r| r.state == k).collect();
         ledger.finish_rows(STAGE, s, &of_state)?;
     }
-    Ok(rows)
+    Ok((rows, detect))
 }
 
 fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, PipelineError> {
@@ -290,13 +272,14 @@ fn read_dic_out(
     Ok(kin.grain_rows(&frame, &images))
 }
 
-/// Detection on the first selected picture, then tracking through the others.
+/// Detection on the first selected picture, then tracking through the others; with the
+/// seconds detection took.
 fn track_pictures(
     e: &Experiment,
     folder: &ExperimentFolder,
     states: &[usize],
     progress: &Progress,
-) -> Result<Vec<GrainRow>, PipelineError> {
+) -> Result<(Vec<GrainRow>, f64), PipelineError> {
     let paths: Vec<&PathBuf> = states.iter().map(|&s| &folder.pictures[s]).collect();
     let first = read_picture(paths[0])?;
     let size = (first.width, first.height);
@@ -310,7 +293,7 @@ fn track_pictures(
     let found = detect::detect(&first, Some(&region), &options)
         .map_err(|err| stage_error("detection")(format!("{}: {err}", paths[0].display())))?;
     bar.finished(1);
-    bar.done();
+    let detect_seconds = bar.done().as_secs_f64();
     let grains: Vec<GrainPx> = found
         .grains
         .iter()
@@ -320,7 +303,7 @@ fn track_pictures(
             radius: g.radius,
         })
         .collect();
-    let params = track_params(&e.tracking, progress);
+    let params = e.tracking.params(progress.shows_bars());
     let load = |k: usize| {
         let pic = if k == 0 {
             first.clone()
@@ -339,7 +322,7 @@ fn track_pictures(
     let kin = track_sequence(paths.len(), load, &grains, &params)
         .map_err(|err| stage_error("tracking")(err.to_string()))?;
     let images: Vec<String> = paths.iter().map(|p| file_name(p)).collect();
-    Ok(kin.grain_rows(&frame, &images))
+    Ok((kin.grain_rows(&frame, &images), detect_seconds))
 }
 
 fn detect_options(d: &config::Detection, pixel_size_m: f64) -> DetectOptions {
@@ -355,45 +338,22 @@ fn detect_options(d: &config::Detection, pixel_size_m: f64) -> DetectOptions {
     }
 }
 
-fn track_params(t: &config::Tracking, progress: &Progress) -> TrackParams {
-    TrackParams {
-        pattern_ratio: t.pattern_ratio,
-        taper: t.taper,
-        search_px: t.search_px,
-        rescue_px: t.rescue_px,
-        rescue_below: t.rescue_below,
-        lost_below: t.lost_below,
-        min_visible: t.min_visible,
-        tolerance_px: t.tolerance_px,
-        max_iterations: t.max_iterations,
-        reference: match t.reference {
-            config::PatternReference::Previous => Reference::Previous,
-            config::PatternReference::First => Reference::First,
-        },
-        progress: progress.shows_bars(),
-        ..TrackParams::default()
-    }
-}
-
 /// Per state: the grains found, the machine's walls and the contact network.
 fn geometry(
     e: &Experiment,
     rows: &[GrainRow],
     machine: &[MachineRow],
-    n_states: usize,
-) -> Vec<StateGeometry> {
+) -> Result<Vec<StateGeometry>, PipelineError> {
     let n_grains = rows.iter().map(|r| r.grain + 1).max().unwrap_or(0);
-    (0..n_states)
+    let lost = Grain {
+        centre: [f64::NAN, f64::NAN],
+        radius: f64::NAN,
+        theta: f64::NAN,
+    };
+    (0..machine.len())
         .into_par_iter()
         .map(|k| {
-            let mut grains = vec![
-                Grain {
-                    centre: [f64::NAN, f64::NAN],
-                    radius: f64::NAN,
-                    theta: f64::NAN,
-                };
-                n_grains
-            ];
+            let mut grains = vec![lost; n_grains];
             for r in rows.iter().filter(|r| r.state == k) {
                 grains[r.grain] = Grain {
                     centre: [r.x_m, r.y_m],
@@ -402,27 +362,37 @@ fn geometry(
                 };
             }
             let walls = machine[k].walls();
-            let contacts = contacts_of_found(&grains, &walls, e);
-            StateGeometry {
+            let contacts = contacts_of_found(&grains, &walls, e)?;
+            Ok(StateGeometry {
                 grains,
                 walls,
                 contacts,
-            }
+            })
         })
         .collect()
 }
 
+/// Whether a grain has a position in its state (lost grains have none).
+fn is_found(g: &Grain) -> bool {
+    g.centre[0].is_finite() && g.centre[1].is_finite() && g.radius.is_finite()
+}
+
 /// Contacts among the grains with a position (lost grains are left out), in stable ids.
-fn contacts_of_found(grains: &[Grain], walls: &Walls, e: &Experiment) -> Vec<Contact> {
+fn contacts_of_found(
+    grains: &[Grain],
+    walls: &Walls,
+    e: &Experiment,
+) -> Result<Vec<Contact>, PipelineError> {
     let ids: Vec<usize> = (0..grains.len())
-        .filter(|&g| grains[g].centre[0].is_finite() && grains[g].radius.is_finite())
+        .filter(|&g| is_found(&grains[g]))
         .collect();
     let found: Vec<Grain> = ids.iter().map(|&g| grains[g]).collect();
     let threshold = e
         .contacts
         .gap_threshold
-        .metres(crate::contacts::mean_radius(&found));
-    detect_contacts(&found, walls, threshold)
+        .metres(Some(e.pixel_size_m), crate::contacts::mean_radius(&found))
+        .map_err(|err| stage_error("contacts")(err.to_string()))?;
+    Ok(detect_contacts(&found, walls, threshold)
         .into_iter()
         .map(|mut c| {
             c.i = ids[c.i];
@@ -431,7 +401,7 @@ fn contacts_of_found(grains: &[Grain], walls: &Walls, e: &Experiment) -> Vec<Con
             }
             c
         })
-        .collect()
+        .collect())
 }
 
 fn cem_with_calibration(
@@ -439,17 +409,7 @@ fn cem_with_calibration(
     geometry: &[StateGeometry],
     machine: &[MachineRow],
 ) -> Result<(CemForces, Option<f64>), PipelineError> {
-    let params = CemParams {
-        k_n: e.kn_guess_n_m,
-        k_t: e.kt_ratio * e.kn_guess_n_m,
-        mu: e.friction,
-        mu_wall: e.wall_friction,
-        normal: match e.cem.normal {
-            config::CemNormal::Overlap => NormalLaw::Overlap,
-            config::CemNormal::Incremental => NormalLaw::Incremental,
-        },
-        window: e.cem.strain_window,
-    };
+    let params = e.cem_params(e.kn_guess_n_m);
     let states: Vec<CemState> = geometry
         .iter()
         .map(|g| CemState {
@@ -460,11 +420,8 @@ fn cem_with_calibration(
         .collect();
     let forces = cem::cem_sequence(&states, &params, None)
         .map_err(|err| stage_error("cem")(err.to_string()))?;
-    let target = match e.calibration {
-        config::Calibration::None => return Ok((forces, Some(e.kn_guess_n_m))),
-        config::Calibration::FirstCyclePeak => CalibrationTarget::FirstCyclePeak,
-        config::Calibration::LeastSquares => CalibrationTarget::LeastSquares,
-        config::Calibration::State(s) => CalibrationTarget::State(s),
+    let Some(target) = e.calibration.target() else {
+        return Ok((forces, Some(e.kn_guess_n_m)));
     };
     let cem_pressure: Vec<Option<f64>> = geometry
         .iter()
@@ -493,29 +450,6 @@ fn cem_with_calibration(
     Ok((scaled, Some(cal.k_n)))
 }
 
-fn cdm_options(c: &config::Cdm) -> CdmOptions {
-    CdmOptions {
-        order: match c.order {
-            config::SweepOrder::Random => cdm::SweepOrder::Random { seed: c.seed },
-            config::SweepOrder::Ordered => cdm::SweepOrder::Ordered { threads: c.threads },
-        },
-        relaxation: c.relaxation,
-        theta: c.theta,
-        sweeps_per_step: c.sweeps_per_step.unwrap_or(usize::MAX),
-        max_sweeps: c.max_sweeps,
-        check_every: c.check_every,
-        wall_mass: match c.wall_mass {
-            config::WallMass::TouchingGrains(f) => cdm::WallMass::TouchingGrains(f),
-            config::WallMass::Kg(kg) => cdm::WallMass::Kilograms(kg),
-        },
-        stop: cdm::StopCriteria {
-            impulse: c.impulse_tolerance,
-            equilibrium: c.equilibrium_tolerance,
-            load: c.load_tolerance,
-        },
-    }
-}
-
 /// CDM on every state, in parallel over states, each finished through the ledger.
 fn cdm_states(
     e: &Experiment,
@@ -527,7 +461,7 @@ fn cdm_states(
 ) -> Result<CdmForces, PipelineError> {
     const STAGE: &str = "cdm";
     const INFO: &str = "cdm_info";
-    let options = cdm_options(&e.cdm);
+    let options = e.cdm.options();
     let material = Material {
         density_kg_m3: e.density_kg_m3,
         rod_length_m: e.rod_length_m,
@@ -634,18 +568,18 @@ fn write_contacts(
     Ok(write_csv(&dir.join("contacts.csv"), &rows)?)
 }
 
-/// Mean and median of the finite values.
-fn mean_median(values: &[f64]) -> (f64, f64) {
-    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+/// Mean and max of the finite values (NaN when there are none).
+fn mean_max(values: &[f64]) -> (f64, f64) {
+    let v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
     if v.is_empty() {
         return (f64::NAN, f64::NAN);
     }
-    v.sort_by(f64::total_cmp);
     let mean = v.iter().sum::<f64>() / v.len() as f64;
-    (mean, v[v.len() / 2])
+    (mean, v.iter().copied().fold(f64::NEG_INFINITY, f64::max))
 }
 
-/// Distance from equilibrium of the grains a state's forces act on (lost grains left out).
+/// Distance from equilibrium of the grains a state's contacts touch (rattler-free grains
+/// with no contact and lost grains are left out).
 fn equilibrium(g: &StateGeometry, f: &[ContactForce]) -> Vec<f64> {
     let mut touched = vec![false; g.grains.len()];
     for c in &g.contacts {
@@ -661,115 +595,124 @@ fn equilibrium(g: &StateGeometry, f: &[ContactForce]) -> Vec<f64> {
         .collect()
 }
 
+/// Network statistics over the found grains of a state; a contact is active where CDM gives
+/// it a load, or, without CDM, wherever it was detected.
+fn network(g: &StateGeometry, cdm: Option<&[ContactForce]>) -> NetworkStats {
+    let found: Vec<usize> = (0..g.grains.len())
+        .filter(|&i| is_found(&g.grains[i]))
+        .collect();
+    let mut local = vec![usize::MAX; g.grains.len()];
+    for (n, &i) in found.iter().enumerate() {
+        local[i] = n;
+    }
+    let grains: Vec<Grain> = found.iter().map(|&i| g.grains[i]).collect();
+    let contacts: Vec<Contact> = g
+        .contacts
+        .iter()
+        .map(|c| Contact {
+            i: local[c.i],
+            j: match c.j {
+                Body::Grain(j) => Body::Grain(local[j]),
+                w => w,
+            },
+            ..*c
+        })
+        .collect();
+    let active: Vec<bool> = match cdm {
+        Some(f) => f.iter().map(|f| f.fn_ > 0.0).collect(),
+        None => vec![true; contacts.len()],
+    };
+    network_stats(&grains, &contacts, &active, &g.walls)
+}
+
+/// Wall time per state and stage (s).
+#[derive(Debug, Clone, Copy)]
+struct Timing {
+    /// Detection runs once, on the first state.
+    detect: f64,
+    track: f64,
+    contacts: f64,
+    cem: f64,
+}
+
 fn state_rows(
     e: &Experiment,
     rows: &[GrainRow],
     machine: &[MachineRow],
     geometry: &[StateGeometry],
     forces: &Forces,
-    [t_kinematics, t_contacts, t_cem]: [f64; 3],
+    timing: Timing,
 ) -> Vec<StateRow> {
     let weber = |g: &StateGeometry, f: &[ContactForce]| {
         weber_stress(&g.grains, &g.contacts, f, &g.walls, e.rod_length_m)
     };
+    let h0 = machine[0].y_top_m - machine[0].y_bottom_m;
     geometry
         .iter()
         .enumerate()
         .map(|(k, g)| {
-            let found: Vec<usize> = (0..g.grains.len())
-                .filter(|&i| g.grains[i].centre[0].is_finite())
-                .collect();
-            let found_grains: Vec<Grain> = found.iter().map(|&i| g.grains[i]).collect();
-            let mut local = vec![usize::MAX; g.grains.len()];
-            for (n, &i) in found.iter().enumerate() {
-                local[i] = n;
-            }
-            let local_contacts: Vec<Contact> = g
-                .contacts
-                .iter()
-                .map(|c| Contact {
-                    i: local[c.i],
-                    j: match c.j {
-                        Body::Grain(j) => Body::Grain(local[j]),
-                        w => w,
-                    },
-                    ..*c
-                })
-                .collect();
-            let active = match &forces.cdm[k] {
-                Some((f, _)) => f.iter().map(|f| f.fn_ > 0.0).collect(),
-                None => vec![true; g.contacts.len()],
-            };
-            let net = network_stats(&found_grains, &local_contacts, &active, &g.walls);
-            let cem = forces.cem[k].as_ref();
+            let cem = forces.cem[k].as_deref();
             let cdm = forces.cdm[k].as_ref();
+            let net = network(g, cdm.map(|(f, _)| f.as_slice()));
             let cem_s = cem.map(|f| weber(g, f));
             let cdm_s = cdm.map(|(f, _)| weber(g, f));
-            let cem_eq = cem.map(|f| mean_median(&equilibrium(g, f)));
-            let cdm_eq = cdm.map(|(f, _)| mean_median(&equilibrium(g, f)));
+            let cem_eq = cem.map(|f| mean_max(&equilibrium(g, f)));
+            let cdm_eq = cdm.map(|(f, _)| mean_max(&equilibrium(g, f)));
+            let m = &machine[k];
             StateRow {
                 state: k,
-                image: machine[k].image.clone(),
-                time_s: machine[k].time_s,
-                grains: found.len(),
+                image: m.image.clone(),
+                time_s: m.time_s,
+                strain_yy: (h0 - (m.y_top_m - m.y_bottom_m)) / h0,
+                grains: net.grains,
                 lost_grains: rows
                     .iter()
                     .filter(|r| r.state == k && r.status == "lost")
                     .count(),
                 contacts: g.contacts.len(),
-                wall_contacts: g
-                    .contacts
-                    .iter()
-                    .filter(|c| matches!(c.j, Body::Wall(_)))
-                    .count(),
                 z: net.z,
                 rattler_fraction: net.rattler_fraction(),
-                h_eq3: net.h_eq3,
+                h: net.h_eq3 as f64,
                 phi: net.phi,
-                sigma_xx_pa: machine[k].sigma_xx_pa,
-                sigma_yy_pa: machine[k].sigma_yy_pa,
-                weber_xx_cem_pa: cem_s.map(|s| s[0][0]),
-                weber_yy_cem_pa: cem_s.map(|s| s[1][1]),
-                weber_xx_cdm_pa: cdm_s.map(|s| s[0][0]),
-                weber_yy_cdm_pa: cdm_s.map(|s| s[1][1]),
+                sigma_xx_machine_pa: m.sigma_xx_pa,
+                sigma_yy_machine_pa: m.sigma_yy_pa,
+                sigma_xx_cem_pa: cem_s.map(|s| s[0][0]),
+                sigma_yy_cem_pa: cem_s.map(|s| s[1][1]),
+                sigma_xx_cdm_pa: cdm_s.map(|s| s[0][0]),
+                sigma_yy_cdm_pa: cdm_s.map(|s| s[1][1]),
                 kn_n_m: cem.and(forces.kn),
-                cdm_status: cdm.map(|(_, i)| {
-                    if i.converged {
-                        "converged"
-                    } else {
-                        "not_converged"
-                    }
-                }),
                 cdm_sweeps: cdm.map(|(_, i)| i.sweeps),
                 cdm_impulse_change: cdm.map(|(_, i)| i.impulse_change),
-                cdm_wall_load_error: cdm.map(|(_, i)| i.wall_load_error),
+                cdm_load_error: cdm.map(|(_, i)| i.wall_load_error),
+                cdm_converged: cdm.map(|(_, i)| i.converged),
                 equilibrium_mean_cem: cem_eq.map(|m| m.0),
-                equilibrium_median_cem: cem_eq.map(|m| m.1),
+                equilibrium_max_cem: cem_eq.map(|m| m.1),
                 equilibrium_mean_cdm: cdm_eq.map(|m| m.0),
-                equilibrium_median_cdm: cdm_eq.map(|m| m.1),
-                t_kinematics_s: t_kinematics,
-                t_contacts_s: t_contacts,
-                t_cem_s: t_cem,
-                t_cdm_s: cdm.map(|(_, i)| i.seconds),
+                equilibrium_max_cdm: cdm_eq.map(|m| m.1),
+                seconds_detect: if k == 0 { timing.detect } else { 0.0 },
+                seconds_track: timing.track,
+                seconds_contacts: timing.contacts,
+                seconds_cem: timing.cem,
+                seconds_cdm: cdm.map_or(0.0, |(_, i)| i.seconds),
             }
         })
         .collect()
 }
 
-const CEM_COLOUR: [u8; 3] = [200, 80, 20];
-const CDM_COLOUR: [u8; 3] = [20, 90, 200];
-
+/// The forces of each method that ran at state k, with its name and map colour.
 fn method_forces(forces: &Forces, k: usize) -> Vec<(&'static str, [u8; 3], &[ContactForce])> {
     let mut out = Vec::new();
     if let Some(f) = &forces.cem[k] {
-        out.push(("cem", CEM_COLOUR, f.as_slice()));
+        out.push(("cem", plots::CEM, f.as_slice()));
     }
     if let Some((f, _)) = &forces.cdm[k] {
-        out.push(("cdm", CDM_COLOUR, f.as_slice()));
+        out.push(("cdm", plots::CDM, f.as_slice()));
     }
     out
 }
 
+/// Force-chain maps and displacement fields of the map states, the stress evolution and the
+/// equilibrium CDF of the last state.
 fn write_plots(
     e: &Experiment,
     dir: &Path,
@@ -782,30 +725,32 @@ fn write_plots(
     let plots_dir = dir.join("plots");
     let report_err = |err: crate::report::ReportError| stage_error("plots")(err.to_string());
     let mut entries = Vec::new();
-    let last = geometry.len() - 1;
+    let mut add = |file: String, caption: String| {
+        entries.push(PlotEntry {
+            file: format!("plots/{file}"),
+            caption,
+        })
+    };
     for &k in map_states {
         let g = &geometry[k];
         for (name, colour, f) in method_forces(forces, k) {
             let segments = plots::branch_segments(&g.grains, &g.contacts, f);
             let file = format!("force_chains_{name}_state{k:04}.png");
             let title = format!("{} {name} normal forces, state {k}", e.name);
-            plots::force_chain_map(
-                &plots_dir.join(&file),
-                &plots::ChainMap {
-                    title: &title,
-                    walls: g.walls,
-                    grains: &g.grains,
-                    segments: &segments,
-                    backdrop: None,
-                    width_px: 900,
-                    colour,
-                },
-            )
-            .map_err(report_err)?;
-            entries.push(PlotEntry {
-                file: format!("plots/{file}"),
-                caption: format!("Force chains ({name}), state {k}: line width proportional to fn"),
-            });
+            let map = plots::ChainMap {
+                title: &title,
+                walls: g.walls,
+                grains: &g.grains,
+                segments: &segments,
+                backdrop: None,
+                width_px: 900,
+                colour,
+            };
+            plots::force_chain_map(&plots_dir.join(&file), &map).map_err(report_err)?;
+            add(
+                file,
+                format!("Force chains ({name}), state {k}: line width proportional to fn"),
+            );
         }
         let field: Vec<plots::FieldGrain> = rows
             .iter()
@@ -819,162 +764,40 @@ fn write_plots(
             .collect();
         let file = format!("displacements_state{k:04}.png");
         let title = format!("{} grain increments, state {k}", e.name);
-        plots::displacement_field(
-            &plots_dir.join(&file),
-            &plots::Field {
-                title: &title,
-                walls: g.walls,
-                grains: &field,
-                width_px: 900,
-            },
-        )
-        .map_err(report_err)?;
-        entries.push(PlotEntry {
-            file: format!("plots/{file}"),
-            caption: format!("Displacement (arrows) and rotation (colour) increments, state {k}"),
-        });
+        let f = plots::Field {
+            title: &title,
+            walls: g.walls,
+            grains: &field,
+            width_px: 900,
+        };
+        plots::displacement_field(&plots_dir.join(&file), &f).map_err(report_err)?;
+        add(
+            file,
+            format!("Displacement (arrows) and rotation (colour) increments, state {k}"),
+        );
     }
-    let x: Vec<f64> = (0..geometry.len()).map(|k| k as f64).collect();
-    let series = |f: fn(&StateRow) -> Option<f64>| -> Vec<f64> {
-        states.iter().map(|s| f(s).unwrap_or(f64::NAN)).collect()
-    };
-    let cem = [series(|s| s.weber_xx_cem_pa), series(|s| s.weber_yy_cem_pa)];
-    let cdm = [series(|s| s.weber_xx_cdm_pa), series(|s| s.weber_yy_cdm_pa)];
-    let method_stress: Vec<plots::MethodStress> =
-        [("cem", CEM_COLOUR, &cem), ("cdm", CDM_COLOUR, &cdm)]
-            .into_iter()
-            .filter(|(_, _, s)| s[0].iter().any(|v| v.is_finite()))
-            .map(|(method, colour, [xx, yy])| plots::MethodStress {
-                method,
-                colour,
-                sigma_xx_pa: xx,
-                sigma_yy_pa: yy,
-            })
-            .collect();
-    let sxx = series(|s| Some(s.sigma_xx_pa));
-    let syy = series(|s| Some(s.sigma_yy_pa));
-    plots::stress_evolution(
-        &plots_dir.join("stress_evolution.png"),
-        "state",
-        &x,
-        &sxx,
-        &syy,
-        &method_stress,
-    )
-    .map_err(report_err)?;
-    entries.push(PlotEntry {
-        file: "plots/stress_evolution.png".into(),
-        caption: "Machine stresses against the Weber stresses of the inferred forces".into(),
-    });
+    stress_plot(&plots_dir.join("stress_evolution.png"), states).map_err(report_err)?;
+    add(
+        "stress_evolution.png".into(),
+        "Machine stresses against the Weber stresses of the inferred forces".into(),
+    );
+    let last = geometry.len() - 1;
     let eq: Vec<(&str, [u8; 3], Vec<f64>)> = method_forces(forces, last)
         .into_iter()
         .map(|(m, c, f)| (m, c, equilibrium(&geometry[last], f)))
         .collect();
-    let eq_values: Vec<plots::MethodValues> = eq
+    let values: Vec<plots::MethodValues> = eq
         .iter()
-        .map(|(m, c, v)| plots::MethodValues {
-            method: m,
-            colour: *c,
-            values: v,
+        .map(|(method, colour, values)| plots::MethodValues {
+            method,
+            colour: *colour,
+            values,
         })
         .collect();
-    plots::equilibrium_cdf(&plots_dir.join("equilibrium_cdf.png"), &eq_values)
-        .map_err(report_err)?;
-    entries.push(PlotEntry {
-        file: "plots/equilibrium_cdf.png".into(),
-        caption: format!("CDF of the distance from equilibrium |F_i|/<f_n>, state {last}"),
-    });
+    plots::equilibrium_cdf(&plots_dir.join("equilibrium_cdf.png"), &values).map_err(report_err)?;
+    add(
+        "equilibrium_cdf.png".into(),
+        format!("CDF of the distance from equilibrium |F_i|/<f_n>, state {last}"),
+    );
     Ok(entries)
-}
-
-fn summary(
-    e: &Experiment,
-    rows: &[GrainRow],
-    geometry: &[StateGeometry],
-    forces: &Forces,
-    states: &[StateRow],
-    plots: Vec<PlotEntry>,
-) -> Summary {
-    let mut lost: Vec<usize> = rows
-        .iter()
-        .filter(|r| r.status == "lost")
-        .map(|r| r.grain)
-        .collect();
-    lost.sort_unstable();
-    lost.dedup();
-    let mut methods = Vec::new();
-    for (name, weber, eq, ran) in [
-        (
-            "cem",
-            states
-                .iter()
-                .map(|s| (s.weber_xx_cem_pa, s.weber_yy_cem_pa))
-                .collect::<Vec<_>>(),
-            states
-                .iter()
-                .map(|s| s.equilibrium_mean_cem)
-                .collect::<Vec<_>>(),
-            e.runs(Method::Cem),
-        ),
-        (
-            "cdm",
-            states
-                .iter()
-                .map(|s| (s.weber_xx_cdm_pa, s.weber_yy_cdm_pa))
-                .collect(),
-            states.iter().map(|s| s.equilibrium_mean_cdm).collect(),
-            e.runs(Method::Cdm),
-        ),
-    ] {
-        if !ran {
-            continue;
-        }
-        let errors: Vec<f64> = weber
-            .iter()
-            .zip(states)
-            .filter_map(|(&(xx, yy), s)| {
-                let p = 0.5 * (s.sigma_xx_pa + s.sigma_yy_pa);
-                Some((0.5 * (xx? + yy?) - p).abs() / p)
-            })
-            .collect();
-        let eq: Vec<f64> = eq.into_iter().flatten().collect();
-        methods.push(MethodSummary {
-            method: name.into(),
-            stress_error: mean_median(&errors).0,
-            mean_equilibrium_distance: mean_median(&eq).0,
-            non_converged_states: if name == "cdm" {
-                (0..geometry.len())
-                    .filter(|&k| forces.cdm[k].as_ref().is_some_and(|(_, i)| !i.converged))
-                    .collect()
-            } else {
-                Vec::new()
-            },
-            pearson_fn: None,
-            pearson_ft: None,
-        });
-    }
-    let stage_seconds = vec![
-        (
-            "kinematics".into(),
-            states.iter().map(|s| s.t_kinematics_s).sum(),
-        ),
-        (
-            "contacts".into(),
-            states.iter().map(|s| s.t_contacts_s).sum(),
-        ),
-        ("cem".into(), states.iter().map(|s| s.t_cem_s).sum()),
-        ("cdm".into(), states.iter().filter_map(|s| s.t_cdm_s).sum()),
-    ];
-    Summary {
-        experiment: e.name.clone(),
-        states: geometry.len(),
-        grains: geometry.first().map_or(0, |g| g.grains.len()),
-        lost_grains: lost.len(),
-        mean_contacts: geometry.iter().map(|g| g.contacts.len()).sum::<usize>() as f64
-            / geometry.len() as f64,
-        kn_n_m: forces.kn,
-        methods,
-        stage_seconds,
-        plots,
-    }
 }

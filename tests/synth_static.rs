@@ -31,7 +31,7 @@ fn isotropic_compression_ends_static_and_weber_matches_the_walls() {
     let centres = packing::place(&disks, &walls, 11).unwrap();
     let dt = 0.1 * grainforce::synth::dem::critical_time(&disks, 5e7);
     let mut dem = Dem::new(&disks, &centres, walls, cfg.law(), dt, 0.002);
-    let report = protocols::isotropic(&mut dem, &cfg).unwrap();
+    let report = protocols::isotropic(&mut dem, &cfg, &mut |_, _| {}).unwrap();
     assert!(report.unbalanced_ratio < 1e-4);
 
     let grains = dem.grains();

@@ -116,8 +116,9 @@ pub struct IsotropicConfig {
     /// The walls' speed is capped so that the inertial number at p_2D stays below this.
     #[serde(default = "default_inertial_number")]
     pub inertial_number: f64,
-    /// Fraction of a wall's load error corrected per step (counting the contacts in series
-    /// across the box, see `protocols`).
+    /// Fraction of a wall's load error corrected per step, as if its contacts were springs k_n
+    /// fixed on the other side. Above about 0.05 the wall and its first layer of grains
+    /// oscillate; the packing's own compliance makes the actual correction much slower.
     #[serde(default = "default_servo_gain")]
     pub servo_gain: f64,
     /// Static when mean |F_i| / <f_n> (grains with two or more contacts) is below this...
@@ -138,7 +139,7 @@ fn default_inertial_number() -> f64 {
     1e-3
 }
 fn default_servo_gain() -> f64 {
-    2e-3
+    2e-2
 }
 fn default_unbalanced_ratio() -> f64 {
     1e-4
@@ -168,7 +169,7 @@ pub struct BiaxialConfig {
 }
 
 fn default_biaxial_servo_gain() -> f64 {
-    1e-2
+    5e-2
 }
 
 /// `[oedometric]`: lateral walls fixed, the top wall strain driven to a peak vertical 2D

@@ -444,7 +444,7 @@ fn step_leaf(inp: &StepInput<'_>, lo: usize, out: StepOutput<'_>) -> StepStats {
             stats.wall_contacts[wk] += 1;
         }
         if contacts >= 2 {
-            let f = fx.hypot(fy);
+            let f = (fx * fx + fy * fy).sqrt();
             stats.unbalanced_sum += f;
             stats.unbalanced_max = stats.unbalanced_max.max(f);
             stats.loaded_grains += 1;

@@ -22,6 +22,9 @@ use dem::Dem;
 use protocols::{IsotropicReport, Loading, NotStatic};
 use snapshot::{Camera, Checkpoint, CheckpointError, Recorder};
 
+/// Steps between two progress lines of the isotropic preparation.
+const LOG_EVERY: u64 = 50_000;
+
 /// Why a synthetic experiment failed.
 #[derive(Debug, thiserror::Error)]
 pub enum SynthError {
@@ -91,7 +94,24 @@ fn prepare(cfg: &SynthConfig, dir: &Path) -> Result<(Run, IsotropicReport), Synt
     let centres = packing::place(&disks, &walls, cfg.toml.seed)?;
     let (dt, skin) = integration(cfg, &disks);
     let mut dem = Dem::new(&disks, &centres, walls, cfg.law(), dt, skin);
-    let report = protocols::isotropic(&mut dem, cfg)?;
+    let area: f64 = disks
+        .iter()
+        .map(|d| std::f64::consts::PI * d.radius * d.radius)
+        .sum();
+    let mut log = |dem: &Dem, r: &IsotropicReport| {
+        if r.steps.is_multiple_of(LOG_EVERY) {
+            eprintln!(
+                "isotropic: {} steps, phi {:.4}, unbalanced ratio {:.2e} (max {:.2e}), wall \
+                 stress error {:.2e}",
+                r.steps,
+                area / dem.walls().area(),
+                r.unbalanced_ratio,
+                r.max_unbalanced_ratio,
+                r.stress_error
+            );
+        }
+    };
+    let report = protocols::isotropic(&mut dem, cfg, &mut log)?;
     let (camera, shift) = Camera::fit(&dem.walls(), &cfg.toml.camera);
     dem.translate(shift);
     let loading = Loading::new(&dem, cfg);

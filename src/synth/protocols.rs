@@ -40,13 +40,6 @@ pub struct IsotropicReport {
     pub stress_error: f64,
 }
 
-/// The [`WallControl::Servo`] gain for a wall facing a packing `span` deep: the wall's
-/// contacts see about span / d_mean contacts in series, so the configured fraction of the load
-/// error corrected per step is scaled by that number.
-fn servo_gain(fraction: f64, span: f64, cfg: &SynthConfig) -> f64 {
-    fraction * span / cfg.mean_diameter()
-}
-
 /// Largest relative error of the four walls' 2D pressures against `p`.
 pub fn wall_stress_error(dem: &Dem, stats: &StepStats, p: f64) -> f64 {
     let walls = dem.walls();
@@ -57,8 +50,13 @@ pub fn wall_stress_error(dem: &Dem, stats: &StepStats, p: f64) -> f64 {
 }
 
 /// Compress with four servo walls to the isotropic p_2D, then relax until the unbalanced-force
-/// ratios and the wall stress errors are below the configured targets.
-pub fn isotropic(dem: &mut Dem, cfg: &SynthConfig) -> Result<IsotropicReport, NotStatic> {
+/// ratios and the wall stress errors are below the configured targets. `progress` sees the
+/// state of every check (every [`CHECK_EVERY`] steps).
+pub fn isotropic(
+    dem: &mut Dem,
+    cfg: &SynthConfig,
+    progress: &mut dyn FnMut(&Dem, &IsotropicReport),
+) -> Result<IsotropicReport, NotStatic> {
     let iso = &cfg.toml.isotropic;
     let p = cfg.pressure_2d;
     let rate = cfg.strain_rate(iso.inertial_number, p);
@@ -72,7 +70,7 @@ pub fn isotropic(dem: &mut Dem, cfg: &SynthConfig) -> Result<IsotropicReport, No
             side,
             WallControl::Servo {
                 force_per_length: p,
-                gain: servo_gain(iso.servo_gain, span, cfg),
+                gain: iso.servo_gain,
                 max_speed: 0.5 * rate * span,
             },
         );
@@ -86,6 +84,7 @@ pub fn isotropic(dem: &mut Dem, cfg: &SynthConfig) -> Result<IsotropicReport, No
             max_unbalanced_ratio: stats.max_unbalanced_ratio(),
             stress_error: wall_stress_error(dem, &stats, p),
         };
+        progress(dem, &report);
         if report.unbalanced_ratio < iso.unbalanced_ratio
             && report.max_unbalanced_ratio < iso.max_unbalanced_ratio
             && report.stress_error < iso.stress_tolerance
@@ -149,7 +148,7 @@ impl Loading {
             (Some(b), _) => (
                 Test::Biaxial {
                     increments: (b.total_strain / t.snapshots.strain_increment).round() as u64,
-                    servo_gain: servo_gain(b.servo_gain, w0, cfg),
+                    servo_gain: b.servo_gain,
                     p,
                 },
                 b.inertial_number,

@@ -12,6 +12,7 @@ use serde::Deserialize;
 use std::path::Path;
 
 use super::dem::{ContactLaw, Disk};
+use super::render::RenderOptions;
 
 /// A config that cannot be used; names the file or the key.
 #[derive(Debug, thiserror::Error)]
@@ -238,6 +239,8 @@ pub struct SynthToml {
     #[serde(default)]
     pub snapshots: SnapshotConfig,
     pub camera: CameraConfig,
+    /// The pictures, one per snapshot in `images/`; without this table none are rendered.
+    pub render: Option<RenderOptions>,
 }
 
 /// A validated synth configuration with its units resolved.

@@ -12,6 +12,7 @@ pub mod config;
 pub mod dem;
 pub mod packing;
 pub mod protocols;
+pub mod render;
 pub mod snapshot;
 
 use std::path::Path;
@@ -38,6 +39,8 @@ pub enum SynthError {
     Io(#[from] crate::io::IoError),
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    Picture(#[from] crate::io::image::PictureError),
     #[error(
         "{dir}: holds a run of a different configuration; use another --out folder or delete \
          {dir}/checkpoint.bin to start over"
@@ -115,7 +118,12 @@ fn prepare(cfg: &SynthConfig, dir: &Path) -> Result<(Run, IsotropicReport), Synt
     let (camera, shift) = Camera::fit(&dem.walls(), &cfg.toml.camera);
     dem.translate(shift);
     let loading = Loading::new(&dem, cfg);
-    let recorder = Recorder::new(dir, "png");
+    let extension = cfg
+        .toml
+        .render
+        .as_ref()
+        .map_or("png", |r| r.format.extension());
+    let recorder = Recorder::new(dir, extension);
     Ok((
         Run {
             dem,
@@ -149,12 +157,47 @@ fn resume(cfg: &SynthConfig, cp: Checkpoint, dir: &Path) -> Result<Run, SynthErr
     })
 }
 
-/// Record the current state, then checkpoint. The neighbour list is rebuilt first so that a
-/// resumed run continues from exactly the state an uninterrupted one does.
+/// Render a recorded state's picture into `images/` (the renderer is parallel over rows).
+fn picture(
+    recorded: &snapshot::Recorded,
+    camera: &Camera,
+    opts: &render::RenderOptions,
+    dir: &Path,
+) -> Result<(), SynthError> {
+    let scene = render::Scene {
+        grains: recorded
+            .grains
+            .iter()
+            .enumerate()
+            .map(|(id, g)| render::SceneGrain {
+                id: id as u64,
+                centre: g.centre,
+                radius: g.radius,
+                theta: g.theta,
+            })
+            .collect(),
+        walls: Some(recorded.walls),
+        frame: camera.frame,
+        width_px: camera.width_px,
+        height_px: camera.height_px,
+        picture_index: recorded.state as u64,
+    };
+    let pic = render::render(&scene, opts);
+    render::write_picture(&dir.join("images").join(&recorded.image), &pic, opts)?;
+    Ok(())
+}
+
+/// Record the current state (tables, picture), then checkpoint. The neighbour list is
+/// rebuilt first so that a resumed run continues from exactly the state an uninterrupted one
+/// does.
 fn snapshot(run: &mut Run, cfg: &SynthConfig, text: &str) -> Result<(), SynthError> {
     run.dem.rebuild();
-    run.recorder
+    let recorded = run
+        .recorder
         .record(&run.dem, cfg, &run.loading, &run.camera)?;
+    if let Some(opts) = &cfg.toml.render {
+        picture(&recorded, &run.camera, opts, &run.recorder.dir)?;
+    }
     Checkpoint {
         config_text: text.to_string(),
         dem: run.dem.state(),

@@ -21,6 +21,8 @@ every = 2
 [camera]
 width_px = 300
 margin_px = 10
+[render]
+speckle_radius_px = 2.0
 "#;
 
 fn read(dir: &Path, name: &str) -> String {
@@ -107,7 +109,8 @@ fn oedometric_cycles_turn_at_the_peak_and_unloading_pressures() {
             "[biaxial]\ntotal_strain = 2e-3",
             "[oedometric]\ncycles = 2\npeak_pressure_n_per_m = 1e5\nunload_pressure_n_per_m = 6e4",
         )
-        .replace("every = 2", "every = 1");
+        .replace("every = 2", "every = 1")
+        .replace("[render]\nspeckle_radius_px = 2.0\n", "");
     let dir = tempfile::tempdir().unwrap();
     let s = run_text(&text, "o", dir.path(), SynthOptions::default()).unwrap();
     assert!(s.finished);
@@ -129,4 +132,46 @@ fn oedometric_cycles_turn_at_the_peak_and_unloading_pressures() {
     assert!(turns >= 3, "{syy:?}");
     let last = *syy.last().unwrap();
     assert!(last < 6.5e4, "ends unloaded: {last}");
+}
+
+#[test]
+fn the_picture_shows_the_grains_where_the_truth_puts_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = BIAXIAL
+        .replace("total_strain = 2e-3", "total_strain = 2e-4")
+        .replace("every = 2", "every = 1");
+    run_text(&text, "p", dir.path(), SynthOptions::default()).unwrap();
+    let img = image::open(dir.path().join("images/IMG_0001.png"))
+        .unwrap()
+        .to_luma8();
+    let grains: Vec<GrainRow> = read_csv(&dir.path().join("truth/grains.csv")).unwrap();
+    let machine: Vec<MachineRow> = read_csv(&dir.path().join("machine.csv")).unwrap();
+    // mean gray inside the grains (white faces with black speckle) is far above the voids'
+    let (mut inside, mut n_in, mut void, mut n_void) = (0.0, 0, 0.0, 0);
+    let s = machine[0].x_left_m / 10.0;
+    for (c, r, p) in img.enumerate_pixels() {
+        let (u, v) = (c as f64 + 0.5, r as f64 + 0.5);
+        let [x, y] = [u * s, (img.height() as f64 - v) * s];
+        if x < machine[0].x_left_m
+            || x > machine[0].x_right_m
+            || y < machine[0].y_bottom_m
+            || y > machine[0].y_top_m
+        {
+            continue;
+        }
+        let d = grains
+            .iter()
+            .filter(|g| g.state == 0)
+            .map(|g| (g.x_px - u).hypot(g.y_px - v) - g.radius_px)
+            .fold(f64::INFINITY, f64::min);
+        if d < -2.0 {
+            inside += p.0[0] as f64;
+            n_in += 1;
+        } else if d > 2.0 {
+            void += p.0[0] as f64;
+            n_void += 1;
+        }
+    }
+    let (inside, void) = (inside / n_in as f64, void / n_void as f64);
+    assert!(inside > 80.0 && void < 30.0, "inside {inside}, void {void}");
 }

@@ -12,6 +12,7 @@ use serde::Deserialize;
 use std::path::Path;
 
 use super::dem::{ContactLaw, Disk};
+use super::render::RenderOptions;
 
 /// A config that cannot be used; names the file or the key.
 #[derive(Debug, thiserror::Error)]
@@ -116,8 +117,9 @@ pub struct IsotropicConfig {
     /// The walls' speed is capped so that the inertial number at p_2D stays below this.
     #[serde(default = "default_inertial_number")]
     pub inertial_number: f64,
-    /// Fraction of a wall's load error corrected per step (counting the contacts in series
-    /// across the box, see `protocols`).
+    /// Fraction of a wall's load error corrected per step, as if its contacts were springs k_n
+    /// fixed on the other side. Above about 0.05 the wall and its first layer of grains
+    /// oscillate; the packing's own compliance makes the actual correction much slower.
     #[serde(default = "default_servo_gain")]
     pub servo_gain: f64,
     /// Static when mean |F_i| / <f_n> (grains with two or more contacts) is below this...
@@ -138,7 +140,7 @@ fn default_inertial_number() -> f64 {
     1e-3
 }
 fn default_servo_gain() -> f64 {
-    2e-3
+    2e-2
 }
 fn default_unbalanced_ratio() -> f64 {
     1e-4
@@ -168,7 +170,7 @@ pub struct BiaxialConfig {
 }
 
 fn default_biaxial_servo_gain() -> f64 {
-    1e-2
+    5e-2
 }
 
 /// `[oedometric]`: lateral walls fixed, the top wall strain driven to a peak vertical 2D
@@ -237,6 +239,8 @@ pub struct SynthToml {
     #[serde(default)]
     pub snapshots: SnapshotConfig,
     pub camera: CameraConfig,
+    /// The pictures, one per snapshot in `images/`; without this table none are rendered.
+    pub render: Option<RenderOptions>,
 }
 
 /// A validated synth configuration with its units resolved.

@@ -29,7 +29,7 @@ use crate::frame::{PixelFrame, Vec2, Walls};
 use crate::io::image::{BitDepth, Picture, PictureError, PictureFormat, write_gray};
 
 /// The `[render]` table of a synth TOML.
-#[derive(Deserialize, Clone, Debug)]
+#[derive(Deserialize, Clone, Debug, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct RenderOptions {
     /// Point evaluations per pixel along each axis (>= 4).

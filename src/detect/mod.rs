@@ -352,7 +352,9 @@ fn refine_round(
     (0..est.len())
         .into_par_iter()
         .map(|i| {
-            let others = neighbours(&disks, i, params.band_px + params.clearance_px + 1.0);
+            // as far as refine's widest band reaches
+            let band = params.band_px.max(0.2 * disks[i].r);
+            let others = neighbours(&disks, i, band + params.clearance_px + 1.0);
             let fit = refine::refine(pic, disks[i], &others, region, params).or(est[i].fit);
             Estimate { fit, ..est[i] }
         })
@@ -378,7 +380,9 @@ fn deduplicate(mut est: Vec<Estimate>, min_radius: f64) -> Vec<Estimate> {
 }
 
 /// Detect the grains of a picture; `region` (the inside of the walls) limits the search.
-/// `opts` must be valid ([`DetectOptions::validate`]). Two refinement rounds: the first
+/// `opts` must be valid ([`DetectOptions::validate`]). Candidates under twice the minimum
+/// radius whose rim cannot be refined are dropped (necks and pores of the coarse mask); larger
+/// ones are kept, flagged `unrefined`. Two refinement rounds: the first
 /// against the coarse neighbours (wide band, wide clearance), the second against the refined
 /// ones (narrow band, 1 px clearance), which frees the rays near contacts.
 pub fn detect(
@@ -414,10 +418,12 @@ pub fn detect(
         clearance_px: 1.0,
         ..wide
     };
-    let second = deduplicate(
+    let mut second = deduplicate(
         refine_round(pic, &first, region, &narrow),
         opts.min_radius_px,
     );
+    // a small candidate whose rim shows no clean edge is a neck or pore of the coarse mask
+    second.retain(|e| e.fit.is_some() || e.coarse.r >= 2.0 * opts.min_radius_px);
     let mut grains: Vec<DetectedGrain> = second
         .iter()
         .map(|e| finish(pic, e.coarse, e.fit, region, opts))

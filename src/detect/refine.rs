@@ -380,10 +380,9 @@ pub fn refine(
 ) -> Option<EdgeFit> {
     let mut at = guess;
     let mut last = None;
-    for (pass, band) in [params.band_px, 0.5 * params.band_px, FINAL_BAND]
-        .into_iter()
-        .enumerate()
-    {
+    // the coarse estimate's error grows with the radius
+    let first = params.band_px.max(0.2 * guess.r);
+    for (pass, band) in [first, 0.5 * first, FINAL_BAND].into_iter().enumerate() {
         let band = band.min(0.9 * at.r);
         let (pts, rays) = edge_points(pic, &at, band, others, region, params);
         let min_points = params.min_points.max(rays / 10);

@@ -353,7 +353,7 @@ fn refine_round(
         .into_par_iter()
         .map(|i| {
             // as far as refine's widest band reaches
-            let band = params.band_px.max(0.2 * disks[i].r);
+            let band = params.band_px.max(params.band_per_radius * disks[i].r);
             let others = neighbours(&disks, i, band + params.clearance_px + 1.0);
             let fit = refine::refine(pic, disks[i], &others, region, params).or(est[i].fit);
             Estimate { fit, ..est[i] }
@@ -406,6 +406,7 @@ pub fn detect(
     let wide = RayParams {
         spacing_px: opts.ray_spacing_px,
         band_px: opts.edge_search_px,
+        band_per_radius: 0.2,
         min_points: opts.min_edge_points,
         clearance_px: 3.0,
     };
@@ -415,6 +416,7 @@ pub fn detect(
     );
     let narrow = RayParams {
         band_px: 7.0,
+        band_per_radius: 0.0,
         clearance_px: 1.0,
         ..wide
     };

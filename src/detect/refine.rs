@@ -45,8 +45,10 @@ pub struct EdgeFit {
 pub struct RayParams {
     /// Rim length per ray (px).
     pub spacing_px: f64,
-    /// Half-width of the first search band about the estimated rim (px).
+    /// Half-width of the first search band about the estimated rim (px)...
     pub band_px: f64,
+    /// ... or this fraction of the radius if larger (coarse estimates err more on big grains).
+    pub band_per_radius: f64,
     /// Fewest edge points a fit may rest on.
     pub min_points: usize,
     /// Rays passing closer than this to a neighbour's rim are not cast (px): a few px while
@@ -97,9 +99,9 @@ fn cast(
     others: &[Disk],
     region: Option<&Region>,
     params: &RayParams,
+    spacing: f64,
 ) -> Vec<Ray> {
-    let n =
-        ((2.0 * std::f64::consts::PI * at.r / params.spacing_px).round() as usize).clamp(64, 1440);
+    let n = ((2.0 * std::f64::consts::PI * at.r / spacing).round() as usize).clamp(64, 1440);
     let clearance = params.clearance_px;
     let samples = (2.0 * band / STEP).round() as usize + 1;
     let rho0 = at.r - band;
@@ -131,8 +133,13 @@ fn cast(
 
 /// Median of a small sample (NaN-free).
 fn median(mut v: Vec<f32>) -> f32 {
-    v.sort_by(f32::total_cmp);
-    v[v.len() / 2]
+    quantile(&mut v, 0.5)
+}
+
+/// The q-quantile of a sample (reorders it; linear-time selection).
+fn quantile(v: &mut [f32], q: f64) -> f32 {
+    let k = ((v.len() as f64 * q) as usize).min(v.len() - 1);
+    *v.select_nth_unstable_by(k, f32::total_cmp).1
 }
 
 /// Levels around this rim: the void (median of the outermost 1.5 px of every ray), the
@@ -157,11 +164,11 @@ fn levels(rays: &[Ray], band: f64) -> Levels {
         .iter()
         .flat_map(|r| r.profile[..inner_to].iter().copied())
         .collect();
-    face.sort_by(f32::total_cmp);
+
     Levels {
         void: v,
         noise,
-        face: face[face.len() * 9 / 10],
+        face: quantile(&mut face, 0.9),
     }
 }
 
@@ -222,8 +229,9 @@ fn edge_points(
     others: &[Disk],
     region: Option<&Region>,
     params: &RayParams,
+    spacing: f64,
 ) -> (Vec<EdgePt>, usize) {
-    let rays = cast(pic, at, band, others, region, params);
+    let rays = cast(pic, at, band, others, region, params, spacing);
     if rays.is_empty() {
         return (Vec::new(), 0);
     }
@@ -380,11 +388,15 @@ pub fn refine(
 ) -> Option<EdgeFit> {
     let mut at = guess;
     let mut last = None;
-    // the coarse estimate's error grows with the radius
-    let first = params.band_px.max(0.2 * guess.r);
+    let first = params.band_px.max(params.band_per_radius * guess.r);
+    // the wide pass only seeds the consensus: at most 256 rays
+    let sparse = params
+        .spacing_px
+        .max(2.0 * std::f64::consts::PI * guess.r / 256.0);
     for (pass, band) in [first, 0.5 * first, FINAL_BAND].into_iter().enumerate() {
         let band = band.min(0.9 * at.r);
-        let (pts, rays) = edge_points(pic, &at, band, others, region, params);
+        let spacing = if pass == 0 { sparse } else { params.spacing_px };
+        let (pts, rays) = edge_points(pic, &at, band, others, region, params, spacing);
         let min_points = params.min_points.max(rays / 10);
         let start = if pass == 0 {
             consensus_circle(&pts, at, band)?

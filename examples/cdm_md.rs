@@ -352,6 +352,27 @@ fn main() -> anyhow::Result<()> {
             &steps,
         );
         report("elastic seed, 20-sweep steps", &r, ms, &st.truth);
+        let t = Instant::now();
+        let sel = grainforce::forces::cdm::ensemble::compatible_mean(
+            &p,
+            &CdmOptions {
+                relaxation: 1.7,
+                ..Default::default()
+            },
+            8,
+            100,
+            &ElasticOptions::default(),
+        )?;
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        let (rn, rt, err) = score(&sel.mean, &st.truth);
+        println!(
+            "  compatible mean (selection rule)   {}/16 converged, {ms:.0} ms; r_n {rn:.3} r_t {rt:.3} err {err:.3} eq {:.1e} wall {:.1e} weber {:.1e}/{:.1e}",
+            sel.converged(),
+            sel.mean_residuals.equilibrium_mean,
+            sel.mean_residuals.wall_load_error,
+            sel.mean_residuals.weber_error[0],
+            sel.mean_residuals.weber_error[1]
+        );
         if let Some((ps, prev)) = previous.take().filter(|(ps, _)| *ps + 1 == s) {
             let h = history(&states[ps].contacts, &prev.forces, &st.contacts);
             let (r, ms) = timed(

@@ -78,3 +78,33 @@ fn bad_elastic_settings_are_rejected() {
         Err(CdmError::Setting(_))
     ));
 }
+
+#[test]
+fn the_compatible_mean_is_admissible_and_no_more_strained_than_its_members() {
+    use grainforce::forces::cdm::ensemble::{compatible_mean, complementary_energy};
+    let s = hexagonal(10, 10, 0.005, 2e-3, 1e5, 12);
+    let p = s.problem();
+    let o = CdmOptions {
+        relaxation: 1.5,
+        ..Default::default()
+    };
+    let e = compatible_mean(&p, &o, 4, 3, &ElasticOptions::default()).unwrap();
+    assert_eq!((e.members.len(), e.converged()), (8, 8));
+    assert!(
+        e.mean_residuals.equilibrium_mean <= 1e-5 && e.mean_residuals.wall_load_error <= 1e-3,
+        "{:?}",
+        e.mean_residuals
+    );
+    for f in &e.mean {
+        assert!(f.fn_ >= 0.0 && f.ft.abs() <= s.material.mu * f.fn_ * (1.0 + 1e-12));
+    }
+    let energies: Vec<f64> = e
+        .members
+        .iter()
+        .map(|m| complementary_energy(&m.forces, 0.5))
+        .collect();
+    let mut sorted = energies.clone();
+    sorted.sort_by(f64::total_cmp);
+    let kept_mean = sorted[..4].iter().sum::<f64>() / 4.0;
+    assert!(complementary_energy(&e.mean, 0.5) <= kept_mean * (1.0 + 1e-12));
+}

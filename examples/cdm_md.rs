@@ -2,6 +2,7 @@
 //! forces (Pearson r of fn and ft, mean |fn - fn_true| / <fn_true>), with sweeps and time.
 //!
 //! Usage: cargo run --release --example cdm_md -- EXPERIMENT_DIR [STATE ...]
+//! (CDM_OMEGA_SWEEP=1 runs only zero starts over relaxation factors and block counts.)
 //! EXPERIMENT_DIR holds machine.csv and truth/{grains,contacts}.csv (`grainforce synth`).
 //! The detected network is the true contact list (geometry only: points, normals, gaps); the
 //! true forces are used only to score, and by the runs labelled "truth-fixed" (paper Fig. 5b)
@@ -141,7 +142,7 @@ fn main() -> anyhow::Result<()> {
         vec![0]
     };
     let fast = CdmOptions {
-        relaxation: 1.7,
+        relaxation: 1.5,
         order: SweepOrder::Ordered { threads: 2 },
         ..Default::default()
     };
@@ -167,19 +168,39 @@ fn main() -> anyhow::Result<()> {
             st.machine.sigma_yy_pa
         );
         let zero = Seed::zero(n);
+        if std::env::var_os("CDM_OMEGA_SWEEP").is_some() {
+            for omega in [1.0, 1.1, 1.2, 1.3, 1.5] {
+                for threads in [1, 2] {
+                    let o = CdmOptions {
+                        relaxation: omega,
+                        order: SweepOrder::Ordered { threads },
+                        ..Default::default()
+                    };
+                    let (r, ms) = timed(&p, &Seed::zero(n), &o);
+                    report(
+                        &format!("zero, omega {omega}, {threads} block(s)"),
+                        &r,
+                        ms,
+                        &st.truth,
+                    );
+                }
+            }
+            continue;
+        }
+        let zero = Seed::zero(n);
         let (r, ms) = timed(&p, &zero, &CdmOptions::default());
         report("zero, GS omega 1, 1 thread", &r, ms, &st.truth);
         let (r, ms) = timed(
             &p,
             &zero,
             &CdmOptions {
-                relaxation: 1.7,
+                relaxation: 1.5,
                 ..Default::default()
             },
         );
-        report("zero, SOR 1.7, 1 thread", &r, ms, &st.truth);
+        report("zero, SOR 1.5, 1 thread", &r, ms, &st.truth);
         let (zero_fast, ms) = timed(&p, &zero, &fast);
-        report("zero, SOR 1.7, 2 blocks", &zero_fast, ms, &st.truth);
+        report("zero, SOR 1.5, 2 blocks", &zero_fast, ms, &st.truth);
         for (label, wm) in [
             ("zero, SOR, walls x0.1", 0.1),
             ("zero, SOR, walls x10", 10.0),
@@ -296,7 +317,7 @@ fn main() -> anyhow::Result<()> {
                 "ensemble 8 orders, zero",
                 &zero,
                 CdmOptions {
-                    relaxation: 1.7,
+                    relaxation: 1.5,
                     ..Default::default()
                 },
             ),
@@ -304,7 +325,7 @@ fn main() -> anyhow::Result<()> {
                 "ensemble 8 orders, zero, 20-sweep steps",
                 &zero,
                 CdmOptions {
-                    relaxation: 1.7,
+                    relaxation: 1.5,
                     sweeps_per_step: 20,
                     ..Default::default()
                 },
@@ -316,7 +337,7 @@ fn main() -> anyhow::Result<()> {
                     fixed: Fixed::Nothing,
                 },
                 CdmOptions {
-                    relaxation: 1.7,
+                    relaxation: 1.5,
                     ..Default::default()
                 },
             ),
@@ -356,7 +377,7 @@ fn main() -> anyhow::Result<()> {
         let sel = grainforce::forces::cdm::ensemble::compatible_mean(
             &p,
             &CdmOptions {
-                relaxation: 1.7,
+                relaxation: 1.5,
                 ..Default::default()
             },
             8,

@@ -176,7 +176,7 @@ fn main() -> anyhow::Result<()> {
                         order: SweepOrder::Ordered { threads },
                         ..Default::default()
                     };
-                    let (r, ms) = timed(&p, &Seed::zero(n), &o);
+                    let (r, ms) = timed(&p, &zero, &o);
                     report(
                         &format!("zero, omega {omega}, {threads} block(s)"),
                         &r,
@@ -187,7 +187,6 @@ fn main() -> anyhow::Result<()> {
             }
             continue;
         }
-        let zero = Seed::zero(n);
         let (r, ms) = timed(&p, &zero, &CdmOptions::default());
         report("zero, GS omega 1, 1 thread", &r, ms, &st.truth);
         let (r, ms) = timed(

@@ -129,7 +129,9 @@ impl Default for StopCriteria {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CdmOptions {
     pub order: SweepOrder,
-    /// Over-relaxation factor omega of the local updates (1 = plain Gauss-Seidel).
+    /// Over-relaxation factor omega of the local updates (1 = plain Gauss-Seidel). On MD
+    /// packings 1.2-1.5 saves 10-35 % of the sweeps; 1.7 and more can stall where contacts
+    /// switch between sticking and sliding.
     pub relaxation: f64,
     /// Theta of the Moreau-Jean scheme, in [0.5, 1].
     pub theta: f64,

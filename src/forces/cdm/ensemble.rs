@@ -7,7 +7,7 @@
 //! solutions is itself static admissible; it sits near the middle of the sampled set.
 //!
 //! [`compatible_mean`] is the selection rule that uses no truth: pool admissible solutions
-//! reached from zero (with 20-sweep time steps) and from the elastic network's forces, keep
+//! reached from zero and from the elastic network's forces (random orders), keep
 //! the half closest to elastic compatibility (least complementary energy
 //! sum fn^2 + ft^2 / (k_t/k_n), uniform stiffness) and average them.
 
@@ -122,14 +122,10 @@ pub fn compatible_mean(
     seed: u64,
     elastic: &ElasticOptions,
 ) -> Result<Ensemble, CdmError> {
-    let stepped = CdmOptions {
-        sweeps_per_step: 20,
-        ..*options
-    };
     let from_zero = sample(
         problem,
         &Seed::zero(problem.contacts.len()),
-        &stepped,
+        options,
         members,
         seed,
     )?;

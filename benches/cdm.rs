@@ -150,10 +150,53 @@ fn converged_state(c: &mut Criterion<ThreadCpu>) {
     g.finish();
 }
 
+/// Time to a converged MD state (set GRAINFORCE_MD_DIR to an experiment folder made by
+/// `grainforce synth`; state 0), from zero and from the elastic network, SOR 1.5, serial.
+fn md_state(c: &mut Criterion<ThreadCpu>) {
+    let Some(dir) = std::env::var_os("GRAINFORCE_MD_DIR") else {
+        eprintln!("GRAINFORCE_MD_DIR not set: skipping the MD-state benchmark");
+        return;
+    };
+    let s = cdm_support::md_state(std::path::Path::new(&dir), 0).expect("an MD experiment folder");
+    let p = s.problem();
+    let o = CdmOptions {
+        relaxation: 1.5,
+        ..Default::default()
+    };
+    let elastic = elastic::elastic_network(&p, &elastic::ElasticOptions::default())
+        .unwrap()
+        .forces;
+    let mut g = c.benchmark_group("cdm_md_state_cpu");
+    g.sample_size(10);
+    for (name, seed) in [
+        ("zero", Seed::zero(s.contacts.len())),
+        (
+            "elastic_seed",
+            Seed {
+                forces: elastic,
+                fixed: Fixed::Nothing,
+            },
+        ),
+    ] {
+        let r = solve(&p, &seed, &o).unwrap();
+        eprintln!(
+            "MD state, {} grains, {} contacts, {name}: {:?} after {} sweeps",
+            s.grains.len(),
+            s.contacts.len(),
+            r.status,
+            r.sweeps
+        );
+        g.bench_function(name, |b| {
+            b.iter(|| black_box(solve(&p, &seed, &o).unwrap().sweeps))
+        });
+    }
+    g.finish();
+}
+
 criterion_group! {
     name = cpu;
     config = Criterion::default().with_measurement(ThreadCpu);
-    targets = serial_updates, converged_state
+    targets = serial_updates, converged_state, md_state
 }
 criterion_group!(wall, parallel_updates);
 criterion_main!(cpu, wall);

@@ -122,3 +122,44 @@ pub fn hexagonal(nx: usize, ny: usize, r: f64, jitter: f64, sigma: f64, seed: u6
         material: MATERIAL,
     }
 }
+
+/// State `state` of an MD experiment folder (machine.csv, truth/*.csv): the true contact list
+/// as the detected network, the machine's stress, the synth material (density 700, rod
+/// 0.06 m, mu 0.5, frictionless walls).
+pub fn md_state(dir: &std::path::Path, state: usize) -> Result<Scene, Box<dyn std::error::Error>> {
+    use grainforce::io::tables::{GrainRow, MachineRow, TruthContactRow, read_csv};
+    let machine: Vec<MachineRow> = read_csv(&dir.join("machine.csv"))?;
+    let m = machine.get(state).ok_or("no such state in machine.csv")?;
+    let mut rows: Vec<GrainRow> = read_csv::<GrainRow>(&dir.join("truth/grains.csv"))?
+        .into_iter()
+        .filter(|r| r.state == state)
+        .collect();
+    rows.sort_by_key(|r| r.grain);
+    let grains = rows
+        .iter()
+        .map(|r| disk(r.x_m, r.y_m, r.radius_m))
+        .collect();
+    let contacts = read_csv::<TruthContactRow>(&dir.join("truth/contacts.csv"))?
+        .into_iter()
+        .filter(|r| r.state == state)
+        .map(|r| {
+            Ok(Contact {
+                i: r.i,
+                j: r.j.parse::<grainforce::frame::Body>()?,
+                point: [r.x_m, r.y_m],
+                normal: [r.nx, r.ny],
+                gap: r.gap_m,
+            })
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    Ok(Scene {
+        grains,
+        walls: m.walls(),
+        contacts,
+        stress: WallStress {
+            sigma_xx_pa: m.sigma_xx_pa,
+            sigma_yy_pa: m.sigma_yy_pa,
+        },
+        material: MATERIAL,
+    })
+}

@@ -49,6 +49,16 @@ impl Progress {
         }
     }
 
+    /// A message for the person at the terminal: printed above the bars when they are
+    /// shown, on stderr when verbose, dropped otherwise.
+    pub fn message(&self, message: &str) {
+        if !self.multi.is_hidden() {
+            self.multi.suspend(|| eprintln!("{message}"));
+        } else if self.verbosity == Verbosity::Verbose {
+            eprintln!("{message}");
+        }
+    }
+
     /// A bar for a stage of `experiment` that has `total` items to finish.
     pub fn stage(&self, experiment: &str, stage: &str, total: u64) -> StageBar {
         let style =

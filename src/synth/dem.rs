@@ -26,7 +26,10 @@
 //! same memory, and the two copies of a spring stay bitwise equal because the arithmetic is
 //! exactly antisymmetric. Positions and velocities are double-buffered (read the step's state,
 //! write the next), grains are split into ranges run with `rayon::join`, and the walls' forces
-//! are reduced from the ranges. Nothing is allocated in a step except at list rebuilds, which
+//! are reduced from the ranges. What a neighbour's force reads (position, velocity, spin,
+//! radius) is kept as one 64-byte record per grain rather than in separate arrays: the
+//! neighbour loop gathers by index, and one cache line per neighbour measured 1.3x faster
+//! than six; per-grain constants (masses, springs) stay in arrays. Nothing is allocated in a step except at list rebuilds, which
 //! reuse their buffers.
 
 use crate::frame::{Contact, ContactForce, Grain, Vec2, WallSide, Walls};
@@ -158,14 +161,17 @@ const WALL_NORMAL: [Vec2; 4] = [[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]
 /// Grains per leaf of the parallel split.
 const LEAF: usize = 128;
 
-/// Positions and velocities of every grain (one buffer of the double buffer).
-#[derive(Debug, Clone, Default)]
-struct Kinematics {
-    x: Vec<f64>,
-    y: Vec<f64>,
-    vx: Vec<f64>,
-    vy: Vec<f64>,
-    w: Vec<f64>,
+/// What a neighbour's force needs of a grain, in one cache line: position, velocity, spin
+/// and radius (the buffers of the double buffer are arrays of these).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[repr(C, align(64))]
+struct Particle {
+    x: f64,
+    y: f64,
+    vx: f64,
+    vy: f64,
+    w: f64,
+    r: f64,
 }
 
 /// A full Verlet list in compressed rows: grain i's neighbours are `j[start[i]..start[i+1]]`,
@@ -217,8 +223,8 @@ pub struct Dem {
     inv_inertia: Vec<f64>,
     /// 2 zeta sqrt(k_n m): damping coefficient of a grain-wall contact.
     c_wall: Vec<f64>,
-    cur: Kinematics,
-    next: Kinematics,
+    cur: Vec<Particle>,
+    next: Vec<Particle>,
     theta: Vec<f64>,
     wall_ft: Vec<f64>,
     walls: [Wall; 4],
@@ -234,8 +240,7 @@ pub struct Dem {
 
 /// Read-only inputs of a step.
 struct StepInput<'a> {
-    kin: &'a Kinematics,
-    radius: &'a [f64],
+    kin: &'a [Particle],
     inv_mass: &'a [f64],
     inv_inertia: &'a [f64],
     c_wall: &'a [f64],
@@ -251,11 +256,7 @@ struct StepInput<'a> {
 
 /// The slices a range of grains writes in a step.
 struct StepOutput<'a> {
-    x: &'a mut [f64],
-    y: &'a mut [f64],
-    vx: &'a mut [f64],
-    vy: &'a mut [f64],
-    w: &'a mut [f64],
+    p: &'a mut [Particle],
     theta: &'a mut [f64],
     ft: &'a mut [f64],
     wall_ft: &'a mut [f64],
@@ -264,31 +265,19 @@ struct StepOutput<'a> {
 impl<'a> StepOutput<'a> {
     /// Split after `grains` grains, whose list entries are the first `slots`.
     fn split(self, grains: usize, slots: usize) -> (StepOutput<'a>, StepOutput<'a>) {
-        let (x0, x1) = self.x.split_at_mut(grains);
-        let (y0, y1) = self.y.split_at_mut(grains);
-        let (vx0, vx1) = self.vx.split_at_mut(grains);
-        let (vy0, vy1) = self.vy.split_at_mut(grains);
-        let (w0, w1) = self.w.split_at_mut(grains);
+        let (p0, p1) = self.p.split_at_mut(grains);
         let (t0, t1) = self.theta.split_at_mut(grains);
         let (f0, f1) = self.ft.split_at_mut(slots);
         let (g0, g1) = self.wall_ft.split_at_mut(4 * grains);
         (
             StepOutput {
-                x: x0,
-                y: y0,
-                vx: vx0,
-                vy: vy0,
-                w: w0,
+                p: p0,
                 theta: t0,
                 ft: f0,
                 wall_ft: g0,
             },
             StepOutput {
-                x: x1,
-                y: y1,
-                vx: vx1,
-                vy: vy1,
-                w: w1,
+                p: p1,
                 theta: t1,
                 ft: f1,
                 wall_ft: g1,
@@ -330,16 +319,11 @@ fn contact_force(
 /// Kinematics of the pair (i, j) if the disks overlap. The arithmetic is exactly
 /// antisymmetric, so (j, i) gives -n, the same delta, vn and vt, bit for bit.
 #[inline(always)]
-fn pair_kinematics(
-    kin: &Kinematics,
-    radius: &[f64],
-    i: usize,
-    j: usize,
-) -> Option<ContactKinematics> {
-    let dx = kin.x[j] - kin.x[i];
-    let dy = kin.y[j] - kin.y[i];
+fn pair_kinematics(a: &Particle, b: &Particle) -> Option<ContactKinematics> {
+    let dx = b.x - a.x;
+    let dy = b.y - a.y;
     let d2 = dx * dx + dy * dy;
-    let sum = radius[i] + radius[j];
+    let sum = a.r + b.r;
     if d2 >= sum * sum {
         return None;
     }
@@ -350,12 +334,12 @@ fn pair_kinematics(
         (1.0, 0.0)
     };
     let delta = sum - d;
-    let arm_i = radius[i] - 0.5 * delta;
-    let arm_j = radius[j] - 0.5 * delta;
-    let dvx = kin.vx[j] - kin.vx[i];
-    let dvy = kin.vy[j] - kin.vy[i];
+    let arm_i = a.r - 0.5 * delta;
+    let arm_j = b.r - 0.5 * delta;
+    let dvx = b.vx - a.vx;
+    let dvy = b.vy - a.vy;
     let vn = dvx * nx + dvy * ny;
-    let vt = (dvy * nx - dvx * ny) - (kin.w[i] * arm_i + kin.w[j] * arm_j);
+    let vt = (dvy * nx - dvx * ny) - (a.w * arm_i + b.w * arm_j);
     Some(ContactKinematics {
         nx,
         ny,
@@ -369,22 +353,20 @@ fn pair_kinematics(
 /// Kinematics of grain i against wall k if they overlap.
 #[inline(always)]
 fn wall_kinematics(
-    kin: &Kinematics,
-    radius: &[f64],
-    i: usize,
+    a: &Particle,
     k: usize,
     offset: f64,
     wall_velocity: f64,
 ) -> Option<ContactKinematics> {
     let [nx, ny] = WALL_NORMAL[k];
-    let gap = offset - (nx * kin.x[i] + ny * kin.y[i]) - radius[i];
+    let gap = offset - (nx * a.x + ny * a.y) - a.r;
     if gap >= 0.0 {
         return None;
     }
     let delta = -gap;
-    let arm_i = radius[i] - 0.5 * delta;
-    let vn = wall_velocity - (kin.vx[i] * nx + kin.vy[i] * ny);
-    let vt = -(kin.vy[i] * nx - kin.vx[i] * ny) - kin.w[i] * arm_i;
+    let arm_i = a.r - 0.5 * delta;
+    let vn = wall_velocity - (a.vx * nx + a.vy * ny);
+    let vt = -(a.vy * nx - a.vx * ny) - a.w * arm_i;
     Some(ContactKinematics {
         nx,
         ny,
@@ -401,14 +383,15 @@ fn step_leaf(inp: &StepInput<'_>, lo: usize, out: StepOutput<'_>) -> StepStats {
     let slot0 = inp.start[lo];
     let dt = inp.dt;
     let law = &inp.law;
-    for k in 0..out.x.len() {
+    for k in 0..out.p.len() {
         let i = lo + k;
+        let a = &inp.kin[i];
         let (mut fx, mut fy, mut tq) = (0.0, 0.0, 0.0);
         let mut contacts = 0u32;
         for s in inp.start[i]..inp.start[i + 1] {
             let j = inp.nbr[s] as usize;
             let slot = &mut out.ft[s - slot0];
-            let Some(c) = pair_kinematics(inp.kin, inp.radius, i, j) else {
+            let Some(c) = pair_kinematics(a, &inp.kin[j]) else {
                 *slot = 0.0;
                 continue;
             };
@@ -423,14 +406,7 @@ fn step_leaf(inp: &StepInput<'_>, lo: usize, out: StepOutput<'_>) -> StepStats {
         stats.pair_contacts_twice += contacts as u64;
         for wk in 0..4 {
             let slot = &mut out.wall_ft[4 * k + wk];
-            let Some(c) = wall_kinematics(
-                inp.kin,
-                inp.radius,
-                i,
-                wk,
-                inp.wall_offset[wk],
-                inp.wall_velocity[wk],
-            ) else {
+            let Some(c) = wall_kinematics(a, wk, inp.wall_offset[wk], inp.wall_velocity[wk]) else {
                 *slot = 0.0;
                 continue;
             };
@@ -449,14 +425,17 @@ fn step_leaf(inp: &StepInput<'_>, lo: usize, out: StepOutput<'_>) -> StepStats {
             stats.unbalanced_max = stats.unbalanced_max.max(f);
             stats.loaded_grains += 1;
         }
-        let vx = inp.kin.vx[i] + fx * inp.inv_mass[i] * dt;
-        let vy = inp.kin.vy[i] + fy * inp.inv_mass[i] * dt;
-        let w = inp.kin.w[i] + tq * inp.inv_inertia[i] * dt;
-        out.vx[k] = vx;
-        out.vy[k] = vy;
-        out.w[k] = w;
-        out.x[k] = inp.kin.x[i] + vx * dt;
-        out.y[k] = inp.kin.y[i] + vy * dt;
+        let vx = a.vx + fx * inp.inv_mass[i] * dt;
+        let vy = a.vy + fy * inp.inv_mass[i] * dt;
+        let w = a.w + tq * inp.inv_inertia[i] * dt;
+        out.p[k] = Particle {
+            x: a.x + vx * dt,
+            y: a.y + vy * dt,
+            vx,
+            vy,
+            w,
+            r: a.r,
+        };
         out.theta[k] += w * dt;
         stats.max_speed2 = stats.max_speed2.max(vx * vx + vy * vy);
     }
@@ -490,13 +469,16 @@ impl Dem {
     ) -> Dem {
         assert_eq!(disks.len(), positions.len(), "one position per disk");
         let n = disks.len();
-        let kin = Kinematics {
-            x: positions.iter().map(|p| p[0]).collect(),
-            y: positions.iter().map(|p| p[1]).collect(),
-            vx: vec![0.0; n],
-            vy: vec![0.0; n],
-            w: vec![0.0; n],
-        };
+        let kin: Vec<Particle> = positions
+            .iter()
+            .zip(disks)
+            .map(|(p, d)| Particle {
+                x: p[0],
+                y: p[1],
+                r: d.radius,
+                ..Particle::default()
+            })
+            .collect();
         let fixed = |position| Wall {
             position,
             velocity: 0.0,
@@ -566,9 +548,9 @@ impl Dem {
             dt,
             skin,
         );
-        dem.cur.vx.clone_from(&state.vx);
-        dem.cur.vy.clone_from(&state.vy);
-        dem.cur.w.clone_from(&state.w);
+        for (k, p) in dem.cur.iter_mut().enumerate() {
+            (p.vx, p.vy, p.w) = (state.vx[k], state.vy[k], state.w[k]);
+        }
         dem.theta.clone_from(&state.theta);
         dem.walls = state.walls;
         dem.time = state.time;
@@ -593,11 +575,11 @@ impl Dem {
             }
         }
         DemState {
-            x: self.cur.x.clone(),
-            y: self.cur.y.clone(),
-            vx: self.cur.vx.clone(),
-            vy: self.cur.vy.clone(),
-            w: self.cur.w.clone(),
+            x: self.cur.iter().map(|p| p.x).collect(),
+            y: self.cur.iter().map(|p| p.y).collect(),
+            vx: self.cur.iter().map(|p| p.vx).collect(),
+            vy: self.cur.iter().map(|p| p.vy).collect(),
+            w: self.cur.iter().map(|p| p.w).collect(),
             theta: self.theta.clone(),
             walls: self.walls,
             time: self.time,
@@ -663,9 +645,9 @@ impl Dem {
 
     /// Move everything (grains and walls) by `d`, e.g. into the camera's frame.
     pub fn translate(&mut self, d: Vec2) {
-        for k in 0..self.len() {
-            self.cur.x[k] += d[0];
-            self.cur.y[k] += d[1];
+        for p in &mut self.cur {
+            p.x += d[0];
+            p.y += d[1];
         }
         for (k, wall) in self.walls.iter_mut().enumerate() {
             wall.position += d[if k < 2 { 0 } else { 1 }];
@@ -674,16 +656,15 @@ impl Dem {
 
     /// Set a grain's velocity (m/s) and spin (rad/s).
     pub fn set_velocity(&mut self, i: usize, v: Vec2, w: f64) {
-        self.cur.vx[i] = v[0];
-        self.cur.vy[i] = v[1];
-        self.cur.w[i] = w;
+        let p = &mut self.cur[i];
+        (p.vx, p.vy, p.w) = (v[0], v[1], w);
     }
 
     /// The grains now; theta is the rotation since the simulation started.
     pub fn grains(&self) -> Vec<Grain> {
         (0..self.len())
             .map(|i| Grain {
-                centre: [self.cur.x[i], self.cur.y[i]],
+                centre: [self.cur[i].x, self.cur[i].y],
                 radius: self.radius[i],
                 theta: self.theta[i],
             })
@@ -692,7 +673,8 @@ impl Dem {
 
     /// Velocity (m/s) and spin (rad/s) of grain i (half a step behind its position).
     pub fn velocity(&self, i: usize) -> (Vec2, f64) {
-        ([self.cur.vx[i], self.cur.vy[i]], self.cur.w[i])
+        let p = &self.cur[i];
+        ([p.vx, p.vy], p.w)
     }
 
     pub fn masses(&self) -> &[f64] {
@@ -712,7 +694,7 @@ impl Dem {
                 if j < i {
                     continue;
                 }
-                if let Some(c) = pair_kinematics(&self.cur, &self.radius, i, j) {
+                if let Some(c) = pair_kinematics(&self.cur[i], &self.cur[j]) {
                     let (fn_, ft) =
                         contact_force(&c, self.list.ft[s], law, law.mu, self.list.cn[s], self.dt);
                     contacts.push(Contact::between_grains(i, &grains[i], j, &grains[j]));
@@ -723,7 +705,7 @@ impl Dem {
         for (i, grain) in grains.iter().enumerate() {
             for (k, side) in WallSide::ALL.into_iter().enumerate() {
                 let (offset, velocity) = self.wall_offset_velocity(k);
-                if let Some(c) = wall_kinematics(&self.cur, &self.radius, i, k, offset, velocity) {
+                if let Some(c) = wall_kinematics(&self.cur[i], k, offset, velocity) {
                     let (fn_, ft) = contact_force(
                         &c,
                         self.wall_ft[4 * i + k],
@@ -784,7 +766,6 @@ impl Dem {
         let n = self.len();
         let inp = StepInput {
             kin: &self.cur,
-            radius: &self.radius,
             inv_mass: &self.inv_mass,
             inv_inertia: &self.inv_inertia,
             c_wall: &self.c_wall,
@@ -797,11 +778,7 @@ impl Dem {
             dt: self.dt,
         };
         let out = StepOutput {
-            x: &mut self.next.x,
-            y: &mut self.next.y,
-            vx: &mut self.next.vx,
-            vy: &mut self.next.vy,
-            w: &mut self.next.w,
+            p: &mut self.next,
             theta: &mut self.theta,
             ft: &mut self.list.ft,
             wall_ft: &mut self.wall_ft,
@@ -864,7 +841,7 @@ impl Dem {
         grid.count.resize(nx * ny + 1, 0);
         grid.cell_of.clear();
         for i in 0..n {
-            let (cx, cy) = cell_index(self.cur.x[i], self.cur.y[i]);
+            let (cx, cy) = cell_index(self.cur[i].x, self.cur[i].y);
             let c = cy * nx + cx;
             grid.cell_of.push(c);
             grid.count[c + 1] += 1;
@@ -888,7 +865,7 @@ impl Dem {
         list.start.push(0);
         for i in 0..n {
             let row = list.j.len();
-            let (cx, cy) = cell_index(self.cur.x[i], self.cur.y[i]);
+            let (cx, cy) = cell_index(self.cur[i].x, self.cur[i].y);
             for gy in cy.saturating_sub(1)..(cy + 2).min(ny) {
                 for gx in cx.saturating_sub(1)..(cx + 2).min(nx) {
                     let c = gy * nx + gx;
@@ -897,8 +874,8 @@ impl Dem {
                         if k == i {
                             continue;
                         }
-                        let dx = self.cur.x[k] - self.cur.x[i];
-                        let dy = self.cur.y[k] - self.cur.y[i];
+                        let dx = self.cur[k].x - self.cur[i].x;
+                        let dy = self.cur[k].y - self.cur[i].y;
                         let cut = self.radius[i] + self.radius[k] + self.skin;
                         if dx * dx + dy * dy < cut * cut {
                             list.j.push(k as u32);

@@ -30,8 +30,9 @@ use refine::{Disk, EdgeFit, RayParams};
 pub struct DetectOptions {
     /// Block size of the coarse pass (px); 1 = full resolution.
     pub coarse_factor: usize,
-    /// Half-width of the closing that fills speckle-covered blocks (px, full resolution).
-    pub closing_radius_px: f64,
+    /// Half-width of the closing that fills speckle-covered blocks (px, full resolution);
+    /// absent = 0.12 min_radius_px, which keeps open the pores between grains in contact.
+    pub closing_radius_px: Option<f64>,
     /// Fixed threshold on the coarse blocks' maxima (0..1); absent = Otsu.
     pub threshold: Option<f64>,
     /// Smallest grain radius (px).
@@ -52,7 +53,7 @@ impl Default for DetectOptions {
     fn default() -> Self {
         DetectOptions {
             coarse_factor: 4,
-            closing_radius_px: 4.0,
+            closing_radius_px: None,
             threshold: None,
             min_radius_px: 20.0,
             ray_spacing_px: 1.0,
@@ -82,11 +83,11 @@ impl DetectOptions {
                 format!("must be 1..=32, got {}", self.coarse_factor),
             );
         }
-        if !(self.closing_radius_px >= 0.0 && self.closing_radius_px <= 200.0) {
-            return bad(
-                "closing_radius_px",
-                format!("must be 0..=200 px, got {}", self.closing_radius_px),
-            );
+        if let Some(c) = self
+            .closing_radius_px
+            .filter(|c| !(0.0..=200.0).contains(c))
+        {
+            return bad("closing_radius_px", format!("must be 0..=200 px, got {c}"));
         }
         if let Some(t) = self.threshold.filter(|t| !(0.0..=1.0).contains(t)) {
             return bad(
@@ -267,7 +268,10 @@ fn coarse_mask(
         .zip(&inside)
         .map(|(&x, &i)| i && x > t)
         .collect();
-    let k = (opts.closing_radius_px / f as f64).ceil() as usize;
+    // the pore between three touching disks of radius r holds a disk of radius 0.155 r: the
+    // default closing (0.12 of the smallest radius) keeps every pore open
+    let closing = opts.closing_radius_px.unwrap_or(0.12 * opts.min_radius_px);
+    let k = (closing / f as f64).ceil() as usize;
     let closed = binarise::close(&raw, w, h, k);
     let mut mask: Vec<bool> = closed.iter().zip(&inside).map(|(&m, &i)| m && i).collect();
     // the pore between three touching disks of radius r has area (sqrt 3 - pi/2) r^2 = 0.16 r^2
@@ -353,9 +357,19 @@ fn refine_round(
         .into_par_iter()
         .map(|i| {
             // as far as refine's widest band reaches
+            // a candidate still unrefined gets a band of half its radius (the distance map of a
+            // grain cut by a deep speckle bay can put it far off)
+            let params = RayParams {
+                band_per_radius: if est[i].fit.is_none() {
+                    0.5
+                } else {
+                    params.band_per_radius
+                },
+                ..*params
+            };
             let band = params.band_px.max(params.band_per_radius * disks[i].r);
             let others = neighbours(&disks, i, band + params.clearance_px + 1.0);
-            let fit = refine::refine(pic, disks[i], &others, region, params).or(est[i].fit);
+            let fit = refine::refine(pic, disks[i], &others, region, &params).or(est[i].fit);
             Estimate { fit, ..est[i] }
         })
         .collect()

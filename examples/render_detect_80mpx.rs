@@ -42,12 +42,21 @@ fn main() {
     );
     let mut errs = Vec::new();
     for d in &disks {
-        if let Some(g) = det
+        let hit = det
             .grains
             .iter()
-            .find(|g| (g.u - d[0]).hypot(g.v - d[1]) < 3.0)
-        {
-            errs.push(((g.u - d[0]).hypot(g.v - d[1]), g.radius - d[2]));
+            .find(|g| (g.u - d[0]).hypot(g.v - d[1]) < 3.0);
+        match hit {
+            Some(g) => {
+                errs.push(((g.u - d[0]).hypot(g.v - d[1]), g.radius - d[2]));
+                if (g.radius - d[2]).abs() > 0.2 {
+                    println!(
+                        "  radius off by {:+.3} px: {d:?} found {g:?}",
+                        g.radius - d[2]
+                    );
+                }
+            }
+            None => println!("  missed {d:?}"),
         }
     }
     let rms = |f: &dyn Fn(&(f64, f64)) -> f64| {

@@ -34,10 +34,11 @@ fn trials(radius: f64, count: usize) -> Vec<Trial> {
         height_px: size as f64,
     };
     let mut rng = Pcg64::seed_from_u64(5);
-    let pic = |u: f64, v: f64, theta: f64, k: u64| {
+    // Grain `id` at (u, v, theta) in the picture of index `index` (which seeds the noise).
+    let pic = |u: f64, v: f64, theta: f64, id: u64, index: u64| {
         let scene = Scene {
             grains: vec![SceneGrain {
-                id: k,
+                id,
                 centre: frame.to_metres(u, v),
                 radius: radius * 1e-4,
                 theta,
@@ -46,7 +47,7 @@ fn trials(radius: f64, count: usize) -> Vec<Trial> {
             frame,
             width_px: size,
             height_px: size,
-            picture_index: k,
+            picture_index: index,
         };
         render(&scene, &RenderOptions::default())
     };
@@ -57,8 +58,8 @@ fn trials(radius: f64, count: usize) -> Vec<Trial> {
             let rot = rng.random_range(-15f64..15.0).to_radians();
             let truth = [d * dir.cos(), d * dir.sin(), rot];
             Trial {
-                p0: pic(c, c, 0.0, 2 * k),
-                p1: pic(c + truth[0], c + truth[1], rot, 2 * k + 1),
+                p0: pic(c, c, 0.0, k, 2 * k),
+                p1: pic(c + truth[0], c + truth[1], rot, k, 2 * k + 1),
                 grain: GrainPx { u: c, v: c, radius },
                 truth,
             }

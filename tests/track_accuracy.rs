@@ -15,6 +15,7 @@ struct Errors {
     du: Vec<f64>,
     dv: Vec<f64>,
     dtheta: Vec<f64>,
+    sigma: Vec<f64>,
 }
 
 /// Track `trials` random steps of one grain of radius `radius`; the errors (found - true).
@@ -27,6 +28,7 @@ fn measure(radius: f64, trials: usize, seed: u64) -> Errors {
         du: vec![],
         dv: vec![],
         dtheta: vec![],
+        sigma: vec![],
     };
     for k in 0..trials {
         let step: f64 = rng.random_range(0.0..8.0);
@@ -52,6 +54,7 @@ fn measure(radius: f64, trials: usize, seed: u64) -> Errors {
         e.du.push(r.du - (after.u - before.u));
         e.dv.push(r.dv - (after.v - before.v));
         e.dtheta.push(r.dtheta - rot);
+        e.sigma.push(r.sigma_px);
     }
     e
 }
@@ -67,6 +70,14 @@ fn report(radius: f64, e: &Errors) -> ((f64, f64), (f64, f64), (f64, f64)) {
         v.1,
         t.0,
         t.1
+    );
+    // The tracker's own uncertainty estimate must describe the real scatter.
+    let predicted = mean_std(&e.sigma).0;
+    println!("R = {radius} px: predicted sigma {predicted:.5} px");
+    let measured = 0.5 * (u.1 + v.1);
+    assert!(
+        predicted > measured / 3.0 && predicted < 3.0 * measured,
+        "predicted sigma {predicted} px, measured {measured} px"
     );
     (u, v, t)
 }

@@ -89,7 +89,7 @@ fn a_grain_jumped_30_px_is_rescued_among_its_neighbours() {
 }
 
 /// Track one grain of the block from a clean picture to a degraded one.
-fn degraded(opts_after: &RenderOptions, shift: (f64, f64)) -> (Status, f64, f64) {
+fn degraded(opts_after: &RenderOptions, shift: (f64, f64)) -> (Status, f64, f64, f64) {
     let before = block();
     let mut after = moved(&before, 1.0);
     after[4].u += shift.0;
@@ -99,19 +99,46 @@ fn degraded(opts_after: &RenderOptions, shift: (f64, f64)) -> (Status, f64, f64)
     let mut tracker = Tracker::new(quiet());
     let r = tracker.track(&p0, &p1, before[4].grain(), Prediction::default(), &[]);
     let err = (before[4].u + r.du - after[4].u).hypot(before[4].v + r.dv - after[4].v);
-    (r.status, err, r.best_zncc())
+    (r.status, err, r.best_zncc(), r.sigma_px)
+}
+
+/// A found grain must be right within its own stated uncertainty (4 sigma in 2D).
+fn assert_within_own_uncertainty(status: Status, err: f64, sigma: f64) {
+    if status.is_found() {
+        assert!(
+            err < 4.0 * std::f64::consts::SQRT_2 * sigma,
+            "error {err} px, sigma {sigma} px"
+        );
+    }
+}
+
+fn noisy(n: f64) -> RenderOptions {
+    RenderOptions {
+        noise_sigma: n,
+        ..RenderOptions::default()
+    }
+}
+
+#[test]
+fn noise_raises_the_stated_uncertainty_never_the_bias() {
+    // 80/255: still measurable; the noise shows in sigma (about 0.001 px when clean), and the
+    // smoothing keeps it from pulling the match toward half-pixel positions.
+    let (status, err, zncc, sigma) = degraded(&noisy(80.0), (0.0, 0.0));
+    println!("noise 80: status {status}, zncc {zncc:.3}, error {err:.4} px, sigma {sigma:.4} px");
+    assert!(status.is_found() && sigma > 0.005);
+    assert_within_own_uncertainty(status, err, sigma);
 }
 
 #[test]
 fn heavy_noise_is_flagged() {
-    let noisy = RenderOptions {
-        noise_sigma: 80.0,
-        ..RenderOptions::default()
-    };
-    let (status, err, zncc) = degraded(&noisy, (0.0, 0.0));
-    println!("status {status}, zncc {zncc:.3}, error {err:.3} px");
-    assert_ne!(status, Status::Ok, "zncc {zncc}, error {err}");
-    assert_not_confidently_wrong(status, err);
+    // 160/255: the ZNCC falls below the rescue threshold: flagged, and still honest.
+    let (status, err, zncc, sigma) = degraded(&noisy(160.0), (0.0, 0.0));
+    println!("noise 160: status {status}, zncc {zncc:.3}, error {err:.4} px, sigma {sigma:.4} px");
+    assert_ne!(status, Status::Ok);
+    assert_within_own_uncertainty(status, err, sigma);
+    // 255/255: the picture is mostly noise: lost.
+    let (status, _, zncc, _) = degraded(&noisy(255.0), (0.0, 0.0));
+    assert_eq!(status, Status::Lost, "zncc {zncc}");
 }
 
 #[test]
@@ -120,8 +147,8 @@ fn strong_blur_is_flagged() {
         blur_sigma_px: 4.0,
         ..RenderOptions::default()
     };
-    let (status, err, zncc) = degraded(&blurred, (0.0, 0.0));
-    println!("status {status}, zncc {zncc:.3}, error {err:.3} px");
+    let (status, err, zncc, sigma) = degraded(&blurred, (0.0, 0.0));
+    println!("status {status}, zncc {zncc:.3}, error {err:.3} px, sigma {sigma:.3} px");
     assert_ne!(status, Status::Ok, "zncc {zncc}, error {err}");
     assert_not_confidently_wrong(status, err);
 }
@@ -133,7 +160,7 @@ fn mild_degradation_stays_ok_and_right() {
         blur_sigma_px: 0.8,
         ..RenderOptions::default()
     };
-    let (status, err, _) = degraded(&mild, (0.0, 0.0));
+    let (status, err, _, _) = degraded(&mild, (0.0, 0.0));
     assert_eq!(status, Status::Ok);
     assert!(err < 0.03, "error {err} px");
 }

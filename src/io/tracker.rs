@@ -168,7 +168,8 @@ pub fn dic_from_state(kin: &Kinematics, state: usize) -> Vec<DicGrain> {
 }
 
 /// Grain states (pixels, our conventions) from `dic_out` lines. A grain whose best NCC is
-/// below `lost_below` is lost (no position); one with a rescue NCC is rescued.
+/// below `lost_below` is lost (no position); one with a rescue NCC is rescued. TRACKER
+/// gives no uncertainty, so `sigma_px` is NaN.
 pub fn states_from_dic(dic: &[DicGrain], lost_below: f64) -> Vec<GrainState> {
     dic.iter()
         .map(|d| {
@@ -191,6 +192,7 @@ pub fn states_from_dic(dic: &[DicGrain], lost_below: f64) -> Vec<GrainState> {
                 dtheta: known(d.rot_inc),
                 zncc: Some(d.ncc),
                 zncc_rescue: (d.ncc_rescue > 0.0).then_some(d.ncc_rescue),
+                sigma_px: f64::NAN,
                 status,
             }
         })
@@ -212,6 +214,7 @@ mod tests {
             dtheta: 0.01,
             zncc: Some(0.99),
             zncc_rescue: (status == Status::Rescued).then_some(0.95),
+            sigma_px: 0.001,
             status,
         }
     }

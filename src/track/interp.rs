@@ -43,20 +43,22 @@ pub struct Sample {
 
 impl SplineTile {
     /// Coefficients of the region whose array coordinates span [x_min, x_max] x [y_min, y_max]
-    /// (a [`TILE_BORDER`] is added on every side). The picture is mirrored beyond its edges.
-    pub fn around(pic: &Picture, x_min: f64, x_max: f64, y_min: f64, y_max: f64) -> SplineTile {
+    /// (a [`TILE_BORDER`] is added on every side), of the picture smoothed by a Gaussian of
+    /// standard deviation `smoothing` px (0: none). The picture is mirrored beyond its edges.
+    pub fn around(
+        pic: &Picture,
+        x_min: f64,
+        x_max: f64,
+        y_min: f64,
+        y_max: f64,
+        smoothing: f64,
+    ) -> SplineTile {
         let b = TILE_BORDER as isize;
         let x0 = x_min.floor() as isize - b;
         let y0 = y_min.floor() as isize - b;
         let width = (x_max.ceil() as isize - x0 + b + 1).max(1) as usize;
         let height = (y_max.ceil() as isize - y0 + b + 1).max(1) as usize;
-        let mut coef = Vec::with_capacity(width * height);
-        for r in 0..height as isize {
-            let row = mirror(y0 + r, pic.height) * pic.width;
-            for c in 0..width as isize {
-                coef.push(pic.data[row + mirror(x0 + c, pic.width)]);
-            }
-        }
+        let coef = region(pic, x0, y0, width, height, smoothing);
         let mut tile = SplineTile {
             x0,
             y0,
@@ -126,6 +128,72 @@ impl SplineTile {
             }
         }
     }
+}
+
+/// The `width` x `height` pixels from (x0, y0), mirrored beyond the picture, smoothed by a
+/// separable Gaussian of standard deviation `sigma` px (none if 0).
+///
+/// Smoothing both pictures a little (sigma about 0.8 px, far below the speckle size) is what
+/// keeps camera noise from biasing the refinement: the variance of interpolated white noise
+/// depends on the sub-pixel phase (it is lowest half-way between samples), which pulls an
+/// unsmoothed match toward half-pixel positions by an amount growing with the noise
+/// (Pan 2013, Gaussian prefiltering for DIC).
+pub fn region(
+    pic: &Picture,
+    x0: isize,
+    y0: isize,
+    width: usize,
+    height: usize,
+    sigma: f64,
+) -> Vec<f32> {
+    let half = if sigma > 0.0 {
+        (3.0 * sigma).ceil() as usize
+    } else {
+        0
+    };
+    let (w, h) = (width + 2 * half, height + 2 * half);
+    let (ox, oy) = (x0 - half as isize, y0 - half as isize);
+    let mut raw = Vec::with_capacity(w * h);
+    for r in 0..h as isize {
+        let row = mirror(oy + r, pic.height) * pic.width;
+        for c in 0..w as isize {
+            raw.push(pic.data[row + mirror(ox + c, pic.width)]);
+        }
+    }
+    if half == 0 {
+        return raw;
+    }
+    let kernel: Vec<f32> = {
+        let k: Vec<f64> = (-(half as isize)..=half as isize)
+            .map(|i| (-((i * i) as f64) / (2.0 * sigma * sigma)).exp())
+            .collect();
+        let sum: f64 = k.iter().sum();
+        k.iter().map(|v| (v / sum) as f32).collect()
+    };
+    // Rows: w x h -> width x h; then columns: width x h -> width x height.
+    let mut rows: Vec<f32> = Vec::with_capacity(width * h);
+    for r in 0..h {
+        let line = &raw[r * w..(r + 1) * w];
+        for c in 0..width {
+            rows.push(
+                line[c..c + kernel.len()]
+                    .iter()
+                    .zip(&kernel)
+                    .map(|(a, k)| a * k)
+                    .sum(),
+            );
+        }
+    }
+    let mut out = vec![0.0f32; width * height];
+    for (t, k) in kernel.iter().enumerate() {
+        for r in 0..height {
+            let src = &rows[(r + t) * width..(r + t + 1) * width];
+            for (o, v) in out[r * width..(r + 1) * width].iter_mut().zip(src) {
+                *o += k * v;
+            }
+        }
+    }
+    out
 }
 
 /// Index of a mirrored (whole-sample symmetric) sample: -1 -> 1, n -> n - 2.
@@ -236,7 +304,7 @@ mod tests {
                 let h = ((x * 12.9898 + y * 78.233 + seed as f64).sin() * 43758.5453).fract();
                 h.abs()
             });
-            let tile = SplineTile::around(&pic, 5.0, 30.0, 4.0, 25.0);
+            let tile = SplineTile::around(&pic, 5.0, 30.0, 4.0, 25.0, 0.0);
             for r in 4..=25 {
                 for c in 5..=30 {
                     let v = tile.value(c as f64, r as f64);
@@ -251,7 +319,7 @@ mod tests {
             let f = |x: f64, y: f64| 0.5 + 1e-3 * (x - 30.0) - 2e-4 * (y - 30.0).powi(2)
                 + 3e-6 * (x - 30.0).powi(3) + 1e-6 * (x - 30.0) * (y - 30.0).powi(2);
             let pic = picture(60, 60, f);
-            let tile = SplineTile::around(&pic, 15.0, 45.0, 15.0, 45.0);
+            let tile = SplineTile::around(&pic, 15.0, 45.0, 15.0, 45.0, 0.0);
             let s = tile.sample(x, y);
             prop_assert!((s.value - f(x, y)).abs() < 1e-5, "{} vs {}", s.value, f(x, y));
             let h = 1e-4;
@@ -266,13 +334,30 @@ mod tests {
         let pic = picture(80, 70, |x, y| {
             ((x * 0.7).sin() * (y * 0.45).cos() + 1.0) * 0.5
         });
-        let whole = SplineTile::around(&pic, 0.0, 79.0, 0.0, 69.0);
-        let tile = SplineTile::around(&pic, 30.0, 45.0, 25.0, 40.0);
+        let whole = SplineTile::around(&pic, 0.0, 79.0, 0.0, 69.0, 0.8);
+        let tile = SplineTile::around(&pic, 30.0, 45.0, 25.0, 40.0, 0.8);
         for k in 0..50 {
             let x = 30.0 + 15.0 * (k as f64 * 0.37).fract();
             let y = 25.0 + 15.0 * (k as f64 * 0.61).fract();
             assert!((whole.value(x, y) - tile.value(x, y)).abs() < 1e-6);
         }
+    }
+
+    #[test]
+    fn smoothing_keeps_constants_and_averages_noise() {
+        let pic = picture(50, 50, |x, y| {
+            if (x as usize + y as usize).is_multiple_of(2) {
+                1.0
+            } else {
+                0.0
+            }
+        });
+        let flat = region(&Picture::filled(20, 20, 0.25), -3, -3, 26, 26, 0.8);
+        assert!(flat.iter().all(|v| (v - 0.25).abs() < 1e-6));
+        let smooth = region(&pic, 10, 10, 20, 20, 0.8);
+        assert!(smooth.iter().all(|v| (v - 0.5).abs() < 0.1));
+        let raw = region(&pic, 10, 10, 3, 1, 0.0);
+        assert_eq!(raw, vec![1.0, 0.0, 1.0]);
     }
 
     #[test]

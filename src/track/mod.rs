@@ -60,6 +60,9 @@ pub enum TrackError {
 pub struct TrackParams {
     /// Pattern radius as a fraction of the grain radius.
     pub pattern_ratio: f64,
+    /// Gaussian smoothing (px) of both pictures before the refinement (0: none); it removes
+    /// the noise-induced pull toward half-pixel positions.
+    pub smoothing_px: f64,
     /// Width of the pattern's edge taper, as a fraction of the pattern radius.
     pub taper: f64,
     /// Half-width (px) of the pixel-level search window about the predicted position.
@@ -73,6 +76,8 @@ pub struct TrackParams {
     pub rescue_below: f64,
     /// Below this ZNCC after the rescue a grain is `lost`.
     pub lost_below: f64,
+    /// A measurement whose estimated standard error exceeds this (px) is not trusted.
+    pub max_sigma_px: f64,
     /// Minimum fraction of the pattern's weight that must stay inside the picture.
     pub min_visible: f64,
     /// Gauss-Newton stops when the step is below this (px, and px at the pattern's rim).
@@ -98,12 +103,14 @@ impl Default for TrackParams {
     fn default() -> Self {
         TrackParams {
             pattern_ratio: 0.8,
+            smoothing_px: 0.8,
             taper: 0.1,
             search_px: 12,
             coarse_radius: 32.0,
             rescue_px: 40,
             rescue_below: 0.9,
             lost_below: 0.75,
+            max_sigma_px: 0.05,
             min_visible: 0.7,
             tolerance_px: 2e-5,
             max_iterations: 30,
@@ -129,6 +136,9 @@ impl TrackParams {
         if self.coarse_radius.is_nan() || self.coarse_radius < 8.0 {
             return bad("coarse_radius", self.coarse_radius, "must be >= 8 cells");
         }
+        if !(0.0..=5.0).contains(&self.smoothing_px) {
+            return bad("smoothing_px", self.smoothing_px, "must be in [0, 5] px");
+        }
         if !(0.0..0.5).contains(&self.taper) {
             return bad("taper", self.taper, "must be in [0, 0.5)");
         }
@@ -145,6 +155,9 @@ impl TrackParams {
                 self.lost_below,
                 "must be <= rescue_below <= 1",
             );
+        }
+        if self.max_sigma_px.is_nan() || self.max_sigma_px <= 0.0 {
+            return bad("max_sigma_px", self.max_sigma_px, "must be > 0");
         }
         if !(0.0..=1.0).contains(&self.min_visible) {
             return bad("min_visible", self.min_visible, "must be in [0, 1]");
@@ -212,6 +225,8 @@ pub struct PairTrack {
     pub zncc: f64,
     /// ZNCC after the rescue, if one was run.
     pub zncc_rescue: Option<f64>,
+    /// Estimated standard error of each displacement component (px); NaN if lost.
+    pub sigma_px: f64,
     pub status: Status,
 }
 

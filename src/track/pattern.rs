@@ -7,9 +7,10 @@
 //! `taper` fraction of the radius) keeps the correlation smooth as the pattern slides over the
 //! pixel grid: a hard-edged disk gains and loses whole pixels at its rim, which adds
 //! pixel-periodic noise to both the FFT search and the refinement. Reference values are the
-//! raw pixels (never interpolated): only the target picture is interpolated.
+//! pixels (never interpolated, smoothed like the target): only the target is interpolated.
 
 use super::Picture;
+use super::interp::region;
 
 /// Reference samples of one grain.
 #[derive(Debug, Clone)]
@@ -29,11 +30,28 @@ pub struct Pattern {
 }
 
 impl Pattern {
-    /// The pattern of radius `ratio * grain_radius` about `centre` in `pic`.
-    pub fn new(pic: &Picture, centre: [f64; 2], grain_radius: f64, ratio: f64, taper: f64) -> Self {
+    /// The pattern of radius `ratio * grain_radius` about `centre` in `pic`, smoothed by a
+    /// Gaussian of `smoothing` px (see [`super::interp::region`]).
+    pub fn new(
+        pic: &Picture,
+        centre: [f64; 2],
+        grain_radius: f64,
+        ratio: f64,
+        taper: f64,
+        smoothing: f64,
+    ) -> Self {
         let radius = ratio * grain_radius;
         let (c_min, c_max) = pixel_span(centre[0], radius);
         let (r_min, r_max) = pixel_span(centre[1], radius);
+        let span = (c_max - c_min + 1) as usize;
+        let values = region(
+            pic,
+            c_min,
+            r_min,
+            span,
+            (r_max - r_min + 1) as usize,
+            smoothing,
+        );
         let mut pattern = Pattern {
             centre,
             radius,
@@ -54,7 +72,8 @@ impl Pattern {
                     c >= 0 && r >= 0 && (c as usize) < pic.width && (r as usize) < pic.height;
                 if inside {
                     pattern.offsets.push(d);
-                    pattern.values.push(pic.get(c as usize, r as usize) as f64);
+                    let k = (r - r_min) as usize * span + (c - c_min) as usize;
+                    pattern.values.push(values[k] as f64);
                     pattern.weights.push(w);
                 }
             }
@@ -106,7 +125,7 @@ mod tests {
             height: 100,
             data: (0..10_000).map(|i| (i % 7) as f32).collect(),
         };
-        let p = Pattern::new(&pic, [50.3, 49.8], 25.0, 0.8, 0.1);
+        let p = Pattern::new(&pic, [50.3, 49.8], 25.0, 0.8, 0.1, 0.0);
         assert!((p.radius - 20.0).abs() < 1e-12);
         assert!(p.offsets.iter().all(|d| d[0].hypot(d[1]) < 20.0));
         // Area of the tapered disk: pi (r_in^2 + r_out^2) / 2 to first order.
@@ -116,7 +135,7 @@ mod tests {
         let (i, d) = p.offsets.iter().enumerate().next().unwrap();
         let (c, r) = ((50.3 + d[0] - 0.5) as usize, (49.8 + d[1] - 0.5) as usize);
         assert_eq!(p.values[i], pic.get(c, r) as f64);
-        let cut = Pattern::new(&pic, [5.0, 50.0], 25.0, 0.8, 0.1);
+        let cut = Pattern::new(&pic, [5.0, 50.0], 25.0, 0.8, 0.1, 0.0);
         // Centre 5 px from the border: the chord 5 px left of it cuts off a third of the disk.
         assert!(
             cut.visible() > 0.55 && cut.visible() < 0.75,

@@ -26,6 +26,20 @@ pub struct Refined {
     pub converged: bool,
     /// Fraction of the pattern's weight mapped inside the target picture.
     pub visible: f64,
+    /// Standard error of each displacement component (px) and of the rotation (rad), from
+    /// the residual variance and the inverse normal matrix of the last iteration.
+    pub sigma_px: f64,
+    pub sigma_rad: f64,
+}
+
+/// One Gauss-Newton step and what its normal equations say about the uncertainty.
+struct Step {
+    delta: Vector5<f64>,
+    /// Diagonal of the inverse normal matrix for (t_u, t_v, theta).
+    inverse_diagonal: [f64; 3],
+    /// Weighted sum of squared residuals and sum of weights.
+    chi2: f64,
+    weight: f64,
 }
 
 /// Refinement settings.
@@ -91,6 +105,8 @@ pub fn refine(
         iterations: 0,
         converged: false,
         visible,
+        sigma_px: f64::NAN,
+        sigma_rad: f64::NAN,
     };
     if used.len() < 16 {
         return state;
@@ -104,10 +120,18 @@ pub fn refine(
     while state.iterations < settings.max_iterations {
         state.iterations += 1;
         let points = if dense { &used } else { &sparse };
-        let Some(step) = gauss_newton_step(pattern, tile, points, state.t, state.theta, a, b)
+        let Some(Step {
+            delta: step,
+            inverse_diagonal: inv,
+            chi2,
+            weight,
+        }) = gauss_newton_step(pattern, tile, points, state.t, state.theta, a, b)
         else {
             break;
         };
+        let variance = chi2 / (weight - 5.0).max(1.0);
+        state.sigma_px = (variance * 0.5 * (inv[0] + inv[1])).sqrt();
+        state.sigma_rad = (variance * inv[2]).sqrt();
         state.t = [state.t[0] + step[0], state.t[1] + step[1]];
         state.theta += step[2];
         a += step[3];
@@ -226,6 +250,7 @@ pub fn zncc_at(
 }
 
 /// One Gauss-Newton step (dt_u, dt_v, dtheta, da, db), or None if the system is singular.
+/// The residuals are those before the step.
 fn gauss_newton_step(
     pattern: &Pattern,
     tile: &SplineTile,
@@ -234,12 +259,13 @@ fn gauss_newton_step(
     theta: f64,
     a: f64,
     b: f64,
-) -> Option<Vector5<f64>> {
+) -> Option<Step> {
     let map = Rigid::new(pattern.centre, t, theta);
     let (s, c) = (map.sin, map.cos);
     // Upper triangle of the normal matrix and the gradient, accumulated in plain arrays.
     let mut h = [0.0f64; 15];
     let mut gr = [0.0f64; 5];
+    let (mut chi2, mut weight) = (0.0, 0.0);
     for &i in used {
         let p = pattern.offsets[i];
         let q = map.apply(p);
@@ -255,6 +281,8 @@ fn gauss_newton_step(
             g.value,
             1.0,
         ];
+        chi2 += w * e * e;
+        weight += w;
         let mut k = 0;
         for r in 0..5 {
             let wj = w * j[r];
@@ -275,7 +303,14 @@ fn gauss_newton_step(
         }
     }
     let grad = Vector5::from_column_slice(&gr);
-    hess.cholesky().map(|ch| -ch.solve(&grad))
+    let ch = hess.cholesky()?;
+    let inverse = ch.inverse();
+    Some(Step {
+        delta: -ch.solve(&grad),
+        inverse_diagonal: [inverse[(0, 0)], inverse[(1, 1)], inverse[(2, 2)]],
+        chi2,
+        weight,
+    })
 }
 
 #[cfg(test)]
@@ -326,8 +361,8 @@ mod tests {
                 centre[1] + s * d[0] + c * d[1],
             )
         });
-        let pattern = Pattern::new(&reference, centre, 40.0, 0.8, 0.1);
-        let tile = SplineTile::around(&target, 10.0, 110.0, 10.0, 110.0);
+        let pattern = Pattern::new(&reference, centre, 40.0, 0.8, 0.1, 0.0);
+        let tile = SplineTile::around(&target, 10.0, 110.0, 10.0, 110.0, 0.0);
         let settings = RefineSettings {
             tolerance_px: 1e-6,
             max_iterations: 30,

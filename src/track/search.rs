@@ -202,7 +202,7 @@ impl Tracker {
         prediction: Prediction,
     ) -> PairTrack {
         let pattern = self.pattern(reference, grain);
-        let ref_tile = reference_tile(reference, &pattern);
+        let ref_tile = reference_tile(reference, &pattern, self.params.smoothing_px);
         let refined = self
             .locate(
                 reference,
@@ -216,10 +216,10 @@ impl Tracker {
                 &|_, _| false,
             )
             .map(|(c, tile)| self.refine_from(&pattern, target, &tile, c));
-        let (du, dv, dtheta, zncc) = match refined {
-            Some(r) if self.trusted(&r) => (r.t[0], r.t[1], r.theta, r.zncc),
-            Some(r) => (f64::NAN, f64::NAN, f64::NAN, r.zncc),
-            None => (f64::NAN, f64::NAN, f64::NAN, 0.0),
+        let (du, dv, dtheta, zncc, sigma_px) = match refined {
+            Some(r) if self.trusted(&r) => (r.t[0], r.t[1], r.theta, r.zncc, r.sigma_px),
+            Some(r) => (f64::NAN, f64::NAN, f64::NAN, r.zncc, f64::NAN),
+            None => (f64::NAN, f64::NAN, f64::NAN, 0.0, f64::NAN),
         };
         let status = if zncc >= self.params.rescue_below && du.is_finite() {
             Status::Ok
@@ -232,6 +232,7 @@ impl Tracker {
             dtheta,
             zncc,
             zncc_rescue: None,
+            sigma_px,
             status,
         }
     }
@@ -249,7 +250,7 @@ impl Tracker {
         first: PairTrack,
     ) -> PairTrack {
         let pattern = self.pattern(reference, grain);
-        let ref_tile = reference_tile(reference, &pattern);
+        let ref_tile = reference_tile(reference, &pattern, self.params.smoothing_px);
         let overlaps = |du: f64, dv: f64| {
             let (u, v) = (grain.u + du, grain.v + dv);
             neighbours.iter().any(|n| {
@@ -278,12 +279,14 @@ impl Tracker {
                 out.du = r.t[0];
                 out.dv = r.t[1];
                 out.dtheta = r.theta;
+                out.sigma_px = r.sigma_px;
                 out.status = Status::Rescued;
             }
             _ => {
                 out.du = f64::NAN;
                 out.dv = f64::NAN;
                 out.dtheta = f64::NAN;
+                out.sigma_px = f64::NAN;
                 out.status = Status::Lost;
             }
         }
@@ -297,11 +300,15 @@ impl Tracker {
             grain.radius,
             self.params.pattern_ratio,
             self.params.taper,
+            self.params.smoothing_px,
         )
     }
 
     fn trusted(&self, r: &Refined) -> bool {
-        r.converged && r.visible >= self.params.min_visible && r.zncc.is_finite()
+        r.converged
+            && r.visible >= self.params.min_visible
+            && r.zncc.is_finite()
+            && r.sigma_px <= self.params.max_sigma_px
     }
 
     fn refine_from(
@@ -369,7 +376,7 @@ impl Tracker {
                 )
             })
             .max_by(|a, b| a.zncc.total_cmp(&b.zncc))?;
-        let tile = target_tile(target, pattern, best.t);
+        let tile = target_tile(target, pattern, best.t, self.params.smoothing_px);
         let theta = self.polar_angle(ref_tile, &tile, pattern, best.t, best.theta);
         if (theta - best.theta).abs() <= ANGLE_RESEARCH {
             return Some((Coarse { theta, ..best }, tile));
@@ -388,7 +395,7 @@ impl Tracker {
         }
         let moved = (again.t[0] - best.t[0]).hypot(again.t[1] - best.t[1]);
         let tile = if moved > 1.0 {
-            target_tile(target, pattern, again.t)
+            target_tile(target, pattern, again.t, self.params.smoothing_px)
         } else {
             tile
         };
@@ -732,7 +739,7 @@ impl Tracker {
 
 /// The spline tile of the target about the grain displaced by `t`, wide enough for the
 /// refinement to drift by [`MAX_DRIFT_PX`].
-fn target_tile(target: &Picture, pattern: &Pattern, t: [f64; 2]) -> SplineTile {
+fn target_tile(target: &Picture, pattern: &Pattern, t: [f64; 2], smoothing: f64) -> SplineTile {
     let reach = pattern.radius + MAX_DRIFT_PX + 4.0;
     let [u, v] = [pattern.centre[0] + t[0], pattern.centre[1] + t[1]];
     SplineTile::around(
@@ -741,12 +748,13 @@ fn target_tile(target: &Picture, pattern: &Pattern, t: [f64; 2]) -> SplineTile {
         u - 0.5 + reach,
         v - 0.5 - reach,
         v - 0.5 + reach,
+        smoothing,
     )
 }
 
 /// The spline tile of the reference picture that the pre-rotated template and the polar
 /// resampling read.
-fn reference_tile(reference: &Picture, pattern: &Pattern) -> SplineTile {
+fn reference_tile(reference: &Picture, pattern: &Pattern, smoothing: f64) -> SplineTile {
     let reach = pattern.radius + 3.0;
     let [u, v] = pattern.centre;
     SplineTile::around(
@@ -755,6 +763,7 @@ fn reference_tile(reference: &Picture, pattern: &Pattern) -> SplineTile {
         u - 0.5 + reach,
         v - 0.5 - reach,
         v - 0.5 + reach,
+        smoothing,
     )
 }
 
@@ -957,11 +966,11 @@ mod tests {
                 }
             }
             let target = Picture { width: size, height: size, data: target };
-            let params = TrackParams { taper: 0.3, ..TrackParams::default() };
+            let params = TrackParams { taper: 0.3, smoothing_px: 0.0, ..TrackParams::default() };
             let mut tracker = Tracker::new(params);
             let grain = GrainPx { u: 20.0, v: 20.0, radius: 8.0 };
             let pattern = tracker.pattern(&reference, grain);
-            let tile = reference_tile(&reference, &pattern);
+            let tile = reference_tile(&reference, &pattern, 0.0);
             let found = tracker
                 .translation(&tile, &target, &pattern, Prediction::default(), 0.0, 4, &|_, _| false)
                 .unwrap();

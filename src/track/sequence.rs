@@ -33,6 +33,9 @@ pub struct GrainState {
     pub zncc: Option<f64>,
     /// ZNCC after a rescue, if one ran.
     pub zncc_rescue: Option<f64>,
+    /// Estimated standard error of the position (px, per component) from this state's
+    /// correlation; 0 in the first state, NaN when lost.
+    pub sigma_px: f64,
     pub status: Status,
 }
 
@@ -130,6 +133,7 @@ where
             dtheta: 0.0,
             zncc: None,
             zncc_rescue: None,
+            sigma_px: 0.0,
             status: Status::Ok,
         })
         .collect();
@@ -288,6 +292,7 @@ fn grain_state(radius: f64, r: RefState, pair: &PairTrack, previous: &GrainState
         dtheta: theta - previous.theta,
         zncc: Some(pair.zncc),
         zncc_rescue: pair.zncc_rescue,
+        sigma_px: pair.sigma_px,
         status: pair.status,
     }
 }
@@ -321,6 +326,7 @@ mod tests {
             dtheta: 0.05,
             zncc: Some(0.97),
             zncc_rescue: Some(0.99),
+            sigma_px: 0.001,
             status: Status::Rescued,
         };
         let kin = Kinematics {

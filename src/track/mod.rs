@@ -106,7 +106,7 @@ impl Default for TrackParams {
             smoothing_px: 0.8,
             taper: 0.1,
             search_px: 12,
-            coarse_radius: 32.0,
+            coarse_radius: 16.0,
             rescue_px: 40,
             rescue_below: 0.9,
             lost_below: 0.75,

@@ -12,7 +12,9 @@
 //!    FFTs (Padfield 2012); then the angle again about the matched centres;
 //! 3. [`refine`]: Gauss-Newton on (u, v, theta) and an affine gray-level change, which is the
 //!    maximisation of ZNCC, with the picture interpolated by prefiltered cubic B-splines
-//!    ([`interp`]);
+//!    ([`interp`]) after a light Gaussian smoothing of both pictures (which removes the
+//!    noise-induced pull toward half-pixel positions); its normal equations give each grain's
+//!    standard error, and a measurement above `max_sigma_px` is not trusted;
 //! 4. a grain whose ZNCC is low is searched again over a wider window, every angle hypothesis
 //!    and away from its well-tracked neighbours; still low, it is `lost`, and said so.
 //!

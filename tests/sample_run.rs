@@ -1,0 +1,68 @@
+//! The README's main command on the shipped sample: `grainforce run config/sample.toml`
+//! produces every table, plot and the index page, and `grainforce score` scores it.
+
+use std::path::Path;
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_grainforce");
+
+fn rows(path: &Path) -> usize {
+    csv::Reader::from_path(path).unwrap().records().count()
+}
+
+#[test]
+fn sample_run_writes_every_table_and_plot() {
+    let out = tempfile::tempdir().unwrap();
+    let run = Command::new(BIN)
+        .args(["run", "config/sample.toml", "--quiet", "--out"])
+        .arg(out.path())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(stdout.contains("1 finished, 0 failed"), "{stdout}");
+    let dir = out.path().join("sample");
+    for f in [
+        "grains.csv",
+        "contacts.csv",
+        "states.csv",
+        "config.toml",
+        "index.md",
+    ] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    assert_eq!(rows(&dir.join("states.csv")), 6);
+    let grains = rows(&dir.join("grains.csv"));
+    assert!(grains % 6 == 0 && grains >= 6 * 150, "{grains} grain rows");
+    let index = std::fs::read_to_string(dir.join("index.md")).unwrap();
+    for plot in [
+        "force_chains_cem_state0000.png",
+        "force_chains_cdm_state0005.png",
+        "displacements_state0005.png",
+        "stress_evolution.png",
+        "equilibrium_cdf.png",
+    ] {
+        let p = dir.join("plots").join(plot);
+        assert!(p.is_file(), "{plot} missing");
+        assert!(image::open(&p).is_ok(), "{plot} is not a picture");
+        assert!(index.contains(plot), "index.md does not show {plot}");
+    }
+
+    let score = Command::new(BIN)
+        .arg("score")
+        .arg(&dir)
+        .arg("--truth")
+        .arg("sample_images/truth")
+        .output()
+        .unwrap();
+    assert!(
+        score.status.success(),
+        "{}",
+        String::from_utf8_lossy(&score.stderr)
+    );
+    assert_eq!(rows(&dir.join("score.csv")), 12);
+}

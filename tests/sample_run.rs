@@ -37,7 +37,10 @@ fn sample_run_writes_every_table_and_plot() {
     }
     assert_eq!(rows(&dir.join("states.csv")), 6);
     let grains = rows(&dir.join("grains.csv"));
-    assert!(grains % 6 == 0 && grains >= 6 * 150, "{grains} grain rows");
+    assert!(
+        grains.is_multiple_of(6) && grains >= 6 * 150,
+        "{grains} grain rows"
+    );
     let index = std::fs::read_to_string(dir.join("index.md")).unwrap();
     for plot in [
         "force_chains_cem_state0000.png",

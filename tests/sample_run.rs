@@ -48,6 +48,7 @@ fn sample_run_writes_every_table_and_plot() {
         "displacements_state0005.png",
         "stress_evolution.png",
         "equilibrium_cdf.png",
+        "pearson.png",
     ] {
         let p = dir.join("plots").join(plot);
         assert!(p.is_file(), "{plot} missing");

@@ -176,7 +176,10 @@ pub fn run_experiment(
         .collect();
     lost.sort_unstable();
     lost.dedup();
-    let summary = summary(&e.name, &state_rows, n_grains, lost.len(), plots);
+    let mut summary = summary(&e.name, &state_rows, n_grains, lost.len(), plots);
+    if range.start == 0 && folder.folder.join("truth/contacts.csv").is_file() {
+        score_against_truth(&folder.folder.join("truth"), dir, &state_rows, &mut summary)?;
+    }
     write_index(dir, &summary)?;
     Ok(summary)
 }
@@ -800,4 +803,61 @@ fn write_plots(
         format!("CDF of the distance from equilibrium |F_i|/<f_n>, state {last}"),
     );
     Ok(entries)
+}
+
+/// A synthetic experiment (its `truth/` beside `images/`) is scored against its truth:
+/// `score.csv`, the Pearson r plot (paper Figs. 2-5) and the r columns of the summary. The
+/// truth's states are the pictures', so this runs when the states selected start at 0.
+fn score_against_truth(
+    truth: &Path,
+    dir: &Path,
+    states: &[StateRow],
+    summary: &mut Summary,
+) -> Result<(), PipelineError> {
+    let scored =
+        crate::score::score(dir, truth).map_err(|err| stage_error("score")(err.to_string()))?;
+    let strain: Vec<f64> = states.iter().map(|s| s.strain_yy).collect();
+    let per_state = |method: &str, f: fn(&crate::score::StateScore) -> Option<f64>| -> Vec<f64> {
+        let mut v = vec![f64::NAN; states.len()];
+        let n = v.len();
+        for r in scored
+            .rows
+            .iter()
+            .filter(|r| r.method == method && r.state < n)
+        {
+            v[r.state] = f(r).unwrap_or(f64::NAN);
+        }
+        v
+    };
+    let series: Vec<_> = [("cem", plots::CEM), ("cdm", plots::CDM)]
+        .into_iter()
+        .filter(|(m, _)| scored.methods.iter().any(|s| s.method == *m))
+        .map(|(m, c)| (m, c, [per_state(m, |r| r.r_fn), per_state(m, |r| r.r_ft)]))
+        .collect();
+    let methods: Vec<plots::MethodPearson> = series
+        .iter()
+        .map(|(method, colour, [r_fn, r_ft])| plots::MethodPearson {
+            method,
+            colour: *colour,
+            r_fn,
+            r_ft,
+        })
+        .collect();
+    plots::pearson_evolution(&dir.join("plots/pearson.png"), &strain, &methods)
+        .map_err(|err| stage_error("plots")(err.to_string()))?;
+    summary.plots.push(PlotEntry {
+        file: "plots/pearson.png".into(),
+        caption: "Pearson r of the inferred fn (solid) and ft (dashed) against the truth".into(),
+    });
+    for m in &mut summary.methods {
+        if let Some(s) = scored
+            .methods
+            .iter()
+            .find(|s| s.method.eq_ignore_ascii_case(&m.method))
+        {
+            m.pearson_fn = s.r_fn;
+            m.pearson_ft = s.r_ft;
+        }
+    }
+    Ok(())
 }

@@ -83,14 +83,26 @@ pub struct Detection {
     /// Binarisation threshold as a fraction of full scale; `None` = Otsu on the full depth.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fixed_threshold: Option<f64>,
-    /// Gaussian smoothing (sigma, px) before binarising, so the speckle does not punch holes.
-    pub smoothing_px: f64,
     /// Smallest grain radius kept (px).
     pub min_radius_px: f64,
     /// Known rod diameters (m) to snap radii to; empty = keep the measured radii.
     pub diameter_classes_m: Vec<f64>,
-    /// Sub-pixel refinement of centre and radius from the grain's edge.
-    pub edge_refinement: bool,
+}
+
+impl Detection {
+    /// The detector's options for pictures of this pixel size (m/px).
+    pub fn options(&self, pixel_size_m: f64) -> crate::detect::DetectOptions {
+        crate::detect::DetectOptions {
+            threshold: self.fixed_threshold,
+            min_radius_px: self.min_radius_px,
+            diameter_classes_px: self
+                .diameter_classes_m
+                .iter()
+                .map(|d| d / pixel_size_m)
+                .collect(),
+            ..crate::detect::DetectOptions::default()
+        }
+    }
 }
 
 /// Which picture a grain's correlation pattern is taken from.
@@ -487,10 +499,8 @@ struct RawStates {
 #[serde(deny_unknown_fields)]
 struct RawDetection {
     fixed_threshold: S<f64>,
-    smoothing_px: S<f64>,
     min_radius_px: S<f64>,
     diameter_classes_m: S<Vec<f64>>,
-    edge_refinement: S<bool>,
 }
 
 #[derive(Deserialize, Default, Clone)]
@@ -582,10 +592,8 @@ overlay!(RawSettings {
 } tables { detection, tracking, contacts, cem, cdm, report });
 overlay!(RawDetection {
     fixed_threshold,
-    smoothing_px,
     min_radius_px,
-    diameter_classes_m,
-    edge_refinement
+    diameter_classes_m
 });
 overlay!(RawTracking {
     pattern_ratio,
@@ -933,12 +941,6 @@ impl Ctx<'_> {
         };
         Ok(Detection {
             fixed_threshold,
-            smoothing_px: self.num(
-                &r.smoothing_px,
-                "detection.smoothing_px",
-                2.0,
-                Check::NonNegative,
-            )?,
             min_radius_px: self.num(
                 &r.min_radius_px,
                 "detection.min_radius_px",
@@ -946,7 +948,6 @@ impl Ctx<'_> {
                 Check::Positive,
             )?,
             diameter_classes_m,
-            edge_refinement: r.edge_refinement.is_none_or(Spanned::into_inner),
         })
     }
 

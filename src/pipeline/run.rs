@@ -15,7 +15,7 @@ use super::ledger::{Ledger, LedgerError, experiment_fingerprint};
 use super::progress::Progress;
 use crate::config::{self, Campaign, Experiment, Input, Method};
 use crate::contacts::detect_contacts;
-use crate::detect::{self, DetectOptions, Region};
+use crate::detect::{self, Region};
 use crate::forces::calibrate::{calibrate_kn, weber_pressure};
 use crate::forces::cdm::{self, CdmProblem, CdmStatus, Material, Seed, WallStress};
 use crate::forces::cem::{self, CemState};
@@ -291,7 +291,7 @@ fn track_pictures(
         height_px: first.height as f64,
     };
     let region = Region::from_walls(&folder.machine[states[0]].walls(), &frame);
-    let options = detect_options(&e.detection, e.pixel_size_m);
+    let options = e.detection.options(e.pixel_size_m);
     let bar = progress.stage(&e.name, "detection", 1);
     let found = detect::detect(&first, Some(&region), &options)
         .map_err(|err| stage_error("detection")(format!("{}: {err}", paths[0].display())))?;
@@ -328,18 +328,6 @@ fn track_pictures(
     Ok((kin.grain_rows(&frame, &images), detect_seconds))
 }
 
-fn detect_options(d: &config::Detection, pixel_size_m: f64) -> DetectOptions {
-    DetectOptions {
-        threshold: d.fixed_threshold,
-        min_radius_px: d.min_radius_px,
-        diameter_classes_px: d
-            .diameter_classes_m
-            .iter()
-            .map(|m| m / pixel_size_m)
-            .collect(),
-        ..DetectOptions::default()
-    }
-}
 
 /// Per state: the grains found, the machine's walls and the contact network.
 fn geometry(

@@ -385,20 +385,7 @@ fn score_path(
     for (s, (cs, f)) in contacts.iter().zip(forces).enumerate() {
         let Some(f) = f else { continue };
         for (c, f) in cs.iter().zip(f) {
-            rows.push(ContactRow {
-                state: s,
-                i: c.i,
-                j: c.j.to_string(),
-                x_m: c.point[0],
-                y_m: c.point[1],
-                nx: c.normal[0],
-                ny: c.normal[1],
-                gap_m: c.gap,
-                fn_cem_n: Some(f.fn_),
-                ft_cem_n: Some(f.ft),
-                fn_cdm_n: None,
-                ft_cdm_n: None,
-            });
+            rows.push(ContactRow::new(s, c, Some(*f), None));
         }
     }
     write_csv(&out.join("contacts.csv"), &rows)?;

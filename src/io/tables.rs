@@ -5,6 +5,7 @@
 //! run"). Readers use the headers, so extra columns are ignored.
 
 use super::{IoError, atomic_write};
+use crate::frame::{Contact, ContactForce};
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use std::path::Path;
 
@@ -47,6 +48,31 @@ pub struct ContactRow {
     pub ft_cdm_n: Option<f64>,
 }
 
+impl ContactRow {
+    /// The row of contact `c` at `state` with the forces of the methods that ran.
+    pub fn new(
+        state: usize,
+        c: &Contact,
+        cem: Option<ContactForce>,
+        cdm: Option<ContactForce>,
+    ) -> ContactRow {
+        ContactRow {
+            state,
+            i: c.i,
+            j: c.j.to_string(),
+            x_m: c.point[0],
+            y_m: c.point[1],
+            nx: c.normal[0],
+            ny: c.normal[1],
+            gap_m: c.gap,
+            fn_cem_n: cem.map(|f| f.fn_),
+            ft_cem_n: cem.map(|f| f.ft),
+            fn_cdm_n: cdm.map(|f| f.fn_),
+            ft_cdm_n: cdm.map(|f| f.ft),
+        }
+    }
+}
+
 /// A row of `truth/contacts.csv`: the same geometry, the true forces.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TruthContactRow {
@@ -61,6 +87,24 @@ pub struct TruthContactRow {
     pub gap_m: f64,
     pub fn_n: f64,
     pub ft_n: f64,
+}
+
+impl TruthContactRow {
+    /// The row of contact `c` at `state` carrying the true force `f`.
+    pub fn new(state: usize, c: &Contact, f: &ContactForce) -> TruthContactRow {
+        TruthContactRow {
+            state,
+            i: c.i,
+            j: c.j.to_string(),
+            x_m: c.point[0],
+            y_m: c.point[1],
+            nx: c.normal[0],
+            ny: c.normal[1],
+            gap_m: c.gap,
+            fn_n: f.fn_,
+            ft_n: f.ft,
+        }
+    }
 }
 
 /// A row of `machine.csv`: what the apparatus measured when a picture was taken.

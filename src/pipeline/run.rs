@@ -328,7 +328,6 @@ fn track_pictures(
     Ok((kin.grain_rows(&frame, &images), detect_seconds))
 }
 
-
 /// Per state: the grains found, the machine's walls and the contact network.
 fn geometry(
     e: &Experiment,
@@ -540,20 +539,12 @@ fn write_contacts(
         let cem = forces.cem[k].as_ref();
         let cdm = forces.cdm[k].as_ref().map(|(f, _)| f);
         for (c_idx, c) in g.contacts.iter().enumerate() {
-            rows.push(ContactRow {
-                state: k,
-                i: c.i,
-                j: c.j.to_string(),
-                x_m: c.point[0],
-                y_m: c.point[1],
-                nx: c.normal[0],
-                ny: c.normal[1],
-                gap_m: c.gap,
-                fn_cem_n: cem.map(|f| f[c_idx].fn_),
-                ft_cem_n: cem.map(|f| f[c_idx].ft),
-                fn_cdm_n: cdm.map(|f| f[c_idx].fn_),
-                ft_cdm_n: cdm.map(|f| f[c_idx].ft),
-            });
+            rows.push(ContactRow::new(
+                k,
+                c,
+                cem.map(|f| f[c_idx]),
+                cdm.map(|f| f[c_idx]),
+            ));
         }
     }
     Ok(write_csv(&dir.join("contacts.csv"), &rows)?)

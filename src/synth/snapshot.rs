@@ -372,18 +372,7 @@ fn contact_rows(
     contacts
         .iter()
         .zip(forces)
-        .map(|(c, f)| TruthContactRow {
-            state,
-            i: c.i,
-            j: c.j.to_string(),
-            x_m: c.point[0],
-            y_m: c.point[1],
-            nx: c.normal[0],
-            ny: c.normal[1],
-            gap_m: c.gap,
-            fn_n: f.fn_,
-            ft_n: f.ft,
-        })
+        .map(|(c, f)| TruthContactRow::new(state, c, f))
         .collect()
 }
 

@@ -161,12 +161,20 @@ pub fn run_experiment(
     };
     let state_rows = state_rows(e, &rows, &machine, &geometry, &forces, timing);
     write_csv(&dir.join("states.csv"), &state_rows)?;
-    let maps: Vec<usize> = e
-        .report
-        .map_states_in(range.clone())
-        .into_iter()
-        .map(|s| s - range.start)
-        .collect();
+    let maps = MapStates {
+        states: e
+            .report
+            .map_states_in(range.clone())
+            .into_iter()
+            .map(|s| s - range.start)
+            .collect(),
+        pictures: match (e.report.background, &e.input) {
+            (config::Background::Picture, Input::Pictures) => {
+                states.iter().map(|&s| folder.pictures[s].clone()).collect()
+            }
+            _ => Vec::new(),
+        },
+    };
     let plots = write_plots(e, dir, &maps, &rows, &state_rows, &geometry, &forces)?;
     let n_grains = geometry.first().map_or(0, |g| g.grains.len());
     let mut lost: Vec<usize> = rows
@@ -693,12 +701,32 @@ fn method_forces(forces: &Forces, k: usize) -> Vec<(&'static str, [u8; 3], &[Con
     out
 }
 
+/// The states that get a force-chain map and a displacement field, and the picture of each
+/// state when the maps are drawn over the pictures (empty: on white).
+struct MapStates {
+    states: Vec<usize>,
+    pictures: Vec<PathBuf>,
+}
+
+/// The picture of state k, lightened under the chains, when the maps are drawn over it.
+fn backdrop_picture(maps: &MapStates, k: usize) -> Result<Option<image::GrayImage>, PipelineError> {
+    let Some(path) = maps.pictures.get(k) else {
+        return Ok(None);
+    };
+    let picture = image::ImageReader::open(path)
+        .and_then(|r| r.with_guessed_format())
+        .map_err(|err| IoError::io(path, err))?
+        .decode()
+        .map_err(|err| stage_error("plots")(format!("{}: {err}", path.display())))?;
+    Ok(Some(picture.to_luma8()))
+}
+
 /// Force-chain maps and displacement fields of the map states, the stress evolution and the
 /// equilibrium CDF of the last state.
 fn write_plots(
     e: &Experiment,
     dir: &Path,
-    map_states: &[usize],
+    maps: &MapStates,
     rows: &[GrainRow],
     states: &[StateRow],
     geometry: &[StateGeometry],
@@ -713,8 +741,16 @@ fn write_plots(
             caption,
         })
     };
-    for &k in map_states {
+    for &k in &maps.states {
         let g = &geometry[k];
+        let picture = backdrop_picture(maps, k)?;
+        let backdrop = picture.as_ref().map(|p| plots::Backdrop {
+            picture: p,
+            frame: PixelFrame {
+                pixel_size_m: e.pixel_size_m,
+                height_px: p.height() as f64,
+            },
+        });
         for (name, colour, f) in method_forces(forces, k) {
             let segments = plots::branch_segments(&g.grains, &g.contacts, f);
             let file = format!("force_chains_{name}_state{k:04}.png");
@@ -724,7 +760,7 @@ fn write_plots(
                 walls: g.walls,
                 grains: &g.grains,
                 segments: &segments,
-                backdrop: None,
+                backdrop,
                 width_px: 900,
                 colour,
             };

@@ -55,6 +55,62 @@ pub fn block_max(pic: &Picture, factor: usize) -> Grid<f32> {
     }
 }
 
+/// Void level and noise (mean and sigma, from the lower quantiles) of the full-resolution pixels of
+/// the coarse blocks that `dark` marks (blocks whose maximum is under the threshold: void
+/// only). None if no block is dark.
+pub fn void_level(pic: &Picture, factor: usize, dark: &[bool], width: usize) -> Option<(f32, f32)> {
+    let mut v: Vec<f32> = (0..pic.height)
+        .flat_map(|r| {
+            pic.row(r)
+                .iter()
+                .enumerate()
+                .filter(move |(c, _)| dark[(r / factor) * width + c / factor])
+                .map(|(_, &x)| x)
+        })
+        .collect();
+    if v.is_empty() {
+        return None;
+    }
+    // speckle-covered blocks are dark too, so read the void's normal law off the lower tail
+    // only: its 5 % and 25 % quantiles lie 1.645 and 0.674 sigma below its mean
+    let (q05, q25) = (quantile(&mut v, 0.05), quantile(&mut v, 0.25));
+    let sigma = (q25 - q05) / (1.645 - 0.674);
+    Some((q25 + 0.674 * sigma, sigma))
+}
+
+fn quantile(v: &mut [f32], q: f64) -> f32 {
+    let k = ((v.len() as f64 * q) as usize).min(v.len() - 1);
+    *v.select_nth_unstable_by(k, f32::total_cmp).1
+}
+
+/// Blocks of which at least half the pixels are below `level` (void). Speckle is darker than
+/// the face but lighter than the void, so this marks the pores between grains in contact,
+/// however small, and never a speckle cluster; a block-maximum mask closes such pores.
+pub fn void_blocks(pic: &Picture, factor: usize, level: f32) -> Grid<bool> {
+    let w = pic.width.div_ceil(factor);
+    let h = pic.height.div_ceil(factor);
+    let mut data = vec![false; w * h];
+    data.par_chunks_mut(w).enumerate().for_each(|(cy, out)| {
+        let rows = cy * factor..((cy + 1) * factor).min(pic.height);
+        let mut dark = vec![0usize; w];
+        let mut total = vec![0usize; w];
+        for r in rows {
+            for (cx, chunk) in pic.row(r).chunks(factor).enumerate() {
+                dark[cx] += chunk.iter().filter(|&&x| x < level).count();
+                total[cx] += chunk.len();
+            }
+        }
+        for (cx, o) in out.iter_mut().enumerate() {
+            *o = 2 * dark[cx] >= total[cx];
+        }
+    });
+    Grid {
+        width: w,
+        height: h,
+        data,
+    }
+}
+
 /// Square structuring-element filter of half-width k on a mask: dilation (`grow`) sets a pixel
 /// if any pixel within k (Chebyshev) is set, erosion clears it if any is clear. Separable.
 fn square_filter(mask: &[bool], width: usize, height: usize, k: usize, grow: bool) -> Vec<bool> {

@@ -277,7 +277,32 @@ fn coarse_mask(
     // the pore between three touching disks of radius r has area (sqrt 3 - pi/2) r^2 = 0.16 r^2
     let max_hole = (0.1 * (opts.min_radius_px / f as f64).powi(2)).floor() as usize;
     binarise::fill_holes(&mut mask, &inside, w, h, max_hole);
+    carve_pores(pic, &coarse.data, &inside, &mut mask, (w, t, f));
     Ok((mask, w, h, t))
+}
+
+/// Clear the mask's blocks that are mostly void at full resolution (below the void level plus
+/// 3 noise sigma): the closing and the block maximum fill the small pores of a dense packing,
+/// and without them grains in contact merge and the distance map's maxima fall between grains.
+fn carve_pores(
+    pic: &Picture,
+    block_max: &[f32],
+    inside: &[bool],
+    mask: &mut [bool],
+    (w, t, f): (usize, f32, usize),
+) {
+    let dark: Vec<bool> = block_max
+        .iter()
+        .zip(inside)
+        .map(|(&x, &i)| i && x <= t)
+        .collect();
+    let Some((void, noise)) = binarise::void_level(pic, f, &dark, w) else {
+        return;
+    };
+    let pores = binarise::void_blocks(pic, f, void + 3.0 * noise.max(1e-3));
+    for (m, p) in mask.iter_mut().zip(&pores.data) {
+        *m &= !p;
+    }
 }
 
 /// Disks near `d` (whose rims could block its rays), excluding `d` itself.

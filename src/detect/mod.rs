@@ -381,20 +381,27 @@ fn refine_round(
     (0..est.len())
         .into_par_iter()
         .map(|i| {
-            // as far as refine's widest band reaches
-            // a candidate still unrefined gets a band of half its radius (the distance map of a
-            // grain cut by a deep speckle bay can put it far off)
-            let params = RayParams {
-                band_per_radius: if est[i].fit.is_none() {
-                    0.5
-                } else {
-                    params.band_per_radius
-                },
+            // a candidate still unrefined that fails with the usual band gets one of half its
+            // radius (the distance map of a grain cut by a deep speckle bay can put it far
+            // off); the wide band first would end its rays on the neighbours of a dense packing
+            let wide = RayParams {
+                band_per_radius: 0.5,
                 ..*params
             };
-            let band = params.band_px.max(params.band_per_radius * disks[i].r);
-            let others = neighbours(&disks, i, band + params.clearance_px + 1.0);
-            let fit = refine::refine(pic, disks[i], &others, region, &params).or(est[i].fit);
+            let tries: &[RayParams] = if est[i].fit.is_none() {
+                &[*params, wide]
+            } else {
+                &[*params]
+            };
+            let fit = tries
+                .iter()
+                .find_map(|p| {
+                    // as far as refine's widest band reaches
+                    let band = p.band_px.max(p.band_per_radius * disks[i].r);
+                    let others = neighbours(&disks, i, band + p.clearance_px + 1.0);
+                    refine::refine(pic, disks[i], &others, region, p)
+                })
+                .or(est[i].fit);
             Estimate { fit, ..est[i] }
         })
         .collect()

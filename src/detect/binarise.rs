@@ -9,7 +9,9 @@
 //! morphological closing fills blocks that speckle covered entirely (without growing the grains'
 //! outline or filling pores between grains wider than the closing), and small holes left by
 //! large speckle clusters are filled (small enclosed background components: the pores of a
-//! packing are enclosed too, so the cap on their area matters).
+//! packing are enclosed too, so the cap on their area matters). In a dense packing the pores
+//! are smaller than a closing or a block, so blocks mostly darker than the void level (plus 3
+//! noise sigma; the speckle is lighter than the void) are then cleared: the pores stay open.
 //! A local mean (box smoothing) was tried first and rejected: it fills the pores of a dense
 //! packing and merges grains. Coordinates: coarse pixel (cx, cy) covers full-resolution
 //! pixels [cx f, (cx+1) f) x [cy f, (cy+1) f).

@@ -3,7 +3,8 @@
 //! The paper's recipe (binarise, distance transform, one grain per maximum), made robust to the
 //! speckle and fast on 80-Mpixel pictures by splitting it in two:
 //! 1. a coarse pass ([`binarise`], [`distance`]): block maximum by the coarse factor, Otsu (or
-//!    fixed) threshold, closing and hole filling, Euclidean distance transform, one
+//!    fixed) threshold, closing and hole filling, pores (blocks mostly at the void level)
+//!    cleared, Euclidean distance transform, one
 //!    candidate per distance-map maximum (non-maximum suppression, minimum radius);
 //! 2. a local pass at full resolution ([`refine`]): a circle fitted to the gray-level rim of
 //!    each candidate, in parallel over grains.

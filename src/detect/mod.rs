@@ -3,7 +3,8 @@
 //! The paper's recipe (binarise, distance transform, one grain per maximum), made robust to the
 //! speckle and fast on 80-Mpixel pictures by splitting it in two:
 //! 1. a coarse pass ([`binarise`], [`distance`]): block maximum by the coarse factor, Otsu (or
-//!    fixed) threshold, closing and hole filling, Euclidean distance transform, one
+//!    fixed) threshold, closing and hole filling, pores (blocks mostly at the void level)
+//!    cleared, Euclidean distance transform, one
 //!    candidate per distance-map maximum (non-maximum suppression, minimum radius);
 //! 2. a local pass at full resolution ([`refine`]): a circle fitted to the gray-level rim of
 //!    each candidate, in parallel over grains.
@@ -277,7 +278,32 @@ fn coarse_mask(
     // the pore between three touching disks of radius r has area (sqrt 3 - pi/2) r^2 = 0.16 r^2
     let max_hole = (0.1 * (opts.min_radius_px / f as f64).powi(2)).floor() as usize;
     binarise::fill_holes(&mut mask, &inside, w, h, max_hole);
+    carve_pores(pic, &coarse.data, &inside, &mut mask, (w, t, f));
     Ok((mask, w, h, t))
+}
+
+/// Clear the mask's blocks that are mostly void at full resolution (below the void level plus
+/// 3 noise sigma): the closing and the block maximum fill the small pores of a dense packing,
+/// and without them grains in contact merge and the distance map's maxima fall between grains.
+fn carve_pores(
+    pic: &Picture,
+    block_max: &[f32],
+    inside: &[bool],
+    mask: &mut [bool],
+    (w, t, f): (usize, f32, usize),
+) {
+    let dark: Vec<bool> = block_max
+        .iter()
+        .zip(inside)
+        .map(|(&x, &i)| i && x <= t)
+        .collect();
+    let Some((void, noise)) = binarise::void_level(pic, f, &dark, w) else {
+        return;
+    };
+    let pores = binarise::void_blocks(pic, f, void + 3.0 * noise.max(1e-3));
+    for (m, p) in mask.iter_mut().zip(&pores.data) {
+        *m &= !p;
+    }
 }
 
 /// Disks near `d` (whose rims could block its rays), excluding `d` itself.
@@ -356,20 +382,27 @@ fn refine_round(
     (0..est.len())
         .into_par_iter()
         .map(|i| {
-            // as far as refine's widest band reaches
-            // a candidate still unrefined gets a band of half its radius (the distance map of a
-            // grain cut by a deep speckle bay can put it far off)
-            let params = RayParams {
-                band_per_radius: if est[i].fit.is_none() {
-                    0.5
-                } else {
-                    params.band_per_radius
-                },
+            // a candidate still unrefined that fails with the usual band gets one of half its
+            // radius (the distance map of a grain cut by a deep speckle bay can put it far
+            // off); the wide band first would end its rays on the neighbours of a dense packing
+            let wide = RayParams {
+                band_per_radius: 0.5,
                 ..*params
             };
-            let band = params.band_px.max(params.band_per_radius * disks[i].r);
-            let others = neighbours(&disks, i, band + params.clearance_px + 1.0);
-            let fit = refine::refine(pic, disks[i], &others, region, &params).or(est[i].fit);
+            let tries: &[RayParams] = if est[i].fit.is_none() {
+                &[*params, wide]
+            } else {
+                &[*params]
+            };
+            let fit = tries
+                .iter()
+                .find_map(|p| {
+                    // as far as refine's widest band reaches
+                    let band = p.band_px.max(p.band_per_radius * disks[i].r);
+                    let others = neighbours(&disks, i, band + p.clearance_px + 1.0);
+                    refine::refine(pic, disks[i], &others, region, p)
+                })
+                .or(est[i].fit);
             Estimate { fit, ..est[i] }
         })
         .collect()

@@ -1,0 +1,111 @@
+//! Entry from TRACKER kinematics: the sample's tracked grains written as `dic_out_N.txt` files
+//! (TRACKER's conventions: pixel centres at integer coordinates, integer reference
+//! coordinates, rotation counter-clockwise on screen) and run with `input = { dic_out = .. }`
+//! give the same grains and contacts as the run from the pictures.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_grainforce");
+
+fn campaign(dir: &Path, input: &str) -> PathBuf {
+    let sample = std::env::current_dir().unwrap().join("sample_images");
+    let text = format!(
+        "[defaults]\npixel_size_m = 1.6e-4\nkn_guess_n_m = 5e7\nmethods = [\"cem\"]\n\
+         cem = {{ normal = \"overlap\" }}\ndetection = {{ min_radius_px = 20.0 }}\n\
+         [[experiment]]\nname = \"e\"\nfolder = \"{}\"\n{input}",
+        sample.display()
+    );
+    let path = dir.join(format!("campaign{}.toml", input.len()));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn run(campaign: &Path, out: &Path) {
+    let o = Command::new(BIN)
+        .args(["run", "--quiet"])
+        .arg(campaign)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+}
+
+type Rows = Vec<csv::StringRecord>;
+
+fn table(path: &Path) -> (csv::StringRecord, Rows) {
+    let mut r = csv::Reader::from_path(path).unwrap();
+    let h = r.headers().unwrap().clone();
+    (h, r.records().map(|x| x.unwrap()).collect())
+}
+
+fn col(h: &csv::StringRecord, name: &str) -> usize {
+    h.iter().position(|c| c == name).unwrap()
+}
+
+/// TRACKER files written independently of grainforce's exporter, from our grains.csv.
+fn write_dic_out(grains: &Path, dir: &Path) {
+    let (h, rows) = table(grains);
+    let f = |r: &csv::StringRecord, name: &str| -> f64 { r[col(&h, name)].parse().unwrap() };
+    let s = 1.6e-4;
+    let states = rows.iter().map(|r| f(r, "state") as usize).max().unwrap() + 1;
+    let first: Vec<&csv::StringRecord> = rows.iter().filter(|r| f(r, "state") == 0.0).collect();
+    std::fs::create_dir_all(dir).unwrap();
+    for k in 0..states {
+        let now: Vec<&csv::StringRecord> =
+            rows.iter().filter(|r| f(r, "state") == k as f64).collect();
+        let mut text = format!("{}\n", now.len());
+        for (g0, g) in first.iter().zip(&now) {
+            let (rx, ry) = ((f(g0, "x_px") - 0.5).round(), (f(g0, "y_px") - 0.5).round());
+            let ncc = if g[col(&h, "zncc")].is_empty() {
+                1.0
+            } else {
+                f(g, "zncc")
+            };
+            writeln!(
+                text,
+                "{rx} {ry} 0 {} {} {} {} {} {} {} {ncc} 0 {ncc}",
+                f(g, "radius_px"),
+                f(g, "x_px") - 0.5 - rx,
+                f(g, "y_px") - 0.5 - ry,
+                f(g, "theta_rad"),
+                f(g, "dx_m") / s,
+                -f(g, "dy_m") / s,
+                f(g, "dtheta_rad"),
+            )
+            .unwrap();
+        }
+        std::fs::write(dir.join(format!("dic_out_{}.txt", k + 1)), text).unwrap();
+    }
+}
+
+#[test]
+fn dic_out_entry_reproduces_the_tracked_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let pictures = dir.path().join("pictures");
+    run(&campaign(dir.path(), ""), &pictures);
+    let dic = dir.path().join("dic");
+    write_dic_out(&pictures.join("e/grains.csv"), &dic);
+    let tracker = dir.path().join("tracker");
+    let input = format!("input = {{ dic_out = \"{}\" }}\n", dic.display());
+    run(&campaign(dir.path(), &input), &tracker);
+
+    let (h, a) = table(&pictures.join("e/grains.csv"));
+    let (_, b) = table(&tracker.join("e/grains.csv"));
+    assert_eq!(a.len(), b.len());
+    for name in ["x_m", "y_m", "theta_rad", "dx_m", "dy_m"] {
+        let c = col(&h, name);
+        for (ra, rb) in a.iter().zip(&b) {
+            let (x, y): (f64, f64) = (ra[c].parse().unwrap(), rb[c].parse().unwrap());
+            assert!(
+                (x - y).abs() <= 1e-9 * x.abs().max(1e-3),
+                "{name}: {x} vs {y}"
+            );
+        }
+    }
+    let (_, ca) = table(&pictures.join("e/contacts.csv"));
+    let (_, cb) = table(&tracker.join("e/contacts.csv"));
+    assert_eq!(ca.len(), cb.len());
+}

@@ -12,6 +12,7 @@
 //! [`super::campaign::run_campaign`] calls [`run_experiment`] once per experiment.
 
 use super::ledger::{Ledger, LedgerError, experiment_fingerprint};
+use super::log::RunLog;
 use super::progress::Progress;
 use crate::config::{self, Campaign, Experiment, Input, Method};
 use crate::contacts::detect_contacts;
@@ -119,8 +120,22 @@ pub fn run_experiment(
             folder.folder.display()
         )));
     }
+    let log = RunLog::open(dir)?;
+    let say = |m: String| log.line(&m, Some(progress));
+    say(format!(
+        "{}: {} states from {}",
+        e.name,
+        states.len(),
+        folder.folder.display()
+    ))?;
     let resolved = campaign.resolved_toml(e);
     let ledger = Ledger::open(dir, &experiment_fingerprint(&resolved, &folder)?)?;
+    if ledger.resumed() > 0 {
+        say(format!(
+            "resuming: {} finished parts kept",
+            ledger.resumed()
+        ))?;
+    }
     let machine: Vec<MachineRow> = states.iter().map(|&s| folder.machine[s].clone()).collect();
 
     let n = states.len() as f64;
@@ -128,10 +143,18 @@ pub fn run_experiment(
     let (rows, detect) = kinematics(e, &folder, &states, &ledger, progress)?;
     write_csv(&dir.join("grains.csv"), &rows)?;
     let track = (t0.elapsed().as_secs_f64() - detect) / n;
+    let lost = rows.iter().filter(|r| r.status == "lost").count();
+    say(format!(
+        "kinematics: {} grain rows, {lost} lost, detection {detect:.2} s, tracking {:.2} s",
+        rows.len(),
+        track * n
+    ))?;
 
     let t0 = Instant::now();
     let geometry = geometry(e, &rows, &machine)?;
     let contacts = t0.elapsed().as_secs_f64() / n;
+    let found: usize = geometry.iter().map(|g| g.contacts.len()).sum();
+    say(format!("contacts: {found} over {} states", states.len()))?;
 
     let t0 = Instant::now();
     let (cem_forces, kn) = if e.runs(Method::Cem) {
@@ -140,12 +163,25 @@ pub fn run_experiment(
         (vec![None; states.len()], None)
     };
     let cem = t0.elapsed().as_secs_f64() / n;
+    if let Some(k) = kn {
+        say(format!("cem: k_n = {k:.4e} N/m"))?;
+    }
 
     let cdm_forces = if e.runs(Method::Cdm) {
         cdm_states(e, &geometry, &machine, &cem_forces, &ledger, progress)?
     } else {
         vec![None; states.len()]
     };
+    let unconverged = cdm_forces
+        .iter()
+        .flatten()
+        .filter(|(_, i)| !i.converged)
+        .count();
+    if e.runs(Method::Cdm) {
+        say(format!(
+            "cdm: {unconverged} states not converged (see states.csv)"
+        ))?;
+    }
     let forces = Forces {
         cem: cem_forces,
         kn,
@@ -189,6 +225,7 @@ pub fn run_experiment(
         score_against_truth(&folder.folder.join("truth"), dir, &state_rows, &mut summary)?;
     }
     write_index(dir, &summary)?;
+    say(summary.line())?;
     Ok(summary)
 }
 

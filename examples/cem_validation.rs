@@ -98,10 +98,7 @@ fn scored(contacts: &[Contact], forces: &[ContactForce]) -> Vec<ScoredContact> {
 
 /// Truth forces on the detected contacts of state 0 (the tangential memory built before).
 fn truth_memory(contacts: &[Contact], truth: &[ScoredContact]) -> Vec<ContactForce> {
-    let key = |i: usize, j: Body| match j {
-        Body::Grain(j) if j < i => (j, Body::Grain(i)),
-        _ => (i, j),
-    };
+    let key = grainforce::score::pair_key;
     let map: BTreeMap<(usize, Body), ContactForce> = truth
         .iter()
         .map(|t| {

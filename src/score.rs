@@ -105,7 +105,7 @@ pub struct StateScore {
 }
 
 /// Unordered identity of a contact in truth-grain ids.
-fn pair_key(i: usize, j: Body) -> (usize, Body) {
+pub fn pair_key(i: usize, j: Body) -> (usize, Body) {
     match j {
         Body::Grain(j) if j < i => (j, Body::Grain(i)),
         _ => (i, j),

@@ -9,7 +9,7 @@
 use grainforce::contacts::detect_contacts;
 use grainforce::forces::calibrate::{CalibrationTarget, calibrate_kn, weber_pressure};
 use grainforce::forces::cem::{CemParams, CemState, NormalLaw, cem_sequence};
-use grainforce::frame::{Body, Contact, ContactForce, Grain, Walls};
+use grainforce::frame::{Contact, ContactForce, Grain, Walls};
 use grainforce::io::tables::{GrainRow, MachineRow, TruthContactRow, read_csv};
 use grainforce::mechanics::network::{equilibrium_rank, network_stats};
 use grainforce::score::{ScoredContact, Side, score_state};
@@ -92,10 +92,7 @@ fn params(normal: NormalLaw) -> CemParams {
 
 /// Truth forces on the detected contacts of state 0.
 fn memory(contacts: &[Contact], truth: &[ScoredContact]) -> Vec<ContactForce> {
-    let key = |i: usize, j: Body| match j {
-        Body::Grain(j) if j < i => (j, Body::Grain(i)),
-        _ => (i, j),
-    };
+    let key = grainforce::score::pair_key;
     let map: BTreeMap<_, _> = truth
         .iter()
         .map(|t| {

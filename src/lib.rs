@@ -23,3 +23,4 @@ pub mod report;
 pub mod score;
 pub mod synth;
 pub mod track;
+pub mod validate;

@@ -9,6 +9,7 @@ use grainforce::config::Campaign;
 use grainforce::pipeline::campaign::{closing_report, run_campaign};
 use grainforce::pipeline::progress::{Progress, Verbosity};
 use grainforce::pipeline::run::run_experiment;
+use grainforce::validate::{ValidateOptions, ValidationConfig};
 
 /// Contact forces from speckled photographs of 2D granular assemblies.
 #[derive(Parser)]
@@ -45,6 +46,23 @@ enum Command {
         #[arg(long)]
         verbose: bool,
     },
+    /// The validation report: writes the page and figures named in the config (issue 6).
+    Validate {
+        /// The validation TOML (config/validation.toml).
+        config: PathBuf,
+        /// Small scenes (CI's regression guard, a few minutes) instead of the paper's cases.
+        #[arg(long)]
+        quick: bool,
+        /// Run only these sections (comma-separated; cached ones still appear on the page).
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
+        /// Recompute these sections even when cached (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        fresh: Vec<String>,
+        /// Recompute every section.
+        #[arg(long)]
+        fresh_all: bool,
+    },
     /// Score a result folder against a synthetic experiment's truth (writes score.csv).
     Score {
         /// An experiment's result folder (holds contacts.csv and grains.csv).
@@ -73,6 +91,29 @@ fn score(result_dir: PathBuf, truth: PathBuf) -> anyhow::Result<ExitCode> {
     print!("{s}");
     println!("written {}", result_dir.join("score.csv").display());
     Ok(ExitCode::SUCCESS)
+}
+
+fn validate(config: PathBuf, opts: ValidateOptions) -> anyhow::Result<ExitCode> {
+    let c = ValidationConfig::load(&config)?;
+    let s = grainforce::validate::run(&c, &opts)?;
+    println!(
+        "written {} ({} sections, {} targets not met)",
+        s.doc.display(),
+        s.sections,
+        s.unmet_targets
+    );
+    for f in &s.failed_sections {
+        println!("section FAILED: {f} (see the page; run again to retry it)");
+    }
+    for f in &s.failed_required {
+        println!("required check FAILED: {f}");
+    }
+    let ok = s.failed_sections.is_empty() && s.failed_required.is_empty();
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
 
 fn synth(config: PathBuf, out: PathBuf, max_snapshots: Option<usize>) -> anyhow::Result<()> {
@@ -121,6 +162,21 @@ fn main() -> ExitCode {
             run(campaign, out, v)
         }
         Command::Score { result_dir, truth } => score(result_dir, truth),
+        Command::Validate {
+            config,
+            quick,
+            only,
+            fresh,
+            fresh_all,
+        } => validate(
+            config,
+            ValidateOptions {
+                quick,
+                fresh,
+                fresh_all,
+                only,
+            },
+        ),
     };
     match result {
         Ok(code) => code,

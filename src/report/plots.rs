@@ -394,14 +394,17 @@ pub struct LineChart<'a> {
     pub y_range: Option<(f64, f64)>,
     /// Logarithmic x axis (non-positive x are left out).
     pub log_x: bool,
+    /// Logarithmic y axis (non-positive y are left out; `y_range` is then in log10 units).
+    pub log_y: bool,
     pub legend: SeriesLabelPosition,
 }
 
 /// The runs of consecutive plottable points of a series, x already on the axis' scale.
-fn runs(s: &Series, log_x: bool) -> Vec<Vec<(f64, f64)>> {
+fn runs(s: &Series, log_x: bool, log_y: bool) -> Vec<Vec<(f64, f64)>> {
     let mut out: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
     for (&x, &y) in s.x.iter().zip(s.y) {
         let x = if log_x { x.log10() } else { x };
+        let y = if log_y { y.log10() } else { y };
         if x.is_finite() && y.is_finite() {
             out.last_mut().expect("never empty").push((x, y));
         } else if !out.last().expect("never empty").is_empty() {
@@ -437,9 +440,21 @@ fn log_label(v: f64) -> String {
     }
 }
 
+/// Tick label of a linear axis: fixed point for ordinary magnitudes, exponent otherwise.
+fn linear_label(v: f64) -> String {
+    let a = v.abs();
+    if a != 0.0 && !(1e-2..1e4).contains(&a) {
+        format!("{v:.1e}")
+    } else {
+        let s = format!("{v:.3}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    }
+}
+
 /// Draw a line chart.
 pub fn line_chart(path: &Path, c: &LineChart) -> Result<(), ReportError> {
-    let all: Vec<Vec<Vec<(f64, f64)>>> = c.series.iter().map(|s| runs(s, c.log_x)).collect();
+    let all: Vec<Vec<Vec<(f64, f64)>>> =
+        c.series.iter().map(|s| runs(s, c.log_x, c.log_y)).collect();
     let points = || all.iter().flatten().flatten();
     let xr = span(points().map(|p| p.0), 0.02);
     let yr = c
@@ -459,6 +474,13 @@ pub fn line_chart(path: &Path, c: &LineChart) -> Result<(), ReportError> {
                 format!("{v:.3}")
             }
         };
+        let y_fmt = |v: &f64| {
+            if c.log_y {
+                log_label(*v)
+            } else {
+                linear_label(*v)
+            }
+        };
         chart
             .configure_mesh()
             .x_desc(c.x_label)
@@ -466,6 +488,7 @@ pub fn line_chart(path: &Path, c: &LineChart) -> Result<(), ReportError> {
             .label_style((FAMILY, 15))
             .axis_desc_style((FAMILY, 17))
             .x_label_formatter(&x_fmt)
+            .y_label_formatter(&y_fmt)
             .draw()?;
         for (s, runs) in c.series.iter().zip(&all) {
             let style = rgb(s.colour).stroke_width(s.width);
@@ -559,6 +582,7 @@ pub fn stress_evolution(
             series,
             y_range: None,
             log_x: false,
+            log_y: false,
             legend: SeriesLabelPosition::UpperLeft,
         },
     )
@@ -624,6 +648,7 @@ pub fn equilibrium_cdf(path: &Path, methods: &[MethodValues]) -> Result<(), Repo
             series,
             y_range: Some((0.0, 1.02)),
             log_x: true,
+            log_y: false,
             legend: SeriesLabelPosition::UpperLeft,
         },
     )
@@ -673,6 +698,7 @@ pub fn pearson_evolution(
             series,
             y_range: Some((lowest - 0.02, 1.02)),
             log_x: false,
+            log_y: false,
             legend: SeriesLabelPosition::LowerRight,
         },
     )
@@ -941,9 +967,9 @@ mod tests {
             markers: false,
         };
         assert_eq!(
-            runs(&s, false),
+            runs(&s, false, false),
             vec![vec![(1.0, 1.0)], vec![(3.0, 3.0), (4.0, 4.0)]]
         );
-        assert_eq!(runs(&s, true)[1][1], (4f64.log10(), 4.0));
+        assert_eq!(runs(&s, true, false)[1][1], (4f64.log10(), 4.0));
     }
 }

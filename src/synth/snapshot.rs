@@ -13,7 +13,7 @@
 //! strains, the inertial number of the wall strain rates, the distance from equilibrium of
 //! the true forces, machine and Weber stresses (Pa), and the network statistics.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::fs::OpenOptions;
 use std::path::{Path, PathBuf};
 
@@ -61,7 +61,7 @@ impl Camera {
 }
 
 /// A row of `truth/states.csv`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StateRow {
     pub state: usize,
     pub image: String,

@@ -255,6 +255,24 @@ pub fn run_text(
     })
 }
 
+/// Whether `dir` holds a finished run of the TOML file `config` (nothing is written: several
+/// readers may share a finished experiment).
+pub fn is_finished(config: &Path, dir: &Path) -> Result<bool, SynthError> {
+    let name = config.display().to_string();
+    let text = std::fs::read_to_string(config).map_err(|source| ConfigError::Read {
+        path: name.clone(),
+        source,
+    })?;
+    let cfg = SynthConfig::parse(&text, &name)?;
+    Ok(match Checkpoint::load(dir)? {
+        Some(cp) => {
+            let stored = SynthConfig::parse(&cp.config_text, &name)?;
+            cp.loading.finished && stored == cfg
+        }
+        None => false,
+    })
+}
+
 /// [`run_text`] on a TOML file.
 pub fn run(config: &Path, dir: &Path, opts: SynthOptions) -> Result<SynthSummary, SynthError> {
     let name = config.display().to_string();

@@ -195,6 +195,9 @@ impl Context {
             )
         })?;
         let dir = self.profile.work.join("scenes").join(name);
+        if crate::synth::is_finished(config, &dir)? {
+            return Ok(dir);
+        }
         std::fs::create_dir_all(&dir)?;
         let opts = crate::synth::SynthOptions::default();
         let s = crate::synth::run(config, &dir, opts)?;

@@ -62,6 +62,9 @@ enum Command {
         /// Recompute every section.
         #[arg(long)]
         fresh_all: bool,
+        /// Write the page, figures/ and work/ into this folder instead of the config's paths.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Score a result folder against a synthetic experiment's truth (writes score.csv).
     Score {
@@ -168,6 +171,7 @@ fn main() -> ExitCode {
             only,
             fresh,
             fresh_all,
+            out,
         } => validate(
             config,
             ValidateOptions {
@@ -175,6 +179,7 @@ fn main() -> ExitCode {
                 fresh,
                 fresh_all,
                 only,
+                out,
             },
         ),
     };

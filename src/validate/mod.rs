@@ -87,6 +87,18 @@ impl ValidationConfig {
     }
 }
 
+impl Profile {
+    /// The same profile writing into `dir` (page, figures/ and work/) instead of its own paths.
+    pub fn redirected(&self, dir: &Path) -> Profile {
+        Profile {
+            doc: dir.join("VALIDATION.md"),
+            figures: dir.join("figures"),
+            work: dir.join("work"),
+            scenes: self.scenes.clone(),
+        }
+    }
+}
+
 /// A profile with its relative paths made relative to `base`.
 fn anchored(p: Profile, base: &Path) -> Profile {
     let at = |q: PathBuf| if q.is_absolute() { q } else { base.join(q) };
@@ -250,6 +262,8 @@ pub struct ValidateOptions {
     pub fresh_all: bool,
     /// Run only these sections (the page still shows every cached one).
     pub only: Vec<String>,
+    /// Write page, figures and work here instead of the profile's paths.
+    pub out: Option<PathBuf>,
 }
 
 /// The outcome: the page written, and the checks that failed.
@@ -267,16 +281,29 @@ pub fn run(
     config: &ValidationConfig,
     opts: &ValidateOptions,
 ) -> Result<ValidateSummary, ValidateError> {
-    let names: Vec<&str> = SECTIONS.iter().map(|s| s.0).collect();
+    run_sections(config, opts, SECTIONS)
+}
+
+/// [`run`] over a given list of sections.
+fn run_sections(
+    config: &ValidationConfig,
+    opts: &ValidateOptions,
+    sections: &[(&str, SectionFn)],
+) -> Result<ValidateSummary, ValidateError> {
+    let names: Vec<&str> = sections.iter().map(|s| s.0).collect();
     for n in opts.only.iter().chain(&opts.fresh) {
         if !names.contains(&n.as_str()) {
             return Err(ValidateError::UnknownSection(n.clone(), names.join(", ")));
         }
     }
-    let profile = if opts.quick {
+    let chosen = if opts.quick {
         &config.quick
     } else {
         &config.full
+    };
+    let profile = &match &opts.out {
+        Some(dir) => chosen.redirected(dir),
+        None => chosen.clone(),
     };
     let ctx = Context {
         quick: opts.quick,
@@ -285,7 +312,7 @@ pub fn run(
     let cache = profile.work.join("sections");
     std::fs::create_dir_all(&cache).map_err(|e| IoError::io(&cache, e))?;
     let mut done: Vec<(String, Result<Section, String>)> = Vec::new();
-    for &(name, f) in SECTIONS {
+    for &(name, f) in sections {
         let file = cache.join(format!("{name}.json"));
         let wanted = opts.only.is_empty() || opts.only.iter().any(|o| o == name);
         let fresh = opts.fresh_all || opts.fresh.iter().any(|o| o == name);
@@ -478,6 +505,97 @@ mod tests {
         let back: Section = toml::from_str(&cache_text(&s)).unwrap();
         assert_eq!(back.checks[0].paper.as_deref(), Some("0.97"));
         assert_eq!(back.markdown, s.markdown);
+    }
+
+    fn good(_: &Context) -> anyhow::Result<Section> {
+        Ok(Section {
+            title: "Good".into(),
+            markdown: "fine\n".into(),
+            checks: vec![Check::required("a", 1.0, Limit::AtMost(2.0))],
+            seconds: 0.0,
+        })
+    }
+
+    fn bad(_: &Context) -> anyhow::Result<Section> {
+        anyhow::bail!("the scene exploded")
+    }
+
+    fn regressed(_: &Context) -> anyhow::Result<Section> {
+        Ok(Section {
+            title: "Regressed".into(),
+            markdown: String::new(),
+            checks: vec![
+                Check::required("b", 3.0, Limit::AtMost(2.0)),
+                Check::target("c", 3.0, Limit::AtMost(2.0)),
+            ],
+            seconds: 0.0,
+        })
+    }
+
+    fn config_in(dir: &Path) -> ValidationConfig {
+        let p = Profile {
+            doc: dir.join("V.md"),
+            figures: dir.join("fig"),
+            work: dir.join("work"),
+            scenes: BTreeMap::new(),
+        };
+        ValidationConfig {
+            full: p.clone(),
+            quick: p,
+        }
+    }
+
+    #[test]
+    fn a_failed_section_is_written_as_failed_and_the_others_still_run() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = config_in(dir.path());
+        let secs: &[(&str, SectionFn)] = &[("bad", bad), ("good", good), ("regressed", regressed)];
+        let s = run_sections(&c, &ValidateOptions::default(), secs).unwrap();
+        assert_eq!(s.failed_sections, vec!["bad".to_string()]);
+        assert_eq!(s.failed_required, vec!["regressed: b".to_string()]);
+        assert_eq!(s.unmet_targets, 1);
+        let page = std::fs::read_to_string(dir.path().join("V.md")).unwrap();
+        assert!(page.contains("the scene exploded"), "{page}");
+        assert!(
+            page.contains("## Good") && page.contains("**NO (regression)**"),
+            "{page}"
+        );
+    }
+
+    #[test]
+    fn cached_sections_are_reused_until_fresh_is_asked() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = config_in(dir.path());
+        run_sections(&c, &ValidateOptions::default(), &[("s", good)]).unwrap();
+        // The same name now backed by a failing function: the cache answers.
+        let again = run_sections(&c, &ValidateOptions::default(), &[("s", bad)]).unwrap();
+        assert!(again.failed_sections.is_empty());
+        let fresh = ValidateOptions {
+            fresh: vec!["s".into()],
+            ..ValidateOptions::default()
+        };
+        let redone = run_sections(&c, &fresh, &[("s", bad)]).unwrap();
+        assert_eq!(redone.failed_sections, vec!["s".to_string()]);
+        let unknown = ValidateOptions {
+            only: vec!["nope".into()],
+            ..ValidateOptions::default()
+        };
+        assert!(matches!(
+            run_sections(&c, &unknown, &[("s", good)]),
+            Err(ValidateError::UnknownSection(..))
+        ));
+    }
+
+    #[test]
+    fn a_malformed_config_names_the_file_and_the_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("v.toml");
+        std::fs::write(&path, "[full]\ndoc = \"a\"\nfigs = \"b\"\n").unwrap();
+        let e = ValidationConfig::load(&path).unwrap_err().to_string();
+        assert!(e.contains("v.toml") && e.contains("figs"), "{e}");
+        let shipped = ValidationConfig::load(Path::new("config/validation.toml")).unwrap();
+        assert!(shipped.quick.scenes.contains_key("kappa1000"));
+        assert!(shipped.full.doc.ends_with("docs/VALIDATION.md"));
     }
 
     #[test]

@@ -1,6 +1,8 @@
 //! Detection on the shipped sample experiment (200 MD grains, radii 25-62 px, in contact along
-//! many neighbours with tiny overlaps and small voids): grains found within 1 px, none spurious,
-//! and the trusted grains' centres and radii to sub-pixel accuracy against the truth (state 0).
+//! many neighbours with tiny overlaps and small voids, one touching the top wall): every grain
+//! found within 1 px and trusted, none spurious, and centres and radii to sub-pixel accuracy
+//! against the truth (state 0), over all grains and over those of radius >= 30 px (the issue's
+//! accuracy target).
 
 use std::path::Path;
 
@@ -50,11 +52,17 @@ fn every_sample_grain_is_found_to_sub_pixel_accuracy() {
     assert_eq!(truth.len(), 200);
     let mut missed = Vec::new();
     let (mut centre, mut radius) = (Vec::new(), Vec::new());
+    // the issue's accuracy target is for radii >= 30 px
+    let mut big = (Vec::new(), Vec::new());
     for t in &truth {
         match nearest(t, &det.grains).filter(|(_, d)| *d <= 1.0) {
             Some((g, d)) if g.flags.trusted() => {
                 centre.push(d);
                 radius.push(g.radius - t[2]);
+                if t[2] >= 30.0 {
+                    big.0.push(d);
+                    big.1.push(g.radius - t[2]);
+                }
             }
             Some(_) => {}
             None => missed.push(*t),
@@ -66,19 +74,32 @@ fn every_sample_grain_is_found_to_sub_pixel_accuracy() {
         .filter(|g| !truth.iter().any(|t| (g.u - t[0]).hypot(g.v - t[1]) <= 1.0))
         .collect();
     let trusted = centre.len();
+    let (big_centre, big_radius) = (rms(&big.0), rms(&big.1));
     let (centre, radius) = (rms(&centre), rms(&radius));
     eprintln!(
         "{} detections, {} missed, {} spurious, {} trusted: centre RMS {centre:.4} px, \
-         radius RMS {radius:.4} px",
+         radius RMS {radius:.4} px; the {} of radius >= 30 px: centre RMS {big_centre:.4} px, \
+         radius RMS {big_radius:.4} px",
         det.grains.len(),
         missed.len(),
         spurious.len(),
         trusted,
+        big.0.len(),
     );
-    // the goal is every grain and centre RMS <= 0.05 px; reached: one grain missed (r 25 px,
-    // touching the top wall and its neighbours), centre RMS 0.090 px (one grain 0.98 px off)
-    assert!(missed.len() <= 1, "missed {missed:?}");
+    // reached: every grain found and trusted; centre RMS 0.056 px over all, 0.035 px for
+    // radii >= 30 px (the issue's <= 0.05); radius RMS 0.030 px, 0.019 px for radii >= 30 px;
+    // the r = 25 px grains boxed in by neighbours show least rim and err most (up to 0.35 px)
+    assert!(missed.is_empty(), "missed {missed:?}");
+    assert_eq!(trusted, truth.len(), "grains found but not trusted");
     assert!(spurious.is_empty(), "spurious {spurious:?}");
-    assert!(centre <= 0.1, "centre RMS {centre} px");
-    assert!(radius <= 0.1, "radius RMS {radius} px");
+    assert!(
+        big_centre <= 0.04,
+        "centre RMS {big_centre} px (radii >= 30 px)"
+    );
+    assert!(
+        big_radius <= 0.025,
+        "radius RMS {big_radius} px (radii >= 30 px)"
+    );
+    assert!(centre <= 0.06, "centre RMS {centre} px");
+    assert!(radius <= 0.035, "radius RMS {radius} px");
 }

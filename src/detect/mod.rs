@@ -382,15 +382,22 @@ fn refine_round(
     (0..est.len())
         .into_par_iter()
         .map(|i| {
-            // a candidate still unrefined that fails with the usual band gets one of half its
-            // radius (the distance map of a grain cut by a deep speckle bay can put it far
-            // off); the wide band first would end its rays on the neighbours of a dense packing
+            // a candidate still unrefined that fails with the usual band gets a narrower one
+            // (a small grain boxed in by its neighbours and a wall shows its rim on short rays
+            // only), then one of half its radius (the distance map of a grain cut by a deep
+            // speckle bay can put it far off); the wide band first would end its rays on the
+            // neighbours of a dense packing
+            let short = RayParams {
+                band_px: 0.7 * params.band_px,
+                band_per_radius: 0.0,
+                ..*params
+            };
             let wide = RayParams {
                 band_per_radius: 0.5,
                 ..*params
             };
             let tries: &[RayParams] = if est[i].fit.is_none() {
-                &[*params, wide]
+                &[*params, short, wide]
             } else {
                 &[*params]
             };
@@ -426,12 +433,17 @@ fn deduplicate(mut est: Vec<Estimate>, min_radius: f64) -> Vec<Estimate> {
     kept
 }
 
+/// Refinement rounds against the refined neighbours: each frees the rays near contacts that
+/// the previous round's rims still blocked or biased (on the shipped sample the second round
+/// takes the centre error RMS from 0.089 to 0.056 px; a third changes it by < 0.001 px).
+const NARROW_ROUNDS: usize = 2;
+
 /// Detect the grains of a picture; `region` (the inside of the walls) limits the search.
 /// `opts` must be valid ([`DetectOptions::validate`]). Candidates under twice the minimum
 /// radius whose rim cannot be refined are dropped (necks and pores of the coarse mask); larger
-/// ones are kept, flagged `unrefined`. Two refinement rounds: the first
-/// against the coarse neighbours (wide band, wide clearance), the second against the refined
-/// ones (narrow band, 1 px clearance), which frees the rays near contacts.
+/// ones are kept, flagged `unrefined`. Refinement rounds: the first
+/// against the coarse neighbours (wide band, wide clearance), then [`NARROW_ROUNDS`] against
+/// the refined ones (narrow band, 1 px clearance), which free the rays near contacts.
 pub fn detect(
     pic: &Picture,
     region: Option<&Region>,
@@ -467,10 +479,13 @@ pub fn detect(
         clearance_px: 1.0,
         ..wide
     };
-    let mut second = deduplicate(
-        refine_round(pic, &first, region, &narrow),
-        opts.min_radius_px,
-    );
+    let mut second = first;
+    for _ in 0..NARROW_ROUNDS {
+        second = deduplicate(
+            refine_round(pic, &second, region, &narrow),
+            opts.min_radius_px,
+        );
+    }
     // a small candidate whose rim shows no clean edge is a neck or pore of the coarse mask
     second.retain(|e| e.fit.is_some() || e.coarse.r >= 2.0 * opts.min_radius_px);
     let mut grains: Vec<DetectedGrain> = second

@@ -9,13 +9,9 @@ use std::path::Path;
 
 fn cem_section(work: &Path) -> Section {
     let config = ValidationConfig::load(Path::new("config/validation.toml")).unwrap();
-    let mut profile = config.quick;
-    profile.doc = work.join("VALIDATION.md");
-    profile.figures = work.join("figures");
-    profile.work = work.to_path_buf();
     let ctx = Context {
         quick: true,
-        profile,
+        profile: config.quick.redirected(work),
     };
     let (_, section) = SECTIONS
         .iter()

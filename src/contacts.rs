@@ -7,7 +7,8 @@
 //! largest interaction distance, so detection is O(N) instead of the O(N^2) of all pairs.
 //!
 //! The perturbation tool of the paper's Fig. 6 ([`add_contacts`], [`remove_contacts`]) adds
-//! the nearest non-contacts or removes random contacts, to measure how inferred forces react
+//! the nearest non-contacts, removes the loosest contacts ([`remove_loosest_contacts`], as a
+//! smaller threshold would) or random ones, to measure how inferred forces react
 //! to a badly detected network.
 
 use crate::frame::{Body, Contact, Grain, WallSide, Walls};
@@ -279,6 +280,26 @@ pub fn remove_contacts(
     })
 }
 
+/// Remove `percent` % of the contacts, the loosest first (largest surface gap, i.e. smallest
+/// overlap), as a smaller detection threshold would; the kept contacts stay in their order.
+pub fn remove_loosest_contacts(
+    contacts: &[Contact],
+    percent: f64,
+) -> Result<Perturbed, ContactError> {
+    let n_remove = perturbation_count(contacts.len(), percent)?;
+    let mut by_gap: Vec<usize> = (0..contacts.len()).collect();
+    by_gap.sort_by(|&a, &b| contacts[b].gap.total_cmp(&contacts[a].gap).then(a.cmp(&b)));
+    let mut removed = vec![false; contacts.len()];
+    for &k in &by_gap[..n_remove] {
+        removed[k] = true;
+    }
+    let kept: Vec<usize> = (0..contacts.len()).filter(|k| !removed[*k]).collect();
+    Ok(Perturbed {
+        contacts: kept.iter().map(|&k| contacts[k]).collect(),
+        origin: kept.into_iter().map(Some).collect(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -414,5 +435,20 @@ mod tests {
             assert_eq!(*k, c[o.unwrap()]);
         }
         assert!(a.origin.windows(2).all(|w| w[0] < w[1]));
+    }
+
+    #[test]
+    fn removing_the_loosest_contacts_keeps_the_tightest() {
+        let (_, c) = lattice();
+        let p = remove_loosest_contacts(&c, 30.0).unwrap();
+        assert_eq!(
+            p.contacts.len(),
+            c.len() - (c.len() as f64 * 0.3).round() as usize
+        );
+        let loosest_kept = p.contacts.iter().map(|c| c.gap).fold(f64::MIN, f64::max);
+        let removed = c.iter().filter(|a| !p.contacts.contains(a));
+        assert!(removed.into_iter().all(|r| r.gap >= loosest_kept));
+        assert!(p.origin.windows(2).all(|w| w[0] < w[1]));
+        assert!(remove_loosest_contacts(&c, -1.0).is_err());
     }
 }

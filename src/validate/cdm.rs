@@ -14,7 +14,7 @@
 //! study alone runs its solves one at a time, so that its times are comparable.
 
 use super::{Check, Context, Limit, Section, number};
-use crate::contacts::{Perturbed, add_contacts, remove_contacts};
+use crate::contacts::{Perturbed, add_contacts, remove_contacts, remove_loosest_contacts};
 use crate::forces::cdm::elastic::{ElasticOptions, elastic_network};
 use crate::forces::cdm::ensemble::{Ensemble, compatible_mean, sample};
 use crate::forces::cdm::start::{combine, history};
@@ -604,36 +604,51 @@ fn fixed_forces(case: &Case, plan: &Plan) -> anyhow::Result<Vec<(Run, Run)>> {
         .collect()
 }
 
+/// How a network was made wrong.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Wrong {
+    /// The nearest non-contacts added (a larger detection threshold).
+    Added,
+    /// The loosest contacts removed (a smaller detection threshold): the paper's procedure.
+    Loosest,
+    /// Random contacts removed, this trial's seed.
+    Random(u64),
+}
+
 /// One perturbed network of a case's isotropic state and CDM's solution on it.
 struct Perturbation {
     /// Signed percentage: positive added, negative removed.
     percent: f64,
+    wrong: Wrong,
     net: Perturbed,
     run: Run,
     score: ForceScore,
 }
 
-/// Fig. 6: the isotropic state with contacts added (nearest non-contacts) or removed (random,
-/// several trials), solved from zero.
+/// Fig. 6: the isotropic state with contacts added or removed (by threshold, and at random
+/// over several trials), solved from zero.
 fn perturbations(case: &Case, plan: &Plan) -> anyhow::Result<Vec<Perturbation>> {
     let st = case.isotropic();
     let walls = st.machine.walls();
-    let mut jobs: Vec<(f64, u64)> = plan.percents.iter().map(|&p| (p, 0)).collect();
+    let mut jobs: Vec<(f64, Wrong)> = Vec::new();
     for &p in &plan.percents {
-        jobs.extend((0..plan.removal_trials).map(|t| (-p, t)));
+        jobs.push((p, Wrong::Added));
+        jobs.push((-p, Wrong::Loosest));
+        jobs.extend((0..plan.removal_trials).map(|t| (-p, Wrong::Random(t))));
     }
     jobs.par_iter()
-        .map(|&(percent, trial)| {
-            let net = if percent > 0.0 {
-                add_contacts(&st.grains, &walls, &st.contacts, percent)?
-            } else {
-                remove_contacts(&st.contacts, -percent, trial)?
+        .map(|&(percent, wrong)| {
+            let net = match wrong {
+                Wrong::Added => add_contacts(&st.grains, &walls, &st.contacts, percent)?,
+                Wrong::Loosest => remove_loosest_contacts(&st.contacts, -percent)?,
+                Wrong::Random(seed) => remove_contacts(&st.contacts, -percent, seed)?,
             };
             let p = st.problem(&net.contacts, case.material);
             let run = solve_run(&p, &Seed::zero(net.contacts.len()), &plan.options)?;
             let score = score_common(&run.forces, &net, &st.truth);
             Ok(Perturbation {
                 percent,
+                wrong,
                 net,
                 run,
                 score,
@@ -1000,10 +1015,14 @@ fn fixed_figure(
     )
 }
 
-/// The r_n of each perturbation percentage (removals averaged over trials), signed x.
-fn perturbation_curve(p: &[Perturbation], r_n0: f64) -> (Vec<f64>, Vec<f64>) {
+/// The r_n of each perturbation percentage (trials averaged), signed x, the unperturbed
+/// network at 0: by threshold (added and loosest removed) or at random (removed).
+fn perturbation_curve(p: &[Perturbation], r_n0: f64, random: bool) -> (Vec<f64>, Vec<f64>) {
     let mut by: BTreeMap<i64, Vec<f64>> = BTreeMap::new();
-    for q in p {
+    for q in p
+        .iter()
+        .filter(|q| matches!(q.wrong, Wrong::Random(_)) == random)
+    {
         by.entry((q.percent * 100.0).round() as i64)
             .or_default()
             .push(q.score.r_n);
@@ -1047,31 +1066,49 @@ fn push_breakdowns<'a>(c: &mut LineChart<'a>, marks: &'a (Vec<f64>, Vec<f64>)) {
     ));
 }
 
+/// A case's two Fig. 6 curves: by threshold and at random.
+struct WrongCurves {
+    threshold: (Vec<f64>, Vec<f64>),
+    random: (Vec<f64>, Vec<f64>),
+    /// r_n on the true network.
+    r_n0: f64,
+}
+
+impl WrongCurves {
+    fn breakdowns(&self) -> [Vec<(f64, f64)>; 2] {
+        [&self.threshold, &self.random].map(|c| breakdowns(&c.0, &c.1, 0.0, self.r_n0))
+    }
+}
+
 /// Fig. 6 with item 6's breakdown points: r_n against the signed percentage of wrong contacts.
 fn perturbation_figure(
     ctx: &Context,
     cases: &[Case],
-    curves: &[(Vec<f64>, Vec<f64>)],
-    r_n0: &[f64],
+    curves: &[WrongCurves],
 ) -> anyhow::Result<String> {
-    let marks = markers(
-        curves
-            .iter()
-            .zip(r_n0)
-            .flat_map(|(c, &r)| breakdowns(&c.0, &c.1, 0.0, r)),
-    );
+    let marks = markers(curves.iter().flat_map(|c| c.breakdowns().concat()));
     let mut c = chart(
         "CDM r_n against wrong contacts (paper Fig. 6): removed < 0 < added",
         "contacts added (+) or removed (-), % of the true network",
         "Pearson r_n on the common contacts",
     );
     for (k, (case, d)) in cases.iter().zip(curves).enumerate() {
+        let kappa = number(case.kappa);
+        let col = KAPPA_COLOURS[k];
         c.series.push(series(
-            format!("kappa {}", number(case.kappa)),
-            &d.0,
-            &d.1,
-            KAPPA_COLOURS[k],
+            format!("by threshold, kappa {kappa}"),
+            &d.threshold.0,
+            &d.threshold.1,
+            col,
             false,
+            true,
+        ));
+        c.series.push(series(
+            format!("removed at random, kappa {kappa}"),
+            &d.random.0,
+            &d.random.1,
+            col,
+            true,
             true,
         ));
     }
@@ -1521,28 +1558,52 @@ fn contacts_part(
     checks: &mut Vec<Check>,
 ) -> anyhow::Result<()> {
     md.push_str("### Wrong contacts: added and removed (Fig. 6), where CDM breaks down\n\n");
-    let r_n0: Vec<f64> = r
+    let curves: Vec<WrongCurves> = r
         .cases
         .iter()
         .zip(&r.strain.runs)
-        .map(|(c, runs)| score_forces(&runs[0].0.forces, &c.isotropic().truth).r_n)
+        .zip(&r.perturbations)
+        .map(|((c, runs), p)| {
+            let r_n0 = score_forces(&runs[0].0.forces, &c.isotropic().truth).r_n;
+            WrongCurves {
+                threshold: perturbation_curve(p, r_n0, false),
+                random: perturbation_curve(p, r_n0, true),
+                r_n0,
+            }
+        })
         .collect();
-    let curves: Vec<(Vec<f64>, Vec<f64>)> = r
-        .perturbations
+    md.push_str(&perturbation_figure(ctx, &r.cases, &curves)?);
+    let xs = &curves[0].threshold.0;
+    let head: Vec<String> = xs
         .iter()
-        .zip(&r_n0)
-        .map(|(p, &r0)| perturbation_curve(p, r0))
+        .map(|x| {
+            if *x == 0.0 {
+                "0".into()
+            } else {
+                format!("{x:+} %")
+            }
+        })
         .collect();
-    md.push_str(&perturbation_figure(ctx, &r.cases, &curves, &r_n0)?);
-    md.push_str(
-        "\nIsotropic state, zero start. Added contacts are the nearest non-contacts (as a larger \
-         detection threshold would give); removed ones are random (mean over trials). r_n is on \
-         the contacts common to both networks, against the truth.\n\n\
-         | kappa | -30 % | -20 % | -10 % | -5 % | -2 % | -1 % | 0 | +1 % | +2 % | +5 % | +10 % | +20 % | +30 % | not converged | breakdown (first change > 0.02) |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    let _ = write!(
+        md,
+        "\nIsotropic state, zero start. By threshold: the nearest non-contacts added (a larger \
+         detection threshold) or the loosest contacts removed (a smaller one), as in the paper; \
+         at random: random contacts removed (mean of {} trials). r_n is on the contacts common to \
+         both networks, against the truth; non-converged solves are counted, not dropped.\n\n\
+         | kappa | wrong contacts | {} | not converged | breakdown (first change > {RN_TOLERANCE}) |\n|---|---|{}---|---|\n",
+        r.perturbations[0]
+            .iter()
+            .filter_map(|q| match q.wrong {
+                Wrong::Random(seed) => Some(seed + 1),
+                _ => None,
+            })
+            .max()
+            .unwrap_or(0),
+        head.join(" | "),
+        "---|".repeat(head.len())
     );
     for (k, case) in r.cases.iter().enumerate() {
-        contacts_row(case, &curves[k], r_n0[k], &r.perturbations[k], md, checks);
+        contacts_rows(case, xs, &curves[k], &r.perturbations[k], md, checks);
     }
     md.push_str(
         "\nThe paper finds r_n unchanged up to 4-5 % of wrong contacts both ways and a sudden \
@@ -1551,48 +1612,64 @@ fn contacts_part(
     strength_part(ctx, r, md, checks)
 }
 
-fn contacts_row(
+/// The table rows of one case (by threshold, at random) and its +-5 % checks.
+fn contacts_rows(
     case: &Case,
-    curve: &(Vec<f64>, Vec<f64>),
-    r_n0: f64,
+    xs: &[f64],
+    curves: &WrongCurves,
     p: &[Perturbation],
     md: &mut String,
     checks: &mut Vec<Check>,
 ) {
-    let cells: Vec<String> = curve.1.iter().map(|v| format!("{v:.3}")).collect();
-    let failed = p.iter().filter(|q| !q.run.all_converged()).count();
-    let marks = breakdowns(&curve.0, &curve.1, 0.0, r_n0);
-    let text: Vec<String> = marks.iter().map(|m| format!("{:+} %", m.0)).collect();
-    let _ = writeln!(
-        md,
-        "| {} | {} | {failed}/{} | {} |",
-        number(case.kappa),
-        cells.join(" | "),
-        p.len(),
-        if text.is_empty() {
-            "none".into()
-        } else {
-            text.join(", ")
-        }
-    );
-    let at5 = curve
-        .0
-        .iter()
-        .zip(&curve.1)
-        .filter(|(x, _)| x.abs() <= 5.0)
-        .map(|(_, y)| (y - r_n0).abs())
-        .fold(0.0, f64::max);
-    checks.push(
-        Check::target(
-            format!(
-                "kappa {}: largest r_n change with up to 5 % contacts added or removed",
-                number(case.kappa)
-            ),
-            at5,
-            Limit::AtMost(RN_TOLERANCE),
-        )
-        .paper("unchanged up to 4-5 %"),
-    );
+    let kappa = number(case.kappa);
+    let marks = curves.breakdowns();
+    for (k, (label, curve)) in [
+        ("by threshold", &curves.threshold),
+        ("at random", &curves.random),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let cells: Vec<String> = xs
+            .iter()
+            .map(|x| match curve.0.iter().position(|v| v == x) {
+                Some(i) => format!("{:.3}", curve.1[i]),
+                None => String::new(),
+            })
+            .collect();
+        let mine: Vec<&Perturbation> = p
+            .iter()
+            .filter(|q| matches!(q.wrong, Wrong::Random(_)) == (k == 1))
+            .collect();
+        let failed = mine.iter().filter(|q| !q.run.all_converged()).count();
+        let text: Vec<String> = marks[k].iter().map(|m| format!("{:+} %", m.0)).collect();
+        let _ = writeln!(
+            md,
+            "| {kappa} | {label} | {} | {failed}/{} | {} |",
+            cells.join(" | "),
+            mine.len(),
+            if text.is_empty() {
+                "none".into()
+            } else {
+                text.join(", ")
+            }
+        );
+        let at5 = curve
+            .0
+            .iter()
+            .zip(&curve.1)
+            .filter(|(x, _)| x.abs() <= 5.0)
+            .map(|(_, y)| (y - curves.r_n0).abs())
+            .fold(0.0, f64::max);
+        checks.push(
+            Check::target(
+                format!("kappa {kappa}: largest r_n change, up to 5 % contacts wrong {label}"),
+                at5,
+                Limit::AtMost(RN_TOLERANCE),
+            )
+            .paper("unchanged up to 4-5 %"),
+        );
+    }
 }
 
 fn strength_part(

@@ -1,0 +1,64 @@
+//! The report's CDM section on the quick scenes (200 grains, made once under
+//! out/validation/quick/scenes and reused): its required checks hold, its headline numbers are
+//! where grainforce stands, and every figure it links is written.
+
+use grainforce::validate::{Context, SECTIONS, ValidationConfig};
+use std::path::Path;
+
+fn measured(s: &grainforce::validate::Section, what: &str) -> f64 {
+    s.checks
+        .iter()
+        .find(|c| c.what == what)
+        .unwrap_or_else(|| panic!("no check `{what}`"))
+        .measured
+}
+
+#[test]
+fn cdm_section_on_the_quick_scenes() {
+    let config = ValidationConfig::load(Path::new("config/validation.toml")).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let mut profile = config.quick.clone();
+    profile.doc = out.path().join("VALIDATION.md");
+    profile.figures = out.path().join("figures");
+    let ctx = Context {
+        quick: true,
+        profile,
+    };
+    let (_, section) = SECTIONS.iter().find(|s| s.0 == "cdm").expect("registered");
+    let s = section(&ctx).unwrap();
+
+    let failed: Vec<&str> = s
+        .checks
+        .iter()
+        .filter(|c| c.required && !c.met())
+        .map(|c| c.what.as_str())
+        .collect();
+    assert!(failed.is_empty(), "required checks failed: {failed:?}");
+
+    // Headline numbers: the zero start correlates better with stiffer packings (paper Fig. 4a),
+    // fixing one part at the truth recovers the other (Fig. 5b), and the added contacts of
+    // a 10 % over-detected network carry weak forces (Fig. 8).
+    let rn = |k: &str| measured(&s, &format!("kappa {k}: zero start, isotropic state, r_n"));
+    assert!(rn("100") < rn("1000") && rn("1000") < rn("10000"));
+    assert!(measured(&s, "kappa 1000: fn fixed at the truth, mean r_t") > 0.99);
+    assert!(measured(&s, "kappa 1000: ft fixed at the truth, mean r_n") > 0.99);
+    for k in ["100", "1000", "10000"] {
+        let weak =
+            format!("kappa {k}: +10 % contacts, fraction of added contacts carrying fn < <fn>");
+        assert!(measured(&s, &weak) > 0.5);
+    }
+
+    // Every figure the markdown links exists and is a PNG.
+    let links: Vec<&str> = s
+        .markdown
+        .split("](")
+        .skip(1)
+        .map(|t| t.split(')').next().unwrap())
+        .collect();
+    assert_eq!(links.len(), 7);
+    for l in links {
+        let png = std::fs::read(out.path().join(l)).unwrap();
+        assert_eq!(&png[1..4], b"PNG", "{l}");
+    }
+    assert!(!s.markdown.contains("NaN"), "a number is missing");
+}

@@ -14,6 +14,7 @@
 //! that it does not meet yet, so the report can say plainly where it is worse.
 
 mod table1;
+mod track;
 
 use crate::io::{IoError, atomic_write};
 use serde::{Deserialize, Serialize};
@@ -239,7 +240,8 @@ fn relative_link(doc: &Path, target: &Path) -> String {
 pub type SectionFn = fn(&Context) -> anyhow::Result<Section>;
 
 /// The report's sections, in order: (name for `--only` and the cache, function).
-pub const SECTIONS: &[(&str, SectionFn)] = &[("table1", table1::section)];
+pub const SECTIONS: &[(&str, SectionFn)] =
+    &[("table1", table1::section), ("track", track::section)];
 
 /// What to run.
 #[derive(Debug, Clone, Default)]

@@ -16,6 +16,7 @@
 mod cdm;
 mod cem;
 mod table1;
+mod track;
 
 use crate::io::{IoError, atomic_write};
 use serde::{Deserialize, Serialize};
@@ -257,6 +258,7 @@ pub const SECTIONS: &[(&str, SectionFn)] = &[
     ("table1", table1::section),
     ("cem", cem::section),
     ("cdm", cdm::section),
+    ("track", track::section),
 ];
 
 /// What to run.

@@ -543,6 +543,8 @@ mod tests {
                     ft_cem_n: Some(t.ft_n),
                     fn_cdm_n: None,
                     ft_cdm_n: None,
+                    fn_spread_n: None,
+                    ft_spread_n: None,
                 }
             })
             .collect();

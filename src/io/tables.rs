@@ -46,6 +46,12 @@ pub struct ContactRow {
     pub ft_cem_n: Option<f64>,
     pub fn_cdm_n: Option<f64>,
     pub ft_cdm_n: Option<f64>,
+    /// Spread (standard deviation) of the CDM fn and ft over randomised Gauss-Seidel orders:
+    /// the force uncertainty of the contact; empty unless `cdm.uncertainty_runs` > 0.
+    #[serde(default)]
+    pub fn_spread_n: Option<f64>,
+    #[serde(default)]
+    pub ft_spread_n: Option<f64>,
 }
 
 impl ContactRow {
@@ -69,6 +75,8 @@ impl ContactRow {
             ft_cem_n: cem.map(|f| f.ft),
             fn_cdm_n: cdm.map(|f| f.fn_),
             ft_cdm_n: cdm.map(|f| f.ft),
+            fn_spread_n: None,
+            ft_spread_n: None,
         }
     }
 }
@@ -186,13 +194,22 @@ mod tests {
             ft_cem_n: Some(-0.5),
             fn_cdm_n: None,
             ft_cdm_n: None,
+            fn_spread_n: None,
+            ft_spread_n: None,
         };
         write_csv(&p, std::slice::from_ref(&row)).unwrap();
         let text = std::fs::read_to_string(&p).unwrap();
-        assert!(
-            text.starts_with("state,i,j,x_m,y_m,nx,ny,gap_m,fn_cem_n,ft_cem_n,fn_cdm_n,ft_cdm_n\n")
-        );
-        assert!(text.trim_end().ends_with(",,"));
+        assert!(text.starts_with(
+            "state,i,j,x_m,y_m,nx,ny,gap_m,fn_cem_n,ft_cem_n,fn_cdm_n,ft_cdm_n,fn_spread_n,ft_spread_n\n"
+        ));
+        assert!(text.trim_end().ends_with(",,,,"));
+        let back: Vec<ContactRow> = read_csv(&p).unwrap();
+        assert_eq!(back, vec![row.clone()]);
+        // A table written before the spread columns existed still reads.
+        let old = text
+            .replace(",fn_spread_n,ft_spread_n\n", "\n")
+            .replace(",,,,\n", ",,\n");
+        std::fs::write(&p, old).unwrap();
         let back: Vec<ContactRow> = read_csv(&p).unwrap();
         assert_eq!(back, vec![row]);
     }

@@ -5,10 +5,22 @@
 //! ([`crate::forces::calibrate`]) -> CDM ([`crate::forces::cdm`], states in parallel) ->
 //! `grains.csv`, `contacts.csv`, `states.csv`, `plots/`, `index.md`.
 //!
-//! Resume: the kinematics and each state's CDM solution are finished through the
+//! Resume: each tracked state and each state's CDM solution are finished through the
 //! [`Ledger`]; a killed run redoes only what it had not finished (tracking, being sequential,
-//! is finished as a whole sequence). CEM and calibration are cheap and deterministic, so they
-//! are recomputed from the finished kinematics. Every table is written atomically.
+//! continues after the last state it finished, from that state's positions and references).
+//! CEM and calibration are cheap and deterministic, so they are recomputed from the finished
+//! kinematics. Every table is written atomically.
+//!
+//! Memory: detection holds one picture, tracking at most the campaign's
+//! `max_pictures_in_flight` ([`crate::track::sequence::track_sequence_from`]).
+//!
+//! Force uncertainty (beyond the paper): with `cdm.uncertainty_runs = K > 0`, each state is
+//! also solved K times with random Gauss-Seidel orders ([`cdm::ensemble::sample`]) and the
+//! standard deviation of fn and ft per contact over those K solutions (converged or not: a
+//! state's `cdm_converged` says whether its main solution is clean) goes to the
+//! `fn_spread_n`, `ft_spread_n` columns of `contacts.csv`. The spread samples the
+//! indeterminate part of the solution set: a large spread marks a force the geometry and the
+//! loads do not determine.
 //! [`super::campaign::run_campaign`] calls [`run_experiment`] once per experiment.
 
 use super::ledger::{Ledger, LedgerError, experiment_fingerprint};
@@ -33,7 +45,8 @@ use crate::mechanics::{distance_from_equilibrium, weber_stress};
 use crate::report::index::{PlotEntry, Summary, write_index};
 use crate::report::plots;
 use crate::report::states::{StateRow, stress_plot, summary};
-use crate::track::{GrainPx, Kinematics, sequence::track_sequence};
+use crate::track::sequence::{self, GrainState, track_sequence_from};
+use crate::track::{GrainPx, Kinematics, Status};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -74,6 +87,8 @@ struct StateGeometry {
 struct CdmPart {
     fn_n: f64,
     ft_n: f64,
+    fn_spread_n: Option<f64>,
+    ft_spread_n: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -88,8 +103,17 @@ struct CdmInfo {
 
 /// CEM forces per state (None where the strain window skips it).
 type CemForces = Vec<Option<Vec<ContactForce>>>;
-/// CDM forces and solver report per state.
-type CdmForces = Vec<Option<(Vec<ContactForce>, CdmInfo)>>;
+/// What CDM gave one state: forces, their spread over random orders (when asked for) and the
+/// solver's report.
+#[derive(Debug, Clone)]
+struct CdmState {
+    forces: Vec<ContactForce>,
+    spread: Option<Vec<ContactForce>>,
+    info: CdmInfo,
+}
+
+/// CDM per state.
+type CdmForces = Vec<Option<CdmState>>;
 
 /// Forces of both methods, per state, aligned with that state's contacts.
 struct Forces {
@@ -140,7 +164,14 @@ pub fn run_experiment(
 
     let n = states.len() as f64;
     let t0 = Instant::now();
-    let (rows, detect) = kinematics(e, &folder, &states, &ledger, progress)?;
+    let (rows, detect) = kinematics(
+        e,
+        &folder,
+        &states,
+        &ledger,
+        campaign.max_pictures_in_flight,
+        progress,
+    )?;
     write_csv(&dir.join("grains.csv"), &rows)?;
     let track = (t0.elapsed().as_secs_f64() - detect) / n;
     let lost = rows.iter().filter(|r| r.status == "lost").count();
@@ -175,7 +206,7 @@ pub fn run_experiment(
     let unconverged = cdm_forces
         .iter()
         .flatten()
-        .filter(|(_, i)| !i.converged)
+        .filter(|c| !c.info.converged)
         .count();
     if e.runs(Method::Cdm) {
         say(format!(
@@ -236,27 +267,34 @@ fn kinematics(
     folder: &ExperimentFolder,
     states: &[usize],
     ledger: &Ledger,
+    max_pictures: usize,
     progress: &Progress,
 ) -> Result<(Vec<GrainRow>, f64), PipelineError> {
-    const STAGE: &str = "kinematics";
-    if states.iter().all(|&s| ledger.is_done(STAGE, s)) {
-        let mut rows = Vec::new();
-        for &s in states {
-            rows.extend(ledger.read_rows::<GrainRow>(STAGE, s)?);
+    let detect = if states.iter().all(|&s| ledger.is_done(KINEMATICS, s)) {
+        0.0
+    } else if let Input::Pictures = e.input {
+        track_pictures(e, folder, states, ledger, max_pictures, progress)?
+    } else {
+        let rows = match &e.input {
+            Input::GrainsCsv(path) => read_grains_csv(path, states)?,
+            Input::DicOut(dir) => read_dic_out(e, folder, dir, states)?,
+            Input::Pictures => unreachable!("handled above"),
+        };
+        for (k, &s) in states.iter().enumerate() {
+            let of_state: Vec<&GrainRow> = rows.iter().filter(|r| r.state == k).collect();
+            ledger.finish_rows(KINEMATICS, s, &of_state)?;
         }
-        return Ok((rows, 0.0));
-    }
-    let (rows, detect) = match &e.input {
-        Input::Pictures => track_pictures(e, folder, states, progress)?,
-        Input::GrainsCsv(path) => (read_grains_csv(path, states)?, 0.0),
-        Input::DicOut(dir) => (read_dic_out(e, folder, dir, states)?, 0.0),
+        0.0
     };
-    for (k, &s) in states.iter().enumerate() {
-        let of_state: Vec<&GrainRow> = rows.iter().filter(|r| r.state == k).collect();
-        ledger.finish_rows(STAGE, s, &of_state)?;
+    let mut rows = Vec::new();
+    for &s in states {
+        rows.extend(ledger.read_rows::<GrainRow>(KINEMATICS, s)?);
     }
     Ok((rows, detect))
 }
+
+/// The ledger stage of the grain rows, one part per state.
+const KINEMATICS: &str = "kinematics";
 
 fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, PipelineError> {
     let rows: Vec<GrainRow> = read_csv(path)?;
@@ -320,17 +358,100 @@ fn read_dic_out(
     Ok(kin.grain_rows(&frame, &images))
 }
 
-/// Detection on the first selected picture, then tracking through the others; with the
-/// seconds detection took.
+/// Detection on the first selected picture, then tracking through the others, each state
+/// finished through the ledger as soon as it is tracked; a resumed run continues after the
+/// states already finished (state 0 finished means detection is not redone). Returns the
+/// seconds detection took (0 when it did not run).
 fn track_pictures(
     e: &Experiment,
     folder: &ExperimentFolder,
     states: &[usize],
+    ledger: &Ledger,
+    max_pictures: usize,
     progress: &Progress,
-) -> Result<(Vec<GrainRow>, f64), PipelineError> {
+) -> Result<f64, PipelineError> {
     let paths: Vec<&PathBuf> = states.iter().map(|&s| &folder.pictures[s]).collect();
-    let first = read_picture(paths[0])?;
-    let size = (first.width, first.height);
+    let finished = states
+        .iter()
+        .take_while(|&&s| ledger.is_done(KINEMATICS, s))
+        .count();
+    let mut done = Vec::with_capacity(finished);
+    for &s in &states[..finished] {
+        let rows: Vec<GrainRow> = ledger.read_rows(KINEMATICS, s)?;
+        done.push(rows.iter().map(grain_state_of_row).collect::<Vec<_>>());
+    }
+    let (grains, size, first, detect_seconds) = match done.first() {
+        Some(state0) => {
+            let size = image::image_dimensions(paths[0])
+                .map(|(w, h)| (w as usize, h as usize))
+                .map_err(|err| stage_error("tracking")(format!("{}: {err}", paths[0].display())))?;
+            let grains = state0
+                .iter()
+                .map(|g| GrainPx {
+                    u: g.u,
+                    v: g.v,
+                    radius: g.radius,
+                })
+                .collect();
+            (grains, size, None, 0.0)
+        }
+        None => {
+            let (grains, first, seconds) = detect_first(e, folder, states, paths[0], progress)?;
+            (grains, (first.width, first.height), Some(first), seconds)
+        }
+    };
+    let frame = PixelFrame {
+        pixel_size_m: e.pixel_size_m,
+        height_px: size.1 as f64,
+    };
+    let params = e.tracking.params(progress.shows_bars());
+    let mut first = first;
+    let load = |k: usize| {
+        let pic = match (k, first.take()) {
+            (0, Some(p)) => p,
+            _ => read_picture(paths[k]).map_err(|err| crate::track::TrackError::Load {
+                index: k,
+                message: err.to_string(),
+            })?,
+        };
+        check_size(paths[k], &pic, size).map_err(|err| crate::track::TrackError::Load {
+            index: k,
+            message: err.to_string(),
+        })?;
+        Ok(pic)
+    };
+    let finish = |k: usize, state: &[GrainState]| {
+        let rows = sequence::state_rows(k, state, &frame, &file_name(paths[k]));
+        ledger
+            .finish_rows(KINEMATICS, states[k], &rows)
+            .map_err(|err| crate::track::TrackError::Load {
+                index: k,
+                message: err.to_string(),
+            })
+    };
+    track_sequence_from(
+        paths.len(),
+        load,
+        &grains,
+        &params,
+        done,
+        max_pictures,
+        finish,
+    )
+    .map_err(|err| stage_error("tracking")(err.to_string()))?;
+    Ok(detect_seconds)
+}
+
+/// Grain detection on the first picture (inside the walls of its machine row): the grains,
+/// the picture (tracking starts from it) and the seconds it took.
+fn detect_first(
+    e: &Experiment,
+    folder: &ExperimentFolder,
+    states: &[usize],
+    path: &Path,
+    progress: &Progress,
+) -> Result<(Vec<GrainPx>, crate::track::Picture, f64), PipelineError> {
+    let first = read_picture(path)?;
     let frame = PixelFrame {
         pixel_size_m: e.pixel_size_m,
         height_px: first.height as f64,
@@ -339,10 +460,10 @@ fn track_pictures(
     let options = e.detection.options(e.pixel_size_m);
     let bar = progress.stage(&e.name, "detection", 1);
     let found = detect::detect(&first, Some(&region), &options)
-        .map_err(|err| stage_error("detection")(format!("{}: {err}", paths[0].display())))?;
+        .map_err(|err| stage_error("detection")(format!("{}: {err}", path.display())))?;
     bar.finished(1);
-    let detect_seconds = bar.done().as_secs_f64();
-    let grains: Vec<GrainPx> = found
+    let seconds = bar.done().as_secs_f64();
+    let grains = found
         .grains
         .iter()
         .map(|g| GrainPx {
@@ -351,26 +472,31 @@ fn track_pictures(
             radius: g.radius,
         })
         .collect();
-    let params = e.tracking.params(progress.shows_bars());
-    let load = |k: usize| {
-        let pic = if k == 0 {
-            first.clone()
-        } else {
-            read_picture(paths[k]).map_err(|err| crate::track::TrackError::Load {
-                index: k,
-                message: err.to_string(),
-            })?
-        };
-        check_size(paths[k], &pic, size).map_err(|err| crate::track::TrackError::Load {
-            index: k,
-            message: err.to_string(),
-        })?;
-        Ok(pic)
+    Ok((grains, first, seconds))
+}
+
+/// A finished state's grain, read back from its row (what the tracker needs to continue:
+/// position, rotation and status; the row's numbers round-trip exactly).
+fn grain_state_of_row(r: &GrainRow) -> GrainState {
+    let status = match r.status.as_str() {
+        "ok" => Status::Ok,
+        "rescued" => Status::Rescued,
+        _ => Status::Lost,
     };
-    let kin = track_sequence(paths.len(), load, &grains, &params)
-        .map_err(|err| stage_error("tracking")(err.to_string()))?;
-    let images: Vec<String> = paths.iter().map(|p| file_name(p)).collect();
-    Ok((kin.grain_rows(&frame, &images), detect_seconds))
+    let s = r.radius_m / r.radius_px;
+    GrainState {
+        u: r.x_px,
+        v: r.y_px,
+        radius: r.radius_px,
+        theta: r.theta_rad,
+        du: r.dx_m / s,
+        dv: -r.dy_m / s,
+        dtheta: r.dtheta_rad,
+        zncc: r.zncc,
+        zncc_rescue: None,
+        sigma_px: f64::NAN,
+        status,
+    }
 }
 
 /// Per state: the grains found, the machine's walls and the contact network.
@@ -534,6 +660,14 @@ fn cdm_states(
             let t0 = Instant::now();
             let result = cdm::solve(&problem, &seed, &options)
                 .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
+            let spread = match e.cdm.uncertainty_runs {
+                0 => None,
+                runs => Some(
+                    cdm::ensemble::sample(&problem, &seed, &options, runs, e.cdm.seed + 1)
+                        .map(|ensemble| member_spread(&ensemble.members, g.contacts.len()))
+                        .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?,
+                ),
+            };
             let info = CdmInfo {
                 converged: result.status == CdmStatus::Converged,
                 sweeps: result.sweeps,
@@ -545,25 +679,66 @@ fn cdm_states(
             let parts: Vec<CdmPart> = result
                 .forces
                 .iter()
-                .map(|f| CdmPart {
+                .enumerate()
+                .map(|(c, f)| CdmPart {
                     fn_n: f.fn_,
                     ft_n: f.ft,
+                    fn_spread_n: spread.as_ref().map(|s| s[c].fn_),
+                    ft_spread_n: spread.as_ref().map(|s| s[c].ft),
                 })
                 .collect();
             ledger.finish_rows(STAGE, k, &parts)?;
             ledger.finish_rows(INFO, k, std::slice::from_ref(&info))?;
             bar.finished(1);
-            Ok(Some((result.forces, info)))
+            Ok(Some(CdmState {
+                forces: result.forces,
+                spread,
+                info,
+            }))
         })
         .collect();
     bar.done();
     out
 }
 
-fn parts_to_result(
-    parts: Vec<CdmPart>,
-    mut info: Vec<CdmInfo>,
-) -> Option<(Vec<ContactForce>, CdmInfo)> {
+/// Standard deviation of fn and ft per contact over every member of an ensemble (the
+/// members that did not converge included: on measured geometry most stall near, not at, a
+/// static solution, and their scatter is still the indeterminacy the user must know about).
+fn member_spread(members: &[cdm::CdmResult], n: usize) -> Vec<ContactForce> {
+    let count = members.len().max(1) as f64;
+    (0..n)
+        .map(|c| {
+            let mean = |f: fn(&ContactForce) -> f64| {
+                members.iter().map(|m| f(&m.forces[c])).sum::<f64>() / count
+            };
+            let (m_n, m_t) = (mean(|f| f.fn_), mean(|f| f.ft));
+            let sd = |f: fn(&ContactForce) -> f64, m: f64| {
+                (members
+                    .iter()
+                    .map(|r| (f(&r.forces[c]) - m).powi(2))
+                    .sum::<f64>()
+                    / count)
+                    .sqrt()
+            };
+            ContactForce {
+                fn_: sd(|f| f.fn_, m_n),
+                ft: sd(|f| f.ft, m_t),
+            }
+        })
+        .collect()
+}
+
+fn parts_to_result(parts: Vec<CdmPart>, mut info: Vec<CdmInfo>) -> Option<CdmState> {
+    let spread = parts
+        .iter()
+        .map(|p| {
+            Some(ContactForce {
+                fn_: p.fn_spread_n?,
+                ft: p.ft_spread_n?,
+            })
+        })
+        .collect::<Option<Vec<_>>>()
+        .filter(|s| !s.is_empty());
     let forces = parts
         .into_iter()
         .map(|p| ContactForce {
@@ -571,7 +746,11 @@ fn parts_to_result(
             ft: p.ft_n,
         })
         .collect();
-    info.pop().map(|i| (forces, i))
+    info.pop().map(|info| CdmState {
+        forces,
+        spread,
+        info,
+    })
 }
 
 fn write_contacts(
@@ -582,14 +761,15 @@ fn write_contacts(
     let mut rows = Vec::new();
     for (k, g) in geometry.iter().enumerate() {
         let cem = forces.cem[k].as_ref();
-        let cdm = forces.cdm[k].as_ref().map(|(f, _)| f);
+        let cdm = forces.cdm[k].as_ref();
         for (c_idx, c) in g.contacts.iter().enumerate() {
-            rows.push(ContactRow::new(
-                k,
-                c,
-                cem.map(|f| f[c_idx]),
-                cdm.map(|f| f[c_idx]),
-            ));
+            let mut row =
+                ContactRow::new(k, c, cem.map(|f| f[c_idx]), cdm.map(|s| s.forces[c_idx]));
+            if let Some(spread) = cdm.and_then(|s| s.spread.as_ref()) {
+                row.fn_spread_n = Some(spread[c_idx].fn_);
+                row.ft_spread_n = Some(spread[c_idx].ft);
+            }
+            rows.push(row);
         }
     }
     Ok(write_csv(&dir.join("contacts.csv"), &rows)?)
@@ -680,11 +860,11 @@ fn state_rows(
         .map(|(k, g)| {
             let cem = forces.cem[k].as_deref();
             let cdm = forces.cdm[k].as_ref();
-            let net = network(g, cdm.map(|(f, _)| f.as_slice()));
+            let net = network(g, cdm.map(|s| s.forces.as_slice()));
             let cem_s = cem.map(|f| weber(g, f));
-            let cdm_s = cdm.map(|(f, _)| weber(g, f));
+            let cdm_s = cdm.map(|s| weber(g, &s.forces));
             let cem_eq = cem.map(|f| mean_max(&equilibrium(g, f)));
-            let cdm_eq = cdm.map(|(f, _)| mean_max(&equilibrium(g, f)));
+            let cdm_eq = cdm.map(|s| mean_max(&equilibrium(g, &s.forces)));
             let m = &machine[k];
             StateRow {
                 state: k,
@@ -708,10 +888,10 @@ fn state_rows(
                 sigma_xx_cdm_pa: cdm_s.map(|s| s[0][0]),
                 sigma_yy_cdm_pa: cdm_s.map(|s| s[1][1]),
                 kn_n_m: cem.and(forces.kn),
-                cdm_sweeps: cdm.map(|(_, i)| i.sweeps),
-                cdm_impulse_change: cdm.map(|(_, i)| i.impulse_change),
-                cdm_load_error: cdm.map(|(_, i)| i.wall_load_error),
-                cdm_converged: cdm.map(|(_, i)| i.converged),
+                cdm_sweeps: cdm.map(|s| s.info.sweeps),
+                cdm_impulse_change: cdm.map(|s| s.info.impulse_change),
+                cdm_load_error: cdm.map(|s| s.info.wall_load_error),
+                cdm_converged: cdm.map(|s| s.info.converged),
                 equilibrium_mean_cem: cem_eq.map(|m| m.0),
                 equilibrium_max_cem: cem_eq.map(|m| m.1),
                 equilibrium_mean_cdm: cdm_eq.map(|m| m.0),
@@ -720,7 +900,7 @@ fn state_rows(
                 seconds_track: timing.track,
                 seconds_contacts: timing.contacts,
                 seconds_cem: timing.cem,
-                seconds_cdm: cdm.map_or(0.0, |(_, i)| i.seconds),
+                seconds_cdm: cdm.map_or(0.0, |s| s.info.seconds),
             }
         })
         .collect()
@@ -732,8 +912,8 @@ fn method_forces(forces: &Forces, k: usize) -> Vec<(&'static str, [u8; 3], &[Con
     if let Some(f) = &forces.cem[k] {
         out.push(("cem", plots::CEM, f.as_slice()));
     }
-    if let Some((f, _)) = &forces.cdm[k] {
-        out.push(("cdm", plots::CDM, f.as_slice()));
+    if let Some(s) = &forces.cdm[k] {
+        out.push(("cdm", plots::CDM, s.forces.as_slice()));
     }
     out
 }

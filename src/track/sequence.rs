@@ -7,6 +7,14 @@
 //! picture as reference, so it can be found again after a dropped frame: only the pictures
 //! some grain still refers to are kept in memory. The progress bar counts finished grains x
 //! pictures and is hidden when stderr is not a terminal.
+//!
+//! [`track_sequence_from`] is the same driver for a resumable, memory-bounded run: it continues
+//! after the states a killed run had finished (their references and last positions are
+//! replayed from the states themselves, so the continuation is the uninterrupted run's), hands
+//! each new state to a callback as soon as it is finished, and never holds more than
+//! `max_pictures` decoded pictures: when lost grains refer to more old pictures than that, the
+//! oldest references are dropped and those grains stay `lost` (no rescue against a picture
+//! that is no longer in memory).
 
 use super::search::Prediction;
 use super::{GrainPx, PairTrack, Picture, Reference, Status, TrackError, TrackParams, Tracker};
@@ -58,32 +66,47 @@ pub struct Kinematics {
 impl Kinematics {
     /// The rows of `grains.csv` (DESIGN.md section 5): physical frame, y up, CCW positive.
     pub fn grain_rows(&self, frame: &PixelFrame, images: &[String]) -> Vec<GrainRow> {
-        let s = frame.pixel_size_m;
         let mut rows = Vec::new();
         for (state, grains) in self.states.iter().enumerate() {
-            for (grain, g) in grains.iter().enumerate() {
-                let [x_m, y_m] = frame.to_metres(g.u, g.v);
-                rows.push(GrainRow {
-                    state,
-                    image: images.get(state).cloned().unwrap_or_default(),
-                    grain,
-                    x_m,
-                    y_m,
-                    radius_m: g.radius * s,
-                    theta_rad: g.theta,
-                    dx_m: g.du * s,
-                    dy_m: -g.dv * s,
-                    dtheta_rad: g.dtheta,
-                    x_px: g.u,
-                    y_px: g.v,
-                    radius_px: g.radius,
-                    zncc: g.best_zncc(),
-                    status: g.status.name().to_string(),
-                });
-            }
+            let image = images.get(state).cloned().unwrap_or_default();
+            rows.extend(state_rows(state, grains, frame, &image));
         }
         rows
     }
+}
+
+/// The rows of `grains.csv` of one state.
+pub fn state_rows(
+    state: usize,
+    grains: &[GrainState],
+    frame: &PixelFrame,
+    image: &str,
+) -> Vec<GrainRow> {
+    let s = frame.pixel_size_m;
+    grains
+        .iter()
+        .enumerate()
+        .map(|(grain, g)| {
+            let [x_m, y_m] = frame.to_metres(g.u, g.v);
+            GrainRow {
+                state,
+                image: image.to_string(),
+                grain,
+                x_m,
+                y_m,
+                radius_m: g.radius * s,
+                theta_rad: g.theta,
+                dx_m: g.du * s,
+                dy_m: -g.dv * s,
+                dtheta_rad: g.dtheta,
+                x_px: g.u,
+                y_px: g.v,
+                radius_px: g.radius,
+                zncc: g.best_zncc(),
+                status: g.status.name().to_string(),
+            }
+        })
+        .collect()
 }
 
 /// Where a grain's pattern is taken from.
@@ -95,23 +118,52 @@ struct RefState {
     theta: f64,
 }
 
+/// A reference given up to stay within the picture budget: the grain stays lost.
+const DROPPED: usize = usize::MAX;
+
 /// Track `grains` (as found in picture 0) through pictures 0..count, loaded by `load`.
 pub fn track_sequence<F>(
     count: usize,
-    mut load: F,
+    load: F,
     grains: &[GrainPx],
     params: &TrackParams,
 ) -> Result<Kinematics, TrackError>
 where
     F: FnMut(usize) -> Result<Picture, TrackError>,
 {
+    track_sequence_from(
+        count,
+        load,
+        grains,
+        params,
+        Vec::new(),
+        usize::MAX,
+        |_, _| Ok(()),
+    )
+}
+
+/// [`track_sequence`] continuing after `done`, the states 0..done.len() a previous run
+/// finished (empty: from the start), holding at most `max_pictures` (>= 2) decoded pictures,
+/// and calling `finished(k, state)` as soon as each new state k is tracked (state 0 too when
+/// starting from scratch).
+pub fn track_sequence_from<F, G>(
+    count: usize,
+    mut load: F,
+    grains: &[GrainPx],
+    params: &TrackParams,
+    done: Vec<Vec<GrainState>>,
+    max_pictures: usize,
+    mut finished: G,
+) -> Result<Kinematics, TrackError>
+where
+    F: FnMut(usize) -> Result<Picture, TrackError>,
+    G: FnMut(usize, &[GrainState]) -> Result<(), TrackError>,
+{
     params.validate()?;
-    let mut pictures: HashMap<usize, Arc<Picture>> = HashMap::new();
+    let max_pictures = max_pictures.max(2);
     if count == 0 {
         return Ok(Kinematics { states: Vec::new() });
     }
-    let first = Arc::new(load(0)?);
-    pictures.insert(0, first.clone());
     let mut refs: Vec<RefState> = grains
         .iter()
         .map(|g| RefState {
@@ -121,7 +173,71 @@ where
             theta: 0.0,
         })
         .collect();
-    let initial: Vec<GrainState> = grains
+    let mut states = done;
+    let mut pictures: HashMap<usize, Arc<Picture>> = HashMap::new();
+    if states.is_empty() {
+        pictures.insert(0, Arc::new(load(0)?));
+        let initial = initial_states(grains);
+        finished(0, &initial)?;
+        states.push(initial);
+    }
+    let mut last_found = states[0].clone();
+    for (k, state) in states.iter().enumerate().skip(1) {
+        advance_refs(k, state, &mut refs, &mut last_found, params.reference);
+        drop_old_references(&mut refs, max_pictures);
+    }
+    for p in kept_pictures(&refs) {
+        if let std::collections::hash_map::Entry::Vacant(slot) = pictures.entry(p) {
+            slot.insert(Arc::new(load(p)?));
+        }
+    }
+    let mut size = pictures.values().next().map(|p| (p.width, p.height));
+    let bar = progress_bar(
+        (grains.len() * count.saturating_sub(states.len())) as u64,
+        params.progress,
+    );
+    for k in states.len()..count {
+        let picture = Arc::new(load(k)?);
+        let want = *size.get_or_insert((picture.width, picture.height));
+        if (picture.width, picture.height) != want {
+            return Err(TrackError::SequenceSize {
+                index: k,
+                got_w: picture.width,
+                got_h: picture.height,
+                want_w: want.0,
+                want_h: want.1,
+            });
+        }
+        pictures.insert(k, picture.clone());
+        let pairs = track_state(
+            &pictures,
+            &picture,
+            grains,
+            &refs,
+            &last_found,
+            params,
+            &bar,
+        );
+        let previous = states.last().expect("state 0 exists");
+        let now: Vec<GrainState> = pairs
+            .iter()
+            .enumerate()
+            .map(|(i, pair)| grain_state(grains[i].radius, refs[i], pair, &previous[i]))
+            .collect();
+        advance_refs(k, &now, &mut refs, &mut last_found, params.reference);
+        drop_old_references(&mut refs, max_pictures);
+        finished(k, &now)?;
+        states.push(now);
+        let keep = kept_pictures(&refs);
+        pictures.retain(|p, _| keep.contains(p));
+    }
+    bar.finish_and_clear();
+    Ok(Kinematics { states })
+}
+
+/// State 0: the grains as detected.
+fn initial_states(grains: &[GrainPx]) -> Vec<GrainState> {
+    grains
         .iter()
         .map(|g| GrainState {
             u: g.u,
@@ -136,57 +252,56 @@ where
             sigma_px: 0.0,
             status: Status::Ok,
         })
-        .collect();
-    let mut last_found = initial.clone();
-    let mut states = vec![initial];
-    let bar = progress_bar(
-        (grains.len() * count.saturating_sub(1)) as u64,
-        params.progress,
-    );
-    for k in 1..count {
-        let picture = Arc::new(load(k)?);
-        if (picture.width, picture.height) != (first.width, first.height) {
-            return Err(TrackError::SequenceSize {
-                index: k,
-                got_w: picture.width,
-                got_h: picture.height,
-                want_w: first.width,
-                want_h: first.height,
-            });
+        .collect()
+}
+
+/// After state k: a found grain is its own last found state and, with
+/// [`Reference::Previous`], refers to picture k from now on.
+fn advance_refs(
+    k: usize,
+    now: &[GrainState],
+    refs: &mut [RefState],
+    last_found: &mut [GrainState],
+    reference: Reference,
+) {
+    for (i, state) in now.iter().enumerate() {
+        if !state.status.is_found() {
+            continue;
         }
-        pictures.insert(k, picture.clone());
-        let pairs = track_state(
-            &pictures,
-            &picture,
-            grains,
-            &refs,
-            &last_found,
-            params,
-            &bar,
-        );
-        let previous = states.last().expect("state 0 exists");
-        let mut now = Vec::with_capacity(grains.len());
-        for (i, pair) in pairs.iter().enumerate() {
-            let r = refs[i];
-            let state = grain_state(grains[i].radius, r, pair, &previous[i]);
-            if pair.status.is_found() {
-                last_found[i] = state;
-                if params.reference == Reference::Previous {
-                    refs[i] = RefState {
-                        picture: k,
-                        u: state.u,
-                        v: state.v,
-                        theta: state.theta,
-                    };
-                }
-            }
-            now.push(state);
+        last_found[i] = *state;
+        if reference == Reference::Previous {
+            refs[i] = RefState {
+                picture: k,
+                u: state.u,
+                v: state.v,
+                theta: state.theta,
+            };
         }
-        states.push(now);
-        pictures.retain(|&p, _| p == k || refs.iter().any(|r| r.picture == p));
     }
-    bar.finish_and_clear();
-    Ok(Kinematics { states })
+}
+
+/// The pictures some grain still refers to, oldest first.
+fn kept_pictures(refs: &[RefState]) -> Vec<usize> {
+    let mut p: Vec<usize> = refs
+        .iter()
+        .map(|r| r.picture)
+        .filter(|&p| p != DROPPED)
+        .collect();
+    p.sort_unstable();
+    p.dedup();
+    p
+}
+
+/// Give up the oldest references until the kept pictures and the next target fit in
+/// `max_pictures`.
+fn drop_old_references(refs: &mut [RefState], max_pictures: usize) {
+    let kept = kept_pictures(refs);
+    let excess = (kept.len() + 1).saturating_sub(max_pictures);
+    for &p in &kept[..excess.min(kept.len())] {
+        for r in refs.iter_mut().filter(|r| r.picture == p) {
+            r.picture = DROPPED;
+        }
+    }
 }
 
 /// Both passes of one state: normal search for all grains, then the rescue of the others.
@@ -220,9 +335,12 @@ fn track_state(
         .map_init(
             || Tracker::new(params.clone()),
             |tracker, i| {
+                let Some(reference) = pictures.get(&refs[i].picture) else {
+                    bar.inc(1);
+                    return PairTrack::dropped();
+                };
                 let (grain, prediction) = inputs[i];
-                let out =
-                    tracker.track_normal(&pictures[&refs[i].picture], target, grain, prediction);
+                let out = tracker.track_normal(reference, target, grain, prediction);
                 if out.status == Status::Ok {
                     bar.inc(1);
                 }
@@ -241,7 +359,7 @@ fn track_state(
         })
         .collect();
     let pending: Vec<usize> = (0..pairs.len())
-        .filter(|&i| pairs[i].status != Status::Ok)
+        .filter(|&i| pairs[i].status != Status::Ok && refs[i].picture != DROPPED)
         .collect();
     let rescued: Vec<(usize, PairTrack)> = pending
         .into_par_iter()
@@ -294,6 +412,21 @@ fn grain_state(radius: f64, r: RefState, pair: &PairTrack, previous: &GrainState
         zncc_rescue: pair.zncc_rescue,
         sigma_px: pair.sigma_px,
         status: pair.status,
+    }
+}
+
+impl PairTrack {
+    /// A grain whose reference picture was given up: lost, without a search.
+    fn dropped() -> PairTrack {
+        PairTrack {
+            du: f64::NAN,
+            dv: f64::NAN,
+            dtheta: f64::NAN,
+            zncc: f64::NAN,
+            zncc_rescue: None,
+            sigma_px: f64::NAN,
+            status: Status::Lost,
+        }
     }
 }
 

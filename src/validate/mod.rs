@@ -13,6 +13,7 @@
 //! required checks guard what grainforce meets today; the others report the issues' targets
 //! that it does not meet yet, so the report can say plainly where it is worse.
 
+mod pixels;
 mod table1;
 
 use crate::io::{IoError, atomic_write};
@@ -239,7 +240,8 @@ fn relative_link(doc: &Path, target: &Path) -> String {
 pub type SectionFn = fn(&Context) -> anyhow::Result<Section>;
 
 /// The report's sections, in order: (name for `--only` and the cache, function).
-pub const SECTIONS: &[(&str, SectionFn)] = &[("table1", table1::section)];
+pub const SECTIONS: &[(&str, SectionFn)] =
+    &[("table1", table1::section), ("pixels", pixels::section)];
 
 /// What to run.
 #[derive(Debug, Clone, Default)]

@@ -1,0 +1,717 @@
+//! Report section 4: end to end from pixels. The MD ground truth is photographed (speckle
+//! pictures rendered by [`crate::synth::render`], one per state), the whole pipeline
+//! ([`crate::pipeline::run::run_experiment`]: detection, tracking, contacts, CEM, k_n
+//! calibration, CDM) runs on the pictures alone, and its output is scored against the truth:
+//! grains (position and rotation error in px and rad), contacts (found / missed / spurious)
+//! and forces (Pearson r_n, r_t and the normalised normal-force error), for a kappa = 1000
+//! biaxial test and an oedometric cycle, whose stress curves, equilibrium-distance CDF and
+//! force-chain map are the paper's Figs. 10-12 (drawn by the pipeline in its `plots/`).
+//!
+//! Beyond the paper: whether the CDM per-contact force uncertainty (the spread over random
+//! Gauss-Seidel orders, `fn_spread_n` of `contacts.csv`) predicts the actual error: the
+//! contacts are ranked by spread and the error of each spread quartile is compared.
+//!
+//! The pipeline's settings are `pixels_campaign.toml` beside the scene TOMLs; the section
+//! points each experiment at its scene and takes the pixel size from the scene's camera.
+
+use super::{Check, Context, Limit, Section, number};
+use crate::config::{Campaign, Experiment};
+use crate::frame::{Body, Vec2};
+use crate::io::tables::{ContactRow, GrainRow, MachineRow, TruthContactRow, read_csv};
+use crate::pipeline::campaign::write_resolved_config;
+use crate::pipeline::progress::{Progress, Verbosity};
+use crate::pipeline::run::run_experiment;
+use crate::report::plots::{self, LineChart, Series};
+use crate::score::{ScoreSummary, match_grains, pair_key, pearson};
+use crate::synth::config::SynthConfig;
+use plotters::chart::SeriesLabelPosition;
+use std::collections::{BTreeMap, HashMap};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The two tests: (experiment of the campaign, scene of the profile).
+pub const TESTS: [(&str, &str); 2] = [
+    ("biaxial", "pixels_kappa1000"),
+    ("oedometric", "pixels_oedometric"),
+];
+
+/// The campaign file of each profile, beside the scene TOMLs.
+const CAMPAIGN: &str = "pixels_campaign.toml";
+const QUICK_CAMPAIGN: &str = "quick_pixels_campaign.toml";
+
+/// One test run through the pipeline: where its scene and results are, its experiment.
+struct Run {
+    scene: PathBuf,
+    results: PathBuf,
+    experiment: Experiment,
+    /// Wall seconds of the pipeline (less when it resumed a finished run).
+    seconds: f64,
+}
+
+/// Detection and tracking against the truth. Grain ids are stable through a sequence on both
+/// sides, so each detected grain is matched once, in the first picture, to the truth grain
+/// nearest its centre.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GrainScore {
+    /// Truth grains, and those detected in the first picture (matched to a truth grain).
+    pub truth_grains: usize,
+    pub detected: usize,
+    /// Grain-state rows `lost` by tracking.
+    pub lost_rows: usize,
+    /// RMS centre error (px) of the detection, first picture.
+    pub detection_rms_px: f64,
+    /// Mean |radius - true radius| (px), first picture.
+    pub radius_mean_px: f64,
+    /// RMS and largest error (px) of the displacement since the first picture, every found
+    /// grain in every later state (what tracking measures).
+    pub displacement_rms_px: f64,
+    pub displacement_max_px: f64,
+    /// RMS and largest error of the rotation since the first picture (rad).
+    pub rotation_rms_rad: f64,
+    pub rotation_max_rad: f64,
+}
+
+/// One CDM contact matched to the truth: its spread and its error, both normalised by the
+/// state's mean true normal force.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpreadError {
+    pub spread: f64,
+    pub error: f64,
+}
+
+type Centres = BTreeMap<usize, (Vec2, f64)>;
+
+/// Per state: grain id -> (centre, radius) of the found grains (lost ones have no centre).
+fn centres(rows: &[GrainRow]) -> BTreeMap<usize, Centres> {
+    let mut out: BTreeMap<usize, Centres> = BTreeMap::new();
+    for r in rows
+        .iter()
+        .filter(|r| r.x_m.is_finite() && r.y_m.is_finite())
+    {
+        out.entry(r.state)
+            .or_default()
+            .insert(r.grain, ([r.x_m, r.y_m], r.radius_m));
+    }
+    out
+}
+
+/// Score detected and tracked grains against the truth's (pixel size `s`, m/px).
+pub fn score_grains(result: &[GrainRow], truth: &[GrainRow], s: f64) -> GrainScore {
+    let (res, tru) = (centres(result), centres(truth));
+    let empty = Centres::new();
+    let map = match_grains(res.get(&0).unwrap_or(&empty), tru.get(&0).unwrap_or(&empty));
+    let row = |rows: &[GrainRow]| -> HashMap<(usize, usize), (Vec2, f64, f64)> {
+        rows.iter()
+            .map(|r| {
+                (
+                    (r.state, r.grain),
+                    ([r.x_m, r.y_m], r.radius_m, r.theta_rad),
+                )
+            })
+            .collect()
+    };
+    let (rr, tr) = (row(result), row(truth));
+    let (mut detection, mut radius, mut displacement, mut rotation) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (&g, &t) in &map {
+        let (r0, t0) = (rr[&(0, g)], tr[&(0, t)]);
+        detection.push((r0.0[0] - t0.0[0]).hypot(r0.0[1] - t0.0[1]) / s);
+        radius.push((r0.1 - t0.1).abs() / s);
+        for state in res.keys().filter(|&&k| k > 0) {
+            let (Some(rk), Some(tk)) = (rr.get(&(*state, g)), tr.get(&(*state, t))) else {
+                continue;
+            };
+            if !rk.0[0].is_finite() {
+                continue;
+            }
+            let d = [
+                (rk.0[0] - r0.0[0]) - (tk.0[0] - t0.0[0]),
+                (rk.0[1] - r0.0[1]) - (tk.0[1] - t0.0[1]),
+            ];
+            displacement.push(d[0].hypot(d[1]) / s);
+            rotation.push((rk.2 - tk.2).abs());
+        }
+    }
+    let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
+    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    GrainScore {
+        truth_grains: tru.get(&0).map_or(0, BTreeMap::len),
+        detected: map.len(),
+        lost_rows: result.iter().filter(|r| r.status == "lost").count(),
+        detection_rms_px: rms(&detection),
+        radius_mean_px: radius.iter().sum::<f64>() / radius.len().max(1) as f64,
+        displacement_rms_px: rms(&displacement),
+        displacement_max_px: max(&displacement),
+        rotation_rms_rad: rms(&rotation),
+        rotation_max_rad: max(&rotation),
+    }
+}
+
+/// The CDM contacts that carry a spread, matched to the truth's (grains mapped per state as
+/// [`crate::score`] does), with their normalised spread and error.
+pub fn spread_errors(
+    contacts: &[ContactRow],
+    truth_contacts: &[TruthContactRow],
+    grains: &[GrainRow],
+    truth_grains: &[GrainRow],
+) -> Vec<SpreadError> {
+    let (res, tru) = (centres(grains), centres(truth_grains));
+    let mut truth_by_state: BTreeMap<usize, HashMap<(usize, Body), f64>> = BTreeMap::new();
+    let mut mean_true: BTreeMap<usize, (f64, usize)> = BTreeMap::new();
+    for t in truth_contacts {
+        let Ok(j) = t.j.parse::<Body>() else { continue };
+        truth_by_state
+            .entry(t.state)
+            .or_default()
+            .insert(pair_key(t.i, j), t.fn_n);
+        let m = mean_true.entry(t.state).or_default();
+        m.0 += t.fn_n;
+        m.1 += 1;
+    }
+    let maps: BTreeMap<usize, HashMap<usize, usize>> = res
+        .iter()
+        .filter_map(|(s, g)| tru.get(s).map(|t| (*s, match_grains(g, t))))
+        .collect();
+    let mut out = Vec::new();
+    for c in contacts {
+        let (Some(f), Some(spread)) = (c.fn_cdm_n, c.fn_spread_n) else {
+            continue;
+        };
+        let (Some(map), Some(truth), Some(&(sum, n))) = (
+            maps.get(&c.state),
+            truth_by_state.get(&c.state),
+            mean_true.get(&c.state),
+        ) else {
+            continue;
+        };
+        let Ok(j) = c.j.parse::<Body>() else { continue };
+        let j = match j {
+            Body::Grain(j) => map.get(&j).map(|&j| Body::Grain(j)),
+            wall => Some(wall),
+        };
+        let Some(i) = map.get(&c.i) else { continue };
+        let Some(&f_true) = j.and_then(|j| truth.get(&pair_key(*i, j))) else {
+            continue;
+        };
+        let mean = sum / n as f64;
+        out.push(SpreadError {
+            spread: spread / mean,
+            error: (f - f_true).abs() / mean,
+        });
+    }
+    out
+}
+
+/// Mean error and mean spread of the contacts in each of `bins` equal-count spread classes,
+/// lowest spread first.
+pub fn error_by_spread(v: &[SpreadError], bins: usize) -> Vec<(f64, f64)> {
+    let mut sorted = v.to_vec();
+    sorted.sort_by(|a, b| a.spread.total_cmp(&b.spread));
+    let bins = bins.min(sorted.len()).max(1);
+    (0..bins)
+        .filter_map(|b| {
+            let part = &sorted[b * sorted.len() / bins..(b + 1) * sorted.len() / bins];
+            (!part.is_empty()).then(|| {
+                let n = part.len() as f64;
+                (
+                    part.iter().map(|p| p.spread).sum::<f64>() / n,
+                    part.iter().map(|p| p.error).sum::<f64>() / n,
+                )
+            })
+        })
+        .collect()
+}
+
+/// The campaign of this section, read from beside the scene TOMLs of the profile.
+fn campaign(ctx: &Context) -> anyhow::Result<Campaign> {
+    let scene = ctx
+        .profile
+        .scenes
+        .get(TESTS[0].1)
+        .ok_or_else(|| anyhow::anyhow!("the profile has no scene `{}`", TESTS[0].1))?;
+    let file = if ctx.quick { QUICK_CAMPAIGN } else { CAMPAIGN };
+    let path = scene.parent().unwrap_or(Path::new(".")).join(file);
+    Ok(Campaign::load(&path)?.with_out(&ctx.scratch("pixels")?))
+}
+
+/// Render (the scene), then run the pipeline on the pictures of one test.
+fn run_test(ctx: &Context, campaign: &Campaign, name: &str, scene: &str) -> anyhow::Result<Run> {
+    let dir = ctx.scene(scene)?;
+    let synth = SynthConfig::load(&dir.join("synth.toml"))?;
+    let pixel = synth.toml.camera.pixel_size_m.ok_or_else(|| {
+        anyhow::anyhow!("scene `{scene}`: give its camera a pixel_size_m (the campaign needs it)")
+    })?;
+    anyhow::ensure!(
+        synth.toml.render.is_some(),
+        "scene `{scene}` has no [render] table: no pictures to run the pipeline on"
+    );
+    let mut e = campaign
+        .experiments
+        .iter()
+        .find(|e| e.name == name)
+        .cloned()
+        .ok_or_else(|| anyhow::anyhow!("{CAMPAIGN} has no experiment `{name}`"))?;
+    e.folder = dir.clone();
+    e.pixel_size_m = pixel;
+    if name == "oedometric" {
+        e.report.map_states = Some(vec![peak_state(&dir)?]);
+    }
+    let mut c = campaign.clone();
+    c.experiments = vec![e.clone()];
+    write_resolved_config(&c, &e)?;
+    let results = c.experiment_dir(&e);
+    let started = std::time::Instant::now();
+    run_experiment(&c, &e, &results, &Progress::new(Verbosity::Quiet))?;
+    Ok(Run {
+        scene: dir,
+        results,
+        experiment: e,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// The state of the largest vertical machine stress (the oedometric peak).
+fn peak_state(scene: &Path) -> anyhow::Result<usize> {
+    let machine: Vec<MachineRow> = read_csv(&scene.join("machine.csv"))?;
+    machine
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.sigma_yy_pa.total_cmp(&b.1.sigma_yy_pa))
+        .map(|(k, _)| k)
+        .ok_or_else(|| anyhow::anyhow!("{}: no machine rows", scene.display()))
+}
+
+/// Copy a plot of the pipeline into the report's figures; the markdown that shows it.
+fn show(ctx: &Context, run: &Run, plot: &str, file: &str, caption: &str) -> anyhow::Result<String> {
+    let (path, md) = ctx.figure(file, caption)?;
+    std::fs::copy(run.results.join("plots").join(plot), &path)?;
+    Ok(md)
+}
+
+/// Per method, the score's summary line (r_n, r_t, error), or None if it did not run.
+fn method<'a>(s: &'a ScoreSummary, m: &str) -> Option<&'a crate::score::MethodSummary> {
+    s.methods.iter().find(|x| x.method == m)
+}
+
+/// Mean over states of |sigma_yy(method) - sigma_yy(machine)| / sigma_yy(machine).
+fn stress_curve_error(states: &[crate::report::states::StateRow], cdm: bool) -> f64 {
+    let e: Vec<f64> = states
+        .iter()
+        .filter_map(|s| {
+            let yy = if cdm {
+                s.sigma_yy_cdm_pa
+            } else {
+                s.sigma_yy_cem_pa
+            }?;
+            Some((yy - s.sigma_yy_machine_pa).abs() / s.sigma_yy_machine_pa)
+        })
+        .collect();
+    e.iter().sum::<f64>() / e.len().max(1) as f64
+}
+
+/// What one test measured.
+struct Measured {
+    grains: GrainScore,
+    score: ScoreSummary,
+    spread: Vec<SpreadError>,
+    states: Vec<crate::report::states::StateRow>,
+}
+
+fn measure(run: &Run) -> anyhow::Result<Measured> {
+    let truth = run.scene.join("truth");
+    let grains: Vec<GrainRow> = read_csv(&run.results.join("grains.csv"))?;
+    let truth_grains: Vec<GrainRow> = read_csv(&truth.join("grains.csv"))?;
+    let contacts: Vec<ContactRow> = read_csv(&run.results.join("contacts.csv"))?;
+    let truth_contacts: Vec<TruthContactRow> = read_csv(&truth.join("contacts.csv"))?;
+    Ok(Measured {
+        grains: score_grains(&grains, &truth_grains, run.experiment.pixel_size_m),
+        score: crate::score::score(&run.results, &truth)?,
+        spread: spread_errors(&contacts, &truth_contacts, &grains, &truth_grains),
+        states: read_csv(&run.results.join("states.csv"))?,
+    })
+}
+
+pub fn section(ctx: &Context) -> anyhow::Result<Section> {
+    let campaign = campaign(ctx)?;
+    let mut md = String::new();
+    let mut checks = Vec::new();
+    let mut runs = Vec::new();
+    for (name, scene) in TESTS {
+        let run = run_test(ctx, &campaign, name, scene)?;
+        let m = measure(&run)?;
+        runs.push((run, m));
+    }
+    intro(&mut md, &runs);
+    grain_table(&mut md, &mut checks, &runs);
+    contact_table(&mut md, &mut checks, &runs);
+    force_table(&mut md, &mut checks, &runs);
+    figures(ctx, &mut md, &runs)?;
+    oedometric(&mut md, &mut checks, &runs[1].1);
+    spread(ctx, &mut md, &mut checks, &runs)?;
+    Ok(Section {
+        title: "4. End to end from pixels".into(),
+        markdown: md,
+        checks,
+        seconds: 0.0,
+    })
+}
+
+fn intro(md: &mut String, runs: &[(Run, Measured)]) {
+    let cdm = &runs[0].0.experiment.cdm;
+    let _ = write!(
+        md,
+        "The MD truth photographed: one speckle picture per state (`[render]` of the scene \
+         TOML, `config/validation/pixels_kappa1000.toml` and `pixels_oedometric.toml`), then \
+         `grainforce run` on the pictures alone (settings: \
+         `config/validation/pixels_campaign.toml`; contacts below a gap of 1 % of the mean \
+         radius; CEM incremental from the measured displacements as in a real test, k_n \
+         calibrated on the machine's peak pressure; CDM from zero, at most {} sweeps, with {} \
+         extra random-order solutions for the force spread), scored against the truth.\n\n\
+         | test | grains | pictures | pixel size | R_min | pipeline wall time |\n\
+         |---|---|---|---|---|---|\n",
+        cdm.max_sweeps, cdm.uncertainty_runs
+    );
+    for (run, m) in runs {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} mm | {:.1} px | {:.0} s |",
+            run.experiment.name,
+            m.grains.truth_grains,
+            m.states.len(),
+            number(run.experiment.pixel_size_m * 1e3),
+            0.004 / run.experiment.pixel_size_m,
+            run.seconds
+        );
+    }
+    md.push('\n');
+}
+
+fn grain_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measured)]) {
+    md.push_str(
+        "**Grains** (detection on the first picture; tracking through the others, its \
+         displacement and rotation since the first picture against the truth's, every found \
+         grain and state):\n\n\
+         | test | detected | lost grain-states | detection centre RMS (px) | radius mean error (px) | displacement RMS (px) | displacement max (px) | rotation RMS (rad) | rotation max (rad) |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
+    );
+    for (run, m) in runs {
+        let g = &m.grains;
+        let name = &run.experiment.name;
+        let _ = writeln!(
+            md,
+            "| {name} | {} / {} | {} | {} | {} | {} | {} | {} | {} |",
+            g.detected,
+            g.truth_grains,
+            g.lost_rows,
+            number(g.detection_rms_px),
+            number(g.radius_mean_px),
+            number(g.displacement_rms_px),
+            number(g.displacement_max_px),
+            number(g.rotation_rms_rad),
+            number(g.rotation_max_rad)
+        );
+        checks.push(Check::required(
+            format!("{name}: grains detected in the first picture, fraction"),
+            g.detected as f64 / g.truth_grains.max(1) as f64,
+            Limit::AtLeast(0.98),
+        ));
+        checks.push(Check::target(
+            format!("{name}: detection centre error, RMS (px)"),
+            g.detection_rms_px,
+            Limit::AtMost(0.05),
+        ));
+        checks.push(Check::required(
+            format!("{name}: tracked displacement error, RMS (px)"),
+            g.displacement_rms_px,
+            Limit::AtMost(0.05),
+        ));
+        checks.push(Check::target(
+            format!("{name}: tracked displacement error, RMS (px), issue 3 (R = 40 px, per step)"),
+            g.displacement_rms_px,
+            Limit::AtMost(0.008),
+        ));
+        checks.push(Check::required(
+            format!("{name}: tracked rotation error, RMS (rad)"),
+            g.rotation_rms_rad,
+            Limit::AtMost(2e-3),
+        ));
+    }
+    md.push('\n');
+}
+
+fn contact_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measured)]) {
+    md.push_str(
+        "**Contacts** (gap below 1 % of the mean radius, against the truth's touching pairs, \
+         summed over states):\n\n| test | truth | found | missed | spurious |\n|---|---|---|---|---|\n",
+    );
+    for (run, m) in runs {
+        let Some(s) = method(&m.score, "cdm").or(m.score.methods.first()) else {
+            continue;
+        };
+        let truth = s.found + s.missed;
+        let _ = writeln!(
+            md,
+            "| {} | {truth} | {} ({:.1} %) | {} ({:.1} %) | {} ({:.1} %) |",
+            run.experiment.name,
+            s.found,
+            100.0 * s.found as f64 / truth.max(1) as f64,
+            s.missed,
+            100.0 * s.missed as f64 / truth.max(1) as f64,
+            s.spurious,
+            100.0 * s.spurious as f64 / truth.max(1) as f64
+        );
+        checks.push(Check::required(
+            format!("{}: true contacts found, fraction", run.experiment.name),
+            s.found as f64 / truth.max(1) as f64,
+            Limit::AtLeast(0.9),
+        ));
+        let spurious = s.spurious as f64 / truth.max(1) as f64;
+        checks.push(Check::required(
+            format!(
+                "{}: spurious contacts, fraction of the true",
+                run.experiment.name
+            ),
+            spurious,
+            Limit::AtMost(0.25),
+        ));
+        checks.push(Check::target(
+            format!(
+                "{}: spurious contacts, fraction of the true, within the +-5 % CDM tolerates",
+                run.experiment.name
+            ),
+            spurious,
+            Limit::AtMost(0.05),
+        ));
+    }
+    md.push('\n');
+}
+
+fn force_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measured)]) {
+    md.push_str(
+        "**Forces** on the matched contacts (means over states; error = mean |fn - fn_true| / \
+         <fn_true>). For scale, CDM on the MD truth's own geometry (issue 4, kappa = 1000, a \
+         standard solver): r_n 0.88, r_t 0.79, error 0.23.\n\n\
+         | test | method | r_n | r_t | error | Weber stress error |\n|---|---|---|---|---|---|\n",
+    );
+    for (run, m) in runs {
+        let name = &run.experiment.name;
+        for s in &m.score.methods {
+            let show = |x: Option<f64>| x.map_or("-".into(), number);
+            let _ = writeln!(
+                md,
+                "| {name} | {} | {} | {} | {} | {} |",
+                s.method.to_uppercase(),
+                show(s.r_fn),
+                show(s.r_ft),
+                show(s.fn_error_mean),
+                show(s.stress_error)
+            );
+        }
+        if let Some(s) = method(&m.score, "cdm") {
+            checks.push(Check::required(
+                format!("{name}: CDM r_n from pixels"),
+                s.r_fn.unwrap_or(f64::NAN),
+                Limit::AtLeast(0.6),
+            ));
+            checks.push(
+                Check::target(
+                    format!("{name}: CDM r_n from pixels, as on MD geometry"),
+                    s.r_fn.unwrap_or(f64::NAN),
+                    Limit::AtLeast(0.88),
+                )
+                .paper("0.88 (MD geometry, kappa 1000)"),
+            );
+        }
+    }
+    md.push_str(
+        "\nCEM from pixels is poor, as expected of incremental CEM on measured \
+         displacements: a relative displacement error of a few 1e-3 px per picture is \
+         k_n x 1e-7 m, tens of newtons per step against a mean fn of about 600 N, and it \
+         accumulates from picture to picture; the k_n calibrated on those forces is off too. \
+         The paper reaches the same conclusion for its experiment. CDM needs only the \
+         geometry and the loads: its loss against MD geometry comes from the contact network \
+         (spurious and missed contacts, undetected grains).\n\n",
+    );
+}
+
+fn figures(ctx: &Context, md: &mut String, runs: &[(Run, Measured)]) -> anyhow::Result<()> {
+    let (biaxial, oedo) = (&runs[0].0, &runs[1].0);
+    md.push_str(&show(
+        ctx,
+        biaxial,
+        "pearson.png",
+        "pixels_biaxial_pearson.png",
+        "Biaxial test from pixels: Pearson r of fn (solid) and ft (dashed) against strain",
+    )?);
+    md.push('\n');
+    let peak = oedo
+        .experiment
+        .report
+        .map_states
+        .as_ref()
+        .map_or(0, |s| s[0]);
+    md.push_str(&show(
+        ctx,
+        oedo,
+        "stress_evolution.png",
+        "pixels_oedometric_stress.png",
+        "Oedometric cycle from pixels (paper Fig. 10): machine stresses and the Weber stresses of CEM and CDM",
+    )?);
+    md.push('\n');
+    md.push_str(&show(
+        ctx,
+        oedo,
+        "equilibrium_cdf.png",
+        "pixels_oedometric_equilibrium_cdf.png",
+        "Oedometric cycle from pixels (paper Fig. 11): CDF of the distance from equilibrium, last state",
+    )?);
+    md.push('\n');
+    md.push_str(&show(
+        ctx,
+        oedo,
+        &format!("force_chains_cdm_state{peak:04}.png"),
+        "pixels_oedometric_chains_cdm.png",
+        &format!("Oedometric peak (state {peak}) from pixels (paper Fig. 12): CDM force chains"),
+    )?);
+    md.push('\n');
+    Ok(())
+}
+
+fn oedometric(md: &mut String, checks: &mut Vec<Check>, m: &Measured) {
+    let cdm = stress_curve_error(&m.states, true);
+    let cem = stress_curve_error(&m.states, false);
+    let eq = |f: fn(&crate::report::states::StateRow) -> Option<f64>| {
+        let v: Vec<f64> = m.states.iter().filter_map(f).collect();
+        v.iter().sum::<f64>() / v.len().max(1) as f64
+    };
+    let (eq_cdm, eq_cem) = (
+        eq(|s| s.equilibrium_mean_cdm),
+        eq(|s| s.equilibrium_mean_cem),
+    );
+    let _ = writeln!(
+        md,
+        "Oedometric cycle: mean |sigma_yy - machine| / machine over the states is {:.2} % for \
+         CDM and {:.2} % for CEM (k_n calibrated at the peak); the mean distance from \
+         equilibrium is {} for CDM and {} for CEM (paper: 0.003 +- 0.006 for CDM; CEM is not \
+         in equilibrium by construction).\n",
+        100.0 * cdm,
+        100.0 * cem,
+        number(eq_cdm),
+        number(eq_cem)
+    );
+    checks.push(Check::required(
+        "oedometric: CDM sigma_yy against the machine's, mean relative error",
+        cdm,
+        Limit::AtMost(0.01),
+    ));
+    checks.push(
+        Check::target(
+            "oedometric: CDM mean distance from equilibrium",
+            eq_cdm,
+            Limit::AtMost(1e-4),
+        )
+        .paper("0.003 +- 0.006"),
+    );
+}
+
+fn spread(
+    ctx: &Context,
+    md: &mut String,
+    checks: &mut Vec<Check>,
+    runs: &[(Run, Measured)],
+) -> anyhow::Result<()> {
+    md.push_str(
+        "**Force uncertainty (beyond the paper).** Each state is solved again with random \
+         Gauss-Seidel orders (`cdm.uncertainty_runs` times); the standard deviation of fn over those solutions is \
+         `fn_spread_n` in `contacts.csv`. Does it say which forces to trust? Contacts ranked \
+         by spread (both normalised by the state's mean true fn):\n\n\
+         | test | contacts | Pearson r (spread, error) | error, lowest-spread quarter | error, highest-spread quarter | mean spread |\n\
+         |---|---|---|---|---|---|\n",
+    );
+    let mut series = Vec::new();
+    for (run, m) in runs {
+        let name = &run.experiment.name;
+        let s: Vec<f64> = m.spread.iter().map(|p| p.spread).collect();
+        let e: Vec<f64> = m.spread.iter().map(|p| p.error).collect();
+        let r = pearson(&s, &e).unwrap_or(f64::NAN);
+        let q = error_by_spread(&m.spread, 4);
+        let (low, high) = (
+            q.first().map_or(f64::NAN, |b| b.1),
+            q.last().map_or(f64::NAN, |b| b.1),
+        );
+        let _ = writeln!(
+            md,
+            "| {name} | {} | {} | {} | {} | {} |",
+            m.spread.len(),
+            number(r),
+            number(low),
+            number(high),
+            number(s.iter().sum::<f64>() / s.len().max(1) as f64)
+        );
+        checks.push(Check::target(
+            format!("{name}: error of the highest-spread quarter over the lowest's"),
+            high / low,
+            Limit::AtLeast(1.5),
+        ));
+        series.push((name.clone(), error_by_spread(&m.spread, 10)));
+    }
+    let (path, fig) = ctx.figure(
+        "pixels_spread_error.png",
+        "CDM force spread over random orders against the actual error, per spread decile",
+    )?;
+    let xy: Vec<(Vec<f64>, Vec<f64>)> = series
+        .iter()
+        .map(|(_, b)| {
+            (
+                b.iter().map(|p| p.0).collect(),
+                b.iter().map(|p| p.1).collect(),
+            )
+        })
+        .collect();
+    let top = xy
+        .iter()
+        .flat_map(|(x, _)| x.iter().copied())
+        .fold(0.0, f64::max);
+    let diagonal = [0.0, top];
+    let colours = [plots::CDM, plots::CEM];
+    let mut lines: Vec<Series> = series
+        .iter()
+        .zip(&xy)
+        .zip(colours)
+        .map(|(((name, _), (x, y)), colour)| Series {
+            label: name.clone(),
+            x,
+            y,
+            colour,
+            width: 2,
+            dashed: false,
+            markers: true,
+        })
+        .collect();
+    lines.push(Series {
+        label: "error = spread".into(),
+        x: &diagonal,
+        y: &diagonal,
+        colour: plots::MACHINE,
+        width: 1,
+        dashed: true,
+        markers: false,
+    });
+    plots::line_chart(
+        &path,
+        &LineChart {
+            title: "CDM from pixels: error against spread (deciles)",
+            x_label: "spread of fn over random orders / <fn_true>",
+            y_label: "mean |fn - fn_true| / <fn_true>",
+            series: lines,
+            y_range: None,
+            log_x: false,
+            log_y: false,
+            legend: SeriesLabelPosition::UpperLeft,
+        },
+    )?;
+    md.push('\n');
+    md.push_str(&fig);
+    md.push('\n');
+    Ok(())
+}

@@ -1,0 +1,86 @@
+//! The quick `pixels` section of the validation report (end to end from pixels) runs in a
+//! scratch folder: scenes rendered, the pipeline run on the pictures, the output scored
+//! against the truth. Its headline numbers hold and its figures are real PNGs.
+
+use grainforce::validate::{Section, ValidateOptions, ValidationConfig, run};
+use std::path::Path;
+
+/// The measured value of the check named `what`.
+fn measured(s: &Section, what: &str) -> f64 {
+    let check = s.checks.iter().find(|c| c.what == what);
+    check
+        .unwrap_or_else(|| panic!("no check `{what}`: {:?}", s.checks))
+        .measured
+}
+
+/// A PNG that decodes, of chart size, and not blank.
+fn assert_picture(path: &Path) {
+    let img = image::open(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .to_rgb8();
+    assert!(
+        img.width() >= 400 && img.height() >= 300,
+        "{}",
+        path.display()
+    );
+    let dark = img
+        .pixels()
+        .filter(|p| p.0.iter().all(|&c| c < 128))
+        .count();
+    assert!(dark > 500, "{} looks blank", path.display());
+}
+
+#[test]
+fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = ValidationConfig::load(Path::new("config/validation.toml")).unwrap();
+    config.quick.doc = dir.path().join("VALIDATION.md");
+    config.quick.figures = dir.path().join("figures");
+    config.quick.work = dir.path().join("work");
+    let opts = ValidateOptions {
+        quick: true,
+        only: vec!["pixels".into()],
+        ..ValidateOptions::default()
+    };
+    let summary = run(&config, &opts).unwrap();
+    assert!(summary.failed_sections.is_empty(), "{summary:?}");
+    assert!(summary.failed_required.is_empty(), "{summary:?}");
+    let cached = std::fs::read_to_string(dir.path().join("work/sections/pixels.json")).unwrap();
+    let s: Section = toml::from_str(&cached).unwrap();
+
+    for test in ["biaxial", "oedometric"] {
+        let found = measured(
+            &s,
+            &format!("{test}: grains detected in the first picture, fraction"),
+        );
+        assert!(found >= 0.98, "{test}: {found}");
+        let d = measured(&s, &format!("{test}: tracked displacement error, RMS (px)"));
+        assert!(d < 0.05, "{test}: displacement error {d}");
+        let r_n = measured(&s, &format!("{test}: CDM r_n from pixels"));
+        assert!(r_n > 0.8, "{test}: CDM r_n {r_n}");
+        let contacts = measured(&s, &format!("{test}: true contacts found, fraction"));
+        assert!(contacts > 0.95, "{test}: contacts found {contacts}");
+    }
+    let page = std::fs::read_to_string(dir.path().join("VALIDATION.md")).unwrap();
+    for figure in [
+        "pixels_biaxial_pearson.png",
+        "pixels_oedometric_stress.png",
+        "pixels_oedometric_equilibrium_cdf.png",
+        "pixels_oedometric_chains_cdm.png",
+        "pixels_spread_error.png",
+    ] {
+        assert!(
+            page.contains(&format!("figures/{figure}")),
+            "{figure} not linked"
+        );
+        assert_picture(&dir.path().join("figures").join(figure));
+    }
+    // The contacts table carries the CDM spread of every contact.
+    let contacts =
+        std::fs::read_to_string(dir.path().join("work/scratch/pixels/biaxial/contacts.csv"))
+            .unwrap();
+    let header = contacts.lines().next().unwrap();
+    assert!(header.ends_with(",fn_spread_n,ft_spread_n"), "{header}");
+    let second = contacts.lines().nth(1).unwrap();
+    assert!(!second.ends_with(",,"), "no spread: {second}");
+}

@@ -15,6 +15,7 @@
 
 mod cdm;
 mod cem;
+mod pixels;
 mod table1;
 mod track;
 
@@ -258,6 +259,7 @@ pub const SECTIONS: &[(&str, SectionFn)] = &[
     ("table1", table1::section),
     ("cem", cem::section),
     ("cdm", cdm::section),
+    ("pixels", pixels::section),
     ("track", track::section),
 ];
 

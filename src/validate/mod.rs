@@ -323,7 +323,7 @@ fn run_sections(
     std::fs::create_dir_all(&cache).map_err(|e| IoError::io(&cache, e))?;
     let mut done: Vec<(String, Result<Section, String>)> = Vec::new();
     for &(name, f) in sections {
-        let file = cache.join(format!("{name}.json"));
+        let file = cache.join(format!("{name}.toml"));
         let wanted = opts.only.is_empty() || opts.only.iter().any(|o| o == name);
         let fresh = opts.fresh_all || opts.fresh.iter().any(|o| o == name);
         let cached = if fresh { None } else { read_cached(&file) };

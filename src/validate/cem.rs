@@ -281,10 +281,12 @@ fn score(scene: &Scene, s: usize, forces: &[ContactForce]) -> (f64, f64) {
 }
 
 /// The truth kinematics with Gaussian noise of standard deviation `sigma_m` on each grain's
-/// displacement (x and y) between consecutive states; the first state is exact.
+/// displacement (x and y) between consecutive states; the first state is exact, and so is
+/// every state when `sigma_m` is not positive.
 fn noisy_grains(grains: &[Vec<Grain>], sigma_m: f64, seed: u64) -> Vec<Vec<Grain>> {
-    let Ok(noise) = rand_distr::Normal::new(0.0, sigma_m) else {
-        return grains.to_vec();
+    let noise = match rand_distr::Normal::new(0.0, sigma_m) {
+        Ok(n) if sigma_m > 0.0 => n,
+        _ => return grains.to_vec(),
     };
     let mut rng = Pcg64::seed_from_u64(seed);
     let mut out: Vec<Vec<Grain>> = Vec::with_capacity(grains.len());
@@ -390,7 +392,7 @@ fn figure_runs(scenes: &[Scene], memory: &[Vec<ContactForce>]) -> anyhow::Result
 }
 
 /// `f(scene, level)` for every scene and level, in parallel, as rows per scene.
-fn per_scene_and_level<T: Send>(
+fn per_scene_and_level<T: Send + Clone>(
     scenes: usize,
     levels: usize,
     f: impl Fn(usize, usize) -> anyhow::Result<T> + Sync,
@@ -398,16 +400,11 @@ fn per_scene_and_level<T: Send>(
     let jobs: Vec<(usize, usize)> = (0..scenes)
         .flat_map(|k| (0..levels).map(move |l| (k, l)))
         .collect();
-    let mut out: Vec<T> = jobs
+    let out: Vec<T> = jobs
         .par_iter()
         .map(|&(k, l)| f(k, l))
         .collect::<anyhow::Result<_>>()?;
-    let mut rows = Vec::with_capacity(scenes);
-    for _ in 0..scenes {
-        let rest = out.split_off(levels.min(out.len()));
-        rows.push(std::mem::replace(&mut out, rest));
-    }
-    Ok(rows)
+    Ok(out.chunks(levels).map(<[T]>::to_vec).collect())
 }
 
 /// Incremental normal law, true initial forces, noisy displacements: (r_n, r_t) at the end.
@@ -600,7 +597,11 @@ fn crossing(levels: &[f64], r: &[f64], threshold: f64) -> Option<f64> {
         return Some(levels[0]);
     }
     let (a, b) = (levels[l - 1], levels[l]);
-    let t = ((r[l - 1] - threshold) / (r[l - 1] - r[l])).clamp(0.0, 1.0);
+    let t = if r[l].is_nan() {
+        1.0
+    } else {
+        ((r[l - 1] - threshold) / (r[l - 1] - r[l])).clamp(0.0, 1.0)
+    };
     Some(if a > 0.0 {
         (a.ln() + t * (b.ln() - a.ln())).exp()
     } else {
@@ -665,14 +666,18 @@ fn mean_overlap_px(s: &Scene) -> f64 {
     mean_finite(&o) / s.pixel_m
 }
 
-/// States of the Fig. 2 table: about 1/5, 2/5 ... of the loading, on multiples of the
-/// widest window so every run has a value.
+/// States of the Fig. 2 table: 1/5, 2/5 ... of the loading.
 fn table_states(states: usize) -> Vec<usize> {
-    let step = WINDOWS[WINDOWS.len() - 1];
-    let last = (states - 1) / step;
-    (1..=5)
-        .map(|k| step * ((k * last) as f64 / 5.0).round() as usize)
-        .collect()
+    (1..=5).map(|k| k * (states - 1) / 5).collect()
+}
+
+/// The finite r of the state nearest `state` (the earlier one on a tie): a wide window's
+/// value near a state it skipped.
+fn near(r: &[f64], state: usize) -> f64 {
+    (0..r.len())
+        .filter(|&s| r[s].is_finite())
+        .min_by_key(|&s| s.abs_diff(state))
+        .map_or(f64::NAN, |s| r[s])
 }
 
 /// Figs. 2a, 2b and 3: three charts and the table of r at a few strains.
@@ -789,8 +794,7 @@ fn strain_table(scenes: &[Scene], f: &FigureRuns) -> String {
     for (name, r, paper) in rows {
         let _ = write!(t, "| {name} |");
         for &k in &at {
-            let v = r.r_t.get(k).copied().unwrap_or(f64::NAN);
-            let _ = write!(t, " {} |", cell(v));
+            let _ = write!(t, " {} |", cell(near(&r.r_t, k)));
         }
         let _ = writeln!(
             t,
@@ -800,6 +804,7 @@ fn strain_table(scenes: &[Scene], f: &FigureRuns) -> String {
             fine(finite_min(&r.r_n)),
         );
     }
+    t += "\nA window wider than the columns' spacing shows r_t at the nearest state it computed.\n";
     t
 }
 
@@ -1238,4 +1243,86 @@ fn stiffness_text(scenes: &[Scene], st: &Studies) -> String {
         number(100.0 * cal.least_squares),
         per.join("; ")
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crossings_interpolate_in_log_level_and_say_when_there_is_none() {
+        // r falls from 1 at 0.001 px to 0 at 0.01 px: 0.5 is crossed at sqrt(1e-5) in log
+        let mut r = vec![1.0; NOISE_PX.len()];
+        let at = |px: f64| noise_level(px);
+        for v in &mut r[at(0.01)..] {
+            *v = 0.0;
+        }
+        let c = crossing(&NOISE_PX, &r, 0.5).unwrap();
+        assert!((c / (0.005f64 * 0.01).sqrt() - 1.0).abs() < 1e-9, "{c}");
+        assert_eq!(crossing(&NOISE_PX, &[1.0; 10], 0.5), None);
+        assert_eq!(crossing(&NOISE_PX, &[0.1; 10], 0.5), Some(0.0));
+        // an undefined r counts as broken down
+        r[at(0.0005)] = f64::NAN;
+        let c = crossing(&NOISE_PX, &r, 0.5).unwrap();
+        assert!((c / 0.0005 - 1.0).abs() < 1e-12, "{c}");
+    }
+
+    #[test]
+    fn the_kt_breakdown_looks_on_both_sides_of_the_true_ratio() {
+        // r_t per KT_FACTORS [0.1, 0.2, 0.5, 1, 2, 5, 10]: below 0.5 at 0.1 and from 5 on
+        let r = [0.4, 0.6, 0.9, 1.0, 0.8, 0.2, 0.1];
+        let (low, high) = kt_breakdown(&r);
+        let low = low.unwrap();
+        let high = high.unwrap();
+        assert!(low > 0.1 && low < 0.2, "{low}");
+        assert!(high > 2.0 && high < 5.0, "{high}");
+        assert_eq!(kt_breakdown(&[1.0; 7]), (None, None));
+    }
+
+    fn grain(x: f64) -> Grain {
+        Grain {
+            centre: [x, 0.0],
+            radius: 1.0,
+            theta: 0.1 * x,
+        }
+    }
+
+    #[test]
+    fn noise_goes_on_each_increment_and_leaves_the_first_state_exact() {
+        let states: Vec<Vec<Grain>> = (0..201)
+            .map(|s| (0..50).map(|g| grain(g as f64 + 1e-3 * s as f64)).collect())
+            .collect();
+        let sigma = 1e-4;
+        let noisy = noisy_grains(&states, sigma, 7);
+        assert_eq!(noisy[0], states[0]);
+        let mut errors = Vec::new();
+        for s in 1..states.len() {
+            for g in 0..50 {
+                let d = noisy[s][g].centre[0] - noisy[s - 1][g].centre[0];
+                errors.push(d - 1e-3);
+                assert_eq!(noisy[s][g].theta, states[s][g].theta);
+                assert_eq!(noisy[s][g].radius, 1.0);
+            }
+        }
+        let sd = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+        assert!((sd / sigma - 1.0).abs() < 0.05, "{sd}");
+        assert_eq!(noisy_grains(&states, 0.0, 7), states);
+    }
+
+    #[test]
+    fn the_end_of_loading_is_the_last_tenth_and_table_states_suit_every_window() {
+        let mut r: Vec<f64> = (0..100).map(|k| k as f64).collect();
+        r[95] = f64::NAN;
+        assert!(
+            (end_mean(&r) - (90..100).filter(|&k| k != 95).sum::<usize>() as f64 / 9.0).abs()
+                < 1e-12
+        );
+        assert_eq!(table_states(501), [100, 200, 300, 400, 500]);
+        assert_eq!(table_states(251), [50, 100, 150, 200, 250]);
+        let wide = [1.0, f64::NAN, f64::NAN, 4.0, f64::NAN];
+        assert_eq!(near(&wide, 1), 1.0);
+        assert_eq!(near(&wide, 2), 4.0);
+        assert_eq!(near(&wide, 4), 4.0);
+        assert!(near(&[f64::NAN], 0).is_nan());
+    }
 }

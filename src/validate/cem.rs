@@ -775,7 +775,7 @@ fn strain_table(scenes: &[Scene], f: &FigureRuns) -> String {
             let paper = match (w, k < PAPER_WINDOWS) {
                 (1, _) => "about 0.9 at large strain (Fig. 3 text)",
                 (_, true) => "lower as the window widens (Fig. 2a)",
-                _ => "(wider than the paper's windows)",
+                _ => "wider than the paper's windows",
             };
             (format!("kappa 1000, {w}x"), r, paper)
         })
@@ -798,7 +798,7 @@ fn strain_table(scenes: &[Scene], f: &FigureRuns) -> String {
         }
         let _ = writeln!(
             t,
-            " {} | {} ({}) | r_t {paper}; r_n 1 |",
+            " {} | {} ({}) | r_t: {paper}; r_n: 1 |",
             cell(end_mean(&r.r_t)),
             fine(mean_finite(&r.r_n)),
             fine(finite_min(&r.r_n)),

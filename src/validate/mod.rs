@@ -374,6 +374,17 @@ fn read_cached(file: &Path) -> Option<Section> {
     toml::from_str(&text).ok()
 }
 
+/// Where the page answers each item of the report's brief (issue 6).
+const GUIDE: &str = "Where to look: the paper's Table 1 is section 1; CEM's strain windows, memory \
+    and kappa (Figs. 2-3) section 2; CDM's r_n, error CDF, fixed components, perturbed networks \
+    and warm starts (Figs. 4-8) section 3; the whole pipeline from rendered pictures (biaxial and \
+    oedometric, Figs. 10-12) section 4; detection and tracking accuracy section 5. Speed against \
+    accuracy: tracking in section 5, CDM in section 3. Where methods fail: CEM against \
+    displacement noise and contact stiffness in section 2, CDM against contact-detection error \
+    and friction in section 3, tracking against noise, blur and rotation in section 5. The \
+    checks table first lists every number against its threshold: `yes` met, `**no**` a target \
+    not met (reported, not hidden), `**NO (regression)**` a required check that failed.\n\n";
+
 /// The markdown page.
 fn render(done: &[(String, Result<Section, String>)], quick: bool) -> String {
     let mut p = String::new();
@@ -388,6 +399,18 @@ fn render(done: &[(String, Result<Section, String>)], quick: bool) -> String {
         ". Every number is measured on grainforce's own MD ground truth and rendered pictures on \
          the project's 2-core machine; times are wall-clock and the machine is shared, so \
          compare ratios, not absolute times. \"Paper\" is Tolomeo et al., IJSS 2019.\n\n",
+    );
+    p.push_str(GUIDE);
+    let total: f64 = done
+        .iter()
+        .filter_map(|(_, r)| r.as_ref().ok())
+        .map(|s| s.seconds)
+        .sum();
+    let _ = writeln!(
+        p,
+        "The sections below took {:.1} minutes in all when they were computed (the ground-truth \
+         scenes are made inside the first section that needs them).\n",
+        total / 60.0
     );
     p.push_str(&checks_table(done));
     for (name, r) in done {

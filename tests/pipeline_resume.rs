@@ -1,8 +1,9 @@
 //! `grainforce run` killed mid-way by a real signal and run again ends with the same tables
 //! as an uninterrupted run; a failed experiment does not stop the others.
 //!
-//! The experiment starts from kinematics (the MD truth's grains.csv), so the test needs no
-//! pictures and exercises the stages whose states are finished through the resume ledger.
+//! The first experiment starts from kinematics (the MD truth's grains.csv) and is killed
+//! during CDM; the second starts from the pictures and is killed during tracking, which
+//! resumes after the last state it had finished.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -25,6 +26,50 @@ fn synth(dir: &Path) -> PathBuf {
     let out = dir.join("exp");
     grainforce::synth::run(&cfg, &out, grainforce::synth::SynthOptions::default()).unwrap();
     out
+}
+
+/// A campaign on the pictures of `exp` (rendered at 1.6e-4 m/px by the sample config).
+fn picture_campaign(dir: &Path, exp: &Path) -> PathBuf {
+    let text = format!(
+        "[campaign]\nmax_pictures_in_flight = 3\n[defaults]\npixel_size_m = 1.6e-4\n\
+         kn_guess_n_m = 5e7\nmethods = [\"cem\"]\n\
+         [[experiment]]\nname = \"pics\"\nfolder = \"{}\"\n",
+        exp.display()
+    );
+    let path = dir.join("pictures.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Start a run and kill it (SIGKILL) once `parts` holds at least `n` files; whether the
+/// kill interrupted it.
+fn kill_after_parts(campaign: &Path, out: &Path, parts: &Path, n: usize) -> bool {
+    let mut child = Command::new(BIN)
+        .args(["run", "--quiet"])
+        .arg(campaign)
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let mut interrupted = false;
+    while start.elapsed() < Duration::from_secs(120) {
+        let count = std::fs::read_dir(parts).map(|d| d.count()).unwrap_or(0);
+        if count >= n {
+            child.kill().unwrap();
+            interrupted = child.wait().unwrap().code().is_none();
+            break;
+        }
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    interrupted
 }
 
 fn campaign(dir: &Path, exp: &Path, extra: &str) -> PathBuf {
@@ -81,32 +126,7 @@ fn killed_run_resumes_to_the_same_tables() {
 
     // Kill the second run as soon as it has finished some but not all CDM states.
     let killed = dir.path().join("killed");
-    let mut child = Command::new(BIN)
-        .args(["run", "--quiet"])
-        .arg(&c)
-        .arg("--out")
-        .arg(&killed)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let parts = killed.join("md/resume/cdm");
-    let start = Instant::now();
-    let mut interrupted = false;
-    while start.elapsed() < Duration::from_secs(120) {
-        let n = std::fs::read_dir(&parts).map(|d| d.count()).unwrap_or(0);
-        if n >= 1 {
-            child.kill().unwrap();
-            interrupted = child.wait().unwrap().code().is_none();
-            break;
-        }
-        if child.try_wait().unwrap().is_some() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    let _ = child.kill();
-    let _ = child.wait();
+    let interrupted = kill_after_parts(&c, &killed, &killed.join("md/resume/cdm"), 1);
     assert!(interrupted, "the run finished before it could be killed");
     assert!(!killed.join("md/states.csv").exists());
 
@@ -125,6 +145,41 @@ fn killed_run_resumes_to_the_same_tables() {
         states_without_timings(&whole.join("md/states.csv")),
         states_without_timings(&killed.join("md/states.csv"))
     );
+}
+
+#[test]
+fn tracking_killed_mid_sequence_resumes_after_its_last_finished_state() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = synth(dir.path());
+    let c = picture_campaign(dir.path(), &exp);
+    let whole = dir.path().join("whole");
+    let out = run(&c, &whole);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let killed = dir.path().join("killed");
+    let parts = killed.join("pics/resume/kinematics");
+    assert!(kill_after_parts(&c, &killed, &parts, 4), "not interrupted");
+    let finished = std::fs::read_dir(&parts).unwrap().count();
+    assert!(finished < 21, "tracking had finished all {finished} states");
+    assert!(!killed.join("pics/grains.csv").exists());
+
+    let out = run(&c, &killed);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let log = std::fs::read_to_string(killed.join("pics/run.log")).unwrap();
+    assert!(log.contains("resuming: "), "{log}");
+    for table in ["grains.csv", "contacts.csv"] {
+        let a = std::fs::read(whole.join("pics").join(table)).unwrap();
+        let b = std::fs::read(killed.join("pics").join(table)).unwrap();
+        assert!(a == b, "{table} differs after resume");
+    }
 }
 
 #[test]

@@ -160,7 +160,6 @@ where
     G: FnMut(usize, &[GrainState]) -> Result<(), TrackError>,
 {
     params.validate()?;
-    let max_pictures = max_pictures.max(2);
     if count == 0 {
         return Ok(Kinematics { states: Vec::new() });
     }
@@ -293,10 +292,10 @@ fn kept_pictures(refs: &[RefState]) -> Vec<usize> {
 }
 
 /// Give up the oldest references until the kept pictures and the next target fit in
-/// `max_pictures`.
+/// `max_pictures` (at least 2: the target and the newest reference).
 fn drop_old_references(refs: &mut [RefState], max_pictures: usize) {
     let kept = kept_pictures(refs);
-    let excess = (kept.len() + 1).saturating_sub(max_pictures);
+    let excess = (kept.len() + 1).saturating_sub(max_pictures.max(2));
     for &p in &kept[..excess.min(kept.len())] {
         for r in refs.iter_mut().filter(|r| r.picture == p) {
             r.picture = DROPPED;
@@ -446,6 +445,29 @@ fn progress_bar(len: u64, show: bool) -> ProgressBar {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_oldest_references_are_dropped_to_fit_the_picture_budget() {
+        let at = |picture| RefState {
+            picture,
+            u: 0.0,
+            v: 0.0,
+            theta: 0.0,
+        };
+        let mut refs = vec![at(5), at(5), at(3), at(1), at(3)];
+        drop_old_references(&mut refs, 4);
+        assert_eq!(kept_pictures(&refs), vec![1, 3, 5], "within budget: kept");
+        drop_old_references(&mut refs, 3);
+        assert_eq!(kept_pictures(&refs), vec![3, 5]);
+        assert_eq!(refs[3].picture, DROPPED);
+        drop_old_references(&mut refs, 1);
+        assert_eq!(
+            kept_pictures(&refs),
+            vec![5],
+            "never below target + one reference"
+        );
+        assert!(refs[2].picture == DROPPED && refs[4].picture == DROPPED);
+    }
 
     #[test]
     fn grain_rows_use_the_physical_frame() {

@@ -473,7 +473,7 @@ fn grain_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measured)
          displacement and rotation since the first picture against the truth's, every found \
          grain and state):\n\n\
          | test | detected | off by > 1 px | lost grain-states | detection centre RMS, others (px) | radius mean error (px) | displacement RMS (px) | displacement max (px) | rotation RMS (rad) | rotation max (rad) |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|\n",
+         |---|---|---|---|---|---|---|---|---|---|\n",
     );
     for (run, m) in runs {
         let g = &m.grains;
@@ -582,8 +582,8 @@ fn cdm_limits(quick: bool) -> (f64, f64) {
 
 fn force_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measured)], quick: bool) {
     md.push_str(
-        "**Forces** on the matched contacts (means over states; error = mean |fn - fn_true| / \
-         <fn_true>). For scale, CDM on the MD truth's own geometry (issue 4, kappa = 1000, a \
+        "**Forces** on the matched contacts (means over states; error = the mean over contacts \
+         of the absolute difference fn - fn_true over the state's mean true fn). For scale, CDM on the MD truth's own geometry (issue 4, kappa = 1000, a \
          standard solver): r_n 0.88, r_t 0.79, error 0.23.\n\n\
          | test | method | r_n | r_t | error | Weber stress error |\n|---|---|---|---|---|---|\n",
     );
@@ -622,9 +622,7 @@ fn force_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measured)
          displacements: a relative displacement error of a few 1e-3 px per picture is \
          k_n x 1e-7 m, tens of newtons per step against a mean fn of about 600 N, and it \
          accumulates from picture to picture; the k_n calibrated on those forces is off too. \
-         The paper reaches the same conclusion for its experiment. CDM needs only the \
-         geometry and the loads: its loss against MD geometry comes from the contact network \
-         (spurious and missed contacts, undetected grains).\n\n",
+         CDM needs only the geometry and the loads.\n\n",
     );
 }
 
@@ -717,7 +715,7 @@ fn oedometric(md: &mut String, checks: &mut Vec<Check>, m: &Measured, quick: boo
     );
     let _ = writeln!(
         md,
-        "Oedometric cycle: mean |sigma_yy - machine| / machine over the states is {:.2} % for \
+        "Oedometric cycle: the mean relative error of sigma_yy against the machine's is {:.2} % for \
          CDM and {:.2} % for CEM (k_n calibrated at the peak); the mean distance from \
          equilibrium is {} for CDM and {} for CEM (paper: 0.003 +- 0.006 for CDM; CEM is not \
          in equilibrium by construction).\n",
@@ -757,8 +755,8 @@ fn spread(
          Gauss-Seidel orders (`cdm.uncertainty_runs` times); the standard deviation of fn over those solutions is \
          `fn_spread_n` in `contacts.csv`. Does it say which forces to trust? Contacts ranked \
          by spread (both normalised by the state's mean true fn):\n\n\
-         | test | contacts | Pearson r (spread, error) | error, lowest-spread quarter | error, highest-spread quarter | mean spread |\n\
-         |---|---|---|---|---|---|\n",
+         | test | contacts | Pearson r (spread, error) | error, lowest-spread quarter | error, highest-spread quarter | mean spread | mean error |\n\
+         |---|---|---|---|---|---|---|\n",
     );
     let mut series = Vec::new();
     for (run, m) in runs.iter().filter(|(_, m)| !m.spread.is_empty()) {
@@ -773,12 +771,13 @@ fn spread(
         );
         let _ = writeln!(
             md,
-            "| {name} | {} | {} | {} | {} | {} |",
+            "| {name} | {} | {} | {} | {} | {} | {} |",
             m.spread.len(),
             number(r),
             number(low),
             number(high),
-            number(s.iter().sum::<f64>() / s.len().max(1) as f64)
+            number(s.iter().sum::<f64>() / s.len().max(1) as f64),
+            number(e.iter().sum::<f64>() / e.len().max(1) as f64)
         );
         checks.push(Check::target(
             format!("{name}: error of the highest-spread quarter over the lowest's"),
@@ -791,7 +790,8 @@ fn spread(
         "\nThe spread measures the indeterminacy of the forces on the network as detected \
          (random orders reach different admissible solutions); it cannot see errors of the \
          network itself (a missing grain, a spurious contact), so it ranks the errors only \
-         as far as they come from the indeterminacy.\n",
+         as far as they come from the indeterminacy, and it is far smaller than the error: a \
+         lower bound, not an error bar.\n",
     );
     let (path, fig) = ctx.figure(
         "pixels_spread_error.png",

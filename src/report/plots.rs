@@ -471,7 +471,7 @@ pub fn line_chart(path: &Path, c: &LineChart) -> Result<(), ReportError> {
             if c.log_x {
                 log_label(*v)
             } else {
-                format!("{v:.3}")
+                linear_label(*v)
             }
         };
         let y_fmt = |v: &f64| {

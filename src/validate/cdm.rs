@@ -1169,11 +1169,16 @@ fn speed_figure(ctx: &Context, case: &Case, points: &[SpeedPoint]) -> anyhow::Re
     let data: Vec<(Vec<f64>, Vec<f64>)> = fams
         .iter()
         .map(|f| {
-            points
+            let pts = points
                 .iter()
                 .filter(|p| p.setting.family == *f)
-                .map(|p| (p.ms, p.score.error_mean))
-                .unzip()
+                .map(|p| (p.ms, p.score.error_mean));
+            // The starts are separate settings, not a curve: points only.
+            if *f == "start" {
+                markers(pts)
+            } else {
+                pts.unzip()
+            }
         })
         .collect();
     let (dx, dy): (Vec<f64>, Vec<f64>) = points

@@ -397,6 +397,12 @@ impl Run {
         self.converged > 0
     }
 
+    /// Whether there are forces to score: a single solve always has them (converged or not,
+    /// as its status says); an ensemble only if a member converged.
+    fn has_forces(&self) -> bool {
+        self.solves == 1 || self.solved()
+    }
+
     fn all_converged(&self) -> bool {
         self.converged == self.solves
     }
@@ -1768,7 +1774,7 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
         let mut best: Option<(f64, Start)> = None;
         for (s, run) in Start::TABLE.iter().zip(&r.starts[k]) {
             let sc = score_forces(&run.forces, truth);
-            let cells = if run.solved() {
+            let cells = if run.has_forces() {
                 format!("{:.3} | {:.3} | {:.3}", sc.r_n, sc.r_t, sc.error_mean)
             } else {
                 "- | - | -".into()

@@ -385,8 +385,10 @@ fn refine_round(
             // a candidate still unrefined that fails with the usual band gets a narrower one
             // (a small grain boxed in by its neighbours and a wall shows its rim on short rays
             // only), then one of half its radius (the distance map of a grain cut by a deep
-            // speckle bay can put it far off); the wide band first would end its rays on the
-            // neighbours of a dense packing
+            // speckle bay can put it far off), then that band about a disk half as large again
+            // (a bay only ever shrinks the distance map's radius); the wide band first would
+            // end its rays on the neighbours of a dense packing
+            let d = disks[i];
             let short = RayParams {
                 band_px: 0.7 * params.band_px,
                 band_per_radius: 0.0,
@@ -396,18 +398,20 @@ fn refine_round(
                 band_per_radius: 0.5,
                 ..*params
             };
-            let tries: &[RayParams] = if est[i].fit.is_none() {
-                &[*params, short, wide]
+            let grown = Disk { r: 1.5 * d.r, ..d };
+            let tries: &[(Disk, RayParams)] = if est[i].fit.is_none() {
+                &[(d, *params), (d, short), (d, wide), (grown, wide)]
             } else {
-                &[*params]
+                &[(d, *params)]
             };
             let fit = tries
                 .iter()
-                .find_map(|p| {
+                .find_map(|(guess, p)| {
                     // as far as refine's widest band reaches
-                    let band = p.band_px.max(p.band_per_radius * disks[i].r);
-                    let others = neighbours(&disks, i, band + p.clearance_px + 1.0);
-                    refine::refine(pic, disks[i], &others, region, p)
+                    let band = p.band_px.max(p.band_per_radius * guess.r);
+                    let reach = guess.r - d.r + band + p.clearance_px + 1.0;
+                    let others = neighbours(&disks, i, reach);
+                    refine::refine(pic, *guess, &others, region, p)
                 })
                 .or(est[i].fit);
             Estimate { fit, ..est[i] }

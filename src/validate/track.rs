@@ -67,9 +67,9 @@ fn sizes(quick: bool) -> Sizes {
                 (2000, 1600, 160, (30.0, 80.0), 12),
                 (2400, 1800, 200, (70.0, 180.0), 3),
             ],
-            accuracy: [60, 60, 24],
-            sweep: 16,
-            failure: 24,
+            accuracy: [120, 120, 48],
+            sweep: 24,
+            failure: 40,
         }
     }
 }

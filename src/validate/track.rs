@@ -427,29 +427,48 @@ struct SweepRow {
     lost: usize,
 }
 
-/// Track every trial with `params` on this thread: median ms per grain, and the RMS errors of
-/// the found grains.
-fn timed(set: &[Trial], params: TrackParams) -> SweepRow {
-    let mut tracker = Tracker::new(params.clone());
-    let (mut ms, mut found) = (Vec::new(), Vec::new());
+/// Timings of one (trial, setting) pair; the fastest counts (a shared machine's load only ever
+/// adds time).
+const TIMING_REPEATS: usize = 3;
+
+/// Track every trial with every setting on this thread, the settings taking turns on each
+/// trial (so a shared machine's changing load hits them alike): per setting, the median over
+/// trials of the ms per grain and the RMS errors of the found grains.
+fn timed(set: &[Trial], settings: Vec<TrackParams>) -> Vec<SweepRow> {
+    let mut trackers: Vec<Tracker> = settings.into_iter().map(Tracker::new).collect();
+    let mut ms = vec![Vec::new(); trackers.len()];
+    let mut found = vec![Vec::new(); trackers.len()];
     for t in set {
-        let start = Instant::now();
-        let e = error_of(&mut tracker, t);
-        ms.push(start.elapsed().as_secs_f64() * 1e3);
-        found.extend(e);
+        for (k, tracker) in trackers.iter_mut().enumerate() {
+            let mut fastest = f64::INFINITY;
+            for _ in 0..TIMING_REPEATS {
+                let start = Instant::now();
+                std::hint::black_box(error_of(tracker, t));
+                fastest = fastest.min(start.elapsed().as_secs_f64() * 1e3);
+            }
+            ms[k].push(fastest);
+            found[k].extend(error_of(tracker, t));
+        }
     }
-    ms.sort_by(f64::total_cmp);
-    let disp: Vec<f64> = found.iter().flat_map(|e| [e[0], e[1]]).collect();
-    let rot: Vec<f64> = found.iter().map(|e| e[2]).collect();
-    SweepRow {
-        ratio: params.pattern_ratio,
-        smoothing: params.smoothing_px,
-        tolerance: params.tolerance_px,
-        ms: ms[ms.len() / 2],
-        disp_rms: rms(&disp),
-        rot_rms: rms(&rot),
-        lost: set.len() - found.len(),
-    }
+    trackers
+        .iter()
+        .zip(ms.iter_mut().zip(&found))
+        .map(|(tracker, (ms, found))| {
+            let params = tracker.params();
+            ms.sort_by(f64::total_cmp);
+            let disp: Vec<f64> = found.iter().flat_map(|e| [e[0], e[1]]).collect();
+            let rot: Vec<f64> = found.iter().map(|e| e[2]).collect();
+            SweepRow {
+                ratio: params.pattern_ratio,
+                smoothing: params.smoothing_px,
+                tolerance: params.tolerance_px,
+                ms: ms[ms.len() / 2],
+                disp_rms: rms(&disp),
+                rot_rms: rms(&rot),
+                lost: set.len() - found.len(),
+            }
+        })
+        .collect()
 }
 
 /// The sweep's settings: pattern ratio x interpolation pre-smoothing x refinement tolerance.
@@ -503,10 +522,7 @@ fn sweep_part(ctx: &Context, sizes: &Sizes, md: &mut String) -> anyhow::Result<(
         &RenderOptions::default(),
         7,
     );
-    let rows: Vec<SweepRow> = sweep_settings()
-        .into_iter()
-        .map(|p| timed(&set, p))
-        .collect();
+    let rows = timed(&set, sweep_settings());
     let csv = ctx.scratch("track")?.join("track_sweep.csv");
     sweep_csv(&csv, &rows)?;
     let default = quiet_defaults();
@@ -518,7 +534,8 @@ fn sweep_part(ctx: &Context, sizes: &Sizes, md: &mut String) -> anyhow::Result<(
     let _ = write!(
         md,
         "### Speed against accuracy\n\nR = {PROBE_RADIUS} px, {} random steps (<= 8 px, \
-         +-15 degrees), one thread, median wall time per grain per picture pair. Settings: \
+         +-15 degrees), one thread, wall time per grain per picture pair (median over the steps of \
+         the fastest of 3 runs). Settings: \
          pattern ratio (pattern radius / R), the interpolation (prefiltered cubic B-spline, the \
          only kernel the tracker has, of the pictures smoothed by a Gaussian of sigma 0 or \
          0.8 px) and the Gauss-Newton tolerance. The CSV is `{}`.\n\n\
@@ -737,9 +754,13 @@ fn failure_part(
         for l in &levels {
             let _ = writeln!(
                 md,
-                "| {} | {:.4} | {:.0} % | {:.0} % | {} |",
+                "| {} | {} | {:.0} % | {:.0} % | {} |",
                 number(l.value),
-                l.disp_rms,
+                if l.disp_rms.is_nan() {
+                    "-".to_string()
+                } else {
+                    format!("{:.4}", l.disp_rms)
+                },
                 100.0 * l.lost,
                 100.0 * l.good,
                 l.wrong

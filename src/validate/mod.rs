@@ -13,6 +13,9 @@
 //! required checks guard what grainforce meets today; the others report the issues' targets
 //! that it does not meet yet, so the report can say plainly where it is worse.
 
+mod cdm;
+mod cem;
+mod pixels;
 mod table1;
 mod track;
 
@@ -85,6 +88,18 @@ impl ValidationConfig {
             full: anchored(raw.full, base),
             quick: anchored(raw.quick, base),
         })
+    }
+}
+
+impl Profile {
+    /// The same profile writing into `dir` (page, figures/ and work/) instead of its own paths.
+    pub fn redirected(&self, dir: &Path) -> Profile {
+        Profile {
+            doc: dir.join("VALIDATION.md"),
+            figures: dir.join("figures"),
+            work: dir.join("work"),
+            scenes: self.scenes.clone(),
+        }
     }
 }
 
@@ -240,8 +255,13 @@ fn relative_link(doc: &Path, target: &Path) -> String {
 pub type SectionFn = fn(&Context) -> anyhow::Result<Section>;
 
 /// The report's sections, in order: (name for `--only` and the cache, function).
-pub const SECTIONS: &[(&str, SectionFn)] =
-    &[("table1", table1::section), ("track", track::section)];
+pub const SECTIONS: &[(&str, SectionFn)] = &[
+    ("table1", table1::section),
+    ("cem", cem::section),
+    ("cdm", cdm::section),
+    ("pixels", pixels::section),
+    ("track", track::section),
+];
 
 /// What to run.
 #[derive(Debug, Clone, Default)]
@@ -252,6 +272,8 @@ pub struct ValidateOptions {
     pub fresh_all: bool,
     /// Run only these sections (the page still shows every cached one).
     pub only: Vec<String>,
+    /// Write page, figures and work here instead of the profile's paths.
+    pub out: Option<PathBuf>,
 }
 
 /// The outcome: the page written, and the checks that failed.
@@ -269,16 +291,29 @@ pub fn run(
     config: &ValidationConfig,
     opts: &ValidateOptions,
 ) -> Result<ValidateSummary, ValidateError> {
-    let names: Vec<&str> = SECTIONS.iter().map(|s| s.0).collect();
+    run_sections(config, opts, SECTIONS)
+}
+
+/// [`run`] over a given list of sections.
+fn run_sections(
+    config: &ValidationConfig,
+    opts: &ValidateOptions,
+    sections: &[(&str, SectionFn)],
+) -> Result<ValidateSummary, ValidateError> {
+    let names: Vec<&str> = sections.iter().map(|s| s.0).collect();
     for n in opts.only.iter().chain(&opts.fresh) {
         if !names.contains(&n.as_str()) {
             return Err(ValidateError::UnknownSection(n.clone(), names.join(", ")));
         }
     }
-    let profile = if opts.quick {
+    let chosen = if opts.quick {
         &config.quick
     } else {
         &config.full
+    };
+    let profile = &match &opts.out {
+        Some(dir) => chosen.redirected(dir),
+        None => chosen.clone(),
     };
     let ctx = Context {
         quick: opts.quick,
@@ -287,8 +322,8 @@ pub fn run(
     let cache = profile.work.join("sections");
     std::fs::create_dir_all(&cache).map_err(|e| IoError::io(&cache, e))?;
     let mut done: Vec<(String, Result<Section, String>)> = Vec::new();
-    for &(name, f) in SECTIONS {
-        let file = cache.join(format!("{name}.json"));
+    for &(name, f) in sections {
+        let file = cache.join(format!("{name}.toml"));
         let wanted = opts.only.is_empty() || opts.only.iter().any(|o| o == name);
         let fresh = opts.fresh_all || opts.fresh.iter().any(|o| o == name);
         let cached = if fresh { None } else { read_cached(&file) };
@@ -339,6 +374,17 @@ fn read_cached(file: &Path) -> Option<Section> {
     toml::from_str(&text).ok()
 }
 
+/// Where the page answers each item of the report's brief (issue 6).
+const GUIDE: &str = "Where to look: the paper's Table 1 is section 1; CEM's strain windows, memory \
+    and kappa (Figs. 2-3) section 2; CDM's r_n, error CDF, fixed components, perturbed networks \
+    and warm starts (Figs. 4-8) section 3; the whole pipeline from rendered pictures (biaxial and \
+    oedometric, Figs. 10-12) section 4; detection and tracking accuracy section 5. Speed against \
+    accuracy: tracking in section 5, CDM in section 3. Where methods fail: CEM against \
+    displacement noise and contact stiffness in section 2, CDM against contact-detection error \
+    and friction in section 3, tracking against noise, blur and rotation in section 5. The \
+    checks table first lists every number against its threshold: `yes` met, `**no**` a target \
+    not met (reported, not hidden), `**NO (regression)**` a required check that failed.\n\n";
+
 /// The markdown page.
 fn render(done: &[(String, Result<Section, String>)], quick: bool) -> String {
     let mut p = String::new();
@@ -353,6 +399,18 @@ fn render(done: &[(String, Result<Section, String>)], quick: bool) -> String {
         ". Every number is measured on grainforce's own MD ground truth and rendered pictures on \
          the project's 2-core machine; times are wall-clock and the machine is shared, so \
          compare ratios, not absolute times. \"Paper\" is Tolomeo et al., IJSS 2019.\n\n",
+    );
+    p.push_str(GUIDE);
+    let total: f64 = done
+        .iter()
+        .filter_map(|(_, r)| r.as_ref().ok())
+        .map(|s| s.seconds)
+        .sum();
+    let _ = writeln!(
+        p,
+        "The sections below took {:.1} minutes in all when they were computed (the ground-truth \
+         scenes are made inside the first section that needs them).\n",
+        total / 60.0
     );
     p.push_str(&checks_table(done));
     for (name, r) in done {
@@ -480,6 +538,97 @@ mod tests {
         let back: Section = toml::from_str(&cache_text(&s)).unwrap();
         assert_eq!(back.checks[0].paper.as_deref(), Some("0.97"));
         assert_eq!(back.markdown, s.markdown);
+    }
+
+    fn good(_: &Context) -> anyhow::Result<Section> {
+        Ok(Section {
+            title: "Good".into(),
+            markdown: "fine\n".into(),
+            checks: vec![Check::required("a", 1.0, Limit::AtMost(2.0))],
+            seconds: 0.0,
+        })
+    }
+
+    fn bad(_: &Context) -> anyhow::Result<Section> {
+        anyhow::bail!("the scene exploded")
+    }
+
+    fn regressed(_: &Context) -> anyhow::Result<Section> {
+        Ok(Section {
+            title: "Regressed".into(),
+            markdown: String::new(),
+            checks: vec![
+                Check::required("b", 3.0, Limit::AtMost(2.0)),
+                Check::target("c", 3.0, Limit::AtMost(2.0)),
+            ],
+            seconds: 0.0,
+        })
+    }
+
+    fn config_in(dir: &Path) -> ValidationConfig {
+        let p = Profile {
+            doc: dir.join("V.md"),
+            figures: dir.join("fig"),
+            work: dir.join("work"),
+            scenes: BTreeMap::new(),
+        };
+        ValidationConfig {
+            full: p.clone(),
+            quick: p,
+        }
+    }
+
+    #[test]
+    fn a_failed_section_is_written_as_failed_and_the_others_still_run() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = config_in(dir.path());
+        let secs: &[(&str, SectionFn)] = &[("bad", bad), ("good", good), ("regressed", regressed)];
+        let s = run_sections(&c, &ValidateOptions::default(), secs).unwrap();
+        assert_eq!(s.failed_sections, vec!["bad".to_string()]);
+        assert_eq!(s.failed_required, vec!["regressed: b".to_string()]);
+        assert_eq!(s.unmet_targets, 1);
+        let page = std::fs::read_to_string(dir.path().join("V.md")).unwrap();
+        assert!(page.contains("the scene exploded"), "{page}");
+        assert!(
+            page.contains("## Good") && page.contains("**NO (regression)**"),
+            "{page}"
+        );
+    }
+
+    #[test]
+    fn cached_sections_are_reused_until_fresh_is_asked() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = config_in(dir.path());
+        run_sections(&c, &ValidateOptions::default(), &[("s", good)]).unwrap();
+        // The same name now backed by a failing function: the cache answers.
+        let again = run_sections(&c, &ValidateOptions::default(), &[("s", bad)]).unwrap();
+        assert!(again.failed_sections.is_empty());
+        let fresh = ValidateOptions {
+            fresh: vec!["s".into()],
+            ..ValidateOptions::default()
+        };
+        let redone = run_sections(&c, &fresh, &[("s", bad)]).unwrap();
+        assert_eq!(redone.failed_sections, vec!["s".to_string()]);
+        let unknown = ValidateOptions {
+            only: vec!["nope".into()],
+            ..ValidateOptions::default()
+        };
+        assert!(matches!(
+            run_sections(&c, &unknown, &[("s", good)]),
+            Err(ValidateError::UnknownSection(..))
+        ));
+    }
+
+    #[test]
+    fn a_malformed_config_names_the_file_and_the_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("v.toml");
+        std::fs::write(&path, "[full]\ndoc = \"a\"\nfigs = \"b\"\n").unwrap();
+        let e = ValidationConfig::load(&path).unwrap_err().to_string();
+        assert!(e.contains("v.toml") && e.contains("figs"), "{e}");
+        let shipped = ValidationConfig::load(Path::new("config/validation.toml")).unwrap();
+        assert!(shipped.quick.scenes.contains_key("kappa1000"));
+        assert!(shipped.full.doc.ends_with("docs/VALIDATION.md"));
     }
 
     #[test]

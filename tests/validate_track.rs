@@ -26,7 +26,7 @@ fn quick_track_section_meets_its_checks_and_writes_its_charts() {
     let summary = run(&config, &opts).unwrap();
     assert!(summary.failed_sections.is_empty(), "{summary:?}");
     assert!(summary.failed_required.is_empty(), "{summary:?}");
-    let text = std::fs::read_to_string(dir.path().join("work/sections/track.json")).unwrap();
+    let text = std::fs::read_to_string(dir.path().join("work/sections/track.toml")).unwrap();
     let section: Section = toml::from_str(&text).unwrap();
     for c in &section.checks {
         eprintln!("{}: {} ({:?})", c.what, c.measured, c.limit);

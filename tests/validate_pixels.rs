@@ -45,7 +45,7 @@ fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
     let summary = run(&config, &opts).unwrap();
     assert!(summary.failed_sections.is_empty(), "{summary:?}");
     assert!(summary.failed_required.is_empty(), "{summary:?}");
-    let cached = std::fs::read_to_string(dir.path().join("work/sections/pixels.json")).unwrap();
+    let cached = std::fs::read_to_string(dir.path().join("work/sections/pixels.toml")).unwrap();
     let s: Section = toml::from_str(&cached).unwrap();
 
     for test in ["biaxial", "oedometric"] {

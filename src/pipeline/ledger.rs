@@ -251,7 +251,7 @@ pub fn fingerprint(parts: &[&[u8]]) -> String {
     format!("{h:016x}")
 }
 
-/// The fingerprint of an experiment's run: its resolved configuration, its machine.csv, and
+/// The fingerprint of an experiment's run: the resume format, its resolved configuration, its machine.csv, and
 /// each picture's name, size and modification time (a picture replaced or touched makes the
 /// old results stale without reading 80-Mpixel files).
 pub fn experiment_fingerprint(
@@ -271,11 +271,17 @@ pub fn experiment_fingerprint(
     }
     let pictures = pictures.concat();
     Ok(fingerprint(&[
+        RESUME_FORMAT.as_bytes(),
         resolved_config.as_bytes(),
         &machine,
         pictures.as_bytes(),
     ]))
 }
+
+/// The layout of the parts under `resume/`; a change of it makes older parts stale, so a
+/// results folder written by an older grainforce is recomputed instead of misread. Bump it
+/// whenever a part's columns change.
+const RESUME_FORMAT: &str = "resume format 2: tracking per state, CDM parts with spreads";
 
 /// `0-57 60 62-64`.
 fn ranges(states: &BTreeSet<usize>) -> String {

@@ -408,8 +408,10 @@ fn render(done: &[(String, Result<Section, String>)], quick: bool) -> String {
         .sum();
     let _ = writeln!(
         p,
-        "The sections below took {:.1} minutes in all when they were computed (the ground-truth \
-         scenes are made inside the first section that needs them).\n",
+        "The sections below took {:.1} minutes in all when they were last computed. Ground-truth \
+         scenes and pipeline runs are made by the first section that needs them and reused \
+         afterwards, so a first run from an empty work folder takes longer (`docs/STAGES.md` \
+         gives the measured first-run times).\n",
         total / 60.0
     );
     p.push_str(&checks_table(done));
@@ -419,7 +421,7 @@ fn render(done: &[(String, Result<Section, String>)], quick: bool) -> String {
                 let _ = write!(p, "## {}\n\n{}\n", s.title, s.markdown.trim_end());
                 let _ = writeln!(
                     p,
-                    "\n_(section `{name}`, computed in {:.0} s)_\n",
+                    "\n_(section `{name}`: {:.0} s when last computed, reusing the scenes and runs already made)_\n",
                     s.seconds
                 );
             }

@@ -870,7 +870,7 @@ pub fn section(ctx: &Context) -> anyhow::Result<Section> {
     sweep_part(ctx, &sizes, &mut md)?;
     failure_part(ctx, &sizes, &mut md, &mut checks)?;
     Ok(Section {
-        title: "Detection and tracking from pixels (issue 3)".into(),
+        title: "5. Detection and tracking (issue 3): accuracy, speed against accuracy, where tracking fails".into(),
         markdown: md,
         checks,
         seconds: 0.0,

@@ -6,11 +6,8 @@ use grainforce::validate::{Context, SECTIONS, ValidationConfig};
 use std::path::Path;
 
 fn measured(s: &grainforce::validate::Section, what: &str) -> f64 {
-    s.checks
-        .iter()
-        .find(|c| c.what == what)
-        .unwrap_or_else(|| panic!("no check `{what}`"))
-        .measured
+    s.measured(what)
+        .unwrap_or_else(|| panic!("no check `{what}`: {:?}", s.checks))
 }
 
 #[test]

@@ -21,11 +21,8 @@ fn cem_section(work: &Path) -> Section {
 }
 
 fn measured(s: &Section, what: &str) -> f64 {
-    s.checks
-        .iter()
-        .find(|c| c.what == what)
-        .unwrap_or_else(|| panic!("no check `{what}`"))
-        .measured
+    s.measured(what)
+        .unwrap_or_else(|| panic!("no check `{what}`: {:?}", s.checks))
 }
 
 #[test]

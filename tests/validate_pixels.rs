@@ -7,10 +7,8 @@ use std::path::Path;
 
 /// The measured value of the check named `what`.
 fn measured(s: &Section, what: &str) -> f64 {
-    let check = s.checks.iter().find(|c| c.what == what);
-    check
+    s.measured(what)
         .unwrap_or_else(|| panic!("no check `{what}`: {:?}", s.checks))
-        .measured
 }
 
 /// A PNG that decodes, of chart size, and not blank.

@@ -192,6 +192,16 @@ pub struct Section {
     pub seconds: f64,
 }
 
+impl Section {
+    /// The measured value of the check named `what`, if the section has one.
+    pub fn measured(&self, what: &str) -> Option<f64> {
+        self.checks
+            .iter()
+            .find(|c| c.what == what)
+            .map(|c| c.measured)
+    }
+}
+
 /// What a section is given.
 #[derive(Debug, Clone)]
 pub struct Context {

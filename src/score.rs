@@ -14,7 +14,7 @@
 //! own contacts and geometry: the volume divides both, so it cancels.
 
 use crate::contacts::NeighbourGrid;
-use crate::frame::{Body, Vec2};
+use crate::frame::{Body, Contact, ContactForce, Vec2};
 use crate::io::IoError;
 use crate::io::tables::{ContactRow, GrainRow, TruthContactRow, read_csv, write_csv};
 use serde::Serialize;
@@ -82,6 +82,20 @@ pub struct ScoredContact {
     pub normal: Vec2,
     pub fn_: f64,
     pub ft: f64,
+}
+
+impl ScoredContact {
+    /// A detected contact with the force a method inferred on it.
+    pub fn new(c: &Contact, f: &ContactForce) -> ScoredContact {
+        ScoredContact {
+            i: c.i,
+            j: c.j,
+            point: c.point,
+            normal: c.normal,
+            fn_: f.fn_,
+            ft: f.ft,
+        }
+    }
 }
 
 /// The agreement of one method with the truth at one state (a row of score.csv).

@@ -122,14 +122,7 @@ fn scores(
             let r: Vec<ScoredContact> = contacts[s]
                 .iter()
                 .zip(f)
-                .map(|(c, f)| ScoredContact {
-                    i: c.i,
-                    j: c.j,
-                    point: c.point,
-                    normal: c.normal,
-                    fn_: f.fn_,
-                    ft: f.ft,
-                })
+                .map(|(c, f)| ScoredContact::new(c, f))
                 .collect();
             let g: BTreeMap<usize, ([f64; 2], f64)> = md.grains[s]
                 .iter()

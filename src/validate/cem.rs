@@ -263,14 +263,7 @@ fn score(scene: &Scene, s: usize, forces: &[ContactForce]) -> (f64, f64) {
     let result: Vec<ScoredContact> = scene.contacts[s]
         .iter()
         .zip(forces)
-        .map(|(c, f)| ScoredContact {
-            i: c.i,
-            j: c.j,
-            point: c.point,
-            normal: c.normal,
-            fn_: f.fn_,
-            ft: f.ft,
-        })
+        .map(|(c, f)| ScoredContact::new(c, f))
         .collect();
     let side = |contacts| Side {
         contacts,

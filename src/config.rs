@@ -200,9 +200,15 @@ pub enum WallMass {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WarmStart {
+    /// All forces zero (the paper).
     Zero,
+    /// The state's CEM forces (the paper's suggestion); zero where CEM was not run.
     Cem,
-    History,
+    /// The linear elastic network on the detected contacts (geometry and wall loads only).
+    Elastic,
+    /// The static admissible forces of least complementary energy
+    /// ([`crate::forces::cdm::compatible`]).
+    Compatible,
 }
 
 /// Non-smooth contact dynamics solver. A state is converged when all three tolerances hold.

@@ -1,8 +1,10 @@
-//! The elastically compatible start: a linear elastic network on the detected contacts.
+//! The elastically compatible starts: the linear elastic network on the detected contacts, and
+//! the static admissible forces of least complementary energy (the unilateral network).
 
 mod cdm_support;
 
 use cdm_support::{column, hexagonal};
+use grainforce::forces::cdm::compatible::{CompatibleOptions, compatible_forces};
 use grainforce::forces::cdm::elastic::{ElasticOptions, elastic_network};
 use grainforce::forces::cdm::*;
 use grainforce::mechanics::distance_from_equilibrium;
@@ -79,32 +81,160 @@ fn bad_elastic_settings_are_rejected() {
     ));
 }
 
+/// Static admissibility of a force set on a scene: no tension, inside the Coulomb cone,
+/// every grain balanced and every wall load carried.
+/// `tolerance` bounds the mean equilibrium residual and the wall-load error.
+fn assert_admissible(
+    p: &CdmProblem,
+    forces: &[grainforce::frame::ContactForce],
+    mu: f64,
+    tolerance: f64,
+) {
+    for f in forces {
+        assert!(
+            f.fn_ >= 0.0 && f.ft.abs() <= mu * f.fn_ * (1.0 + 1e-12),
+            "{f:?}"
+        );
+    }
+    let r = residuals(p, forces, 0.0);
+    assert!(
+        r.equilibrium_mean <= tolerance && r.wall_load_error <= tolerance,
+        "{r:?}"
+    );
+}
+
 #[test]
-fn the_compatible_mean_is_admissible_and_no_more_strained_than_its_members() {
-    use grainforce::forces::cdm::ensemble::{compatible_mean, complementary_energy};
-    let s = hexagonal(10, 10, 0.005, 2e-3, 1e5, 12);
+fn the_compatible_forces_of_a_column_are_its_only_solution() {
+    let s = column(6, 0.01, 1e4);
+    let c = compatible_forces(&s.problem(), &CompatibleOptions::default()).unwrap();
+    let want = 1e4 * s.walls.width() * s.material.rod_length_m;
+    assert!(
+        c.relative_residual <= 1e-7 && c.open == 0 && c.sliding == 0,
+        "{c:?}"
+    );
+    for f in &c.forces {
+        assert!(
+            (f.fn_ - want).abs() < 1e-6 * want && f.ft.abs() < 1e-6 * want,
+            "{f:?}"
+        );
+    }
+}
+
+/// The deviatoric scene of the compatible-forces tests: friction and sigma_xx / sigma_yy.
+const MU: f64 = 0.3;
+const RATIO: f64 = 0.3;
+
+/// A hexagonal box with friction `mu` under sigma_yy = 1e5 Pa and sigma_xx = `ratio` x that.
+fn deviatoric_box(mu: f64, ratio: f64) -> cdm_support::Scene {
+    let mut s = hexagonal(12, 12, 0.005, 2e-3, 1e5, 21);
+    s.stress.sigma_xx_pa = ratio * 1e5;
+    s.material.mu = mu;
+    s
+}
+
+#[test]
+fn the_compatible_forces_are_admissible_where_the_linear_network_is_not() {
+    // The linear network puts some contacts in tension or beyond Coulomb here.
+    let s = deviatoric_box(MU, RATIO);
     let p = s.problem();
+    let mu = s.material.mu;
+    let linear = elastic_network(&p, &ElasticOptions::default()).unwrap();
+    let violations = linear
+        .forces
+        .iter()
+        .filter(|f| f.fn_ < 0.0 || f.ft.abs() > mu * f.fn_)
+        .count();
+    assert!(violations > 0, "the scene must strain the linear network");
+    let c = compatible_forces(&p, &CompatibleOptions::default()).unwrap();
+    assert!(
+        c.relative_residual <= 1e-7,
+        "residual {}",
+        c.relative_residual
+    );
+    assert!(c.open + c.sliding > 0);
+    assert_admissible(&p, &c.forces, mu, 1e-6);
+    // Already a static solution: CDM started from it stops at its first check.
+    let o = CdmOptions::default();
+    let seeded = solve(
+        &p,
+        &Seed {
+            forces: c.forces.clone(),
+            fixed: Fixed::Nothing,
+        },
+        &o,
+    )
+    .unwrap();
+    assert_eq!(seeded.status, CdmStatus::Converged);
+    assert!(seeded.sweeps <= o.check_every, "{}", seeded.sweeps);
+}
+
+#[test]
+fn no_admissible_solution_found_by_gauss_seidel_has_less_complementary_energy() {
+    use grainforce::forces::cdm::compatible::complementary_energy;
+    use grainforce::forces::cdm::ensemble::sample;
+    let s = deviatoric_box(MU, RATIO);
+    let p = s.problem();
+    let c = compatible_forces(&p, &CompatibleOptions::default()).unwrap();
+    let least = complementary_energy(&c.forces, 0.5);
     let o = CdmOptions {
         relaxation: 1.5,
         ..Default::default()
     };
-    let e = compatible_mean(&p, &o, 4, 3, &ElasticOptions::default()).unwrap();
-    assert_eq!((e.members.len(), e.converged()), (8, 8));
-    assert!(
-        e.mean_residuals.equilibrium_mean <= 1e-5 && e.mean_residuals.wall_load_error <= 1e-3,
-        "{:?}",
-        e.mean_residuals
+    let mut others = sample(&p, &Seed::zero(s.contacts.len()), &o, 6, 5).unwrap();
+    let linear = elastic_network(&p, &ElasticOptions::default()).unwrap();
+    others.members.push(
+        solve(
+            &p,
+            &Seed {
+                forces: linear.forces,
+                fixed: Fixed::Nothing,
+            },
+            &o,
+        )
+        .unwrap(),
     );
-    for f in &e.mean {
-        assert!(f.fn_ >= 0.0 && f.ft.abs() <= s.material.mu * f.fn_ * (1.0 + 1e-12));
-    }
-    let energies: Vec<f64> = e
+    for m in others
         .members
         .iter()
-        .map(|m| complementary_energy(&m.forces, 0.5))
-        .collect();
-    let mut sorted = energies.clone();
-    sorted.sort_by(f64::total_cmp);
-    let kept_mean = sorted[..4].iter().sum::<f64>() / 4.0;
-    assert!(complementary_energy(&e.mean, 0.5) <= kept_mean * (1.0 + 1e-12));
+        .filter(|m| m.status == CdmStatus::Converged)
+    {
+        // Gauss-Seidel stops at its own tolerances (StopCriteria::default()).
+        assert_admissible(&p, &m.forces, s.material.mu, 1e-3);
+        let e = complementary_energy(&m.forces, 0.5);
+        assert!(least <= e * (1.0 + 1e-6), "{least} > {e}");
+    }
+    assert!(others.converged() >= 4);
+}
+
+#[test]
+fn a_load_the_network_cannot_carry_leaves_a_large_residual_not_a_clean_answer() {
+    // Low friction and a strongly deviatoric load: the hexagonal box has no static
+    // admissible solution (CDM does not converge on it either).
+    let s = deviatoric_box(0.1, 0.1);
+    let c = compatible_forces(&s.problem(), &CompatibleOptions::default()).unwrap();
+    assert!(
+        c.relative_residual > 0.1,
+        "residual {}",
+        c.relative_residual
+    );
+    let r = solve(
+        &s.problem(),
+        &Seed::zero(s.contacts.len()),
+        &CdmOptions::default(),
+    )
+    .unwrap();
+    assert_ne!(r.status, CdmStatus::Converged);
+}
+
+#[test]
+fn bad_compatible_settings_are_rejected() {
+    let s = column(3, 0.01, 1e4);
+    let o = CompatibleOptions {
+        tangential_ratio: 0.0,
+        ..Default::default()
+    };
+    assert!(matches!(
+        compatible_forces(&s.problem(), &o),
+        Err(CdmError::Setting(_))
+    ));
 }

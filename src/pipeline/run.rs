@@ -640,13 +640,6 @@ fn cdm_states(
                 return Ok(parts_to_result(parts, info));
             }
             let g = &geometry[k];
-            let seed = match (e.cdm.warm_start, &cem_forces[k]) {
-                (config::WarmStart::Cem, Some(f)) => Seed {
-                    forces: f.clone(),
-                    fixed: cdm::Fixed::Nothing,
-                },
-                _ => Seed::zero(g.contacts.len()),
-            };
             let problem = CdmProblem {
                 grains: &g.grains,
                 contacts: &g.contacts,
@@ -658,6 +651,8 @@ fn cdm_states(
                 material,
             };
             let t0 = Instant::now();
+            let seed = warm_start(e.cdm.warm_start, &problem, cem_forces[k].as_deref())
+                .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
             let result = cdm::solve(&problem, &seed, &options)
                 .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
             let spread = match e.cdm.uncertainty_runs {
@@ -699,6 +694,29 @@ fn cdm_states(
         .collect();
     bar.done();
     out
+}
+
+/// The CDM start of one state.
+fn warm_start(
+    start: config::WarmStart,
+    problem: &CdmProblem,
+    cem: Option<&[ContactForce]>,
+) -> Result<Seed, cdm::CdmError> {
+    use config::WarmStart;
+    let forces = match (start, cem) {
+        (WarmStart::Cem, Some(f)) => f.to_vec(),
+        (WarmStart::Elastic, _) => {
+            cdm::elastic::elastic_network(problem, &Default::default())?.forces
+        }
+        (WarmStart::Compatible, _) => {
+            cdm::compatible::compatible_forces(problem, &Default::default())?.forces
+        }
+        (WarmStart::Zero | WarmStart::Cem, _) => return Ok(Seed::zero(problem.contacts.len())),
+    };
+    Ok(Seed {
+        forces,
+        fixed: cdm::Fixed::Nothing,
+    })
 }
 
 /// Standard deviation of fn and ft per contact over every member of an ensemble (the

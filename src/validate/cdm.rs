@@ -15,8 +15,9 @@
 
 use super::{Check, Context, Limit, Section, number};
 use crate::contacts::{Perturbed, add_contacts, remove_contacts, remove_loosest_contacts};
+use crate::forces::cdm::compatible::{CompatibleOptions, compatible_forces};
 use crate::forces::cdm::elastic::{ElasticOptions, elastic_network};
-use crate::forces::cdm::ensemble::{Ensemble, compatible_mean, sample};
+use crate::forces::cdm::ensemble::{Ensemble, sample};
 use crate::forces::cdm::start::{combine, history};
 use crate::forces::cdm::{
     CdmOptions, CdmProblem, CdmResult, CdmStatus, Fixed, Material, Residuals, Seed, StopCriteria,
@@ -52,6 +53,9 @@ const PAPER_ERROR: [(f64, f64); 3] = [(0.427, 0.364), (0.264, 0.248), (0.211, 0.
 /// Issue 4: a standard NSCD solver (Siconos NSGS, zero start, converged) on the same kind of
 /// states: r_n, r_t and mean normalised normal-force error.
 const STANDARD: [(f64, f64, f64); 3] = [(0.78, 0.69, 0.30), (0.88, 0.79, 0.23), (0.95, 0.88, 0.17)];
+
+/// k_t / k_n of the compatible start (grainforce's default).
+const DEFAULT_RATIO: f64 = 0.5;
 
 /// Issue 4's target for a start or selection rule that uses no truth: mean error.
 const TARGET_ERROR: [f64; 3] = [0.22, 0.15, 0.12];
@@ -449,15 +453,16 @@ enum Start {
     EnsembleZero,
     /// Mean of random-order solutions from the elastic network.
     EnsembleElastic,
-    /// The selection rule: the most elastically compatible half of both ensembles, averaged.
-    Selection,
+    /// The admissible forces of least complementary energy (Olsen & Kamrin's selection, solved
+    /// exactly) with this k_t / k_n, then CDM from them.
+    Compatible(f64),
     /// Reference only: k_n x overlap, the CEM normals of a simulation (pictures cannot give
     /// overlaps).
     Overlap,
 }
 
 impl Start {
-    const TABLE: [Start; 9] = [
+    const TABLE: [Start; 11] = [
         Start::Zero,
         Start::ZeroSor,
         Start::Elastic,
@@ -465,11 +470,23 @@ impl Start {
         Start::ElasticSteps,
         Start::EnsembleZero,
         Start::EnsembleElastic,
-        Start::Selection,
+        Start::Compatible(DEFAULT_RATIO),
+        Start::Compatible(0.25),
+        Start::Compatible(1.0),
         Start::Overlap,
     ];
 
-    fn label(self) -> &'static str {
+    fn label(self) -> String {
+        match self {
+            Start::Compatible(r) if r == DEFAULT_RATIO => {
+                "least complementary energy (compatible)".into()
+            }
+            Start::Compatible(r) => format!("compatible, k_t/k_n {}", number(r)),
+            other => other.fixed_label().into(),
+        }
+    }
+
+    fn fixed_label(self) -> &'static str {
         match self {
             Start::Zero => "zero (paper), Gauss-Seidel",
             Start::ZeroSor => "zero, over-relaxed 1.5",
@@ -478,7 +495,7 @@ impl Start {
             Start::ElasticSteps => "elastic network, 20-sweep steps",
             Start::EnsembleZero => "mean of random orders from zero",
             Start::EnsembleElastic => "mean of random orders from elastic",
-            Start::Selection => "selection: most compatible half",
+            Start::Compatible(_) => "compatible",
             Start::Overlap => "reference: k_n x overlap (needs overlaps)",
         }
     }
@@ -486,6 +503,15 @@ impl Start {
     /// Whether the start needs something pictures cannot give.
     fn uses_truth(self) -> bool {
         self == Start::Overlap
+    }
+
+    /// Whether the row competes for the best start without truth: not the truth reference,
+    /// nor the k_t / k_n sensitivity rows (picking their ratio by its score would tune on truth).
+    fn competes(self) -> bool {
+        match self {
+            Start::Compatible(r) => r == DEFAULT_RATIO,
+            s => !s.uses_truth(),
+        }
     }
 
     fn run(self, case: &Case, s: &TruthState, plan: &Plan) -> anyhow::Result<Run> {
@@ -525,12 +551,16 @@ impl Start {
                 let (e, ms) = timed(|| sample(&p, &free(f), &sor, plan.members, 1));
                 Ok(Run::of_ensemble(e?, ms))
             }),
-            Start::Selection => {
-                let (e, ms) = timed(|| {
-                    compatible_mean(&p, &sor, plan.members, 100, &ElasticOptions::default())
-                });
-                Ok(Run::of_ensemble(e?, ms))
-            }
+            Start::Compatible(ratio) => timed_with(
+                || {
+                    let o = CompatibleOptions {
+                        tangential_ratio: ratio,
+                        ..CompatibleOptions::default()
+                    };
+                    Ok(compatible_forces(&p, &o)?.forces)
+                },
+                |f| solve_run(&p, &free(f), o),
+            ),
             Start::Overlap => {
                 let f = s
                     .contacts
@@ -767,11 +797,11 @@ fn speed_settings(base: &CdmOptions) -> Vec<Setting> {
         Start::ZeroSor,
         Start::Elastic,
         Start::ElasticSteps,
-        Start::Selection,
+        Start::Compatible(DEFAULT_RATIO),
     ] {
         out.push(Setting {
             family: "start",
-            label: start.label().into(),
+            label: start.label(),
             start,
             options: *base,
             default: false,
@@ -1765,8 +1795,11 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
     md.push_str(
         "### Our starts and combinations against the paper's zero start\n\n\
          Isotropic state. Times are wall-clock with the section's other solves running on the \
-         second core; the ensembles and the selection rule run their members on both cores. \
-         Sweeps are summed over an ensemble's members.\n\n\
+         second core; the ensembles run their members on both cores. Sweeps are summed over an \
+         ensemble's members. The compatible start is the static admissible force set of least \
+         complementary energy sum fn^2 + ft^2 / (k_t/k_n) (Olsen & Kamrin's selection, solved \
+         exactly as a no-tension elastic network with Coulomb sliding; default k_t/k_n 0.5, two \
+         other ratios shown for sensitivity, not counted as our best); CDM then starts from it.\n\n\
          | kappa | start | r_n | r_t | error mean | sweeps | time (ms) | status |\n|---|---|---|---|---|---|---|---|\n",
     );
     for (k, case) in r.cases.iter().enumerate() {
@@ -1789,7 +1822,7 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
                 run.status()
             );
             let better = best.is_none_or(|b| sc.error_mean < b.0);
-            if !s.uses_truth() && run.solved() && better {
+            if s.competes() && run.solved() && better {
                 best = Some((sc.error_mean, *s));
             }
         }

@@ -42,25 +42,31 @@ impl Default for ElasticOptions {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ElasticNetwork {
     pub forces: Vec<ContactForce>,
+    /// The solution u (k_n = 1): (ux, uy, rotation) per grain, then one per wall along its
+    /// normal.
+    pub displacements: Vec<f64>,
     pub iterations: usize,
     /// |F_ext - K u| / |F_ext| at the end.
     pub relative_residual: f64,
 }
 
 /// One contact's relative-displacement map: dofs of i (3), of j (3 or a wall's 1), geometry.
-struct Row {
+pub(super) struct Row {
     i: usize,
     j: usize,
     j_is_wall: bool,
     n: [f64; 2],
     ai: f64,
     aj: f64,
-    kt: f64,
+    /// k_t / k_n of this contact (0 for a frictionless one).
+    pub(super) kt: f64,
+    /// Its friction coefficient.
+    pub(super) mu: f64,
 }
 
 impl Row {
     /// (delta_n, delta_t) of j relative to i for displacements x.
-    fn delta(&self, x: &[f64]) -> (f64, f64) {
+    pub(super) fn delta(&self, x: &[f64]) -> (f64, f64) {
         let (ui, i) = ([x[self.i], x[self.i + 1]], x[self.i + 2]);
         let (uj, rj) = if self.j_is_wall {
             ([x[self.j] * self.n[0], x[self.j] * self.n[1]], 0.0)
@@ -73,8 +79,21 @@ impl Row {
         (dn, dt)
     }
 
+    /// The non-zero columns of B: (dof, d delta_n / d dof, d delta_t / d dof).
+    fn columns(&self) -> Vec<(usize, f64, f64)> {
+        let [nx, ny] = self.n;
+        let (i, j) = (self.i, self.j);
+        let mut c = vec![(i, -nx, ny), (i + 1, -ny, -nx), (i + 2, 0.0, -self.ai)];
+        if self.j_is_wall {
+            c.push((j, 1.0, 0.0));
+        } else {
+            c.extend([(j, nx, -ny), (j + 1, ny, nx), (j + 2, 0.0, -self.aj)]);
+        }
+        c
+    }
+
     /// y += B^T (a, b).
-    fn add_transpose(&self, y: &mut [f64], a: f64, b: f64) {
+    pub(super) fn add_transpose(&self, y: &mut [f64], a: f64, b: f64) {
         let (fx, fy) = (a * self.n[0] - b * self.n[1], a * self.n[1] + b * self.n[0]);
         y[self.i] -= fx;
         y[self.i + 1] -= fy;
@@ -89,7 +108,7 @@ impl Row {
     }
 }
 
-fn rows(problem: &CdmProblem, ratio: f64) -> (Vec<Row>, usize) {
+pub(super) fn rows(problem: &CdmProblem, ratio: f64) -> (Vec<Row>, usize) {
     let n3 = 3 * problem.grains.len();
     let lever = |g: usize, p: [f64; 2]| {
         let c = problem.grains[g].centre;
@@ -111,6 +130,7 @@ fn rows(problem: &CdmProblem, ratio: f64) -> (Vec<Row>, usize) {
                 ai: lever(c.i, c.point),
                 aj,
                 kt: if mu > 0.0 { ratio } else { 0.0 },
+                mu,
             }
         })
         .collect();
@@ -126,24 +146,37 @@ fn apply(rows: &[Row], x: &[f64], y: &mut [f64]) {
 }
 
 fn diagonal(rows: &[Row], dofs: usize) -> Vec<f64> {
-    let mut d = vec![0.0; dofs];
-    for r in rows {
-        let (nx, ny, t) = (r.n[0], r.n[1], r.kt);
-        d[r.i] += nx * nx + t * ny * ny;
-        d[r.i + 1] += ny * ny + t * nx * nx;
-        d[r.i + 2] += t * r.ai * r.ai;
-        if r.j_is_wall {
-            d[r.j] += 1.0;
-        } else {
-            d[r.j] += nx * nx + t * ny * ny;
-            d[r.j + 1] += ny * ny + t * nx * nx;
-            d[r.j + 2] += t * r.aj * r.aj;
-        }
-    }
-    d
+    tangent_diagonal(rows, dofs, |_, r| [1.0, 0.0, r.kt])
 }
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+/// Diagonal of sum_c B_c^T D_c B_c for per-contact symmetric 2x2 matrices D_c = [a b; b c] in
+/// (n, t), given as [a, b, c] (the preconditioner of every network solve).
+pub(super) fn tangent_diagonal(
+    rows: &[Row],
+    dofs: usize,
+    d: impl Fn(usize, &Row) -> [f64; 3],
+) -> Vec<f64> {
+    let mut out = vec![0.0; dofs];
+    for (k, r) in rows.iter().enumerate() {
+        let [a, b, c] = d(k, r);
+        for (k, bn, bt) in r.columns() {
+            out[k] += a * bn * bn + 2.0 * b * bn * bt + c * bt * bt;
+        }
+    }
+    out
+}
+
+/// The external load vector: each wall's load on its dof (grains carry none).
+pub(super) fn loads(problem: &CdmProblem, dofs: usize) -> Vec<f64> {
+    let n3 = 3 * problem.grains.len();
+    let mut f = vec![0.0; dofs];
+    for w in WallSide::ALL {
+        f[n3 + w as usize] = -problem.wall_load(w);
+    }
+    f
+}
+
+pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
@@ -159,11 +192,7 @@ pub fn elastic_network(
     }
     super::validate_problem(problem)?;
     let (rows, dofs) = rows(problem, options.tangential_ratio);
-    let n3 = 3 * problem.grains.len();
-    let mut f = vec![0.0; dofs];
-    for w in WallSide::ALL {
-        f[n3 + w as usize] = -problem.wall_load(w);
-    }
+    let f = loads(problem, dofs);
     let inv_d: Vec<f64> = diagonal(&rows, dofs)
         .iter()
         .map(|&d| if d > 0.0 { 1.0 / d } else { 0.0 })
@@ -181,6 +210,7 @@ pub fn elastic_network(
         .collect();
     Ok(ElasticNetwork {
         forces,
+        displacements: x,
         iterations,
         relative_residual,
     })

@@ -27,6 +27,7 @@
 //! residuals stop improving (no static admissible set for this network and load, e.g. a state
 //! caught mid-rearrangement) ends early and is flagged.
 
+pub mod compatible;
 pub mod elastic;
 pub mod ensemble;
 pub mod start;

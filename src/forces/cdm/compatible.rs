@@ -1,0 +1,316 @@
+//! The static admissible forces closest to elastic compatibility: the selection rule of Olsen &
+//! Kamrin (among the admissible solutions of rigid contact dynamics, pick the one an elastic
+//! packing would carry), solved exactly instead of approximated by a warm start.
+//!
+//! Among all contact forces that balance every grain and wall under the measured wall loads
+//! and lie in the Coulomb cone (f_n >= 0, |f_t| <= mu f_n), this finds the one of least
+//! complementary energy sum f_n^2 / k_n + f_t^2 / k_t (uniform k_n, k_t = ratio x k_n). That
+//! convex problem is the dual of a unilateral elastic network: springs unstretched at the
+//! measured geometry that carry no tension and slide (associated) on the Coulomb cone,
+//! minimising the potential energy
+//!   Pi(u) = sum_c psi_c(-B_c u) - F_ext . u,  psi(s) = max over f in the cone of f.s - f.C f / 2,
+//! whose gradient gives each contact's force f_c = proj_cone(k s_c) (the projection in the
+//! energy metric). Pi is convex and once differentiable, so a semismooth Newton method with a
+//! backtracking line search converges: each step solves the tangent network (stuck contacts
+//! full stiffness, sliding ones the stiffness along their cone edge, open ones none) by
+//! Jacobi-preconditioned conjugate gradients, matrix-free, started from the linear network.
+//!
+//! Its forces are static admissible up to the tolerance, so CDM started from them stops
+//! almost at once; what they add over the linear elastic start is that no tension or excess
+//! friction has to be projected away by Gauss-Seidel, which loses compatibility. The scale of
+//! k_n drops out (the forces scale with the loads); only k_t / k_n matters.
+
+use super::elastic::{ElasticOptions, Row, dot, elastic_network, loads, rows, tangent_diagonal};
+use super::{CdmError, CdmProblem};
+use crate::frame::ContactForce;
+
+/// Settings of the compatible-forces solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CompatibleOptions {
+    /// k_t / k_n.
+    pub tangential_ratio: f64,
+    /// Stop when the out-of-balance force |F_ext + B^T f| <= tolerance |F_ext|.
+    pub tolerance: f64,
+    /// Newton steps at most. Near a mechanism of the frozen network (a direction along which
+    /// the loads work while every contact opens) the potential keeps falling slowly and the
+    /// residual stalls near 1e-4; the forces are then close to admissible and CDM started from
+    /// them finishes the job in tens of sweeps.
+    pub max_newton: usize,
+    /// Conjugate-gradient iterations per Newton step.
+    pub max_cg: usize,
+}
+
+impl Default for CompatibleOptions {
+    fn default() -> Self {
+        CompatibleOptions {
+            tangential_ratio: 0.5,
+            tolerance: 1e-7,
+            max_newton: 30,
+            max_cg: 5_000,
+        }
+    }
+}
+
+/// The compatible forces and how well they were found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Compatible {
+    /// One per contact (N per rod).
+    pub forces: Vec<ContactForce>,
+    pub newton_steps: usize,
+    pub cg_iterations: usize,
+    /// |F_ext + B^T f| / |F_ext| at the end.
+    pub relative_residual: f64,
+    /// Contacts that carry no force (the network opens them) and that slide.
+    pub open: usize,
+    pub sliding: usize,
+}
+
+/// Complementary energy of a force set with uniform stiffness (k_n = 1, k_t = ratio): what the
+/// compatible forces minimise over the admissible set.
+pub fn complementary_energy(forces: &[ContactForce], tangential_ratio: f64) -> f64 {
+    forces
+        .iter()
+        .map(|f| {
+            f.fn_ * f.fn_
+                + if tangential_ratio > 0.0 {
+                    f.ft * f.ft / tangential_ratio
+                } else {
+                    0.0
+                }
+        })
+        .sum()
+}
+
+/// How a contact's spring is working at the current displacements.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Mode {
+    Stick,
+    /// On the cone edge of this sign of f_t.
+    Slide(f64),
+    Open,
+}
+
+/// One contact's force from its closing displacement s = (s_n, s_t) (k_n = 1): the trial
+/// force (s_n, k_t s_t) projected onto the Coulomb cone in the metric diag(1, 1 / k_t).
+fn project(r: &Row, s: (f64, f64)) -> (ContactForce, Mode) {
+    let (sn, st) = s;
+    if r.kt == 0.0 || r.mu == 0.0 {
+        return if sn > 0.0 {
+            (ContactForce { fn_: sn, ft: 0.0 }, Mode::Stick)
+        } else {
+            (ContactForce::default(), Mode::Open)
+        };
+    }
+    let ft = r.kt * st;
+    if ft.abs() <= r.mu * sn {
+        return (ContactForce { fn_: sn, ft }, Mode::Stick);
+    }
+    let sign = ft.signum();
+    let alpha = (sn + r.mu * sign * st) / (1.0 + r.mu * r.mu / r.kt);
+    if alpha > 0.0 {
+        let f = ContactForce {
+            fn_: alpha,
+            ft: sign * r.mu * alpha,
+        };
+        (f, Mode::Slide(sign))
+    } else {
+        (ContactForce::default(), Mode::Open)
+    }
+}
+
+/// psi of a contact (its share of the network's energy) for a force found by `project`.
+fn energy(r: &Row, f: &ContactForce, mode: Mode) -> f64 {
+    match mode {
+        Mode::Open => 0.0,
+        Mode::Stick if r.kt > 0.0 => 0.5 * (f.fn_ * f.fn_ + f.ft * f.ft / r.kt),
+        Mode::Stick => 0.5 * f.fn_ * f.fn_,
+        Mode::Slide(_) => 0.5 * f.fn_ * f.fn_ * (1.0 + r.mu * r.mu / r.kt),
+    }
+}
+
+/// The tangent stiffness [a, b, c] (symmetric 2x2 in (n, t)) of a contact in its mode.
+fn tangent(r: &Row, mode: Mode) -> [f64; 3] {
+    match mode {
+        Mode::Open => [0.0, 0.0, 0.0],
+        Mode::Stick => [1.0, 0.0, r.kt],
+        Mode::Slide(sign) => {
+            let k = 1.0 / (1.0 + r.mu * r.mu / r.kt);
+            let m = sign * r.mu;
+            [k, k * m, k * m * m]
+        }
+    }
+}
+
+/// Forces, modes, potential energy Pi and out-of-balance force F_ext + B^T f at displacements u.
+struct State {
+    forces: Vec<ContactForce>,
+    modes: Vec<Mode>,
+    potential: f64,
+    residual: Vec<f64>,
+}
+
+fn state(rows: &[Row], f_ext: &[f64], u: &[f64]) -> State {
+    let mut residual = f_ext.to_vec();
+    let mut potential = -dot(f_ext, u);
+    let mut forces = Vec::with_capacity(rows.len());
+    let mut modes = Vec::with_capacity(rows.len());
+    for r in rows {
+        let (dn, dt) = r.delta(u);
+        let (f, mode) = project(r, (-dn, -dt));
+        potential += energy(r, &f, mode);
+        r.add_transpose(&mut residual, f.fn_, f.ft);
+        forces.push(f);
+        modes.push(mode);
+    }
+    State {
+        forces,
+        modes,
+        potential,
+        residual,
+    }
+}
+
+/// y = (sum_c B_c^T D_c B_c + shift diag) x.
+fn apply_tangent(rows: &[Row], d: &[[f64; 3]], shift: &[f64], x: &[f64], y: &mut [f64]) {
+    for ((yi, xi), s) in y.iter_mut().zip(x).zip(shift) {
+        *yi = s * xi;
+    }
+    for (r, &[a, b, c]) in rows.iter().zip(d) {
+        let (dn, dt) = r.delta(x);
+        r.add_transpose(y, a * dn + b * dt, b * dn + c * dt);
+    }
+}
+
+/// Solve the tangent network for the Newton step: preconditioned CG on A du = rhs, with A the
+/// tangent stiffness plus a small shift (a fraction of the stuck stiffness) that keeps the
+/// grains held by open or sliding contacts only from making A singular.
+fn newton_step(rows: &[Row], modes: &[Mode], rhs: &[f64], max_cg: usize) -> (Vec<f64>, usize) {
+    const SHIFT: f64 = 1e-6;
+    const CG_TOLERANCE: f64 = 1e-3;
+    let dofs = rhs.len();
+    let d: Vec<[f64; 3]> = rows
+        .iter()
+        .zip(modes)
+        .map(|(r, &m)| tangent(r, m))
+        .collect();
+    let full = tangent_diagonal(rows, dofs, |_, r| [1.0, 0.0, r.kt]);
+    let shift: Vec<f64> = full.iter().map(|k| SHIFT * k).collect();
+    let inv: Vec<f64> = tangent_diagonal(rows, dofs, |k, _| d[k])
+        .iter()
+        .zip(&shift)
+        .map(|(a, s)| if a + s > 0.0 { 1.0 / (a + s) } else { 0.0 })
+        .collect();
+    let norm = dot(rhs, rhs).sqrt();
+    let mut x = vec![0.0; dofs];
+    let mut r = rhs.to_vec();
+    let mut z: Vec<f64> = r.iter().zip(&inv).map(|(a, b)| a * b).collect();
+    let mut p = z.clone();
+    let mut q = vec![0.0; dofs];
+    let mut rz = dot(&r, &z);
+    let mut k = 0;
+    while k < max_cg && dot(&r, &r).sqrt() > CG_TOLERANCE * norm {
+        apply_tangent(rows, &d, &shift, &p, &mut q);
+        let pq = dot(&p, &q);
+        if pq <= 0.0 {
+            break;
+        }
+        let alpha = rz / pq;
+        for ((xi, ri), (pi, qi)) in x.iter_mut().zip(r.iter_mut()).zip(p.iter().zip(&q)) {
+            *xi += alpha * pi;
+            *ri -= alpha * qi;
+        }
+        for ((zi, ri), di) in z.iter_mut().zip(&r).zip(&inv) {
+            *zi = ri * di;
+        }
+        let rz_new = dot(&r, &z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        for (pi, zi) in p.iter_mut().zip(&z) {
+            *pi = zi + beta * *pi;
+        }
+        k += 1;
+    }
+    (x, k)
+}
+
+/// Displacements of the linear elastic network (every spring stuck), the Newton start.
+fn linear_start(problem: &CdmProblem, options: &CompatibleOptions) -> Result<Vec<f64>, CdmError> {
+    let lin = elastic_network(
+        problem,
+        &ElasticOptions {
+            tangential_ratio: options.tangential_ratio,
+            ..ElasticOptions::default()
+        },
+    )?;
+    Ok(lin.displacements)
+}
+
+/// The static admissible forces of least complementary energy (module doc).
+pub fn compatible_forces(
+    problem: &CdmProblem,
+    options: &CompatibleOptions,
+) -> Result<Compatible, CdmError> {
+    if !(options.tangential_ratio > 0.0 && options.tolerance > 0.0) {
+        return Err(CdmError::Setting(
+            "compatible forces: the tangential ratio and the tolerance must be > 0".into(),
+        ));
+    }
+    let mut u = linear_start(problem, options)?;
+    let (rows, dofs) = rows(problem, options.tangential_ratio);
+    let f_ext = loads(problem, dofs);
+    let norm = dot(&f_ext, &f_ext).sqrt().max(f64::MIN_POSITIVE);
+    let mut s = state(&rows, &f_ext, &u);
+    let (mut steps, mut cg) = (0, 0);
+    while steps < options.max_newton
+        && dot(&s.residual, &s.residual).sqrt() > options.tolerance * norm
+    {
+        let (du, k) = newton_step(&rows, &s.modes, &s.residual, options.max_cg);
+        cg += k;
+        steps += 1;
+        match line_search(&rows, &f_ext, &u, &du, &s) {
+            Some((next, moved)) => {
+                u = moved;
+                s = next;
+            }
+            None => break,
+        }
+    }
+    let relative_residual = dot(&s.residual, &s.residual).sqrt() / norm;
+    Ok(Compatible {
+        open: s.modes.iter().filter(|m| **m == Mode::Open).count(),
+        sliding: s
+            .modes
+            .iter()
+            .filter(|m| matches!(m, Mode::Slide(_)))
+            .count(),
+        forces: s.forces,
+        newton_steps: steps,
+        cg_iterations: cg,
+        relative_residual,
+    })
+}
+
+/// Backtracking (Armijo) along du from u; None when no step lowers Pi (the minimum is reached
+/// to round-off).
+fn line_search(
+    rows: &[Row],
+    f_ext: &[f64],
+    u: &[f64],
+    du: &[f64],
+    s: &State,
+) -> Option<(State, Vec<f64>)> {
+    let slope = dot(&s.residual, du);
+    if slope.is_nan() || slope <= 0.0 {
+        return None;
+    }
+    let mut t = 1.0;
+    for _ in 0..40 {
+        let moved: Vec<f64> = u.iter().zip(du).map(|(a, b)| a + t * b).collect();
+        let next = state(rows, f_ext, &moved);
+        if next.potential <= s.potential - 1e-4 * t * slope {
+            return Some((next, moved));
+        }
+        t *= 0.5;
+    }
+    None
+}

@@ -500,6 +500,30 @@ impl Start {
         }
     }
 
+    /// Solve a problem on any network from this start: zero or compatible only (the other
+    /// starts are studied on the true network, [`Start::run`]).
+    fn solve_network(self, p: &CdmProblem, o: &CdmOptions) -> anyhow::Result<Run> {
+        match self {
+            Start::Compatible(ratio) => timed_with(
+                || {
+                    let c = CompatibleOptions {
+                        tangential_ratio: ratio,
+                        ..CompatibleOptions::default()
+                    };
+                    Ok(compatible_forces(p, &c)?.forces)
+                },
+                |forces| {
+                    let seed = Seed {
+                        forces,
+                        fixed: Fixed::Nothing,
+                    };
+                    solve_run(p, &seed, o)
+                },
+            ),
+            _ => solve_run(p, &Seed::zero(p.contacts.len()), o),
+        }
+    }
+
     /// Whether the start needs something pictures cannot give.
     fn uses_truth(self) -> bool {
         self == Start::Overlap
@@ -551,16 +575,7 @@ impl Start {
                 let (e, ms) = timed(|| sample(&p, &free(f), &sor, plan.members, 1));
                 Ok(Run::of_ensemble(e?, ms))
             }),
-            Start::Compatible(ratio) => timed_with(
-                || {
-                    let o = CompatibleOptions {
-                        tangential_ratio: ratio,
-                        ..CompatibleOptions::default()
-                    };
-                    Ok(compatible_forces(&p, &o)?.forces)
-                },
-                |f| solve_run(&p, &free(f), o),
-            ),
+            Start::Compatible(_) => self.solve_network(&p, o),
             Start::Overlap => {
                 let f = s
                     .contacts
@@ -662,35 +677,40 @@ struct Perturbation {
     /// Signed percentage: positive added, negative removed.
     percent: f64,
     wrong: Wrong,
+    /// Zero (the paper's) or the compatible start.
+    start: Start,
     net: Perturbed,
     run: Run,
     score: ForceScore,
 }
 
 /// Fig. 6: the isotropic state with contacts added or removed (by threshold, and at random
-/// over several trials), solved from zero.
+/// over several trials), solved from zero; by threshold also from the compatible start.
 fn perturbations(case: &Case, plan: &Plan) -> anyhow::Result<Vec<Perturbation>> {
     let st = case.isotropic();
     let walls = st.machine.walls();
-    let mut jobs: Vec<(f64, Wrong)> = Vec::new();
+    let mut jobs: Vec<(f64, Wrong, Start)> = Vec::new();
     for &p in &plan.percents {
-        jobs.push((p, Wrong::Added));
-        jobs.push((-p, Wrong::Loosest));
-        jobs.extend((0..plan.removal_trials).map(|t| (-p, Wrong::Random(t))));
+        for start in [Start::Zero, Start::Compatible(DEFAULT_RATIO)] {
+            jobs.push((p, Wrong::Added, start));
+            jobs.push((-p, Wrong::Loosest, start));
+        }
+        jobs.extend((0..plan.removal_trials).map(|t| (-p, Wrong::Random(t), Start::Zero)));
     }
     jobs.par_iter()
-        .map(|&(percent, wrong)| {
+        .map(|&(percent, wrong, start)| {
             let net = match wrong {
                 Wrong::Added => add_contacts(&st.grains, &walls, &st.contacts, percent)?,
                 Wrong::Loosest => remove_loosest_contacts(&st.contacts, -percent)?,
                 Wrong::Random(seed) => remove_contacts(&st.contacts, -percent, seed)?,
             };
             let p = st.problem(&net.contacts, case.material);
-            let run = solve_run(&p, &Seed::zero(net.contacts.len()), &plan.options)?;
+            let run = start.solve_network(&p, &plan.options)?;
             let score = score_common(&run.forces, &net, &st.truth);
             Ok(Perturbation {
                 percent,
                 wrong,
+                start,
                 net,
                 run,
                 score,
@@ -1057,13 +1077,18 @@ fn fixed_figure(
     )
 }
 
-/// The r_n of each perturbation percentage (trials averaged), signed x, the unperturbed
-/// network at 0: by threshold (added and loosest removed) or at random (removed).
-fn perturbation_curve(p: &[Perturbation], r_n0: f64, random: bool) -> (Vec<f64>, Vec<f64>) {
+/// The r_n of each perturbation percentage (trials averaged) from one start, signed x, the
+/// unperturbed network at 0: by threshold (added and loosest removed) or at random (removed).
+fn perturbation_curve(
+    p: &[Perturbation],
+    r_n0: f64,
+    random: bool,
+    start: Start,
+) -> (Vec<f64>, Vec<f64>) {
     let mut by: BTreeMap<i64, Vec<f64>> = BTreeMap::new();
     for q in p
         .iter()
-        .filter(|q| matches!(q.wrong, Wrong::Random(_)) == random)
+        .filter(|q| matches!(q.wrong, Wrong::Random(_)) == random && q.start == start)
     {
         by.entry((q.percent * 100.0).round() as i64)
             .or_default()
@@ -1108,17 +1133,37 @@ fn push_breakdowns<'a>(c: &mut LineChart<'a>, marks: &'a (Vec<f64>, Vec<f64>)) {
     ));
 }
 
-/// A case's two Fig. 6 curves: by threshold and at random.
+/// One curve: signed percentages and r_n.
+type Curve = (Vec<f64>, Vec<f64>);
+
+/// A case's Fig. 6 curves: by threshold and at random from zero, by threshold from the
+/// compatible start.
 struct WrongCurves {
-    threshold: (Vec<f64>, Vec<f64>),
-    random: (Vec<f64>, Vec<f64>),
-    /// r_n on the true network.
+    threshold: Curve,
+    random: Curve,
+    compatible: Curve,
+    /// r_n on the true network, from zero and from the compatible start.
     r_n0: f64,
+    r_n0_compatible: f64,
 }
 
 impl WrongCurves {
-    fn breakdowns(&self) -> [Vec<(f64, f64)>; 2] {
-        [&self.threshold, &self.random].map(|c| breakdowns(&c.0, &c.1, 0.0, self.r_n0))
+    /// The curves with their labels and r_n on the true network, in table order.
+    fn rows(&self) -> [(&'static str, &Curve, f64); 3] {
+        [
+            ("by threshold", &self.threshold, self.r_n0),
+            ("at random", &self.random, self.r_n0),
+            (
+                "by threshold, compatible start",
+                &self.compatible,
+                self.r_n0_compatible,
+            ),
+        ]
+    }
+
+    fn breakdowns(&self) -> [Vec<(f64, f64)>; 3] {
+        self.rows()
+            .map(|(_, c, r0)| breakdowns(&c.0, &c.1, 0.0, r0))
     }
 }
 
@@ -1152,6 +1197,14 @@ fn perturbation_figure(
             col,
             true,
             true,
+        ));
+        c.series.push(series(
+            format!("by threshold, compatible start, kappa {kappa}"),
+            &d.compatible.0,
+            &d.compatible.1,
+            col,
+            false,
+            false,
         ));
     }
     push_breakdowns(&mut c, &marks);
@@ -1630,12 +1683,20 @@ fn contacts_part(
         .iter()
         .zip(&r.strain.runs)
         .zip(&r.perturbations)
-        .map(|((c, runs), p)| {
-            let r_n0 = score_forces(&runs[0].0.forces, &c.isotropic().truth).r_n;
+        .zip(&r.starts)
+        .map(|(((c, runs), p), starts)| {
+            let truth = &c.isotropic().truth;
+            let r_n0 = score_forces(&runs[0].0.forces, truth).r_n;
+            let compatible = Start::Compatible(DEFAULT_RATIO);
+            let at = Start::TABLE.iter().position(|s| *s == compatible);
+            let r_n0_compatible =
+                at.map_or(f64::NAN, |i| score_forces(&starts[i].forces, truth).r_n);
             WrongCurves {
-                threshold: perturbation_curve(p, r_n0, false),
-                random: perturbation_curve(p, r_n0, true),
+                threshold: perturbation_curve(p, r_n0, false, Start::Zero),
+                random: perturbation_curve(p, r_n0, true, Start::Zero),
+                compatible: perturbation_curve(p, r_n0_compatible, false, compatible),
                 r_n0,
+                r_n0_compatible,
             }
         })
         .collect();
@@ -1653,10 +1714,12 @@ fn contacts_part(
         .collect();
     let _ = write!(
         md,
-        "\nIsotropic state, zero start. By threshold: the nearest non-contacts added (a larger \
-         detection threshold) or the loosest contacts removed (a smaller one), as in the paper; \
-         at random: random contacts removed (mean of {} trials). r_n is on the contacts common to \
-         both networks, against the truth; non-converged solves are counted, not dropped.\n\n\
+        "\nIsotropic state, zero start unless said. By threshold: the nearest non-contacts added \
+         (a larger detection threshold) or the loosest contacts removed (a smaller one), as in \
+         the paper; at random: random contacts removed (mean of {} trials). The compatible start \
+         (least complementary energy, then CDM) is shown by threshold too. r_n is on the contacts \
+         common to both networks, against the truth; non-converged solves are counted, not \
+         dropped.\n\n\
          | kappa | wrong contacts | {} | not converged | breakdown (first change > {RN_TOLERANCE}) |\n|---|---|{}---|---|\n",
         r.perturbations[0]
             .iter()
@@ -1690,13 +1753,8 @@ fn contacts_rows(
 ) {
     let kappa = number(case.kappa);
     let marks = curves.breakdowns();
-    for (k, (label, curve)) in [
-        ("by threshold", &curves.threshold),
-        ("at random", &curves.random),
-    ]
-    .into_iter()
-    .enumerate()
-    {
+    let compatible = Start::Compatible(DEFAULT_RATIO);
+    for (k, (label, curve, r_n0)) in curves.rows().into_iter().enumerate() {
         let cells: Vec<String> = xs
             .iter()
             .map(|x| match curve.0.iter().position(|v| v == x) {
@@ -1706,7 +1764,10 @@ fn contacts_rows(
             .collect();
         let mine: Vec<&Perturbation> = p
             .iter()
-            .filter(|q| matches!(q.wrong, Wrong::Random(_)) == (k == 1))
+            .filter(|q| {
+                matches!(q.wrong, Wrong::Random(_)) == (k == 1)
+                    && (q.start == compatible) == (k == 2)
+            })
             .collect();
         let failed = mine.iter().filter(|q| !q.run.all_converged()).count();
         let text: Vec<String> = marks[k].iter().map(|m| format!("{:+} %", m.0)).collect();
@@ -1726,7 +1787,7 @@ fn contacts_rows(
             .iter()
             .zip(&curve.1)
             .filter(|(x, _)| x.abs() <= 5.0)
-            .map(|(_, y)| (y - curves.r_n0).abs())
+            .map(|(_, y)| (y - r_n0).abs())
             .fold(0.0, f64::max);
         checks.push(
             Check::target(
@@ -1750,7 +1811,7 @@ fn strength_part(
         .iter()
         .map(|p| {
             p.iter()
-                .find(|q| q.percent == 10.0)
+                .find(|q| q.percent == 10.0 && q.start == Start::Zero)
                 .map(added_strength)
                 .unwrap_or_default()
         })

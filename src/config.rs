@@ -237,6 +237,10 @@ pub struct Cdm {
     pub theta: f64,
     pub wall_mass: WallMass,
     pub warm_start: WarmStart,
+    /// Standard deviation of the measured contact gaps (px) for the compatible start: a
+    /// detected contact whose gap is positive is softened by the probability that it is closed
+    /// (`forces::cdm::compatible`). None: every detected contact counts fully.
+    pub gap_sigma_px: Option<f64>,
     /// Extra randomised solutions per state for the force-uncertainty estimate (0 = none).
     pub uncertainty_runs: usize,
 }
@@ -553,6 +557,7 @@ struct RawCdm {
     theta: S<f64>,
     wall_mass: S<WallMass>,
     warm_start: S<WarmStart>,
+    gap_sigma_px: S<f64>,
     uncertainty_runs: S<usize>,
 }
 
@@ -632,6 +637,7 @@ overlay!(RawCdm {
     theta,
     wall_mass,
     warm_start,
+    gap_sigma_px,
     uncertainty_runs
 });
 overlay!(RawReport {
@@ -1084,6 +1090,10 @@ impl Ctx<'_> {
             theta: self.num(&r.theta, "cdm.theta", 1.0, Check::Between(0.5, 1.0))?,
             wall_mass,
             warm_start: r.warm_start.map_or(WarmStart::Zero, Spanned::into_inner),
+            gap_sigma_px: match &r.gap_sigma_px {
+                None => None,
+                s => Some(self.num(s, "cdm.gap_sigma_px", 1.0, Check::Positive)?),
+            },
             uncertainty_runs: r.uncertainty_runs.map_or(0, Spanned::into_inner),
         })
     }

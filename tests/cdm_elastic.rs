@@ -227,6 +227,45 @@ fn a_load_the_network_cannot_carry_leaves_a_large_residual_not_a_clean_answer() 
 }
 
 #[test]
+fn weighing_by_the_measured_gap_unloads_the_contacts_that_look_open() {
+    // The jittered hexagonal box: every detected contact has a small positive gap (the radii
+    // are shrunk by up to 0.2 %, 10 um here), the largest ones the least likely closed.
+    let s = hexagonal(12, 12, 0.005, 2e-3, 1e5, 21);
+    let p = s.problem();
+    let plain = compatible_forces(&p, &CompatibleOptions::default()).unwrap();
+    let o = CompatibleOptions {
+        gap_sigma_m: Some(2e-6),
+        ..Default::default()
+    };
+    let weighed = compatible_forces(&p, &o).unwrap();
+    assert!(
+        weighed.relative_residual <= 1e-6,
+        "residual {}",
+        weighed.relative_residual
+    );
+    assert_admissible(&p, &weighed.forces, s.material.mu, 1e-6);
+    let mut by_gap: Vec<usize> = (0..s.contacts.len()).collect();
+    by_gap.sort_by(|&a, &b| s.contacts[a].gap.total_cmp(&s.contacts[b].gap));
+    let widest = &by_gap[by_gap.len() * 3 / 4..];
+    let share = |f: &[grainforce::frame::ContactForce]| {
+        widest.iter().map(|&k| f[k].fn_).sum::<f64>() / f.iter().map(|f| f.fn_).sum::<f64>()
+    };
+    let (a, b) = (share(&plain.forces), share(&weighed.forces));
+    assert!(
+        b < 0.8 * a,
+        "widest quarter carries {b} of the load, {a} unweighed"
+    );
+    let bad = CompatibleOptions {
+        gap_sigma_m: Some(0.0),
+        ..Default::default()
+    };
+    assert!(matches!(
+        compatible_forces(&p, &bad),
+        Err(CdmError::Setting(_))
+    ));
+}
+
+#[test]
 fn bad_compatible_settings_are_rejected() {
     let s = column(3, 0.01, 1e4);
     let o = CompatibleOptions {

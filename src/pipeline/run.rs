@@ -651,7 +651,7 @@ fn cdm_states(
                 material,
             };
             let t0 = Instant::now();
-            let seed = warm_start(e.cdm.warm_start, &problem, cem_forces[k].as_deref())
+            let seed = warm_start(e, &problem, cem_forces[k].as_deref())
                 .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
             let result = cdm::solve(&problem, &seed, &options)
                 .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
@@ -698,18 +698,22 @@ fn cdm_states(
 
 /// The CDM start of one state.
 fn warm_start(
-    start: config::WarmStart,
+    e: &Experiment,
     problem: &CdmProblem,
     cem: Option<&[ContactForce]>,
 ) -> Result<Seed, cdm::CdmError> {
     use config::WarmStart;
-    let forces = match (start, cem) {
+    let forces = match (e.cdm.warm_start, cem) {
         (WarmStart::Cem, Some(f)) => f.to_vec(),
         (WarmStart::Elastic, _) => {
             cdm::elastic::elastic_network(problem, &Default::default())?.forces
         }
         (WarmStart::Compatible, _) => {
-            cdm::compatible::compatible_forces(problem, &Default::default())?.forces
+            let o = cdm::compatible::CompatibleOptions {
+                gap_sigma_m: e.cdm.gap_sigma_px.map(|px| px * e.pixel_size_m),
+                ..Default::default()
+            };
+            cdm::compatible::compatible_forces(problem, &o)?.forces
         }
         (WarmStart::Zero | WarmStart::Cem, _) => return Ok(Seed::zero(problem.contacts.len())),
     };

@@ -38,6 +38,11 @@ pub struct CompatibleOptions {
     pub max_newton: usize,
     /// Conjugate-gradient iterations per Newton step.
     pub max_cg: usize,
+    /// Standard deviation of the measured gaps (m), or None. With it, a contact whose measured
+    /// gap g is positive is softened by the probability that it is really closed,
+    /// w = min(1, 2 Phi(-g / sigma)) (the springs of both directions scaled by w): a detected
+    /// contact that images show open carries load only if the packing needs it there.
+    pub gap_sigma_m: Option<f64>,
 }
 
 impl Default for CompatibleOptions {
@@ -47,6 +52,7 @@ impl Default for CompatibleOptions {
             tolerance: 1e-7,
             max_newton: 30,
             max_cg: 5_000,
+            gap_sigma_m: None,
         }
     }
 }
@@ -94,19 +100,20 @@ enum Mode {
 /// force (s_n, k_t s_t) projected onto the Coulomb cone in the metric diag(1, 1 / k_t).
 fn project(r: &Row, s: (f64, f64)) -> (ContactForce, Mode) {
     let (sn, st) = s;
+    let fn_ = r.kn * sn;
     if r.kt == 0.0 || r.mu == 0.0 {
         return if sn > 0.0 {
-            (ContactForce { fn_: sn, ft: 0.0 }, Mode::Stick)
+            (ContactForce { fn_, ft: 0.0 }, Mode::Stick)
         } else {
             (ContactForce::default(), Mode::Open)
         };
     }
     let ft = r.kt * st;
-    if ft.abs() <= r.mu * sn {
-        return (ContactForce { fn_: sn, ft }, Mode::Stick);
+    if ft.abs() <= r.mu * fn_ {
+        return (ContactForce { fn_, ft }, Mode::Stick);
     }
     let sign = ft.signum();
-    let alpha = (sn + r.mu * sign * st) / (1.0 + r.mu * r.mu / r.kt);
+    let alpha = (sn + r.mu * sign * st) / (1.0 / r.kn + r.mu * r.mu / r.kt);
     if alpha > 0.0 {
         let f = ContactForce {
             fn_: alpha,
@@ -122,9 +129,9 @@ fn project(r: &Row, s: (f64, f64)) -> (ContactForce, Mode) {
 fn energy(r: &Row, f: &ContactForce, mode: Mode) -> f64 {
     match mode {
         Mode::Open => 0.0,
-        Mode::Stick if r.kt > 0.0 => 0.5 * (f.fn_ * f.fn_ + f.ft * f.ft / r.kt),
-        Mode::Stick => 0.5 * f.fn_ * f.fn_,
-        Mode::Slide(_) => 0.5 * f.fn_ * f.fn_ * (1.0 + r.mu * r.mu / r.kt),
+        Mode::Stick if r.kt > 0.0 => 0.5 * (f.fn_ * f.fn_ / r.kn + f.ft * f.ft / r.kt),
+        Mode::Stick => 0.5 * f.fn_ * f.fn_ / r.kn,
+        Mode::Slide(_) => 0.5 * f.fn_ * f.fn_ * (1.0 / r.kn + r.mu * r.mu / r.kt),
     }
 }
 
@@ -132,9 +139,9 @@ fn energy(r: &Row, f: &ContactForce, mode: Mode) -> f64 {
 fn tangent(r: &Row, mode: Mode) -> [f64; 3] {
     match mode {
         Mode::Open => [0.0, 0.0, 0.0],
-        Mode::Stick => [1.0, 0.0, r.kt],
+        Mode::Stick => [r.kn, 0.0, r.kt],
         Mode::Slide(sign) => {
-            let k = 1.0 / (1.0 + r.mu * r.mu / r.kt);
+            let k = 1.0 / (1.0 / r.kn + r.mu * r.mu / r.kt);
             let m = sign * r.mu;
             [k, k * m, k * m * m]
         }
@@ -181,19 +188,25 @@ fn apply_tangent(rows: &[Row], d: &[[f64; 3]], shift: &[f64], x: &[f64], y: &mut
     }
 }
 
-/// Solve the tangent network for the Newton step: preconditioned CG on A du = rhs, with A the
-/// tangent stiffness plus a small shift (a fraction of the stuck stiffness) that keeps the
-/// grains held by open or sliding contacts only from making A singular.
-fn newton_step(rows: &[Row], modes: &[Mode], rhs: &[f64], max_cg: usize) -> (Vec<f64>, usize) {
+/// Solve the tangent network for the Newton step: preconditioned CG on A du = rhs to the
+/// relative `tolerance`, with A the tangent stiffness plus a small shift (a fraction of the
+/// stuck stiffness) that keeps the grains held by open or sliding contacts only from making A
+/// singular.
+fn newton_step(
+    rows: &[Row],
+    modes: &[Mode],
+    rhs: &[f64],
+    tolerance: f64,
+    max_cg: usize,
+) -> (Vec<f64>, usize) {
     const SHIFT: f64 = 1e-6;
-    const CG_TOLERANCE: f64 = 1e-3;
     let dofs = rhs.len();
     let d: Vec<[f64; 3]> = rows
         .iter()
         .zip(modes)
         .map(|(r, &m)| tangent(r, m))
         .collect();
-    let full = tangent_diagonal(rows, dofs, |_, r| [1.0, 0.0, r.kt]);
+    let full = tangent_diagonal(rows, dofs, |_, r| [r.kn, 0.0, r.kt]);
     let shift: Vec<f64> = full.iter().map(|k| SHIFT * k).collect();
     let inv: Vec<f64> = tangent_diagonal(rows, dofs, |k, _| d[k])
         .iter()
@@ -208,7 +221,7 @@ fn newton_step(rows: &[Row], modes: &[Mode], rhs: &[f64], max_cg: usize) -> (Vec
     let mut q = vec![0.0; dofs];
     let mut rz = dot(&r, &z);
     let mut k = 0;
-    while k < max_cg && dot(&r, &r).sqrt() > CG_TOLERANCE * norm {
+    while k < max_cg && dot(&r, &r).sqrt() > tolerance * norm {
         apply_tangent(rows, &d, &shift, &p, &mut q);
         let pq = dot(&p, &q);
         if pq <= 0.0 {
@@ -233,6 +246,50 @@ fn newton_step(rows: &[Row], modes: &[Mode], rhs: &[f64], max_cg: usize) -> (Vec
     (x, k)
 }
 
+/// The weight of a contact of measured gap `gap`: min(1, 2 Phi(-gap / sigma)) = erfc(x / sqrt 2)
+/// for x = gap / sigma > 0, floored at [`MIN_WEIGHT`] so that no spring vanishes (which would
+/// leave the tangent network ill-conditioned).
+pub fn gap_weight(gap: f64, sigma: f64) -> f64 {
+    let x = gap / sigma;
+    if x <= 0.0 {
+        1.0
+    } else {
+        erfc(x / std::f64::consts::SQRT_2).max(MIN_WEIGHT)
+    }
+}
+
+/// The smallest gap weight.
+pub const MIN_WEIGHT: f64 = 1e-3;
+
+/// erfc(z) for z >= 0, Abramowitz & Stegun 7.1.26 (absolute error <= 1.5e-7).
+fn erfc(z: f64) -> f64 {
+    const P: f64 = 0.327_591_1;
+    const A: [f64; 5] = [
+        0.254_829_592,
+        -0.284_496_736,
+        1.421_413_741,
+        -1.453_152_027,
+        1.061_405_429,
+    ];
+    let t = 1.0 / (1.0 + P * z);
+    let poly = A.iter().rev().fold(0.0, |acc, a| acc * t + a) * t;
+    poly * (-z * z).exp()
+}
+
+fn weigh_by_gap(rows: &mut [Row], problem: &CdmProblem, sigma: f64) -> Result<(), CdmError> {
+    if sigma.is_nan() || sigma <= 0.0 || sigma.is_infinite() {
+        return Err(CdmError::Setting(
+            "compatible forces: the gap standard deviation must be > 0".into(),
+        ));
+    }
+    for (r, c) in rows.iter_mut().zip(problem.contacts) {
+        let w = gap_weight(c.gap, sigma);
+        r.kn *= w;
+        r.kt *= w;
+    }
+    Ok(())
+}
+
 /// Displacements of the linear elastic network (every spring stuck), the Newton start.
 fn linear_start(problem: &CdmProblem, options: &CompatibleOptions) -> Result<Vec<f64>, CdmError> {
     let lin = elastic_network(
@@ -255,8 +312,15 @@ pub fn compatible_forces(
             "compatible forces: the tangential ratio and the tolerance must be > 0".into(),
         ));
     }
-    let mut u = linear_start(problem, options)?;
-    let (rows, dofs) = rows(problem, options.tangential_ratio);
+    let (mut rows, dofs) = rows(problem, options.tangential_ratio);
+    let mut u = match options.gap_sigma_m {
+        Some(sigma) => {
+            weigh_by_gap(&mut rows, problem, sigma)?;
+            let stuck = vec![Mode::Stick; rows.len()];
+            newton_step(&rows, &stuck, &loads(problem, dofs), 1e-6, options.max_cg).0
+        }
+        None => linear_start(problem, options)?,
+    };
     let f_ext = loads(problem, dofs);
     let norm = dot(&f_ext, &f_ext).sqrt().max(f64::MIN_POSITIVE);
     let mut s = state(&rows, &f_ext, &u);
@@ -264,7 +328,10 @@ pub fn compatible_forces(
     while steps < options.max_newton
         && dot(&s.residual, &s.residual).sqrt() > options.tolerance * norm
     {
-        let (du, k) = newton_step(&rows, &s.modes, &s.residual, options.max_cg);
+        // Inexact Newton: the step is solved as accurately as the residual is small
+        // (forcing term min(1e-3, |r| / |F_ext|)), which keeps the convergence superlinear.
+        let forcing = (dot(&s.residual, &s.residual).sqrt() / norm).min(1e-3);
+        let (du, k) = newton_step(&rows, &s.modes, &s.residual, forcing, options.max_cg);
         cg += k;
         steps += 1;
         match line_search(&rows, &f_ext, &u, &du, &s) {
@@ -313,4 +380,24 @@ fn line_search(
         t *= 0.5;
     }
     None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::gap_weight;
+
+    #[test]
+    fn the_gap_weight_is_one_for_overlaps_and_falls_with_the_gap() {
+        let sigma = 0.1;
+        assert_eq!(gap_weight(-0.05, sigma), 1.0);
+        assert_eq!(gap_weight(0.0, sigma), 1.0);
+        // 2 Phi(-1) = 0.317, 2 Phi(-2) = 0.046, within the logistic approximation.
+        assert!((gap_weight(0.1, sigma) - 0.317_311).abs() < 1e-6);
+        assert!((gap_weight(0.2, sigma) - 0.045_500).abs() < 1e-6);
+        assert_eq!(gap_weight(10.0, sigma), super::MIN_WEIGHT);
+        let w: Vec<f64> = (0..20)
+            .map(|k| gap_weight(0.02 * k as f64, sigma))
+            .collect();
+        assert!(w.windows(2).all(|p| p[1] <= p[0]));
+    }
 }

@@ -58,7 +58,9 @@ pub(super) struct Row {
     n: [f64; 2],
     ai: f64,
     aj: f64,
-    /// k_t / k_n of this contact (0 for a frictionless one).
+    /// Normal stiffness of this contact (1 here; the compatible start weighs it).
+    pub(super) kn: f64,
+    /// Tangential stiffness: k_t / k_n x kn (0 for a frictionless contact).
     pub(super) kt: f64,
     /// Its friction coefficient.
     pub(super) mu: f64,
@@ -129,6 +131,7 @@ pub(super) fn rows(problem: &CdmProblem, ratio: f64) -> (Vec<Row>, usize) {
                 n: c.normal,
                 ai: lever(c.i, c.point),
                 aj,
+                kn: 1.0,
                 kt: if mu > 0.0 { ratio } else { 0.0 },
                 mu,
             }
@@ -141,12 +144,12 @@ fn apply(rows: &[Row], x: &[f64], y: &mut [f64]) {
     y.iter_mut().for_each(|v| *v = 0.0);
     for r in rows {
         let (dn, dt) = r.delta(x);
-        r.add_transpose(y, dn, r.kt * dt);
+        r.add_transpose(y, r.kn * dn, r.kt * dt);
     }
 }
 
 fn diagonal(rows: &[Row], dofs: usize) -> Vec<f64> {
-    tangent_diagonal(rows, dofs, |_, r| [1.0, 0.0, r.kt])
+    tangent_diagonal(rows, dofs, |_, r| [r.kn, 0.0, r.kt])
 }
 
 /// Diagonal of sum_c B_c^T D_c B_c for per-contact symmetric 2x2 matrices D_c = [a b; b c] in
@@ -203,7 +206,7 @@ pub fn elastic_network(
         .map(|r| {
             let (dn, dt) = r.delta(&x);
             ContactForce {
-                fn_: -dn,
+                fn_: -r.kn * dn,
                 ft: -r.kt * dt,
             }
         })

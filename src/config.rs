@@ -196,7 +196,11 @@ pub enum WallMass {
     Kg(f64),
 }
 
-/// Start of the CDM solution.
+/// The gap uncertainty of grainforce's detection on rendered pictures (px): centre RMS 0.056 px
+/// and radius RMS 0.03 px give sqrt(0.056^2 + 2 x 0.03^2) along a contact normal.
+pub const DEFAULT_GAP_SIGMA_PX: f64 = 0.07;
+
+/// Start of the CDM solution (default: compatible).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WarmStart {
@@ -239,7 +243,8 @@ pub struct Cdm {
     pub warm_start: WarmStart,
     /// Standard deviation of the measured contact gaps (px) for the compatible start: a
     /// detected contact whose gap is positive is softened by the probability that it is closed
-    /// (`forces::cdm::compatible`). None: every detected contact counts fully.
+    /// (`forces::cdm::compatible`). Default [`DEFAULT_GAP_SIGMA_PX`]; 0 in the TOML gives None:
+    /// every detected contact counts fully.
     pub gap_sigma_px: Option<f64>,
     /// Extra randomised solutions per state for the force-uncertainty estimate (0 = none).
     pub uncertainty_runs: usize,
@@ -1089,11 +1094,16 @@ impl Ctx<'_> {
             )?,
             theta: self.num(&r.theta, "cdm.theta", 1.0, Check::Between(0.5, 1.0))?,
             wall_mass,
-            warm_start: r.warm_start.map_or(WarmStart::Zero, Spanned::into_inner),
-            gap_sigma_px: match &r.gap_sigma_px {
-                None => None,
-                s => Some(self.num(s, "cdm.gap_sigma_px", 1.0, Check::Positive)?),
-            },
+            warm_start: r
+                .warm_start
+                .map_or(WarmStart::Compatible, Spanned::into_inner),
+            gap_sigma_px: Some(self.num(
+                &r.gap_sigma_px,
+                "cdm.gap_sigma_px",
+                DEFAULT_GAP_SIGMA_PX,
+                Check::NonNegative,
+            )?)
+            .filter(|px| *px > 0.0),
             uncertainty_runs: r.uncertainty_runs.map_or(0, Spanned::into_inner),
         })
     }
@@ -1184,6 +1194,21 @@ pattern_ratio = 0.6
         assert_eq!(a.methods, vec![Method::Cem, Method::Cdm]);
         assert!(c.out.is_absolute() && c.out.ends_with("out"));
         assert_eq!(c.experiment_dir(b), c.out.join("b"));
+    }
+
+    #[test]
+    fn the_cdm_start_defaults_to_compatible_and_its_gap_weighting_can_be_turned_off() {
+        let c = parse(BASE).unwrap();
+        let a = &c.experiments[0].cdm;
+        assert_eq!(a.warm_start, WarmStart::Compatible);
+        assert_eq!(a.gap_sigma_px, Some(DEFAULT_GAP_SIGMA_PX));
+        let off = format!("{BASE}\n[experiment.cdm]\nwarm_start = \"zero\"\ngap_sigma_px = 0.0\n");
+        let b = &parse(&off).unwrap().experiments[1].cdm;
+        assert_eq!((b.warm_start, b.gap_sigma_px), (WarmStart::Zero, None));
+        let bad = format!("{BASE}\n[experiment.cdm]\ngap_sigma_px = -1.0\n");
+        assert!(parse(&bad).unwrap_err().contains("cdm.gap_sigma_px"));
+        let gone = format!("{BASE}\n[experiment.cdm]\nwarm_start = \"history\"\n");
+        assert!(parse(&gone).unwrap_err().contains("history"));
     }
 
     #[test]

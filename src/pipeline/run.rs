@@ -15,7 +15,9 @@
 //! `max_pictures_in_flight` ([`crate::track::sequence::track_sequence_from`]).
 //!
 //! Force uncertainty (beyond the paper): with `cdm.uncertainty_runs = K > 0`, each state is
-//! also solved K times with random Gauss-Seidel orders ([`cdm::ensemble::sample`]) and the
+//! also solved K times from zero with random Gauss-Seidel orders ([`cdm::ensemble::sample`];
+//! from zero whatever the main start, since the elastic and compatible starts are already
+//! admissible and would not move) and the
 //! standard deviation of fn and ft per contact over those K solutions (converged or not: a
 //! state's `cdm_converged` says whether its main solution is clean) goes to the
 //! `fn_spread_n`, `ft_spread_n` columns of `contacts.csv`. The spread samples the
@@ -655,10 +657,11 @@ fn cdm_states(
                 .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
             let result = cdm::solve(&problem, &seed, &options)
                 .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
+            let zero = Seed::zero(g.contacts.len());
             let spread = match e.cdm.uncertainty_runs {
                 0 => None,
                 runs => Some(
-                    cdm::ensemble::sample(&problem, &seed, &options, runs, e.cdm.seed + 1)
+                    cdm::ensemble::sample(&problem, &zero, &options, runs, e.cdm.seed + 1)
                         .map(|ensemble| member_spread(&ensemble.members, g.contacts.len()))
                         .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?,
                 ),

@@ -15,7 +15,7 @@
 //! points each experiment at its scene and takes the pixel size from the scene's camera.
 
 use super::{Check, Context, Limit, Section, number};
-use crate::config::{Campaign, Experiment, Input, Method};
+use crate::config::{Campaign, Experiment, Input, Method, WarmStart};
 use crate::frame::{Body, Vec2};
 use crate::io::tables::{ContactRow, GrainRow, MachineRow, TruthContactRow, read_csv};
 use crate::pipeline::campaign::write_resolved_config;
@@ -436,6 +436,16 @@ pub fn section(ctx: &Context) -> anyhow::Result<Section> {
     })
 }
 
+/// The name of a CDM start as the report says it.
+fn start_name(start: WarmStart) -> &'static str {
+    match start {
+        WarmStart::Zero => "zero (the paper's)",
+        WarmStart::Cem => "CEM",
+        WarmStart::Elastic => "elastic network",
+        WarmStart::Compatible => "compatible (least complementary energy)",
+    }
+}
+
 fn intro(md: &mut String, runs: &[(Run, Measured)]) {
     let cdm = &runs[0].0.experiment.cdm;
     let _ = write!(
@@ -445,12 +455,20 @@ fn intro(md: &mut String, runs: &[(Run, Measured)]) {
          `grainforce run` on the pictures alone (settings: \
          `config/validation/pixels_campaign.toml`; contacts below a gap of 1 % of the mean \
          radius; CEM incremental from the measured displacements as in a real test, k_n \
-         calibrated on the machine's peak pressure; CDM from zero, at most {} sweeps, with {} \
-         extra random-order solutions for the force spread on the biaxial test), scored \
-         against the truth.\n\n\
+         calibrated on the machine's peak pressure; CDM from the {} start{}, at most {} \
+         sweeps, with {} extra random-order solutions from zero for the force spread on the \
+         biaxial test), scored against the truth.\n\n\
          | test | grains | pictures | pixel size | R_min | pipeline wall time |\n\
          |---|---|---|---|---|---|\n",
-        cdm.max_sweeps, cdm.uncertainty_runs
+        start_name(cdm.warm_start),
+        cdm.gap_sigma_px
+            .map(|g| format!(
+                " (contacts weighed by their measured gap, sigma {} px)",
+                number(g)
+            ))
+            .unwrap_or_default(),
+        cdm.max_sweeps,
+        cdm.uncertainty_runs
     );
     for (run, m) in runs {
         let _ = writeln!(

@@ -1888,6 +1888,12 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
             }
         }
         history_row(case, &r.history[k], md);
+        let at = Start::TABLE
+            .iter()
+            .position(|s| *s == Start::Compatible(DEFAULT_RATIO));
+        if let Some(run) = at.map(|i| &r.starts[k][i]) {
+            compatible_checks(case, k, run, checks);
+        }
         if let Some((e, s)) = best {
             checks.push(
                 Check::target(
@@ -1908,6 +1914,43 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
          table; the reference start k_n x overlap shows how much an elastic length scale would \
          help, but pictures do not give overlaps.\n\n",
     );
+}
+
+/// The default start (compatible) on the isotropic state against the standard solver and the
+/// issue's static criteria.
+fn compatible_checks(case: &Case, k: usize, run: &Run, checks: &mut Vec<Check>) {
+    let sc = score_forces(&run.forces, &case.isotropic().truth);
+    let kappa = number(case.kappa);
+    let what =
+        |s: &str| format!("kappa {kappa}: compatible start (the default), isotropic state, {s}");
+    checks.push(Check::required(
+        what("converges (1 = yes)"),
+        f64::from(u8::from(run.all_converged())),
+        Limit::AtLeast(1.0),
+    ));
+    checks.push(
+        Check::target(
+            what("mean normalised fn error (standard solver's)"),
+            sc.error_mean,
+            Limit::AtMost(STANDARD[k].2),
+        )
+        .paper(number(PAPER_ERROR[k].0)),
+    );
+    checks.push(Check::target(
+        what("r_n (standard solver's)"),
+        sc.r_n,
+        Limit::AtLeast(STANDARD[k].0),
+    ));
+    checks.push(Check::target(
+        what("mean distance from equilibrium"),
+        run.residuals.equilibrium_mean,
+        Limit::AtMost(1e-4),
+    ));
+    checks.push(Check::target(
+        what("Weber stress error against the machine's"),
+        run.residuals.weber_error[0].max(run.residuals.weber_error[1]),
+        Limit::AtMost(1e-3),
+    ));
 }
 
 fn history_row(case: &Case, (zero, hist): &(Vec<Run>, Vec<Run>), md: &mut String) {

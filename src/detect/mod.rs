@@ -311,7 +311,10 @@ fn neighbours(all: &[Disk], i: usize, reach: f64) -> Vec<Disk> {
     let d = all[i];
     all.iter()
         .enumerate()
-        .filter(|(j, o)| *j != i && (o.u - d.u).hypot(o.v - d.v) < d.r + o.r + reach)
+        .filter(|(j, o)| {
+            let (du, dv, near) = (o.u - d.u, o.v - d.v, d.r + o.r + reach);
+            *j != i && du * du + dv * dv < near * near
+        })
         .map(|(_, o)| *o)
         .collect()
 }
@@ -404,16 +407,14 @@ fn refine_round(
             } else {
                 &[(d, *params)]
             };
-            let fit = tries
-                .iter()
-                .find_map(|(guess, p)| {
-                    // as far as refine's widest band reaches
-                    let band = p.band_px.max(p.band_per_radius * guess.r);
-                    let reach = guess.r - d.r + band + p.clearance_px + 1.0;
-                    let others = neighbours(&disks, i, reach);
-                    refine::refine(pic, *guess, &others, region, p)
-                })
-                .or(est[i].fit);
+            let fit = tries.iter().find_map(|(guess, p)| {
+                // as far as refine's widest band reaches
+                let band = p.band_px.max(p.band_per_radius * guess.r);
+                let reach = guess.r - d.r + band + p.clearance_px + 1.0;
+                let others = neighbours(&disks, i, reach);
+                refine::refine(pic, *guess, &others, region, p)
+            });
+            let fit = fit.or(est[i].fit);
             Estimate { fit, ..est[i] }
         })
         .collect()
@@ -429,7 +430,8 @@ fn deduplicate(mut est: Vec<Estimate>, min_radius: f64) -> Vec<Estimate> {
         let d = e.disk();
         if !kept.iter().any(|k| {
             let k = k.disk();
-            (k.u - d.u).hypot(k.v - d.v) < k.r
+            let (du, dv) = (k.u - d.u, k.v - d.v);
+            du * du + dv * dv < k.r * k.r
         }) {
             kept.push(e);
         }

@@ -64,31 +64,76 @@ type EdgePt = (f64, f64, f64);
 /// Half-width of the second, final search band (px): room for the blurred step and its sides.
 const FINAL_BAND: f64 = 3.5;
 
-/// Bilinear value at image point (u, v), pixel centres at (c + 0.5, r + 0.5); None outside.
-#[inline]
-fn bilinear(pic: &Picture, u: f64, v: f64) -> Option<f32> {
-    let (x, y) = (u - 0.5, v - 0.5);
-    let (x0, y0) = (x.floor(), y.floor());
-    if x0 < 0.0 || y0 < 0.0 || x0 + 1.0 >= pic.width as f64 || y0 + 1.0 >= pic.height as f64 {
-        return None;
+/// Sample the picture bilinearly (pixel centres at (c + 0.5, r + 0.5)) at the `n` points
+/// `start + j step`, j = 0..n, into `out`; false (and `out` unspecified) if any lies outside
+/// the pixel centres' hull. The segment is convex, so checking its two ends suffices, and the
+/// loop needs no per-sample test.
+fn sample_segment(
+    pic: &Picture,
+    start: (f64, f64),
+    step: (f64, f64),
+    n: usize,
+    out: &mut Vec<f32>,
+) -> bool {
+    let (x0, y0) = (start.0 - 0.5, start.1 - 0.5);
+    let last = (n.max(1) - 1) as f64;
+    let (x1, y1) = (x0 + last * step.0, y0 + last * step.1);
+    let (xmax, ymax) = ((pic.width - 1) as f64, (pic.height - 1) as f64);
+    let inside = |x: f64, y: f64| x >= 0.0 && y >= 0.0 && x < xmax && y < ymax;
+    if !inside(x0, y0) || !inside(x1, y1) {
+        return false;
     }
-    let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
-    let (c, r) = (x0 as usize, y0 as usize);
-    let top = pic.get(c, r) * (1.0 - fx) + pic.get(c + 1, r) * fx;
-    let bottom = pic.get(c, r + 1) * (1.0 - fx) + pic.get(c + 1, r + 1) * fx;
-    Some(top * (1.0 - fy) + bottom * fy)
+    let w = pic.width;
+    out.clear();
+    out.extend((0..n).map(|j| {
+        let (x, y) = (x0 + j as f64 * step.0, y0 + j as f64 * step.1);
+        // x, y >= 0: truncation is the floor
+        let (c, r) = (x as usize, y as usize);
+        let (fx, fy) = ((x - c as f64) as f32, (y - r as f64) as f32);
+        let k = r * w + c;
+        let (a, b) = (pic.data[k], pic.data[k + 1]);
+        let (cc, d) = (pic.data[k + w], pic.data[k + w + 1]);
+        let top = a + (b - a) * fx;
+        let bottom = cc + (d - cc) * fx;
+        top + (bottom - top) * fy
+    }));
+    true
 }
 
-/// Distance from point p to the segment a + t d, t in [t0, t1] (d a unit vector).
-fn segment_distance(p: (f64, f64), a: (f64, f64), d: (f64, f64), t0: f64, t1: f64) -> f64 {
+/// Squared distance from point p to the segment a + t d, t in [t0, t1] (d a unit vector).
+fn segment_distance2(p: (f64, f64), a: (f64, f64), d: (f64, f64), t0: f64, t1: f64) -> f64 {
     let t = ((p.0 - a.0) * d.0 + (p.1 - a.1) * d.1).clamp(t0, t1);
-    (a.0 + t * d.0 - p.0).hypot(a.1 + t * d.1 - p.1)
+    let (ex, ey) = (a.0 + t * d.0 - p.0, a.1 + t * d.1 - p.1);
+    ex * ex + ey * ey
 }
 
-/// One cast ray: direction and its profile (radii r - band + j STEP).
-struct Ray {
-    dir: (f64, f64),
-    profile: Vec<f32>,
+/// Distance between two points.
+#[inline]
+fn dist(ax: f64, ay: f64, bx: f64, by: f64) -> f64 {
+    let (dx, dy) = (ax - bx, ay - by);
+    (dx * dx + dy * dy).sqrt()
+}
+
+/// The cast rays: directions and their profiles (radii r - band + j STEP), `samples` each,
+/// stored one after the other.
+struct Rays {
+    dirs: Vec<(f64, f64)>,
+    samples: usize,
+    data: Vec<f32>,
+}
+
+impl Rays {
+    fn len(&self) -> usize {
+        self.dirs.len()
+    }
+
+    fn profile(&self, k: usize) -> &[f32] {
+        &self.data[k * self.samples..(k + 1) * self.samples]
+    }
+
+    fn profiles(&self) -> impl Iterator<Item = &[f32]> {
+        self.data.chunks_exact(self.samples)
+    }
 }
 
 /// Cast the unblocked rays across the rim of `at`.
@@ -100,35 +145,47 @@ fn cast(
     region: Option<&Region>,
     params: &RayParams,
     spacing: f64,
-) -> Vec<Ray> {
+) -> Rays {
     let n = ((2.0 * std::f64::consts::PI * at.r / spacing).round() as usize).clamp(64, 1440);
     let clearance = params.clearance_px;
     let samples = (2.0 * band / STEP).round() as usize + 1;
     let rho0 = at.r - band;
-    (0..n)
-        .filter_map(|k| {
-            let phi = 2.0 * std::f64::consts::PI * (k as f64 + 0.5) / n as f64;
-            let dir = (phi.cos(), phi.sin());
-            let blocked = others.iter().any(|o| {
-                segment_distance((o.u, o.v), (at.u, at.v), dir, at.r - 1.5, at.r + band)
-                    < o.r + clearance
-            });
-            if blocked {
-                return None;
-            }
-            let outer = (at.u + (at.r + band) * dir.0, at.v + (at.r + band) * dir.1);
-            if region.is_some_and(|g| !g.contains(outer.0, outer.1)) {
-                return None;
-            }
-            let profile = (0..samples)
-                .map(|j| {
-                    let rho = rho0 + j as f64 * STEP;
-                    bilinear(pic, at.u + rho * dir.0, at.v + rho * dir.1)
-                })
-                .collect::<Option<Vec<f32>>>()?;
-            Some(Ray { dir, profile })
-        })
-        .collect()
+    let reach2: Vec<f64> = others.iter().map(|o| (o.r + clearance).powi(2)).collect();
+    let mut rays = Rays {
+        dirs: Vec::with_capacity(n),
+        samples,
+        data: Vec::with_capacity(n * samples),
+    };
+    let mut profile = Vec::with_capacity(samples);
+    for k in 0..n {
+        let phi = 2.0 * std::f64::consts::PI * (k as f64 + 0.5) / n as f64;
+        let dir = (phi.cos(), phi.sin());
+        let blocked = others.iter().zip(&reach2).any(|(o, &r2)| {
+            segment_distance2((o.u, o.v), (at.u, at.v), dir, at.r - 1.5, at.r + band) < r2
+        });
+        if blocked {
+            continue;
+        }
+        let outer = (at.u + (at.r + band) * dir.0, at.v + (at.r + band) * dir.1);
+        if region.is_some_and(|g| !g.contains(outer.0, outer.1)) {
+            continue;
+        }
+        let start = (at.u + rho0 * dir.0, at.v + rho0 * dir.1);
+        let step = (STEP * dir.0, STEP * dir.1);
+        if sample_segment(pic, start, step, samples, &mut profile) {
+            rays.dirs.push(dir);
+            rays.data.extend_from_slice(&profile);
+        }
+    }
+    rays
+}
+
+/// Median of a short window (at most 32 samples), without allocating.
+fn window_median(w: &[f32]) -> f32 {
+    let mut buf = [0f32; 32];
+    let v = &mut buf[..w.len()];
+    v.copy_from_slice(w);
+    quantile(v, 0.5)
 }
 
 /// Median of a small sample (NaN-free).
@@ -151,18 +208,18 @@ struct Levels {
     face: f32,
 }
 
-fn levels(rays: &[Ray], band: f64) -> Levels {
+fn levels(rays: &Rays, band: f64) -> Levels {
     let outer_from = ((2.0 * band - 1.5) / STEP) as usize;
     let inner_to = ((band - 1.0) / STEP) as usize;
     let void: Vec<f32> = rays
-        .iter()
-        .flat_map(|r| r.profile[outer_from..].iter().copied())
+        .profiles()
+        .flat_map(|p| p[outer_from..].iter().copied())
         .collect();
     let v = median(void.clone());
     let noise = 1.4826 * median(void.iter().map(|x| (x - v).abs()).collect());
     let mut face: Vec<f32> = rays
-        .iter()
-        .flat_map(|r| r.profile[..inner_to].iter().copied())
+        .profiles()
+        .flat_map(|p| p[..inner_to].iter().copied())
         .collect();
 
     Levels {
@@ -199,8 +256,8 @@ fn edge_on_ray(p: &[f32], lv: &Levels) -> Option<(f64, f32)> {
     let window = |from: isize, to: isize| -> Option<&[f32]> {
         (from >= 0 && to <= last && from <= to).then(|| &p[from as usize..=to as usize])
     };
-    let mut hi = median(window(foot - steps(3.0), foot - steps(2.0))?.to_vec());
-    let mut lo = median(window(foot + steps(1.0), (foot + steps(2.5)).min(last))?.to_vec());
+    let mut hi = window_median(window(foot - steps(3.0), foot - steps(2.0))?);
+    let mut lo = window_median(window(foot + steps(1.0), (foot + steps(2.5)).min(last))?);
     let mut edge = 0.0;
     for _ in 0..2 {
         if hi - lo < 2.0 * (rise - lv.void) {
@@ -215,8 +272,8 @@ fn edge_on_ray(p: &[f32], lv: &Levels) -> Option<(f64, f32)> {
         if !flat(inside, hi) || !flat(outside, lo) {
             return None;
         }
-        hi = median(inside.to_vec());
-        lo = median(outside.to_vec());
+        hi = window_median(inside);
+        lo = window_median(outside);
     }
     Some((edge * STEP, hi - lo))
 }
@@ -232,20 +289,20 @@ fn edge_points(
     spacing: f64,
 ) -> (Vec<EdgePt>, usize) {
     let rays = cast(pic, at, band, others, region, params, spacing);
-    if rays.is_empty() {
+    if rays.len() == 0 {
         return (Vec::new(), 0);
     }
     let lv = levels(&rays, band);
     if lv.face - lv.void < 0.05 {
         return (Vec::new(), rays.len());
     }
-    let pts = rays
-        .iter()
-        .filter_map(|ray| {
-            let (edge, contrast) = edge_on_ray(&ray.profile, &lv)?;
+    let pts = (0..rays.len())
+        .filter_map(|k| {
+            let (edge, contrast) = edge_on_ray(rays.profile(k), &lv)?;
             let rho = at.r - band + edge;
             let w = (contrast as f64).powi(2);
-            Some((at.u + rho * ray.dir.0, at.v + rho * ray.dir.1, w))
+            let dir = rays.dirs[k];
+            Some((at.u + rho * dir.0, at.v + rho * dir.1, w))
         })
         .collect();
     (pts, rays.len())
@@ -253,9 +310,7 @@ fn edge_points(
 
 /// Signed distances of points to a circle's rim (positive outside).
 fn residuals(pts: &[EdgePt], c: &Disk) -> Vec<f64> {
-    pts.iter()
-        .map(|p| (p.0 - c.u).hypot(p.1 - c.v) - c.r)
-        .collect()
+    pts.iter().map(|p| dist(p.0, p.1, c.u, c.v) - c.r).collect()
 }
 
 /// Weighted geometric least-squares circle (Gauss-Newton from `init`); None if degenerate.
@@ -269,7 +324,7 @@ pub fn fit_circle(pts: &[EdgePt], init: Disk) -> Option<Disk> {
         let mut jtr = Vector3::<f64>::zeros();
         for p in pts {
             let (dx, dy) = (p.0 - c.u, p.1 - c.v);
-            let d = dx.hypot(dy).max(1e-12);
+            let d = (dx * dx + dy * dy).sqrt().max(1e-12);
             let j = Vector3::new(-dx / d, -dy / d, -1.0);
             jtj += p.2 * j * j.transpose();
             jtr += p.2 * (d - c.r) * j;
@@ -303,7 +358,7 @@ fn circle_through(a: EdgePt, b: EdgePt, c: EdgePt) -> Option<Disk> {
     Some(Disk {
         u,
         v,
-        r: (a.0 - u).hypot(a.1 - v),
+        r: dist(a.0, a.1, u, v),
     })
 }
 
@@ -311,7 +366,7 @@ fn circle_through(a: EdgePt, b: EdgePt, c: EdgePt) -> Option<Disk> {
 fn inliers(pts: &[EdgePt], c: &Disk, tol: f64) -> Vec<EdgePt> {
     pts.iter()
         .copied()
-        .filter(|p| ((p.0 - c.u).hypot(p.1 - c.v) - c.r).abs() <= tol)
+        .filter(|p| (dist(p.0, p.1, c.u, c.v) - c.r).abs() <= tol)
         .collect()
 }
 
@@ -332,14 +387,18 @@ fn consensus_circle(pts: &[EdgePt], guess: Disk, band: f64) -> Option<Disk> {
         let Some(c) = circle_through(pick(&mut rng), pick(&mut rng), pick(&mut rng)) else {
             continue;
         };
-        let plausible =
-            (c.r - guess.r).abs() <= band && (c.u - guess.u).hypot(c.v - guess.v) <= band;
+        let plausible = (c.r - guess.r).abs() <= band && dist(c.u, c.v, guess.u, guess.v) <= band;
         if !plausible {
             continue;
         }
+        // |d - r| <= TOL, compared squared
+        let (lo, hi) = ((c.r - TOL).max(0.0).powi(2), (c.r + TOL).powi(2));
         let score = pts
             .iter()
-            .filter(|p| ((p.0 - c.u).hypot(p.1 - c.v) - c.r).abs() <= TOL)
+            .filter(|p| {
+                let (dx, dy) = (p.0 - c.u, p.1 - c.v);
+                (lo..=hi).contains(&(dx * dx + dy * dy))
+            })
             .count();
         if best.is_none_or(|(s, _)| score > s) {
             best = Some((score, c));
@@ -359,7 +418,7 @@ fn robust_fit(pts: &[EdgePt], init: Disk, min_points: usize) -> Option<(Disk, us
     // residuals scaled to a common noise: z = e sqrt(w / median w)
     let mut ws: Vec<f32> = near.iter().map(|p| p.2 as f32).collect();
     let w_mid = median(std::mem::take(&mut ws)) as f64;
-    let z = |p: &EdgePt| ((p.0 - c.u).hypot(p.1 - c.v) - c.r) * (p.2 / w_mid).sqrt();
+    let z = |p: &EdgePt| (dist(p.0, p.1, c.u, c.v) - c.r) * (p.2 / w_mid).sqrt();
     let sigma =
         (1.4826 * median(near.iter().map(|p| z(p).abs() as f32).collect()) as f64).max(0.03);
     let kept: Vec<EdgePt> = near
@@ -376,9 +435,9 @@ fn robust_fit(pts: &[EdgePt], init: Disk, min_points: usize) -> Option<(Disk, us
     Some((c, kept.len(), rms))
 }
 
-/// Refine a grain's rim from the estimate `guess`: a wide pass, then narrower ones about its
-/// result. `others` are the neighbouring grains (their rims block rays). None if the rim
-/// shows too few clean edge points.
+/// Refine a grain's rim from the estimate `guess`: a wide pass seeding a consensus circle,
+/// then [`polish`] about its result with half that band. `others` are the neighbouring grains
+/// (their rims block rays). None if the rim shows too few clean edge points.
 pub fn refine(
     pic: &Picture,
     guess: Disk,
@@ -386,24 +445,50 @@ pub fn refine(
     region: Option<&Region>,
     params: &RayParams,
 ) -> Option<EdgeFit> {
-    let mut at = guess;
-    let mut last = None;
     let first = params.band_px.max(params.band_per_radius * guess.r);
-    // the wide pass only seeds the consensus: at most 256 rays
-    let sparse = params
+    let band = first.min(0.9 * guess.r);
+    let (pts, rays) = edge_points(
+        pic,
+        &guess,
+        band,
+        others,
+        region,
+        params,
+        sparse(params, &guess),
+    );
+    let min_points = params.min_points.max(rays / 10);
+    let start = consensus_circle(&pts, guess, band)?;
+    let (at, _, _) = robust_fit(&pts, start, min_points)?;
+    polish(pic, at, 0.5 * first, others, region, params)
+}
+
+/// The spacing of the passes that only bring a rim closer: at most 256 rays (the final pass
+/// casts one ray per `spacing_px` of rim).
+fn sparse(params: &RayParams, at: &Disk) -> f64 {
+    params
         .spacing_px
-        .max(2.0 * std::f64::consts::PI * guess.r / 256.0);
-    for (pass, band) in [first, 0.5 * first, FINAL_BAND].into_iter().enumerate() {
+        .max(2.0 * std::f64::consts::PI * at.r / 256.0)
+}
+
+/// Fit a rim known to about `band` px again: a pass on at most 256 rays within `band` of it,
+/// then the final pass on every ray (one per `spacing_px` of rim) within [`FINAL_BAND`],
+/// each a robust least-squares circle on the edge points. `others` (the neighbours' current
+/// disks) block rays. None if the rim shows too few clean edge points.
+fn polish(
+    pic: &Picture,
+    start: Disk,
+    band: f64,
+    others: &[Disk],
+    region: Option<&Region>,
+    params: &RayParams,
+) -> Option<EdgeFit> {
+    let mut at = start;
+    let mut last = None;
+    for (band, spacing) in [(band, sparse(params, &at)), (FINAL_BAND, params.spacing_px)] {
         let band = band.min(0.9 * at.r);
-        let spacing = if pass == 0 { sparse } else { params.spacing_px };
         let (pts, rays) = edge_points(pic, &at, band, others, region, params, spacing);
         let min_points = params.min_points.max(rays / 10);
-        let start = if pass == 0 {
-            consensus_circle(&pts, at, band)?
-        } else {
-            at
-        };
-        let (disk, points, rms) = robust_fit(&pts, start, min_points)?;
+        let (disk, points, rms) = robust_fit(&pts, at, min_points)?;
         at = disk;
         last = Some(EdgeFit {
             disk,
@@ -488,10 +573,10 @@ mod tests {
 
     #[test]
     fn segment_distance_clamps_to_the_ends() {
-        let d = segment_distance((5.0, 3.0), (0.0, 0.0), (1.0, 0.0), 1.0, 4.0);
-        assert!((d - 10.0f64.sqrt()).abs() < 1e-12);
+        let d = segment_distance2((5.0, 3.0), (0.0, 0.0), (1.0, 0.0), 1.0, 4.0);
+        assert!((d - 10.0).abs() < 1e-12);
         assert!(
-            (segment_distance((2.0, 3.0), (0.0, 0.0), (1.0, 0.0), 1.0, 4.0) - 3.0).abs() < 1e-12
+            (segment_distance2((2.0, 3.0), (0.0, 0.0), (1.0, 0.0), 1.0, 4.0) - 9.0).abs() < 1e-12
         );
     }
 }

@@ -79,53 +79,87 @@ impl SplineTile {
         i >= 1 && j >= 1 && i + 2 < self.width as isize && j + 2 < self.height as isize
     }
 
+    /// The 4 x 4 coefficients under the spline at local integer position (i, j), row by row.
+    #[inline]
+    fn block(&self, i: usize, j: usize) -> [&[f32; 4]; 4] {
+        let w = self.width;
+        let base = (j - 1) * w + i - 1;
+        let rows = &self.coef[base..base + 3 * w + 4];
+        std::array::from_fn(|m| rows[m * w..m * w + 4].try_into().expect("a slice of four"))
+    }
+
     /// Interpolated value at (x, y); the point must be [`contains`](Self::contains)ed.
+    #[inline]
     pub fn value(&self, x: f64, y: f64) -> f64 {
         let (i, tx) = split(x - self.x0 as f64);
         let (j, ty) = split(y - self.y0 as f64);
-        let wx = weights(tx);
-        let wy = weights(ty);
-        let mut acc = 0.0;
-        for (m, wym) in wy.iter().enumerate() {
-            let row = &self.coef[(j + m - 1) * self.width + i - 1..][..4];
-            acc += wym * dot4(row, &wx);
-        }
-        acc
+        let column = combine_rows(self.block(i, j), &weights(ty));
+        dot4(&column, &weights(tx))
     }
 
     /// Interpolated value and gradient at (x, y); the point must be contained.
+    #[inline]
     pub fn sample(&self, x: f64, y: f64) -> Sample {
         let (i, tx) = split(x - self.x0 as f64);
         let (j, ty) = split(y - self.y0 as f64);
+        let rows = self.block(i, j);
+        let column = combine_rows(rows, &weights(ty));
+        let d_column = combine_rows(rows, &derivative_weights(ty));
         let wx = weights(tx);
-        let dwx = derivative_weights(tx);
-        let wy = weights(ty);
-        let dwy = derivative_weights(ty);
-        let (mut value, mut dx, mut dy) = (0.0, 0.0, 0.0);
-        for m in 0..4 {
-            let row = &self.coef[(j + m - 1) * self.width + i - 1..][..4];
-            let along = dot4(row, &wx);
-            value += wy[m] * along;
-            dy += dwy[m] * along;
-            dx += wy[m] * dot4(row, &dwx);
+        Sample {
+            value: dot4(&column, &wx),
+            dx: dot4(&column, &derivative_weights(tx)),
+            dy: dot4(&d_column, &wx),
         }
-        Sample { value, dx, dy }
     }
 
+    /// Rows, then columns, in f64; the column pass runs along the rows (every column at
+    /// once), so it reads the tile in memory order.
     fn prefilter(&mut self) {
         let (w, h) = (self.width, self.height);
-        for row in self.coef.chunks_exact_mut(w) {
-            prefilter_line(row);
+        let mut c: Vec<f64> = self.coef.iter().map(|&v| v as f64).collect();
+        for row in c.chunks_exact_mut(w) {
+            prefilter_f64(row);
         }
-        let mut column = vec![0.0f32; h];
-        for c in 0..w {
-            for (r, v) in column.iter_mut().enumerate() {
-                *v = self.coef[r * w + c];
-            }
-            prefilter_line(&mut column);
-            for (r, v) in column.iter().enumerate() {
-                self.coef[r * w + c] = *v;
-            }
+        prefilter_columns(&mut c, w, h);
+        for (dst, src) in self.coef.iter_mut().zip(&c) {
+            *dst = *src as f32;
+        }
+    }
+}
+
+/// [`prefilter_f64`] down every column of a `w` x `h` row-major array, all columns at once.
+fn prefilter_columns(c: &mut [f64], w: usize, h: usize) {
+    if h < 2 {
+        return;
+    }
+    let z = POLE;
+    let gain = (1.0 - z) * (1.0 - 1.0 / z);
+    c.iter_mut().for_each(|v| *v *= gain);
+    let mut init = vec![0.0f64; w];
+    let mut zk = 1.0;
+    for k in 0..horizon().min(2 * h - 2) {
+        let r = mirror(k as isize, h);
+        for (s, v) in init.iter_mut().zip(&c[r * w..(r + 1) * w]) {
+            *s += zk * v;
+        }
+        zk *= z;
+    }
+    c[..w].copy_from_slice(&init);
+    for r in 1..h {
+        let (done, rest) = c.split_at_mut(r * w);
+        for (v, p) in rest[..w].iter_mut().zip(&done[(r - 1) * w..]) {
+            *v += z * p;
+        }
+    }
+    let (head, last) = c.split_at_mut((h - 1) * w);
+    for (v, p) in last.iter_mut().zip(&head[(h - 2) * w..]) {
+        *v = (z / (z * z - 1.0)) * (z * p + *v);
+    }
+    for r in (0..h - 1).rev() {
+        let (head, tail) = c.split_at_mut((r + 1) * w);
+        for (v, n) in head[r * w..].iter_mut().zip(&tail[..w]) {
+            *v = z * (n - *v);
         }
     }
 }
@@ -153,11 +187,16 @@ pub fn region(
     };
     let (w, h) = (width + 2 * half, height + 2 * half);
     let (ox, oy) = (x0 - half as isize, y0 - half as isize);
-    let mut raw = Vec::with_capacity(w * h);
-    for r in 0..h as isize {
-        let row = mirror(oy + r, pic.height) * pic.width;
-        for c in 0..w as isize {
-            raw.push(pic.data[row + mirror(ox + c, pic.width)]);
+    let mut raw = vec![0.0f32; w * h];
+    let inside = ox >= 0 && ox as usize + w <= pic.width;
+    for (r, dst) in raw.chunks_exact_mut(w).enumerate() {
+        let src = &pic.data[mirror(oy + r as isize, pic.height) * pic.width..][..pic.width];
+        if inside {
+            dst.copy_from_slice(&src[ox as usize..ox as usize + w]);
+        } else {
+            for (c, d) in dst.iter_mut().enumerate() {
+                *d = src[mirror(ox + c as isize, pic.width)];
+            }
         }
     }
     if half == 0 {
@@ -170,18 +209,14 @@ pub fn region(
         let sum: f64 = k.iter().sum();
         k.iter().map(|v| (v / sum) as f32).collect()
     };
-    // Rows: w x h -> width x h; then columns: width x h -> width x height.
-    let mut rows: Vec<f32> = Vec::with_capacity(width * h);
-    for r in 0..h {
-        let line = &raw[r * w..(r + 1) * w];
-        for c in 0..width {
-            rows.push(
-                line[c..c + kernel.len()]
-                    .iter()
-                    .zip(&kernel)
-                    .map(|(a, k)| a * k)
-                    .sum(),
-            );
+    // Rows: w x h -> width x h; then columns: width x h -> width x height; tap by tap, so
+    // that the inner loops run along memory.
+    let mut rows = vec![0.0f32; width * h];
+    for (line, out) in raw.chunks_exact(w).zip(rows.chunks_exact_mut(width)) {
+        for (t, k) in kernel.iter().enumerate() {
+            for (o, v) in out.iter_mut().zip(&line[t..t + width]) {
+                *o += k * v;
+            }
         }
     }
     let mut out = vec![0.0f32; width * height];
@@ -213,24 +248,38 @@ fn split(x: f64) -> (usize, f64) {
     (i, x - i as f64)
 }
 
-fn dot4(row: &[f32], w: &[f64; 4]) -> f64 {
+/// The four rows weighted by `w` and summed, lane by lane (in f32: four-wide SIMD; the
+/// rounding, about 1e-7 of the gray range, is far below the camera noise).
+#[inline]
+fn combine_rows(rows: [&[f32; 4]; 4], w: &[f64; 4]) -> [f32; 4] {
+    let w = w.map(|v| v as f32);
+    std::array::from_fn(|k| {
+        w[0] * rows[0][k] + w[1] * rows[1][k] + w[2] * rows[2][k] + w[3] * rows[3][k]
+    })
+}
+
+#[inline]
+fn dot4(row: &[f32; 4], w: &[f64; 4]) -> f64 {
     row[0] as f64 * w[0] + row[1] as f64 * w[1] + row[2] as f64 * w[2] + row[3] as f64 * w[3]
 }
 
 /// Cubic B-spline weights of the samples at floor(x) - 1 .. floor(x) + 2, t = frac(x).
+#[inline]
 pub fn weights(t: f64) -> [f64; 4] {
+    const SIXTH: f64 = 1.0 / 6.0;
     let s = 1.0 - t;
     let t2 = t * t;
     let t3 = t2 * t;
     [
-        s * s * s / 6.0,
-        (3.0 * t3 - 6.0 * t2 + 4.0) / 6.0,
-        (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) / 6.0,
-        t3 / 6.0,
+        s * s * s * SIXTH,
+        (0.5 * t3 - t2) + 4.0 * SIXTH,
+        (-0.5 * t3 + 0.5 * (t2 + t)) + SIXTH,
+        t3 * SIXTH,
     ]
 }
 
 /// Derivatives of [`weights`] with respect to t.
+#[inline]
 pub fn derivative_weights(t: f64) -> [f64; 4] {
     let s = 1.0 - t;
     let t2 = t * t;
@@ -242,20 +291,33 @@ pub fn derivative_weights(t: f64) -> [f64; 4] {
     ]
 }
 
+/// Terms of the causal initial sum: where |z|^k < 1e-9.
+fn horizon() -> usize {
+    ((1e-9f64).ln() / POLE.abs().ln()).ceil() as usize
+}
+
 /// In-place conversion of samples to cubic B-spline coefficients, mirror boundaries.
 pub fn prefilter_line(line: &mut [f32]) {
-    let n = line.len();
+    let mut c: Vec<f64> = line.iter().map(|&v| v as f64).collect();
+    prefilter_f64(&mut c);
+    for (dst, src) in line.iter_mut().zip(c) {
+        *dst = src as f32;
+    }
+}
+
+/// [`prefilter_line`] on f64 samples.
+fn prefilter_f64(c: &mut [f64]) {
+    let n = c.len();
     if n < 2 {
         return;
     }
     let z = POLE;
     let gain = (1.0 - z) * (1.0 - 1.0 / z);
-    let mut c: Vec<f64> = line.iter().map(|&v| v as f64 * gain).collect();
+    c.iter_mut().for_each(|v| *v *= gain);
     // Causal initialisation: sum of the mirrored past, truncated where z^k < 1e-9.
-    let horizon = ((1e-9f64).ln() / z.abs().ln()).ceil() as usize;
     let mut sum = 0.0;
     let mut zk = 1.0;
-    for k in 0..horizon.min(2 * n - 2) {
+    for k in 0..horizon().min(2 * n - 2) {
         sum += zk * c[mirror(k as isize, n)];
         zk *= z;
     }
@@ -266,9 +328,6 @@ pub fn prefilter_line(line: &mut [f32]) {
     c[n - 1] = (z / (z * z - 1.0)) * (z * c[n - 2] + c[n - 1]);
     for k in (0..n - 1).rev() {
         c[k] = z * (c[k + 1] - c[k]);
-    }
-    for (dst, src) in line.iter_mut().zip(c) {
-        *dst = src as f32;
     }
 }
 

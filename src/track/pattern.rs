@@ -63,7 +63,7 @@ impl Pattern {
         for r in r_min..=r_max {
             for c in c_min..=c_max {
                 let d = [c as f64 + 0.5 - centre[0], r as f64 + 0.5 - centre[1]];
-                let w = taper_weight(d[0].hypot(d[1]), radius, taper);
+                let w = taper_weight((d[0] * d[0] + d[1] * d[1]).sqrt(), radius, taper);
                 if w <= 0.0 {
                     continue;
                 }

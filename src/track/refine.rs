@@ -40,6 +40,8 @@ struct Step {
     /// Weighted sum of squared residuals and sum of weights.
     chi2: f64,
     weight: f64,
+    /// The moments of pattern and target before the step.
+    moments: Moments,
 }
 
 /// Refinement settings.
@@ -111,12 +113,21 @@ pub fn refine(
     if used.len() < 16 {
         return state;
     }
-    let (mut a, mut b) = gray_fit(pattern, tile, &used, t0, theta0);
     let rim = pattern.radius.max(1.0);
     // Far from the optimum a sparse subset of the points steers as well as all of them: the
     // first iterations use every SPARSE-th point, until the step is below SPARSE_UNTIL_PX.
     let sparse: Vec<usize> = used.iter().step_by(SPARSE).copied().collect();
     let mut dense = sparse.len() < 64;
+    // a starting guess only: the iterations fit (a, b) with the geometry
+    let (mut a, mut b) = gray_fit(
+        pattern,
+        tile,
+        if dense { &used } else { &sparse },
+        t0,
+        theta0,
+    );
+    // the moments of the last dense iteration, taken before its step
+    let mut last_moments = None;
     while state.iterations < settings.max_iterations {
         state.iterations += 1;
         let points = if dense { &used } else { &sparse };
@@ -125,10 +136,12 @@ pub fn refine(
             inverse_diagonal: inv,
             chi2,
             weight,
+            moments,
         }) = gauss_newton_step(pattern, tile, points, state.t, state.theta, a, b)
         else {
             break;
         };
+        last_moments = dense.then_some(moments);
         let variance = chi2 / (weight - 5.0).max(1.0);
         state.sigma_px = (variance * 0.5 * (inv[0] + inv[1])).sqrt();
         state.sigma_rad = (variance * inv[2]).sqrt();
@@ -148,7 +161,12 @@ pub fn refine(
             break;
         }
     }
-    state.zncc = zncc_at(pattern, tile, &used, state.t, state.theta);
+    // converged: the last step moved the geometry by less than the tolerance, so the ZNCC
+    // before it is the solution's (to second order in the step) and needs no extra pass
+    state.zncc = match last_moments.filter(|_| state.converged) {
+        Some(m) => m.zncc(),
+        None => zncc_at(pattern, tile, &used, state.t, state.theta),
+    };
     state
 }
 
@@ -191,12 +209,59 @@ fn gray_fit(
     (a, m.mean_f - a * m.mean_g)
 }
 
+/// Weighted means and centred second moments of the pattern (f) and the target (g).
 struct Moments {
     mean_f: f64,
     mean_g: f64,
     ff: f64,
     gg: f64,
     fg: f64,
+}
+
+/// Weighted sums of f, g and their products, turned into [`Moments`] at the end.
+#[derive(Default)]
+struct MomentSums {
+    w: f64,
+    f: f64,
+    g: f64,
+    ff: f64,
+    gg: f64,
+    fg: f64,
+}
+
+impl MomentSums {
+    #[inline]
+    fn add(&mut self, f: f64, g: f64, w: f64) {
+        self.w += w;
+        self.f += w * f;
+        self.g += w * g;
+        self.ff += w * f * f;
+        self.gg += w * g * g;
+        self.fg += w * f * g;
+    }
+
+    fn moments(&self) -> Moments {
+        let (mf, mg) = (self.f / self.w, self.g / self.w);
+        Moments {
+            mean_f: mf,
+            mean_g: mg,
+            ff: self.ff - self.w * mf * mf,
+            gg: self.gg - self.w * mg * mg,
+            fg: self.fg - self.w * mf * mg,
+        }
+    }
+}
+
+impl Moments {
+    /// The weighted ZNCC; 0 for a flat target.
+    fn zncc(&self) -> f64 {
+        let den = (self.ff * self.gg).sqrt();
+        if den > 1e-12 * (self.ff + self.gg).max(1e-300) && den > 0.0 {
+            self.fg / den
+        } else {
+            0.0
+        }
+    }
 }
 
 fn moments(
@@ -206,27 +271,14 @@ fn moments(
     t: [f64; 2],
     theta: f64,
 ) -> Moments {
-    let (mut sw, mut sf, mut sg, mut sff, mut sgg, mut sfg) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let mut sums = MomentSums::default();
     let map = Rigid::new(pattern.centre, t, theta);
     for &i in used {
         let q = map.apply(pattern.offsets[i]);
         let g = tile.value(q[0] - 0.5, q[1] - 0.5);
-        let (f, w) = (pattern.values[i], pattern.weights[i]);
-        sw += w;
-        sf += w * f;
-        sg += w * g;
-        sff += w * f * f;
-        sgg += w * g * g;
-        sfg += w * f * g;
+        sums.add(pattern.values[i], g, pattern.weights[i]);
     }
-    let (mf, mg) = (sf / sw, sg / sw);
-    Moments {
-        mean_f: mf,
-        mean_g: mg,
-        ff: sff - sw * mf * mf,
-        gg: sgg - sw * mg * mg,
-        fg: sfg - sw * mf * mg,
-    }
+    sums.moments()
 }
 
 /// Weighted ZNCC of the pattern against the target at (t, theta); 0 for a flat target.
@@ -240,13 +292,7 @@ pub fn zncc_at(
     if used.is_empty() {
         return 0.0;
     }
-    let m = moments(pattern, tile, used, t, theta);
-    let den = (m.ff * m.gg).sqrt();
-    if den > 1e-12 * (m.ff + m.gg).max(1e-300) && den > 0.0 {
-        m.fg / den
-    } else {
-        0.0
-    }
+    moments(pattern, tile, used, t, theta).zncc()
 }
 
 /// One Gauss-Newton step (dt_u, dt_v, dtheta, da, db), or None if the system is singular.
@@ -266,6 +312,7 @@ fn gauss_newton_step(
     let mut h = [0.0f64; 15];
     let mut gr = [0.0f64; 5];
     let (mut chi2, mut weight) = (0.0, 0.0);
+    let mut sums = MomentSums::default();
     for &i in used {
         let p = pattern.offsets[i];
         let q = map.apply(p);
@@ -283,6 +330,7 @@ fn gauss_newton_step(
         ];
         chi2 += w * e * e;
         weight += w;
+        sums.add(pattern.values[i], g.value, w);
         let mut k = 0;
         for r in 0..5 {
             let wj = w * j[r];
@@ -310,6 +358,7 @@ fn gauss_newton_step(
         inverse_diagonal: [inverse[(0, 0)], inverse[(1, 1)], inverse[(2, 2)]],
         chi2,
         weight,
+        moments: sums.moments(),
     })
 }
 

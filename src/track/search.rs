@@ -450,7 +450,11 @@ impl Tracker {
                     (g[0] + fi * (i as isize - h as isize)) as f64 + half_cell - c1[0],
                     (g[1] + fi * (j as isize - h as isize)) as f64 + half_cell - c1[1],
                 ];
-                let w = taper_weight(q[0].hypot(q[1]), pattern.radius, self.params.taper);
+                let w = taper_weight(
+                    (q[0] * q[0] + q[1] * q[1]).sqrt(),
+                    pattern.radius,
+                    self.params.taper,
+                );
                 if w <= 0.0 {
                     continue;
                 }
@@ -805,6 +809,15 @@ fn remove_mean(v: &mut [f64]) {
 /// Mean of the f x f pixels whose top-left one is (c0, r0), clamped to the picture.
 fn block_mean(pic: &Picture, c0: isize, r0: isize, f: usize) -> f32 {
     let mut sum = 0.0f32;
+    let inside =
+        c0 >= 0 && r0 >= 0 && c0 as usize + f <= pic.width && r0 as usize + f <= pic.height;
+    if inside {
+        let (c0, r0) = (c0 as usize, r0 as usize);
+        for r in r0..r0 + f {
+            sum += pic.data[r * pic.width + c0..][..f].iter().sum::<f32>();
+        }
+        return sum / (f * f) as f32;
+    }
     for r in r0..r0 + f as isize {
         let row = clamp(r, pic.height) * pic.width;
         for c in c0..c0 + f as isize {

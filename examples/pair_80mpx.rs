@@ -112,6 +112,29 @@ fn picture(state: &State, frame: PixelFrame, (w, h): (usize, usize), index: u64)
     render(&scene, &RenderOptions::default())
 }
 
+/// CPU seconds (user + system, all threads) this process has used so far, from
+/// /proc/self/stat (Linux; clock ticks of 1/100 s); NaN elsewhere. On a machine shared with
+/// other work the wall time of a part overstates it, its CPU time does not.
+fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return f64::NAN;
+    };
+    // the fields after the command name (which is in parentheses): utime and stime are the
+    // 12th and 13th of them
+    let after = stat.rsplit(')').next().unwrap_or("");
+    let ticks: Vec<f64> = after
+        .split_whitespace()
+        .skip(11)
+        .take(2)
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    if ticks.len() == 2 {
+        (ticks[0] + ticks[1]) / 100.0
+    } else {
+        f64::NAN
+    }
+}
+
 fn rms(v: &[f64]) -> f64 {
     (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
 }
@@ -152,14 +175,14 @@ fn main() -> anyhow::Result<()> {
     );
     let threads = rayon::current_num_threads();
 
-    let t = Instant::now();
+    let (t, c) = (Instant::now(), cpu_seconds());
     let region = Region::from_walls(&states[0].walls, &frame);
     let opts = DetectOptions {
         min_radius_px: (0.85 * r_min).floor(),
         ..DetectOptions::default()
     };
     let det = detect(&pics[0], Some(&region), &opts)?;
-    let t_detect = t.elapsed().as_secs_f64();
+    let (t_detect, c_detect) = (t.elapsed().as_secs_f64(), cpu_seconds() - c);
 
     let grains: Vec<GrainPx> = det
         .grains
@@ -174,13 +197,18 @@ fn main() -> anyhow::Result<()> {
         progress: false,
         ..TrackParams::default()
     };
-    let t = Instant::now();
+    let (t, c) = (Instant::now(), cpu_seconds());
     let kin = track_sequence(2, |k| Ok(pics[k].clone()), &grains, &params)?;
-    let t_track = t.elapsed().as_secs_f64();
+    let (t_track, c_track) = (t.elapsed().as_secs_f64(), cpu_seconds() - c);
     println!(
         "on {threads} threads: detection {t_detect:.2} s, tracking {t_track:.2} s ({:.2} ms per grain), total {:.2} s per pair",
         1e3 * t_track / grains.len() as f64,
         t_detect + t_track
+    );
+    println!(
+        "CPU time: detection {c_detect:.2} s, tracking {c_track:.2} s ({:.2} ms per grain), total {:.2} s",
+        1e3 * c_track / grains.len() as f64,
+        c_detect + c_track
     );
 
     // score: each truth grain against the detection within 3 px of it

@@ -57,32 +57,65 @@ pub fn block_max(pic: &Picture, factor: usize) -> Grid<f32> {
     }
 }
 
-/// Void level and noise (mean and sigma, from the lower quantiles) of the full-resolution pixels of
-/// the coarse blocks that `dark` marks (blocks whose maximum is under the threshold: void
-/// only). None if no block is dark.
+/// Void level and noise (mean and sigma, from the lower quantiles) of the full-resolution
+/// pixels of the coarse blocks that `dark` marks (blocks whose maximum is under the threshold:
+/// void only). None if no block is dark. The quantiles are read off a 16-bit histogram (exact
+/// for 8- and 16-bit pictures), built in parallel over bands of rows.
 pub fn void_level(pic: &Picture, factor: usize, dark: &[bool], width: usize) -> Option<(f32, f32)> {
-    let mut v: Vec<f32> = (0..pic.height)
-        .flat_map(|r| {
-            pic.row(r)
-                .iter()
-                .enumerate()
-                .filter(move |(c, _)| dark[(r / factor) * width + c / factor])
-                .map(|(_, &x)| x)
-        })
-        .collect();
-    if v.is_empty() {
-        return None;
-    }
+    let hist = (0..pic.height.div_ceil(factor))
+        .into_par_iter()
+        .fold(
+            || vec![0u64; LEVELS],
+            |mut hist, cy| {
+                let dark_row = &dark[cy * width..(cy + 1) * width];
+                for r in cy * factor..((cy + 1) * factor).min(pic.height) {
+                    for (chunk, _) in pic.row(r).chunks(factor).zip(dark_row).filter(|(_, d)| **d) {
+                        for &x in chunk {
+                            hist[level_bin(x)] += 1;
+                        }
+                    }
+                }
+                hist
+            },
+        )
+        .reduce(
+            || vec![0u64; LEVELS],
+            |mut a, b| {
+                a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+                a
+            },
+        );
     // speckle-covered blocks are dark too, so read the void's normal law off the lower tail
     // only: its 5 % and 25 % quantiles lie 1.645 and 0.674 sigma below its mean
-    let (q05, q25) = (quantile(&mut v, 0.05), quantile(&mut v, 0.25));
+    let (q05, q25) = (
+        histogram_quantile(&hist, 0.05)?,
+        histogram_quantile(&hist, 0.25)?,
+    );
     let sigma = (q25 - q05) / (1.645 - 0.674);
     Some((q25 + 0.674 * sigma, sigma))
 }
 
-fn quantile(v: &mut [f32], q: f64) -> f32 {
-    let k = ((v.len() as f64 * q) as usize).min(v.len() - 1);
-    *v.select_nth_unstable_by(k, f32::total_cmp).1
+/// Gray levels of the void histogram: 16 bits over 0..1.
+const LEVELS: usize = 65536;
+
+fn level_bin(x: f32) -> usize {
+    (x.clamp(0.0, 1.0) * (LEVELS - 1) as f32).round() as usize
+}
+
+/// The q-quantile (the value of rank floor(n q), from 0) of a histogram; None if empty.
+fn histogram_quantile(hist: &[u64], q: f64) -> Option<f32> {
+    let n: u64 = hist.iter().sum();
+    if n == 0 {
+        return None;
+    }
+    let k = ((n as f64 * q) as u64).min(n - 1);
+    let mut seen = 0u64;
+    hist.iter()
+        .position(|&c| {
+            seen += c;
+            seen > k
+        })
+        .map(|i| i as f32 / (LEVELS - 1) as f32)
 }
 
 /// Blocks of which at least half the pixels are below `level` (void). Speckle is darker than
@@ -294,6 +327,22 @@ mod tests {
         let split = values.iter().all(|&v| (v < 0.5) == (v <= t));
         assert!(split, "threshold {t} does not split the two levels");
         assert!(otsu(&values, &vec![false; values.len()]).is_none());
+    }
+
+    #[test]
+    fn histogram_quantiles_match_sorting_for_16_bit_levels() {
+        let values: Vec<f32> = (0..5000u32)
+            .map(|i| ((i * 7919 + 13) % 4001) as f32 / (LEVELS - 1) as f32)
+            .collect();
+        let mut hist = vec![0u64; LEVELS];
+        values.iter().for_each(|&x| hist[level_bin(x)] += 1);
+        let mut sorted = values.clone();
+        sorted.sort_by(f32::total_cmp);
+        for q in [0.0, 0.05, 0.25, 0.5, 0.99] {
+            let k = ((values.len() as f64 * q) as usize).min(values.len() - 1);
+            assert_eq!(histogram_quantile(&hist, q), Some(sorted[k]), "q = {q}");
+        }
+        assert_eq!(histogram_quantile(&vec![0u64; LEVELS], 0.5), None);
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! Tracking speed: milliseconds per grain per picture pair (pixel search + rotation +
-//! sub-pixel refinement) at R = 80 and R = 160 px, on one core (a single `Tracker`, no rayon).
+//! sub-pixel refinement) at R = 40, 80 and 160 px, on one core (a single `Tracker`, no rayon).
 //! The pictures are rendered once, outside the timed loop.
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -37,7 +37,7 @@ fn scene(r: f64, du: f64, dv: f64, theta: f64, index: u64) -> Picture {
 fn bench_track(c: &mut Criterion) {
     let mut group = c.benchmark_group("track");
     group.sample_size(20);
-    for r in [80.0, 160.0] {
+    for r in [40.0, 80.0, 160.0] {
         let p0 = scene(r, 0.0, 0.0, 0.0, 0);
         let p1 = scene(r, 5.3, -3.7, 0.2, 1);
         let centre = (2.0 * r + 80.0).floor() / 2.0 + 0.3;

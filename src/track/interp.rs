@@ -71,12 +71,11 @@ impl SplineTile {
     }
 
     /// Whether the 4 x 4 support of the spline at (x, y) lies inside the tile.
+    /// (floor(x) - x0 in [1, width - 3], x0 an integer: compared without the floor.)
+    #[inline]
     pub fn contains(&self, x: f64, y: f64) -> bool {
-        let (i, j) = (
-            (x.floor() as isize) - self.x0,
-            (y.floor() as isize) - self.y0,
-        );
-        i >= 1 && j >= 1 && i + 2 < self.width as isize && j + 2 < self.height as isize
+        let (lx, ly) = (x - self.x0 as f64, y - self.y0 as f64);
+        lx >= 1.0 && ly >= 1.0 && lx < (self.width as f64 - 2.0) && ly < (self.height as f64 - 2.0)
     }
 
     /// The 4 x 4 coefficients under the spline at local integer position (i, j), row by row.

@@ -11,7 +11,7 @@
 //! (detection centre and radius errors, displacement and rotation errors, grains lost).
 //!
 //! cargo run --release --example pair_80mpx -- [SCENE_DIR [STATE_A STATE_B [PIXEL_SIZE_M]]]
-//! (defaults: out/validation/full/scenes/kappa1000, 0, 25, 5.85e-5; about 2 GB of memory)
+//! (defaults: out/validation/full/scenes/kappa1000, 0, 25, 5.85e-5; about a minute and 1.4 GB of memory)
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

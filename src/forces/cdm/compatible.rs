@@ -15,6 +15,12 @@
 //! full stiffness, sliding ones the stiffness along their cone edge, open ones none) by
 //! Jacobi-preconditioned conjugate gradients, matrix-free, started from the linear network.
 //!
+//! Measured gaps: a detected contact is a guess. With `gap_sigma_m`, each contact's springs are
+//! scaled by the probability that its measured gap g is really closed, w = min(1, 2 Phi(-g /
+//! sigma)), so the energy minimised is sum (f_n^2 / k_n + f_t^2 / k_t) / w. A contact that
+//! the pictures show open then carries load only where the packing cannot do without it. The
+//! admissible set is unchanged; only the selection within it moves.
+//!
 //! Its forces are static admissible up to the tolerance, so CDM started from them stops
 //! almost at once; what they add over the linear elastic start is that no tension or excess
 //! friction has to be projected away by Gauss-Seidel, which loses compatibility. The scale of

@@ -255,6 +255,30 @@ fn weighing_by_the_measured_gap_unloads_the_contacts_that_look_open() {
         b < 0.8 * a,
         "widest quarter carries {b} of the load, {a} unweighed"
     );
+    // Still the least weighted energy over the admissible solutions Gauss-Seidel finds.
+    use grainforce::forces::cdm::compatible::gap_weight;
+    let energy = |f: &[grainforce::frame::ContactForce]| {
+        f.iter()
+            .zip(&s.contacts)
+            .map(|(f, c)| (f.fn_ * f.fn_ + f.ft * f.ft / 0.5) / gap_weight(c.gap, 2e-6))
+            .sum::<f64>()
+    };
+    let least = energy(&weighed.forces);
+    let o = CdmOptions {
+        relaxation: 1.5,
+        ..Default::default()
+    };
+    let others =
+        grainforce::forces::cdm::ensemble::sample(&p, &Seed::zero(s.contacts.len()), &o, 4, 9)
+            .unwrap();
+    for m in others
+        .members
+        .iter()
+        .filter(|m| m.status == CdmStatus::Converged)
+    {
+        assert!(least <= energy(&m.forces) * (1.0 + 1e-6));
+    }
+    assert!(others.converged() >= 2);
     let bad = CompatibleOptions {
         gap_sigma_m: Some(0.0),
         ..Default::default()

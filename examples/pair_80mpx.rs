@@ -184,15 +184,7 @@ fn main() -> anyhow::Result<()> {
     let det = detect(&pics[0], Some(&region), &opts)?;
     let (t_detect, c_detect) = (t.elapsed().as_secs_f64(), cpu_seconds() - c);
 
-    let grains: Vec<GrainPx> = det
-        .grains
-        .iter()
-        .map(|g| GrainPx {
-            u: g.u,
-            v: g.v,
-            radius: g.radius,
-        })
-        .collect();
+    let grains: Vec<GrainPx> = det.grains.iter().map(GrainPx::from).collect();
     let params = TrackParams {
         progress: false,
         ..TrackParams::default()

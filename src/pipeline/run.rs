@@ -465,15 +465,7 @@ fn detect_first(
         .map_err(|err| stage_error("detection")(format!("{}: {err}", path.display())))?;
     bar.finished(1);
     let seconds = bar.done().as_secs_f64();
-    let grains = found
-        .grains
-        .iter()
-        .map(|g| GrainPx {
-            u: g.u,
-            v: g.v,
-            radius: g.radius,
-        })
-        .collect();
+    let grains = found.grains.iter().map(GrainPx::from).collect();
     Ok((grains, first, seconds))
 }
 

@@ -215,6 +215,17 @@ pub struct GrainPx {
     pub radius: f64,
 }
 
+impl From<&crate::detect::DetectedGrain> for GrainPx {
+    /// What tracking needs of a detected grain: its centre and radius.
+    fn from(g: &crate::detect::DetectedGrain) -> Self {
+        GrainPx {
+            u: g.u,
+            v: g.v,
+            radius: g.radius,
+        }
+    }
+}
+
 /// The result of tracking one grain over one picture pair.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PairTrack {

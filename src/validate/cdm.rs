@@ -478,25 +478,18 @@ impl Start {
 
     fn label(self) -> String {
         match self {
+            Start::Zero => "zero (paper), Gauss-Seidel".into(),
+            Start::ZeroSor => "zero, over-relaxed 1.5".into(),
+            Start::Elastic => "elastic network".into(),
+            Start::ElasticNormals => "elastic normals, ft = 0".into(),
+            Start::ElasticSteps => "elastic network, 20-sweep steps".into(),
+            Start::EnsembleZero => "mean of random orders from zero".into(),
+            Start::EnsembleElastic => "mean of random orders from elastic".into(),
             Start::Compatible(r) if r == DEFAULT_RATIO => {
                 "least complementary energy (compatible)".into()
             }
             Start::Compatible(r) => format!("compatible, k_t/k_n {}", number(r)),
-            other => other.fixed_label().into(),
-        }
-    }
-
-    fn fixed_label(self) -> &'static str {
-        match self {
-            Start::Zero => "zero (paper), Gauss-Seidel",
-            Start::ZeroSor => "zero, over-relaxed 1.5",
-            Start::Elastic => "elastic network",
-            Start::ElasticNormals => "elastic normals, ft = 0",
-            Start::ElasticSteps => "elastic network, 20-sweep steps",
-            Start::EnsembleZero => "mean of random orders from zero",
-            Start::EnsembleElastic => "mean of random orders from elastic",
-            Start::Compatible(_) => "compatible",
-            Start::Overlap => "reference: k_n x overlap (needs overlaps)",
+            Start::Overlap => "reference: k_n x overlap (needs overlaps)".into(),
         }
     }
 

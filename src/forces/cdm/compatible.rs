@@ -26,7 +26,7 @@
 //! friction has to be projected away by Gauss-Seidel, which loses compatibility. The scale of
 //! k_n drops out (the forces scale with the loads); only k_t / k_n matters.
 
-use super::elastic::{ElasticOptions, Row, dot, elastic_network, loads, rows, tangent_diagonal};
+use super::elastic::{Row, dot, loads, rows, tangent_diagonal};
 use super::{CdmError, CdmProblem};
 use crate::frame::ContactForce;
 
@@ -194,29 +194,36 @@ fn apply_tangent(rows: &[Row], d: &[[f64; 3]], shift: &[f64], x: &[f64], y: &mut
     }
 }
 
+/// The diagonal shift of every tangent network: a fraction of the stuck stiffness, which
+/// keeps the grains held by open or sliding contacts only from making it singular.
+fn tangent_shift(rows: &[Row], dofs: usize) -> Vec<f64> {
+    const SHIFT: f64 = 1e-6;
+    tangent_diagonal(rows, dofs, |_, r| [r.kn, 0.0, r.kt])
+        .iter()
+        .map(|k| SHIFT * k)
+        .collect()
+}
+
 /// Solve the tangent network for the Newton step: preconditioned CG on A du = rhs to the
-/// relative `tolerance`, with A the tangent stiffness plus a small shift (a fraction of the
-/// stuck stiffness) that keeps the grains held by open or sliding contacts only from making A
-/// singular.
+/// relative `tolerance`, with A the tangent stiffness of the contacts in their modes plus
+/// `shift` ([`tangent_shift`]).
 fn newton_step(
     rows: &[Row],
     modes: &[Mode],
+    shift: &[f64],
     rhs: &[f64],
     tolerance: f64,
     max_cg: usize,
 ) -> (Vec<f64>, usize) {
-    const SHIFT: f64 = 1e-6;
     let dofs = rhs.len();
     let d: Vec<[f64; 3]> = rows
         .iter()
         .zip(modes)
         .map(|(r, &m)| tangent(r, m))
         .collect();
-    let full = tangent_diagonal(rows, dofs, |_, r| [r.kn, 0.0, r.kt]);
-    let shift: Vec<f64> = full.iter().map(|k| SHIFT * k).collect();
     let inv: Vec<f64> = tangent_diagonal(rows, dofs, |k, _| d[k])
         .iter()
-        .zip(&shift)
+        .zip(shift)
         .map(|(a, s)| if a + s > 0.0 { 1.0 / (a + s) } else { 0.0 })
         .collect();
     let norm = dot(rhs, rhs).sqrt();
@@ -228,7 +235,7 @@ fn newton_step(
     let mut rz = dot(&r, &z);
     let mut k = 0;
     while k < max_cg && dot(&r, &r).sqrt() > tolerance * norm {
-        apply_tangent(rows, &d, &shift, &p, &mut q);
+        apply_tangent(rows, &d, shift, &p, &mut q);
         let pq = dot(&p, &q);
         if pq <= 0.0 {
             break;
@@ -296,18 +303,6 @@ fn weigh_by_gap(rows: &mut [Row], problem: &CdmProblem, sigma: f64) -> Result<()
     Ok(())
 }
 
-/// Displacements of the linear elastic network (every spring stuck), the Newton start.
-fn linear_start(problem: &CdmProblem, options: &CompatibleOptions) -> Result<Vec<f64>, CdmError> {
-    let lin = elastic_network(
-        problem,
-        &ElasticOptions {
-            tangential_ratio: options.tangential_ratio,
-            ..ElasticOptions::default()
-        },
-    )?;
-    Ok(lin.displacements)
-}
-
 /// The static admissible forces of least complementary energy (module doc).
 pub fn compatible_forces(
     problem: &CdmProblem,
@@ -318,16 +313,16 @@ pub fn compatible_forces(
             "compatible forces: the tangential ratio and the tolerance must be > 0".into(),
         ));
     }
+    super::validate_problem(problem)?;
     let (mut rows, dofs) = rows(problem, options.tangential_ratio);
-    let mut u = match options.gap_sigma_m {
-        Some(sigma) => {
-            weigh_by_gap(&mut rows, problem, sigma)?;
-            let stuck = vec![Mode::Stick; rows.len()];
-            newton_step(&rows, &stuck, &loads(problem, dofs), 1e-6, options.max_cg).0
-        }
-        None => linear_start(problem, options)?,
-    };
+    if let Some(sigma) = options.gap_sigma_m {
+        weigh_by_gap(&mut rows, problem, sigma)?;
+    }
     let f_ext = loads(problem, dofs);
+    let shift = tangent_shift(&rows, dofs);
+    // The Newton start: the linear network, every spring stuck.
+    let stuck = vec![Mode::Stick; rows.len()];
+    let mut u = newton_step(&rows, &stuck, &shift, &f_ext, 1e-10, options.max_cg).0;
     let norm = dot(&f_ext, &f_ext).sqrt().max(f64::MIN_POSITIVE);
     let mut s = state(&rows, &f_ext, &u);
     let (mut steps, mut cg) = (0, 0);
@@ -337,7 +332,14 @@ pub fn compatible_forces(
         // Inexact Newton: the step is solved as accurately as the residual is small
         // (forcing term min(1e-3, |r| / |F_ext|)), which keeps the convergence superlinear.
         let forcing = (dot(&s.residual, &s.residual).sqrt() / norm).min(1e-3);
-        let (du, k) = newton_step(&rows, &s.modes, &s.residual, forcing, options.max_cg);
+        let (du, k) = newton_step(
+            &rows,
+            &s.modes,
+            &shift,
+            &s.residual,
+            forcing,
+            options.max_cg,
+        );
         cg += k;
         steps += 1;
         match line_search(&rows, &f_ext, &u, &du, &s) {

@@ -42,9 +42,6 @@ impl Default for ElasticOptions {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ElasticNetwork {
     pub forces: Vec<ContactForce>,
-    /// The solution u (k_n = 1): (ux, uy, rotation) per grain, then one per wall along its
-    /// normal.
-    pub displacements: Vec<f64>,
     pub iterations: usize,
     /// |F_ext - K u| / |F_ext| at the end.
     pub relative_residual: f64,
@@ -81,17 +78,20 @@ impl Row {
         (dn, dt)
     }
 
-    /// The non-zero columns of B: (dof, d delta_n / d dof, d delta_t / d dof).
-    fn columns(&self) -> Vec<(usize, f64, f64)> {
+    /// The columns of B that can be non-zero: (dof, d delta_n / d dof, d delta_t / d dof).
+    /// A wall has one dof; its two unused entries are zero columns on it.
+    fn columns(&self) -> [(usize, f64, f64); 6] {
         let [nx, ny] = self.n;
         let (i, j) = (self.i, self.j);
-        let mut c = vec![(i, -nx, ny), (i + 1, -ny, -nx), (i + 2, 0.0, -self.ai)];
-        if self.j_is_wall {
-            c.push((j, 1.0, 0.0));
+        let grain_i = [(i, -nx, ny), (i + 1, -ny, -nx), (i + 2, 0.0, -self.ai)];
+        let other = if self.j_is_wall {
+            [(j, 1.0, 0.0), (j, 0.0, 0.0), (j, 0.0, 0.0)]
         } else {
-            c.extend([(j, nx, -ny), (j + 1, ny, nx), (j + 2, 0.0, -self.aj)]);
-        }
-        c
+            [(j, nx, -ny), (j + 1, ny, nx), (j + 2, 0.0, -self.aj)]
+        };
+        [
+            grain_i[0], grain_i[1], grain_i[2], other[0], other[1], other[2],
+        ]
     }
 
     /// y += B^T (a, b).
@@ -213,7 +213,6 @@ pub fn elastic_network(
         .collect();
     Ok(ElasticNetwork {
         forces,
-        displacements: x,
         iterations,
         relative_residual,
     })

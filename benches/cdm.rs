@@ -99,11 +99,27 @@ fn serial_updates(c: &mut Criterion<ThreadCpu>) {
     let mut g = c.benchmark_group("cdm_contact_updates_cpu");
     g.throughput(Throughput::Elements((SWEEPS * s.contacts.len()) as u64));
     g.sample_size(20);
-    for (name, order) in [
-        ("ordered", SweepOrder::Ordered { threads: 1 }),
-        ("random_order", SweepOrder::Random { seed: 1 }),
+    for (name, order, flow) in [
+        (
+            "ordered",
+            SweepOrder::Ordered { threads: 1 },
+            FlowRule::Associated,
+        ),
+        (
+            "ordered_coulomb",
+            SweepOrder::Ordered { threads: 1 },
+            FlowRule::Coulomb,
+        ),
+        (
+            "random_order",
+            SweepOrder::Random { seed: 1 },
+            FlowRule::Associated,
+        ),
     ] {
-        let o = options(order);
+        let o = CdmOptions {
+            flow,
+            ..options(order)
+        };
         g.bench_function(name, |b| {
             b.iter(|| black_box(solve(&p, &seed, &o).unwrap().sweeps))
         });

@@ -239,6 +239,8 @@ pub struct Cdm {
     pub relaxation: f64,
     /// Theta of the Moreau-Jean scheme, in [0.5, 1].
     pub theta: f64,
+    /// Flow rule of the local law while iterating (same static solutions either way).
+    pub flow: crate::forces::cdm::FlowRule,
     pub wall_mass: WallMass,
     pub warm_start: WarmStart,
     /// Standard deviation of the measured contact gaps (px) for the compatible start: a
@@ -263,6 +265,7 @@ impl Cdm {
             },
             relaxation: self.relaxation,
             theta: self.theta,
+            flow: self.flow,
             sweeps_per_step: self.sweeps_per_step.unwrap_or(usize::MAX),
             max_sweeps: self.max_sweeps,
             check_every: self.check_every,
@@ -560,6 +563,7 @@ struct RawCdm {
     seed: S<u64>,
     relaxation: S<f64>,
     theta: S<f64>,
+    flow: S<crate::forces::cdm::FlowRule>,
     wall_mass: S<WallMass>,
     warm_start: S<WarmStart>,
     gap_sigma_px: S<f64>,
@@ -640,6 +644,7 @@ overlay!(RawCdm {
     seed,
     relaxation,
     theta,
+    flow,
     wall_mass,
     warm_start,
     gap_sigma_px,
@@ -1093,6 +1098,9 @@ impl Ctx<'_> {
                 Check::Between(0.01, 1.99),
             )?,
             theta: self.num(&r.theta, "cdm.theta", 1.0, Check::Between(0.5, 1.0))?,
+            flow: r
+                .flow
+                .map_or(crate::forces::cdm::FlowRule::Associated, Spanned::into_inner),
             wall_mass,
             warm_start: r
                 .warm_start

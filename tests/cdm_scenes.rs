@@ -146,11 +146,45 @@ fn a_state_out_of_sweeps_is_flagged_with_its_residuals() {
 }
 
 #[test]
+fn both_flow_rules_reach_static_admissible_solutions_of_the_same_problem() {
+    // The column is determinate: both laws must give its one solution. The box is not: each
+    // law reaches a static admissible set (not the same one), with the machine's stress.
+    let c = column(6, 0.01, 1e4);
+    let h = hexagonal(12, 12, 0.005, 1e-3, 1e5, 3);
+    let solutions: Vec<Vec<CdmResult>> = [c.problem(), h.problem()]
+        .iter()
+        .map(|p| {
+            [FlowRule::Coulomb, FlowRule::Associated]
+                .map(|flow| {
+                    let o = CdmOptions {
+                        flow,
+                        ..Default::default()
+                    };
+                    solve(p, &zero(p.contacts.len()), &o).unwrap()
+                })
+                .to_vec()
+        })
+        .collect();
+    for (a, b) in solutions[0][0].forces.iter().zip(&solutions[0][1].forces) {
+        assert!((a.fn_ - b.fn_).abs() < 1e-4 * a.fn_ && a.ft == 0.0 && b.ft == 0.0);
+    }
+    for r in &solutions[1] {
+        assert_eq!(r.status, CdmStatus::Converged);
+        admissible(&r.forces, h.material.mu);
+        let eq = distance_from_equilibrium(&h.grains, &h.contacts, &r.forces);
+        assert!(eq.iter().sum::<f64>() / eq.len() as f64 <= 1e-5);
+    }
+    assert_ne!(solutions[1][0].forces, solutions[1][1].forces);
+}
+
+#[test]
 fn fixing_normal_forces_solves_the_tangential_ones_and_the_reverse() {
     let s = hexagonal(10, 10, 0.005, 2e-3, 1e5, 7);
     let p = s.problem();
+    // Holding one part fixed needs the decoupled (Coulomb) local law.
     let o = CdmOptions {
         relaxation: 1.5,
+        flow: FlowRule::Coulomb,
         ..Default::default()
     };
     let full = solve(&p, &zero(s.contacts.len()), &o).unwrap();
@@ -261,6 +295,14 @@ fn bad_input_is_a_typed_error() {
     assert!(
         matches!(solve(&p, &zero(n), &bad), Err(CdmError::Setting(m)) if m.contains("relaxation"))
     );
+    let held = Seed {
+        fixed: Fixed::Normal,
+        ..zero(n)
+    };
+    assert!(
+        matches!(solve(&p, &held, &CdmOptions::default()), Err(CdmError::Setting(m)) if m.contains("flow = coulomb")),
+        "the associated law cannot hold a part fixed"
+    );
     let grains = &s.grains[..2];
     let q = CdmProblem { grains, ..p };
     assert!(matches!(
@@ -299,6 +341,7 @@ fn fixed_forces_that_cannot_carry_the_load_end_as_stalled_not_converged() {
     let forces = vec![ContactForce { fn_: half, ft: 0.0 }; s.contacts.len()];
     let o = CdmOptions {
         stall_sweeps: 500,
+        flow: FlowRule::Coulomb,
         ..Default::default()
     };
     let r = solve(

@@ -20,8 +20,8 @@ use crate::forces::cdm::elastic::{ElasticOptions, elastic_network};
 use crate::forces::cdm::ensemble::{Ensemble, sample};
 use crate::forces::cdm::start::{combine, history};
 use crate::forces::cdm::{
-    CdmOptions, CdmProblem, CdmResult, CdmStatus, Fixed, Material, Residuals, Seed, StopCriteria,
-    WallStress, solve,
+    CdmOptions, CdmProblem, CdmResult, CdmStatus, Fixed, FlowRule, Material, Residuals, Seed,
+    StopCriteria, WallStress, solve,
 };
 use crate::frame::{Contact, ContactForce, Grain};
 use crate::io::tables::{GrainRow, MachineRow, TruthContactRow, read_csv};
@@ -84,7 +84,9 @@ struct Plan {
     members: usize,
     /// Timing repeats per setting of the speed study (the median is kept).
     repeats: usize,
-    /// CDM settings of the section: the defaults with a sweep cap that fits its budget.
+    /// CDM settings of the section: the defaults with a sweep cap that fits its budget, and the
+    /// paper's Coulomb flow rule (the starts are compared under the paper's law; the rows of
+    /// [`Start::ZeroAssociated`] use grainforce's default associated flow).
     options: CdmOptions,
 }
 
@@ -101,6 +103,7 @@ impl Plan {
             options: CdmOptions {
                 max_sweeps: 60_000,
                 stall_sweeps: 10_000,
+                flow: FlowRule::Coulomb,
                 ..CdmOptions::default()
             },
         }
@@ -439,8 +442,10 @@ fn solve_run(p: &CdmProblem, seed: &Seed, o: &CdmOptions) -> anyhow::Result<Run>
 /// The starts compared against the paper's zero start.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Start {
-    /// The paper: all forces zero, plain Gauss-Seidel (the default settings).
+    /// The paper: all forces zero, plain Gauss-Seidel, Coulomb flow rule.
     Zero,
+    /// All forces zero, plain Gauss-Seidel, associated flow rule (grainforce's default).
+    ZeroAssociated,
     /// Zero start, over-relaxed (omega 1.5).
     ZeroSor,
     /// The elastic network's forces (geometry and wall loads only).
@@ -462,8 +467,9 @@ enum Start {
 }
 
 impl Start {
-    const TABLE: [Start; 11] = [
+    const TABLE: [Start; 12] = [
         Start::Zero,
+        Start::ZeroAssociated,
         Start::ZeroSor,
         Start::Elastic,
         Start::ElasticNormals,
@@ -479,6 +485,7 @@ impl Start {
     fn label(self) -> String {
         match self {
             Start::Zero => "zero (paper), Gauss-Seidel".into(),
+            Start::ZeroAssociated => "zero, associated flow (default flow)".into(),
             Start::ZeroSor => "zero, over-relaxed 1.5".into(),
             Start::Elastic => "elastic network".into(),
             Start::ElasticNormals => "elastic normals, ft = 0".into(),
@@ -493,10 +500,18 @@ impl Start {
         }
     }
 
-    /// Solve a problem on any network from this start: zero or compatible only (the other
-    /// starts are studied on the true network, [`Start::run`]).
+    /// Solve a problem on any network from this start: zero (either flow rule) or compatible
+    /// only (the other starts are studied on the true network, [`Start::run`]).
     fn solve_network(self, p: &CdmProblem, o: &CdmOptions) -> anyhow::Result<Run> {
         match self {
+            Start::ZeroAssociated => solve_run(
+                p,
+                &Seed::zero(p.contacts.len()),
+                &CdmOptions {
+                    flow: FlowRule::Associated,
+                    ..*o
+                },
+            ),
             Start::Compatible(ratio) => timed_with(
                 || {
                     let c = CompatibleOptions {
@@ -548,6 +563,7 @@ impl Start {
         let zero = Seed::zero(s.contacts.len());
         match self {
             Start::Zero => solve_run(&p, &zero, o),
+            Start::ZeroAssociated => self.solve_network(&p, o),
             Start::ZeroSor => solve_run(&p, &zero, &sor),
             Start::Elastic => timed_with(elastic, |f| solve_run(&p, &free(f), o)),
             Start::ElasticNormals => timed_with(elastic, |f| {
@@ -602,6 +618,8 @@ fn timed_with<S>(
 struct StrainSeries {
     /// Per case, per series state: (zero, elastic).
     runs: Vec<Vec<(Run, Run)>>,
+    /// Per case, per series state: zero start, associated flow.
+    associated: Vec<Vec<Run>>,
 }
 
 fn strain_series(cases: &[Case], plan: &Plan) -> anyhow::Result<StrainSeries> {
@@ -613,14 +631,18 @@ fn strain_series(cases: &[Case], plan: &Plan) -> anyhow::Result<StrainSeries> {
                 .map(|&s| {
                     let st = c.state(s);
                     Ok((
-                        Start::Zero.run(c, st, plan)?,
-                        Start::Elastic.run(c, st, plan)?,
+                        (
+                            Start::Zero.run(c, st, plan)?,
+                            Start::Elastic.run(c, st, plan)?,
+                        ),
+                        Start::ZeroAssociated.run(c, st, plan)?,
                     ))
                 })
                 .collect::<anyhow::Result<Vec<_>>>()
         })
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    Ok(StrainSeries { runs })
+        .collect::<anyhow::Result<Vec<Vec<_>>>>()?;
+    let (runs, associated) = runs.into_iter().map(|c| c.into_iter().unzip()).unzip();
+    Ok(StrainSeries { runs, associated })
 }
 
 /// Fig. 5b: per series state of one case, fn fixed at the truth (ft solved) and the reverse.
@@ -684,7 +706,11 @@ fn perturbations(case: &Case, plan: &Plan) -> anyhow::Result<Vec<Perturbation>> 
     let walls = st.machine.walls();
     let mut jobs: Vec<(f64, Wrong, Start)> = Vec::new();
     for &p in &plan.percents {
-        for start in [Start::Zero, Start::Compatible(DEFAULT_RATIO)] {
+        for start in [
+            Start::Zero,
+            Start::ZeroAssociated,
+            Start::Compatible(DEFAULT_RATIO),
+        ] {
             jobs.push((p, Wrong::Added, start));
             jobs.push((-p, Wrong::Loosest, start));
         }
@@ -782,7 +808,7 @@ fn speed_settings(base: &CdmOptions) -> Vec<Setting> {
         out.push(Setting {
             family: "tolerance",
             label: format!("tolerances x {}", number(f)),
-            start: Start::Zero,
+            start: Start::ZeroAssociated,
             options: CdmOptions {
                 stop: StopCriteria {
                     impulse: d.impulse * f,
@@ -798,7 +824,7 @@ fn speed_settings(base: &CdmOptions) -> Vec<Setting> {
         out.push(Setting {
             family: "sweep cap",
             label: format!("at most {cap} sweeps"),
-            start: Start::Zero,
+            start: Start::ZeroAssociated,
             options: CdmOptions {
                 max_sweeps: cap,
                 ..*base
@@ -807,6 +833,7 @@ fn speed_settings(base: &CdmOptions) -> Vec<Setting> {
         });
     }
     for start in [
+        Start::Zero,
         Start::ZeroSor,
         Start::Elastic,
         Start::ElasticSteps,
@@ -1129,34 +1156,22 @@ fn push_breakdowns<'a>(c: &mut LineChart<'a>, marks: &'a (Vec<f64>, Vec<f64>)) {
 /// One curve: signed percentages and r_n.
 type Curve = (Vec<f64>, Vec<f64>);
 
-/// A case's Fig. 6 curves: by threshold and at random from zero, by threshold from the
-/// compatible start.
-struct WrongCurves {
-    threshold: Curve,
-    random: Curve,
-    compatible: Curve,
-    /// r_n on the true network, from zero and from the compatible start.
+/// One Fig. 6 curve of a case: how the network was made wrong, from which start, and r_n on
+/// the true network from that start.
+struct WrongCurve {
+    label: &'static str,
+    start: Start,
+    random: bool,
+    curve: Curve,
     r_n0: f64,
-    r_n0_compatible: f64,
+    /// Drawn dashed and without markers, to tell the curves of one kappa apart.
+    dashed: bool,
+    markers: bool,
 }
 
-impl WrongCurves {
-    /// The curves with their labels and r_n on the true network, in table order.
-    fn rows(&self) -> [(&'static str, &Curve, f64); 3] {
-        [
-            ("by threshold", &self.threshold, self.r_n0),
-            ("at random", &self.random, self.r_n0),
-            (
-                "by threshold, compatible start",
-                &self.compatible,
-                self.r_n0_compatible,
-            ),
-        ]
-    }
-
-    fn breakdowns(&self) -> [Vec<(f64, f64)>; 3] {
-        self.rows()
-            .map(|(_, c, r0)| breakdowns(&c.0, &c.1, 0.0, r0))
+impl WrongCurve {
+    fn breakdowns(&self) -> Vec<(f64, f64)> {
+        breakdowns(&self.curve.0, &self.curve.1, 0.0, self.r_n0)
     }
 }
 
@@ -1164,41 +1179,25 @@ impl WrongCurves {
 fn perturbation_figure(
     ctx: &Context,
     cases: &[Case],
-    curves: &[WrongCurves],
+    curves: &[Vec<WrongCurve>],
 ) -> anyhow::Result<String> {
-    let marks = markers(curves.iter().flat_map(|c| c.breakdowns().concat()));
+    let marks = markers(curves.iter().flatten().flat_map(WrongCurve::breakdowns));
     let mut c = chart(
         "CDM r_n against wrong contacts (paper Fig. 6): removed < 0 < added",
         "contacts added (+) or removed (-), % of the true network",
         "Pearson r_n on the common contacts",
     );
-    for (k, (case, d)) in cases.iter().zip(curves).enumerate() {
-        let kappa = number(case.kappa);
-        let col = KAPPA_COLOURS[k];
-        c.series.push(series(
-            format!("by threshold, kappa {kappa}"),
-            &d.threshold.0,
-            &d.threshold.1,
-            col,
-            false,
-            true,
-        ));
-        c.series.push(series(
-            format!("removed at random, kappa {kappa}"),
-            &d.random.0,
-            &d.random.1,
-            col,
-            true,
-            true,
-        ));
-        c.series.push(series(
-            format!("by threshold, compatible start, kappa {kappa}"),
-            &d.compatible.0,
-            &d.compatible.1,
-            col,
-            false,
-            false,
-        ));
+    for (k, (case, rows)) in cases.iter().zip(curves).enumerate() {
+        for w in rows {
+            c.series.push(series(
+                format!("{}, kappa {}", w.label, number(case.kappa)),
+                &w.curve.0,
+                &w.curve.1,
+                KAPPA_COLOURS[k],
+                w.dashed,
+                w.markers,
+            ));
+        }
     }
     push_breakdowns(&mut c, &marks);
     draw(
@@ -1465,14 +1464,22 @@ fn isotropic_part(
     md.push_str(&error_cdf_figure(ctx, &r.cases, &r.strain)?);
     md.push_str(
         "\nIsotropic state (state 0), zero start against the paper and a standard solver \
-         (Siconos NSGS, issue 4), and the elastic start:\n\n\
+         (Siconos NSGS, issue 4), and the elastic start, both with the paper's Coulomb flow \
+         rule; then the zero start with the associated flow rule (grainforce's default: the \
+         local solve projects onto the Coulomb cone, which converges to a static solution \
+         whenever one exists):\n\n\
          | kappa | contacts | start | r_n | r_t | error mean | error var | sweeps | status | equilibrium mean / max | paper error mean (var) | standard r_n / r_t / error |\n\
          |---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for (k, (case, runs)) in r.cases.iter().zip(&r.strain.runs).enumerate() {
         let st = case.isotropic();
         let (zero, elastic) = &runs[0];
-        for (label, run) in [("zero", zero), ("elastic", elastic)] {
+        let associated = &r.strain.associated[k][0];
+        for (label, run) in [
+            ("zero", zero),
+            ("elastic", elastic),
+            ("zero, associated", associated),
+        ] {
             let s = score_forces(&run.forces, &st.truth);
             let _ = writeln!(
                 md,
@@ -1495,11 +1502,12 @@ fn isotropic_part(
             );
         }
         isotropic_checks(case, k, zero, elastic, checks);
+        static_checks(case, k, "zero start, associated flow", associated, checks);
     }
     md.push_str("\nConvergence over the strain series (zero start):\n\n");
-    md.push_str("| kappa | states | MD unbalance, mean over states | converged | mean r_n | mean r_t | mean sweeps | elastic start: converged | elastic start: mean r_n |\n|---|---|---|---|---|---|---|---|---|\n");
-    for (case, runs) in r.cases.iter().zip(&r.strain.runs) {
-        series_row(case, runs, md, checks);
+    md.push_str("| kappa | states | MD unbalance, mean over states | converged | mean r_n | mean r_t | mean sweeps | elastic start: converged | elastic start: mean r_n | associated flow: converged | associated flow: mean r_n | associated flow: mean sweeps |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for ((case, runs), associated) in r.cases.iter().zip(&r.strain.runs).zip(&r.strain.associated) {
+        series_row(case, runs, associated, md, checks);
     }
     md.push_str(
         "\nA zero start that does not converge ends with the mean residual small but a few \
@@ -1517,19 +1525,7 @@ fn isotropic_checks(case: &Case, k: usize, zero: &Run, elastic: &Run, checks: &m
     let z = score_forces(&zero.forces, truth);
     let e = score_forces(&elastic.forces, truth);
     let kappa = number(case.kappa);
-    checks.push(
-        Check::target(
-            format!("kappa {kappa}: zero start, isotropic state, mean normalised fn error (standard solver's)"),
-            z.error_mean,
-            Limit::AtMost(STANDARD[k].2),
-        )
-        .paper(number(PAPER_ERROR[k].0)),
-    );
-    checks.push(Check::target(
-        format!("kappa {kappa}: zero start, isotropic state, r_n (standard solver's)"),
-        z.r_n,
-        Limit::AtLeast(STANDARD[k].0),
-    ));
+    static_checks(case, k, "zero start", zero, checks);
     checks.push(Check::required(
         format!("kappa {kappa}: zero start, isotropic state, r_n"),
         z.r_n,
@@ -1545,58 +1541,83 @@ fn isotropic_checks(case: &Case, k: usize, zero: &Run, elastic: &Run, checks: &m
         e.error_mean - z.error_mean,
         Limit::AtMost(0.0),
     ));
+}
+
+/// One solve of the isotropic state against the standard solver (error, r_n) and the issue's
+/// static criteria (distance from equilibrium, Weber stress).
+fn static_checks(case: &Case, k: usize, start: &str, run: &Run, checks: &mut Vec<Check>) {
+    let sc = score_forces(&run.forces, &case.isotropic().truth);
+    let kappa = number(case.kappa);
+    let what = |s: &str| format!("kappa {kappa}: {start}, isotropic state, {s}");
     checks.push(
         Check::target(
-            format!("kappa {kappa}: zero start, mean distance from equilibrium"),
-            zero.residuals.equilibrium_mean,
+            what("mean normalised fn error (standard solver's)"),
+            sc.error_mean,
+            Limit::AtMost(STANDARD[k].2),
+        )
+        .paper(number(PAPER_ERROR[k].0)),
+    );
+    checks.push(Check::target(
+        what("r_n (standard solver's)"),
+        sc.r_n,
+        Limit::AtLeast(STANDARD[k].0),
+    ));
+    checks.push(
+        Check::target(
+            what("mean distance from equilibrium"),
+            run.residuals.equilibrium_mean,
             Limit::AtMost(1e-4),
         )
         .paper("0.003"),
     );
     checks.push(Check::target(
-        format!("kappa {kappa}: zero start, Weber stress error against the machine's"),
-        zero.residuals.weber_error[0].max(zero.residuals.weber_error[1]),
+        what("Weber stress error against the machine's"),
+        run.residuals.weber_error[0].max(run.residuals.weber_error[1]),
         Limit::AtMost(1e-3),
     ));
 }
 
-fn series_row(case: &Case, runs: &[(Run, Run)], md: &mut String, checks: &mut Vec<Check>) {
+fn series_row(
+    case: &Case,
+    runs: &[(Run, Run)],
+    associated: &[Run],
+    md: &mut String,
+    checks: &mut Vec<Check>,
+) {
     let n = runs.len() as f64;
-    let conv = runs.iter().filter(|r| r.0.all_converged()).count();
-    let scores: Vec<(ForceScore, ForceScore)> = runs
-        .iter()
-        .zip(&case.series)
-        .map(|(r, &s)| {
-            let t = &case.state(s).truth;
-            (score_forces(&r.0.forces, t), score_forces(&r.1.forces, t))
-        })
-        .collect();
-    let mean = |f: &dyn Fn(&(ForceScore, ForceScore)) -> f64| scores.iter().map(f).sum::<f64>() / n;
-    let sweeps = runs.iter().map(|r| r.0.sweeps).sum::<usize>() as f64 / n;
+    let truth: Vec<&TruthState> = case.series.iter().map(|&s| case.state(s)).collect();
+    let zero: Vec<&Run> = runs.iter().map(|r| &r.0).collect();
+    let elastic: Vec<&Run> = runs.iter().map(|r| &r.1).collect();
+    let assoc: Vec<&Run> = associated.iter().collect();
+    let mean = |v: Vec<f64>| v.iter().sum::<f64>() / n;
+    let converged = |v: &[&Run]| v.iter().filter(|r| r.all_converged()).count();
+    let sweeps = |v: &[&Run]| mean(v.iter().map(|r| r.sweeps as f64).collect());
     let _ = writeln!(
         md,
-        "| {} | {} | {:.1e} | {conv} | {:.3} | {:.3} | {:.0} | {} | {:.3} |",
+        "| {} | {} | {:.1e} | {} | {:.3} | {:.3} | {:.0} | {} | {:.3} | {} | {:.3} | {:.0} |",
         number(case.kappa),
         runs.len(),
-        case.series
-            .iter()
-            .map(|&s| case.state(s).unbalanced_ratio)
-            .sum::<f64>()
-            / n,
-        mean(&|s| s.0.r_n),
-        mean(&|s| s.0.r_t),
-        sweeps,
-        runs.iter().filter(|r| r.1.all_converged()).count(),
-        mean(&|s| s.1.r_n)
+        mean(truth.iter().map(|s| s.unbalanced_ratio).collect()),
+        converged(&zero),
+        mean(column(&zero, &truth, |s| s.r_n)),
+        mean(column(&zero, &truth, |s| s.r_t)),
+        sweeps(&zero),
+        converged(&elastic),
+        mean(column(&elastic, &truth, |s| s.r_n)),
+        converged(&assoc),
+        mean(column(&assoc, &truth, |s| s.r_n)),
+        sweeps(&assoc),
     );
-    checks.push(Check::target(
-        format!(
-            "kappa {}: strain series, fraction of states converged from zero",
-            number(case.kappa)
-        ),
-        conv as f64 / n,
-        Limit::AtLeast(1.0),
-    ));
+    for (what, v) in [("", &zero), (", associated flow", &assoc)] {
+        checks.push(Check::target(
+            format!(
+                "kappa {}: strain series, fraction of states converged from zero{what}",
+                number(case.kappa)
+            ),
+            converged(v) as f64 / n,
+            Limit::AtLeast(1.0),
+        ));
+    }
 }
 
 /// Fig. 5: zero start and truth-fixed parts on kappa = 1000.
@@ -1671,7 +1692,7 @@ fn contacts_part(
     checks: &mut Vec<Check>,
 ) -> anyhow::Result<()> {
     md.push_str("### Wrong contacts: added and removed (Fig. 6), where CDM breaks down\n\n");
-    let curves: Vec<WrongCurves> = r
+    let curves: Vec<Vec<WrongCurve>> = r
         .cases
         .iter()
         .zip(&r.strain.runs)
@@ -1679,22 +1700,46 @@ fn contacts_part(
         .zip(&r.starts)
         .map(|(((c, runs), p), starts)| {
             let truth = &c.isotropic().truth;
+            let r_n0_of = |start: Start| {
+                let at = Start::TABLE.iter().position(|s| *s == start);
+                at.map_or(f64::NAN, |i| score_forces(&starts[i].forces, truth).r_n)
+            };
             let r_n0 = score_forces(&runs[0].0.forces, truth).r_n;
-            let compatible = Start::Compatible(DEFAULT_RATIO);
-            let at = Start::TABLE.iter().position(|s| *s == compatible);
-            let r_n0_compatible =
-                at.map_or(f64::NAN, |i| score_forces(&starts[i].forces, truth).r_n);
-            WrongCurves {
-                threshold: perturbation_curve(p, r_n0, false, Start::Zero),
-                random: perturbation_curve(p, r_n0, true, Start::Zero),
-                compatible: perturbation_curve(p, r_n0_compatible, false, compatible),
+            let curve = |label, start, random, r_n0, dashed, markers| WrongCurve {
+                label,
+                start,
+                random,
+                curve: perturbation_curve(p, r_n0, random, start),
                 r_n0,
-                r_n0_compatible,
-            }
+                dashed,
+                markers,
+            };
+            let compatible = Start::Compatible(DEFAULT_RATIO);
+            let associated = Start::ZeroAssociated;
+            vec![
+                curve("by threshold", Start::Zero, false, r_n0, false, true),
+                curve("at random", Start::Zero, true, r_n0, true, true),
+                curve(
+                    "by threshold, compatible start",
+                    compatible,
+                    false,
+                    r_n0_of(compatible),
+                    false,
+                    false,
+                ),
+                curve(
+                    "by threshold, associated flow",
+                    associated,
+                    false,
+                    r_n0_of(associated),
+                    true,
+                    false,
+                ),
+            ]
         })
         .collect();
     md.push_str(&perturbation_figure(ctx, &r.cases, &curves)?);
-    let xs = &curves[0].threshold.0;
+    let xs = &curves[0][0].curve.0;
     let head: Vec<String> = xs
         .iter()
         .map(|x| {
@@ -1710,7 +1755,8 @@ fn contacts_part(
         "\nIsotropic state, zero start unless said. By threshold: the nearest non-contacts added \
          (a larger detection threshold) or the loosest contacts removed (a smaller one), as in \
          the paper; at random: random contacts removed (mean of {} trials). The compatible start \
-         (least complementary energy, then CDM) is shown by threshold too. r_n is on the contacts \
+         (least complementary energy, then CDM) and the zero start with the associated flow rule \
+         are shown by threshold too. r_n is on the contacts \
          common to both networks, against the truth; non-converged solves are counted, not \
          dropped.\n\n\
          | kappa | wrong contacts | {} | not converged | breakdown (first change > {RN_TOLERANCE}) |\n|---|---|{}---|---|\n",
@@ -1735,38 +1781,38 @@ fn contacts_part(
     strength_part(ctx, r, md, checks)
 }
 
-/// The table rows of one case (by threshold, at random) and its +-5 % checks.
+/// The table rows of one case (one per curve) and its +-5 % checks.
 fn contacts_rows(
     case: &Case,
     xs: &[f64],
-    curves: &WrongCurves,
+    curves: &[WrongCurve],
     p: &[Perturbation],
     md: &mut String,
     checks: &mut Vec<Check>,
 ) {
     let kappa = number(case.kappa);
-    let marks = curves.breakdowns();
-    let compatible = Start::Compatible(DEFAULT_RATIO);
-    for (k, (label, curve, r_n0)) in curves.rows().into_iter().enumerate() {
+    for w in curves {
         let cells: Vec<String> = xs
             .iter()
-            .map(|x| match curve.0.iter().position(|v| v == x) {
-                Some(i) => format!("{:.3}", curve.1[i]),
+            .map(|x| match w.curve.0.iter().position(|v| v == x) {
+                Some(i) => format!("{:.3}", w.curve.1[i]),
                 None => String::new(),
             })
             .collect();
         let mine: Vec<&Perturbation> = p
             .iter()
-            .filter(|q| {
-                matches!(q.wrong, Wrong::Random(_)) == (k == 1)
-                    && (q.start == compatible) == (k == 2)
-            })
+            .filter(|q| matches!(q.wrong, Wrong::Random(_)) == w.random && q.start == w.start)
             .collect();
         let failed = mine.iter().filter(|q| !q.run.all_converged()).count();
-        let text: Vec<String> = marks[k].iter().map(|m| format!("{:+} %", m.0)).collect();
+        let text: Vec<String> = w
+            .breakdowns()
+            .iter()
+            .map(|m| format!("{:+} %", m.0))
+            .collect();
         let _ = writeln!(
             md,
-            "| {kappa} | {label} | {} | {failed}/{} | {} |",
+            "| {kappa} | {} | {} | {failed}/{} | {} |",
+            w.label,
             cells.join(" | "),
             mine.len(),
             if text.is_empty() {
@@ -1775,16 +1821,20 @@ fn contacts_rows(
                 text.join(", ")
             }
         );
-        let at5 = curve
+        let at5 = w
+            .curve
             .0
             .iter()
-            .zip(&curve.1)
+            .zip(&w.curve.1)
             .filter(|(x, _)| x.abs() <= 5.0)
-            .map(|(_, y)| (y - r_n0).abs())
+            .map(|(_, y)| (y - w.r_n0).abs())
             .fold(0.0, f64::max);
         checks.push(
             Check::target(
-                format!("kappa {kappa}: largest r_n change, up to 5 % contacts wrong {label}"),
+                format!(
+                    "kappa {kappa}: largest r_n change, up to 5 % contacts wrong {}",
+                    w.label
+                ),
                 at5,
                 Limit::AtMost(RN_TOLERANCE),
             )
@@ -1912,38 +1962,16 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
 /// The default start (compatible) on the isotropic state against the standard solver and the
 /// issue's static criteria.
 fn compatible_checks(case: &Case, k: usize, run: &Run, checks: &mut Vec<Check>) {
-    let sc = score_forces(&run.forces, &case.isotropic().truth);
-    let kappa = number(case.kappa);
-    let what =
-        |s: &str| format!("kappa {kappa}: compatible start (the default), isotropic state, {s}");
+    let start = "compatible start (the default)";
     checks.push(Check::required(
-        what("converges (1 = yes)"),
+        format!(
+            "kappa {}: {start}, isotropic state, converges (1 = yes)",
+            number(case.kappa)
+        ),
         f64::from(u8::from(run.all_converged())),
         Limit::AtLeast(1.0),
     ));
-    checks.push(
-        Check::target(
-            what("mean normalised fn error (standard solver's)"),
-            sc.error_mean,
-            Limit::AtMost(STANDARD[k].2),
-        )
-        .paper(number(PAPER_ERROR[k].0)),
-    );
-    checks.push(Check::target(
-        what("r_n (standard solver's)"),
-        sc.r_n,
-        Limit::AtLeast(STANDARD[k].0),
-    ));
-    checks.push(Check::target(
-        what("mean distance from equilibrium"),
-        run.residuals.equilibrium_mean,
-        Limit::AtMost(1e-4),
-    ));
-    checks.push(Check::target(
-        what("Weber stress error against the machine's"),
-        run.residuals.weber_error[0].max(run.residuals.weber_error[1]),
-        Limit::AtMost(1e-3),
-    ));
+    static_checks(case, k, start, run, checks);
 }
 
 fn history_row(case: &Case, (zero, hist): &(Vec<Run>, Vec<Run>), md: &mut String) {
@@ -1984,7 +2012,8 @@ fn speed_part(
     md.push_str(&speed_figure(ctx, case, &r.speed)?);
     md.push_str(
         "\nkappa = 1000, isotropic state, each setting solved alone (median of the repeats). \
-         Tolerances scale all three stop criteria together; a sweep cap stops the solve \
+         The tolerance and sweep-cap rows start from zero with the default (associated) flow \
+         rule. Tolerances scale all three stop criteria together; a sweep cap stops the solve \
          whatever its residuals.\n\n\
          | setting | time (ms) | sweeps | error mean | r_n | equilibrium residual | status |\n|---|---|---|---|---|---|---|\n",
     );
@@ -2004,7 +2033,7 @@ fn speed_part(
     }
     if let Some(d) = r.speed.iter().find(|p| p.setting.default) {
         checks.push(Check::target(
-            "kappa 1000: default settings converge on the isotropic state (1 = yes)",
+            "kappa 1000: zero start, default settings (associated flow), converges on the isotropic state (1 = yes)",
             f64::from(u8::from(d.run.all_converged())),
             Limit::AtLeast(1.0),
         ));

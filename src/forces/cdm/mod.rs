@@ -93,6 +93,27 @@ pub enum SweepOrder {
     Random { seed: u64 },
 }
 
+/// Flow rule of the local law during the iterations. Both have the same static solutions
+/// (every body balanced, every force in its Coulomb cone: the flow rule only says how a body
+/// would move, and a static solution does not move), so both report the same kind of answer;
+/// they differ in which solution the iteration reaches, and whether it reaches one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FlowRule {
+    /// Moreau's non-associated Coulomb law (the paper, and standard NSCD codes): a contact
+    /// slides without opening. A step can then converge to a sliding mechanism of the frozen
+    /// packing that the wall loads keep driving, though a static solution exists: Gauss-Seidel
+    /// from zero stalls there on the 1852-grain kappa 1000 and 10000 MD states.
+    Coulomb,
+    /// Associated (normal) flow: the local solve projects the trial impulse onto the Coulomb
+    /// cone. A step is then the minimum of a convex energy over the cones, and whenever a
+    /// static admissible set exists the load can do no positive work on any admissible
+    /// motion, so the unique minimum is rest: Gauss-Seidel, a block coordinate descent of that
+    /// energy, converges to a static solution. When none exists it converges to the admissible
+    /// forces closest to balance, and the residuals say so.
+    Associated,
+}
+
 /// Mass given to each wall body.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum WallMass {
@@ -136,6 +157,7 @@ pub struct CdmOptions {
     pub relaxation: f64,
     /// Theta of the Moreau-Jean scheme, in [0.5, 1].
     pub theta: f64,
+    pub flow: FlowRule,
     /// Sweeps per time step; a step also ends when the impulse criterion is met.
     pub sweeps_per_step: usize,
     pub max_sweeps: usize,
@@ -154,6 +176,7 @@ impl Default for CdmOptions {
             order: SweepOrder::Ordered { threads: 1 },
             relaxation: 1.0,
             theta: 1.0,
+            flow: FlowRule::Associated,
             sweeps_per_step: usize::MAX,
             max_sweeps: 200_000,
             stall_sweeps: 20_000,
@@ -304,6 +327,7 @@ pub fn solve(
         &inertia(problem, options),
         options.relaxation,
         threads,
+        options.flow == FlowRule::Associated,
     );
     let mut order: Vec<usize> = (0..problem.contacts.len()).collect();
     let mut rng = match options.order {
@@ -395,6 +419,11 @@ fn validate(problem: &CdmProblem, seed: &Seed, options: &CdmOptions) -> Result<(
         (
             options.sweeps_per_step > 0 && options.check_every > 0,
             "sweeps_per_step and check_every must be >= 1",
+        ),
+        (
+            options.flow == FlowRule::Coulomb || seed.fixed == Fixed::Nothing,
+            "the associated flow rule projects both components together, so it cannot hold one \
+             fixed; with fixed normal or tangential forces use flow = coulomb",
         ),
         (
             match options.wall_mass {

@@ -6,7 +6,9 @@
 //! is held closed (gap 0): the local law is velocity Signorini + Coulomb on
 //! w = u + b, with b the theta-method share of the pre-step relative velocity. For disks the
 //! 2x2 Delassus block is diagonal (W_nt = 0), so the local problem decouples: normal
-//! projection first, then the tangential one onto [-mu P_n, mu P_n] (Moreau's NSGS).
+//! projection first, then the tangential one onto [-mu P_n, mu P_n] (Moreau's NSGS). With the
+//! associated flow rule ([`super::FlowRule`]) the local solve is instead the projection of the
+//! trial impulse onto the Coulomb cone in the W metric, both components at once.
 //!
 //! Parallelism: the grains are split into vertical strips of equal count; a contact whose two
 //! bodies lie in the same strip belongs to that strip's block, every other contact (strip
@@ -73,10 +75,32 @@ impl Packed {
         bj.v[2] -= bj.inv[2] * self.aj * dpt;
     }
 
-    /// One local Signorini-Coulomb solve; returns (|dP|^2, |P|^2) for the impulse criterion.
+    /// One local solve, Signorini-Coulomb or (ASSOCIATED) the cone projection; returns
+    /// (|dP|^2, |P|^2) for the impulse criterion.
     #[inline(always)]
-    pub fn update(&mut self, b: &mut [BodyState]) -> (f64, f64) {
+    pub fn update<const ASSOCIATED: bool>(&mut self, b: &mut [BodyState]) -> (f64, f64) {
         let (un, ut) = self.relative_velocity(b[self.i as usize].v, b[self.j as usize].v);
+        let (pn, pt) = if ASSOCIATED {
+            cone_projection(
+                self.pn - self.gn * (un + self.bn),
+                self.pt - self.gt * (ut + self.bt),
+                self.gt / self.gn,
+                self.mu,
+            )
+        } else {
+            self.coulomb(un, ut)
+        };
+        let (dpn, dpt) = (pn - self.pn, pt - self.pt);
+        self.pn = pn;
+        self.pt = pt;
+        self.scatter(b, dpn, dpt);
+        (dpn * dpn + dpt * dpt, pn * pn + pt * pt)
+    }
+
+    /// Moreau's decoupled local law: the normal projection, then the tangential one onto
+    /// [-mu P_n, mu P_n]; a held part keeps its value.
+    #[inline(always)]
+    fn coulomb(&self, un: f64, ut: f64) -> (f64, f64) {
         // Plain comparisons (no NaN handling: every input is finite) keep the loop tight.
         let trial = self.pn - self.gn * (un + self.bn);
         let pn = if trial > self.pn_min {
@@ -97,11 +121,25 @@ impl Packed {
         } else {
             self.pt
         };
-        let (dpn, dpt) = (pn - self.pn, pt - self.pt);
-        self.pn = pn;
-        self.pt = pt;
-        self.scatter(b, dpn, dpt);
-        (dpn * dpn + dpt * dpt, pn * pn + pt * pt)
+        (pn, pt)
+    }
+}
+
+/// The point of the Coulomb cone |P_t| <= mu P_n nearest to the trial impulse (tn, tt) in the
+/// metric W_nn dn^2 + W_tt dt^2, given ratio = W_nn / W_tt (the associated local law: it
+/// minimises the local kinetic-energy change over the cone).
+#[inline(always)]
+pub(crate) fn cone_projection(tn: f64, tt: f64, ratio: f64, mu: f64) -> (f64, f64) {
+    let at = tt.abs();
+    if at <= mu * tn {
+        return (tn, tt);
+    }
+    // Nearest point of the edge ray P = x (1, +-mu), x >= 0.
+    let x = (ratio * tn + mu * at) / (ratio + mu * mu);
+    if x > 0.0 {
+        (x, mu * x * tt.signum())
+    } else {
+        (0.0, 0.0)
     }
 }
 
@@ -114,10 +152,13 @@ pub(crate) struct BodyState {
 }
 
 /// Sweep a run of contacts in storage order over their bodies' velocity slice.
-fn sweep_slice(contacts: &mut [Packed], v: &mut [BodyState]) -> (f64, f64) {
+fn sweep_slice<const ASSOCIATED: bool>(
+    contacts: &mut [Packed],
+    v: &mut [BodyState],
+) -> (f64, f64) {
     let mut acc = (0.0, 0.0);
     for c in contacts {
-        let (d, p) = c.update(v);
+        let (d, p) = c.update::<ASSOCIATED>(v);
         acc.0 += d;
         acc.1 += p;
     }
@@ -149,6 +190,8 @@ pub(crate) struct System {
     pub wall_impulse: [f64; 4],
     /// Offset of each block's first body, to turn block-relative indices global.
     offsets: Vec<u32>,
+    /// The local law: the cone projection (associated flow) or Moreau's decoupled one.
+    associated: bool,
 }
 
 /// The contact-level inputs `System::build` packs.
@@ -232,6 +275,7 @@ impl System {
         inertia: &Inertia,
         relaxation: f64,
         threads: usize,
+        associated: bool,
     ) -> Self {
         let n_grains = inertia.grain_mass.len();
         let threads = threads.clamp(1, n_grains.max(1));
@@ -327,6 +371,7 @@ impl System {
             wall_inv_mass,
             wall_impulse: inertia.wall_impulse,
             offsets,
+            associated,
         }
     }
 
@@ -417,16 +462,21 @@ impl System {
             c_rest = cr;
             v_rest = vr;
         }
+        let slice = if self.associated {
+            sweep_slice::<true>
+        } else {
+            sweep_slice::<false>
+        };
         let blocks = if jobs.len() > 1 {
             jobs.into_par_iter()
-                .map(|(c, v)| sweep_slice(c, v))
+                .map(|(c, v)| slice(c, v))
                 .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
         } else {
             jobs.into_iter()
-                .map(|(c, v)| sweep_slice(c, v))
+                .map(|(c, v)| slice(c, v))
                 .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
         };
-        let edge = sweep_slice(tail, &mut self.v);
+        let edge = slice(tail, &mut self.v);
         (blocks.0 + edge.0, blocks.1 + edge.1)
     }
 
@@ -456,7 +506,12 @@ impl System {
 
     fn update_global(&mut self, k: usize) -> (f64, f64) {
         let off = self.offsets[k] as usize;
-        self.contacts[k].update(&mut self.v[off..])
+        let v = &mut self.v[off..];
+        if self.associated {
+            self.contacts[k].update::<true>(v)
+        } else {
+            self.contacts[k].update::<false>(v)
+        }
     }
 
     /// Impulses (P_n, P_t) per contact of the problem, in the problem's order.
@@ -521,6 +576,7 @@ mod tests {
         order: &[usize],
         sweeps: usize,
         omega: f64,
+        associated: bool,
     ) -> Vec<(f64, f64)> {
         let n = m.grain_mass.len();
         let mut v = vec![[0.0f64; 3]; n];
@@ -594,13 +650,63 @@ mod tests {
                 let u = [pj[0] - pi[0], pj[1] - pi[1]];
                 let un = u[0] * c.n[0] + u[1] * c.n[1];
                 let ut = u[0] * t[0] + u[1] * t[1];
-                let pn = (p[k].0 - omega * un / wnn).max(0.0);
-                let pt = (p[k].1 - omega * ut / wtt).clamp(-c.mu * pn, c.mu * pn);
+                let trial = (p[k].0 - omega * un / wnn, p[k].1 - omega * ut / wtt);
+                let (pn, pt) = if associated {
+                    nearest_in_cone(trial, wnn, wtt, c.mu)
+                } else {
+                    let pn = trial.0.max(0.0);
+                    (pn, trial.1.clamp(-c.mu * pn, c.mu * pn))
+                };
                 apply(&mut v, &mut wall, c, pn - p[k].0, pt - p[k].1);
                 p[k] = (pn, pt);
             }
         }
         p
+    }
+
+    /// Reference projection onto the cone |t| <= mu n in the metric wnn dn^2 + wtt dt^2: the
+    /// nearest of the candidates (the point itself when inside, the apex, the foot on either
+    /// edge ray).
+    fn nearest_in_cone(p: (f64, f64), wnn: f64, wtt: f64, mu: f64) -> (f64, f64) {
+        let dist = |q: (f64, f64)| wnn * (q.0 - p.0).powi(2) + wtt * (q.1 - p.1).powi(2);
+        let mut candidates = vec![(0.0, 0.0)];
+        if p.1.abs() <= mu * p.0 {
+            candidates.push(p);
+        }
+        for s in [-1.0, 1.0] {
+            let x = ((wnn * p.0 + wtt * s * mu * p.1) / (wnn + wtt * mu * mu)).max(0.0);
+            candidates.push((x, s * mu * x));
+        }
+        candidates
+            .into_iter()
+            .min_by(|a, b| dist(*a).total_cmp(&dist(*b)))
+            .unwrap()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+        #[test]
+        fn cone_projection_is_the_nearest_point_of_the_cone(
+            tn in -3.0f64..3.0,
+            tt in -3.0f64..3.0,
+            wnn in 0.1f64..10.0,
+            wtt in 0.1f64..10.0,
+            mu in 0.0f64..2.0,
+        ) {
+            let got = cone_projection(tn, tt, wnn / wtt, mu);
+            prop_assert!(got.0 >= 0.0 && got.1.abs() <= mu * got.0 * (1.0 + 1e-12) + 1e-15);
+            let want = nearest_in_cone((tn, tt), wnn, wtt, mu);
+            prop_assert!((got.0 - want.0).abs() < 1e-9 && (got.1 - want.1).abs() < 1e-9, "{:?} vs {:?}", got, want);
+            // No point of a fine sample of the cone is nearer.
+            let dist = |q: (f64, f64)| wnn * (q.0 - tn).powi(2) + wtt * (q.1 - tt).powi(2);
+            for a in 0..=40 {
+                for r in 0..=60 {
+                    let x = r as f64 * 0.1;
+                    let q = (x, mu * x * (a as f64 / 20.0 - 1.0));
+                    prop_assert!(dist(got) <= dist(q) + 1e-9);
+                }
+            }
+        }
     }
 
     proptest! {
@@ -611,9 +717,10 @@ mod tests {
             pairs in prop::collection::vec((0usize..40, 0usize..40, 0.0f64..6.3, 0.0f64..2.0), 1..120),
             threads in 1usize..4,
             omega in 0.5f64..1.9,
+            associated in any::<bool>(),
         ) {
             let (specs, inertia) = random_specs(n, &pairs);
-            let mut par = System::build(&specs, &inertia, omega, threads);
+            let mut par = System::build(&specs, &inertia, omega, threads, associated);
             let mut ser = par.clone();
             par.begin_step(1.0);
             ser.begin_step(1.0);
@@ -624,7 +731,7 @@ mod tests {
             }
             prop_assert_eq!(par.impulses(), ser.impulses());
             let order: Vec<usize> = par.original.clone();
-            let want = naive(&specs, &inertia, &order, 5, omega);
+            let want = naive(&specs, &inertia, &order, 5, omega, associated);
             for (a, b) in par.impulses().iter().zip(&want) {
                 let scale = 1.0 + b.0.abs() + b.1.abs();
                 prop_assert!((a.0 - b.0).abs() < 1e-9 * scale && (a.1 - b.1).abs() < 1e-9 * scale, "{:?} vs {:?}", a, b);

@@ -1098,9 +1098,10 @@ impl Ctx<'_> {
                 Check::Between(0.01, 1.99),
             )?,
             theta: self.num(&r.theta, "cdm.theta", 1.0, Check::Between(0.5, 1.0))?,
-            flow: r
-                .flow
-                .map_or(crate::forces::cdm::FlowRule::Associated, Spanned::into_inner),
+            flow: r.flow.map_or(
+                crate::forces::cdm::FlowRule::Associated,
+                Spanned::into_inner,
+            ),
             wall_mass,
             warm_start: r
                 .warm_start

@@ -152,10 +152,7 @@ pub(crate) struct BodyState {
 }
 
 /// Sweep a run of contacts in storage order over their bodies' velocity slice.
-fn sweep_slice<const ASSOCIATED: bool>(
-    contacts: &mut [Packed],
-    v: &mut [BodyState],
-) -> (f64, f64) {
+fn sweep_slice<const ASSOCIATED: bool>(contacts: &mut [Packed], v: &mut [BodyState]) -> (f64, f64) {
     let mut acc = (0.0, 0.0);
     for c in contacts {
         let (d, p) = c.update::<ASSOCIATED>(v);

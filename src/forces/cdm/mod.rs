@@ -12,6 +12,12 @@
 //! internal distribution. Fixed walls with one driven wall would instead give forces set by
 //! how far the driven wall is pushed, with no link to the measured load on the other three.
 //!
+//! While iterating, the local law lets a contact move by one of two flow rules ([`FlowRule`]):
+//! the paper's non-associated Coulomb law, or (the default) the associated one, whose local
+//! solve projects onto the Coulomb cone. They share every static solution; the associated one
+//! is guaranteed to reach one whenever one exists, the Coulomb one can stall in a sliding
+//! mechanism of the frozen packing.
+//!
 //! Time stepping is Moreau-Jean (theta-method) with frozen geometry. With frozen geometry and
 //! closed contacts the problem is homogeneous in dt (velocities and impulses scale with it),
 //! so dt = 1 and forces are the step impulses. A step from rest solved to convergence is

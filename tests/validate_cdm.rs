@@ -37,6 +37,13 @@ fn cdm_section_on_the_quick_scenes() {
     // a 10 % over-detected network carry weak forces (Fig. 8).
     let rn = |k: &str| measured(&s, &format!("kappa {k}: zero start, isotropic state, r_n"));
     assert!(rn("100") < rn("1000") && rn("1000") < rn("10000"));
+    // The associated flow rule reaches a balanced static solution from zero at every kappa.
+    for k in ["100", "1000", "10000"] {
+        let eq = format!(
+            "kappa {k}: zero start, associated flow, isotropic state, mean distance from equilibrium"
+        );
+        assert!(measured(&s, &eq) <= 1e-4, "{eq}");
+    }
     assert!(measured(&s, "kappa 1000: fn fixed at the truth, mean r_t") > 0.99);
     assert!(measured(&s, "kappa 1000: ft fixed at the truth, mean r_n") > 0.99);
     for k in ["100", "1000", "10000"] {

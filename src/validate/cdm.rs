@@ -54,6 +54,10 @@ const PAPER_ERROR: [(f64, f64); 3] = [(0.427, 0.364), (0.264, 0.248), (0.211, 0.
 /// states: r_n, r_t and mean normalised normal-force error.
 const STANDARD: [(f64, f64, f64); 3] = [(0.78, 0.69, 0.30), (0.88, 0.79, 0.23), (0.95, 0.88, 0.17)];
 
+/// Issue 4: a standard NSCD solver (Siconos NSGS) needs 15-40 s per 1852-grain state from
+/// zero; the aim is at least 10x faster, so a converged state from zero within this (ms).
+const SPEED_TARGET_MS: f64 = 15_000.0 / 10.0;
+
 /// k_t / k_n of the compatible start (grainforce's default).
 const DEFAULT_RATIO: f64 = 0.5;
 
@@ -1502,6 +1506,14 @@ fn isotropic_part(
             );
         }
         isotropic_checks(case, k, zero, elastic, checks);
+        checks.push(Check::required(
+            format!(
+                "kappa {}: zero start, associated flow, converges on the isotropic state (1 = yes)",
+                number(case.kappa)
+            ),
+            f64::from(u8::from(associated.all_converged())),
+            Limit::AtLeast(1.0),
+        ));
         static_checks(case, k, "zero start, associated flow", associated, checks);
     }
     md.push_str("\nConvergence over the strain series (zero start):\n\n");
@@ -1936,6 +1948,19 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
             .position(|s| *s == Start::Compatible(DEFAULT_RATIO));
         if let Some(run) = at.map(|i| &r.starts[k][i]) {
             compatible_checks(case, k, run, checks);
+        }
+        let at = Start::TABLE
+            .iter()
+            .position(|s| *s == Start::ZeroAssociated);
+        if let Some(run) = at.map(|i| &r.starts[k][i]) {
+            checks.push(Check::target(
+                format!(
+                    "kappa {}: zero start, associated flow, wall time to a converged state (ms; 10x under the standard solver's 15-40 s)",
+                    number(case.kappa)
+                ),
+                if run.all_converged() { run.ms } else { f64::INFINITY },
+                Limit::AtMost(SPEED_TARGET_MS),
+            ));
         }
         if let Some((e, s)) = best {
             checks.push(

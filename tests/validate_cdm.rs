@@ -44,6 +44,22 @@ fn cdm_section_on_the_quick_scenes() {
         );
         assert!(measured(&s, &eq) <= 1e-4, "{eq}");
     }
+    // Over the strain series the associated law converges at least as often as the Coulomb
+    // law, and on the stiffest packing more often: there Gauss-Seidel with the Coulomb law
+    // stalls in sliding mechanisms on states that have a static solution.
+    let converged = |k: &str, what: &str| {
+        measured(
+            &s,
+            &format!("kappa {k}: strain series, fraction of states converged from zero{what}"),
+        )
+    };
+    for k in ["100", "1000", "10000"] {
+        assert!(
+            converged(k, ", associated flow") >= converged(k, ""),
+            "kappa {k}"
+        );
+    }
+    assert!(converged("10000", ", associated flow") > converged("10000", ""));
     assert!(measured(&s, "kappa 1000: fn fixed at the truth, mean r_t") > 0.99);
     assert!(measured(&s, "kappa 1000: ft fixed at the truth, mean r_n") > 0.99);
     for k in ["100", "1000", "10000"] {

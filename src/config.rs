@@ -1221,6 +1221,20 @@ pattern_ratio = 0.6
     }
 
     #[test]
+    fn the_cdm_flow_rule_defaults_to_associated_and_names_a_bad_value() {
+        use crate::forces::cdm::FlowRule;
+        let c = parse(BASE).unwrap();
+        assert_eq!(c.experiments[0].cdm.flow, FlowRule::Associated);
+        assert_eq!(c.experiments[0].cdm.options().flow, FlowRule::Associated);
+        let paper = format!("{BASE}\n[experiment.cdm]\nflow = \"coulomb\"\n");
+        let b = &parse(&paper).unwrap().experiments[1].cdm;
+        assert_eq!(b.options().flow, FlowRule::Coulomb);
+        let bad = format!("{BASE}\n[experiment.cdm]\nflow = \"normal\"\n");
+        let err = parse(&bad).unwrap_err();
+        assert!(err.contains("normal") && err.contains("line "), "{err}");
+    }
+
+    #[test]
     fn unknown_key_names_the_key_and_its_line() {
         let text = BASE.replace("pattern_ratio = 0.6", "pattern_ratoi = 0.6");
         let err = parse(&text).unwrap_err();

@@ -212,8 +212,10 @@ fn a_load_the_network_cannot_carry_leaves_a_large_residual_not_a_clean_answer() 
     // admissible solution (CDM does not converge on it either).
     let s = deviatoric_box(0.1, 0.1);
     let c = compatible_forces(&s.problem(), &CompatibleOptions::default()).unwrap();
+    // The least residual of all the Newton iterates is returned: still 5 orders of magnitude
+    // above the tolerance (1e-7).
     assert!(
-        c.relative_residual > 0.1,
+        c.relative_residual > 1e-2,
         "residual {}",
         c.relative_residual
     );

@@ -155,6 +155,7 @@ fn tangent(r: &Row, mode: Mode) -> [f64; 3] {
 }
 
 /// Forces, modes, potential energy Pi and out-of-balance force F_ext + B^T f at displacements u.
+#[derive(Clone)]
 struct State {
     forces: Vec<ContactForce>,
     modes: Vec<Mode>,
@@ -326,9 +327,11 @@ pub fn compatible_forces(
     let norm = dot(&f_ext, &f_ext).sqrt().max(f64::MIN_POSITIVE);
     let mut s = state(&rows, &f_ext, &u);
     let (mut steps, mut cg) = (0, 0);
+    let mut best = Best::default();
     while steps < options.max_newton
         && dot(&s.residual, &s.residual).sqrt() > options.tolerance * norm
     {
+        best.record(&s);
         // Inexact Newton: the step is solved as accurately as the residual is small
         // (forcing term min(1e-3, |r| / |F_ext|)), which keeps the convergence superlinear.
         let forcing = (dot(&s.residual, &s.residual).sqrt() / norm).min(1e-3);
@@ -350,6 +353,8 @@ pub fn compatible_forces(
             None => break,
         }
     }
+    best.record(&s);
+    let s = best.state.unwrap_or(s);
     let relative_residual = dot(&s.residual, &s.residual).sqrt() / norm;
     Ok(Compatible {
         open: s.modes.iter().filter(|m| **m == Mode::Open).count(),
@@ -363,6 +368,28 @@ pub fn compatible_forces(
         cg_iterations: cg,
         relative_residual,
     })
+}
+
+/// The iterate of least out-of-balance force seen: what the solve returns. Semismooth Newton
+/// does not lower the residual at every step (it can rise several times over while the open
+/// and sliding contacts settle, then converge), and on a network with a mechanism the loads
+/// can work along (no admissible set: e.g. a detected network with missing grains) the
+/// iterates run off along the mechanism with a growing residual: the last iterate is then not
+/// the best start for CDM.
+#[derive(Default)]
+struct Best {
+    state: Option<State>,
+    residual: f64,
+}
+
+impl Best {
+    fn record(&mut self, s: &State) {
+        let r = dot(&s.residual, &s.residual).sqrt();
+        if self.state.is_none() || r < self.residual {
+            self.residual = r;
+            self.state = Some(s.clone());
+        }
+    }
 }
 
 /// Backtracking (Armijo) along du from u; None when no step lowers Pi (the minimum is reached

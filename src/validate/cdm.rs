@@ -1506,15 +1506,7 @@ fn isotropic_part(
             );
         }
         isotropic_checks(case, k, zero, elastic, checks);
-        checks.push(Check::required(
-            format!(
-                "kappa {}: zero start, associated flow, converges on the isotropic state (1 = yes)",
-                number(case.kappa)
-            ),
-            f64::from(u8::from(associated.all_converged())),
-            Limit::AtLeast(1.0),
-        ));
-        static_checks(case, k, "zero start, associated flow", associated, checks);
+        converged_checks(case, k, "zero start, associated flow", associated, checks);
     }
     md.push_str("\nConvergence over the strain series (zero start):\n\n");
     md.push_str("| kappa | states | MD unbalance, mean over states | converged | mean r_n | mean r_t | mean sweeps | elastic start: converged | elastic start: mean r_n | associated flow: converged | associated flow: mean r_n | associated flow: mean sweeps |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
@@ -1947,7 +1939,7 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
             .iter()
             .position(|s| *s == Start::Compatible(DEFAULT_RATIO));
         if let Some(run) = at.map(|i| &r.starts[k][i]) {
-            compatible_checks(case, k, run, checks);
+            converged_checks(case, k, "compatible start (the default)", run, checks);
         }
         let at = Start::TABLE
             .iter()
@@ -1984,10 +1976,8 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
     );
 }
 
-/// The default start (compatible) on the isotropic state against the standard solver and the
-/// issue's static criteria.
-fn compatible_checks(case: &Case, k: usize, run: &Run, checks: &mut Vec<Check>) {
-    let start = "compatible start (the default)";
+/// A solve that must converge on the isotropic state (required), then [`static_checks`].
+fn converged_checks(case: &Case, k: usize, start: &str, run: &Run, checks: &mut Vec<Check>) {
     checks.push(Check::required(
         format!(
             "kappa {}: {start}, isotropic state, converges (1 = yes)",

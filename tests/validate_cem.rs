@@ -37,6 +37,17 @@ fn the_cem_section_reproduces_the_trends_and_writes_its_charts() {
         "kappa 1000: CEM with overlaps, r_n mean over the states",
     );
     assert!(r_n > 0.9999, "{r_n}");
+    // Where CEM with overlaps falls short of the truth, the MD was moving there (its damping).
+    for k in [1000, 10000] {
+        let link = measured(
+            &s,
+            &format!(
+                "kappa {k}: CEM with overlaps, Pearson r over the states of log(1 - r_n) and \
+                 log(MD unbalance) (the shortfall is the MD's damping)"
+            ),
+        );
+        assert!(link > 0.9, "kappa {k}: {link}");
+    }
     let one = measured(
         &s,
         "kappa 1000: CEM r_t, window 1x, end of loading (measured minus a margin)",

@@ -23,7 +23,7 @@ use crate::forces::cem::{CemParams, CemState, NormalLaw, cem_sequence};
 use crate::frame::{Contact, ContactForce, Grain, Vec2, Walls};
 use crate::io::tables::{GrainRow, MachineRow, TruthContactRow, read_csv};
 use crate::report::plots::{LineChart, Series, line_chart};
-use crate::score::{ScoredContact, Side, pair_key, score_state};
+use crate::score::{ScoredContact, Side, pair_key, pearson, score_state};
 use crate::synth::config::SynthConfig;
 use crate::synth::snapshot::StateRow;
 use plotters::chart::SeriesLabelPosition;
@@ -60,6 +60,9 @@ const BREAK_RT: f64 = 0.5;
 const BREAK_RN: f64 = 0.9;
 /// "The end of loading": the last tenth of the states.
 const END_FRACTION: f64 = 0.1;
+/// The least Pearson r of log(1 - r_n) and log(MD unbalance) that says CEM-with-overlaps'
+/// shortfall follows the MD's damping (measured 0.75 / 0.96 / 0.98 on the full scenes).
+const DAMPING_LINK: f64 = 0.5;
 /// The k_n guess of the calibration study, relative to the MD's.
 const KN_GUESS: f64 = 0.2;
 
@@ -88,6 +91,10 @@ struct Scene {
     strain: Vec<f64>,
     /// The machine's mean stress (Pa).
     pressure: Vec<f64>,
+    /// The MD's own unbalance per state, mean and largest |F_i| / <f_n> of the true forces:
+    /// how far the state is from static, hence how much viscous damping its forces hold.
+    unbalance: Vec<f64>,
+    max_unbalance: Vec<f64>,
     pixel_m: f64,
     rod_length_m: f64,
     /// The MD's contact law as CEM parameters (overlap normal law, window 1).
@@ -185,6 +192,8 @@ fn load(dir: &Path, kappa: f64) -> anyhow::Result<Scene> {
             .iter()
             .map(|m| 0.5 * (m.sigma_xx_pa + m.sigma_yy_pa))
             .collect(),
+        unbalance: states.iter().map(|s| s.unbalanced_ratio).collect(),
+        max_unbalance: states.iter().map(|s| s.max_unbalanced_ratio).collect(),
         pixel_m,
         rod_length_m: cfg.toml.packing.rod_length_m,
         law: CemParams {
@@ -323,6 +332,29 @@ fn finite_min(r: &[f64]) -> f64 {
         .copied()
         .filter(|x| x.is_finite())
         .fold(f64::NAN, f64::min)
+}
+
+/// Index of the finite minimum of `r`.
+fn argmin_finite(r: &[f64]) -> Option<usize> {
+    r.iter()
+        .enumerate()
+        .filter(|(_, x)| x.is_finite())
+        .min_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(k, _)| k)
+}
+
+/// Whether CEM-with-overlaps' shortfall is the MD's damping: Pearson r, over the states, of
+/// log(1 - r_n) against log of the MD state's unbalance. The MD's normal force is
+/// k_n delta - c_n v_n and CEM's k_n delta, so the two differ by the viscous term, which is
+/// large exactly where the grains move, i.e. where the true forces are out of balance.
+fn damping_link(r_n: &[f64], unbalance: &[f64]) -> f64 {
+    let (x, y): (Vec<f64>, Vec<f64>) = r_n
+        .iter()
+        .zip(unbalance)
+        .filter(|(r, u)| r.is_finite() && **u > 0.0)
+        .map(|(r, u)| ((1.0 - r).max(1e-16).log10(), u.log10()))
+        .unzip();
+    pearson(&x, &y).unwrap_or(f64::NAN)
 }
 
 /// A k_n guessed [`KN_GUESS`] times the MD's, then calibrated against the machine.
@@ -979,6 +1011,14 @@ fn checks(ctx: &Context, scenes: &[Scene], st: &Studies) -> Vec<Check> {
             finite_min(&r.r_n),
             Limit::AtLeast(0.999),
         ));
+        c.push(Check::target(
+            format!(
+                "kappa {k}: CEM with overlaps, Pearson r over the states of log(1 - r_n) and \
+                 log(MD unbalance) (the shortfall is the MD's damping)"
+            ),
+            damping_link(&r.r_n, &s.unbalance),
+            Limit::AtLeast(DAMPING_LINK),
+        ));
         c.push(
             Check::target(
                 format!("kappa {k}: CEM r_t, window 1x, end of loading"),
@@ -1080,6 +1120,7 @@ pub fn section(ctx: &Context) -> anyhow::Result<Section> {
     let mut md = intro(&scenes);
     md += &paper_figures(ctx, &scenes, &st.figures)?;
     md += &figures_text(&scenes[FIG2], &st.figures);
+    md += &damping_text(&scenes, &st.figures);
     md += "\n### Where CEM fails\n\n";
     md += &noise_intro(&scenes[FIG2]);
     md += &noise_part(ctx, &scenes, &st.noise)?;
@@ -1128,7 +1169,7 @@ fn figures_text(s: &Scene, f: &FigureRuns) -> String {
     let one = end_mean(&f.windows[0].r_t);
     format!(
         "\nMeasured: with overlaps r_n is at least {} at every state of every case (the MD's \
-         viscous damping, absent from CEM, is the difference). r_t at the end of loading falls \
+         viscous damping, absent from CEM, is the difference: see below). r_t at the end of loading falls \
          as the window widens: {}; the paper's 1x to 10x differ by {} here (the paper \
          reports \"a clear decrease\" without numbers in its text); the loss grows with wider \
          windows. With the true isotropic memory r_t is {} at the end, {} \
@@ -1150,6 +1191,41 @@ fn figures_text(s: &Scene, f: &FigureRuns) -> String {
         100.0 * s.strain[s.strain.len() - 1],
         cell(one)
     )
+}
+
+/// Where CEM with overlaps falls short, and the evidence that the MD's damping is why.
+fn damping_text(scenes: &[Scene], f: &FigureRuns) -> String {
+    let mut t = String::from(
+        "\nCEM with overlaps computes k_n delta; the MD's normal force is k_n delta - c_n v_n, so \
+         the two differ by the viscous term, which matters where grains move, i.e. where the \
+         MD state is not static. Per case, the worst state, how far the MD was from static \
+         there (mean and largest |F_i| / <fn> of the true forces), and the Pearson r over all \
+         states of log(1 - r_n) against log(MD unbalance):\n\n\
+         | kappa | worst state | r_n there | MD unbalance there, mean (max) | states with MD \
+         unbalance > 1e-2 | r of log(1 - r_n), log(unbalance) |\n|---|---|---|---|---|---|\n",
+    );
+    for (s, r) in scenes.iter().zip(&f.kappa) {
+        let Some(w) = argmin_finite(&r.r_n) else {
+            continue;
+        };
+        let dynamic = s.unbalance.iter().filter(|&&u| u > 1e-2).count();
+        let _ = writeln!(
+            t,
+            "| {} | {w} | {} | {} ({}) | {dynamic} of {} | {} |",
+            s.kappa,
+            number(r.r_n[w]),
+            number(s.unbalance[w]),
+            number(s.max_unbalance[w]),
+            s.unbalance.len(),
+            cell(damping_link(&r.r_n, &s.unbalance))
+        );
+    }
+    t.push_str(
+        "\nThe MD's dynamic states are the packing's own rearrangements (stick-slip), not a \
+         loading too fast: a biaxial loading 5x slower (inertial number 2e-5) leaves fewer of \
+         them but the worst one more violent (docs/STAGES.md, CEM).\n",
+    );
+    t
 }
 
 fn noise_intro(s: &Scene) -> String {
@@ -1241,6 +1317,19 @@ fn stiffness_text(scenes: &[Scene], st: &Studies) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_damping_link_is_one_when_the_shortfall_is_a_power_of_the_unbalance() {
+        // 1 - r_n = 0.01 u^2 at every state, one state unscored (NaN) and one static (u = 0)
+        let u = [1e-4, 3e-3, 2e-2, 0.06, 0.5, 0.01, 0.0];
+        let mut r: Vec<f64> = u.iter().map(|u| 1.0 - 0.01 * u * u).collect();
+        r[5] = f64::NAN;
+        assert!((damping_link(&r, &u) - 1.0).abs() < 1e-9);
+        // a shortfall that falls as the unbalance grows is the opposite of damping
+        let back: Vec<f64> = u.iter().map(|u| 1.0 - 1e-6 / u.max(1e-9)).collect();
+        assert!((damping_link(&back, &u) + 1.0).abs() < 1e-9);
+        assert_eq!(argmin_finite(&r), Some(4));
+    }
 
     #[test]
     fn crossings_interpolate_in_log_level_and_say_when_there_is_none() {

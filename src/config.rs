@@ -248,7 +248,8 @@ pub struct Cdm {
     /// (`forces::cdm::compatible`). Default [`DEFAULT_GAP_SIGMA_PX`]; 0 in the TOML gives None:
     /// every detected contact counts fully.
     pub gap_sigma_px: Option<f64>,
-    /// Extra randomised solutions per state for the force-uncertainty estimate (0 = none).
+    /// Extra solutions per state on geometry re-drawn within `gap_sigma_px`, for the
+    /// force-uncertainty estimate (0 = none; `pipeline::uncertainty`).
     pub uncertainty_runs: usize,
 }
 

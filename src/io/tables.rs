@@ -46,8 +46,9 @@ pub struct ContactRow {
     pub ft_cem_n: Option<f64>,
     pub fn_cdm_n: Option<f64>,
     pub ft_cdm_n: Option<f64>,
-    /// Spread (standard deviation) of the CDM fn and ft over randomised Gauss-Seidel orders:
-    /// the force uncertainty of the contact; empty unless `cdm.uncertainty_runs` > 0.
+    /// Spread (standard deviation) of the CDM fn and ft over solves on geometry re-drawn within
+    /// the measurement error: the force uncertainty of the contact; empty unless
+    /// `cdm.uncertainty_runs` > 0.
     #[serde(default)]
     pub fn_spread_n: Option<f64>,
     #[serde(default)]

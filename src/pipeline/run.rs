@@ -15,19 +15,18 @@
 //! `max_pictures_in_flight` ([`crate::track::sequence::track_sequence_from`]).
 //!
 //! Force uncertainty (beyond the paper): with `cdm.uncertainty_runs = K > 0`, each state is
-//! also solved K times from zero with random Gauss-Seidel orders ([`cdm::ensemble::sample`];
-//! from zero whatever the main start, since the elastic and compatible starts are already
-//! admissible and would not move) and the
-//! standard deviation of fn and ft per contact over those K solutions (converged or not: a
-//! state's `cdm_converged` says whether its main solution is clean) goes to the
-//! `fn_spread_n`, `ft_spread_n` columns of `contacts.csv`. The spread samples the
-//! indeterminate part of the solution set: a large spread marks a force the geometry and the
-//! loads do not determine.
+//! also solved K times on geometries re-drawn within the measurement error (`gap_sigma_px`),
+//! contacts detected again, each member in its own random sweep order
+//! ([`super::uncertainty::force_spread`]); the standard deviation of fn and ft per contact
+//! over those K solutions (converged or not: a state's `cdm_converged` says whether its main
+//! solution is clean) goes to the `fn_spread_n`, `ft_spread_n` columns of `contacts.csv`. A
+//! large spread marks a force that the measured geometry does not determine.
 //! [`super::campaign::run_campaign`] calls [`run_experiment`] once per experiment.
 
 use super::ledger::{Ledger, LedgerError, experiment_fingerprint};
 use super::log::RunLog;
 use super::progress::Progress;
+use super::uncertainty;
 use crate::config::{self, Campaign, Experiment, Input, Method};
 use crate::contacts::detect_contacts;
 use crate::detect::{self, Region};
@@ -72,7 +71,7 @@ pub enum PipelineError {
     },
 }
 
-fn stage_error(stage: &'static str) -> impl Fn(String) -> PipelineError {
+pub(super) fn stage_error(stage: &'static str) -> impl Fn(String) -> PipelineError {
     move |message| PipelineError::Stage { stage, message }
 }
 
@@ -105,7 +104,7 @@ struct CdmInfo {
 
 /// CEM forces per state (None where the strain window skips it).
 type CemForces = Vec<Option<Vec<ContactForce>>>;
-/// What CDM gave one state: forces, their spread over random orders (when asked for) and the
+/// What CDM gave one state: forces, their spread over re-drawn geometry (when asked for) and the
 /// solver's report.
 #[derive(Debug, Clone)]
 struct CdmState {
@@ -528,12 +527,12 @@ fn geometry(
 }
 
 /// Whether a grain has a position in its state (lost grains have none).
-fn is_found(g: &Grain) -> bool {
+pub(super) fn is_found(g: &Grain) -> bool {
     g.centre[0].is_finite() && g.centre[1].is_finite() && g.radius.is_finite()
 }
 
 /// Contacts among the grains with a position (lost grains are left out), in stable ids.
-fn contacts_of_found(
+pub(super) fn contacts_of_found(
     grains: &[Grain],
     walls: &Walls,
     e: &Experiment,
@@ -649,14 +648,9 @@ fn cdm_states(
                 .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
             let result = cdm::solve(&problem, &seed, &options)
                 .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
-            let zero = Seed::zero(g.contacts.len());
             let spread = match e.cdm.uncertainty_runs {
                 0 => None,
-                runs => Some(
-                    cdm::ensemble::sample(&problem, &zero, &options, runs, e.cdm.seed + 1)
-                        .map(|ensemble| member_spread(&ensemble.members, g.contacts.len()))
-                        .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?,
-                ),
+                runs => Some(uncertainty::force_spread(e, &problem, &options, runs, k)?),
             };
             let info = CdmInfo {
                 converged: result.status == CdmStatus::Converged,
@@ -692,7 +686,7 @@ fn cdm_states(
 }
 
 /// The CDM start of one state.
-fn warm_start(
+pub(super) fn warm_start(
     e: &Experiment,
     problem: &CdmProblem,
     cem: Option<&[ContactForce]>,
@@ -716,33 +710,6 @@ fn warm_start(
         forces,
         fixed: cdm::Fixed::Nothing,
     })
-}
-
-/// Standard deviation of fn and ft per contact over every member of an ensemble (the
-/// members that did not converge included: on measured geometry most stall near, not at, a
-/// static solution, and their scatter is still the indeterminacy the user must know about).
-fn member_spread(members: &[cdm::CdmResult], n: usize) -> Vec<ContactForce> {
-    let count = members.len().max(1) as f64;
-    (0..n)
-        .map(|c| {
-            let mean = |f: fn(&ContactForce) -> f64| {
-                members.iter().map(|m| f(&m.forces[c])).sum::<f64>() / count
-            };
-            let (m_n, m_t) = (mean(|f| f.fn_), mean(|f| f.ft));
-            let sd = |f: fn(&ContactForce) -> f64, m: f64| {
-                (members
-                    .iter()
-                    .map(|r| (f(&r.forces[c]) - m).powi(2))
-                    .sum::<f64>()
-                    / count)
-                    .sqrt()
-            };
-            ContactForce {
-                fn_: sd(|f| f.fn_, m_n),
-                ft: sd(|f| f.ft, m_t),
-            }
-        })
-        .collect()
 }
 
 fn parts_to_result(parts: Vec<CdmPart>, mut info: Vec<CdmInfo>) -> Option<CdmState> {

@@ -7,8 +7,9 @@
 //! biaxial test and an oedometric cycle, whose stress curves, equilibrium-distance CDF and
 //! force-chain map are the paper's Figs. 10-12 (drawn by the pipeline in its `plots/`).
 //!
-//! Beyond the paper: whether the CDM per-contact force uncertainty (the spread over random
-//! Gauss-Seidel orders, `fn_spread_n` of `contacts.csv`) predicts the actual error: the
+//! Beyond the paper: whether the CDM per-contact force uncertainty (the spread over solves on
+//! geometries re-drawn within the measurement error, `fn_spread_n` of `contacts.csv`,
+//! [`crate::pipeline::uncertainty`]) predicts the actual error: the
 //! contacts are ranked by spread and the error of each spread quartile is compared.
 //!
 //! The pipeline's settings are `pixels_campaign.toml` beside the scene TOMLs; the section
@@ -535,7 +536,7 @@ fn intro(md: &mut String, runs: &[(Run, Measured)]) {
          `config/validation/pixels_campaign.toml`; contacts below a gap of 1 % of the mean \
          radius; CEM incremental from the measured displacements as in a real test, k_n \
          calibrated on the machine's peak pressure; CDM from the {} start{}, at most {} \
-         sweeps, with {} extra random-order solutions from zero for the force spread on the \
+         sweeps, with {} extra solutions on re-drawn geometry for the force spread on the \
          biaxial test), scored against the truth.\n\n\
          | test | grains | pictures | pixel size | R_min | pipeline wall time |\n\
          |---|---|---|---|---|---|\n",
@@ -848,9 +849,11 @@ fn spread(
     runs: &[(Run, Measured)],
 ) -> anyhow::Result<()> {
     md.push_str(
-        "**Force uncertainty (beyond the paper).** Each state is solved again with random \
-         Gauss-Seidel orders (`cdm.uncertainty_runs` times); the standard deviation of fn over those solutions is \
-         `fn_spread_n` in `contacts.csv`. Does it say which forces to trust? Contacts ranked \
+        "**Force uncertainty (beyond the paper).** Each state is solved again \
+         `cdm.uncertainty_runs` times, each time on a geometry re-drawn within the measurement \
+         error (centres and radii moved so that a gap scatters by `gap_sigma_px`, contacts \
+         detected again, the same start, a random sweep order; `pipeline::uncertainty`); the \
+         standard deviation of fn over those solutions is `fn_spread_n` in `contacts.csv`. Does it say which forces to trust? Contacts ranked \
          by spread (both normalised by the state's mean true fn):\n\n\
          | test | contacts | Pearson r (spread, error) | error, lowest-spread quarter | error, highest-spread quarter | mean spread | mean error |\n\
          |---|---|---|---|---|---|---|\n",
@@ -884,15 +887,18 @@ fn spread(
         series.push((name.clone(), error_by_spread(&m.spread, 10)));
     }
     md.push_str(
-        "\nThe spread measures the indeterminacy of the forces on the network as detected \
-         (random orders reach different admissible solutions); it cannot see errors of the \
-         network itself (a missing grain, a spurious contact), so it ranks the errors only \
-         as far as they come from the indeterminacy, and it is far smaller than the error: a \
-         lower bound, not an error bar.\n",
+        "\nThe spread propagates the geometry's measurement error (which near pairs are \
+         contacts, the normals, the lever arms) and the indeterminacy the sweep order samples; \
+         it cannot see a grain detection missed or misplaced by more than the error, so it \
+         ranks the errors only as far as they come from those, and it is a lower bound, not an \
+         error bar (the mean spread against the mean error is in the table). Before it \
+         re-drew the geometry (random orders on the one detected network, associated flow) \
+         the biaxial test's spread was 0.0044 against an error of 0.47, with a Pearson r of \
+         0.053 and a quarter ratio of 1.03.\n",
     );
     let (path, fig) = ctx.figure(
         "pixels_spread_error.png",
-        "CDM force spread over random orders against the actual error, per spread decile",
+        "CDM force spread over re-drawn geometry against the actual error, per spread decile",
     )?;
     let xy: Vec<(Vec<f64>, Vec<f64>)> = series
         .iter()
@@ -936,7 +942,7 @@ fn spread(
         &path,
         &LineChart {
             title: "CDM from pixels: error against spread (deciles)",
-            x_label: "spread of fn over random orders / <fn_true>",
+            x_label: "spread of fn over re-drawn geometry / <fn_true>",
             y_label: "mean |fn - fn_true| / <fn_true>",
             series: lines,
             y_range: None,

@@ -1,0 +1,201 @@
+//! Per-contact CDM force uncertainty (beyond the paper): Monte-Carlo propagation of the
+//! geometry's measurement error.
+//!
+//! What makes a CDM force from pictures wrong is mostly the geometry it was solved on: a gap
+//! measured to about `gap_sigma_px` decides whether a near pair is a contact, and the normals
+//! and lever arms come from measured centres. A spread over random Gauss-Seidel orders on the
+//! one measured network sees none of that (on a network with no static solution the
+//! associated law ends at nearly the same forces from any order: 100x below the actual error
+//! on the 1852-grain pictures). So each member here re-draws the geometry within its error
+//! and solves it again as the main solve did:
+//! - every found grain's centre moves by N(0, s) along x and along y and its radius by
+//!   N(0, s), with s = gap_sigma / 2, so that a gap (two centres along the normal, two radii)
+//!   scatters by gap_sigma, the measured gap uncertainty of detection;
+//! - contacts are detected again with the experiment's threshold, so pairs near it come and go;
+//! - the member starts as the main solve does (a CEM start, whose forces belong to the main
+//!   network, starts from zero) and sweeps in a random order of its own;
+//! - its forces are mapped back to the main network by pair (a contact the member did not
+//!   find carries 0 there), and the spread is their standard deviation per contact.
+//!
+//! With `gap_sigma_px = 0` the geometry is not moved and only the sweep order varies, which
+//! samples the indeterminacy of a hyperstatic network from a zero start.
+
+use super::run::{PipelineError, contacts_of_found, is_found, stage_error, warm_start};
+use crate::config::Experiment;
+use crate::forces::cdm::{self, CdmOptions, CdmProblem, SweepOrder};
+use crate::frame::{Body, Contact, ContactForce, Grain};
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+use rand_pcg::Pcg64;
+use rayon::prelude::*;
+use std::collections::HashMap;
+
+/// Standard deviation of fn and ft per contact of `problem` over `runs` members, each solved
+/// on a geometry re-drawn within the measurement error (state `state`, for the seeds).
+pub fn force_spread(
+    e: &Experiment,
+    problem: &CdmProblem,
+    options: &CdmOptions,
+    runs: usize,
+    state: usize,
+) -> Result<Vec<ContactForce>, PipelineError> {
+    let sigma_m = e.cdm.gap_sigma_px.unwrap_or(0.0) * e.pixel_size_m;
+    let members: Vec<Vec<ContactForce>> = (0..runs)
+        .into_par_iter()
+        .map(|m| {
+            let seed = member_seed(e.cdm.seed, state, m);
+            let grains = redraw(problem.grains, 0.5 * sigma_m, seed);
+            let contacts = contacts_of_found(&grains, &problem.walls, e)?;
+            let member = CdmProblem {
+                grains: &grains,
+                contacts: &contacts,
+                ..*problem
+            };
+            let o = CdmOptions {
+                order: SweepOrder::Random { seed },
+                ..*options
+            };
+            let fail = |err: cdm::CdmError| stage_error("cdm")(format!("state {state}: {err}"));
+            let start = warm_start(e, &member, None).map_err(fail)?;
+            let result = cdm::solve(&member, &start, &o).map_err(fail)?;
+            Ok(on_network(problem.contacts, &contacts, &result.forces))
+        })
+        .collect::<Result<_, PipelineError>>()?;
+    Ok(standard_deviation(&members, problem.contacts.len()))
+}
+
+/// A seed per (run seed, state, member), far apart for neighbouring states and members.
+fn member_seed(seed: u64, state: usize, member: usize) -> u64 {
+    seed.wrapping_add(1)
+        .wrapping_add((state as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        .wrapping_add((member as u64).wrapping_mul(0xD1B5_4A32_D192_ED03))
+}
+
+/// The found grains moved by N(0, s) in x, y and radius (lost grains stay lost).
+fn redraw(grains: &[Grain], s: f64, seed: u64) -> Vec<Grain> {
+    if s <= 0.0 {
+        return grains.to_vec();
+    }
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let normal = Normal::new(0.0, s).expect("a positive finite standard deviation");
+    grains
+        .iter()
+        .map(|g| {
+            if !is_found(g) {
+                return *g;
+            }
+            Grain {
+                centre: [
+                    g.centre[0] + normal.sample(&mut rng),
+                    g.centre[1] + normal.sample(&mut rng),
+                ],
+                radius: g.radius + normal.sample(&mut rng),
+                theta: g.theta,
+            }
+        })
+        .collect()
+}
+
+/// A member's forces on the main network's contacts, matched by pair; 0 where the member
+/// found no such contact.
+fn on_network(main: &[Contact], member: &[Contact], forces: &[ContactForce]) -> Vec<ContactForce> {
+    let index: HashMap<(usize, Body), usize> = member
+        .iter()
+        .enumerate()
+        .map(|(k, c)| ((c.i, c.j), k))
+        .collect();
+    main.iter()
+        .map(|c| {
+            index
+                .get(&(c.i, c.j))
+                .map_or_else(ContactForce::default, |&k| forces[k])
+        })
+        .collect()
+}
+
+/// Standard deviation of fn and ft per contact over the members (population form).
+fn standard_deviation(members: &[Vec<ContactForce>], n: usize) -> Vec<ContactForce> {
+    let count = members.len().max(1) as f64;
+    (0..n)
+        .map(|c| {
+            let mean_n = members.iter().map(|m| m[c].fn_).sum::<f64>() / count;
+            let mean_t = members.iter().map(|m| m[c].ft).sum::<f64>() / count;
+            let var = |f: fn(&ContactForce) -> f64, mean: f64| {
+                members
+                    .iter()
+                    .map(|m| (f(&m[c]) - mean).powi(2))
+                    .sum::<f64>()
+                    / count
+            };
+            ContactForce {
+                fn_: var(|f| f.fn_, mean_n).sqrt(),
+                ft: var(|f| f.ft, mean_t).sqrt(),
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::{Vec2, WallSide};
+
+    fn disk(centre: Vec2, radius: f64) -> Grain {
+        Grain {
+            centre,
+            radius,
+            theta: 0.0,
+        }
+    }
+
+    #[test]
+    fn a_redrawn_gap_scatters_by_gap_sigma() {
+        // two disks 1 mm apart: the gap of each redraw, over many draws
+        let base = [disk([0.0, 0.0], 0.01), disk([0.021, 0.0], 0.01)];
+        let sigma = 1e-5;
+        let gaps: Vec<f64> = (0..4000)
+            .map(|k| {
+                let g = redraw(&base, 0.5 * sigma, k);
+                Contact::between_grains(0, &g[0], 1, &g[1]).gap
+            })
+            .collect();
+        let mean = gaps.iter().sum::<f64>() / gaps.len() as f64;
+        let sd = (gaps.iter().map(|g| (g - mean).powi(2)).sum::<f64>() / gaps.len() as f64).sqrt();
+        assert!((mean - 1e-3).abs() < 1e-6, "{mean}");
+        assert!((sd / sigma - 1.0).abs() < 0.05, "{sd}");
+        // nothing moves without an uncertainty, and a lost grain stays lost
+        assert_eq!(redraw(&base, 0.0, 3), base.to_vec());
+        let lost = [disk([f64::NAN, f64::NAN], f64::NAN)];
+        assert!(redraw(&lost, 1e-5, 3)[0].radius.is_nan());
+    }
+
+    #[test]
+    fn member_forces_map_by_pair_and_missing_contacts_carry_zero() {
+        let g = [
+            disk([0.0, 0.0], 0.01),
+            disk([0.02, 0.0], 0.01),
+            disk([0.0, 0.02], 0.01),
+        ];
+        let a = Contact::between_grains(0, &g[0], 1, &g[1]);
+        let b = Contact::between_grains(0, &g[0], 2, &g[2]);
+        let mut w = a;
+        w.j = Body::Wall(WallSide::Left);
+        let main = [a, b, w];
+        let member = [w, a];
+        let f = |x: f64| ContactForce { fn_: x, ft: -x };
+        let mapped = on_network(&main, &member, &[f(3.0), f(5.0)]);
+        assert_eq!(mapped, vec![f(5.0), ContactForce::default(), f(3.0)]);
+    }
+
+    #[test]
+    fn the_spread_is_the_population_standard_deviation_per_contact() {
+        let f = |n: f64, t: f64| ContactForce { fn_: n, ft: t };
+        let members = vec![
+            vec![f(1.0, 0.0), f(2.0, 1.0)],
+            vec![f(3.0, 0.0), f(2.0, -1.0)],
+        ];
+        let s = standard_deviation(&members, 2);
+        assert_eq!(s, vec![f(1.0, 0.0), f(0.0, 1.0)]);
+        assert_ne!(member_seed(1, 0, 1), member_seed(1, 1, 0));
+    }
+}

@@ -1,0 +1,57 @@
+//! The per-contact force spread of the pipeline (`pipeline::uncertainty`): solves on geometry
+//! re-drawn within the measurement error. On a hexagonal box: no spread without an error and
+//! with a determinate start, a spread that grows with the error, and contacts near the
+//! detection threshold that come and go.
+
+mod cdm_support;
+
+use cdm_support::hexagonal;
+use grainforce::config::Campaign;
+use grainforce::forces::cdm::CdmProblem;
+use grainforce::frame::ContactForce;
+use grainforce::pipeline::uncertainty::force_spread;
+use std::path::Path;
+
+const R: f64 = 0.005;
+/// 1e-5 m per px: R = 500 px.
+const PIXEL_M: f64 = 1e-5;
+
+fn experiment(gap_sigma_px: f64) -> grainforce::config::Experiment {
+    let text = format!(
+        "[[experiment]]\nname = \"a\"\nfolder = \"b\"\nmethods = [\"cdm\"]\n\
+         pixel_size_m = {PIXEL_M}\ncontacts = {{ gap_threshold = {{ px = 2.0 }} }}\n\
+         [experiment.cdm]\ngap_sigma_px = {gap_sigma_px}\n"
+    );
+    let c = Campaign::parse(&text, Path::new("t.toml")).unwrap();
+    c.experiments[0].clone()
+}
+
+fn mean_fn(spread: &[ContactForce]) -> f64 {
+    spread.iter().map(|s| s.fn_).sum::<f64>() / spread.len() as f64
+}
+
+fn spread(gap_sigma_px: f64, problem: &CdmProblem) -> Vec<ContactForce> {
+    let e = experiment(gap_sigma_px);
+    force_spread(&e, problem, &e.cdm.options(), 4, 0).unwrap()
+}
+
+#[test]
+fn the_spread_follows_the_geometry_error() {
+    // radii shrunk by up to 1e-3 R = 0.5 px: every contact gap within the 2 px threshold
+    let h = hexagonal(6, 6, R, 1e-3, 1e5, 3);
+    let p = h.problem();
+    let load = 1e5 * 2.0 * R * p.material.rod_length_m;
+    // the compatible start is unique on a fixed geometry: no error, no spread
+    let none = spread(0.0, &p);
+    assert_eq!(none.len(), h.contacts.len());
+    assert!(
+        none.iter().all(|s| s.fn_ < 1e-6 * load),
+        "{}",
+        mean_fn(&none)
+    );
+    // 0.07 px moves the normals a little; 3 px moves pairs across the 2 px threshold
+    let small = mean_fn(&spread(0.07, &p));
+    let large = mean_fn(&spread(3.0, &p));
+    assert!(small > 1e-6 * load && small < large, "{small} {large}");
+    assert!(large > 1e-2 * load, "{large}");
+}

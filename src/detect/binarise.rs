@@ -7,11 +7,12 @@
 //! a block of void never does, so the reduced picture is sharply two-level. Otsu's threshold
 //! (histogram at 16-bit resolution, so the full bit depth counts) or a fixed one cuts it; a
 //! morphological closing fills blocks that speckle covered entirely (without growing the grains'
-//! outline or filling pores between grains wider than the closing), and small holes left by
-//! large speckle clusters are filled (small enclosed background components: the pores of a
-//! packing are enclosed too, so the cap on their area matters). In a dense packing the pores
-//! are smaller than a closing or a block, so blocks mostly darker than the void level (plus 3
-//! noise sigma; the speckle is lighter than the void) are then cleared: the pores stay open.
+//! outline or filling pores between grains wider than the closing), and the holes left by
+//! large speckle clusters are filled: enclosed background components that hold no void block
+//! (a block mostly darker than the void level plus 3 noise sigma; the speckle is lighter than
+//! the void), whatever their size, or, if the void level is unknown, small ones only (the
+//! pores of a packing are enclosed too). In a dense packing the pores are smaller than a
+//! closing or a block, so the void blocks are then cleared: the pores stay open.
 //! A local mean (box smoothing) was tried first and rejected: it fills the pores of a dense
 //! packing and merges grains. Coordinates: coarse pixel (cx, cy) covers full-resolution
 //! pixels [cx f, (cx+1) f) x [cy f, (cy+1) f).
@@ -216,15 +217,18 @@ pub fn otsu(values: &[f32], inside: &[bool]) -> Option<f32> {
     best_t
 }
 
-/// Fill the holes of the mask: 4-connected background components of at most `max_area`
-/// pixels that touch neither the grid border nor the outside of `inside`. The area cap keeps
-/// the pores of a packing open: grains in contact enclose them, so they are holes of the union.
+/// Fill the holes of the mask: 4-connected background components that touch neither the grid
+/// border nor the outside of `inside`, and are either of at most `max_area` pixels or hold no
+/// pixel that `voids` marks (void blocks, [`void_blocks`]). Grains in contact enclose the pores
+/// of a packing, so these are holes of the union too: the area cap keeps the small ones open
+/// when the void level is unknown, and a pore always holds void while a hole punched in a
+/// grain's face by a speckle cluster, whatever its size, holds none.
 pub fn fill_holes(
     mask: &mut [bool],
     inside: &[bool],
-    width: usize,
-    height: usize,
+    (width, height): (usize, usize),
     max_area: usize,
+    voids: Option<&[bool]>,
 ) {
     let mut seen = vec![false; mask.len()];
     let mut component: Vec<usize> = Vec::new();
@@ -256,7 +260,8 @@ pub fn fill_holes(
                 }
             }
         }
-        if !open && component.len() <= max_area {
+        let speckle = || voids.is_some_and(|v| component.iter().all(|&k| !v[k]));
+        if !open && (component.len() <= max_area || speckle()) {
             for &k in &component {
                 mask[k] = true;
             }
@@ -362,10 +367,30 @@ mod tests {
             .collect();
         let inside = vec![true; w * h];
         let before = mask.clone();
-        fill_holes(&mut mask, &inside, w, h, 0);
+        fill_holes(&mut mask, &inside, (w, h), 0, None);
         assert_eq!(mask, before, "a hole larger than the cap was filled");
-        fill_holes(&mut mask, &inside, w, h, 1);
+        fill_holes(&mut mask, &inside, (w, h), 1, None);
         assert!(mask[2 * w + 2], "hole not filled");
         assert!(!mask[3 * w + 7], "open bay filled");
+    }
+
+    #[test]
+    fn holes_without_void_are_filled_whatever_their_size() {
+        // two 2-pixel holes: the left one holds a void block (a pore), the right one none
+        let rows = ["........", ".####...", ".#..####", ".####..#", "....####"];
+        let (w, h) = (8, 5);
+        let mut mask: Vec<bool> = rows
+            .iter()
+            .flat_map(|r| r.chars().map(|c| c == '#'))
+            .collect();
+        let inside = vec![true; w * h];
+        let mut voids = vec![false; w * h];
+        voids[2 * w + 2] = true;
+        fill_holes(&mut mask, &inside, (w, h), 1, Some(&voids));
+        assert!(!mask[2 * w + 2] && !mask[2 * w + 3], "pore filled");
+        assert!(
+            mask[3 * w + 5] && mask[3 * w + 6],
+            "speckle hole not filled"
+        );
     }
 }

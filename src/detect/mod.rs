@@ -3,8 +3,8 @@
 //! The paper's recipe (binarise, distance transform, one grain per maximum), made robust to the
 //! speckle and fast on 80-Mpixel pictures by splitting it in two:
 //! 1. a coarse pass ([`binarise`], [`distance`]): block maximum by the coarse factor, Otsu (or
-//!    fixed) threshold, closing and hole filling, pores (blocks mostly at the void level)
-//!    cleared, Euclidean distance transform, one
+//!    fixed) threshold, closing, holes without void filled (speckle clusters), pores (blocks
+//!    mostly at the void level) cleared, Euclidean distance transform, one
 //!    candidate per distance-map maximum (non-maximum suppression, minimum radius);
 //! 2. a local pass at full resolution ([`refine`]): a circle fitted to the gray-level rim of
 //!    each candidate, in parallel over grains.
@@ -277,33 +277,33 @@ fn coarse_mask(
     let mut mask: Vec<bool> = closed.iter().zip(&inside).map(|(&m, &i)| m && i).collect();
     // the pore between three touching disks of radius r has area (sqrt 3 - pi/2) r^2 = 0.16 r^2
     let max_hole = (0.1 * (opts.min_radius_px / f as f64).powi(2)).floor() as usize;
-    binarise::fill_holes(&mut mask, &inside, w, h, max_hole);
-    carve_pores(pic, &coarse.data, &inside, &mut mask, (w, t, f));
+    let pores = pore_blocks(pic, &coarse.data, &inside, (w, t, f));
+    let voids = pores.as_ref().map(|p| p.data.as_slice());
+    binarise::fill_holes(&mut mask, &inside, (w, h), max_hole, voids);
+    // clear the blocks that are mostly void: the closing and the block maximum fill the small
+    // pores of a dense packing, and without them grains in contact merge and the distance
+    // map's maxima fall between grains
+    for (m, p) in mask.iter_mut().zip(voids.into_iter().flatten()) {
+        *m &= !p;
+    }
     Ok((mask, w, h, t))
 }
 
-/// Clear the mask's blocks that are mostly void at full resolution (below the void level plus
-/// 3 noise sigma): the closing and the block maximum fill the small pores of a dense packing,
-/// and without them grains in contact merge and the distance map's maxima fall between grains.
-fn carve_pores(
+/// The blocks that are mostly void at full resolution (below the void level plus 3 noise
+/// sigma; the void level is read off the blocks under the threshold); None if no block is.
+fn pore_blocks(
     pic: &Picture,
     block_max: &[f32],
     inside: &[bool],
-    mask: &mut [bool],
     (w, t, f): (usize, f32, usize),
-) {
+) -> Option<binarise::Grid<bool>> {
     let dark: Vec<bool> = block_max
         .iter()
         .zip(inside)
         .map(|(&x, &i)| i && x <= t)
         .collect();
-    let Some((void, noise)) = binarise::void_level(pic, f, &dark, w) else {
-        return;
-    };
-    let pores = binarise::void_blocks(pic, f, void + 3.0 * noise.max(1e-3));
-    for (m, p) in mask.iter_mut().zip(&pores.data) {
-        *m &= !p;
-    }
+    let (void, noise) = binarise::void_level(pic, f, &dark, w)?;
+    Some(binarise::void_blocks(pic, f, void + 3.0 * noise.max(1e-3)))
 }
 
 /// Disks near `d` (whose rims could block its rays), excluding `d` itself.
@@ -549,6 +549,49 @@ mod tests {
         assert!(m.iter().all(|&(_, j)| det.grains[j].flags.trusted()));
         assert!(centre <= 0.05, "centre RMS {centre} px");
         assert!(radius <= 0.1, "radius RMS {radius} px");
+    }
+
+    /// Paint a speckle-gray disk (the renderer's blob level, 0.1) into a picture.
+    fn paint_blob(pic: &mut Picture, (u, v, r): (f64, f64, f64)) {
+        for row in (v - r).floor() as usize..(v + r).ceil() as usize {
+            for col in (u - r).floor() as usize..(u + r).ceil() as usize {
+                if (col as f64 + 0.5 - u).hypot(row as f64 + 0.5 - v) < r {
+                    pic.data[row * pic.width + col] = 0.1;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_large_speckle_cluster_inside_a_grain_is_not_a_pore() {
+        // a cluster of blobs covering 4 x 4 coarse blocks, well inside the rims, punches a
+        // hole in the block-maximum mask larger than a pore of the smallest grains: unless it
+        // is filled, the distance map's maximum moves off the centre, below the minimum radius
+        // on the small grain (not found)
+        let truth = [
+            [150.0, 150.0, 66.7],
+            [150.0 + 66.7 + 26.6, 150.0, 26.7],
+            [150.0, 150.0 + 66.7 + 39.9, 40.0],
+        ];
+        let (w, h) = (320usize, 320usize);
+        let mut pic = render(
+            &Scene::of_pixel_disks(&truth, w, h, 1e-4),
+            &RenderOptions::default(),
+        );
+        paint_blob(&mut pic, (150.0, 118.0, 9.0));
+        paint_blob(&mut pic, (243.4, 144.0, 8.0));
+        let opts = DetectOptions::default();
+        let det = detect(&pic, None, &opts).unwrap();
+        let m = matches(&truth, &det.grains);
+        assert_eq!(m.len(), truth.len(), "{:?}", det.grains);
+        for &(i, j) in &m {
+            let (g, t) = (&det.grains[j], truth[i]);
+            assert!(g.flags.trusted(), "{g:?}");
+            assert!(
+                (g.u - t[0]).hypot(g.v - t[1]) < 0.1 && (g.radius - t[2]).abs() < 0.1,
+                "{g:?} vs {t:?}"
+            );
+        }
     }
 
     #[test]

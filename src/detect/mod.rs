@@ -7,7 +7,9 @@
 //!    mostly at the void level) cleared, Euclidean distance transform, one
 //!    candidate per distance-map maximum (non-maximum suppression, minimum radius);
 //! 2. a local pass at full resolution ([`refine`]): a circle fitted to the gray-level rim of
-//!    each candidate, in parallel over grains.
+//!    each candidate, in parallel over grains;
+//! 3. a second look at the small candidates left unrefined ([`boxed`]): a grain boxed in by its
+//!    refined neighbours is the largest disk between them, refined from there.
 //!
 //! Radii may be snapped to known diameter classes. Grains cut by the picture border or by the
 //! walls (the region of interest) are flagged, as are grains whose rim could not be refined;
@@ -15,6 +17,7 @@
 //! (DESIGN.md section 3: pixel (c, r) has its centre at (c + 0.5, r + 0.5)).
 
 pub mod binarise;
+pub mod boxed;
 pub mod distance;
 pub mod refine;
 
@@ -196,7 +199,8 @@ pub struct DetectFlags {
     pub cut_by_border: bool,
     /// Part of the disk lies beyond the walls (more than 1 px).
     pub cut_by_wall: bool,
-    /// The rim could not be refined: centre and radius are the coarse estimates.
+    /// The rim could not be refined: centre and radius are the coarse estimates (or, for a
+    /// small grain, the disk its neighbours box in).
     pub unrefined: bool,
     /// The radius was snapped to a diameter class.
     pub snapped: bool,
@@ -439,6 +443,36 @@ fn deduplicate(mut est: Vec<Estimate>, min_radius: f64) -> Vec<Estimate> {
     kept
 }
 
+/// The grains that the estimates `kept` box in about the unrefined candidates `seeds` (see
+/// [`boxed`]), one per gap.
+fn boxed_in(
+    pic: &Picture,
+    mask: &boxed::CoarseMask,
+    kept: &[Estimate],
+    seeds: &[Estimate],
+    region: Option<&Region>,
+    params: &RayParams,
+    opts: &DetectOptions,
+) -> Vec<Estimate> {
+    let disks: Vec<Disk> = kept.iter().map(Estimate::disk).collect();
+    let found: Vec<Estimate> = seeds
+        .par_iter()
+        .filter_map(|s| {
+            let (coarse, fit) = boxed::boxed_grain(
+                pic,
+                mask,
+                s.coarse,
+                &disks,
+                region,
+                params,
+                opts.min_radius_px,
+            )?;
+            Some(Estimate { coarse, fit })
+        })
+        .collect();
+    deduplicate(found, opts.min_radius_px)
+}
+
 /// Refinement rounds against the refined neighbours: each frees the rays near contacts that
 /// the previous round's rims still blocked or biased (on the shipped sample the second round
 /// takes the centre error RMS from 0.089 to 0.056 px; a third changes it by < 0.001 px).
@@ -446,8 +480,9 @@ const NARROW_ROUNDS: usize = 2;
 
 /// Detect the grains of a picture; `region` (the inside of the walls) limits the search.
 /// `opts` must be valid ([`DetectOptions::validate`]). Candidates under twice the minimum
-/// radius whose rim cannot be refined are dropped (necks and pores of the coarse mask); larger
-/// ones are kept, flagged `unrefined`. Refinement rounds: the first
+/// radius whose rim cannot be refined are dropped (necks and pores of the coarse mask) unless
+/// their refined neighbours box a grain in there ([`boxed`]); larger ones are kept, flagged
+/// `unrefined`. Refinement rounds: the first
 /// against the coarse neighbours (wide band, wide clearance), then [`NARROW_ROUNDS`] against
 /// the refined ones (narrow band, 1 px clearance), which free the rays near contacts.
 pub fn detect(
@@ -492,9 +527,19 @@ pub fn detect(
             opts.min_radius_px,
         );
     }
-    // a small candidate whose rim shows no clean edge is a neck or pore of the coarse mask
-    second.retain(|e| e.fit.is_some() || e.coarse.r >= 2.0 * opts.min_radius_px);
-    let mut grains: Vec<DetectedGrain> = second
+    // a small candidate whose rim shows no clean edge is a neck or pore of the coarse mask,
+    // unless its refined neighbours box a grain in about it
+    let (mut kept, unrefined): (Vec<Estimate>, Vec<Estimate>) = second
+        .into_iter()
+        .partition(|e| e.fit.is_some() || e.coarse.r >= 2.0 * opts.min_radius_px);
+    let mask = boxed::CoarseMask {
+        data: &mask,
+        width: w,
+        factor: opts.coarse_factor,
+    };
+    let boxed = boxed_in(pic, &mask, &kept, &unrefined, region, &narrow, opts);
+    kept.extend(boxed);
+    let mut grains: Vec<DetectedGrain> = kept
         .iter()
         .map(|e| finish(pic, e.coarse, e.fit, region, opts))
         .collect();
@@ -589,6 +634,68 @@ mod tests {
             assert!(g.flags.trusted(), "{g:?}");
             assert!(
                 (g.u - t[0]).hypot(g.v - t[1]) < 0.1 && (g.radius - t[2]).abs() < 0.1,
+                "{g:?} vs {t:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn small_grains_boxed_in_by_their_neighbours_are_found() {
+        // two neighbourhoods of the 1852-grain pixel scene (kappa 1000, state 0), same ids
+        // (speckle patterns) and render settings: the first grain of each, R 26.7 px, touches
+        // four or five neighbours, and from its coarse estimate (3 px off, 2.7 px small) its
+        // rim shows too few clean edge points
+        let scenes: [&[(u64, [f64; 3])]; 2] = [
+            &[
+                (147, [160.219, 160.595, 26.667]),
+                (268, [147.549, 108.862, 26.667]),
+                (292, [242.420, 153.683, 26.667]),
+                (497, [181.797, 68.077, 26.667]),
+                (559, [198.553, 123.755, 26.667]),
+                (604, [109.031, 145.726, 26.667]),
+                (831, [91.050, 73.882, 40.000]),
+                (863, [247.545, 78.776, 40.000]),
+                (1317, [210.156, 219.433, 46.667]),
+                (1457, [116.854, 219.482, 46.667]),
+            ],
+            &[
+                (169, [160.302, 160.961, 26.667]),
+                (124, [282.123, 172.505, 26.667]),
+                (187, [192.070, 203.661, 26.667]),
+                (591, [229.100, 165.275, 26.667]),
+                (747, [47.683, 125.618, 26.667]),
+                (773, [239.566, 227.847, 26.667]),
+                (985, [113.196, 113.814, 40.000]),
+                (1243, [102.053, 205.426, 46.667]),
+                (1397, [198.419, 98.445, 46.667]),
+            ],
+        ];
+        let opts = DetectOptions {
+            min_radius_px: 20.0,
+            ..DetectOptions::default()
+        };
+        for grains in scenes {
+            let disks: Vec<[f64; 3]> = grains.iter().map(|g| g.1).collect();
+            let mut scene = Scene::of_pixel_disks(&disks, 320, 300, 1.5e-4);
+            for (g, &(id, _)) in scene.grains.iter_mut().zip(grains) {
+                g.id = id;
+            }
+            let pic = render(&scene, &RenderOptions::default());
+            let det = detect(&pic, None, &opts).unwrap();
+            let spurious = det
+                .grains
+                .iter()
+                .filter(|g| !disks.iter().any(|t| (g.u - t[0]).hypot(g.v - t[1]) < 1.0));
+            assert_eq!(spurious.count(), 0, "{:?}", det.grains);
+            let t = disks[0];
+            let g = det
+                .grains
+                .iter()
+                .find(|g| (g.u - t[0]).hypot(g.v - t[1]) < 1.0)
+                .unwrap_or_else(|| panic!("{t:?} not found in {:?}", det.grains));
+            assert!(g.flags.trusted(), "{g:?}");
+            assert!(
+                (g.u - t[0]).hypot(g.v - t[1]) < 0.3 && (g.radius - t[2]).abs() < 0.2,
                 "{g:?} vs {t:?}"
             );
         }

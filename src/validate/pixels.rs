@@ -731,13 +731,24 @@ fn reference_row(md: &mut String, checks: &mut Vec<Check>, biaxial: &Measured, r
     };
     let show = |x: Option<f64>| x.map_or("-".into(), number);
     let (r_md, r_px) = (md_geo.r_fn.unwrap_or(f64::NAN), px.r_fn.unwrap_or(f64::NAN));
+    let converged = biaxial
+        .states
+        .iter()
+        .filter(|s| s.cdm_converged == Some(true))
+        .count();
+    let states = biaxial.states.len();
     let verdict = if r_px >= r_md - 0.01 {
-        "as good as on the MD geometry: here the solver, not the pictures, sets the accuracy"
+        "as good as on the MD geometry: here the solver, not the pictures, sets the \
+         accuracy"
+            .to_string()
     } else {
-        "the difference is what detection, tracking and contact detection cost: an \
-         undetected grain leaves a hole in the force network and a misplaced one wrong \
-         contacts, so CDM finds no static solution and stalls short of it (`cdm_converged` \
-         false and the load error in `states.csv`)"
+        format!(
+            "the difference is what detection, tracking and contact detection cost (an \
+             undetected grain leaves a hole in the force network and a misplaced one wrong \
+             contacts; where no static solution exists on the detected network CDM stalls \
+             short of one and says so: here it converged on {converged} of {states} states, \
+             `cdm_converged` and the load error in `states.csv`)"
+        )
     };
     let _ = writeln!(
         md,
@@ -891,10 +902,8 @@ fn spread(
          contacts, the normals, the lever arms) and the indeterminacy the sweep order samples; \
          it cannot see a grain detection missed or misplaced by more than the error, so it \
          ranks the errors only as far as they come from those, and it is a lower bound, not an \
-         error bar (the mean spread against the mean error is in the table). Before it \
-         re-drew the geometry (random orders on the one detected network, associated flow) \
-         the biaxial test's spread was 0.0044 against an error of 0.47, with a Pearson r of \
-         0.053 and a quarter ratio of 1.03.\n",
+         error bar (the mean spread against the mean error is in the table; docs/STAGES.md \
+         compares it with the spread over random orders alone).\n",
     );
     let (path, fig) = ctx.figure(
         "pixels_spread_error.png",

@@ -59,6 +59,12 @@ fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
         let contacts = measured(&s, &format!("{test}: true contacts found, fraction"));
         assert!(contacts > 0.95, "{test}: contacts found {contacts}");
     }
+    // The spread over re-drawn geometry ranks the error (measured 1.69 on this scene).
+    let ranks = measured(
+        &s,
+        "biaxial: error of the highest-spread quarter over the lowest's",
+    );
+    assert!(ranks > 1.3, "spread quarter ratio {ranks}");
     let page = std::fs::read_to_string(dir.path().join("VALIDATION.md")).unwrap();
     for figure in [
         "pixels_biaxial_pearson.png",

@@ -65,7 +65,9 @@ fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
         "biaxial: error of the highest-spread quarter over the lowest's",
     );
     assert!(ranks > 1.3, "spread quarter ratio {ranks}");
-    let page = std::fs::read_to_string(dir.path().join("VALIDATION.md")).unwrap();
+    // only this section ran, so the page is the partial one beside the doc
+    assert_eq!(summary.doc, dir.path().join("VALIDATION.partial.md"));
+    let page = std::fs::read_to_string(&summary.doc).unwrap();
     for figure in [
         "pixels_biaxial_pearson.png",
         "pixels_oedometric_stress.png",

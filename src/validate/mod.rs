@@ -332,6 +332,7 @@ fn run_sections(
     let cache = profile.work.join("sections");
     std::fs::create_dir_all(&cache).map_err(|e| IoError::io(&cache, e))?;
     let mut done: Vec<(String, Result<Section, String>)> = Vec::new();
+    let mut missing: Vec<&str> = Vec::new();
     for &(name, f) in sections {
         let file = cache.join(format!("{name}.toml"));
         let wanted = opts.only.is_empty() || opts.only.iter().any(|o| o == name);
@@ -339,14 +340,36 @@ fn run_sections(
         let cached = if fresh { None } else { read_cached(&file) };
         let result = match cached {
             Some(s) => Ok(s),
-            None if !wanted => continue,
+            None if !wanted => {
+                missing.push(name);
+                continue;
+            }
             None => compute(&ctx, name, f, &file)?,
         };
         done.push((name.to_string(), result));
     }
     let page = render(&done, opts.quick);
-    atomic_write(&profile.doc, |w| w.write_all(page.as_bytes()))?;
-    Ok(summarise(&profile.doc, &done))
+    let doc = page_path(&profile.doc, &missing);
+    atomic_write(&doc, |w| w.write_all(page.as_bytes()))?;
+    Ok(summarise(&doc, &done))
+}
+
+/// Where the page goes: the profile's page when every section is on it; otherwise (`--only`
+/// in a work folder without the other sections' results) a `.partial.md` beside it, so that a
+/// complete page is never overwritten by a shorter one.
+fn page_path(doc: &Path, missing: &[&str]) -> PathBuf {
+    if missing.is_empty() {
+        return doc.to_path_buf();
+    }
+    let partial = doc.with_extension("partial.md");
+    eprintln!(
+        "validate: no result of section(s) {} in the work folder, so the page is written to {} \
+         and {} is left as it is (run without --only to compute every section)",
+        missing.join(", "),
+        partial.display(),
+        doc.display()
+    );
+    partial
 }
 
 /// Run one section, caching it when it succeeded.
@@ -603,6 +626,30 @@ mod tests {
         assert!(page.contains("the scene exploded"), "{page}");
         assert!(
             page.contains("## Good") && page.contains("**NO (regression)**"),
+            "{page}"
+        );
+    }
+
+    #[test]
+    fn a_page_missing_sections_never_replaces_the_complete_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = config_in(dir.path());
+        let secs: &[(&str, SectionFn)] = &[("a", good), ("b", regressed)];
+        let only_b = ValidateOptions {
+            only: vec!["b".into()],
+            ..ValidateOptions::default()
+        };
+        // nothing cached: --only b cannot show a, so the page goes beside the doc
+        let s = run_sections(&c, &only_b, secs).unwrap();
+        assert_eq!(s.doc, dir.path().join("V.partial.md"));
+        assert!(!dir.path().join("V.md").exists());
+        // every section computed once: --only b now rewrites the page with both
+        run_sections(&c, &ValidateOptions::default(), secs).unwrap();
+        let s = run_sections(&c, &only_b, secs).unwrap();
+        assert_eq!(s.doc, dir.path().join("V.md"));
+        let page = std::fs::read_to_string(&s.doc).unwrap();
+        assert!(
+            page.contains("## Good") && page.contains("## Regressed"),
             "{page}"
         );
     }

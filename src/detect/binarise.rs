@@ -273,6 +273,13 @@ pub fn fill_holes(
 mod tests {
     use super::*;
 
+    /// A mask drawn as text rows: `#` is grain.
+    fn mask_of(rows: &[&str]) -> Vec<bool> {
+        rows.iter()
+            .flat_map(|r| r.chars().map(|c| c == '#'))
+            .collect()
+    }
+
     #[test]
     fn block_max_takes_the_brightest_pixel_including_partial_blocks() {
         let pic = Picture {
@@ -361,10 +368,7 @@ mod tests {
             "..........",
         ];
         let (w, h) = (10, 5);
-        let mut mask: Vec<bool> = rows
-            .iter()
-            .flat_map(|r| r.chars().map(|c| c == '#'))
-            .collect();
+        let mut mask = mask_of(&rows);
         let inside = vec![true; w * h];
         let before = mask.clone();
         fill_holes(&mut mask, &inside, (w, h), 0, None);
@@ -379,10 +383,7 @@ mod tests {
         // two 2-pixel holes: the left one holds a void block (a pore), the right one none
         let rows = ["........", ".####...", ".#..####", ".####..#", "....####"];
         let (w, h) = (8, 5);
-        let mut mask: Vec<bool> = rows
-            .iter()
-            .flat_map(|r| r.chars().map(|c| c == '#'))
-            .collect();
+        let mut mask = mask_of(&rows);
         let inside = vec![true; w * h];
         let mut voids = vec![false; w * h];
         voids[2 * w + 2] = true;

@@ -61,7 +61,8 @@ pub fn force_spread(
             Ok(on_network(problem.contacts, &contacts, &result.forces))
         })
         .collect::<Result<_, PipelineError>>()?;
-    Ok(standard_deviation(&members, problem.contacts.len()))
+    let solutions: Vec<&[ContactForce]> = members.iter().map(Vec::as_slice).collect();
+    Ok(cdm::ensemble::moments(&solutions, problem.contacts.len()).1)
 }
 
 /// A seed per (run seed, state, member), far apart for neighbouring states and members.
@@ -109,28 +110,6 @@ fn on_network(main: &[Contact], member: &[Contact], forces: &[ContactForce]) -> 
             index
                 .get(&(c.i, c.j))
                 .map_or_else(ContactForce::default, |&k| forces[k])
-        })
-        .collect()
-}
-
-/// Standard deviation of fn and ft per contact over the members (population form).
-fn standard_deviation(members: &[Vec<ContactForce>], n: usize) -> Vec<ContactForce> {
-    let count = members.len().max(1) as f64;
-    (0..n)
-        .map(|c| {
-            let mean_n = members.iter().map(|m| m[c].fn_).sum::<f64>() / count;
-            let mean_t = members.iter().map(|m| m[c].ft).sum::<f64>() / count;
-            let var = |f: fn(&ContactForce) -> f64, mean: f64| {
-                members
-                    .iter()
-                    .map(|m| (f(&m[c]) - mean).powi(2))
-                    .sum::<f64>()
-                    / count
-            };
-            ContactForce {
-                fn_: var(|f| f.fn_, mean_n).sqrt(),
-                ft: var(|f| f.ft, mean_t).sqrt(),
-            }
         })
         .collect()
 }
@@ -188,14 +167,15 @@ mod tests {
     }
 
     #[test]
-    fn the_spread_is_the_population_standard_deviation_per_contact() {
-        let f = |n: f64, t: f64| ContactForce { fn_: n, ft: t };
-        let members = vec![
-            vec![f(1.0, 0.0), f(2.0, 1.0)],
-            vec![f(3.0, 0.0), f(2.0, -1.0)],
-        ];
-        let s = standard_deviation(&members, 2);
-        assert_eq!(s, vec![f(1.0, 0.0), f(0.0, 1.0)]);
+    fn members_of_neighbouring_states_draw_apart() {
         assert_ne!(member_seed(1, 0, 1), member_seed(1, 1, 0));
+        assert_ne!(
+            redraw_first(member_seed(1, 0, 0)),
+            redraw_first(member_seed(1, 0, 1))
+        );
+    }
+
+    fn redraw_first(seed: u64) -> Vec2 {
+        redraw(&[disk([0.0, 0.0], 0.01)], 1e-5, seed)[0].centre
     }
 }

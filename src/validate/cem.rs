@@ -1222,9 +1222,8 @@ fn damping_text(scenes: &[Scene], f: &FigureRuns) -> String {
     }
     t.push_str(
         "\nThe MD's dynamic states are the packing's own rearrangements (stick-slip), not a \
-         loading too fast: at kappa 10000 a biaxial loading 5x or 10x slower (inertial number \
-         2e-5 or 1e-5) leaves 64 states above 1e-2 instead of 293, and its worst avalanche is \
-         more violent (CEM's worst r_n 0.914 and 0.820; docs/STAGES.md, Forces).\n",
+         loading too fast: a slower biaxial loading leaves fewer of them but more violent \
+         ones (measured at kappa 10000 in docs/STAGES.md, Forces).\n",
     );
     t
 }

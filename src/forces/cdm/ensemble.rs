@@ -65,8 +65,9 @@ pub fn sample(
     })
 }
 
-/// Mean and standard deviation per contact of a set of solutions.
-fn moments(good: &[&[ContactForce]], n: usize) -> (Vec<ContactForce>, Vec<ContactForce>) {
+/// Mean and standard deviation per contact of a set of solutions (population form); zeros for
+/// an empty set.
+pub fn moments(good: &[&[ContactForce]], n: usize) -> (Vec<ContactForce>, Vec<ContactForce>) {
     let count = good.len().max(1) as f64;
     let mut mean = vec![ContactForce::default(); n];
     let mut spread = vec![ContactForce::default(); n];

@@ -200,7 +200,7 @@ pub enum WallMass {
 /// and radius RMS 0.03 px give sqrt(0.056^2 + 2 x 0.03^2) along a contact normal.
 pub const DEFAULT_GAP_SIGMA_PX: f64 = 0.07;
 
-/// Start of the CDM solution (default: compatible).
+/// Start of the CDM solution (default: overlaps).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WarmStart {
@@ -213,6 +213,10 @@ pub enum WarmStart {
     /// The static admissible forces of least complementary energy
     /// ([`crate::forces::cdm::compatible`]).
     Compatible,
+    /// The admissible forces closest to k_n x the measured overlaps, shrunk toward the
+    /// compatible forces as far as the gaps are noisy (`gap_sigma_px`;
+    /// [`crate::forces::cdm::overlaps`]).
+    Overlaps,
 }
 
 /// Non-smooth contact dynamics solver. A state is converged when all three tolerances hold.
@@ -243,10 +247,12 @@ pub struct Cdm {
     pub flow: crate::forces::cdm::FlowRule,
     pub wall_mass: WallMass,
     pub warm_start: WarmStart,
-    /// Standard deviation of the measured contact gaps (px) for the compatible start: a
-    /// detected contact whose gap is positive is softened by the probability that it is closed
-    /// (`forces::cdm::compatible`). Default [`DEFAULT_GAP_SIGMA_PX`]; 0 in the TOML gives None:
-    /// every detected contact counts fully.
+    /// Standard deviation of the measured contact gaps (px). The overlap start shrinks the
+    /// measured overlaps toward the compatible forces by how much of them this noise explains
+    /// (`forces::cdm::overlaps`); the compatible start softens a detected contact whose gap is
+    /// positive by the probability that it is closed (`forces::cdm::compatible`). Default
+    /// [`DEFAULT_GAP_SIGMA_PX`]; 0 in the TOML gives None: the gaps are taken as exact (the
+    /// overlaps fully trusted, every detected contact counting fully).
     pub gap_sigma_px: Option<f64>,
     /// Extra solutions per state on geometry re-drawn within `gap_sigma_px`, for the
     /// force-uncertainty estimate (0 = none; `pipeline::uncertainty`).
@@ -1106,7 +1112,7 @@ impl Ctx<'_> {
             wall_mass,
             warm_start: r
                 .warm_start
-                .map_or(WarmStart::Compatible, Spanned::into_inner),
+                .map_or(WarmStart::Overlaps, Spanned::into_inner),
             gap_sigma_px: Some(self.num(
                 &r.gap_sigma_px,
                 "cdm.gap_sigma_px",
@@ -1207,10 +1213,10 @@ pattern_ratio = 0.6
     }
 
     #[test]
-    fn the_cdm_start_defaults_to_compatible_and_its_gap_weighting_can_be_turned_off() {
+    fn the_cdm_start_defaults_to_overlaps_and_its_gap_uncertainty_can_be_turned_off() {
         let c = parse(BASE).unwrap();
         let a = &c.experiments[0].cdm;
-        assert_eq!(a.warm_start, WarmStart::Compatible);
+        assert_eq!(a.warm_start, WarmStart::Overlaps);
         assert_eq!(a.gap_sigma_px, Some(DEFAULT_GAP_SIGMA_PX));
         let off = format!("{BASE}\n[experiment.cdm]\nwarm_start = \"zero\"\ngap_sigma_px = 0.0\n");
         let b = &parse(&off).unwrap().experiments[1].cdm;

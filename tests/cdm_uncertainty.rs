@@ -32,7 +32,7 @@ fn mean_fn(spread: &[ContactForce]) -> f64 {
 
 fn spread(gap_sigma_px: f64, problem: &CdmProblem) -> Vec<ContactForce> {
     let e = experiment(gap_sigma_px);
-    force_spread(&e, problem, &e.cdm.options(), 4, 0).unwrap()
+    force_spread(&e, problem, &e.cdm.options(), 4, 0, None).unwrap()
 }
 
 #[test]

@@ -69,8 +69,9 @@ fn sample_run_writes_every_table_and_plot() {
         String::from_utf8_lossy(&score.stderr)
     );
     assert_eq!(rows(&dir.join("score.csv")), 12);
-    // The sample's CDM (compatible start, gap-weighted) against the truth: r_fn 0.87 over the
-    // states when this was written; the paper's zero start gives 0.81 here.
+    // The sample's CDM (the default start, measured overlaps shrunk by their noise) against the
+    // truth: r_fn 0.966 over the states when this was written; the compatible start gives 0.876
+    // and the paper's zero start 0.81 here.
     let mut rdr = csv::Reader::from_path(dir.join("score.csv")).unwrap();
     let h = rdr.headers().unwrap().clone();
     let col = |name: &str| h.iter().position(|x| x == name).unwrap();
@@ -82,5 +83,5 @@ fn sample_run_writes_every_table_and_plot() {
         .map(|r| r[r_fn].parse().unwrap())
         .collect();
     let mean = r.iter().sum::<f64>() / r.len() as f64;
-    assert!(r.len() == 6 && mean >= 0.85, "CDM r_fn {r:?}");
+    assert!(r.len() == 6 && mean >= 0.93, "CDM r_fn {r:?}");
 }

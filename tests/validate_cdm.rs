@@ -32,6 +32,26 @@ fn cdm_section_on_the_quick_scenes() {
         .collect();
     assert!(failed.is_empty(), "required checks failed: {failed:?}");
 
+    // The default start reads the measured overlaps: on soft and medium packings, with gaps
+    // off by the rendered pictures' error, it beats the compatible forces it shrinks toward.
+    for k in ["100", "1000"] {
+        let overlaps = measured(
+            &s,
+            &format!(
+                "kappa {k}: overlap start (the default), gaps off by the rendered pictures' error, mean normalised fn error"
+            ),
+        );
+        let compatible = measured(
+            &s,
+            &format!(
+                "kappa {k}: compatible start, isotropic state, mean normalised fn error (standard solver's)"
+            ),
+        );
+        assert!(
+            overlaps < 0.8 * compatible,
+            "kappa {k}: {overlaps} {compatible}"
+        );
+    }
     // Headline numbers: the zero start correlates better with stiffer packings (paper Fig. 4a),
     // fixing one part at the truth recovers the other (Fig. 5b), and the added contacts of
     // a 10 % over-detected network carry weak forces (Fig. 8).

@@ -100,6 +100,20 @@ struct CdmInfo {
     equilibrium_mean: f64,
     wall_load_error: f64,
     seconds: f64,
+    /// The overlap start's shrinkage and k_n (None for the other starts).
+    #[serde(default)]
+    overlap_beta: Option<f64>,
+    #[serde(default)]
+    overlap_kn_n_m: Option<f64>,
+}
+
+/// What the overlap start found in a state's measured overlaps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct OverlapTrust {
+    /// Shrinkage toward the compatible forces (0) or the overlaps (1).
+    pub beta: f64,
+    /// k_n calibrated from the overlaps on the machine's stress (N/m per rod).
+    pub kn_n_m: f64,
 }
 
 /// CEM forces per state (None where the strain window skips it).
@@ -644,13 +658,20 @@ fn cdm_states(
                 material,
             };
             let t0 = Instant::now();
-            let seed = warm_start(e, &problem, cem_forces[k].as_deref())
+            let (seed, trust) = warm_start(e, &problem, cem_forces[k].as_deref(), None)
                 .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
             let result = cdm::solve(&problem, &seed, &options)
                 .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
             let spread = match e.cdm.uncertainty_runs {
                 0 => None,
-                runs => Some(uncertainty::force_spread(e, &problem, &options, runs, k)?),
+                runs => Some(uncertainty::force_spread(
+                    e,
+                    &problem,
+                    &options,
+                    runs,
+                    k,
+                    trust.map(|t| t.beta),
+                )?),
             };
             let info = CdmInfo {
                 converged: result.status == CdmStatus::Converged,
@@ -659,6 +680,8 @@ fn cdm_states(
                 equilibrium_mean: result.residuals.equilibrium_mean,
                 wall_load_error: result.residuals.wall_load_error,
                 seconds: t0.elapsed().as_secs_f64(),
+                overlap_beta: trust.map(|t| t.beta),
+                overlap_kn_n_m: trust.map(|t| t.kn_n_m),
             };
             let parts: Vec<CdmPart> = result
                 .forces
@@ -685,13 +708,35 @@ fn cdm_states(
     out
 }
 
-/// The CDM start of one state.
+/// The CDM start of one state, and what the overlap start trusted (that start only; `beta`
+/// imposes a shrinkage instead of measuring it).
 pub(super) fn warm_start(
     e: &Experiment,
     problem: &CdmProblem,
     cem: Option<&[ContactForce]>,
-) -> Result<Seed, cdm::CdmError> {
+    beta: Option<f64>,
+) -> Result<(Seed, Option<OverlapTrust>), cdm::CdmError> {
     use config::WarmStart;
+    let gap_sigma_m = e.cdm.gap_sigma_px.map(|px| px * e.pixel_size_m);
+    if e.cdm.warm_start == WarmStart::Overlaps {
+        let o = cdm::overlaps::OverlapOptions {
+            compatible: Default::default(),
+            gap_sigma_m: gap_sigma_m.unwrap_or(0.0),
+            noise_draws: OVERLAP_NOISE_DRAWS,
+            seed: e.cdm.seed,
+            beta,
+        };
+        let est = cdm::overlaps::overlap_forces(problem, &o)?;
+        let seed = Seed {
+            forces: est.forces,
+            fixed: cdm::Fixed::Nothing,
+        };
+        let trust = OverlapTrust {
+            beta: est.beta,
+            kn_n_m: est.kn_n_m,
+        };
+        return Ok((seed, Some(trust)));
+    }
     let forces = match (e.cdm.warm_start, cem) {
         (WarmStart::Cem, Some(f)) => f.to_vec(),
         (WarmStart::Elastic, _) => {
@@ -699,18 +744,25 @@ pub(super) fn warm_start(
         }
         (WarmStart::Compatible, _) => {
             let o = cdm::compatible::CompatibleOptions {
-                gap_sigma_m: e.cdm.gap_sigma_px.map(|px| px * e.pixel_size_m),
+                gap_sigma_m,
                 ..Default::default()
             };
             cdm::compatible::compatible_forces(problem, &o)?.forces
         }
-        (WarmStart::Zero | WarmStart::Cem, _) => return Ok(Seed::zero(problem.contacts.len())),
+        (WarmStart::Zero | WarmStart::Cem | WarmStart::Overlaps, _) => {
+            return Ok((Seed::zero(problem.contacts.len()), None));
+        }
     };
-    Ok(Seed {
+    let seed = Seed {
         forces,
         fixed: cdm::Fixed::Nothing,
-    })
+    };
+    Ok((seed, None))
 }
+
+/// Geometries re-drawn per state to measure how much of the overlap start is gap noise: each
+/// costs one compatible solve, and two put the shrinkage within a few per cent.
+const OVERLAP_NOISE_DRAWS: usize = 2;
 
 fn parts_to_result(parts: Vec<CdmPart>, mut info: Vec<CdmInfo>) -> Option<CdmState> {
     let spread = parts
@@ -876,6 +928,8 @@ fn state_rows(
                 cdm_impulse_change: cdm.map(|s| s.info.impulse_change),
                 cdm_load_error: cdm.map(|s| s.info.wall_load_error),
                 cdm_converged: cdm.map(|s| s.info.converged),
+                cdm_overlap_beta: cdm.and_then(|s| s.info.overlap_beta),
+                cdm_overlap_kn_n_m: cdm.and_then(|s| s.info.overlap_kn_n_m),
                 equilibrium_mean_cem: cem_eq.map(|m| m.0),
                 equilibrium_max_cem: cem_eq.map(|m| m.1),
                 equilibrium_mean_cdm: cdm_eq.map(|m| m.0),

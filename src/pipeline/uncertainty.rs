@@ -13,31 +13,32 @@
 //!   scatters by gap_sigma, the measured gap uncertainty of detection;
 //! - contacts are detected again with the experiment's threshold, so pairs near it come and go;
 //! - the member starts as the main solve does (a CEM start, whose forces belong to the main
-//!   network, starts from zero) and sweeps in a random order of its own;
+//!   network, starts from zero; an overlap start takes its own re-drawn overlaps with the main
+//!   solve's shrinkage) and sweeps in a random order of its own;
 //! - its forces are mapped back to the main network by pair (a contact the member did not
 //!   find carries 0 there), and the spread is their standard deviation per contact.
 //!
 //! With `gap_sigma_px = 0` the geometry is not moved and only the sweep order varies, which
 //! samples the indeterminacy of a hyperstatic network from a zero start.
 
-use super::run::{PipelineError, contacts_of_found, is_found, stage_error, warm_start};
+use super::run::{PipelineError, contacts_of_found, stage_error, warm_start};
 use crate::config::Experiment;
+use crate::forces::cdm::overlaps::redraw;
 use crate::forces::cdm::{self, CdmOptions, CdmProblem, SweepOrder};
-use crate::frame::{Body, Contact, ContactForce, Grain};
-use rand::SeedableRng;
-use rand_distr::{Distribution, Normal};
-use rand_pcg::Pcg64;
+use crate::frame::{Body, Contact, ContactForce};
 use rayon::prelude::*;
 use std::collections::HashMap;
 
 /// Standard deviation of fn and ft per contact of `problem` over `runs` members, each solved
-/// on a geometry re-drawn within the measurement error (state `state`, for the seeds).
+/// on a geometry re-drawn within the measurement error (state `state`, for the seeds); an
+/// overlap start keeps the main solve's shrinkage `overlap_beta`.
 pub fn force_spread(
     e: &Experiment,
     problem: &CdmProblem,
     options: &CdmOptions,
     runs: usize,
     state: usize,
+    overlap_beta: Option<f64>,
 ) -> Result<Vec<ContactForce>, PipelineError> {
     let sigma_m = e.cdm.gap_sigma_px.unwrap_or(0.0) * e.pixel_size_m;
     let members: Vec<Vec<ContactForce>> = (0..runs)
@@ -56,7 +57,7 @@ pub fn force_spread(
                 ..*options
             };
             let fail = |err: cdm::CdmError| stage_error("cdm")(format!("state {state}: {err}"));
-            let start = warm_start(e, &member, None).map_err(fail)?;
+            let (start, _) = warm_start(e, &member, None, overlap_beta).map_err(fail)?;
             let result = cdm::solve(&member, &start, &o).map_err(fail)?;
             Ok(on_network(problem.contacts, &contacts, &result.forces))
         })
@@ -70,31 +71,6 @@ fn member_seed(seed: u64, state: usize, member: usize) -> u64 {
     seed.wrapping_add(1)
         .wrapping_add((state as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
         .wrapping_add((member as u64).wrapping_mul(0xD1B5_4A32_D192_ED03))
-}
-
-/// The found grains moved by N(0, s) in x, y and radius (lost grains stay lost).
-fn redraw(grains: &[Grain], s: f64, seed: u64) -> Vec<Grain> {
-    if s <= 0.0 {
-        return grains.to_vec();
-    }
-    let mut rng = Pcg64::seed_from_u64(seed);
-    let normal = Normal::new(0.0, s).expect("a positive finite standard deviation");
-    grains
-        .iter()
-        .map(|g| {
-            if !is_found(g) {
-                return *g;
-            }
-            Grain {
-                centre: [
-                    g.centre[0] + normal.sample(&mut rng),
-                    g.centre[1] + normal.sample(&mut rng),
-                ],
-                radius: g.radius + normal.sample(&mut rng),
-                theta: g.theta,
-            }
-        })
-        .collect()
 }
 
 /// A member's forces on the main network's contacts, matched by pair; 0 where the member
@@ -117,7 +93,7 @@ fn on_network(main: &[Contact], member: &[Contact], forces: &[ContactForce]) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frame::{Vec2, WallSide};
+    use crate::frame::{Grain, Vec2, WallSide};
 
     fn disk(centre: Vec2, radius: f64) -> Grain {
         Grain {

@@ -41,6 +41,14 @@ pub struct StateRow {
     pub cdm_impulse_change: Option<f64>,
     pub cdm_load_error: Option<f64>,
     pub cdm_converged: Option<bool>,
+    /// The overlap start's shrinkage: how far the measured overlaps were trusted (0 = not at
+    /// all, the compatible forces; 1 = fully). Empty for the other starts.
+    #[serde(default)]
+    pub cdm_overlap_beta: Option<f64>,
+    /// The k_n the overlap start calibrated from the measured overlaps on the machine's stress
+    /// (N/m per rod): a contact stiffness measured from the pictures. Empty for other starts.
+    #[serde(default)]
+    pub cdm_overlap_kn_n_m: Option<f64>,
     /// Mean and max over grains of |F_i| / <f_n>.
     pub equilibrium_mean_cem: Option<f64>,
     pub equilibrium_max_cem: Option<f64>,

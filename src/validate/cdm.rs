@@ -18,6 +18,7 @@ use crate::contacts::{Perturbed, add_contacts, remove_contacts, remove_loosest_c
 use crate::forces::cdm::compatible::{CompatibleOptions, compatible_forces};
 use crate::forces::cdm::elastic::{ElasticOptions, elastic_network};
 use crate::forces::cdm::ensemble::{Ensemble, sample};
+use crate::forces::cdm::overlaps::{OverlapOptions, overlap_forces, rebuild, redraw};
 use crate::forces::cdm::start::{combine, history};
 use crate::forces::cdm::{
     CdmOptions, CdmProblem, CdmResult, CdmStatus, Fixed, FlowRule, Material, Residuals, Seed,
@@ -58,7 +59,7 @@ const STANDARD: [(f64, f64, f64); 3] = [(0.78, 0.69, 0.30), (0.88, 0.79, 0.23), 
 /// zero; the aim is at least 10x faster, so a converged state from zero within this (ms).
 const SPEED_TARGET_MS: f64 = 15_000.0 / 10.0;
 
-/// k_t / k_n of the compatible start (grainforce's default).
+/// k_t / k_n of the compatible start (grainforce's default, also inside the overlap start).
 const DEFAULT_RATIO: f64 = 0.5;
 
 /// Issue 4's target for a start or selection rule that uses no truth: mean error.
@@ -466,12 +467,29 @@ enum Start {
     /// exactly) with this k_t / k_n, then CDM from them.
     Compatible(f64),
     /// Reference only: k_n x overlap, the CEM normals of a simulation (pictures cannot give
-    /// overlaps).
+    /// exact overlaps).
     Overlap,
+    /// The overlap start (grainforce's default) on the geometry as pictures measure it: every
+    /// centre and radius moved by N(0, sigma / 2), so each gap is off by sigma (m), the
+    /// pipeline's gap uncertainty at a camera's pixel; its overlaps shrunk by that noise.
+    MeasuredOverlaps(f64),
 }
 
+/// The gap uncertainty the pipeline assumes (`cdm.gap_sigma_px`; detection measured 0.061 px
+/// on the rendered pictures, section 4).
+const GAP_SIGMA_PX: f64 = 0.07;
+/// Pixel of the rendered pictures of section 4 (config/validation/pixels_kappa1000.toml).
+const RENDERED_PIXEL_M: f64 = 1.5e-4;
+/// Pixel of the real set-up at 80 Mpixel (the MD scenes' camera).
+const CAMPAIGN_PIXEL_M: f64 = 5.6e-5;
+/// The overlap start at the rendered pictures' gap error: the row that competes, and the one
+/// studied on wrong networks.
+const MEASURED_DEFAULT: Start = Start::MeasuredOverlaps(GAP_SIGMA_PX * RENDERED_PIXEL_M);
+/// Seed of the measured geometry of [`Start::MeasuredOverlaps`].
+const MEASURED_SEED: u64 = 7;
+
 impl Start {
-    const TABLE: [Start; 12] = [
+    const TABLE: [Start; 14] = [
         Start::Zero,
         Start::ZeroAssociated,
         Start::ZeroSor,
@@ -484,6 +502,8 @@ impl Start {
         Start::Compatible(0.25),
         Start::Compatible(1.0),
         Start::Overlap,
+        MEASURED_DEFAULT,
+        Start::MeasuredOverlaps(GAP_SIGMA_PX * CAMPAIGN_PIXEL_M),
     ];
 
     fn label(self) -> String {
@@ -500,12 +520,18 @@ impl Start {
                 "least complementary energy (compatible)".into()
             }
             Start::Compatible(r) => format!("compatible, k_t/k_n {}", number(r)),
-            Start::Overlap => "reference: k_n x overlap (needs overlaps)".into(),
+            Start::Overlap => "reference: k_n x overlap (needs exact overlaps)".into(),
+            Start::MeasuredOverlaps(sigma) => format!(
+                "measured overlaps (default), gaps off by {} um ({} px at {} mm pixels)",
+                number(sigma * 1e6),
+                number(GAP_SIGMA_PX),
+                number(sigma / GAP_SIGMA_PX * 1e3)
+            ),
         }
     }
 
-    /// Solve a problem on any network from this start: zero (either flow rule) or compatible
-    /// only (the other starts are studied on the true network, [`Start::run`]).
+    /// Solve a problem on any network from this start: zero (either flow rule), compatible or
+    /// measured overlaps only (the other starts are studied on the true network, [`Start::run`]).
     fn solve_network(self, p: &CdmProblem, o: &CdmOptions) -> anyhow::Result<Run> {
         match self {
             Start::ZeroAssociated => solve_run(
@@ -532,6 +558,31 @@ impl Start {
                     solve_run(p, &seed, o)
                 },
             ),
+            Start::MeasuredOverlaps(sigma) => {
+                let (grains, contacts) = measured(p, sigma, MEASURED_SEED);
+                let p = CdmProblem {
+                    grains: &grains,
+                    contacts: &contacts,
+                    ..*p
+                };
+                let options = OverlapOptions {
+                    compatible: CompatibleOptions::default(),
+                    gap_sigma_m: sigma,
+                    noise_draws: 2,
+                    seed: MEASURED_SEED + 1,
+                    beta: None,
+                };
+                timed_with(
+                    || Ok(overlap_forces(&p, &options)?.forces),
+                    |forces| {
+                        let seed = Seed {
+                            forces,
+                            fixed: Fixed::Nothing,
+                        };
+                        solve_run(&p, &seed, o)
+                    },
+                )
+            }
             _ => solve_run(p, &Seed::zero(p.contacts.len()), o),
         }
     }
@@ -546,6 +597,9 @@ impl Start {
     fn competes(self) -> bool {
         match self {
             Start::Compatible(r) => r == DEFAULT_RATIO,
+            // the finer camera's row is a sensitivity: its gap error in pixels is assumed, not
+            // measured at that pixel
+            Start::MeasuredOverlaps(_) => self == MEASURED_DEFAULT,
             s => !s.uses_truth(),
         }
     }
@@ -600,8 +654,17 @@ impl Start {
                     .collect();
                 solve_run(&p, &free(f), o)
             }
+            Start::MeasuredOverlaps(_) => self.solve_network(&p, o),
         }
     }
+}
+
+/// A network on its geometry as pictures measure it: centres and radii moved by
+/// N(0, sigma / 2), every contact rebuilt from them (normals, points and gaps move).
+fn measured(p: &CdmProblem, sigma: f64, seed: u64) -> (Vec<Grain>, Vec<Contact>) {
+    let grains = redraw(p.grains, 0.5 * sigma, seed);
+    let contacts = rebuild(p.contacts, &grains, &p.walls);
+    (grains, contacts)
 }
 
 /// A run whose start is computed first (its time counted in the run's).
@@ -714,6 +777,7 @@ fn perturbations(case: &Case, plan: &Plan) -> anyhow::Result<Vec<Perturbation>> 
             Start::Zero,
             Start::ZeroAssociated,
             Start::Compatible(DEFAULT_RATIO),
+            MEASURED_DEFAULT,
         ] {
             jobs.push((p, Wrong::Added, start));
             jobs.push((-p, Wrong::Loosest, start));
@@ -1739,6 +1803,14 @@ fn contacts_part(
                     true,
                     false,
                 ),
+                curve(
+                    "by threshold, overlap start (default)",
+                    MEASURED_DEFAULT,
+                    false,
+                    r_n0_of(MEASURED_DEFAULT),
+                    false,
+                    false,
+                ),
             ]
         })
         .collect();
@@ -1759,8 +1831,9 @@ fn contacts_part(
         "\nIsotropic state, zero start unless said. By threshold: the nearest non-contacts added \
          (a larger detection threshold) or the loosest contacts removed (a smaller one), as in \
          the paper; at random: random contacts removed (mean of {} trials). The compatible start \
-         (least complementary energy, then CDM) and the zero start with the associated flow rule \
-         are shown by threshold too. r_n is on the contacts \
+         (least complementary energy, then CDM), the zero start with the associated flow rule and \
+         the default overlap start (on the geometry re-drawn with the rendered pictures' gap \
+         error, every contact of the wrong network rebuilt on it) are shown by threshold too. r_n is on the contacts \
          common to both networks, against the truth; non-converged solves are counted, not \
          dropped.\n\n\
          | kappa | wrong contacts | {} | not converged | breakdown (first change > {RN_TOLERANCE}) |\n|---|---|{}---|---|\n",
@@ -1939,7 +2012,7 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
             .iter()
             .position(|s| *s == Start::Compatible(DEFAULT_RATIO));
         if let Some(run) = at.map(|i| &r.starts[k][i]) {
-            converged_checks(case, k, "compatible start (the default)", run, checks);
+            converged_checks(case, k, "compatible start", run, checks);
         }
         let at = Start::TABLE
             .iter()
@@ -1953,6 +2026,24 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
                 if run.all_converged() { run.ms } else { f64::INFINITY },
                 Limit::AtMost(SPEED_TARGET_MS),
             ));
+        }
+        if let Some(run) = Start::TABLE
+            .iter()
+            .position(|s| *s == MEASURED_DEFAULT)
+            .map(|i| &r.starts[k][i])
+        {
+            let e = score_forces(&run.forces, truth).error_mean;
+            checks.push(
+                Check::target(
+                    format!(
+                        "kappa {}: overlap start (the default), gaps off by the rendered pictures' error, mean normalised fn error",
+                        number(case.kappa)
+                    ),
+                    if run.solved() { e } else { f64::INFINITY },
+                    Limit::AtMost(TARGET_ERROR[k]),
+                )
+                .paper(number(PAPER_ERROR[k].0)),
+            );
         }
         if let Some((e, s)) = best {
             checks.push(
@@ -1971,8 +2062,14 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
     }
     md.push_str(
         "\nThe issue's targets (mean error 0.22 / 0.15 / 0.12 without truth) are in the checks \
-         table; the reference start k_n x overlap shows how much an elastic length scale would \
-         help, but pictures do not give overlaps.\n\n",
+         table. The reference start k_n x overlap uses the exact MD overlaps. The measured-overlap \
+         rows (grainforce's default start) see the geometry as pictures do: every centre and \
+         radius moved by N(0, sigma / 2), so each gap is off by sigma; k_n is calibrated from \
+         the overlaps on the machine's stress, and the overlaps' self-stress is shrunk toward \
+         the compatible forces by the share of it that re-drawn gap noise explains \
+         (docs/STAGES.md, Forces). At the rendered pictures' pixel (the row that competes) the \
+         gap error is what detection measures in section 4; at the 80-Mpixel camera's pixel the \
+         same error in pixels is assumed, not measured.\n\n",
     );
 }
 

@@ -471,6 +471,8 @@ struct Measured {
     score: ScoreSummary,
     spread: Vec<SpreadError>,
     states: Vec<crate::report::states::StateRow>,
+    /// The MD's k_n (N/m per rod), for the k_n the overlap start calibrates.
+    md_kn: f64,
 }
 
 fn measure(run: &Run) -> anyhow::Result<Measured> {
@@ -484,6 +486,10 @@ fn measure(run: &Run) -> anyhow::Result<Measured> {
         score: crate::score::score(&run.results, &truth)?,
         spread: spread_errors(&contacts, &truth_contacts, &grains, &truth_grains),
         states: read_csv(&run.results.join("states.csv"))?,
+        md_kn: SynthConfig::load(&run.scene.join("synth.toml"))?
+            .toml
+            .contact
+            .k_n_n_per_m,
     })
 }
 
@@ -523,6 +529,7 @@ fn start_name(start: WarmStart) -> &'static str {
         WarmStart::Cem => "CEM",
         WarmStart::Elastic => "elastic network",
         WarmStart::Compatible => "compatible (least complementary energy)",
+        WarmStart::Overlaps => "measured overlaps, shrunk by their noise",
     }
 }
 
@@ -541,12 +548,17 @@ fn intro(md: &mut String, runs: &[(Run, Measured)]) {
          | test | grains | pictures | pixel size | R_min | pipeline wall time |\n\
          |---|---|---|---|---|---|\n",
         start_name(cdm.warm_start),
-        cdm.gap_sigma_px
-            .map(|g| format!(
+        match (cdm.warm_start, cdm.gap_sigma_px) {
+            (WarmStart::Compatible, Some(g)) => format!(
                 " (contacts weighed by their measured gap, sigma {} px)",
                 number(g)
-            ))
-            .unwrap_or_default(),
+            ),
+            (WarmStart::Overlaps, Some(g)) => format!(
+                " (gap error sigma {} px; the shrinkage per state is in `cdm_overlap_beta`)",
+                number(g)
+            ),
+            _ => String::new(),
+        },
         cdm.max_sweeps,
         cdm.uncertainty_runs
     );
@@ -761,6 +773,25 @@ fn reference_row(md: &mut String, checks: &mut Vec<Check>, biaxial: &Measured, r
         show(md_geo.stress_error),
         show(px.r_fn)
     );
+    let range = |f: fn(&crate::report::states::StateRow) -> Option<f64>| {
+        let v: Vec<f64> = biaxial.states.iter().filter_map(f).collect();
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        (!v.is_empty()).then(|| (v.iter().sum::<f64>() / v.len() as f64, lo, hi))
+    };
+    if let (Some((beta, lo, hi)), Some((_, kn_lo, kn_hi))) = (
+        range(|s| s.cdm_overlap_beta),
+        range(|s| s.cdm_overlap_kn_n_m),
+    ) {
+        let _ = writeln!(
+            md,
+            "The overlap start trusted the overlaps measured on the pictures with a shrinkage \
+             beta of {beta:.2} on average over the biaxial states ({lo:.2}-{hi:.2}; 0 would be \
+             the compatible forces, 1 the overlaps fully), and calibrated k_n from them at \
+             {kn_lo:.3e}-{kn_hi:.3e} N/m (`cdm_overlap_kn_n_m`; the MD's k_n is {:.3e}).\n",
+            biaxial.md_kn
+        );
+    }
     checks.push(Check::target(
         "biaxial: CDM r_n from pixels within 0.05 of r_n on the MD geometry (difference)",
         r_md - r_px,

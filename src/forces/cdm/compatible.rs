@@ -170,7 +170,7 @@ fn state(rows: &[Row], f_ext: &[f64], u: &[f64]) -> State {
     let mut modes = Vec::with_capacity(rows.len());
     for r in rows {
         let (dn, dt) = r.delta(u);
-        let (f, mode) = project(r, (-dn, -dt));
+        let (f, mode) = project(r, (r.preload - dn, -dt));
         potential += energy(r, &f, mode);
         r.add_transpose(&mut residual, f.fn_, f.ft);
         forces.push(f);
@@ -309,6 +309,33 @@ pub fn compatible_forces(
     problem: &CdmProblem,
     options: &CompatibleOptions,
 ) -> Result<Compatible, CdmError> {
+    solve(problem, options, None)
+}
+
+/// The same selection with springs that already carry `preload_n[c]` (N per rod, k_n x the
+/// measured overlap) at the measured geometry: the admissible forces closest, in
+/// complementary energy, to those elastic forces (what [`super::overlaps`] builds on). With
+/// zero preloads this is [`compatible_forces`].
+pub fn compatible_with_preload(
+    problem: &CdmProblem,
+    options: &CompatibleOptions,
+    preload_n: &[f64],
+) -> Result<Compatible, CdmError> {
+    if preload_n.len() != problem.contacts.len() || preload_n.iter().any(|p| !p.is_finite()) {
+        return Err(CdmError::Setting(format!(
+            "compatible forces: {} finite preloads needed, one per contact, {} given",
+            problem.contacts.len(),
+            preload_n.len()
+        )));
+    }
+    solve(problem, options, Some(preload_n))
+}
+
+fn solve(
+    problem: &CdmProblem,
+    options: &CompatibleOptions,
+    preload_n: Option<&[f64]>,
+) -> Result<Compatible, CdmError> {
     if !(options.tangential_ratio > 0.0 && options.tolerance > 0.0) {
         return Err(CdmError::Setting(
             "compatible forces: the tangential ratio and the tolerance must be > 0".into(),
@@ -319,13 +346,20 @@ pub fn compatible_forces(
     if let Some(sigma) = options.gap_sigma_m {
         weigh_by_gap(&mut rows, problem, sigma)?;
     }
+    if let Some(p) = preload_n {
+        for (r, p) in rows.iter_mut().zip(p) {
+            r.preload = *p;
+        }
+    }
     let f_ext = loads(problem, dofs);
     let shift = tangent_shift(&rows, dofs);
-    // The Newton start: the linear network, every spring stuck.
+    // The Newton start: the linear network, every spring stuck, balancing what the loads and
+    // the preloads leave out of balance at the measured geometry.
     let stuck = vec![Mode::Stick; rows.len()];
-    let mut u = newton_step(&rows, &stuck, &shift, &f_ext, 1e-10, options.max_cg).0;
-    let norm = dot(&f_ext, &f_ext).sqrt().max(f64::MIN_POSITIVE);
+    let at_rest = state(&rows, &f_ext, &vec![0.0; dofs]).residual;
+    let mut u = newton_step(&rows, &stuck, &shift, &at_rest, 1e-10, options.max_cg).0;
     let mut s = state(&rows, &f_ext, &u);
+    let norm = dot(&f_ext, &f_ext).sqrt().max(f64::MIN_POSITIVE);
     let (mut steps, mut cg) = (0, 0);
     let mut best = Best::default();
     while steps < options.max_newton
@@ -368,6 +402,42 @@ pub fn compatible_forces(
         cg_iterations: cg,
         relative_residual,
     })
+}
+
+/// The self-stress that preloads alone put into the linear network (every spring stuck, no
+/// cone, no external load): the forces K (s0 - B u) with u balancing them. This is the part of
+/// a preload the loads do not fix, in the linear regime: what [`super::overlaps`] uses to
+/// measure how much of F1 - F0 gap noise explains, at the cost of one linear solve.
+pub fn linear_self_stress(
+    problem: &CdmProblem,
+    tangential_ratio: f64,
+    preload_n: &[f64],
+    max_cg: usize,
+) -> Result<Vec<ContactForce>, CdmError> {
+    if preload_n.len() != problem.contacts.len() {
+        return Err(CdmError::Setting(
+            "linear self-stress: one preload per contact needed".into(),
+        ));
+    }
+    let (rows, dofs) = rows(problem, tangential_ratio);
+    let shift = tangent_shift(&rows, dofs);
+    let mut rhs = vec![0.0; dofs];
+    for (r, p) in rows.iter().zip(preload_n) {
+        r.add_transpose(&mut rhs, r.kn * p, 0.0);
+    }
+    let stuck = vec![Mode::Stick; rows.len()];
+    let u = newton_step(&rows, &stuck, &shift, &rhs, 1e-8, max_cg).0;
+    Ok(rows
+        .iter()
+        .zip(preload_n)
+        .map(|(r, p)| {
+            let (dn, dt) = r.delta(&u);
+            ContactForce {
+                fn_: r.kn * (p - dn),
+                ft: -r.kt * dt,
+            }
+        })
+        .collect())
 }
 
 /// The iterate of least out-of-balance force seen: what the solve returns. Semismooth Newton

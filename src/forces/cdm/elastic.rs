@@ -61,6 +61,9 @@ pub(super) struct Row {
     pub(super) kt: f64,
     /// Its friction coefficient.
     pub(super) mu: f64,
+    /// Normal stretch the spring already has at the measured geometry (the compatible start
+    /// with measured overlaps: k_n x overlap in units of this row's kn); 0 otherwise.
+    pub(super) preload: f64,
 }
 
 impl Row {
@@ -134,6 +137,7 @@ pub(super) fn rows(problem: &CdmProblem, ratio: f64) -> (Vec<Row>, usize) {
                 kn: 1.0,
                 kt: if mu > 0.0 { ratio } else { 0.0 },
                 mu,
+                preload: 0.0,
             }
         })
         .collect();

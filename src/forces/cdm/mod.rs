@@ -36,6 +36,7 @@
 pub mod compatible;
 pub mod elastic;
 pub mod ensemble;
+pub mod overlaps;
 pub mod start;
 mod system;
 

@@ -1,0 +1,301 @@
+//! Measured overlaps as evidence: the admissible forces closest to the elastic forces the
+//! measured gaps show, shrunk toward the compatible forces as far as the gaps are noisy.
+//!
+//! Equilibrium under the wall loads fixes the part of the contact forces that the network's
+//! geometry determines; what it leaves free is a self-stress (h dimensions, the force
+//! indeterminacy). The compatible start ([`super::compatible`]) takes the self-stress of least
+//! complementary energy: springs unstretched at the measured geometry. But real contacts are
+//! stretched there: f_n = k_n x overlap, and the pictures measure each overlap as -gap to
+//! about `gap_sigma` (at kappa 1000 and 0.15 mm pixels the overlaps are 0.11 px on average,
+//! the gap error 0.06 px). Springs preloaded by k_n x measured overlap give, after the same
+//! selection, the admissible forces closest to those elastic forces (F1); where the gaps are
+//! exact this is the truth of a static elastic packing.
+//!
+//! Noise in the gaps enters F1 only through its self-stress part (the loads fix the rest), so
+//! the estimate is F0 + beta (F1 - F0), F0 the compatible forces and beta a Wiener shrinkage
+//!   beta = 1 - E|S(noise)|^2 / |S(overlaps)|^2  (clamped to [0, 1]),
+//! with S(p) the self-stress that preloads p put into the linear network (every spring stuck,
+//! no load; one linear solve), |.| the complementary-energy norm, and the noise preloads those
+//! of the gaps re-drawn within their error (centres and radii moved by N(0, gap_sigma / 2),
+//! which scatters a gap by gap_sigma). In the linear regime S(overlaps) = F1 - F0, so beta is
+//! the share of F1 - F0 that is not noise. Both F0 and F1 are admissible (balanced, in the
+//! Coulomb cone), so every point between them is too. beta says how far the overlaps could be
+//! trusted: 0 when the gaps say nothing beyond their noise (stiff grains, coarse pictures;
+//! F1 is then not solved), 1 for exact geometry.
+//!
+//! k_n is not needed beforehand: it is calibrated per state so that the Weber stress of the
+//! forces k_n x measured overlap equals the machine's mean stress (the paper's calibration,
+//! applied to the overlaps).
+
+use super::compatible::{
+    CompatibleOptions, compatible_forces, compatible_with_preload, complementary_energy,
+    linear_self_stress,
+};
+use super::{CdmError, CdmProblem};
+use crate::frame::{Body, Contact, ContactForce, Grain, Walls};
+use crate::mechanics::weber_stress;
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+use rand_pcg::Pcg64;
+use rayon::prelude::*;
+
+/// Settings of the overlap estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OverlapOptions {
+    /// The compatible solves (F0, F1); its own gap weighting is not used.
+    pub compatible: CompatibleOptions,
+    /// Standard deviation of a measured gap (m); 0 for exact geometry.
+    pub gap_sigma_m: f64,
+    /// Re-drawn geometries that measure the noise energy, one linear solve each (at least 1
+    /// when gap_sigma_m > 0 and no `beta` is given).
+    pub noise_draws: usize,
+    pub seed: u64,
+    /// A shrinkage decided elsewhere (e.g. the main solve's, for the members of a force
+    /// spread): no noise draws are made.
+    pub beta: Option<f64>,
+}
+
+/// The estimate and what it rests on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OverlapForces {
+    /// One per contact (N per rod): F0 + beta (F1 - F0).
+    pub forces: Vec<ContactForce>,
+    /// The shrinkage toward the compatible forces: 0 = the compatible forces, 1 = F1.
+    pub beta: f64,
+    /// k_n calibrated on the machine's stress from the measured overlaps (N/m per rod); 0
+    /// when the overlaps carry no compressive Weber stress (then beta = 0).
+    pub kn_n_m: f64,
+    /// Bound on the out-of-balance force of the returned forces, relative to the loads:
+    /// (1 - beta) r0 + beta r1 from F0's and F1's (the residual is affine in the forces).
+    /// A preloaded solve can stop at its Newton cap short of balance; CDM finishes it.
+    pub relative_residual: f64,
+    /// Newton steps and CG iterations of the F0 and F1 solves.
+    pub newton_steps: usize,
+    pub cg_iterations: usize,
+}
+
+/// The overlap estimate of a state (module doc).
+pub fn overlap_forces(
+    problem: &CdmProblem,
+    options: &OverlapOptions,
+) -> Result<OverlapForces, CdmError> {
+    if !(options.gap_sigma_m >= 0.0 && options.gap_sigma_m.is_finite()) {
+        return Err(CdmError::Setting(
+            "overlap start: the gap standard deviation must be finite and >= 0".into(),
+        ));
+    }
+    if options.gap_sigma_m > 0.0 && options.noise_draws == 0 && options.beta.is_none() {
+        return Err(CdmError::Setting(
+            "overlap start: noisy gaps need at least one noise draw".into(),
+        ));
+    }
+    let compatible = CompatibleOptions {
+        gap_sigma_m: None,
+        ..options.compatible
+    };
+    let ratio = compatible.tangential_ratio;
+    let overlaps: Vec<f64> = problem.contacts.iter().map(|c| -c.gap).collect();
+    let kn = calibrated_stiffness(problem, &overlaps);
+    if kn <= 0.0 {
+        let f0 = compatible_forces(problem, &compatible)?;
+        return Ok(OverlapForces {
+            beta: 0.0,
+            kn_n_m: 0.0,
+            relative_residual: f0.relative_residual,
+            newton_steps: f0.newton_steps,
+            cg_iterations: f0.cg_iterations,
+            forces: f0.forces,
+        });
+    }
+    let wanted = match options.beta {
+        Some(_) => 0,
+        None if options.gap_sigma_m > 0.0 => options.noise_draws,
+        None => 0,
+    };
+    // Each draw's preload is k_n x the change of the gaps on a re-drawn geometry: gap noise.
+    let noise_preloads: Vec<Vec<f64>> = (0..wanted)
+        .map(|d| {
+            let seed = options.seed.wrapping_add(d as u64);
+            let moved = redrawn_gaps(problem, 0.5 * options.gap_sigma_m, seed);
+            problem
+                .contacts
+                .iter()
+                .zip(moved)
+                .map(|(c, g)| -kn * (g - c.gap))
+                .collect()
+        })
+        .collect();
+    let preload: Vec<f64> = overlaps.iter().map(|d| kn * d).collect();
+    // Signal and noise energies from the linear network (one linear solve each): the
+    // self-stress of the measured overlaps, and that of gap noise alone.
+    let energies: Vec<f64> = std::iter::once(&preload)
+        .chain(&noise_preloads)
+        .collect::<Vec<_>>()
+        .par_iter()
+        .map(|p| {
+            let s = linear_self_stress(problem, ratio, p, compatible.max_cg)?;
+            Ok(complementary_energy(&s, ratio))
+        })
+        .collect::<Result<_, CdmError>>()?;
+    let noise = match energies.len() {
+        1 => 0.0,
+        n => energies[1..].iter().sum::<f64>() / (n - 1) as f64,
+    };
+    let beta = options
+        .beta
+        .map_or_else(|| shrinkage(energies[0], noise), |b| b.clamp(0.0, 1.0));
+    // F1 only where the overlaps are worth something.
+    let (f0, f1) = if beta > 0.0 {
+        let (f0, f1) = rayon::join(
+            || compatible_forces(problem, &compatible),
+            || compatible_with_preload(problem, &compatible, &preload),
+        );
+        (f0?, Some(f1?))
+    } else {
+        (compatible_forces(problem, &compatible)?, None)
+    };
+    let Some(f1) = f1 else {
+        return Ok(OverlapForces {
+            beta: 0.0,
+            kn_n_m: kn,
+            relative_residual: f0.relative_residual,
+            newton_steps: f0.newton_steps,
+            cg_iterations: f0.cg_iterations,
+            forces: f0.forces,
+        });
+    };
+    let forces = f0
+        .forces
+        .iter()
+        .zip(&f1.forces)
+        .map(|(a, b)| ContactForce {
+            fn_: a.fn_ + beta * (b.fn_ - a.fn_),
+            ft: a.ft + beta * (b.ft - a.ft),
+        })
+        .collect();
+    Ok(OverlapForces {
+        forces,
+        beta,
+        kn_n_m: kn,
+        relative_residual: (1.0 - beta) * f0.relative_residual + beta * f1.relative_residual,
+        newton_steps: f0.newton_steps + f1.newton_steps,
+        cg_iterations: f0.cg_iterations + f1.cg_iterations,
+    })
+}
+
+/// Wiener shrinkage 1 - noise / measured, clamped to [0, 1]: `measured` is the self-stress
+/// energy of the measured overlaps (true self-stress plus noise), `noise` that of noise alone.
+pub fn shrinkage(measured: f64, noise: f64) -> f64 {
+    if measured <= 0.0 {
+        return 0.0;
+    }
+    (1.0 - noise / measured).clamp(0.0, 1.0)
+}
+
+/// k_n such that the Weber mean stress of k_n x overlap (normal forces only, a contact whose
+/// measured gap is open carrying none) equals the machine's mean stress; 0 when no contact is
+/// measured closed. Counting the open ones as tension would bias k_n up by the near pairs a
+/// detection threshold adds: on the 1852-grain pictures (1 % threshold, 11.6 % spurious
+/// contacts) 5.8-6.5e7 instead of 5.1e7 against the MD's 5e7.
+pub fn calibrated_stiffness(problem: &CdmProblem, overlaps: &[f64]) -> f64 {
+    let unit: Vec<ContactForce> = overlaps
+        .iter()
+        .map(|&o| ContactForce {
+            fn_: o.max(0.0),
+            ft: 0.0,
+        })
+        .collect();
+    let w = weber_stress(
+        problem.grains,
+        problem.contacts,
+        &unit,
+        &problem.walls,
+        problem.material.rod_length_m,
+    );
+    let weber = 0.5 * (w[0][0] + w[1][1]);
+    let machine = 0.5 * (problem.stress.sigma_xx_pa + problem.stress.sigma_yy_pa);
+    if weber > 0.0 && machine > 0.0 {
+        machine / weber
+    } else {
+        0.0
+    }
+}
+
+/// Every contact's gap on a geometry re-drawn within its error (the walls stay).
+fn redrawn_gaps(problem: &CdmProblem, s: f64, seed: u64) -> Vec<f64> {
+    let grains = redraw(problem.grains, s, seed);
+    rebuild(problem.contacts, &grains, &problem.walls)
+        .iter()
+        .map(|c| c.gap)
+        .collect()
+}
+
+/// Grains as a measurement within its error sees them: each centre moved by N(0, s) along x
+/// and y and each radius by N(0, s), so a gap scatters by 2 s (lost grains, NaN, stay lost;
+/// nothing moves for s = 0).
+pub fn redraw(grains: &[Grain], s: f64, seed: u64) -> Vec<Grain> {
+    if s <= 0.0 {
+        return grains.to_vec();
+    }
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let normal = Normal::new(0.0, s).expect("a positive finite standard deviation");
+    grains
+        .iter()
+        .map(|g| Grain {
+            centre: [
+                g.centre[0] + normal.sample(&mut rng),
+                g.centre[1] + normal.sample(&mut rng),
+            ],
+            radius: g.radius + normal.sample(&mut rng),
+            theta: g.theta,
+        })
+        .collect()
+}
+
+/// The same pairs rebuilt on other grain positions (normals, points and gaps follow them).
+pub fn rebuild(contacts: &[Contact], grains: &[Grain], walls: &Walls) -> Vec<Contact> {
+    contacts
+        .iter()
+        .map(|c| match c.j {
+            Body::Grain(j) => Contact::between_grains(c.i, &grains[c.i], j, &grains[j]),
+            Body::Wall(side) => Contact::with_wall(c.i, &grains[c.i], side, walls),
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{redraw, shrinkage};
+    use crate::frame::Grain;
+
+    #[test]
+    fn shrinkage_is_the_signal_share_of_the_measured_energy() {
+        assert_eq!(shrinkage(4.0, 1.0), 0.75);
+        assert_eq!(shrinkage(4.0, 0.0), 1.0);
+        // noise that explains all of it, or more (a draw above the measurement), or nothing
+        assert_eq!(shrinkage(1.0, 1.0), 0.0);
+        assert_eq!(shrinkage(1.0, 3.0), 0.0);
+        assert_eq!(shrinkage(0.0, 0.0), 0.0);
+    }
+
+    #[test]
+    fn a_redraw_moves_found_grains_only_and_nothing_without_an_error() {
+        let g = [
+            Grain {
+                centre: [0.0, 0.0],
+                radius: 0.01,
+                theta: 0.0,
+            },
+            Grain {
+                centre: [f64::NAN, f64::NAN],
+                radius: f64::NAN,
+                theta: 0.0,
+            },
+        ];
+        assert_eq!(redraw(&g, 0.0, 3)[0], g[0]);
+        let moved = redraw(&g, 1e-5, 3);
+        assert_ne!(moved[0], g[0]);
+        assert!(moved[1].radius.is_nan());
+        assert_eq!(moved[0], redraw(&g, 1e-5, 3)[0]);
+    }
+}

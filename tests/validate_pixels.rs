@@ -89,4 +89,16 @@ fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
     assert!(header.ends_with(",fn_spread_n,ft_spread_n"), "{header}");
     let second = contacts.lines().nth(1).unwrap();
     assert!(!second.ends_with(",,"), "no spread: {second}");
+    // The default overlap start says per state how far it trusted the measured overlaps, and
+    // the k_n they imply (the scene's MD has 5e7 N/m).
+    let states: Vec<grainforce::report::states::StateRow> = grainforce::io::tables::read_csv(
+        &dir.path().join("work/scratch/pixels/biaxial/states.csv"),
+    )
+    .unwrap();
+    for st in &states {
+        let beta = st.cdm_overlap_beta.expect("the overlap start's beta");
+        assert!(beta > 0.0 && beta <= 1.0, "state {}: beta {beta}", st.state);
+        let kn = st.cdm_overlap_kn_n_m.expect("the overlap start's k_n");
+        assert!((kn / 5e7 - 1.0).abs() < 0.2, "state {}: k_n {kn}", st.state);
+    }
 }

@@ -2,7 +2,7 @@
 //! of a small soft packing (80 disks, kappa 100, hyperstatic): with exact gaps it recovers the
 //! true forces far better than the compatible forces it shrinks toward; with gaps re-drawn
 //! within a picture-like error it still beats them, trusting the overlaps less; with an error
-//! far above the overlaps it falls back to the compatible forces. Its forces are always static
+//! far above the overlaps it returns the compatible forces themselves. Its forces are always static
 //! admissible, and k_n is calibrated from the overlaps without being given.
 
 mod cdm_support;
@@ -73,7 +73,7 @@ fn estimate(scene: &Scene, sigma: f64) -> OverlapForces {
     let o = OverlapOptions {
         compatible: CompatibleOptions::default(),
         gap_sigma_m: sigma,
-        noise_draws: 2,
+        noise_draws: grainforce::forces::cdm::overlaps::NOISE_DRAWS,
         seed: 1,
         beta: None,
     };
@@ -134,10 +134,8 @@ fn measured_overlaps_select_the_true_forces_as_far_as_their_noise_allows() {
     let sigma = 10.0 * mean_overlap;
     let blind_scene = measured(&scene, sigma, 3);
     let blind = estimate(&blind_scene, sigma);
-    assert!(blind.beta < 0.1, "{}", blind.beta);
+    assert_eq!(blind.beta, 0.0);
     let on_blind =
         compatible_forces(&blind_scene.problem(), &CompatibleOptions::default()).unwrap();
-    let e_blind = error(&blind.forces, &truth);
-    let e_on_blind = error(&on_blind.forces, &truth);
-    assert!(e_blind < 1.2 * e_on_blind, "{e_blind} {e_on_blind}");
+    assert_eq!(blind.forces, on_blind.forces);
 }

@@ -541,7 +541,7 @@ fn geometry(
 }
 
 /// Whether a grain has a position in its state (lost grains have none).
-pub(super) fn is_found(g: &Grain) -> bool {
+fn is_found(g: &Grain) -> bool {
     g.centre[0].is_finite() && g.centre[1].is_finite() && g.radius.is_finite()
 }
 
@@ -722,7 +722,7 @@ pub(super) fn warm_start(
         let o = cdm::overlaps::OverlapOptions {
             compatible: Default::default(),
             gap_sigma_m: gap_sigma_m.unwrap_or(0.0),
-            noise_draws: OVERLAP_NOISE_DRAWS,
+            noise_draws: cdm::overlaps::NOISE_DRAWS,
             seed: e.cdm.seed,
             beta,
         };
@@ -759,10 +759,6 @@ pub(super) fn warm_start(
     };
     Ok((seed, None))
 }
-
-/// Geometries re-drawn per state to measure how much of the overlap start is gap noise: each
-/// costs one compatible solve, and two put the shrinkage within a few per cent.
-const OVERLAP_NOISE_DRAWS: usize = 2;
 
 fn parts_to_result(parts: Vec<CdmPart>, mut info: Vec<CdmInfo>) -> Option<CdmState> {
     let spread = parts

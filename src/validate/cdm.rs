@@ -18,7 +18,7 @@ use crate::contacts::{Perturbed, add_contacts, remove_contacts, remove_loosest_c
 use crate::forces::cdm::compatible::{CompatibleOptions, compatible_forces};
 use crate::forces::cdm::elastic::{ElasticOptions, elastic_network};
 use crate::forces::cdm::ensemble::{Ensemble, sample};
-use crate::forces::cdm::overlaps::{OverlapOptions, overlap_forces, rebuild, redraw};
+use crate::forces::cdm::overlaps::{NOISE_DRAWS, OverlapOptions, overlap_forces, rebuild, redraw};
 use crate::forces::cdm::start::{combine, history};
 use crate::forces::cdm::{
     CdmOptions, CdmProblem, CdmResult, CdmStatus, Fixed, FlowRule, Material, Residuals, Seed,
@@ -568,7 +568,7 @@ impl Start {
                 let options = OverlapOptions {
                     compatible: CompatibleOptions::default(),
                     gap_sigma_m: sigma,
-                    noise_draws: 2,
+                    noise_draws: NOISE_DRAWS,
                     seed: MEASURED_SEED + 1,
                     beta: None,
                 };

@@ -39,6 +39,10 @@ use rand_distr::{Distribution, Normal};
 use rand_pcg::Pcg64;
 use rayon::prelude::*;
 
+/// Re-drawn geometries per state in the pipeline: each costs one linear solve, and the noise
+/// energy is a sum over the h self-stress directions, so two put beta within a few per cent.
+pub const NOISE_DRAWS: usize = 2;
+
 /// Settings of the overlap estimate.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OverlapOptions {
@@ -47,7 +51,7 @@ pub struct OverlapOptions {
     /// Standard deviation of a measured gap (m); 0 for exact geometry.
     pub gap_sigma_m: f64,
     /// Re-drawn geometries that measure the noise energy, one linear solve each (at least 1
-    /// when gap_sigma_m > 0 and no `beta` is given).
+    /// when gap_sigma_m > 0 and no `beta` is given; [`NOISE_DRAWS`] is the pipeline's).
     pub noise_draws: usize,
     pub seed: u64,
     /// A shrinkage decided elsewhere (e.g. the main solve's, for the members of a force
@@ -96,74 +100,29 @@ pub fn overlap_forces(
     let ratio = compatible.tangential_ratio;
     let overlaps: Vec<f64> = problem.contacts.iter().map(|c| -c.gap).collect();
     let kn = calibrated_stiffness(problem, &overlaps);
-    if kn <= 0.0 {
+    let preload: Vec<f64> = overlaps.iter().map(|d| kn * d).collect();
+    let beta = match options.beta {
+        _ if kn <= 0.0 => 0.0,
+        Some(b) => b.clamp(0.0, 1.0),
+        None => measured_shrinkage(problem, options, ratio, kn, &preload)?,
+    };
+    if beta == 0.0 {
+        // the overlaps say nothing beyond their noise: the compatible forces, F1 not solved
         let f0 = compatible_forces(problem, &compatible)?;
         return Ok(OverlapForces {
-            beta: 0.0,
-            kn_n_m: 0.0,
-            relative_residual: f0.relative_residual,
-            newton_steps: f0.newton_steps,
-            cg_iterations: f0.cg_iterations,
-            forces: f0.forces,
-        });
-    }
-    let wanted = match options.beta {
-        Some(_) => 0,
-        None if options.gap_sigma_m > 0.0 => options.noise_draws,
-        None => 0,
-    };
-    // Each draw's preload is k_n x the change of the gaps on a re-drawn geometry: gap noise.
-    let noise_preloads: Vec<Vec<f64>> = (0..wanted)
-        .map(|d| {
-            let seed = options.seed.wrapping_add(d as u64);
-            let moved = redrawn_gaps(problem, 0.5 * options.gap_sigma_m, seed);
-            problem
-                .contacts
-                .iter()
-                .zip(moved)
-                .map(|(c, g)| -kn * (g - c.gap))
-                .collect()
-        })
-        .collect();
-    let preload: Vec<f64> = overlaps.iter().map(|d| kn * d).collect();
-    // Signal and noise energies from the linear network (one linear solve each): the
-    // self-stress of the measured overlaps, and that of gap noise alone.
-    let energies: Vec<f64> = std::iter::once(&preload)
-        .chain(&noise_preloads)
-        .collect::<Vec<_>>()
-        .par_iter()
-        .map(|p| {
-            let s = linear_self_stress(problem, ratio, p, compatible.max_cg)?;
-            Ok(complementary_energy(&s, ratio))
-        })
-        .collect::<Result<_, CdmError>>()?;
-    let noise = match energies.len() {
-        1 => 0.0,
-        n => energies[1..].iter().sum::<f64>() / (n - 1) as f64,
-    };
-    let beta = options
-        .beta
-        .map_or_else(|| shrinkage(energies[0], noise), |b| b.clamp(0.0, 1.0));
-    // F1 only where the overlaps are worth something.
-    let (f0, f1) = if beta > 0.0 {
-        let (f0, f1) = rayon::join(
-            || compatible_forces(problem, &compatible),
-            || compatible_with_preload(problem, &compatible, &preload),
-        );
-        (f0?, Some(f1?))
-    } else {
-        (compatible_forces(problem, &compatible)?, None)
-    };
-    let Some(f1) = f1 else {
-        return Ok(OverlapForces {
-            beta: 0.0,
+            beta,
             kn_n_m: kn,
             relative_residual: f0.relative_residual,
             newton_steps: f0.newton_steps,
             cg_iterations: f0.cg_iterations,
             forces: f0.forces,
         });
-    };
+    }
+    let (f0, f1) = rayon::join(
+        || compatible_forces(problem, &compatible),
+        || compatible_with_preload(problem, &compatible, &preload),
+    );
+    let (f0, f1) = (f0?, f1?);
     let forces = f0
         .forces
         .iter()
@@ -181,6 +140,49 @@ pub fn overlap_forces(
         newton_steps: f0.newton_steps + f1.newton_steps,
         cg_iterations: f0.cg_iterations + f1.cg_iterations,
     })
+}
+
+/// beta from the linear network (one linear solve each): the self-stress energy of the
+/// measured overlaps' preloads against the mean of that of gap noise alone, the preload changes
+/// of `noise_draws` re-drawn geometries (none for exact gaps: beta 1).
+fn measured_shrinkage(
+    problem: &CdmProblem,
+    options: &OverlapOptions,
+    ratio: f64,
+    kn: f64,
+    preload: &[f64],
+) -> Result<f64, CdmError> {
+    let draws = if options.gap_sigma_m > 0.0 {
+        options.noise_draws
+    } else {
+        0
+    };
+    let noise: Vec<Vec<f64>> = (0..draws)
+        .map(|d| {
+            let seed = options.seed.wrapping_add(d as u64);
+            let moved = redrawn_gaps(problem, 0.5 * options.gap_sigma_m, seed);
+            problem
+                .contacts
+                .iter()
+                .zip(moved)
+                .map(|(c, g)| -kn * (g - c.gap))
+                .collect()
+        })
+        .collect();
+    let energies: Vec<f64> = std::iter::once(preload)
+        .chain(noise.iter().map(Vec::as_slice))
+        .collect::<Vec<_>>()
+        .par_iter()
+        .map(|p| {
+            let s = linear_self_stress(problem, ratio, p, options.compatible.max_cg)?;
+            Ok(complementary_energy(&s, ratio))
+        })
+        .collect::<Result<_, CdmError>>()?;
+    let noise = match energies.len() {
+        1 => 0.0,
+        n => energies[1..].iter().sum::<f64>() / (n - 1) as f64,
+    };
+    Ok(shrinkage(energies[0], noise))
 }
 
 /// Wiener shrinkage 1 - noise / measured, clamped to [0, 1]: `measured` is the self-stress

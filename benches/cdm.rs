@@ -1,5 +1,7 @@
 //! CDM speed: Gauss-Seidel contact updates per second (serial, random order, two-block
-//! parallel) and the time to a converged state, on a 43 x 43 hexagonal box (1849 grains).
+//! parallel) and the time to a converged state, on a 43 x 43 hexagonal box (1849 grains); with
+//! an MD experiment folder, the time to a converged MD state and that of the default overlap
+//! start (its Newton solves) on the state's geometry as pictures measure it.
 //!
 //! The machine is shared, so the serial groups are measured in the benchmark thread's own CPU
 //! time (Linux /proc/thread-self/schedstat), which other processes do not inflate; the
@@ -209,10 +211,52 @@ fn md_state(c: &mut Criterion<ThreadCpu>) {
     g.finish();
 }
 
+/// The default start on an MD state (set GRAINFORCE_MD_DIR as for [`md_state`]; state 0) on
+/// its geometry re-drawn within the rendered pictures' gap error (0.07 px of 0.15 mm): two
+/// compatible solves on both cores and three linear ones, so wall time.
+fn overlap_start(c: &mut Criterion) {
+    let Some(dir) = std::env::var_os("GRAINFORCE_MD_DIR") else {
+        eprintln!("GRAINFORCE_MD_DIR not set: skipping the overlap-start benchmark");
+        return;
+    };
+    let s = cdm_support::md_state(std::path::Path::new(&dir), 0).expect("an MD experiment folder");
+    let sigma = 0.07 * 1.5e-4;
+    let grains = overlaps::redraw(&s.grains, 0.5 * sigma, 7);
+    let contacts = overlaps::rebuild(&s.contacts, &grains, &s.walls);
+    let p = CdmProblem {
+        grains: &grains,
+        contacts: &contacts,
+        ..s.problem()
+    };
+    let o = overlaps::OverlapOptions {
+        compatible: compatible::CompatibleOptions::default(),
+        gap_sigma_m: sigma,
+        noise_draws: overlaps::NOISE_DRAWS,
+        seed: 8,
+        beta: None,
+    };
+    let r = overlaps::overlap_forces(&p, &o).unwrap();
+    eprintln!(
+        "MD state, {} contacts, overlap start: beta {:.3}, {} Newton steps, {} CG iterations, \
+         residual {:.1e}",
+        contacts.len(),
+        r.beta,
+        r.newton_steps,
+        r.cg_iterations,
+        r.relative_residual
+    );
+    let mut g = c.benchmark_group("cdm_overlap_start_wall");
+    g.sample_size(10);
+    g.bench_function("md_state_0", |b| {
+        b.iter(|| black_box(overlaps::overlap_forces(&p, &o).unwrap().cg_iterations))
+    });
+    g.finish();
+}
+
 criterion_group! {
     name = cpu;
     config = Criterion::default().with_measurement(ThreadCpu);
     targets = serial_updates, converged_state, md_state
 }
-criterion_group!(wall, parallel_updates);
+criterion_group!(wall, parallel_updates, overlap_start);
 criterion_main!(cpu, wall);

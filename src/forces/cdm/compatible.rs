@@ -362,13 +362,12 @@ fn solve(
     let norm = dot(&f_ext, &f_ext).sqrt().max(f64::MIN_POSITIVE);
     let (mut steps, mut cg) = (0, 0);
     let mut best = Best::default();
+    let mut forcing = Forcing::default();
     while steps < options.max_newton
         && dot(&s.residual, &s.residual).sqrt() > options.tolerance * norm
     {
         best.record(&s);
-        // Inexact Newton: the step is solved as accurately as the residual is small
-        // (forcing term min(1e-3, |r| / |F_ext|)), which keeps the convergence superlinear.
-        let forcing = (dot(&s.residual, &s.residual).sqrt() / norm).min(1e-3);
+        let forcing = forcing.next(dot(&s.residual, &s.residual).sqrt() / norm);
         let (du, k) = newton_step(
             &rows,
             &s.modes,
@@ -440,6 +439,46 @@ pub fn linear_self_stress(
         .collect())
 }
 
+/// The inexact-Newton forcing term: how accurately each Newton step's tangent network is
+/// solved (CG to this relative residual). Eisenstat & Walker's choice 2 (SIAM J. Sci. Comput.
+/// 17, 1996): eta = 0.9 (|r_k| / |r_k-1|)^2, kept from falling faster than the previous eta
+/// allows (0.9 eta_prev^2, when that is above 0.1) and capped at 0.1. Early steps, whose open
+/// and sliding contacts are still wrong, are solved loosely; once the residual falls
+/// quadratically the steps are solved tightly and the convergence stays superlinear. On the
+/// 1852-grain MD states it cuts the CG iterations of a solve 2-4.5x against a forcing of
+/// min(1e-3, |r| / |F_ext|) (docs/STAGES.md, Forces), for the same forces after CDM.
+#[derive(Debug, Default)]
+struct Forcing {
+    /// The previous relative residual and forcing term.
+    previous: Option<(f64, f64)>,
+}
+
+impl Forcing {
+    const MAX: f64 = 0.1;
+    const GAMMA: f64 = 0.9;
+    /// Floor, so that a step is never asked for more than round-off allows.
+    const MIN: f64 = 1e-12;
+
+    /// The forcing term of the step taken at relative residual `relative`.
+    fn next(&mut self, relative: f64) -> f64 {
+        let eta = match self.previous {
+            None => Self::MAX,
+            Some((r_prev, eta_prev)) => {
+                let eta = Self::GAMMA * (relative / r_prev).powi(2);
+                let safeguard = Self::GAMMA * eta_prev * eta_prev;
+                let eta = if safeguard > 0.1 {
+                    eta.max(safeguard)
+                } else {
+                    eta
+                };
+                eta.min(Self::MAX)
+            }
+        };
+        self.previous = Some((relative, eta));
+        eta.max(Self::MIN)
+    }
+}
+
 /// The iterate of least out-of-balance force seen: what the solve returns. Semismooth Newton
 /// does not lower the residual at every step (it can rise several times over while the open
 /// and sliding contacts settle, then converge), and on a network with a mechanism the loads
@@ -489,7 +528,20 @@ fn line_search(
 
 #[cfg(test)]
 mod tests {
-    use super::gap_weight;
+    use super::{Forcing, gap_weight};
+
+    #[test]
+    fn the_forcing_term_starts_loose_and_tightens_as_the_residual_falls_quadratically() {
+        let mut f = Forcing::default();
+        assert_eq!(f.next(1.0), Forcing::MAX);
+        // a stalled residual keeps the cap
+        assert_eq!(f.next(1.0), Forcing::MAX);
+        // 0.9 (1e-2 / 1)^2 = 9e-5: the safeguard 0.9 x 0.1^2 = 9e-3 is below 0.1, so not applied
+        assert!((f.next(1e-2) - 9e-5).abs() < 1e-15);
+        // quadratic convergence: 0.9 (1e-4 / 1e-2)^2
+        assert!((f.next(1e-4) - 9e-5).abs() < 1e-15);
+        assert_eq!(f.next(0.0), Forcing::MIN);
+    }
 
     #[test]
     fn the_gap_weight_is_one_for_overlaps_and_falls_with_the_gap() {

@@ -442,11 +442,12 @@ pub fn linear_self_stress(
 /// The inexact-Newton forcing term: how accurately each Newton step's tangent network is
 /// solved (CG to this relative residual). Eisenstat & Walker's choice 2 (SIAM J. Sci. Comput.
 /// 17, 1996): eta = 0.9 (|r_k| / |r_k-1|)^2, kept from falling faster than the previous eta
-/// allows (0.9 eta_prev^2, when that is above 0.1) and capped at 0.1. Early steps, whose open
+/// allows (0.9 eta_prev^2, when that is above 0.1) and capped at 0.01. Early steps, whose open
 /// and sliding contacts are still wrong, are solved loosely; once the residual falls
-/// quadratically the steps are solved tightly and the convergence stays superlinear. On the
-/// 1852-grain MD states it cuts the CG iterations of a solve 2-4.5x against a forcing of
-/// min(1e-3, |r| / |F_ext|) (docs/STAGES.md, Forces), for the same forces after CDM.
+/// quadratically the steps are solved tightly and the convergence stays superlinear. The
+/// usual cap of 0.1 is cheaper still but leaves the 30-step solves farther from balance, so
+/// that CDM needs hundreds to thousands of sweeps to finish them instead of a few
+/// (docs/STAGES.md, Forces).
 #[derive(Debug, Default)]
 struct Forcing {
     /// The previous relative residual and forcing term.
@@ -454,7 +455,7 @@ struct Forcing {
 }
 
 impl Forcing {
-    const MAX: f64 = 0.1;
+    const MAX: f64 = 0.01;
     const GAMMA: f64 = 0.9;
     /// Floor, so that a step is never asked for more than round-off allows.
     const MIN: f64 = 1e-12;
@@ -536,7 +537,7 @@ mod tests {
         assert_eq!(f.next(1.0), Forcing::MAX);
         // a stalled residual keeps the cap
         assert_eq!(f.next(1.0), Forcing::MAX);
-        // 0.9 (1e-2 / 1)^2 = 9e-5: the safeguard 0.9 x 0.1^2 = 9e-3 is below 0.1, so not applied
+        // 0.9 (1e-2 / 1)^2 = 9e-5: the safeguard 0.9 x 0.01^2 is below 0.1, so not applied
         assert!((f.next(1e-2) - 9e-5).abs() < 1e-15);
         // quadratic convergence: 0.9 (1e-4 / 1e-2)^2
         assert!((f.next(1e-4) - 9e-5).abs() < 1e-15);

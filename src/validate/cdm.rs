@@ -91,7 +91,8 @@ struct Plan {
     repeats: usize,
     /// CDM settings of the section: the defaults with a sweep cap that fits its budget, and the
     /// paper's Coulomb flow rule (the starts are compared under the paper's law; the rows of
-    /// [`Start::ZeroAssociated`] use grainforce's default associated flow).
+    /// [`Start::ZeroAssociated`] and of the default overlap start use grainforce's default
+    /// associated flow).
     options: CdmOptions,
 }
 
@@ -572,6 +573,12 @@ impl Start {
                     seed: MEASURED_SEED + 1,
                     beta: None,
                 };
+                // the default start is finished under the default (associated) flow: on a
+                // network without a static admissible set the two laws end apart
+                let o = CdmOptions {
+                    flow: FlowRule::Associated,
+                    ..*o
+                };
                 timed_with(
                     || Ok(overlap_forces(&p, &options)?.forces),
                     |forces| {
@@ -579,7 +586,7 @@ impl Start {
                             forces,
                             fixed: Fixed::Nothing,
                         };
-                        solve_run(&p, &seed, o)
+                        solve_run(&p, &seed, &o)
                     },
                 )
             }
@@ -1833,7 +1840,8 @@ fn contacts_part(
          the paper; at random: random contacts removed (mean of {} trials). The compatible start \
          (least complementary energy, then CDM), the zero start with the associated flow rule and \
          the default overlap start (on the geometry re-drawn with the rendered pictures' gap \
-         error, every contact of the wrong network rebuilt on it) are shown by threshold too. r_n is on the contacts \
+         error, every contact of the wrong network rebuilt on it, then CDM with the default \
+         associated flow) are shown by threshold too. r_n is on the contacts \
          common to both networks, against the truth; non-converged solves are counted, not \
          dropped.\n\n\
          | kappa | wrong contacts | {} | not converged | breakdown (first change > {RN_TOLERANCE}) |\n|---|---|{}---|---|\n",
@@ -2018,14 +2026,7 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
             .iter()
             .position(|s| *s == Start::ZeroAssociated);
         if let Some(run) = at.map(|i| &r.starts[k][i]) {
-            checks.push(Check::target(
-                format!(
-                    "kappa {}: zero start, associated flow, wall time to a converged state (ms; 10x under the standard solver's 15-40 s)",
-                    number(case.kappa)
-                ),
-                if run.all_converged() { run.ms } else { f64::INFINITY },
-                Limit::AtMost(SPEED_TARGET_MS),
-            ));
+            checks.push(speed_check(case, "zero start, associated flow", run));
         }
         if let Some(run) = Start::TABLE
             .iter()
@@ -2044,6 +2045,7 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
                 )
                 .paper(number(PAPER_ERROR[k].0)),
             );
+            checks.push(speed_check(case, "overlap start (the default)", run));
         }
         if let Some((e, s)) = best {
             checks.push(
@@ -2067,10 +2069,29 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
          radius moved by N(0, sigma / 2), so each gap is off by sigma; k_n is calibrated from \
          the overlaps on the machine's stress, and the overlaps' self-stress is shrunk toward \
          the compatible forces by the share of it that re-drawn gap noise explains \
-         (docs/STAGES.md, Forces). At the rendered pictures' pixel (the row that competes) the \
+         (docs/STAGES.md, Forces); CDM then finishes them with the default associated flow \
+         (the other rows use the paper's Coulomb law unless said). At the rendered pictures' \
+         pixel (the row that competes) the \
          gap error is what detection measures in section 4; at the 80-Mpixel camera's pixel the \
          same error in pixels is assumed, not measured.\n\n",
     );
+}
+
+/// The issue's speed target for a start's run on the isotropic state: wall time to a converged
+/// state 10x under the standard solver's.
+fn speed_check(case: &Case, start: &str, run: &Run) -> Check {
+    Check::target(
+        format!(
+            "kappa {}: {start}, wall time to a converged state (ms; 10x under the standard solver's 15-40 s)",
+            number(case.kappa)
+        ),
+        if run.all_converged() {
+            run.ms
+        } else {
+            f64::INFINITY
+        },
+        Limit::AtMost(SPEED_TARGET_MS),
+    )
 }
 
 /// A solve that must converge on the isotropic state (required), then [`static_checks`].

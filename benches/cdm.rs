@@ -221,7 +221,8 @@ fn overlap_start(c: &mut Criterion) {
     };
     let s = cdm_support::md_state(std::path::Path::new(&dir), 0).expect("an MD experiment folder");
     let sigma = 0.07 * 1.5e-4;
-    let grains = overlaps::redraw(&s.grains, 0.5 * sigma, 7);
+    let noise = overlaps::GeometryNoise::even(sigma);
+    let grains = overlaps::redraw(&s.grains, noise, 7);
     let contacts = overlaps::rebuild(&s.contacts, &grains, &s.walls);
     let p = CdmProblem {
         grains: &grains,
@@ -230,7 +231,7 @@ fn overlap_start(c: &mut Criterion) {
     };
     let o = overlaps::OverlapOptions {
         compatible: compatible::CompatibleOptions::default(),
-        gap_sigma_m: sigma,
+        noise,
         noise_draws: overlaps::NOISE_DRAWS,
         seed: 8,
         beta: None,

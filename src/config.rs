@@ -254,12 +254,31 @@ pub struct Cdm {
     /// [`DEFAULT_GAP_SIGMA_PX`]; 0 in the TOML gives None: the gaps are taken as exact (the
     /// overlaps fully trusted, every detected contact counting fully).
     pub gap_sigma_px: Option<f64>,
+    /// Standard deviation of a detected radius (px), the part of `gap_sigma_px` that radius
+    /// errors take (each centre coordinate takes the rest: sqrt(gap^2 / 2 - radius^2)). None:
+    /// shared evenly, centres and radii both off by gap / 2. Centre errors move a grain as a
+    /// whole, which the overlap start's network mostly absorbs; radius errors it cannot, so
+    /// the split sets how far the overlaps are trusted.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub radius_sigma_px: Option<f64>,
     /// Extra solutions per state on geometry re-drawn within `gap_sigma_px`, for the
     /// force-uncertainty estimate (0 = none; `pipeline::uncertainty`).
     pub uncertainty_runs: usize,
 }
 
 impl Cdm {
+    /// The measurement error of centres and radii in metres, at `pixel_size_m` (zero when
+    /// the gaps are taken as exact).
+    pub fn geometry_noise(&self, pixel_size_m: f64) -> crate::forces::cdm::overlaps::GeometryNoise {
+        use crate::forces::cdm::overlaps::GeometryNoise;
+        let Some(gap) = self.gap_sigma_px.map(|px| px * pixel_size_m) else {
+            return GeometryNoise::default();
+        };
+        self.radius_sigma_px
+            .and_then(|px| GeometryNoise::split(gap, px * pixel_size_m))
+            .unwrap_or_else(|| GeometryNoise::even(gap))
+    }
+
     /// The solver's options.
     pub fn options(&self) -> crate::forces::cdm::CdmOptions {
         use crate::forces::cdm as solver;
@@ -574,6 +593,7 @@ struct RawCdm {
     wall_mass: S<WallMass>,
     warm_start: S<WarmStart>,
     gap_sigma_px: S<f64>,
+    radius_sigma_px: S<f64>,
     uncertainty_runs: S<usize>,
 }
 
@@ -655,6 +675,7 @@ overlay!(RawCdm {
     wall_mass,
     warm_start,
     gap_sigma_px,
+    radius_sigma_px,
     uncertainty_runs
 });
 overlay!(RawReport {
@@ -718,6 +739,27 @@ impl Ctx<'_> {
             location,
             message,
         }
+    }
+
+    /// `cdm.radius_sigma_px`: at most gap / sqrt 2 (the radius errors alone then make the
+    /// whole gap error); ignored when the gaps are exact.
+    fn radius_sigma(&self, v: &S<f64>, gap_px: Option<f64>) -> Result<Option<f64>, ConfigError> {
+        let Some(v) = v else {
+            return Ok(None);
+        };
+        let limit = gap_px.unwrap_or(0.0) / std::f64::consts::SQRT_2;
+        let px = *v.get_ref();
+        if gap_px.is_some() && !Check::Between(0.0, limit).holds(px) {
+            return Err(self.error(
+                Some(v.span()),
+                format!(
+                    "`cdm.radius_sigma_px` = {px} must be in [0, {limit:.4}]: radius errors alone \
+                     cannot scatter a gap by more than `cdm.gap_sigma_px` = {}",
+                    gap_px.unwrap_or(0.0)
+                ),
+            ));
+        }
+        Ok(gap_px.map(|_| px))
     }
 
     fn num(&self, v: &S<f64>, key: &str, default: f64, check: Check) -> Result<f64, ConfigError> {
@@ -1073,6 +1115,14 @@ impl Ctx<'_> {
             None => None,
             s => Some(self.count(s, "cdm.sweeps_per_step", 1, 1)?),
         };
+        let gap_sigma_px = Some(self.num(
+            &r.gap_sigma_px,
+            "cdm.gap_sigma_px",
+            DEFAULT_GAP_SIGMA_PX,
+            Check::NonNegative,
+        )?)
+        .filter(|px| *px > 0.0);
+        let radius_sigma_px = self.radius_sigma(&r.radius_sigma_px, gap_sigma_px)?;
         Ok(Cdm {
             impulse_tolerance: self.num(
                 &r.impulse_tolerance,
@@ -1113,13 +1163,8 @@ impl Ctx<'_> {
             warm_start: r
                 .warm_start
                 .map_or(WarmStart::Overlaps, Spanned::into_inner),
-            gap_sigma_px: Some(self.num(
-                &r.gap_sigma_px,
-                "cdm.gap_sigma_px",
-                DEFAULT_GAP_SIGMA_PX,
-                Check::NonNegative,
-            )?)
-            .filter(|px| *px > 0.0),
+            gap_sigma_px,
+            radius_sigma_px,
             uncertainty_runs: r.uncertainty_runs.map_or(0, Spanned::into_inner),
         })
     }
@@ -1223,6 +1268,14 @@ pattern_ratio = 0.6
         assert_eq!((b.warm_start, b.gap_sigma_px), (WarmStart::Zero, None));
         let bad = format!("{BASE}\n[experiment.cdm]\ngap_sigma_px = -1.0\n");
         assert!(parse(&bad).unwrap_err().contains("cdm.gap_sigma_px"));
+        assert_eq!(a.radius_sigma_px, None);
+        let split = format!("{BASE}\n[experiment.cdm]\nradius_sigma_px = 0.021\n");
+        let d = &parse(&split).unwrap().experiments[1].cdm;
+        assert_eq!(d.radius_sigma_px, Some(0.021));
+        let noise = d.geometry_noise(1.0);
+        assert!((noise.gap_m() - DEFAULT_GAP_SIGMA_PX).abs() < 1e-12 && noise.radius_m == 0.021);
+        let too_big = format!("{BASE}\n[experiment.cdm]\nradius_sigma_px = 0.06\n");
+        assert!(parse(&too_big).unwrap_err().contains("cdm.radius_sigma_px"));
         let gone = format!("{BASE}\n[experiment.cdm]\nwarm_start = \"history\"\n");
         assert!(parse(&gone).unwrap_err().contains("history"));
     }

@@ -10,7 +10,7 @@ mod cdm_support;
 use cdm_support::{Scene, md_state};
 use grainforce::forces::cdm::compatible::{CompatibleOptions, compatible_forces};
 use grainforce::forces::cdm::overlaps::{
-    OverlapForces, OverlapOptions, overlap_forces, rebuild, redraw,
+    GeometryNoise, OverlapForces, OverlapOptions, overlap_forces, rebuild, redraw,
 };
 use grainforce::frame::ContactForce;
 use grainforce::synth::{SynthOptions, run_text};
@@ -59,7 +59,11 @@ fn scene() -> (Scene, Vec<ContactForce>) {
 
 /// The same network on centres and radii moved by N(0, sigma / 2): gaps off by sigma.
 fn measured(scene: &Scene, sigma: f64, seed: u64) -> Scene {
-    let grains = redraw(&scene.grains, 0.5 * sigma, seed);
+    measured_with(scene, GeometryNoise::even(sigma), seed)
+}
+
+fn measured_with(scene: &Scene, noise: GeometryNoise, seed: u64) -> Scene {
+    let grains = redraw(&scene.grains, noise, seed);
     Scene {
         contacts: rebuild(&scene.contacts, &grains, &scene.walls),
         grains,
@@ -70,9 +74,13 @@ fn measured(scene: &Scene, sigma: f64, seed: u64) -> Scene {
 }
 
 fn estimate(scene: &Scene, sigma: f64) -> OverlapForces {
+    estimate_with(scene, GeometryNoise::even(sigma))
+}
+
+fn estimate_with(scene: &Scene, noise: GeometryNoise) -> OverlapForces {
     let o = OverlapOptions {
         compatible: CompatibleOptions::default(),
-        gap_sigma_m: sigma,
+        noise,
         noise_draws: grainforce::forces::cdm::overlaps::NOISE_DRAWS,
         seed: 1,
         beta: None,
@@ -138,4 +146,24 @@ fn measured_overlaps_select_the_true_forces_as_far_as_their_noise_allows() {
     let on_blind =
         compatible_forces(&blind_scene.problem(), &CompatibleOptions::default()).unwrap();
     assert_eq!(blind.forces, on_blind.forces);
+}
+
+#[test]
+fn gap_noise_from_centres_is_trusted_further_than_the_same_from_radii() {
+    // Centre errors move a grain as a whole, which the preloaded network's displacements
+    // absorb; radius errors change all of a grain's overlaps at once and cannot be absorbed.
+    let (scene, truth) = scene();
+    let mean_overlap = scene.contacts.iter().map(|c| -c.gap).sum::<f64>() / truth.len() as f64;
+    let sigma = 0.5 * mean_overlap;
+    let centres = GeometryNoise::split(sigma, 0.0).unwrap();
+    let radii = GeometryNoise::split(sigma, sigma / 2f64.sqrt()).unwrap();
+    let run = |noise: GeometryNoise| {
+        let m = measured_with(&scene, noise, 2);
+        let f = estimate_with(&m, noise);
+        assert_admissible(&f, scene.material.mu);
+        (f.beta, error(&f.forces, &truth))
+    };
+    let ((beta_c, e_c), (beta_r, e_r)) = (run(centres), run(radii));
+    assert!(beta_c > beta_r + 0.05, "{beta_c} {beta_r}");
+    assert!(e_c < e_r, "{e_c} {e_r}");
 }

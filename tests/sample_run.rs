@@ -70,7 +70,7 @@ fn sample_run_writes_every_table_and_plot() {
     );
     assert_eq!(rows(&dir.join("score.csv")), 12);
     // The sample's CDM (the default start, measured overlaps shrunk by their noise) against the
-    // truth: r_fn 0.976 over the states when this was written; the compatible start gives 0.876
+    // truth: r_fn 0.977 over the states when this was written; the compatible start gives 0.876
     // and the paper's zero start 0.81 here.
     let mut rdr = csv::Reader::from_path(dir.join("score.csv")).unwrap();
     let h = rdr.headers().unwrap().clone();

@@ -721,7 +721,7 @@ pub(super) fn warm_start(
     if e.cdm.warm_start == WarmStart::Overlaps {
         let o = cdm::overlaps::OverlapOptions {
             compatible: Default::default(),
-            gap_sigma_m: gap_sigma_m.unwrap_or(0.0),
+            noise: e.cdm.geometry_noise(e.pixel_size_m),
             noise_draws: cdm::overlaps::NOISE_DRAWS,
             seed: e.cdm.seed,
             beta,

@@ -8,9 +8,10 @@
 //! associated law ends at nearly the same forces from any order: 100x below the actual error
 //! on the 1852-grain pictures). So each member here re-draws the geometry within its error
 //! and solves it again as the main solve did:
-//! - every found grain's centre moves by N(0, s) along x and along y and its radius by
-//!   N(0, s), with s = gap_sigma / 2, so that a gap (two centres along the normal, two radii)
-//!   scatters by gap_sigma, the measured gap uncertainty of detection;
+//! - every found grain's centre moves by N(0, s_c) along x and along y and its radius by
+//!   N(0, s_r) (`cdm.radius_sigma_px`, the centres taking the rest; by default both
+//!   gap_sigma / 2), so that a gap (two centres along the normal, two radii) scatters by
+//!   gap_sigma, the measured gap uncertainty of detection;
 //! - contacts are detected again with the experiment's threshold, so pairs near it come and go;
 //! - the member starts as the main solve does (a CEM start, whose forces belong to the main
 //!   network, starts from zero; an overlap start takes its own re-drawn overlaps with the main
@@ -40,12 +41,12 @@ pub fn force_spread(
     state: usize,
     overlap_beta: Option<f64>,
 ) -> Result<Vec<ContactForce>, PipelineError> {
-    let sigma_m = e.cdm.gap_sigma_px.unwrap_or(0.0) * e.pixel_size_m;
+    let noise = e.cdm.geometry_noise(e.pixel_size_m);
     let members: Vec<Vec<ContactForce>> = (0..runs)
         .into_par_iter()
         .map(|m| {
             let seed = member_seed(e.cdm.seed, state, m);
-            let grains = redraw(problem.grains, 0.5 * sigma_m, seed);
+            let grains = redraw(problem.grains, noise, seed);
             let contacts = contacts_of_found(&grains, &problem.walls, e)?;
             let member = CdmProblem {
                 grains: &grains,
@@ -93,6 +94,7 @@ fn on_network(main: &[Contact], member: &[Contact], forces: &[ContactForce]) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::forces::cdm::overlaps::GeometryNoise;
     use crate::frame::{Grain, Vec2, WallSide};
 
     fn disk(centre: Vec2, radius: f64) -> Grain {
@@ -110,7 +112,7 @@ mod tests {
         let sigma = 1e-5;
         let gaps: Vec<f64> = (0..4000)
             .map(|k| {
-                let g = redraw(&base, 0.5 * sigma, k);
+                let g = redraw(&base, GeometryNoise::even(sigma), k);
                 Contact::between_grains(0, &g[0], 1, &g[1]).gap
             })
             .collect();
@@ -119,9 +121,13 @@ mod tests {
         assert!((mean - 1e-3).abs() < 1e-6, "{mean}");
         assert!((sd / sigma - 1.0).abs() < 0.05, "{sd}");
         // nothing moves without an uncertainty, and a lost grain stays lost
-        assert_eq!(redraw(&base, 0.0, 3), base.to_vec());
+        assert_eq!(redraw(&base, GeometryNoise::default(), 3), base.to_vec());
         let lost = [disk([f64::NAN, f64::NAN], f64::NAN)];
-        assert!(redraw(&lost, 1e-5, 3)[0].radius.is_nan());
+        assert!(
+            redraw(&lost, GeometryNoise::even(1e-5), 3)[0]
+                .radius
+                .is_nan()
+        );
     }
 
     #[test]
@@ -152,6 +158,6 @@ mod tests {
     }
 
     fn redraw_first(seed: u64) -> Vec2 {
-        redraw(&[disk([0.0, 0.0], 0.01)], 1e-5, seed)[0].centre
+        redraw(&[disk([0.0, 0.0], 0.01)], GeometryNoise::even(2e-5), seed)[0].centre
     }
 }

@@ -18,7 +18,9 @@ use crate::contacts::{Perturbed, add_contacts, remove_contacts, remove_loosest_c
 use crate::forces::cdm::compatible::{CompatibleOptions, compatible_forces};
 use crate::forces::cdm::elastic::{ElasticOptions, elastic_network};
 use crate::forces::cdm::ensemble::{Ensemble, sample};
-use crate::forces::cdm::overlaps::{NOISE_DRAWS, OverlapOptions, overlap_forces, rebuild, redraw};
+use crate::forces::cdm::overlaps::{
+    GeometryNoise, NOISE_DRAWS, OverlapOptions, overlap_forces, rebuild, redraw,
+};
 use crate::forces::cdm::start::{combine, history};
 use crate::forces::cdm::{
     CdmOptions, CdmProblem, CdmResult, CdmStatus, Fixed, FlowRule, Material, Residuals, Seed,
@@ -470,27 +472,57 @@ enum Start {
     /// Reference only: k_n x overlap, the CEM normals of a simulation (pictures cannot give
     /// exact overlaps).
     Overlap,
-    /// The overlap start (grainforce's default) on the geometry as pictures measure it: every
-    /// centre and radius moved by N(0, sigma / 2), so each gap is off by sigma (m), the
-    /// pipeline's gap uncertainty at a camera's pixel; its overlaps shrunk by that noise.
-    MeasuredOverlaps(f64),
+    /// The overlap start (grainforce's default) on the geometry as pictures measure it at
+    /// this pixel (m): every centre and radius moved by its error ([`MeasuredOverlaps::noise`]),
+    /// so each gap is off by [`GAP_SIGMA_PX`]; its overlaps shrunk by that noise, the pipeline
+    /// told the same error model.
+    MeasuredOverlaps(MeasuredOverlaps),
+}
+
+/// The measured geometry of [`Start::MeasuredOverlaps`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct MeasuredOverlaps {
+    pixel_m: f64,
+    /// The gap error shared evenly by centres and radii (the model before detection's split
+    /// was measured) instead of [`RADIUS_SIGMA_PX`].
+    even: bool,
+}
+
+impl MeasuredOverlaps {
+    fn noise(self) -> GeometryNoise {
+        let gap = GAP_SIGMA_PX * self.pixel_m;
+        if self.even {
+            GeometryNoise::even(gap)
+        } else {
+            GeometryNoise::split(gap, RADIUS_SIGMA_PX * self.pixel_m)
+                .expect("the radius error is below the gap error")
+        }
+    }
 }
 
 /// The gap uncertainty the pipeline assumes (`cdm.gap_sigma_px`; detection measured 0.061 px
 /// on the rendered pictures, section 4).
 const GAP_SIGMA_PX: f64 = 0.07;
+/// The radius error the pipeline assumes (`cdm.radius_sigma_px`): detection's radius error on
+/// the rendered pictures has a mean magnitude of 0.017 px (section 4), an RMS of 0.021 px if
+/// it is normal; each centre coordinate takes the rest of the gap error, 0.045 px (0.037 px
+/// measured).
+const RADIUS_SIGMA_PX: f64 = 0.021;
 /// Pixel of the rendered pictures of section 4 (config/validation/pixels_kappa1000.toml).
 const RENDERED_PIXEL_M: f64 = 1.5e-4;
 /// Pixel of the real set-up at 80 Mpixel (the MD scenes' camera).
 const CAMPAIGN_PIXEL_M: f64 = 5.6e-5;
 /// The overlap start at the rendered pictures' gap error: the row that competes, and the one
 /// studied on wrong networks.
-const MEASURED_DEFAULT: Start = Start::MeasuredOverlaps(GAP_SIGMA_PX * RENDERED_PIXEL_M);
+const MEASURED_DEFAULT: Start = Start::MeasuredOverlaps(MeasuredOverlaps {
+    pixel_m: RENDERED_PIXEL_M,
+    even: false,
+});
 /// Seed of the measured geometry of [`Start::MeasuredOverlaps`].
 const MEASURED_SEED: u64 = 7;
 
 impl Start {
-    const TABLE: [Start; 14] = [
+    const TABLE: [Start; 15] = [
         Start::Zero,
         Start::ZeroAssociated,
         Start::ZeroSor,
@@ -504,7 +536,14 @@ impl Start {
         Start::Compatible(1.0),
         Start::Overlap,
         MEASURED_DEFAULT,
-        Start::MeasuredOverlaps(GAP_SIGMA_PX * CAMPAIGN_PIXEL_M),
+        Start::MeasuredOverlaps(MeasuredOverlaps {
+            pixel_m: RENDERED_PIXEL_M,
+            even: true,
+        }),
+        Start::MeasuredOverlaps(MeasuredOverlaps {
+            pixel_m: CAMPAIGN_PIXEL_M,
+            even: false,
+        }),
     ];
 
     fn label(self) -> String {
@@ -522,11 +561,16 @@ impl Start {
             }
             Start::Compatible(r) => format!("compatible, k_t/k_n {}", number(r)),
             Start::Overlap => "reference: k_n x overlap (needs exact overlaps)".into(),
-            Start::MeasuredOverlaps(sigma) => format!(
-                "measured overlaps (default), gaps off by {} um ({} px at {} mm pixels)",
-                number(sigma * 1e6),
+            Start::MeasuredOverlaps(m) => format!(
+                "measured overlaps (default), gaps off by {} um ({} px at {} mm pixels){}",
+                number(m.noise().gap_m() * 1e6),
                 number(GAP_SIGMA_PX),
-                number(sigma / GAP_SIGMA_PX * 1e3)
+                number(m.pixel_m * 1e3),
+                if m.even {
+                    ", shared evenly by centres and radii"
+                } else {
+                    ""
+                }
             ),
         }
     }
@@ -559,8 +603,8 @@ impl Start {
                     solve_run(p, &seed, o)
                 },
             ),
-            Start::MeasuredOverlaps(sigma) => {
-                let (grains, contacts) = measured(p, sigma, MEASURED_SEED);
+            Start::MeasuredOverlaps(m) => {
+                let (grains, contacts) = measured(p, m.noise(), MEASURED_SEED);
                 let p = CdmProblem {
                     grains: &grains,
                     contacts: &contacts,
@@ -568,7 +612,7 @@ impl Start {
                 };
                 let options = OverlapOptions {
                     compatible: CompatibleOptions::default(),
-                    gap_sigma_m: sigma,
+                    noise: m.noise(),
                     noise_draws: NOISE_DRAWS,
                     seed: MEASURED_SEED + 1,
                     beta: None,
@@ -666,10 +710,10 @@ impl Start {
     }
 }
 
-/// A network on its geometry as pictures measure it: centres and radii moved by
-/// N(0, sigma / 2), every contact rebuilt from them (normals, points and gaps move).
-fn measured(p: &CdmProblem, sigma: f64, seed: u64) -> (Vec<Grain>, Vec<Contact>) {
-    let grains = redraw(p.grains, 0.5 * sigma, seed);
+/// A network on its geometry as pictures measure it: centres and radii moved by their errors,
+/// every contact rebuilt from them (normals, points and gaps move).
+fn measured(p: &CdmProblem, noise: GeometryNoise, seed: u64) -> (Vec<Grain>, Vec<Contact>) {
+    let grains = redraw(p.grains, noise, seed);
     let contacts = rebuild(p.contacts, &grains, &p.walls);
     (grains, contacts)
 }

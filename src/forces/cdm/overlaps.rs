@@ -16,8 +16,10 @@
 //!   beta = 1 - E|S(noise)|^2 / |S(overlaps)|^2  (clamped to [0, 1]),
 //! with S(p) the self-stress that preloads p put into the linear network (every spring stuck,
 //! no load; one linear solve), |.| the complementary-energy norm, and the noise preloads those
-//! of the gaps re-drawn within their error (centres and radii moved by N(0, gap_sigma / 2),
-//! which scatters a gap by gap_sigma). In the linear regime S(overlaps) = F1 - F0, so beta is
+//! of the gaps re-drawn within their error ([`GeometryNoise`]: centres and radii moved by
+//! their own errors, which scatter a gap by gap_sigma; centre errors that move a grain as a
+//! whole are mostly absorbed by the network's displacements, radius errors are not, so the
+//! split matters). In the linear regime S(overlaps) = F1 - F0, so beta is
 //! the share of F1 - F0 that is not noise. Both F0 and F1 are admissible (balanced, in the
 //! Coulomb cone), so every point between them is too. beta says how far the overlaps could be
 //! trusted: 0 when the gaps say nothing beyond their noise (stiff grains, coarse pictures;
@@ -35,7 +37,7 @@ use super::{CdmError, CdmProblem};
 use crate::frame::{Body, Contact, ContactForce, Grain, Walls};
 use crate::mechanics::weber_stress;
 use rand::SeedableRng;
-use rand_distr::{Distribution, Normal};
+use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64;
 use rayon::prelude::*;
 
@@ -43,15 +45,55 @@ use rayon::prelude::*;
 /// energy is a sum over the h self-stress directions, so two put beta within a few per cent.
 pub const NOISE_DRAWS: usize = 2;
 
+/// The measurement error of the geometry: the standard deviations of each grain's centre
+/// coordinates and of its radius (m), independent per grain. A gap (two centres along the
+/// normal, two radii) then scatters by sqrt(2 centre^2 + 2 radius^2).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct GeometryNoise {
+    pub centre_m: f64,
+    pub radius_m: f64,
+}
+
+impl GeometryNoise {
+    /// A gap error `gap_m` shared evenly: centres and radii both off by gap / 2.
+    pub fn even(gap_m: f64) -> GeometryNoise {
+        GeometryNoise {
+            centre_m: 0.5 * gap_m,
+            radius_m: 0.5 * gap_m,
+        }
+    }
+
+    /// A gap error `gap_m` of which the radii take `radius_m`, the centres the rest; None if
+    /// the radius error alone scatters a gap by more than `gap_m` (radius_m > gap_m / sqrt 2).
+    pub fn split(gap_m: f64, radius_m: f64) -> Option<GeometryNoise> {
+        let centre_sq = 0.5 * gap_m * gap_m - radius_m * radius_m;
+        (radius_m >= 0.0 && centre_sq >= 0.0).then(|| GeometryNoise {
+            centre_m: centre_sq.sqrt(),
+            radius_m,
+        })
+    }
+
+    /// The standard deviation of a measured gap.
+    pub fn gap_m(&self) -> f64 {
+        (2.0 * (self.centre_m * self.centre_m + self.radius_m * self.radius_m)).sqrt()
+    }
+
+    fn is_valid(&self) -> bool {
+        [self.centre_m, self.radius_m]
+            .iter()
+            .all(|s| s.is_finite() && *s >= 0.0)
+    }
+}
+
 /// Settings of the overlap estimate.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OverlapOptions {
     /// The compatible solves (F0, F1); its own gap weighting is not used.
     pub compatible: CompatibleOptions,
-    /// Standard deviation of a measured gap (m); 0 for exact geometry.
-    pub gap_sigma_m: f64,
+    /// The measurement error of centres and radii; zero for exact geometry.
+    pub noise: GeometryNoise,
     /// Re-drawn geometries that measure the noise energy, one linear solve each (at least 1
-    /// when gap_sigma_m > 0 and no `beta` is given; [`NOISE_DRAWS`] is the pipeline's).
+    /// when the noise is not zero and no `beta` is given; [`NOISE_DRAWS`] is the pipeline's).
     pub noise_draws: usize,
     pub seed: u64,
     /// A shrinkage decided elsewhere (e.g. the main solve's, for the members of a force
@@ -83,12 +125,13 @@ pub fn overlap_forces(
     problem: &CdmProblem,
     options: &OverlapOptions,
 ) -> Result<OverlapForces, CdmError> {
-    if !(options.gap_sigma_m >= 0.0 && options.gap_sigma_m.is_finite()) {
+    if !options.noise.is_valid() {
         return Err(CdmError::Setting(
-            "overlap start: the gap standard deviation must be finite and >= 0".into(),
+            "overlap start: the centre and radius standard deviations must be finite and >= 0"
+                .into(),
         ));
     }
-    if options.gap_sigma_m > 0.0 && options.noise_draws == 0 && options.beta.is_none() {
+    if options.noise.gap_m() > 0.0 && options.noise_draws == 0 && options.beta.is_none() {
         return Err(CdmError::Setting(
             "overlap start: noisy gaps need at least one noise draw".into(),
         ));
@@ -152,7 +195,7 @@ fn measured_shrinkage(
     kn: f64,
     preload: &[f64],
 ) -> Result<f64, CdmError> {
-    let draws = if options.gap_sigma_m > 0.0 {
+    let draws = if options.noise.gap_m() > 0.0 {
         options.noise_draws
     } else {
         0
@@ -160,7 +203,7 @@ fn measured_shrinkage(
     let noise: Vec<Vec<f64>> = (0..draws)
         .map(|d| {
             let seed = options.seed.wrapping_add(d as u64);
-            let moved = redrawn_gaps(problem, 0.5 * options.gap_sigma_m, seed);
+            let moved = redrawn_gaps(problem, options.noise, seed);
             problem
                 .contacts
                 .iter()
@@ -224,31 +267,31 @@ pub fn calibrated_stiffness(problem: &CdmProblem, overlaps: &[f64]) -> f64 {
 }
 
 /// Every contact's gap on a geometry re-drawn within its error (the walls stay).
-fn redrawn_gaps(problem: &CdmProblem, s: f64, seed: u64) -> Vec<f64> {
-    let grains = redraw(problem.grains, s, seed);
+fn redrawn_gaps(problem: &CdmProblem, noise: GeometryNoise, seed: u64) -> Vec<f64> {
+    let grains = redraw(problem.grains, noise, seed);
     rebuild(problem.contacts, &grains, &problem.walls)
         .iter()
         .map(|c| c.gap)
         .collect()
 }
 
-/// Grains as a measurement within its error sees them: each centre moved by N(0, s) along x
-/// and y and each radius by N(0, s), so a gap scatters by 2 s (lost grains, NaN, stay lost;
-/// nothing moves for s = 0).
-pub fn redraw(grains: &[Grain], s: f64, seed: u64) -> Vec<Grain> {
-    if s <= 0.0 {
+/// Grains as a measurement within its error sees them: each centre moved by N(0, centre) along
+/// x and y and each radius by N(0, radius) (lost grains, NaN, stay lost; nothing moves for a
+/// zero error).
+pub fn redraw(grains: &[Grain], noise: GeometryNoise, seed: u64) -> Vec<Grain> {
+    if noise.gap_m() <= 0.0 {
         return grains.to_vec();
     }
     let mut rng = Pcg64::seed_from_u64(seed);
-    let normal = Normal::new(0.0, s).expect("a positive finite standard deviation");
+    let mut z = || -> f64 { StandardNormal.sample(&mut rng) };
     grains
         .iter()
         .map(|g| Grain {
             centre: [
-                g.centre[0] + normal.sample(&mut rng),
-                g.centre[1] + normal.sample(&mut rng),
+                g.centre[0] + noise.centre_m * z(),
+                g.centre[1] + noise.centre_m * z(),
             ],
-            radius: g.radius + normal.sample(&mut rng),
+            radius: g.radius + noise.radius_m * z(),
             theta: g.theta,
         })
         .collect()
@@ -267,7 +310,7 @@ pub fn rebuild(contacts: &[Contact], grains: &[Grain], walls: &Walls) -> Vec<Con
 
 #[cfg(test)]
 mod tests {
-    use super::{redraw, shrinkage};
+    use super::{GeometryNoise, redraw, shrinkage};
     use crate::frame::Grain;
 
     #[test]
@@ -278,6 +321,17 @@ mod tests {
         assert_eq!(shrinkage(1.0, 1.0), 0.0);
         assert_eq!(shrinkage(1.0, 3.0), 0.0);
         assert_eq!(shrinkage(0.0, 0.0), 0.0);
+    }
+
+    #[test]
+    fn a_split_keeps_the_gap_error_and_refuses_a_radius_error_above_it() {
+        let even = GeometryNoise::even(0.07);
+        assert!((even.gap_m() - 0.07).abs() < 1e-15);
+        let s = GeometryNoise::split(0.07, 0.021).unwrap();
+        assert!((s.gap_m() - 0.07).abs() < 1e-15);
+        assert!((s.centre_m - (0.5 * 0.07f64.powi(2) - 0.021f64.powi(2)).sqrt()).abs() < 1e-15);
+        assert!(GeometryNoise::split(0.07, 0.05).is_none());
+        assert!(GeometryNoise::split(0.07, -0.01).is_none());
     }
 
     #[test]
@@ -294,10 +348,19 @@ mod tests {
                 theta: 0.0,
             },
         ];
-        assert_eq!(redraw(&g, 0.0, 3)[0], g[0]);
-        let moved = redraw(&g, 1e-5, 3);
+        assert_eq!(redraw(&g, GeometryNoise::default(), 3)[0], g[0]);
+        let e = GeometryNoise::even(2e-5);
+        let moved = redraw(&g, e, 3);
         assert_ne!(moved[0], g[0]);
         assert!(moved[1].radius.is_nan());
-        assert_eq!(moved[0], redraw(&g, 1e-5, 3)[0]);
+        assert_eq!(moved[0], redraw(&g, e, 3)[0]);
+        // a radius-only error moves no centre
+        let r = GeometryNoise {
+            centre_m: 0.0,
+            radius_m: 1e-5,
+        };
+        let moved = redraw(&g, r, 3);
+        assert_eq!(moved[0].centre, g[0].centre);
+        assert_ne!(moved[0].radius, g[0].radius);
     }
 }

@@ -367,15 +367,8 @@ fn solve(
         && dot(&s.residual, &s.residual).sqrt() > options.tolerance * norm
     {
         best.record(&s);
-        let forcing = forcing.next(dot(&s.residual, &s.residual).sqrt() / norm);
-        let (du, k) = newton_step(
-            &rows,
-            &s.modes,
-            &shift,
-            &s.residual,
-            forcing,
-            options.max_cg,
-        );
+        let eta = forcing.next(dot(&s.residual, &s.residual).sqrt() / norm);
+        let (du, k) = newton_step(&rows, &s.modes, &shift, &s.residual, eta, options.max_cg);
         cg += k;
         steps += 1;
         match line_search(&rows, &f_ext, &u, &du, &s) {
@@ -441,8 +434,9 @@ pub fn linear_self_stress(
 
 /// The inexact-Newton forcing term: how accurately each Newton step's tangent network is
 /// solved (CG to this relative residual). Eisenstat & Walker's choice 2 (SIAM J. Sci. Comput.
-/// 17, 1996): eta = 0.9 (|r_k| / |r_k-1|)^2, kept from falling faster than the previous eta
-/// allows (0.9 eta_prev^2, when that is above 0.1) and capped at 0.01. Early steps, whose open
+/// 17, 1996): eta = 0.9 (|r_k| / |r_k-1|)^2, capped at 0.01 (their safeguard against
+/// over-solving, 0.9 eta_prev^2 when that is above 0.1, never applies under this cap, so it is
+/// left out). Early steps, whose open
 /// and sliding contacts are still wrong, are solved loosely; once the residual falls
 /// quadratically the steps are solved tightly and the convergence stays superlinear. The
 /// usual cap of 0.1 is cheaper still but leaves the 30-step solves farther from balance, so
@@ -450,8 +444,8 @@ pub fn linear_self_stress(
 /// (docs/STAGES.md, Forces).
 #[derive(Debug, Default)]
 struct Forcing {
-    /// The previous relative residual and forcing term.
-    previous: Option<(f64, f64)>,
+    /// The previous relative residual.
+    previous: Option<f64>,
 }
 
 impl Forcing {
@@ -464,18 +458,9 @@ impl Forcing {
     fn next(&mut self, relative: f64) -> f64 {
         let eta = match self.previous {
             None => Self::MAX,
-            Some((r_prev, eta_prev)) => {
-                let eta = Self::GAMMA * (relative / r_prev).powi(2);
-                let safeguard = Self::GAMMA * eta_prev * eta_prev;
-                let eta = if safeguard > 0.1 {
-                    eta.max(safeguard)
-                } else {
-                    eta
-                };
-                eta.min(Self::MAX)
-            }
+            Some(r_prev) => (Self::GAMMA * (relative / r_prev).powi(2)).min(Self::MAX),
         };
-        self.previous = Some((relative, eta));
+        self.previous = Some(relative);
         eta.max(Self::MIN)
     }
 }
@@ -537,7 +522,7 @@ mod tests {
         assert_eq!(f.next(1.0), Forcing::MAX);
         // a stalled residual keeps the cap
         assert_eq!(f.next(1.0), Forcing::MAX);
-        // 0.9 (1e-2 / 1)^2 = 9e-5: the safeguard 0.9 x 0.01^2 is below 0.1, so not applied
+        // 0.9 (1e-2 / 1)^2 = 9e-5
         assert!((f.next(1e-2) - 9e-5).abs() < 1e-15);
         // quadratic convergence: 0.9 (1e-4 / 1e-2)^2
         assert!((f.next(1e-4) - 9e-5).abs() < 1e-15);

@@ -238,18 +238,16 @@ fn overlap_start(c: &mut Criterion) {
     };
     let r = overlaps::overlap_forces(&p, &o).unwrap();
     eprintln!(
-        "MD state, {} contacts, overlap start: beta {:.3}, {} Newton steps, {} CG iterations, \
-         residual {:.1e}",
+        "MD state, {} contacts, overlap start: beta {:.3}, {} Newton steps, residual {:.1e}",
         contacts.len(),
         r.beta,
         r.newton_steps,
-        r.cg_iterations,
         r.relative_residual
     );
     let mut g = c.benchmark_group("cdm_overlap_start_wall");
     g.sample_size(10);
     g.bench_function("md_state_0", |b| {
-        b.iter(|| black_box(overlaps::overlap_forces(&p, &o).unwrap().cg_iterations))
+        b.iter(|| black_box(overlaps::overlap_forces(&p, &o).unwrap().newton_steps))
     });
     g.finish();
 }

@@ -12,8 +12,9 @@
 //! whose gradient gives each contact's force f_c = proj_cone(k s_c) (the projection in the
 //! energy metric). Pi is convex and once differentiable, so a semismooth Newton method with a
 //! backtracking line search converges: each step solves the tangent network (stuck contacts
-//! full stiffness, sliding ones the stiffness along their cone edge, open ones none) by
-//! Jacobi-preconditioned conjugate gradients, matrix-free, started from the linear network.
+//! full stiffness, sliding ones the stiffness along their cone edge, open ones none) exactly,
+//! by sparse Cholesky on a pattern factorised once ([`super::tangent`]), started from the
+//! linear network.
 //!
 //! Measured gaps: a detected contact is a guess. With `gap_sigma_m`, each contact's springs are
 //! scaled by the probability that its measured gap g is really closed, w = min(1, 2 Phi(-g /
@@ -27,6 +28,7 @@
 //! k_n drops out (the forces scale with the loads); only k_t / k_n matters.
 
 use super::elastic::{Row, dot, loads, rows, tangent_diagonal};
+use super::tangent::TangentNetwork;
 use super::{CdmError, CdmProblem};
 use crate::frame::ContactForce;
 
@@ -42,8 +44,6 @@ pub struct CompatibleOptions {
     /// residual stalls near 1e-4; the forces are then close to admissible and CDM started from
     /// them finishes the job in tens of sweeps.
     pub max_newton: usize,
-    /// Conjugate-gradient iterations per Newton step.
-    pub max_cg: usize,
     /// Standard deviation of the measured gaps (m), or None. With it, a contact whose measured
     /// gap g is positive is softened by the probability that it is really closed,
     /// w = min(1, 2 Phi(-g / sigma)) (the springs of both directions scaled by w): a detected
@@ -57,7 +57,6 @@ impl Default for CompatibleOptions {
             tangential_ratio: 0.5,
             tolerance: 1e-7,
             max_newton: 30,
-            max_cg: 5_000,
             gap_sigma_m: None,
         }
     }
@@ -69,7 +68,6 @@ pub struct Compatible {
     /// One per contact (N per rod).
     pub forces: Vec<ContactForce>,
     pub newton_steps: usize,
-    pub cg_iterations: usize,
     /// |F_ext + B^T f| / |F_ext| at the end.
     pub relative_residual: f64,
     /// Contacts that carry no force (the network opens them) and that slide.
@@ -184,17 +182,6 @@ fn state(rows: &[Row], f_ext: &[f64], u: &[f64]) -> State {
     }
 }
 
-/// y = (sum_c B_c^T D_c B_c + shift diag) x.
-fn apply_tangent(rows: &[Row], d: &[[f64; 3]], shift: &[f64], x: &[f64], y: &mut [f64]) {
-    for ((yi, xi), s) in y.iter_mut().zip(x).zip(shift) {
-        *yi = s * xi;
-    }
-    for (r, &[a, b, c]) in rows.iter().zip(d) {
-        let (dn, dt) = r.delta(x);
-        r.add_transpose(y, a * dn + b * dt, b * dn + c * dt);
-    }
-}
-
 /// The diagonal shift of every tangent network: a fraction of the stuck stiffness, which
 /// keeps the grains held by open or sliding contacts only from making it singular.
 fn tangent_shift(rows: &[Row], dofs: usize) -> Vec<f64> {
@@ -205,59 +192,22 @@ fn tangent_shift(rows: &[Row], dofs: usize) -> Vec<f64> {
         .collect()
 }
 
-/// Solve the tangent network for the Newton step: preconditioned CG on A du = rhs to the
-/// relative `tolerance`, with A the tangent stiffness of the contacts in their modes plus
-/// `shift` ([`tangent_shift`]).
+/// Solve the tangent network for the Newton step, A du = rhs with A the tangent stiffness of
+/// the contacts in their modes plus `shift` ([`tangent_shift`]); None if its factorisation
+/// fails (not positive definite to round-off).
 fn newton_step(
+    network: &TangentNetwork,
     rows: &[Row],
     modes: &[Mode],
     shift: &[f64],
     rhs: &[f64],
-    tolerance: f64,
-    max_cg: usize,
-) -> (Vec<f64>, usize) {
-    let dofs = rhs.len();
+) -> Option<Vec<f64>> {
     let d: Vec<[f64; 3]> = rows
         .iter()
         .zip(modes)
         .map(|(r, &m)| tangent(r, m))
         .collect();
-    let inv: Vec<f64> = tangent_diagonal(rows, dofs, |k, _| d[k])
-        .iter()
-        .zip(shift)
-        .map(|(a, s)| if a + s > 0.0 { 1.0 / (a + s) } else { 0.0 })
-        .collect();
-    let norm = dot(rhs, rhs).sqrt();
-    let mut x = vec![0.0; dofs];
-    let mut r = rhs.to_vec();
-    let mut z: Vec<f64> = r.iter().zip(&inv).map(|(a, b)| a * b).collect();
-    let mut p = z.clone();
-    let mut q = vec![0.0; dofs];
-    let mut rz = dot(&r, &z);
-    let mut k = 0;
-    while k < max_cg && dot(&r, &r).sqrt() > tolerance * norm {
-        apply_tangent(rows, &d, shift, &p, &mut q);
-        let pq = dot(&p, &q);
-        if pq <= 0.0 {
-            break;
-        }
-        let alpha = rz / pq;
-        for ((xi, ri), (pi, qi)) in x.iter_mut().zip(r.iter_mut()).zip(p.iter().zip(&q)) {
-            *xi += alpha * pi;
-            *ri -= alpha * qi;
-        }
-        for ((zi, ri), di) in z.iter_mut().zip(&r).zip(&inv) {
-            *zi = ri * di;
-        }
-        let rz_new = dot(&r, &z);
-        let beta = rz_new / rz;
-        rz = rz_new;
-        for (pi, zi) in p.iter_mut().zip(&z) {
-            *pi = zi + beta * *pi;
-        }
-        k += 1;
-    }
-    (x, k)
+    network.solve(rows, &d, shift, rhs)
 }
 
 /// The weight of a contact of measured gap `gap`: min(1, 2 Phi(-gap / sigma)) = erfc(x / sqrt 2)
@@ -353,23 +303,25 @@ fn solve(
     }
     let f_ext = loads(problem, dofs);
     let shift = tangent_shift(&rows, dofs);
+    let network = TangentNetwork::new(&rows, dofs)?;
     // The Newton start: the linear network, every spring stuck, balancing what the loads and
     // the preloads leave out of balance at the measured geometry.
     let stuck = vec![Mode::Stick; rows.len()];
     let at_rest = state(&rows, &f_ext, &vec![0.0; dofs]).residual;
-    let mut u = newton_step(&rows, &stuck, &shift, &at_rest, 1e-10, options.max_cg).0;
+    let mut u =
+        newton_step(&network, &rows, &stuck, &shift, &at_rest).ok_or_else(not_positive_definite)?;
     let mut s = state(&rows, &f_ext, &u);
     let norm = dot(&f_ext, &f_ext).sqrt().max(f64::MIN_POSITIVE);
-    let (mut steps, mut cg) = (0, 0);
+    let mut steps = 0;
     let mut best = Best::default();
-    let mut forcing = Forcing::default();
     while steps < options.max_newton
         && dot(&s.residual, &s.residual).sqrt() > options.tolerance * norm
     {
         best.record(&s);
-        let eta = forcing.next(dot(&s.residual, &s.residual).sqrt() / norm);
-        let (du, k) = newton_step(&rows, &s.modes, &shift, &s.residual, eta, options.max_cg);
-        cg += k;
+        // a failed factorisation ends the solve at its best iterate, as a stalled line search does
+        let Some(du) = newton_step(&network, &rows, &s.modes, &shift, &s.residual) else {
+            break;
+        };
         steps += 1;
         match line_search(&rows, &f_ext, &u, &du, &s) {
             Some((next, moved)) => {
@@ -391,7 +343,6 @@ fn solve(
             .count(),
         forces: s.forces,
         newton_steps: steps,
-        cg_iterations: cg,
         relative_residual,
     })
 }
@@ -404,7 +355,6 @@ pub fn linear_self_stress(
     problem: &CdmProblem,
     tangential_ratio: f64,
     preload_n: &[f64],
-    max_cg: usize,
 ) -> Result<Vec<ContactForce>, CdmError> {
     if preload_n.len() != problem.contacts.len() {
         return Err(CdmError::Setting(
@@ -418,7 +368,8 @@ pub fn linear_self_stress(
         r.add_transpose(&mut rhs, r.kn * p, 0.0);
     }
     let stuck = vec![Mode::Stick; rows.len()];
-    let u = newton_step(&rows, &stuck, &shift, &rhs, 1e-8, max_cg).0;
+    let network = TangentNetwork::new(&rows, dofs)?;
+    let u = newton_step(&network, &rows, &stuck, &shift, &rhs).ok_or_else(not_positive_definite)?;
     Ok(rows
         .iter()
         .zip(preload_n)
@@ -432,37 +383,12 @@ pub fn linear_self_stress(
         .collect())
 }
 
-/// The inexact-Newton forcing term: how accurately each Newton step's tangent network is
-/// solved (CG to this relative residual). Eisenstat & Walker's choice 2 (SIAM J. Sci. Comput.
-/// 17, 1996): eta = 0.9 (|r_k| / |r_k-1|)^2, capped at 0.01 (their safeguard against
-/// over-solving, 0.9 eta_prev^2 when that is above 0.1, never applies under this cap, so it is
-/// left out). Early steps, whose open
-/// and sliding contacts are still wrong, are solved loosely; once the residual falls
-/// quadratically the steps are solved tightly and the convergence stays superlinear. The
-/// usual cap of 0.1 is cheaper still but leaves the 30-step solves farther from balance, so
-/// that CDM needs hundreds to thousands of sweeps to finish them instead of a few
-/// (docs/STAGES.md, Forces).
-#[derive(Debug, Default)]
-struct Forcing {
-    /// The previous relative residual.
-    previous: Option<f64>,
-}
-
-impl Forcing {
-    const MAX: f64 = 0.01;
-    const GAMMA: f64 = 0.9;
-    /// Floor, so that a step is never asked for more than round-off allows.
-    const MIN: f64 = 1e-12;
-
-    /// The forcing term of the step taken at relative residual `relative`.
-    fn next(&mut self, relative: f64) -> f64 {
-        let eta = match self.previous {
-            None => Self::MAX,
-            Some(r_prev) => (Self::GAMMA * (relative / r_prev).powi(2)).min(Self::MAX),
-        };
-        self.previous = Some(relative);
-        eta.max(Self::MIN)
-    }
+fn not_positive_definite() -> CdmError {
+    CdmError::Setting(
+        "compatible forces: the linear contact network is not positive definite; check the \
+         state's grains and contacts for NaN or zero radii"
+            .into(),
+    )
 }
 
 /// The iterate of least out-of-balance force seen: what the solve returns. Semismooth Newton
@@ -514,20 +440,7 @@ fn line_search(
 
 #[cfg(test)]
 mod tests {
-    use super::{Forcing, gap_weight};
-
-    #[test]
-    fn the_forcing_term_starts_loose_and_tightens_as_the_residual_falls_quadratically() {
-        let mut f = Forcing::default();
-        assert_eq!(f.next(1.0), Forcing::MAX);
-        // a stalled residual keeps the cap
-        assert_eq!(f.next(1.0), Forcing::MAX);
-        // 0.9 (1e-2 / 1)^2 = 9e-5
-        assert!((f.next(1e-2) - 9e-5).abs() < 1e-15);
-        // quadratic convergence: 0.9 (1e-4 / 1e-2)^2
-        assert!((f.next(1e-4) - 9e-5).abs() < 1e-15);
-        assert_eq!(f.next(0.0), Forcing::MIN);
-    }
+    use super::gap_weight;
 
     #[test]
     fn the_gap_weight_is_one_for_overlaps_and_falls_with_the_gap() {

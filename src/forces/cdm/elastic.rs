@@ -83,7 +83,7 @@ impl Row {
 
     /// The columns of B that can be non-zero: (dof, d delta_n / d dof, d delta_t / d dof).
     /// A wall has one dof; its two unused entries are zero columns on it.
-    fn columns(&self) -> [(usize, f64, f64); 6] {
+    pub(super) fn columns(&self) -> [(usize, f64, f64); 6] {
         let [nx, ny] = self.n;
         let (i, j) = (self.i, self.j);
         let grain_i = [(i, -nx, ny), (i + 1, -ny, -nx), (i + 2, 0.0, -self.ai)];

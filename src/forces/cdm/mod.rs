@@ -39,6 +39,7 @@ pub mod ensemble;
 pub mod overlaps;
 pub mod start;
 mod system;
+mod tangent;
 
 use crate::frame::{Body, Contact, ContactForce, Grain, WallSide, Walls};
 use crate::mechanics::{

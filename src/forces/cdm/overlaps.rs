@@ -115,9 +115,8 @@ pub struct OverlapForces {
     /// (1 - beta) r0 + beta r1 from F0's and F1's (the residual is affine in the forces).
     /// A preloaded solve can stop at its Newton cap short of balance; CDM finishes it.
     pub relative_residual: f64,
-    /// Newton steps and CG iterations of the F0 and F1 solves.
+    /// Newton steps of the F0 and F1 solves.
     pub newton_steps: usize,
-    pub cg_iterations: usize,
 }
 
 /// The overlap estimate of a state (module doc).
@@ -157,7 +156,6 @@ pub fn overlap_forces(
             kn_n_m: kn,
             relative_residual: f0.relative_residual,
             newton_steps: f0.newton_steps,
-            cg_iterations: f0.cg_iterations,
             forces: f0.forces,
         });
     }
@@ -181,7 +179,6 @@ pub fn overlap_forces(
         kn_n_m: kn,
         relative_residual: (1.0 - beta) * f0.relative_residual + beta * f1.relative_residual,
         newton_steps: f0.newton_steps + f1.newton_steps,
-        cg_iterations: f0.cg_iterations + f1.cg_iterations,
     })
 }
 
@@ -217,7 +214,7 @@ fn measured_shrinkage(
         .collect::<Vec<_>>()
         .par_iter()
         .map(|p| {
-            let s = linear_self_stress(problem, ratio, p, options.compatible.max_cg)?;
+            let s = linear_self_stress(problem, ratio, p)?;
             Ok(complementary_energy(&s, ratio))
         })
         .collect::<Result<_, CdmError>>()?;

@@ -1,5 +1,6 @@
 //! The tangent stiffness of a contact network, K = sum_c B_c^T D_c B_c + shift, assembled as
-//! a sparse matrix and solved by sparse Cholesky (faer's supernodal LL^T).
+//! a sparse matrix and solved by sparse Cholesky (faer's supernodal LL^T with a fill-reducing
+//! ordering, which nalgebra-sparse's Cholesky does not have).
 //!
 //! Every Newton step of the compatible solves ([`super::compatible`]) solves such a network;
 //! only the per-contact 2x2 stiffness D_c changes between steps (a contact sticks, slides or

@@ -10,7 +10,7 @@ mod cdm_support;
 use cdm_support::{Scene, md_state};
 use grainforce::forces::cdm::compatible::{CompatibleOptions, compatible_forces};
 use grainforce::forces::cdm::overlaps::{
-    GeometryNoise, OverlapForces, OverlapOptions, overlap_forces, rebuild, redraw,
+    DAMPING, GeometryNoise, OverlapForces, OverlapOptions, overlap_forces, rebuild, redraw,
 };
 use grainforce::frame::ContactForce;
 use grainforce::synth::{SynthOptions, run_text};
@@ -143,8 +143,12 @@ fn measured_overlaps_select_the_true_forces_as_far_as_their_noise_allows() {
     let blind_scene = measured(&scene, sigma, 3);
     let blind = estimate(&blind_scene, sigma);
     assert_eq!(blind.beta, 0.0);
-    let on_blind =
-        compatible_forces(&blind_scene.problem(), &CompatibleOptions::default()).unwrap();
+    // (solved as the overlap start solves them, damped)
+    let damped = CompatibleOptions {
+        damping: DAMPING,
+        ..CompatibleOptions::default()
+    };
+    let on_blind = compatible_forces(&blind_scene.problem(), &damped).unwrap();
     assert_eq!(blind.forces, on_blind.forces);
 }
 

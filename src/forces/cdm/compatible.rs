@@ -39,6 +39,13 @@ pub struct CompatibleOptions {
     pub tangential_ratio: f64,
     /// Stop when the out-of-balance force |F_ext + B^T f| <= tolerance |F_ext|.
     pub tolerance: f64,
+    /// Damping of the Newton steps: the tangent network of each step gets this fraction of
+    /// the stuck stiffness on its diagonal (Levenberg-Marquardt). The default 1e-6 only keeps
+    /// the grains held by open or sliding contacts from making it singular, so the solve
+    /// converges to the least-energy forces; a larger value shortens the steps along the
+    /// network's soft modes, and a solve stopped at `max_newton` then stays nearer its linear
+    /// start (what the overlap start uses, [`super::overlaps::DAMPING`]).
+    pub damping: f64,
     /// Newton steps at most. Near a mechanism of the frozen network (a direction along which
     /// the loads work while every contact opens) the potential keeps falling slowly and the
     /// residual stalls near 1e-4; the forces are then close to admissible and CDM started from
@@ -56,6 +63,7 @@ impl Default for CompatibleOptions {
         CompatibleOptions {
             tangential_ratio: 0.5,
             tolerance: 1e-7,
+            damping: 1e-6,
             max_newton: 30,
             gap_sigma_m: None,
         }
@@ -182,13 +190,12 @@ fn state(rows: &[Row], f_ext: &[f64], u: &[f64]) -> State {
     }
 }
 
-/// The diagonal shift of every tangent network: a fraction of the stuck stiffness, which
-/// keeps the grains held by open or sliding contacts only from making it singular.
-fn tangent_shift(rows: &[Row], dofs: usize) -> Vec<f64> {
-    const SHIFT: f64 = 1e-6;
+/// The diagonal shift of every tangent network: the fraction `damping` of each dof's stuck
+/// stiffness ([`CompatibleOptions::damping`]).
+fn tangent_shift(rows: &[Row], dofs: usize, damping: f64) -> Vec<f64> {
     tangent_diagonal(rows, dofs, |_, r| [r.kn, 0.0, r.kt])
         .iter()
-        .map(|k| SHIFT * k)
+        .map(|k| damping * k)
         .collect()
 }
 
@@ -286,9 +293,11 @@ fn solve(
     options: &CompatibleOptions,
     preload_n: Option<&[f64]>,
 ) -> Result<Compatible, CdmError> {
-    if !(options.tangential_ratio > 0.0 && options.tolerance > 0.0) {
+    if !(options.tangential_ratio > 0.0 && options.tolerance > 0.0 && is_damping(options.damping)) {
         return Err(CdmError::Setting(
-            "compatible forces: the tangential ratio and the tolerance must be > 0".into(),
+            "compatible forces: the tangential ratio and the tolerance must be > 0, the damping \
+             in (0, 1]"
+                .into(),
         ));
     }
     super::validate_problem(problem)?;
@@ -302,7 +311,7 @@ fn solve(
         }
     }
     let f_ext = loads(problem, dofs);
-    let shift = tangent_shift(&rows, dofs);
+    let shift = tangent_shift(&rows, dofs, options.damping);
     let network = TangentNetwork::new(&rows, dofs)?;
     // The Newton start: the linear network, every spring stuck, balancing what the loads and
     // the preloads leave out of balance at the measured geometry.
@@ -350,19 +359,21 @@ fn solve(
 /// The self-stress that preloads alone put into the linear network (every spring stuck, no
 /// cone, no external load): the forces K (s0 - B u) with u balancing them. This is the part of
 /// a preload the loads do not fix, in the linear regime: what [`super::overlaps`] uses to
-/// measure how much of F1 - F0 gap noise explains, at the cost of one linear solve.
+/// measure how much of F1 - F0 gap noise explains, at the cost of one linear solve. The
+/// network's diagonal carries `damping` as a Newton step's does.
 pub fn linear_self_stress(
     problem: &CdmProblem,
     tangential_ratio: f64,
     preload_n: &[f64],
+    damping: f64,
 ) -> Result<Vec<ContactForce>, CdmError> {
-    if preload_n.len() != problem.contacts.len() {
+    if preload_n.len() != problem.contacts.len() || !is_damping(damping) {
         return Err(CdmError::Setting(
-            "linear self-stress: one preload per contact needed".into(),
+            "linear self-stress: one preload per contact and a damping in (0, 1] needed".into(),
         ));
     }
     let (rows, dofs) = rows(problem, tangential_ratio);
-    let shift = tangent_shift(&rows, dofs);
+    let shift = tangent_shift(&rows, dofs, damping);
     let mut rhs = vec![0.0; dofs];
     for (r, p) in rows.iter().zip(preload_n) {
         r.add_transpose(&mut rhs, r.kn * p, 0.0);
@@ -381,6 +392,10 @@ pub fn linear_self_stress(
             }
         })
         .collect())
+}
+
+fn is_damping(d: f64) -> bool {
+    d > 0.0 && d <= 1.0
 }
 
 fn not_positive_definite() -> CdmError {

@@ -25,6 +25,10 @@
 //! trusted: 0 when the gaps say nothing beyond their noise (stiff grains, coarse pictures;
 //! F1 is then not solved), 1 for exact geometry.
 //!
+//! F0 and F1 are solved by damped Newton steps ([`DAMPING`]) stopped at the step cap, not out
+//! to the least-energy forces: on the 1852-grain MD states that is the more accurate start, and
+//! it does not run off along the mechanisms a missed contact leaves; CDM finishes them.
+//!
 //! k_n is not needed beforehand: it is calibrated per state so that the Weber stress of the
 //! forces k_n x measured overlap equals the machine's mean stress (the paper's calibration,
 //! applied to the overlaps).
@@ -40,6 +44,17 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64;
 use rayon::prelude::*;
+
+/// Damping of the F0 and F1 Newton solves and of beta's linear solves, as a fraction of the
+/// stuck stiffness ([`CompatibleOptions::damping`]; 1e-6 solves to the least-energy forces).
+/// Damped steps and the 30-step cap stop the solves short of the least-energy forces, nearer
+/// the linear network they start from, and CDM finishes them; measured on the 1852-grain MD
+/// states with gaps re-drawn as pictures measure them, this is more accurate than solving them
+/// out (docs/STAGES.md, Forces): at kappa 1000 / 10000 the error falls from 0.109 / 0.187 to
+/// 0.105 / 0.174, and with the loosest 5 % of the contacts missing the start keeps r_n 0.972
+/// instead of 0.83 (the undamped iterates run off along the mechanism the missing contacts
+/// leave). The same damping in the potential (ground springs, solved out) is worse (0.111).
+pub const DAMPING: f64 = 3e-3;
 
 /// Re-drawn geometries per state in the pipeline: each costs one linear solve, and the noise
 /// energy is a sum over the h self-stress directions, so two put beta within a few per cent.
@@ -88,7 +103,8 @@ impl GeometryNoise {
 /// Settings of the overlap estimate.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OverlapOptions {
-    /// The compatible solves (F0, F1); its own gap weighting is not used.
+    /// The compatible solves (F0, F1); its own gap weighting and damping are not used (the
+    /// solves are damped by [`DAMPING`]).
     pub compatible: CompatibleOptions,
     /// The measurement error of centres and radii; zero for exact geometry.
     pub noise: GeometryNoise,
@@ -137,6 +153,7 @@ pub fn overlap_forces(
     }
     let compatible = CompatibleOptions {
         gap_sigma_m: None,
+        damping: DAMPING,
         ..options.compatible
     };
     let ratio = compatible.tangential_ratio;
@@ -214,7 +231,7 @@ fn measured_shrinkage(
         .collect::<Vec<_>>()
         .par_iter()
         .map(|p| {
-            let s = linear_self_stress(problem, ratio, p)?;
+            let s = linear_self_stress(problem, ratio, p, DAMPING)?;
             Ok(complementary_energy(&s, ratio))
         })
         .collect::<Result<_, CdmError>>()?;

@@ -294,12 +294,29 @@ fn weighing_by_the_measured_gap_unloads_the_contacts_that_look_open() {
 #[test]
 fn bad_compatible_settings_are_rejected() {
     let s = column(3, 0.01, 1e4);
-    let o = CompatibleOptions {
-        tangential_ratio: 0.0,
+    for o in [
+        CompatibleOptions {
+            tangential_ratio: 0.0,
+            ..Default::default()
+        },
+        CompatibleOptions {
+            damping: 0.0,
+            ..Default::default()
+        },
+        CompatibleOptions {
+            damping: f64::NAN,
+            ..Default::default()
+        },
+    ] {
+        assert!(matches!(
+            compatible_forces(&s.problem(), &o),
+            Err(CdmError::Setting(_))
+        ));
+    }
+    // a damped solve of the same column is still a valid one
+    let damped = CompatibleOptions {
+        damping: 1e-2,
         ..Default::default()
     };
-    assert!(matches!(
-        compatible_forces(&s.problem(), &o),
-        Err(CdmError::Setting(_))
-    ));
+    assert!(compatible_forces(&s.problem(), &damped).is_ok());
 }

@@ -20,8 +20,9 @@
 //! their own errors, which scatter a gap by gap_sigma; centre errors that move a grain as a
 //! whole are mostly absorbed by the network's displacements, radius errors are not, so the
 //! split matters). In the linear regime S(overlaps) = F1 - F0, so beta is
-//! the share of F1 - F0 that is not noise. Both F0 and F1 are admissible (balanced, in the
-//! Coulomb cone), so every point between them is too. beta says how far the overlaps could be
+//! the share of F1 - F0 that is not noise. F0 and F1 lie in the Coulomb cone, and solved out
+//! both balance the loads, so every point between them would be admissible (the damped solves
+//! below stop a little short of balance). beta says how far the overlaps could be
 //! trusted: 0 when the gaps say nothing beyond their noise (stiff grains, coarse pictures;
 //! F1 is then not solved), 1 for exact geometry.
 //!

@@ -320,3 +320,16 @@ fn bad_compatible_settings_are_rejected() {
     };
     assert!(compatible_forces(&s.problem(), &damped).is_ok());
 }
+
+#[test]
+fn a_state_without_contacts_gives_no_forces_and_a_full_residual_not_a_panic() {
+    let mut s = column(3, 0.01, 1e4);
+    s.contacts.clear();
+    let c = compatible_forces(&s.problem(), &CompatibleOptions::default()).unwrap();
+    assert!(c.forces.is_empty());
+    assert!(
+        (c.relative_residual - 1.0).abs() < 1e-12,
+        "{}",
+        c.relative_residual
+    );
+}

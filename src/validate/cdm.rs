@@ -2109,8 +2109,10 @@ fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>) {
     md.push_str(
         "\nThe issue's targets (mean error 0.22 / 0.15 / 0.12 without truth) are in the checks \
          table. The reference start k_n x overlap uses the exact MD overlaps. The measured-overlap \
-         rows (grainforce's default start) see the geometry as pictures do: every centre and \
-         radius moved by N(0, sigma / 2), so each gap is off by sigma; k_n is calibrated from \
+         rows (grainforce's default start) see the geometry as pictures do: every radius moved by \
+         N(0, 0.021 px) and every centre coordinate by the rest of the gap error (both by \
+         N(0, sigma / 2) in the row shared evenly), so each gap is off by sigma; k_n is \
+         calibrated from \
          the overlaps on the machine's stress, and the overlaps' self-stress is shrunk toward \
          the compatible forces by the share of it that re-drawn gap noise explains \
          (docs/STAGES.md, Forces); CDM then finishes them with the default associated flow \

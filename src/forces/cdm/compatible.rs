@@ -49,7 +49,8 @@ pub struct CompatibleOptions {
     /// Newton steps at most. Near a mechanism of the frozen network (a direction along which
     /// the loads work while every contact opens) the potential keeps falling slowly and the
     /// residual stalls near 1e-4; the forces are then close to admissible and CDM started from
-    /// them finishes the job in tens of sweeps.
+    /// them finishes the job (tens of sweeps undamped; thousands after damped steps, which stop
+    /// farther from balance).
     pub max_newton: usize,
     /// Standard deviation of the measured gaps (m), or None. With it, a contact whose measured
     /// gap g is positive is softened by the probability that it is really closed,

@@ -264,6 +264,11 @@ pub struct Cdm {
     /// Extra solutions per state on geometry re-drawn within `gap_sigma_px`, for the
     /// force-uncertainty estimate (0 = none; `pipeline::uncertainty`).
     pub uncertainty_runs: usize,
+    /// An unconverged solve that leaves a grain further than this from equilibrium
+    /// (|F_i| / <f_n>) holds every grain further than a tenth of it in place and solves the
+    /// state again (`forces::cdm`, module doc); None (0 in the TOML) never holds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hold_unbalanced: Option<f64>,
 }
 
 impl Cdm {
@@ -304,6 +309,7 @@ impl Cdm {
                 equilibrium: self.equilibrium_tolerance,
                 load: self.load_tolerance,
             },
+            hold_unbalanced: self.hold_unbalanced,
             ..solver::CdmOptions::default()
         }
     }
@@ -595,6 +601,7 @@ struct RawCdm {
     gap_sigma_px: S<f64>,
     radius_sigma_px: S<f64>,
     uncertainty_runs: S<usize>,
+    hold_unbalanced: S<f64>,
 }
 
 #[derive(Deserialize, Default, Clone)]
@@ -676,7 +683,8 @@ overlay!(RawCdm {
     warm_start,
     gap_sigma_px,
     radius_sigma_px,
-    uncertainty_runs
+    uncertainty_runs,
+    hold_unbalanced
 });
 overlay!(RawReport {
     map_states,
@@ -1123,6 +1131,17 @@ impl Ctx<'_> {
         )?)
         .filter(|px| *px > 0.0);
         let radius_sigma_px = self.radius_sigma(&r.radius_sigma_px, gap_sigma_px)?;
+        let hold_unbalanced = Some(
+            self.num(
+                &r.hold_unbalanced,
+                "cdm.hold_unbalanced",
+                crate::forces::cdm::CdmOptions::default()
+                    .hold_unbalanced
+                    .unwrap_or(0.0),
+                Check::NonNegative,
+            )?,
+        )
+        .filter(|h| *h > 0.0);
         Ok(Cdm {
             impulse_tolerance: self.num(
                 &r.impulse_tolerance,
@@ -1166,6 +1185,7 @@ impl Ctx<'_> {
             gap_sigma_px,
             radius_sigma_px,
             uncertainty_runs: r.uncertainty_runs.map_or(0, Spanned::into_inner),
+            hold_unbalanced,
         })
     }
 }
@@ -1268,6 +1288,14 @@ pattern_ratio = 0.6
         assert_eq!((b.warm_start, b.gap_sigma_px), (WarmStart::Zero, None));
         let bad = format!("{BASE}\n[experiment.cdm]\ngap_sigma_px = -1.0\n");
         assert!(parse(&bad).unwrap_err().contains("cdm.gap_sigma_px"));
+        assert_eq!(a.hold_unbalanced, Some(1e-2));
+        let never = format!("{BASE}\n[experiment.cdm]\nhold_unbalanced = 0.0\n");
+        assert_eq!(
+            parse(&never).unwrap().experiments[1].cdm.hold_unbalanced,
+            None
+        );
+        let bad = format!("{BASE}\n[experiment.cdm]\nhold_unbalanced = -1e-3\n");
+        assert!(parse(&bad).unwrap_err().contains("cdm.hold_unbalanced"));
         assert_eq!(a.radius_sigma_px, None);
         let split = format!("{BASE}\n[experiment.cdm]\nradius_sigma_px = 0.021\n");
         let d = &parse(&split).unwrap().experiments[1].cdm;

@@ -134,13 +134,16 @@ fn with_heavy_walls_the_impulse_criterion_alone_declares_a_state_that_is_not_loa
 #[test]
 fn a_state_out_of_sweeps_is_flagged_with_its_residuals() {
     let s = hexagonal(12, 12, 0.005, 1e-3, 1e5, 6);
+    // without holding grains (holding after a failed solve is tested below)
     let o = CdmOptions {
         max_sweeps: 5,
+        hold_unbalanced: None,
         ..Default::default()
     };
     let r = solve(&s.problem(), &zero(s.contacts.len()), &o).unwrap();
     assert_eq!(r.status, CdmStatus::NotConverged);
     assert_eq!(r.sweeps, 5);
+    assert!(r.held.is_empty());
     assert!(r.residuals.wall_load_error > 1e-3 || r.residuals.equilibrium_mean > 1e-5);
     admissible(&r.forces, s.material.mu);
 }
@@ -358,4 +361,136 @@ fn fixed_forces_that_cannot_carry_the_load_end_as_stalled_not_converged() {
         r.sweeps < 1000 && (r.residuals.wall_load_error - 0.5).abs() < 1e-9,
         "{r:?}"
     );
+}
+
+/// The column with the contact between grains 2 and 3 missed: no static force set carries the
+/// wall load across the gap.
+fn broken_column() -> cdm_support::Scene {
+    let mut s = column(6, 0.01, 1e4);
+    let missed =
+        |c: &grainforce::frame::Contact| c.i == 2 && c.j == grainforce::frame::Body::Grain(3);
+    assert_eq!(s.contacts.iter().filter(|c| missed(c)).count(), 1);
+    s.contacts.retain(|c| !missed(c));
+    s
+}
+
+/// An 8 x 8 box with 20 of its grain-grain contacts missed (drawn at random): a few grains
+/// that no static force set balances, the rest of the box able to carry the load.
+fn box_with_missed_contacts() -> cdm_support::Scene {
+    use rand::{Rng, SeedableRng};
+    let mut s = hexagonal(8, 8, 0.005, 1e-3, 1e5, 4);
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(420);
+    for _ in 0..20 {
+        let between_grains: Vec<usize> = (0..s.contacts.len())
+            .filter(|&c| matches!(s.contacts[c].j, grainforce::frame::Body::Grain(_)))
+            .collect();
+        let c = between_grains[rng.random_range(0..between_grains.len())];
+        s.contacts.remove(c);
+    }
+    s
+}
+
+fn unheld() -> CdmOptions {
+    CdmOptions {
+        max_sweeps: 20_000,
+        stall_sweeps: 2_000,
+        hold_unbalanced: None,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn grains_no_force_set_balances_are_held_and_the_rest_converges_around_them() {
+    let s = box_with_missed_contacts();
+    let p = s.problem();
+    let plain = solve(&p, &zero(s.contacts.len()), &unheld()).unwrap();
+    assert_ne!(plain.status, CdmStatus::Converged);
+    let before = distance_from_equilibrium(&s.grains, &s.contacts, &plain.forces);
+    assert!(
+        before.iter().any(|&e| e > 1e-2),
+        "a grain clearly out of balance"
+    );
+    let holding = CdmOptions {
+        hold_unbalanced: Some(1e-2),
+        ..unheld()
+    };
+    let r = solve(&p, &zero(s.contacts.len()), &holding).unwrap();
+    assert_eq!(r.status, CdmStatus::Held);
+    assert!(
+        !r.held.is_empty() && r.held.len() as f64 <= HOLD_AT_MOST * s.grains.len() as f64,
+        "{:?}",
+        r.held
+    );
+    assert!(
+        r.held.iter().all(|&g| before[g] > 1e-3),
+        "only grains far from balance"
+    );
+    assert!(r.sweeps > plain.sweeps, "the sweeps of both solves add up");
+    admissible(&r.forces, s.material.mu);
+    // Judged independently: every grain not held is balanced, and the walls' loads reach
+    // the network.
+    let eq = distance_from_equilibrium(&s.grains, &s.contacts, &r.forces);
+    let free: Vec<f64> = (0..s.grains.len())
+        .filter(|g| !r.held.contains(g))
+        .map(|g| eq[g])
+        .collect();
+    assert!(free.iter().sum::<f64>() / free.len() as f64 <= 1e-5);
+    assert!(r.residuals.wall_load_error <= 1e-3, "{:?}", r.residuals);
+}
+
+#[test]
+fn a_mechanism_of_the_whole_packing_is_flagged_not_held() {
+    // Both halves of the broken column slide, every grain of it far from balance: holding
+    // them all would be no local repair, so the failed solve is reported as it is.
+    let s = broken_column();
+    let p = s.problem();
+    let holding = CdmOptions {
+        hold_unbalanced: Some(1e-3),
+        ..unheld()
+    };
+    let r = solve(&p, &zero(s.contacts.len()), &holding).unwrap();
+    let plain = solve(&p, &zero(s.contacts.len()), &unheld()).unwrap();
+    assert!(
+        matches!(r.status, CdmStatus::Stalled | CdmStatus::NotConverged),
+        "{:?}",
+        r.status
+    );
+    assert!(r.held.is_empty());
+    assert_eq!((&r.forces, r.sweeps), (&plain.forces, plain.sweeps));
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(16))]
+    /// Holding acts only after a failed solve: on boxes that converge it changes nothing.
+    #[test]
+    fn holding_never_touches_a_state_that_converges(
+        nx in 3usize..9,
+        ny in 3usize..9,
+        jitter in 0.0..2e-3,
+        seed in 0u64..1000,
+    ) {
+        let s = hexagonal(nx, ny, 0.005, jitter, 1e5, seed);
+        let p = s.problem();
+        let never = CdmOptions {
+            hold_unbalanced: None,
+            ..Default::default()
+        };
+        let a = solve(&p, &zero(s.contacts.len()), &never).unwrap();
+        let b = solve(&p, &zero(s.contacts.len()), &CdmOptions::default()).unwrap();
+        proptest::prop_assert_eq!(a.status, CdmStatus::Converged);
+        proptest::prop_assert_eq!(a, b);
+    }
+}
+
+#[test]
+fn a_hold_limit_that_is_not_a_positive_distance_is_rejected() {
+    let s = column(3, 0.01, 1e4);
+    for bad in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
+        let o = CdmOptions {
+            hold_unbalanced: Some(bad),
+            ..Default::default()
+        };
+        let e = solve(&s.problem(), &zero(s.contacts.len()), &o).unwrap_err();
+        assert!(e.to_string().contains("hold_unbalanced"), "{bad}: {e}");
+    }
 }

@@ -105,6 +105,16 @@ struct CdmInfo {
     overlap_beta: Option<f64>,
     #[serde(default)]
     overlap_kn_n_m: Option<f64>,
+    /// Grains CDM held in place because no static force set balanced them (ids separated by
+    /// spaces; empty when none).
+    #[serde(default)]
+    held_grains: String,
+}
+
+impl CdmInfo {
+    fn held_count(&self) -> usize {
+        self.held_grains.split_whitespace().count()
+    }
 }
 
 /// What the overlap start found in a state's measured overlaps.
@@ -227,6 +237,16 @@ pub fn run_experiment(
         say(format!(
             "cdm: {unconverged} states not converged (see states.csv)"
         ))?;
+        for (k, c) in cdm_forces.iter().enumerate() {
+            if let Some(c) = c.as_ref().filter(|c| !c.info.held_grains.is_empty()) {
+                say(format!(
+                    "cdm: state {k}: grains {} held in place: no static force set balanced \
+                     them on the detected network (a missed contact or a mechanism there); \
+                     the other grains are balanced around them",
+                    c.info.held_grains
+                ))?;
+            }
+        }
     }
     let forces = Forces {
         cem: cem_forces,
@@ -682,6 +702,12 @@ fn cdm_states(
                 seconds: t0.elapsed().as_secs_f64(),
                 overlap_beta: trust.map(|t| t.beta),
                 overlap_kn_n_m: trust.map(|t| t.kn_n_m),
+                held_grains: result
+                    .held
+                    .iter()
+                    .map(|g| g.to_string())
+                    .collect::<Vec<_>>()
+                    .join(" "),
             };
             let parts: Vec<CdmPart> = result
                 .forces
@@ -926,6 +952,7 @@ fn state_rows(
                 cdm_converged: cdm.map(|s| s.info.converged),
                 cdm_overlap_beta: cdm.and_then(|s| s.info.overlap_beta),
                 cdm_overlap_kn_n_m: cdm.and_then(|s| s.info.overlap_kn_n_m),
+                cdm_held_grains: cdm.map(|s| s.info.held_count()),
                 equilibrium_mean_cem: cem_eq.map(|m| m.0),
                 equilibrium_max_cem: cem_eq.map(|m| m.1),
                 equilibrium_mean_cdm: cdm_eq.map(|m| m.0),

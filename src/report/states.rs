@@ -49,6 +49,10 @@ pub struct StateRow {
     /// (N/m per rod): a contact stiffness measured from the pictures. Empty for other starts.
     #[serde(default)]
     pub cdm_overlap_kn_n_m: Option<f64>,
+    /// Grains CDM held in place because no static force set balanced them on the detected
+    /// network (their ids are in the run's log); 0 when the state converged.
+    #[serde(default)]
+    pub cdm_held_grains: Option<usize>,
     /// Mean and max over grains of |F_i| / <f_n>.
     pub equilibrium_mean_cem: Option<f64>,
     pub equilibrium_max_cem: Option<f64>,

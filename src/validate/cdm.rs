@@ -23,8 +23,8 @@ use crate::forces::cdm::overlaps::{
 };
 use crate::forces::cdm::start::{combine, history};
 use crate::forces::cdm::{
-    CdmOptions, CdmProblem, CdmResult, CdmStatus, Fixed, FlowRule, Material, Residuals, Seed,
-    StopCriteria, WallStress, solve,
+    CdmOptions, CdmProblem, CdmResult, CdmStatus, Fixed, FlowRule, HOLD_AT_MOST, Material,
+    Residuals, Seed, StopCriteria, WallStress, solve,
 };
 use crate::frame::{Contact, ContactForce, Grain};
 use crate::io::tables::{GrainRow, MachineRow, TruthContactRow, read_csv};
@@ -91,10 +91,10 @@ struct Plan {
     members: usize,
     /// Timing repeats per setting of the speed study (the median is kept).
     repeats: usize,
-    /// CDM settings of the section: the defaults with a sweep cap that fits its budget, and the
-    /// paper's Coulomb flow rule (the starts are compared under the paper's law; the rows of
-    /// [`Start::ZeroAssociated`] and of the default overlap start use grainforce's default
-    /// associated flow).
+    /// CDM settings of the section: the defaults with a sweep cap that fits its budget, the
+    /// paper's Coulomb flow rule and no held grains (the starts are compared under the paper's
+    /// solver; the rows of [`Start::ZeroAssociated`] use grainforce's default associated flow,
+    /// those of the default overlap start its associated flow and held grains).
     options: CdmOptions,
 }
 
@@ -112,6 +112,7 @@ impl Plan {
                 max_sweeps: 60_000,
                 stall_sweeps: 10_000,
                 flow: FlowRule::Coulomb,
+                hold_unbalanced: None,
                 ..CdmOptions::default()
             },
         }
@@ -381,6 +382,10 @@ struct Run {
     sweeps: usize,
     ms: f64,
     residuals: Residuals,
+    /// Grains a single solve held in place (`CdmResult::held`), and whether every other grain
+    /// then met the criteria; 0 and false for an ensemble.
+    held: usize,
+    held_converged: bool,
 }
 
 impl Run {
@@ -391,6 +396,8 @@ impl Run {
             sweeps: r.sweeps,
             ms,
             residuals: r.residuals,
+            held: r.held.len(),
+            held_converged: r.status == CdmStatus::Held,
             forces: r.forces,
         }
     }
@@ -402,6 +409,8 @@ impl Run {
             sweeps: e.members.iter().map(|m| m.sweeps).sum(),
             ms,
             residuals: e.mean_residuals,
+            held: 0,
+            held_converged: false,
             forces: e.mean,
         }
     }
@@ -424,12 +433,12 @@ impl Run {
 
     fn status(&self) -> String {
         if self.solves == 1 {
-            if self.all_converged() {
-                "converged"
-            } else {
-                "NOT converged"
+            match (self.all_converged(), self.held, self.held_converged) {
+                (true, ..) => "converged".into(),
+                (false, 0, _) => "NOT converged".into(),
+                (false, n, true) => format!("NOT converged ({n} grains held, the rest converged)"),
+                (false, n, false) => format!("NOT converged ({n} grains held)"),
             }
-            .into()
         } else {
             format!("{}/{} converged", self.converged, self.solves)
         }
@@ -617,10 +626,12 @@ impl Start {
                     seed: MEASURED_SEED + 1,
                     beta: None,
                 };
-                // the default start is finished under the default (associated) flow: on a
-                // network without a static admissible set the two laws end apart
+                // the default start is finished as grainforce finishes it: under the
+                // associated flow (on a network without a static admissible set the two laws
+                // end apart), holding the grains a failed solve leaves unbalanced
                 let o = CdmOptions {
                     flow: FlowRule::Associated,
+                    hold_unbalanced: CdmOptions::default().hold_unbalanced,
                     ..*o
                 };
                 timed_with(
@@ -1884,10 +1895,12 @@ fn contacts_part(
          the paper; at random: random contacts removed (mean of {} trials). The compatible start \
          (least complementary energy, then CDM), the zero start with the associated flow rule and \
          the default overlap start (on the geometry re-drawn with the rendered pictures' gap \
-         error, every contact of the wrong network rebuilt on it, then CDM with the default \
-         associated flow) are shown by threshold too. r_n is on the contacts \
-         common to both networks, against the truth; non-converged solves are counted, not \
-         dropped.\n\n\
+         error, every contact of the wrong network rebuilt on it, then CDM as grainforce runs \
+         it: associated flow, and a solve that fails with a grain further than 1e-2 <fn> from \
+         balance holds the grains beyond 1e-3 <fn> and solves again, `forces::cdm`) are shown \
+         by threshold too. \
+         r_n is on the contacts common to both networks, against the truth; non-converged \
+         solves (a solve with held grains among them) are counted, not dropped.\n\n\
          | kappa | wrong contacts | {} | not converged | breakdown (first change > {RN_TOLERANCE}) |\n|---|---|{}---|---|\n",
         r.perturbations[0]
             .iter()
@@ -1903,11 +1916,49 @@ fn contacts_part(
     for (k, case) in r.cases.iter().enumerate() {
         contacts_rows(case, xs, &curves[k], &r.perturbations[k], md, checks);
     }
+    held_table(r, xs, &head, md);
     md.push_str(
         "\nThe paper finds r_n unchanged up to 4-5 % of wrong contacts both ways and a sudden \
          drop beyond 10 %.\n\n### Strength of the added contacts (Fig. 8)\n\n",
     );
     strength_part(ctx, r, md, checks)
+}
+
+/// Grains the default start's solves held on each wrong network (of the case's grains).
+fn held_table(r: &Results, xs: &[f64], head: &[String], md: &mut String) {
+    let _ = write!(
+        md,
+        "\nGrains the default overlap start held in place (no static force set balanced them on \
+         the wrong network), of all grains; `*` where the other grains then met every \
+         criterion; a failed solve holds nothing when it would hold more than {} % of the \
+         grains (`forces::cdm::HOLD_AT_MOST`):\n\n| kappa | grains | {} |\n|---|---|{}\n",
+        number(HOLD_AT_MOST * 100.0),
+        head.join(" | "),
+        "---|".repeat(head.len())
+    );
+    for (case, p) in r.cases.iter().zip(&r.perturbations) {
+        let cells: Vec<String> = xs
+            .iter()
+            .map(|&x| {
+                p.iter()
+                    .find(|q| q.start == MEASURED_DEFAULT && q.percent == x)
+                    .map_or(String::new(), |q| {
+                        format!(
+                            "{}{}",
+                            q.run.held,
+                            if q.run.held_converged { "*" } else { "" }
+                        )
+                    })
+            })
+            .collect();
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} |",
+            number(case.kappa),
+            case.isotropic().grains.len(),
+            cells.join(" | ")
+        );
+    }
 }
 
 /// The table rows of one case (one per curve) and its +-5 % checks.

@@ -32,6 +32,17 @@
 //! with heavy walls it is met long before the wall load has reached the network. A state whose
 //! residuals stop improving (no static admissible set for this network and load, e.g. a state
 //! caught mid-rearrangement) ends early and is flagged.
+//!
+//! A missed contact leaves a grain that no static force set can balance: the frozen packing has
+//! a mechanism there, and Gauss-Seidel, trying to balance it, drains load from the rest of the
+//! network (on the 1852-grain kappa 1000 state with its 5 % loosest contacts removed, r_n falls
+//! from the overlap start's 0.972 to 0.916 over 60000 sweeps). So a solve that ends unconverged
+//! with a grain out of balance by more than 1 % of <f_n> (a solve converging slowly is a
+//! hundred times nearer) holds the grains still far from balance in place (infinite mass: they
+//! take whatever their contacts give them) and solves again from the same start
+//! ([`CdmOptions::hold_unbalanced`]);
+//! the rest of the packing then converges around them, the state is reported as
+//! [`CdmStatus::Held`] with the held grains listed, and its residuals are over the other grains.
 
 pub mod compatible;
 pub mod elastic;
@@ -176,7 +187,22 @@ pub struct CdmOptions {
     pub check_every: usize,
     pub wall_mass: WallMass,
     pub stop: StopCriteria,
+    /// When a solve ends unconverged with a grain whose distance from equilibrium
+    /// |F_i| / <f_n> is above this, hold in place every grain further than a tenth of it and
+    /// solve again from the same start (at most [`HOLD_ROUNDS`] times, each with the full sweep
+    /// budget). None never holds (the paper's solver).
+    pub hold_unbalanced: Option<f64>,
 }
+
+/// Solves again with more grains held, at most, after an unconverged one.
+pub const HOLD_ROUNDS: usize = 2;
+
+/// Holding is a local repair: when it would hold more than this fraction of the grains, the
+/// network is broken beyond it, and the unheld solve is reported (flagged). On the 1852-grain
+/// kappa 1000 MD state with its 5 % loosest contacts removed it holds 102 grains (5.5 %); with
+/// 10 % removed it would hold 69 %, and there holding only keeps the start (at kappa 10000 with
+/// 10 % removed, 71 % held: r_n 0.822, against 0.941 unheld).
+pub const HOLD_AT_MOST: f64 = 0.1;
 
 impl Default for CdmOptions {
     fn default() -> Self {
@@ -191,6 +217,7 @@ impl Default for CdmOptions {
             check_every: 20,
             wall_mass: WallMass::TouchingGrains(1.0),
             stop: StopCriteria::default(),
+            hold_unbalanced: Some(1e-2),
         }
     }
 }
@@ -223,7 +250,8 @@ impl Seed {
     }
 }
 
-/// Residuals of a set of forces against what a static solution must satisfy.
+/// Residuals of a set of forces against what a static solution must satisfy (the equilibrium
+/// and torque terms over the grains not held, [`CdmResult::held`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Residuals {
     /// Relative quadratic change of impulses in the last sweep.
@@ -268,6 +296,12 @@ pub enum CdmStatus {
     /// network and load (e.g. a state caught mid-rearrangement, or fixed forces that cannot
     /// balance); the forces are not a static solution.
     Stalled,
+    /// Every criterion met on every grain but [`CdmResult::held`]: those could not be balanced
+    /// on this network (a missed contact, or a state caught mid-rearrangement) and were held
+    /// in place. The forces balance the rest of the packing; the state is not a clean static
+    /// solution, and the held grains' own residuals say how much load their missing support
+    /// carries.
+    Held,
 }
 
 /// Tracks the best static residual seen and when it last improved by 1 %.
@@ -298,6 +332,9 @@ pub struct CdmResult {
     /// The sweep at which the impulse criterion alone first declared convergence.
     pub impulse_met_at: Option<usize>,
     pub residuals: Residuals,
+    /// Grains held in place because no static force set balanced them (ascending indices;
+    /// empty unless [`CdmOptions::hold_unbalanced`] acted).
+    pub held: Vec<usize>,
 }
 
 /// Input that cannot be solved.
@@ -319,20 +356,74 @@ pub enum CdmError {
     Setting(String),
 }
 
-/// Solve one state from a seed (use [`Seed::zero`] for the paper's start).
+/// Solve one state from a seed (use [`Seed::zero`] for the paper's start); an unconverged
+/// solve is repeated with its unbalanced grains held (module doc). Sweeps and steps add up
+/// over the solves.
 pub fn solve(
     problem: &CdmProblem,
     seed: &Seed,
     options: &CdmOptions,
 ) -> Result<CdmResult, CdmError> {
     validate(problem, seed, options)?;
+    let mut held = vec![false; problem.grains.len()];
+    let first = solve_holding(problem, seed, options, &held);
+    let Some(limit) = options.hold_unbalanced else {
+        return Ok(first);
+    };
+    let most = (HOLD_AT_MOST * problem.grains.len() as f64).floor() as usize;
+    let mut out = first.clone();
+    for _ in 0..HOLD_ROUNDS {
+        if matches!(out.status, CdmStatus::Converged | CdmStatus::Held)
+            || !hold_more(problem, &out.forces, limit, &mut held)
+        {
+            break;
+        }
+        if held.iter().filter(|&&h| h).count() > most {
+            return Ok(CdmResult {
+                sweeps: out.sweeps,
+                steps: out.steps,
+                ..first
+            });
+        }
+        let next = solve_holding(problem, seed, options, &held);
+        out = CdmResult {
+            sweeps: out.sweeps + next.sweeps,
+            steps: out.steps + next.steps,
+            impulse_met_at: out.impulse_met_at,
+            ..next
+        };
+    }
+    Ok(out)
+}
+
+/// If a grain not yet held is further than `limit` from equilibrium (a grain out of balance,
+/// not a solve converging slowly), hold it and every grain further than a tenth of `limit`
+/// (those moving with it); whether any were held.
+fn hold_more(problem: &CdmProblem, forces: &[ContactForce], limit: f64, held: &mut [bool]) -> bool {
+    let eq = distance_from_equilibrium(problem.grains, problem.contacts, forces);
+    if !eq.iter().zip(held.iter()).any(|(&e, &h)| !h && e > limit) {
+        return false;
+    }
+    for (h, e) in held.iter_mut().zip(eq) {
+        *h |= e > 0.1 * limit;
+    }
+    true
+}
+
+/// One solve from the seed with the `held` grains in place.
+fn solve_holding(
+    problem: &CdmProblem,
+    seed: &Seed,
+    options: &CdmOptions,
+    held: &[bool],
+) -> CdmResult {
     let threads = match options.order {
         SweepOrder::Ordered { threads } => threads,
         SweepOrder::Random { .. } => 1,
     };
     let mut system = System::build(
         &specs(problem, seed),
-        &inertia(problem, options),
+        &inertia(problem, options, held),
         options.relaxation,
         threads,
         options.flow == FlowRule::Associated,
@@ -349,6 +440,12 @@ pub fn solve(
         steps: 0,
         impulse_met_at: None,
         residuals: Residuals::default(),
+        held: (0..held.len()).filter(|&g| held[g]).collect(),
+    };
+    let converged = if out.held.is_empty() {
+        CdmStatus::Converged
+    } else {
+        CdmStatus::Held
     };
     let mut impulse_change = f64::INFINITY;
     let mut stall = Stall::default();
@@ -368,10 +465,10 @@ pub fn solve(
             let last = out.sweeps >= options.max_sweeps;
             let step_done = impulse_change <= options.stop.impulse;
             if out.sweeps.is_multiple_of(options.check_every) || last || step_done {
-                let r = residuals(problem, &forces_of(&system), impulse_change);
+                let r = residuals_holding(problem, &forces_of(&system), impulse_change, held);
                 out.residuals = r;
                 if r.meets(&options.stop) {
-                    out.status = CdmStatus::Converged;
+                    out.status = converged;
                     break 'steps;
                 }
                 if stall.stalled(r.distance(&options.stop), out.sweeps, options.stall_sweeps) {
@@ -388,8 +485,8 @@ pub fn solve(
         }
     }
     out.forces = forces_of(&system);
-    out.residuals = residuals(problem, &out.forces, impulse_change);
-    Ok(out)
+    out.residuals = residuals_holding(problem, &out.forces, impulse_change, held);
+    out
 }
 
 /// Solve independent states in parallel (rayon), one seed per state; each keeps its own
@@ -432,6 +529,12 @@ fn validate(problem: &CdmProblem, seed: &Seed, options: &CdmOptions) -> Result<(
             options.flow == FlowRule::Coulomb || seed.fixed == Fixed::Nothing,
             "the associated flow rule projects both components together, so it cannot hold one \
              fixed; with fixed normal or tangential forces use flow = coulomb",
+        ),
+        (
+            options
+                .hold_unbalanced
+                .is_none_or(|h| h > 0.0 && h.is_finite()),
+            "hold_unbalanced must be a positive distance from equilibrium (or none)",
         ),
         (
             match options.wall_mass {
@@ -497,8 +600,9 @@ pub fn grain_mass(g: &Grain, m: &Material) -> f64 {
     m.density_kg_m3 * std::f64::consts::PI * g.radius * g.radius * m.rod_length_m
 }
 
-fn inertia(problem: &CdmProblem, options: &CdmOptions) -> Inertia {
-    let grain_mass: Vec<f64> = problem
+/// Masses and inertias of the bodies; a held grain's are infinite (it does not move).
+fn inertia(problem: &CdmProblem, options: &CdmOptions, held: &[bool]) -> Inertia {
+    let mass: Vec<f64> = problem
         .grains
         .iter()
         .map(|g| grain_mass(g, &problem.material))
@@ -506,20 +610,34 @@ fn inertia(problem: &CdmProblem, options: &CdmOptions) -> Inertia {
     let grain_inertia = problem
         .grains
         .iter()
-        .zip(&grain_mass)
-        .map(|(g, m)| 0.5 * m * g.radius * g.radius)
+        .zip(&mass)
+        .zip(held)
+        .map(|((g, m), &h)| {
+            if h {
+                f64::INFINITY
+            } else {
+                0.5 * m * g.radius * g.radius
+            }
+        })
         .collect();
     let mut touching = [0.0; 4];
     for c in problem.contacts {
-        if let Body::Wall(w) = c.j {
-            touching[w as usize] += grain_mass[c.i];
+        if let Body::Wall(w) = c.j
+            && !held[c.i]
+        {
+            touching[w as usize] += mass[c.i];
         }
     }
-    let mean = grain_mass.iter().sum::<f64>() / grain_mass.len().max(1) as f64;
+    let mean = mass.iter().sum::<f64>() / mass.len().max(1) as f64;
     let wall_mass = match options.wall_mass {
         WallMass::TouchingGrains(r) => touching.map(|t| r * if t > 0.0 { t } else { mean }),
         WallMass::Kilograms(m) => [m; 4],
     };
+    let grain_mass = mass
+        .iter()
+        .zip(held)
+        .map(|(&m, &h)| if h { f64::INFINITY } else { m })
+        .collect();
     Inertia {
         grain_x: problem.grains.iter().map(|g| g.centre[0]).collect(),
         grain_mass,
@@ -569,15 +687,36 @@ fn forces_of(system: &System) -> Vec<ContactForce> {
 
 /// Residuals of any set of forces on a problem (the impulse change is passed in).
 pub fn residuals(problem: &CdmProblem, forces: &[ContactForce], impulse_change: f64) -> Residuals {
+    residuals_holding(
+        problem,
+        forces,
+        impulse_change,
+        &vec![false; problem.grains.len()],
+    )
+}
+
+/// [`residuals`] with the equilibrium and torque terms over the grains not `held`.
+fn residuals_holding(
+    problem: &CdmProblem,
+    forces: &[ContactForce],
+    impulse_change: f64,
+    held: &[bool],
+) -> Residuals {
     let grains = problem.grains;
-    let eq = distance_from_equilibrium(grains, problem.contacts, forces);
+    let eq: Vec<f64> = distance_from_equilibrium(grains, problem.contacts, forces)
+        .into_iter()
+        .zip(held)
+        .filter_map(|(e, &h)| (!h).then_some(e))
+        .collect();
     let n = eq.len().max(1) as f64;
     let mean_fn = mean_normal_force(forces);
     let torque_mean = if mean_fn > 0.0 {
         grain_resultants(grains, problem.contacts, forces)
             .iter()
             .zip(grains)
-            .map(|((_, t), g)| t.abs() / (mean_fn * g.radius))
+            .zip(held)
+            .filter(|(_, h)| !**h)
+            .map(|(((_, t), g), _)| t.abs() / (mean_fn * g.radius))
             .sum::<f64>()
             / n
     } else {

@@ -395,8 +395,13 @@ impl System {
             n: c.n,
             ai: c.ai,
             aj,
-            gn: if c.fix_normal { 0.0 } else { relaxation / wnn },
-            gt: if c.fix_tangential {
+            // two held grains (infinite masses): the contact keeps its start
+            gn: if c.fix_normal || wnn == 0.0 {
+                0.0
+            } else {
+                relaxation / wnn
+            },
+            gt: if c.fix_tangential || wtt == 0.0 {
                 0.0
             } else {
                 relaxation / wtt

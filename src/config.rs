@@ -200,6 +200,10 @@ pub enum WallMass {
 /// and radius RMS 0.03 px give sqrt(0.056^2 + 2 x 0.03^2) along a contact normal.
 pub const DEFAULT_GAP_SIGMA_PX: f64 = 0.07;
 
+/// `contacts.gap_threshold` when the TOML gives none: 2 % of the mean radius (report section
+/// 4's threshold study: better than 1 % on the rendered 1852-grain pictures).
+pub const DEFAULT_GAP_THRESHOLD: GapThreshold = GapThreshold::RadiusFraction(0.02);
+
 /// Start of the CDM solution (default: overlaps).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -1083,7 +1087,7 @@ impl Ctx<'_> {
     fn contacts(&self, r: RawContacts, pixel_size_m: f64) -> Result<Contacts, ConfigError> {
         let Some(g) = r.gap_threshold else {
             return Ok(Contacts {
-                gap_threshold: GapThreshold::RadiusFraction(0.02),
+                gap_threshold: DEFAULT_GAP_THRESHOLD,
             });
         };
         let (value, gap_threshold) = match *g.get_ref() {

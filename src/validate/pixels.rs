@@ -16,7 +16,7 @@
 //! points each experiment at its scene and takes the pixel size from the scene's camera.
 
 use super::{Check, Context, Limit, Section, number};
-use crate::config::{Campaign, Experiment, Input, Method, WarmStart};
+use crate::config::{Campaign, DEFAULT_GAP_THRESHOLD, Experiment, Input, Method, WarmStart};
 use crate::contacts::GapThreshold;
 use crate::frame::{Body, Vec2};
 use crate::io::tables::{ContactRow, GrainRow, MachineRow, TruthContactRow, read_csv};
@@ -309,7 +309,7 @@ fn md_geometry(campaign: &Campaign, biaxial: &Run) -> anyhow::Result<ScoreSummar
 }
 
 /// Contact gap thresholds of the threshold study, fractions of the mean radius.
-const THRESHOLDS: [f64; 4] = [0.0025, 0.005, 0.01, 0.02];
+const THRESHOLDS: [f64; 5] = [0.0025, 0.005, 0.01, 0.02, 0.04];
 
 /// CDM alone on the biaxial test's detected and tracked grains (its own `grains.csv` as
 /// input) with each gap threshold of [`THRESHOLDS`]: how contact detection trades missed
@@ -356,13 +356,24 @@ fn cdm_variant(
     Ok(crate::score::score(&results, &biaxial.scene.join("truth"))?)
 }
 
-/// The threshold study's table: per threshold, the contacts found and spurious (fractions of
-/// the true ones, summed over states) and CDM's accuracy.
-fn threshold_table(md: &mut String, biaxial: &Run, study: &[ScoreSummary]) {
-    let campaign = match biaxial.experiment.contacts.gap_threshold {
+/// A gap threshold as the report states it.
+fn threshold_text(t: GapThreshold) -> String {
+    match t {
         GapThreshold::RadiusFraction(f) => format!("{} % of the mean radius", number(100.0 * f)),
         GapThreshold::Px(px) => format!("{} px", number(px)),
         GapThreshold::M(m) => format!("{} m", number(m)),
+    }
+}
+
+/// The threshold study's table: per threshold, the contacts found and spurious (fractions of
+/// the true ones, summed over states) and CDM's accuracy.
+fn threshold_table(md: &mut String, biaxial: &Run, study: &[ScoreSummary]) {
+    let campaign = threshold_text(biaxial.experiment.contacts.gap_threshold);
+    let default = if biaxial.experiment.contacts.gap_threshold == DEFAULT_GAP_THRESHOLD {
+        ", grainforce's default (the full campaign used 1 % until this study found 2 % better \
+         on its pictures)"
+    } else {
+        ""
     };
     let _ = write!(
         md,
@@ -371,9 +382,8 @@ fn threshold_table(md: &mut String, biaxial: &Run, study: &[ScoreSummary]) {
          input), each row with another gap threshold. The measured gap of a true contact \
          scatters by about 0.07 px (the detection's centre and radius errors), so a threshold \
          near that misses a few true contacts while a larger one adds near neighbours as \
-         spurious contacts. The campaign's own threshold is {campaign} (chosen on the quick \
-         scene before this study); the table is how a lab can pick its own, on a synthetic \
-         test of its camera.\n\n\
+         spurious contacts. The campaign's own threshold is {campaign}{default}; the table is \
+         how a lab can pick its own, on a synthetic test of its camera.\n\n\
          | gap threshold (% of mean radius) | contacts found | spurious | CDM r_n | CDM r_t | mean normalised fn error |\n|---|---|---|---|---|---|\n"
     );
     let show = |x: Option<f64>| x.map_or("-".into(), |v| format!("{v:.3}"));
@@ -540,13 +550,13 @@ fn intro(md: &mut String, runs: &[(Run, Measured)]) {
         "The MD truth photographed: one speckle picture per state (`[render]` of the scene \
          TOML, `config/validation/pixels_kappa1000.toml` and `pixels_oedometric.toml`), then \
          `grainforce run` on the pictures alone (settings: \
-         `config/validation/pixels_campaign.toml`; contacts below a gap of 1 % of the mean \
-         radius; CEM incremental from the measured displacements as in a real test, k_n \
+         `config/validation/pixels_campaign.toml`; contacts below a gap of {}; CEM incremental from the measured displacements as in a real test, k_n \
          calibrated on the machine's peak pressure; CDM from the {} start{}, at most {} \
          sweeps, with {} extra solutions on re-drawn geometry for the force spread on the \
          biaxial test), scored against the truth.\n\n\
          | test | grains | pictures | pixel size | R_min | pipeline wall time |\n\
          |---|---|---|---|---|---|\n",
+        threshold_text(runs[0].0.experiment.contacts.gap_threshold),
         start_name(cdm.warm_start),
         match (cdm.warm_start, cdm.gap_sigma_px) {
             (WarmStart::Compatible, Some(g)) => format!(
@@ -637,9 +647,11 @@ fn grain_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measured)
 }
 
 fn contact_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measured)]) {
-    md.push_str(
-        "**Contacts** (gap below 1 % of the mean radius, against the truth's touching pairs, \
-         summed over states):\n\n| test | truth | found | missed | spurious |\n|---|---|---|---|---|\n",
+    let _ = write!(
+        md,
+        "**Contacts** (gap below {}, against the truth's touching pairs, summed over \
+         states):\n\n| test | truth | found | missed | spurious |\n|---|---|---|---|---|\n",
+        threshold_text(runs[0].0.experiment.contacts.gap_threshold)
     );
     for (run, m) in runs {
         let Some(s) = method(&m.score, "cdm").or(m.score.methods.first()) else {

@@ -16,6 +16,9 @@ pub struct MethodSummary {
     pub mean_equilibrium_distance: f64,
     /// States the method did not solve to its criteria (flagged in states.csv).
     pub non_converged_states: Vec<usize>,
+    /// (state, grains) where CDM held grains no static force set balanced (states.csv
+    /// `cdm_held_grains`); empty for CEM.
+    pub held_grains: Vec<(usize, usize)>,
     /// Mean Pearson r against truth, where truth exists.
     pub pearson_fn: Option<f64>,
     pub pearson_ft: Option<f64>,
@@ -65,11 +68,18 @@ fn optional(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"))
 }
 
-fn state_list(states: &[usize]) -> String {
+/// The states, each with the grains held there when there were.
+fn state_list(states: &[usize], held: &[(usize, usize)]) -> String {
     if states.is_empty() {
         return "none".into();
     }
-    let list: Vec<String> = states.iter().map(|s| s.to_string()).collect();
+    let list: Vec<String> = states
+        .iter()
+        .map(|s| match held.iter().find(|(h, _)| h == s) {
+            Some((_, n)) => format!("{s} ({n} grains held)"),
+            None => s.to_string(),
+        })
+        .collect();
     list.join(", ")
 }
 
@@ -104,7 +114,7 @@ pub fn render_index(s: &Summary) -> String {
                 m.mean_equilibrium_distance,
                 optional(m.pearson_fn, 4),
                 optional(m.pearson_ft, 4),
-                state_list(&m.non_converged_states)
+                state_list(&m.non_converged_states, &m.held_grains)
             );
         }
         md.push('\n');
@@ -151,6 +161,7 @@ mod tests {
                     stress_error: 0.0123,
                     mean_equilibrium_distance: 0.05,
                     non_converged_states: vec![],
+                    held_grains: vec![],
                     pearson_fn: Some(0.9991),
                     pearson_ft: None,
                 },
@@ -159,6 +170,7 @@ mod tests {
                     stress_error: 0.0004,
                     mean_equilibrium_distance: 2e-5,
                     non_converged_states: vec![2, 5],
+                    held_grains: vec![(5, 3)],
                     pearson_fn: None,
                     pearson_ft: None,
                 },
@@ -181,7 +193,7 @@ mod tests {
             "{md}"
         );
         assert!(
-            md.contains("| CDM | 0.04 % | 2.000e-5 | - | - | 2, 5 |"),
+            md.contains("| CDM | 0.04 % | 2.000e-5 | - | - | 2, 5 (3 grains held) |"),
             "{md}"
         );
         assert!(md.contains("| detect | 1.25 |"));

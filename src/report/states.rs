@@ -99,6 +99,7 @@ fn method_summary(
     stress: fn(&StateRow) -> Option<[f64; 2]>,
     equilibrium: fn(&StateRow) -> Option<f64>,
     converged: fn(&StateRow) -> Option<bool>,
+    held: fn(&StateRow) -> Option<usize>,
 ) -> Option<MethodSummary> {
     let errors: Vec<f64> = rows
         .iter()
@@ -120,6 +121,10 @@ fn method_summary(
             .iter()
             .filter(|r| converged(r) == Some(false))
             .map(|r| r.state)
+            .collect(),
+        held_grains: rows
+            .iter()
+            .filter_map(|r| held(r).filter(|&n| n > 0).map(|n| (r.state, n)))
             .collect(),
         pearson_fn: None,
         pearson_ft: None,
@@ -151,6 +156,7 @@ pub fn summary(
             |r| Some([r.sigma_xx_cem_pa?, r.sigma_yy_cem_pa?]),
             |r| r.equilibrium_mean_cem,
             |_| None,
+            |_| None,
         ),
         method_summary(
             "CDM",
@@ -158,6 +164,7 @@ pub fn summary(
             |r| Some([r.sigma_xx_cdm_pa?, r.sigma_yy_cdm_pa?]),
             |r| r.equilibrium_mean_cdm,
             |r| r.cdm_converged,
+            |r| r.cdm_held_grains,
         ),
     ];
     let total = |f: fn(&StateRow) -> f64| rows.iter().map(f).sum::<f64>();
@@ -204,6 +211,7 @@ mod tests {
                 sigma_yy_cdm_pa: (k != 2).then_some(1e5 * (1.0 + k as f64)),
                 kn_n_m: Some(5e7),
                 cdm_converged: Some(k != 3),
+                cdm_held_grains: Some(if k == 3 { 7 } else { 0 }),
                 equilibrium_mean_cem: Some(0.1),
                 equilibrium_mean_cdm: (k != 2).then_some(1e-5),
                 seconds_track: 0.5,
@@ -238,7 +246,8 @@ mod tests {
         assert!(cdm.stress_error < 1e-12);
         assert!((cdm.mean_equilibrium_distance - 1e-5).abs() < 1e-18);
         assert_eq!(cdm.non_converged_states, vec![3]);
-        assert!(cem.non_converged_states.is_empty());
+        assert_eq!(cdm.held_grains, vec![(3, 7)]);
+        assert!(cem.non_converged_states.is_empty() && cem.held_grains.is_empty());
         assert_eq!(s.stage_seconds[1], ("track".to_string(), 2.0));
         let cem_only: Vec<StateRow> = rows()
             .into_iter()

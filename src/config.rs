@@ -87,6 +87,10 @@ pub struct Detection {
     pub min_radius_px: f64,
     /// Known rod diameters (m) to snap radii to; empty = keep the measured radii.
     pub diameter_classes_m: Vec<f64>,
+    /// Pictures (spread over the sequence, the first included) in which every tracked grain's
+    /// rim is fitted again, to average its detection (`detect::average`); 1 = the first
+    /// picture's detection only.
+    pub average_pictures: usize,
 }
 
 impl Detection {
@@ -555,6 +559,7 @@ struct RawDetection {
     fixed_threshold: S<f64>,
     min_radius_px: S<f64>,
     diameter_classes_m: S<Vec<f64>>,
+    average_pictures: S<usize>,
 }
 
 #[derive(Deserialize, Default, Clone)]
@@ -651,7 +656,8 @@ overlay!(RawSettings {
 overlay!(RawDetection {
     fixed_threshold,
     min_radius_px,
-    diameter_classes_m
+    diameter_classes_m,
+    average_pictures
 });
 overlay!(RawTracking {
     pattern_ratio,
@@ -1031,6 +1037,12 @@ impl Ctx<'_> {
                 Check::Positive,
             )?,
             diameter_classes_m,
+            average_pictures: self.count(
+                &r.average_pictures,
+                "detection.average_pictures",
+                1,
+                1,
+            )?,
         })
     }
 

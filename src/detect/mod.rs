@@ -16,6 +16,7 @@
 //! their numbers are never passed off as trusted. Output coordinates are image coordinates
 //! (DESIGN.md section 3: pixel (c, r) has its centre at (c + 0.5, r + 0.5)).
 
+pub mod average;
 pub mod binarise;
 pub mod boxed;
 pub mod distance;
@@ -547,6 +548,33 @@ pub fn detect(
     Ok(Detection { grains, threshold })
 }
 
+/// Each disk's rim fitted again in another picture of a sequence, from where tracking put it:
+/// the narrow round of [`detect`], the other disks as its neighbours; None where the rim
+/// gives no clean fit. Used to average each grain's detection over the pictures
+/// ([`average`]).
+pub fn refit(
+    pic: &Picture,
+    disks: &[Disk],
+    region: Option<&Region>,
+    opts: &DetectOptions,
+) -> Vec<Option<Disk>> {
+    let narrow = RayParams {
+        spacing_px: opts.ray_spacing_px,
+        band_px: 7.0,
+        band_per_radius: 0.0,
+        min_points: opts.min_edge_points,
+        clearance_px: 1.0,
+    };
+    let reach = narrow.band_px + narrow.clearance_px + 1.0;
+    (0..disks.len())
+        .into_par_iter()
+        .map(|i| {
+            let others = neighbours(disks, i, reach);
+            refine::refine(pic, disks[i], &others, region, &narrow).map(|f| f.disk)
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -571,14 +599,20 @@ mod tests {
         (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
     }
 
-    #[test]
-    fn touching_speckled_grains_are_all_found_to_sub_pixel_accuracy() {
+    /// 40 touching speckled disks (R 30-80 px) in a 1000 x 800 picture, and their truth.
+    fn touching_scene() -> (Vec<[f64; 3]>, Picture) {
         let (w, h) = (1000usize, 800usize);
         let truth = touching_disks(w as f64, h as f64, (30.0, 80.0), 40, 0.1, 6.0, 11);
         let pic = render(
             &Scene::of_pixel_disks(&truth, w, h, 1e-4),
             &RenderOptions::default(),
         );
+        (truth, pic)
+    }
+
+    #[test]
+    fn touching_speckled_grains_are_all_found_to_sub_pixel_accuracy() {
+        let (truth, pic) = touching_scene();
         let det = detect(&pic, None, &DetectOptions::default()).unwrap();
         let m = matches(&truth, &det.grains);
         assert_eq!(m.len(), truth.len(), "found {} of {}", m.len(), truth.len());
@@ -592,6 +626,28 @@ mod tests {
             truth.len()
         );
         assert!(m.iter().all(|&(_, j)| det.grains[j].flags.trusted()));
+        assert!(centre <= 0.05, "centre RMS {centre} px");
+        assert!(radius <= 0.1, "radius RMS {radius} px");
+    }
+
+    #[test]
+    fn a_rim_refitted_from_a_tracked_position_off_by_a_third_of_a_pixel_finds_the_grain() {
+        let (truth, pic) = touching_scene();
+        let tracked: Vec<Disk> = truth
+            .iter()
+            .map(|t| Disk {
+                u: t[0] + 0.3,
+                v: t[1] - 0.2,
+                r: t[2] + 0.1,
+            })
+            .collect();
+        let fits = refit(&pic, &tracked, None, &DetectOptions::default());
+        assert!(fits.iter().all(Option::is_some), "every rim refitted");
+        let centre = rms(fits
+            .iter()
+            .zip(&truth)
+            .map(|(f, t)| (f.unwrap().u - t[0]).hypot(f.unwrap().v - t[1])));
+        let radius = rms(fits.iter().zip(&truth).map(|(f, t)| f.unwrap().r - t[2]));
         assert!(centre <= 0.05, "centre RMS {centre} px");
         assert!(radius <= 0.1, "radius RMS {radius} px");
     }

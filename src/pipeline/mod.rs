@@ -11,5 +11,6 @@ pub mod campaign;
 pub mod ledger;
 pub mod log;
 pub mod progress;
+mod rims;
 pub mod run;
 pub mod uncertainty;

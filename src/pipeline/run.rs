@@ -26,6 +26,7 @@
 use super::ledger::{Ledger, LedgerError, experiment_fingerprint};
 use super::log::RunLog;
 use super::progress::Progress;
+use super::rims;
 use super::uncertainty;
 use crate::config::{self, Campaign, Experiment, Input, Method};
 use crate::contacts::detect_contacts;
@@ -189,7 +190,7 @@ pub fn run_experiment(
 
     let n = states.len() as f64;
     let t0 = Instant::now();
-    let (rows, detect) = kinematics(
+    let (rows, mut detect) = kinematics(
         e,
         &folder,
         &states,
@@ -197,6 +198,27 @@ pub fn run_experiment(
         campaign.max_pictures_in_flight,
         progress,
     )?;
+    let rows = match e.input {
+        Input::Pictures if e.detection.average_pictures > 1 => {
+            let t = Instant::now();
+            let (rows, c) = rims::average_rims(e, &folder, &states, &ledger, rows)?;
+            detect += t.elapsed().as_secs_f64();
+            let moved: Vec<f64> = c
+                .iter()
+                .filter(|g| g.pictures > 1)
+                .map(|g| g.du.hypot(g.dv))
+                .collect();
+            say(format!(
+                "detection averaged over up to {} pictures: {} grains corrected, centres moved \
+                 by {:.4} px RMS",
+                e.detection.average_pictures,
+                moved.len(),
+                (moved.iter().map(|m| m * m).sum::<f64>() / moved.len().max(1) as f64).sqrt()
+            ))?;
+            rows
+        }
+        _ => rows,
+    };
     write_csv(&dir.join("grains.csv"), &rows)?;
     let track = (t0.elapsed().as_secs_f64() - detect) / n;
     let lost = rows.iter().filter(|r| r.status == "lost").count();

@@ -588,12 +588,21 @@ fn intro(md: &mut String, runs: &[(Run, Measured)]) {
 }
 
 fn grain_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measured)]) {
-    md.push_str(
-        "**Grains** (detection on the first picture; tracking through the others, its \
+    let averaged = match runs[0].0.experiment.detection.average_pictures {
+        1 => String::new(),
+        n => format!(
+            ", each grain's centre and radius then averaged over its rim refitted in up to {n} \
+             pictures (`[detection] average_pictures`; the centre error is that of the first \
+             picture's corrected centres)"
+        ),
+    };
+    let _ = write!(
+        md,
+        "**Grains** (detection on the first picture{averaged}; tracking through the others, its \
          displacement and rotation since the first picture against the truth's, every found \
          grain and state):\n\n\
          | test | detected | off by > 1 px | lost grain-states | detection centre RMS, others (px) | radius mean error (px) | displacement RMS (px) | displacement max (px) | rotation RMS (rad) | rotation max (rad) |\n\
-         |---|---|---|---|---|---|---|---|---|---|\n",
+         |---|---|---|---|---|---|---|---|---|---|\n"
     );
     for (run, m) in runs {
         let g = &m.grains;

@@ -1,0 +1,157 @@
+//! Each grain's detection averaged over the pictures of a tracked sequence
+//! ([`crate::detect::average`]): the rims refitted, from where tracking put them, in
+//! `detection.average_pictures` pictures spread over the sequence (the first included), and
+//! every state's centres and radii corrected by the mean offset. The refits of a picture are
+//! finished through the ledger, so a re-run refits only the pictures it had not; the tracked
+//! rows in the ledger stay as tracking wrote them.
+
+use super::ledger::Ledger;
+use super::run::{PipelineError, stage_error};
+use crate::config::Experiment;
+use crate::detect::average::{Correction, chosen, corrections};
+use crate::detect::refine::Disk;
+use crate::detect::{Region, refit};
+use crate::frame::PixelFrame;
+use crate::io::experiment::ExperimentFolder;
+use crate::io::image::{check_size, read_picture};
+use crate::io::tables::GrainRow;
+use serde::{Deserialize, Serialize};
+
+/// The ledger stage of the refits, one part per refitted picture.
+const RIMS: &str = "rims";
+
+/// A grain's rim refitted in one picture (image px); empty where it gave no clean fit.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RimRow {
+    grain: usize,
+    u: Option<f64>,
+    v: Option<f64>,
+    r: Option<f64>,
+}
+
+/// The tracked disk of each grain of state `k` (None where it is lost).
+fn tracked(rows: &[GrainRow], k: usize, grains: usize) -> Vec<Option<Disk>> {
+    let mut out = vec![None; grains];
+    for r in rows.iter().filter(|r| r.state == k) {
+        if r.status != "lost" && r.x_px.is_finite() && r.y_px.is_finite() && r.grain < grains {
+            out[r.grain] = Some(Disk {
+                u: r.x_px,
+                v: r.y_px,
+                r: r.radius_px,
+            });
+        }
+    }
+    out
+}
+
+/// What the refits of one sequence share.
+struct Sequence<'a> {
+    e: &'a Experiment,
+    folder: &'a ExperimentFolder,
+    states: &'a [usize],
+    ledger: &'a Ledger,
+    /// The first picture's size (w, h) and frame.
+    size: (usize, usize),
+    frame: PixelFrame,
+}
+
+/// Refit the rims of local state `k` (picture `states[k]`), through the ledger.
+fn refits(
+    q: &Sequence,
+    k: usize,
+    disks: &[Option<Disk>],
+) -> Result<Vec<Option<Disk>>, PipelineError> {
+    let (e, folder, states, ledger) = (q.e, q.folder, q.states, q.ledger);
+    if !ledger.is_done(RIMS, states[k]) {
+        let path = &folder.pictures[states[k]];
+        let pic = read_picture(path)?;
+        check_size(path, &pic, q.size)?;
+        let frame = q.frame;
+        let region = Region::from_walls(&folder.machine[states[k]].walls(), &frame);
+        // lost grains are left out, as neighbours too
+        let present: Vec<usize> = (0..disks.len()).filter(|&g| disks[g].is_some()).collect();
+        let known: Vec<Disk> = present.iter().filter_map(|&g| disks[g]).collect();
+        let fits = refit(
+            &pic,
+            &known,
+            Some(&region),
+            &e.detection.options(e.pixel_size_m),
+        );
+        let rows: Vec<RimRow> = present
+            .iter()
+            .zip(fits)
+            .map(|(&grain, f)| RimRow {
+                grain,
+                u: f.map(|d| d.u),
+                v: f.map(|d| d.v),
+                r: f.map(|d| d.r),
+            })
+            .collect();
+        ledger.finish_rows(RIMS, states[k], &rows)?;
+    }
+    let mut out = vec![None; disks.len()];
+    for r in ledger.read_rows::<RimRow>(RIMS, states[k])? {
+        if let (Some(u), Some(v), Some(radius), true) = (r.u, r.v, r.r, r.grain < out.len()) {
+            out[r.grain] = Some(Disk { u, v, r: radius });
+        }
+    }
+    Ok(out)
+}
+
+/// The grain rows with each grain's centre moved by its mean offset and its radius averaged
+/// (kept when radii are snapped to diameter classes), and the per-grain corrections.
+pub(super) fn average_rims(
+    e: &Experiment,
+    folder: &ExperimentFolder,
+    states: &[usize],
+    ledger: &Ledger,
+    mut rows: Vec<GrainRow>,
+) -> Result<(Vec<GrainRow>, Vec<Correction>), PipelineError> {
+    let grains = rows.iter().map(|r| r.grain + 1).max().unwrap_or(0);
+    let first = &folder.pictures[states[0]];
+    let size = image::image_dimensions(first)
+        .map(|(w, h)| (w as usize, h as usize))
+        .map_err(|err| stage_error("detection")(format!("{}: {err}", first.display())))?;
+    let q = Sequence {
+        e,
+        folder,
+        states,
+        ledger,
+        size,
+        frame: PixelFrame {
+            pixel_size_m: e.pixel_size_m,
+            height_px: size.1 as f64,
+        },
+    };
+    let picked = chosen(states.len(), e.detection.average_pictures);
+    let mut all_tracked = Vec::with_capacity(picked.len());
+    let mut all_fits = Vec::with_capacity(picked.len());
+    for &k in &picked {
+        let t = tracked(&rows, k, grains);
+        let f = if k == 0 {
+            t.clone()
+        } else {
+            refits(&q, k, &t)?
+        };
+        all_tracked.push(t);
+        all_fits.push(f);
+    }
+    let c = corrections(&all_tracked, &all_fits);
+    let snapped = !e.detection.diameter_classes_m.is_empty();
+    for r in rows.iter_mut() {
+        let Some(g) = c.get(r.grain).filter(|g| g.pictures > 1) else {
+            continue;
+        };
+        if !r.x_px.is_finite() {
+            continue;
+        }
+        r.x_px += g.du;
+        r.y_px += g.dv;
+        [r.x_m, r.y_m] = q.frame.to_metres(r.x_px, r.y_px);
+        if !snapped {
+            r.radius_px = g.radius;
+            r.radius_m = g.radius * e.pixel_size_m;
+        }
+    }
+    Ok((rows, c))
+}

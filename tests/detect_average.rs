@@ -1,0 +1,93 @@
+//! Detection averaged over a sequence (`[detection] average_pictures`) on the shipped sample's
+//! pictures: every state of a grain moves by one correction (the tracked displacements are
+//! kept), the radii become one per grain, and a re-run reuses the refits it finished.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_grainforce");
+
+fn campaign(dir: &Path, average: usize) -> std::path::PathBuf {
+    let text = format!(
+        "[defaults]\npixel_size_m = 1.6e-4\nkn_guess_n_m = 5e7\nmethods = [\"cem\"]\n\
+         [defaults.detection]\naverage_pictures = {average}\n\
+         [[experiment]]\nname = \"s\"\nfolder = \"{}\"\n",
+        std::fs::canonicalize("sample_images").unwrap().display()
+    );
+    let path = dir.join(format!("a{average}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn run(config: &Path, out: &Path) -> String {
+    let r = Command::new(BIN)
+        .args(["run", "--quiet", "--out"])
+        .arg(out)
+        .arg(config)
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    std::fs::read_to_string(out.join("s/grains.csv")).unwrap()
+}
+
+/// (state, grain) -> (x_px, y_px, radius_px, status).
+fn rows(text: &str) -> HashMap<(usize, usize), (f64, f64, f64, String)> {
+    let mut r = csv::Reader::from_reader(text.as_bytes());
+    let h = r.headers().unwrap().clone();
+    let col = |name: &str| h.iter().position(|c| c == name).unwrap();
+    let (s, g, x, y, rad, st) = (
+        col("state"),
+        col("grain"),
+        col("x_px"),
+        col("y_px"),
+        col("radius_px"),
+        col("status"),
+    );
+    r.records()
+        .map(|rec| {
+            let rec = rec.unwrap();
+            let f = |i: usize| rec[i].parse::<f64>().unwrap();
+            (
+                (rec[s].parse().unwrap(), rec[g].parse().unwrap()),
+                (f(x), f(y), f(rad), rec[st].to_string()),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn each_grain_moves_by_one_correction_in_every_state_and_a_rerun_reuses_the_refits() {
+    let dir = tempfile::tempdir().unwrap();
+    let plain = rows(&run(&campaign(dir.path(), 1), &dir.path().join("plain")));
+    let out = dir.path().join("averaged");
+    let config = campaign(dir.path(), 3);
+    let text = run(&config, &out);
+    let averaged = rows(&text);
+    assert_eq!(plain.len(), averaged.len());
+    let mut per_grain: HashMap<usize, (f64, f64, f64)> = HashMap::new();
+    let mut moved = 0;
+    for (&(state, grain), p) in &plain {
+        let a = &averaged[&(state, grain)];
+        assert_eq!(p.3, a.3, "the status is tracking's");
+        if p.3 == "lost" {
+            continue;
+        }
+        let d = (a.0 - p.0, a.1 - p.1, a.2);
+        let first = *per_grain.entry(grain).or_insert(d);
+        assert!(
+            (d.0 - first.0).abs() < 1e-9 && (d.1 - first.1).abs() < 1e-9 && d.2 == first.2,
+            "grain {grain}, state {state}: {d:?} against {first:?}"
+        );
+        assert!(
+            d.0.hypot(d.1) < 0.5,
+            "a correction is a detection error, not a move"
+        );
+        moved += usize::from(d.0 != 0.0 || d.1 != 0.0);
+    }
+    assert!(moved > 0, "the refits moved the grains");
+    // a re-run with everything finished keeps the refits and writes the same table
+    assert_eq!(run(&config, &out), text);
+    let log = std::fs::read_to_string(out.join("s/run.log")).unwrap();
+    assert!(log.contains("resuming"), "{log}");
+}

@@ -479,6 +479,17 @@ fn boxed_in(
 /// takes the centre error RMS from 0.089 to 0.056 px; a third changes it by < 0.001 px).
 const NARROW_ROUNDS: usize = 2;
 
+/// The rays of the rounds against refined neighbours: a narrow band, 1 px clearance.
+fn narrow_rays(opts: &DetectOptions) -> RayParams {
+    RayParams {
+        spacing_px: opts.ray_spacing_px,
+        band_px: 7.0,
+        band_per_radius: 0.0,
+        min_points: opts.min_edge_points,
+        clearance_px: 1.0,
+    }
+}
+
 /// Detect the grains of a picture; `region` (the inside of the walls) limits the search.
 /// `opts` must be valid ([`DetectOptions::validate`]). Candidates under twice the minimum
 /// radius whose rim cannot be refined are dropped (necks and pores of the coarse mask) unless
@@ -515,12 +526,7 @@ pub fn detect(
         refine_round(pic, &coarse, region, &wide),
         opts.min_radius_px,
     );
-    let narrow = RayParams {
-        band_px: 7.0,
-        band_per_radius: 0.0,
-        clearance_px: 1.0,
-        ..wide
-    };
+    let narrow = narrow_rays(opts);
     let mut second = first;
     for _ in 0..NARROW_ROUNDS {
         second = deduplicate(
@@ -558,13 +564,7 @@ pub fn refit(
     region: Option<&Region>,
     opts: &DetectOptions,
 ) -> Vec<Option<Disk>> {
-    let narrow = RayParams {
-        spacing_px: opts.ray_spacing_px,
-        band_px: 7.0,
-        band_per_radius: 0.0,
-        min_points: opts.min_edge_points,
-        clearance_px: 1.0,
-    };
+    let narrow = narrow_rays(opts);
     let reach = narrow.band_px + narrow.clearance_px + 1.0;
     (0..disks.len())
         .into_par_iter()

@@ -6,7 +6,7 @@
 //! rows in the ledger stay as tracking wrote them.
 
 use super::ledger::Ledger;
-use super::run::{PipelineError, stage_error};
+use super::run::{PipelineError, picture_size};
 use crate::config::Experiment;
 use crate::detect::average::{Correction, chosen, corrections};
 use crate::detect::refine::Disk;
@@ -66,8 +66,7 @@ fn refits(
         let path = &folder.pictures[states[k]];
         let pic = read_picture(path)?;
         check_size(path, &pic, q.size)?;
-        let frame = q.frame;
-        let region = Region::from_walls(&folder.machine[states[k]].walls(), &frame);
+        let region = Region::from_walls(&folder.machine[states[k]].walls(), &q.frame);
         // lost grains are left out, as neighbours too
         let present: Vec<usize> = (0..disks.len()).filter(|&g| disks[g].is_some()).collect();
         let known: Vec<Disk> = present.iter().filter_map(|&g| disks[g]).collect();
@@ -108,10 +107,7 @@ pub(super) fn average_rims(
     mut rows: Vec<GrainRow>,
 ) -> Result<(Vec<GrainRow>, Vec<Correction>), PipelineError> {
     let grains = rows.iter().map(|r| r.grain + 1).max().unwrap_or(0);
-    let first = &folder.pictures[states[0]];
-    let size = image::image_dimensions(first)
-        .map(|(w, h)| (w as usize, h as usize))
-        .map_err(|err| stage_error("detection")(format!("{}: {err}", first.display())))?;
+    let size = picture_size(&folder.pictures[states[0]], "detection")?;
     let q = Sequence {
         e,
         folder,

@@ -439,9 +439,7 @@ fn track_pictures(
     }
     let (grains, size, first, detect_seconds) = match done.first() {
         Some(state0) => {
-            let size = image::image_dimensions(paths[0])
-                .map(|(w, h)| (w as usize, h as usize))
-                .map_err(|err| stage_error("tracking")(format!("{}: {err}", paths[0].display())))?;
+            let size = picture_size(paths[0], "tracking")?;
             let grains = state0
                 .iter()
                 .map(|g| GrainPx {
@@ -497,6 +495,16 @@ fn track_pictures(
     )
     .map_err(|err| stage_error("tracking")(err.to_string()))?;
     Ok(detect_seconds)
+}
+
+/// A picture's (width, height) from its header, the error naming the stage and the file.
+pub(super) fn picture_size(
+    path: &Path,
+    stage: &'static str,
+) -> Result<(usize, usize), PipelineError> {
+    image::image_dimensions(path)
+        .map(|(w, h)| (w as usize, h as usize))
+        .map_err(|err| stage_error(stage)(format!("{}: {err}", path.display())))
 }
 
 /// Grain detection on the first picture (inside the walls of its machine row): the grains,

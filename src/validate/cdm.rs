@@ -23,8 +23,8 @@ use crate::forces::cdm::overlaps::{
 };
 use crate::forces::cdm::start::{combine, history};
 use crate::forces::cdm::{
-    CdmOptions, CdmProblem, CdmResult, CdmStatus, Fixed, FlowRule, HOLD_AT_MOST, Material,
-    Residuals, Seed, StopCriteria, WallStress, solve,
+    CdmOptions, CdmProblem, CdmResult, CdmStatus, Fixed, FlowRule, HOLD_AT_MOST, HOLD_BEYOND,
+    Material, Residuals, Seed, StopCriteria, WallStress, solve,
 };
 use crate::frame::{Contact, ContactForce, Grain};
 use crate::io::tables::{GrainRow, MachineRow, TruthContactRow, read_csv};
@@ -1888,6 +1888,9 @@ fn contacts_part(
             }
         })
         .collect();
+    let limit = CdmOptions::default().hold_unbalanced.unwrap_or(f64::NAN);
+    let beyond = number(HOLD_BEYOND * limit);
+    let limit = number(limit);
     let _ = write!(
         md,
         "\nIsotropic state, zero start unless said. By threshold: the nearest non-contacts added \
@@ -1896,11 +1899,11 @@ fn contacts_part(
          (least complementary energy, then CDM), the zero start with the associated flow rule and \
          the default overlap start (on the geometry re-drawn with the rendered pictures' gap \
          error, every contact of the wrong network rebuilt on it, then CDM as grainforce runs \
-         it: associated flow, and a solve that fails with a grain further than 1e-2 <fn> from \
-         balance holds the grains beyond 1e-3 <fn> and solves again, `forces::cdm`) are shown \
-         by threshold too. \
-         r_n is on the contacts common to both networks, against the truth; non-converged \
-         solves (a solve with held grains among them) are counted, not dropped.\n\n\
+         it: associated flow, and a solve that fails with a grain further than {limit} <fn> \
+         from balance holds the grains beyond {beyond} <fn> and solves again, `forces::cdm`) \
+         are shown by threshold too. r_n is on the contacts common to both networks, against \
+         the truth; non-converged solves (a solve with held grains among them) are counted, \
+         not dropped.\n\n\
          | kappa | wrong contacts | {} | not converged | breakdown (first change > {RN_TOLERANCE}) |\n|---|---|{}---|---|\n",
         r.perturbations[0]
             .iter()

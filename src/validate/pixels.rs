@@ -550,10 +550,11 @@ fn intro(md: &mut String, runs: &[(Run, Measured)]) {
         "The MD truth photographed: one speckle picture per state (`[render]` of the scene \
          TOML, `config/validation/pixels_kappa1000.toml` and `pixels_oedometric.toml`), then \
          `grainforce run` on the pictures alone (settings: \
-         `config/validation/pixels_campaign.toml`; contacts below a gap of {}; CEM incremental from the measured displacements as in a real test, k_n \
-         calibrated on the machine's peak pressure; CDM from the {} start{}, at most {} \
-         sweeps, with {} extra solutions on re-drawn geometry for the force spread on the \
-         biaxial test), scored against the truth.\n\n\
+         `config/validation/pixels_campaign.toml`; contacts below a gap of {}; CEM \
+         incremental from the measured displacements as in a real test, k_n calibrated on \
+         the machine's peak pressure; CDM from the {} start{}, at most {} sweeps, with {} \
+         extra solutions on re-drawn geometry for the force spread on the biaxial test), \
+         scored against the truth.\n\n\
          | test | grains | pictures | pixel size | R_min | pipeline wall time |\n\
          |---|---|---|---|---|---|\n",
         threshold_text(runs[0].0.experiment.contacts.gap_threshold),

@@ -188,14 +188,18 @@ pub struct CdmOptions {
     pub wall_mass: WallMass,
     pub stop: StopCriteria,
     /// When a solve ends unconverged with a grain whose distance from equilibrium
-    /// |F_i| / <f_n> is above this, hold in place every grain further than a tenth of it and
-    /// solve again from the same start (at most [`HOLD_ROUNDS`] times, each with the full sweep
+    /// |F_i| / <f_n> is above this, hold in place every grain further than [`HOLD_BEYOND`] of
+    /// it and solve again from the same start (at most [`HOLD_ROUNDS`] times, each with the full sweep
     /// budget). None never holds (the paper's solver).
     pub hold_unbalanced: Option<f64>,
 }
 
 /// Solves again with more grains held, at most, after an unconverged one.
 pub const HOLD_ROUNDS: usize = 2;
+
+/// The grains held are those further from equilibrium than this fraction of
+/// [`CdmOptions::hold_unbalanced`] (the grains moving with the one out of balance).
+pub const HOLD_BEYOND: f64 = 0.1;
 
 /// Holding is a local repair: when it would hold more than this fraction of the grains, the
 /// network is broken beyond it, and the unheld solve is reported (flagged). On the 1852-grain
@@ -370,6 +374,9 @@ pub fn solve(
     let Some(limit) = options.hold_unbalanced else {
         return Ok(first);
     };
+    if first.status == CdmStatus::Converged {
+        return Ok(first);
+    }
     let most = (HOLD_AT_MOST * problem.grains.len() as f64).floor() as usize;
     let mut out = first.clone();
     for _ in 0..HOLD_ROUNDS {
@@ -397,15 +404,15 @@ pub fn solve(
 }
 
 /// If a grain not yet held is further than `limit` from equilibrium (a grain out of balance,
-/// not a solve converging slowly), hold it and every grain further than a tenth of `limit`
-/// (those moving with it); whether any were held.
+/// not a solve converging slowly), hold it and every grain further than [`HOLD_BEYOND`] of
+/// `limit` (those moving with it); whether any were held.
 fn hold_more(problem: &CdmProblem, forces: &[ContactForce], limit: f64, held: &mut [bool]) -> bool {
     let eq = distance_from_equilibrium(problem.grains, problem.contacts, forces);
     if !eq.iter().zip(held.iter()).any(|(&e, &h)| !h && e > limit) {
         return false;
     }
     for (h, e) in held.iter_mut().zip(eq) {
-        *h |= e > 0.1 * limit;
+        *h |= e > HOLD_BEYOND * limit;
     }
     true
 }

@@ -844,7 +844,9 @@ fn perturbations(case: &Case, plan: &Plan) -> anyhow::Result<Vec<Perturbation>> 
             jobs.push((p, Wrong::Added, start));
             jobs.push((-p, Wrong::Loosest, start));
         }
-        jobs.extend((0..plan.removal_trials).map(|t| (-p, Wrong::Random(t), Start::Zero)));
+        for start in [Start::Zero, MEASURED_DEFAULT] {
+            jobs.extend((0..plan.removal_trials).map(|t| (-p, Wrong::Random(t), start)));
+        }
     }
     jobs.par_iter()
         .map(|&(percent, wrong, start)| {
@@ -1873,6 +1875,14 @@ fn contacts_part(
                     false,
                     false,
                 ),
+                curve(
+                    "at random, overlap start (default)",
+                    MEASURED_DEFAULT,
+                    true,
+                    r_n0_of(MEASURED_DEFAULT),
+                    true,
+                    false,
+                ),
             ]
         })
         .collect();
@@ -1901,7 +1911,7 @@ fn contacts_part(
          error, every contact of the wrong network rebuilt on it, then CDM as grainforce runs \
          it: associated flow, and a solve that fails with a grain further than {limit} <fn> \
          from balance holds the grains beyond {beyond} <fn> and solves again, `forces::cdm`) \
-         are shown by threshold too. r_n is on the contacts common to both networks, against \
+         are shown by threshold too, and the default start at random as well. r_n is on the contacts common to both networks, against \
          the truth; non-converged solves (a solve with held grains among them) are counted, \
          not dropped.\n\n\
          | kappa | wrong contacts | {} | not converged | breakdown (first change > {RN_TOLERANCE}) |\n|---|---|{}---|---|\n",
@@ -1922,7 +1932,11 @@ fn contacts_part(
     held_table(r, xs, &head, md);
     md.push_str(
         "\nThe paper finds r_n unchanged up to 4-5 % of wrong contacts both ways and a sudden \
-         drop beyond 10 %.\n\n### Strength of the added contacts (Fig. 8)\n\n",
+         drop beyond 10 %. Removed at random, contacts break every start from 1 %, the default \
+         too: a random contact is as likely a strong one as a weak one, and the grain that loses \
+         a strong contact can only be balanced by moving load through the whole network (or, \
+         held, still changes its neighbours' forces), while the loosest contacts, the ones a \
+         detection threshold misses, carry little.\n\n### Strength of the added contacts (Fig. 8)\n\n",
     );
     strength_part(ctx, r, md, checks)
 }
@@ -1932,7 +1946,7 @@ fn held_table(r: &Results, xs: &[f64], head: &[String], md: &mut String) {
     let _ = write!(
         md,
         "\nGrains the default overlap start held in place (no static force set balanced them on \
-         the wrong network), of all grains; `*` where the other grains then met every \
+         the wrong network; by threshold), of all grains; `*` where the other grains then met every \
          criterion; a failed solve holds nothing when it would hold more than {} % of the \
          grains (`forces::cdm::HOLD_AT_MOST`):\n\n| kappa | grains | {} |\n|---|---|{}\n",
         number(HOLD_AT_MOST * 100.0),
@@ -1944,7 +1958,11 @@ fn held_table(r: &Results, xs: &[f64], head: &[String], md: &mut String) {
             .iter()
             .map(|&x| {
                 p.iter()
-                    .find(|q| q.start == MEASURED_DEFAULT && q.percent == x)
+                    .find(|q| {
+                        q.start == MEASURED_DEFAULT
+                            && q.percent == x
+                            && !matches!(q.wrong, Wrong::Random(_))
+                    })
                     .map_or(String::new(), |q| {
                         format!(
                             "{}{}",

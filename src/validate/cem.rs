@@ -60,6 +60,12 @@ const BREAK_RT: f64 = 0.5;
 const BREAK_RN: f64 = 0.9;
 /// "The end of loading": the last tenth of the states.
 const END_FRACTION: f64 = 0.1;
+/// CEM with overlaps: the r_n the issue asks of every state.
+const RN_OVERLAPS: f64 = 0.999;
+/// The paper's r_t "about 0.9" at large strain (Fig. 3 text), and the states (0.1 % of
+/// strain at the paper's snapshot spacing) r_t is averaged over to say where it gets there.
+const RT_LARGE_STRAIN: f64 = 0.9;
+const SMOOTH_STATES: usize = 50;
 /// The least Pearson r of log(1 - r_n) and log(MD unbalance) that says CEM-with-overlaps'
 /// shortfall follows the MD's damping (measured 0.75 / 0.96 / 0.98 on the full scenes).
 const DAMPING_LINK: f64 = 0.5;
@@ -1002,14 +1008,14 @@ fn checks(ctx: &Context, scenes: &[Scene], st: &Studies) -> Vec<Check> {
             Check::required(
                 format!("kappa {k}: CEM with overlaps, r_n mean over the states"),
                 mean_finite(&r.r_n),
-                Limit::AtLeast(0.999),
+                Limit::AtLeast(RN_OVERLAPS),
             )
             .paper("1 (perfectly retrieved)"),
         );
         c.push(Check::target(
             format!("kappa {k}: CEM with overlaps, r_n at the worst state"),
             finite_min(&r.r_n),
-            Limit::AtLeast(0.999),
+            Limit::AtLeast(RN_OVERLAPS),
         ));
         c.push(Check::target(
             format!(
@@ -1023,7 +1029,7 @@ fn checks(ctx: &Context, scenes: &[Scene], st: &Studies) -> Vec<Check> {
             Check::target(
                 format!("kappa {k}: CEM r_t, window 1x, end of loading"),
                 end_mean(&r.r_t),
-                Limit::AtLeast(0.9),
+                Limit::AtLeast(RT_LARGE_STRAIN),
             )
             .paper("about 0.9 (at larger strain)"),
         );
@@ -1119,7 +1125,7 @@ pub fn section(ctx: &Context) -> anyhow::Result<Section> {
     let st = Studies::measure(&scenes)?;
     let mut md = intro(&scenes);
     md += &paper_figures(ctx, &scenes, &st.figures)?;
-    md += &figures_text(&scenes[FIG2], &st.figures);
+    md += &figures_text(&scenes, &st.figures);
     md += &damping_text(&scenes, &st.figures);
     md += "\n### Where CEM fails\n\n";
     md += &noise_intro(&scenes[FIG2]);
@@ -1155,7 +1161,8 @@ fn intro(scenes: &[Scene]) -> String {
     )
 }
 
-fn figures_text(s: &Scene, f: &FigureRuns) -> String {
+fn figures_text(scenes: &[Scene], f: &FigureRuns) -> String {
+    let s = &scenes[FIG2];
     let ends: Vec<String> = WINDOWS
         .iter()
         .zip(&f.windows)
@@ -1167,6 +1174,17 @@ fn figures_text(s: &Scene, f: &FigureRuns) -> String {
         .map(|((_, k), r)| format!("{} (kappa {k})", cell(end_mean(&r.r_t))))
         .collect();
     let one = end_mean(&f.windows[0].r_t);
+    let reaching: Vec<String> = scenes
+        .iter()
+        .zip(&f.kappa)
+        .map(|(sc, r)| {
+            let at = strain_reaching(&sc.strain, &r.r_t, RT_LARGE_STRAIN).map_or_else(
+                || format!("not within {:.2} %", 100.0 * sc.strain[sc.strain.len() - 1]),
+                |e| format!("eps_yy = {:.2} %", 100.0 * e),
+            );
+            format!("{at} (kappa {})", sc.kappa)
+        })
+        .collect();
     format!(
         "\nMeasured: with overlaps r_n is at least {} at every state of every case (the MD's \
          viscous damping, absent from CEM, is the difference: see below). r_t at the end of loading falls \
@@ -1174,9 +1192,9 @@ fn figures_text(s: &Scene, f: &FigureRuns) -> String {
          reports \"a clear decrease\" without numbers in its text); the loss grows with wider \
          windows. With the true isotropic memory r_t is {} at the end, {} \
          above the run without it: at our strain the memory still matters, as the paper finds \
-         up to eps_yy about 10 %. For the three kappa r_t ends at {}. Where we are worse: the \
-         paper's r_t of about 0.9 is reached at larger strain than our scenes' {:.2} %; without \
-         memory CEM's r_t here is {} and still rising.\n",
+         up to eps_yy about 10 %. For the three kappa r_t ends at {}. Against the paper's r_t of \
+         about 0.9 at large strain: the 1x window's r_t, averaged over {:.2} % of strain, first \
+         reaches {RT_LARGE_STRAIN} at {}.\n",
         number(
             f.kappa
                 .iter()
@@ -1188,30 +1206,46 @@ fn figures_text(s: &Scene, f: &FigureRuns) -> String {
         cell(end_mean(&f.memory.r_t)),
         cell(end_mean(&f.memory.r_t) - one),
         kappa.join(", "),
-        100.0 * s.strain[s.strain.len() - 1],
-        cell(one)
+        100.0 * SMOOTH_STATES as f64 * strain_step(s),
+        reaching.join(", ")
     )
+}
+
+/// Strain between two snapshots of a scene.
+fn strain_step(s: &Scene) -> f64 {
+    let n = s.strain.len();
+    (s.strain[n - 1] - s.strain[0]) / (n - 1).max(1) as f64
+}
+
+/// The first strain at which the mean of `r` over the last [`SMOOTH_STATES`] states reaches
+/// `level` (states where r is undefined skipped), if any.
+fn strain_reaching(strain: &[f64], r: &[f64], level: f64) -> Option<f64> {
+    (SMOOTH_STATES..=r.len())
+        .find(|&end| mean_finite(&r[end - SMOOTH_STATES..end]) >= level)
+        .map(|end| strain[end - 1])
 }
 
 /// Where CEM with overlaps falls short, and the evidence that the MD's damping is why.
 fn damping_text(scenes: &[Scene], f: &FigureRuns) -> String {
-    let mut t = String::from(
+    let mut t = format!(
         "\nCEM with overlaps computes k_n delta; the MD's normal force is k_n delta - c_n v_n, so \
          the two differ by the viscous term, which matters where grains move, i.e. where the \
-         MD state is not static. Per case, the worst state, how far the MD was from static \
+         MD state is not static. Per case, how many states fall short, the worst state, how far the MD was from static \
          there (mean and largest |F_i| / <fn> of the true forces), and the Pearson r over all \
          states of log(1 - r_n) against log(MD unbalance):\n\n\
-         | kappa | worst state | r_n there | MD unbalance there, mean (max) | states with MD \
-         unbalance > 1e-2 | r of log(1 - r_n), log(unbalance) |\n|---|---|---|---|---|---|\n",
+         | kappa | states with r_n < {RN_OVERLAPS} | worst state | r_n there | MD unbalance there, \
+         mean (max) | states with MD unbalance > 1e-2 | r of log(1 - r_n), log(unbalance) \
+         |\n|---|---|---|---|---|---|---|\n",
     );
     for (s, r) in scenes.iter().zip(&f.kappa) {
         let Some(w) = argmin_finite(&r.r_n) else {
             continue;
         };
         let dynamic = s.unbalance.iter().filter(|&&u| u > 1e-2).count();
+        let short = r.r_n.iter().filter(|&&v| v < RN_OVERLAPS).count();
         let _ = writeln!(
             t,
-            "| {} | {w} | {} | {} ({}) | {dynamic} of {} | {} |",
+            "| {} | {short} | {w} | {} | {} ({}) | {dynamic} of {} | {} |",
             s.kappa,
             number(r.r_n[w]),
             number(s.unbalance[w]),
@@ -1317,6 +1351,22 @@ fn stiffness_text(scenes: &[Scene], st: &Studies) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_strain_reaching_a_level_is_where_the_smoothed_r_gets_there() {
+        // r rises by 0.01 per state from 0.5, one state unscored; strain 1e-4 per state
+        let n = 200;
+        let strain: Vec<f64> = (0..n).map(|k| 1e-4 * k as f64).collect();
+        let mut r: Vec<f64> = (0..n).map(|k| 0.5 + 0.01 * k as f64).collect();
+        r[60] = f64::NAN;
+        // the window of states 16..=65 (state 60 skipped) has mean index 40.1, r 0.901: the
+        // first at or above 0.9 (states 15..=64: 39.08, r 0.891)
+        let at = strain_reaching(&strain, &r, 0.9).expect("reached");
+        assert!((at - strain[65]).abs() < 1e-12, "{at}");
+        assert_eq!(strain_reaching(&strain, &r, 3.0), None);
+        // too few states for one window
+        assert_eq!(strain_reaching(&strain[..10], &r[..10], 0.0), None);
+    }
 
     #[test]
     fn the_damping_link_is_one_when_the_shortfall_is_a_power_of_the_unbalance() {

@@ -754,7 +754,10 @@ fn force_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measured)
          displacements: a relative displacement error of a few 1e-3 px per picture is \
          k_n x 1e-7 m, tens of newtons per step against a mean fn of about 600 N, and it \
          accumulates from picture to picture; the k_n calibrated on those forces is off too. \
-         CDM needs only the geometry and the loads.\n\n",
+         It also starts from zero forces at the first picture (the incremental law knows no \
+         force built before it), while both tests start under the isotropic pressure \
+         (docs/STAGES.md, Forces: seeded with CDM's forces of the first picture, CEM still \
+         loses them within a few pictures). CDM needs only the geometry and the loads.\n\n",
     );
 }
 

@@ -86,8 +86,81 @@ fn each_grain_moves_by_one_correction_in_every_state_and_a_rerun_reuses_the_refi
         moved += usize::from(d.0 != 0.0 || d.1 != 0.0);
     }
     assert!(moved > 0, "the refits moved the grains");
-    // a re-run with everything finished keeps the refits and writes the same table
+    // a re-run with everything finished writes the same table
     assert_eq!(run(&config, &out), text);
     let log = std::fs::read_to_string(out.join("s/run.log")).unwrap();
     assert!(log.contains("resuming"), "{log}");
+    // ... from the refits it finished, not new ones: a refit moved by 0.3 px in the ledger
+    // moves its grain by 0.3 / n px in every state, n the pictures its mean rests on (the
+    // first and those with a refit)
+    let rims = out.join("s/resume/rims");
+    let refitted = refits_per_grain(&rims);
+    let shifted = shift_last_refits(&rims, 0.3);
+    let again = rows(&run(&config, &out));
+    for (&(state, grain), a) in &averaged {
+        if a.3 == "lost" {
+            continue;
+        }
+        let expected = if shifted.contains(&grain) {
+            0.3 / (1 + refitted[&grain]) as f64
+        } else {
+            0.0
+        };
+        let dx = again[&(state, grain)].0 - a.0;
+        assert!(
+            (dx - expected).abs() < 1e-6,
+            "grain {grain}, state {state}: moved {dx}"
+        );
+    }
+    assert!(!shifted.is_empty());
+}
+
+/// The parts of the refitted pictures (headerless `grain,u,v,r` rows), in picture order.
+fn parts(rims: &Path) -> Vec<std::path::PathBuf> {
+    let mut parts: Vec<_> = std::fs::read_dir(rims)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
+        .collect();
+    parts.sort();
+    parts
+}
+
+fn records(part: &Path) -> Vec<Vec<String>> {
+    csv::ReaderBuilder::new()
+        .has_headers(false)
+        .from_path(part)
+        .unwrap()
+        .records()
+        .map(|r| r.unwrap().iter().map(str::to_string).collect())
+        .collect()
+}
+
+/// Per grain, the refitted pictures that gave a fit.
+fn refits_per_grain(rims: &Path) -> HashMap<usize, usize> {
+    let mut n = HashMap::new();
+    for p in parts(rims) {
+        for rec in records(&p).iter().filter(|r| !r[1].is_empty()) {
+            *n.entry(rec[0].parse().unwrap()).or_insert(0) += 1;
+        }
+    }
+    n
+}
+
+/// Shift by `du` px every refit of the last picture whose refits the ledger holds; the grains
+/// it shifted.
+fn shift_last_refits(rims: &Path, du: f64) -> Vec<usize> {
+    let all = parts(rims);
+    let last = all.last().expect("a refitted picture");
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let mut shifted = Vec::new();
+    for mut rec in records(last) {
+        if let Ok(u) = rec[1].parse::<f64>() {
+            rec[1] = (u + du).to_string();
+            shifted.push(rec[0].parse().unwrap());
+        }
+        w.write_record(&rec).unwrap();
+    }
+    std::fs::write(last, w.into_inner().unwrap()).unwrap();
+    shifted
 }

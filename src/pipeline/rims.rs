@@ -151,3 +151,18 @@ pub(super) fn average_rims(
     }
     Ok((rows, c))
 }
+
+/// The log line of an averaging: how many grains moved, and by how much.
+pub(super) fn summary(c: &[Correction], pictures: usize) -> String {
+    let moved: Vec<f64> = c
+        .iter()
+        .filter(|g| g.pictures > 1)
+        .map(|g| g.du.hypot(g.dv))
+        .collect();
+    let rms = (moved.iter().map(|m| m * m).sum::<f64>() / moved.len().max(1) as f64).sqrt();
+    format!(
+        "detection averaged over up to {pictures} pictures: {} grains corrected, centres moved \
+         by {rms:.4} px RMS",
+        moved.len()
+    )
+}

@@ -203,18 +203,7 @@ pub fn run_experiment(
             let t = Instant::now();
             let (rows, c) = rims::average_rims(e, &folder, &states, &ledger, rows)?;
             detect += t.elapsed().as_secs_f64();
-            let moved: Vec<f64> = c
-                .iter()
-                .filter(|g| g.pictures > 1)
-                .map(|g| g.du.hypot(g.dv))
-                .collect();
-            say(format!(
-                "detection averaged over up to {} pictures: {} grains corrected, centres moved \
-                 by {:.4} px RMS",
-                e.detection.average_pictures,
-                moved.len(),
-                (moved.iter().map(|m| m * m).sum::<f64>() / moved.len().max(1) as f64).sqrt()
-            ))?;
+            say(rims::summary(&c, e.detection.average_pictures))?;
             rows
         }
         _ => rows,

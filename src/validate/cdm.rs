@@ -1911,9 +1911,9 @@ fn contacts_part(
          error, every contact of the wrong network rebuilt on it, then CDM as grainforce runs \
          it: associated flow, and a solve that fails with a grain further than {limit} <fn> \
          from balance holds the grains beyond {beyond} <fn> and solves again, `forces::cdm`) \
-         are shown by threshold too, and the default start at random as well. r_n is on the contacts common to both networks, against \
-         the truth; non-converged solves (a solve with held grains among them) are counted, \
-         not dropped.\n\n\
+         are shown by threshold too, and the default start at random as well. r_n is on the \
+         contacts common to both networks, against the truth; non-converged solves (a solve \
+         with held grains among them) are counted, not dropped.\n\n\
          | kappa | wrong contacts | {} | not converged | breakdown (first change > {RN_TOLERANCE}) |\n|---|---|{}---|---|\n",
         r.perturbations[0]
             .iter()
@@ -1932,11 +1932,12 @@ fn contacts_part(
     held_table(r, xs, &head, md);
     md.push_str(
         "\nThe paper finds r_n unchanged up to 4-5 % of wrong contacts both ways and a sudden \
-         drop beyond 10 %. Removed at random, contacts break every start from 1 %, the default \
-         too: a random contact is as likely a strong one as a weak one, and the grain that loses \
-         a strong contact can only be balanced by moving load through the whole network (or, \
+         drop beyond 10 %. Compare the rows at random with those by threshold (the breakdown \
+         column): a random contact is as likely a strong one as a weak one, and the grain that \
+         loses a strong contact can only be balanced by moving load through the network (or, \
          held, still changes its neighbours' forces), while the loosest contacts, the ones a \
-         detection threshold misses, carry little.\n\n### Strength of the added contacts (Fig. 8)\n\n",
+         detection threshold misses, carry little.\n\n### Strength of the added contacts \
+         (Fig. 8)\n\n",
     );
     strength_part(ctx, r, md, checks)
 }

@@ -1031,7 +1031,7 @@ fn checks(ctx: &Context, scenes: &[Scene], st: &Studies) -> Vec<Check> {
                 end_mean(&r.r_t),
                 Limit::AtLeast(RT_LARGE_STRAIN),
             )
-            .paper("about 0.9 (at larger strain)"),
+            .paper("about 0.9 at large strain"),
         );
     }
     let one = end_mean(&f.windows[0].r_t);

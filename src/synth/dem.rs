@@ -21,16 +21,20 @@
 //!
 //! Neighbour search is a Verlet list (cutoff r_i + r_j + skin) built from a cell grid, rebuilt
 //! only when the grains may have moved by half the skin (a bound accumulated from the fastest
-//! grain of each step). The list is a full one (each pair stored for both grains) so that each
-//! grain computes its own force and owns its tangential springs: no two threads ever write the
-//! same memory, and the two copies of a spring stay bitwise equal because the arithmetic is
-//! exactly antisymmetric. Positions and velocities are double-buffered (read the step's state,
-//! write the next), grains are split into ranges run with `rayon::join`, and the walls' forces
-//! are reduced from the ranges. What a neighbour's force reads (position, velocity, spin,
-//! radius) is kept as one 64-byte record per grain rather than in separate arrays: the
-//! neighbour loop gathers by index, and one cache line per neighbour measured 1.3x faster
-//! than six; per-grain constants (masses, springs) stay in arrays. Nothing is allocated in a step except at list rebuilds, which
-//! reuse their buffers.
+//! grain of each step). A step has two passes. The pairs' pass computes each pair's force once,
+//! in the row of its lower grain, which owns the pair's tangential spring: grain j's view of a
+//! pair is exactly the negative of i's (the arithmetic is antisymmetric bit for bit), so this
+//! halves the work of the earlier list that stored each pair for both grains and changes no bit
+//! of the trajectory. The grains' pass then sums, for each grain, its pairs' forces in the order
+//! of the other grain's index (the order the earlier list summed them in), adds its walls' and
+//! integrates; the sum is branch-free (an open pair carries zeros). Positions and velocities are
+//! double-buffered (read the step's state, write the next); both passes split the grains into
+//! ranges run with `rayon::join`, so no two threads write the same memory, and the walls' forces
+//! are reduced from the ranges. What a pair's force reads (position, velocity, spin, radius) is
+//! kept as one 64-byte record per grain rather than in separate arrays: the pair loop gathers
+//! by index, and one cache line per neighbour measured 1.3x faster than six; per-grain
+//! constants (masses, springs) stay in arrays. Nothing is allocated in a step except at list
+//! rebuilds, which reuse their buffers.
 
 use crate::frame::{Contact, ContactForce, Grain, Vec2, WallSide, Walls};
 
@@ -174,15 +178,38 @@ struct Particle {
     r: f64,
 }
 
-/// A full Verlet list in compressed rows: grain i's neighbours are `j[start[i]..start[i+1]]`,
-/// sorted, with one tangential spring `ft` and damping coefficient `cn` per entry.
+/// The Verlet list. Each pair within the cutoff is stored once, in the row of its lower grain:
+/// grain i's pairs are `pair_j[pair_start[i]..pair_start[i+1]]` (j > i, sorted), each with its
+/// tangential spring `ft` and damping coefficient `cn`. Each grain's full row,
+/// `row[start[i]..start[i+1]]`, lists all its pairs in the order of the other grain's index,
+/// a pair index with [`SECOND`] set where the grain is the pair's j.
 #[derive(Debug, Clone, Default)]
 struct NeighbourList {
-    start: Vec<usize>,
-    j: Vec<u32>,
+    pair_start: Vec<usize>,
+    pair_j: Vec<u32>,
     ft: Vec<f64>,
     cn: Vec<f64>,
+    start: Vec<usize>,
+    row: Vec<u32>,
 }
+
+/// Marks a full-row entry whose grain is the pair's j (the higher index).
+const SECOND: u32 = 1 << 31;
+
+/// The force a pair carried this step, as its two grains add it up: the force on j by i
+/// (`x`, `y`; i subtracts it, j adds it), f_n, and the torques f_t x lever arm of i and of j.
+/// All zero for an open pair, so the grains add it without a branch.
+#[derive(Debug, Clone, Copy, Default)]
+struct PairForce {
+    x: f64,
+    y: f64,
+    f_n: f64,
+    torque: [f64; 2],
+    closed: u32,
+}
+
+/// What a grain multiplies a pair's force by: +1 as the pair's i, -1 as its j.
+const SIGN: [f64; 2] = [1.0, -1.0];
 
 /// Scratch of the cell grid, kept between rebuilds.
 #[derive(Debug, Clone, Default)]
@@ -230,6 +257,8 @@ pub struct Dem {
     walls: [Wall; 4],
     list: NeighbourList,
     old: NeighbourList,
+    /// The pairs' forces of the current step, one per pair of `list`.
+    pair_force: Vec<PairForce>,
     grid: CellGrid,
     /// Bound on how far any grain moved since the last list build.
     drift: f64,
@@ -238,15 +267,43 @@ pub struct Dem {
     last: StepStats,
 }
 
-/// Read-only inputs of a step.
+/// Read-only inputs of the pairs' pass of a step.
+struct PairInput<'a> {
+    kin: &'a [Particle],
+    pair_start: &'a [usize],
+    pair_j: &'a [u32],
+    cn: &'a [f64],
+    law: ContactLaw,
+    dt: f64,
+}
+
+/// The slices a range of grains writes in the pairs' pass: its pairs' springs and forces.
+struct PairOutput<'a> {
+    ft: &'a mut [f64],
+    force: &'a mut [PairForce],
+}
+
+impl<'a> PairOutput<'a> {
+    /// Split after the first `pairs` pairs.
+    fn split(self, pairs: usize) -> (PairOutput<'a>, PairOutput<'a>) {
+        let (f0, f1) = self.ft.split_at_mut(pairs);
+        let (g0, g1) = self.force.split_at_mut(pairs);
+        (
+            PairOutput { ft: f0, force: g0 },
+            PairOutput { ft: f1, force: g1 },
+        )
+    }
+}
+
+/// Read-only inputs of the grains' pass of a step.
 struct StepInput<'a> {
     kin: &'a [Particle],
     inv_mass: &'a [f64],
     inv_inertia: &'a [f64],
     c_wall: &'a [f64],
     start: &'a [usize],
-    nbr: &'a [u32],
-    cn: &'a [f64],
+    row: &'a [u32],
+    pair_force: &'a [PairForce],
     /// n_k . (a point of wall k's face), per wall.
     wall_offset: [f64; 4],
     wall_velocity: [f64; 4],
@@ -254,32 +311,28 @@ struct StepInput<'a> {
     dt: f64,
 }
 
-/// The slices a range of grains writes in a step.
+/// The slices a range of grains writes in the grains' pass of a step.
 struct StepOutput<'a> {
     p: &'a mut [Particle],
     theta: &'a mut [f64],
-    ft: &'a mut [f64],
     wall_ft: &'a mut [f64],
 }
 
 impl<'a> StepOutput<'a> {
-    /// Split after `grains` grains, whose list entries are the first `slots`.
-    fn split(self, grains: usize, slots: usize) -> (StepOutput<'a>, StepOutput<'a>) {
+    /// Split after `grains` grains.
+    fn split(self, grains: usize) -> (StepOutput<'a>, StepOutput<'a>) {
         let (p0, p1) = self.p.split_at_mut(grains);
         let (t0, t1) = self.theta.split_at_mut(grains);
-        let (f0, f1) = self.ft.split_at_mut(slots);
         let (g0, g1) = self.wall_ft.split_at_mut(4 * grains);
         (
             StepOutput {
                 p: p0,
                 theta: t0,
-                ft: f0,
                 wall_ft: g0,
             },
             StepOutput {
                 p: p1,
                 theta: t1,
-                ft: f1,
                 wall_ft: g1,
             },
         )
@@ -377,10 +430,52 @@ fn wall_kinematics(
     })
 }
 
-/// One step for the grains `lo..lo + out.x.len()`: forces, springs, integration.
+/// The pairs' pass for the grains `lo..hi`: the force of each of their pairs (i < j), once,
+/// and its spring. Grain j's view of a pair is exactly the negative of i's (n is -n bit for
+/// bit, delta, v_n and v_t are the same), so computing it once changes no bit of the result.
+fn pair_leaf(inp: &PairInput<'_>, lo: usize, hi: usize, out: PairOutput<'_>) {
+    let p0 = inp.pair_start[lo];
+    let law = &inp.law;
+    for i in lo..hi {
+        let a = &inp.kin[i];
+        for p in inp.pair_start[i]..inp.pair_start[i + 1] {
+            let b = &inp.kin[inp.pair_j[p] as usize];
+            let k = p - p0;
+            let Some(c) = pair_kinematics(a, b) else {
+                out.ft[k] = 0.0;
+                out.force[k] = PairForce::default();
+                continue;
+            };
+            let (f_n, ft) = contact_force(&c, out.ft[k], law, law.mu, inp.cn[p], inp.dt);
+            out.ft[k] = ft;
+            out.force[k] = PairForce {
+                x: f_n * c.nx - ft * c.ny,
+                y: f_n * c.ny + ft * c.nx,
+                f_n,
+                torque: [c.arm_i * ft, (b.r - 0.5 * c.delta) * ft],
+                closed: 1,
+            };
+        }
+    }
+}
+
+/// The pairs' pass for the grains `lo..hi`, split in halves run in parallel down to [`LEAF`].
+fn pair_range(inp: &PairInput<'_>, lo: usize, hi: usize, out: PairOutput<'_>) {
+    if hi - lo <= LEAF {
+        return pair_leaf(inp, lo, hi, out);
+    }
+    let mid = lo + (hi - lo) / 2;
+    let (a, b) = out.split(inp.pair_start[mid] - inp.pair_start[lo]);
+    rayon::join(
+        || pair_range(inp, lo, mid, a),
+        || pair_range(inp, mid, hi, b),
+    );
+}
+
+/// The grains' pass for the grains `lo..lo + out.p.len()`: each sums its pairs' forces in
+/// the order of its full row, adds its walls', and is integrated.
 fn step_leaf(inp: &StepInput<'_>, lo: usize, out: StepOutput<'_>) -> StepStats {
     let mut stats = StepStats::default();
-    let slot0 = inp.start[lo];
     let dt = inp.dt;
     let law = &inp.law;
     for k in 0..out.p.len() {
@@ -388,20 +483,14 @@ fn step_leaf(inp: &StepInput<'_>, lo: usize, out: StepOutput<'_>) -> StepStats {
         let a = &inp.kin[i];
         let (mut fx, mut fy, mut tq) = (0.0, 0.0, 0.0);
         let mut contacts = 0u32;
-        for s in inp.start[i]..inp.start[i + 1] {
-            let j = inp.nbr[s] as usize;
-            let slot = &mut out.ft[s - slot0];
-            let Some(c) = pair_kinematics(a, &inp.kin[j]) else {
-                *slot = 0.0;
-                continue;
-            };
-            let (f_n, ft) = contact_force(&c, *slot, law, law.mu, inp.cn[s], dt);
-            *slot = ft;
-            fx -= f_n * c.nx - ft * c.ny;
-            fy -= f_n * c.ny + ft * c.nx;
-            tq -= c.arm_i * ft;
-            contacts += 1;
-            stats.pair_fn_twice += f_n;
+        for &e in &inp.row[inp.start[i]..inp.start[i + 1]] {
+            let f = &inp.pair_force[(e & !SECOND) as usize];
+            let side = (e >> 31) as usize;
+            fx -= SIGN[side] * f.x;
+            fy -= SIGN[side] * f.y;
+            tq -= f.torque[side];
+            contacts += f.closed;
+            stats.pair_fn_twice += f.f_n;
         }
         stats.pair_contacts_twice += contacts as u64;
         for wk in 0..4 {
@@ -448,7 +537,7 @@ fn step_range(inp: &StepInput<'_>, lo: usize, hi: usize, out: StepOutput<'_>) ->
         return step_leaf(inp, lo, out);
     }
     let mid = lo + (hi - lo) / 2;
-    let (a, b) = out.split(mid - lo, inp.start[mid] - inp.start[lo]);
+    let (a, b) = out.split(mid - lo);
     let (sa, sb) = rayon::join(
         || step_range(inp, lo, mid, a),
         || step_range(inp, mid, hi, b),
@@ -511,6 +600,7 @@ impl Dem {
             ],
             list: NeighbourList::default(),
             old: NeighbourList::default(),
+            pair_force: Vec::new(),
             grid: CellGrid::default(),
             drift: 0.0,
             time: 0.0,
@@ -558,7 +648,6 @@ impl Dem {
         dem.wall_ft.clone_from(&state.wall_springs);
         for &(i, j, ft) in &state.springs {
             dem.set_spring(i as usize, j as usize, ft);
-            dem.set_spring(j as usize, i as usize, ft);
         }
         dem
     }
@@ -567,10 +656,9 @@ impl Dem {
     pub fn state(&self) -> DemState {
         let mut springs = Vec::new();
         for i in 0..self.len() {
-            for s in self.list.start[i]..self.list.start[i + 1] {
-                let j = self.list.j[s];
-                if (j as usize) > i && self.list.ft[s] != 0.0 {
-                    springs.push((i as u32, j, self.list.ft[s]));
+            for p in self.list.pair_start[i]..self.list.pair_start[i + 1] {
+                if self.list.ft[p] != 0.0 {
+                    springs.push((i as u32, self.list.pair_j[p], self.list.ft[p]));
                 }
             }
         }
@@ -589,9 +677,10 @@ impl Dem {
         }
     }
 
+    /// Set the spring of the pair (i, j), i < j, if it is in the list.
     fn set_spring(&mut self, i: usize, j: usize, ft: f64) {
-        let row = self.list.start[i]..self.list.start[i + 1];
-        if let Ok(k) = self.list.j[row.clone()].binary_search(&(j as u32)) {
+        let row = self.list.pair_start[i]..self.list.pair_start[i + 1];
+        if let Ok(k) = self.list.pair_j[row.clone()].binary_search(&(j as u32)) {
             self.list.ft[row.start + k] = ft;
         }
     }
@@ -689,14 +778,11 @@ impl Dem {
         let (mut contacts, mut forces) = (Vec::new(), Vec::new());
         let law = &self.law;
         for i in 0..self.len() {
-            for s in self.list.start[i]..self.list.start[i + 1] {
-                let j = self.list.j[s] as usize;
-                if j < i {
-                    continue;
-                }
+            for p in self.list.pair_start[i]..self.list.pair_start[i + 1] {
+                let j = self.list.pair_j[p] as usize;
                 if let Some(c) = pair_kinematics(&self.cur[i], &self.cur[j]) {
                     let (fn_, ft) =
-                        contact_force(&c, self.list.ft[s], law, law.mu, self.list.cn[s], self.dt);
+                        contact_force(&c, self.list.ft[p], law, law.mu, self.list.cn[p], self.dt);
                     contacts.push(Contact::between_grains(i, &grains[i], j, &grains[j]));
                     forces.push(ContactForce { fn_, ft });
                 }
@@ -764,14 +850,27 @@ impl Dem {
             (wall_offset[k], wall_velocity[k]) = self.wall_offset_velocity(k);
         }
         let n = self.len();
+        let pairs = PairInput {
+            kin: &self.cur,
+            pair_start: &self.list.pair_start,
+            pair_j: &self.list.pair_j,
+            cn: &self.list.cn,
+            law: self.law,
+            dt: self.dt,
+        };
+        let out = PairOutput {
+            ft: &mut self.list.ft,
+            force: &mut self.pair_force,
+        };
+        pair_range(&pairs, 0, n, out);
         let inp = StepInput {
             kin: &self.cur,
             inv_mass: &self.inv_mass,
             inv_inertia: &self.inv_inertia,
             c_wall: &self.c_wall,
             start: &self.list.start,
-            nbr: &self.list.j,
-            cn: &self.list.cn,
+            row: &self.list.row,
+            pair_force: &self.pair_force,
             wall_offset,
             wall_velocity,
             law: self.law,
@@ -780,7 +879,6 @@ impl Dem {
         let out = StepOutput {
             p: &mut self.next,
             theta: &mut self.theta,
-            ft: &mut self.list.ft,
             wall_ft: &mut self.wall_ft,
         };
         let stats = step_range(&inp, 0, n, out);
@@ -858,54 +956,91 @@ impl Dem {
             grid.fill[c] += 1;
         }
         let list = &mut self.list;
-        list.start.clear();
-        list.j.clear();
+        list.pair_start.clear();
+        list.pair_j.clear();
         list.ft.clear();
         list.cn.clear();
-        list.start.push(0);
+        list.pair_start.push(0);
         for i in 0..n {
-            let row = list.j.len();
+            let row = list.pair_j.len();
             let (cx, cy) = cell_index(self.cur[i].x, self.cur[i].y);
             for gy in cy.saturating_sub(1)..(cy + 2).min(ny) {
                 for gx in cx.saturating_sub(1)..(cx + 2).min(nx) {
                     let c = gy * nx + gx;
                     for &k in &grid.items[grid.count[c]..grid.count[c + 1]] {
                         let k = k as usize;
-                        if k == i {
+                        if k <= i {
                             continue;
                         }
                         let dx = self.cur[k].x - self.cur[i].x;
                         let dy = self.cur[k].y - self.cur[i].y;
                         let cut = self.radius[i] + self.radius[k] + self.skin;
                         if dx * dx + dy * dy < cut * cut {
-                            list.j.push(k as u32);
+                            list.pair_j.push(k as u32);
                         }
                     }
                 }
             }
-            list.j[row..].sort_unstable();
-            for s in row..list.j.len() {
-                let k = list.j[s] as usize;
+            list.pair_j[row..].sort_unstable();
+            for s in row..list.pair_j.len() {
+                let k = list.pair_j[s] as usize;
                 let m_eff = self.mass[i] * self.mass[k] / (self.mass[i] + self.mass[k]);
                 list.cn
                     .push(2.0 * self.law.damping_ratio * (self.law.k_n * m_eff).sqrt());
             }
-            list.ft.resize(list.j.len(), 0.0);
-            carry_springs(&self.old, i, &list.j[row..], &mut list.ft[row..]);
-            list.start.push(list.j.len());
+            list.ft.resize(list.pair_j.len(), 0.0);
+            carry_springs(&self.old, i, &list.pair_j[row..], &mut list.ft[row..]);
+            list.pair_start.push(list.pair_j.len());
         }
+        full_rows(list, n);
+        self.pair_force.clear();
+        self.pair_force
+            .resize(self.list.pair_j.len(), PairForce::default());
         self.drift = 0.0;
     }
 }
 
-/// Copy grain i's springs from the old list into its new row (both rows sorted by j).
+/// Each grain's full row from the pairs: first the pairs (k, i) with k < i, in the order of k
+/// (the pairs come sorted by (k, i)), then its own pairs (i, j), in the order of j.
+fn full_rows(list: &mut NeighbourList, n: usize) {
+    let mut degree = vec![0usize; n];
+    for i in 0..n {
+        degree[i] += list.pair_start[i + 1] - list.pair_start[i];
+        for &j in &list.pair_j[list.pair_start[i]..list.pair_start[i + 1]] {
+            degree[j as usize] += 1;
+        }
+    }
+    list.start.clear();
+    list.start.push(0);
+    for d in &degree {
+        list.start.push(list.start.last().unwrap_or(&0) + d);
+    }
+    list.row.clear();
+    list.row.resize(list.pair_j.len() * 2, 0);
+    let mut fill = list.start[..n].to_vec();
+    for i in 0..n {
+        for p in list.pair_start[i]..list.pair_start[i + 1] {
+            let j = list.pair_j[p] as usize;
+            list.row[fill[j]] = p as u32 | SECOND;
+            fill[j] += 1;
+        }
+    }
+    for (i, f) in fill.iter_mut().enumerate() {
+        for p in list.pair_start[i]..list.pair_start[i + 1] {
+            list.row[*f] = p as u32;
+            *f += 1;
+        }
+    }
+}
+
+/// Copy grain i's springs from the old list into its new pairs (both rows sorted by j).
 fn carry_springs(old: &NeighbourList, i: usize, new_j: &[u32], new_ft: &mut [f64]) {
-    if old.start.len() <= i + 1 {
+    if old.pair_start.len() <= i + 1 {
         return;
     }
     let (o_j, o_ft) = (
-        &old.j[old.start[i]..old.start[i + 1]],
-        &old.ft[old.start[i]..old.start[i + 1]],
+        &old.pair_j[old.pair_start[i]..old.pair_start[i + 1]],
+        &old.ft[old.pair_start[i]..old.pair_start[i + 1]],
     );
     let mut a = 0;
     for (b, j) in new_j.iter().enumerate() {
@@ -1030,6 +1165,73 @@ mod tests {
         out
     }
 
+    /// Naive reference of `steps` steps with fixed walls: every pair from an O(N^2) scan in
+    /// index order, springs in a map. The Verlet list and its two passes must reproduce it
+    /// bit for bit.
+    fn naive_positions(dem: &Dem, steps: usize) -> Vec<Particle> {
+        let n = dem.len();
+        let (law, dt) = (dem.law, dem.dt);
+        let mut cur = dem.cur.clone();
+        let mut theta = dem.theta.clone();
+        let mut wall_ft = dem.wall_ft.clone();
+        let mut springs: std::collections::HashMap<(usize, usize), f64> = dem
+            .state()
+            .springs
+            .iter()
+            .map(|&(i, j, f)| ((i as usize, j as usize), f))
+            .collect();
+        let walls: Vec<(f64, f64)> = (0..4).map(|k| dem.wall_offset_velocity(k)).collect();
+        for _ in 0..steps {
+            let mut next = cur.clone();
+            let mut new_springs = std::collections::HashMap::new();
+            for i in 0..n {
+                let a = &cur[i];
+                let (mut fx, mut fy, mut tq) = (0.0, 0.0, 0.0);
+                for j in (0..n).filter(|&j| j != i) {
+                    let Some(c) = pair_kinematics(a, &cur[j]) else {
+                        continue;
+                    };
+                    let key = (i.min(j), i.max(j));
+                    let (mi, mj) = (dem.mass[i], dem.mass[j]);
+                    let cn = 2.0 * law.damping_ratio * (law.k_n * (mi * mj / (mi + mj))).sqrt();
+                    let old = springs.get(&key).copied().unwrap_or(0.0);
+                    let (f_n, ft) = contact_force(&c, old, &law, law.mu, cn, dt);
+                    new_springs.insert(key, ft);
+                    fx -= f_n * c.nx - ft * c.ny;
+                    fy -= f_n * c.ny + ft * c.nx;
+                    tq -= c.arm_i * ft;
+                }
+                for (k, &(offset, velocity)) in walls.iter().enumerate() {
+                    let slot = &mut wall_ft[4 * i + k];
+                    let Some(c) = wall_kinematics(a, k, offset, velocity) else {
+                        *slot = 0.0;
+                        continue;
+                    };
+                    let (f_n, ft) = contact_force(&c, *slot, &law, law.mu_wall, dem.c_wall[i], dt);
+                    *slot = ft;
+                    fx -= f_n * c.nx - ft * c.ny;
+                    fy -= f_n * c.ny + ft * c.nx;
+                    tq -= c.arm_i * ft;
+                }
+                let vx = a.vx + fx * dem.inv_mass[i] * dt;
+                let vy = a.vy + fy * dem.inv_mass[i] * dt;
+                let w = a.w + tq * dem.inv_inertia[i] * dt;
+                next[i] = Particle {
+                    x: a.x + vx * dt,
+                    y: a.y + vy * dt,
+                    vx,
+                    vy,
+                    w,
+                    r: a.r,
+                };
+                theta[i] += w * dt;
+            }
+            cur = next;
+            springs = new_springs;
+        }
+        cur
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(32))]
         #[test]
@@ -1046,6 +1248,38 @@ mod tests {
                 .filter_map(|c| match c.j { Body::Grain(j) => Some((c.i, j)), Body::Wall(_) => None })
                 .collect();
             prop_assert_eq!(found, naive_pairs(&disks, &centres));
+        }
+
+        #[test]
+        fn steps_match_the_naive_all_pairs_reference_bit_for_bit(
+            pts in prop::collection::vec(
+                (0.01..0.19f64, 0.01..0.19f64, 0.006..0.012f64, -0.5..0.5f64, -0.5..0.5f64),
+                2..60,
+            )
+        ) {
+            let disks: Vec<Disk> = pts
+                .iter()
+                .map(|p| Disk { radius: p.2, mass: 1e3 * p.2 * p.2 })
+                .collect();
+            let centres: Vec<Vec2> = pts.iter().map(|p| [p.0, p.1]).collect();
+            let walls = Walls { x_left: 0.0, x_right: 0.2, y_bottom: 0.0, y_top: 0.2 };
+            let mut law = law(0.5, 0.3);
+            law.mu_wall = 0.2;
+            let mut dem = Dem::new(&disks, &centres, walls, law, 2e-6, 2e-4);
+            for (k, p) in pts.iter().enumerate() {
+                dem.set_velocity(k, [p.3, p.4], 20.0 * p.3);
+            }
+            let steps = 300;
+            let reference = naive_positions(&dem, steps);
+            dem.run(steps as u64);
+            for (k, (got, want)) in dem.cur.iter().zip(&reference).enumerate() {
+                prop_assert!(
+                    got.x.to_bits() == want.x.to_bits()
+                        && got.y.to_bits() == want.y.to_bits()
+                        && got.w.to_bits() == want.w.to_bits(),
+                    "grain {}: {:?} against {:?}", k, got, want
+                );
+            }
         }
     }
 }

@@ -21,20 +21,28 @@
 //!
 //! Neighbour search is a Verlet list (cutoff r_i + r_j + skin) built from a cell grid, rebuilt
 //! only when the grains may have moved by half the skin (a bound accumulated from the fastest
-//! grain of each step). A step has two passes. The pairs' pass computes each pair's force once,
-//! in the row of its lower grain, which owns the pair's tangential spring: grain j's view of a
-//! pair is exactly the negative of i's (the arithmetic is antisymmetric bit for bit), so this
-//! halves the work of the earlier list that stored each pair for both grains and changes no bit
-//! of the trajectory. The grains' pass then sums, for each grain, its pairs' forces in the order
-//! of the other grain's index (the order the earlier list summed them in), adds its walls' and
-//! integrates; the sum is branch-free (an open pair carries zeros). Positions and velocities are
-//! double-buffered (read the step's state, write the next); both passes split the grains into
-//! ranges run with `rayon::join`, so no two threads write the same memory, and the walls' forces
-//! are reduced from the ranges. What a pair's force reads (position, velocity, spin, radius) is
-//! kept as one 64-byte record per grain rather than in separate arrays: the pair loop gathers
-//! by index, and one cache line per neighbour measured 1.3x faster than six; per-grain
-//! constants (masses, springs) stay in arrays. Nothing is allocated in a step except at list
-//! rebuilds, which reuse their buffers.
+//! grain of each step).
+//!
+//! The engine is written so that how it stores and splits the work changes no bit of the
+//! trajectory (a property test runs it against a naive all-pairs step in id order):
+//! - Grains are kept internally in space order (row-major cells one largest diameter wide), so
+//!   a grain's neighbours share its cache lines and each thread's range of grains is one region
+//!   of the box; the API speaks the caller's ids.
+//! - A step has two passes. The pairs' pass computes each pair's force once, in the row of its
+//!   lower grain, which owns the pair's tangential spring: the other grain's view of a pair is
+//!   exactly the negative of the first's (the arithmetic is antisymmetric bit for bit). The
+//!   grains' pass then sums, for each grain, its pairs' forces in the order of the other
+//!   grain's id (branch-free: an open pair carries zeros), adds its walls' and integrates.
+//! - The sums that steer the run (the walls' loads the servos read, the unbalanced force the
+//!   stop rule reads) are added up in id order by [`ordered_sums`], in the leaves a parallel
+//!   split by id would make, whatever the thread count and the internal order.
+//!
+//! Positions and velocities are double-buffered (read the step's state, write the next); both
+//! passes split the grains into ranges run with `rayon::join`, so no two threads write the same
+//! memory. What a pair's force reads (position, velocity, spin, radius) is one 64-byte record
+//! per grain: the pair loop gathers by index, and one cache line per neighbour measured 1.3x
+//! faster than six; per-grain constants (masses, springs) stay in arrays. Nothing is allocated
+//! in a step except at list rebuilds, which reuse their buffers.
 
 use crate::frame::{Contact, ContactForce, Grain, Vec2, WallSide, Walls};
 
@@ -181,11 +189,14 @@ struct Particle {
 /// The Verlet list. Each pair within the cutoff is stored once, in the row of its lower grain:
 /// grain i's pairs are `pair_j[pair_start[i]..pair_start[i+1]]` (j > i, sorted), each with its
 /// tangential spring `ft` and damping coefficient `cn`. Each grain's full row,
-/// `row[start[i]..start[i+1]]`, lists all its pairs in the order of the other grain's index,
-/// a pair index with [`SECOND`] set where the grain is the pair's j.
+/// `row[start[i]..start[i+1]]`, lists all its pairs in the order of the other grain's id (its
+/// index in the caller's order, not the internal one), a pair index with [`SECOND`] set where
+/// the grain is the pair's j. All indices here are internal ([`Dem`] keeps grains in space
+/// order).
 #[derive(Debug, Clone, Default)]
 struct NeighbourList {
     pair_start: Vec<usize>,
+    pair_i: Vec<u32>,
     pair_j: Vec<u32>,
     ft: Vec<f64>,
     cn: Vec<f64>,
@@ -206,6 +217,19 @@ struct PairForce {
     f_n: f64,
     torque: [f64; 2],
     closed: u32,
+}
+
+/// What a grain's step adds to the sums whose rounding steers the run (the walls' loads drive
+/// the servos): they are added up in the order of the grains' ids, as they were when the
+/// grains were stored in that order, whatever order the grains are kept in.
+#[derive(Debug, Clone, Copy, Default)]
+struct GrainSums {
+    /// f_n on each wall, 0 where the grain does not touch it.
+    wall_fn: [f64; 4],
+    /// |F_i| if the grain has two or more contacts, else 0.
+    unbalanced: f64,
+    /// Sum of f_n over the grain's grain-grain contacts.
+    pair_fn: f64,
 }
 
 /// What a grain multiplies a pair's force by: +1 as the pair's i, -1 as its j.
@@ -250,10 +274,16 @@ pub struct Dem {
     inv_inertia: Vec<f64>,
     /// 2 zeta sqrt(k_n m): damping coefficient of a grain-wall contact.
     c_wall: Vec<f64>,
+    /// Internal index -> the grain's id (its index in the caller's order), and back. Grains are
+    /// kept in space order ([`space_order`]): a grain's neighbours share its cache lines and
+    /// each thread's range is one region of the box.
+    id: Vec<u32>,
+    internal: Vec<u32>,
     cur: Vec<Particle>,
     next: Vec<Particle>,
     theta: Vec<f64>,
     wall_ft: Vec<f64>,
+    sums: Vec<GrainSums>,
     walls: [Wall; 4],
     list: NeighbourList,
     old: NeighbourList,
@@ -316,6 +346,7 @@ struct StepOutput<'a> {
     p: &'a mut [Particle],
     theta: &'a mut [f64],
     wall_ft: &'a mut [f64],
+    sums: &'a mut [GrainSums],
 }
 
 impl<'a> StepOutput<'a> {
@@ -324,16 +355,19 @@ impl<'a> StepOutput<'a> {
         let (p0, p1) = self.p.split_at_mut(grains);
         let (t0, t1) = self.theta.split_at_mut(grains);
         let (g0, g1) = self.wall_ft.split_at_mut(4 * grains);
+        let (s0, s1) = self.sums.split_at_mut(grains);
         (
             StepOutput {
                 p: p0,
                 theta: t0,
                 wall_ft: g0,
+                sums: s0,
             },
             StepOutput {
                 p: p1,
                 theta: t1,
                 wall_ft: g1,
+                sums: s1,
             },
         )
     }
@@ -473,7 +507,8 @@ fn pair_range(inp: &PairInput<'_>, lo: usize, hi: usize, out: PairOutput<'_>) {
 }
 
 /// The grains' pass for the grains `lo..lo + out.p.len()`: each sums its pairs' forces in
-/// the order of its full row, adds its walls', and is integrated.
+/// the order of its full row, adds its walls', and is integrated. The statistics whose sum
+/// depends on the order are left in `out.sums` for [`ordered_sums`].
 fn step_leaf(inp: &StepInput<'_>, lo: usize, out: StepOutput<'_>) -> StepStats {
     let mut stats = StepStats::default();
     let dt = inp.dt;
@@ -483,6 +518,7 @@ fn step_leaf(inp: &StepInput<'_>, lo: usize, out: StepOutput<'_>) -> StepStats {
         let a = &inp.kin[i];
         let (mut fx, mut fy, mut tq) = (0.0, 0.0, 0.0);
         let mut contacts = 0u32;
+        let (mut pair_fn, mut wall_fn, mut unbalanced) = (0.0, [0.0; 4], 0.0);
         for &e in &inp.row[inp.start[i]..inp.start[i + 1]] {
             let f = &inp.pair_force[(e & !SECOND) as usize];
             let side = (e >> 31) as usize;
@@ -490,10 +526,10 @@ fn step_leaf(inp: &StepInput<'_>, lo: usize, out: StepOutput<'_>) -> StepStats {
             fy -= SIGN[side] * f.y;
             tq -= f.torque[side];
             contacts += f.closed;
-            stats.pair_fn_twice += f.f_n;
+            pair_fn += f.f_n;
         }
         stats.pair_contacts_twice += contacts as u64;
-        for wk in 0..4 {
+        for (wk, wall_f_n) in wall_fn.iter_mut().enumerate() {
             let slot = &mut out.wall_ft[4 * k + wk];
             let Some(c) = wall_kinematics(a, wk, inp.wall_offset[wk], inp.wall_velocity[wk]) else {
                 *slot = 0.0;
@@ -505,15 +541,19 @@ fn step_leaf(inp: &StepInput<'_>, lo: usize, out: StepOutput<'_>) -> StepStats {
             fy -= f_n * c.ny + ft * c.nx;
             tq -= c.arm_i * ft;
             contacts += 1;
-            stats.wall_force[wk] += f_n;
+            *wall_f_n = f_n;
             stats.wall_contacts[wk] += 1;
         }
         if contacts >= 2 {
             let f = (fx * fx + fy * fy).sqrt();
-            stats.unbalanced_sum += f;
+            unbalanced = f;
             stats.unbalanced_max = stats.unbalanced_max.max(f);
             stats.loaded_grains += 1;
         }
+        let sums = &mut out.sums[k];
+        sums.wall_fn = wall_fn;
+        sums.unbalanced = unbalanced;
+        sums.pair_fn = pair_fn;
         let vx = a.vx + fx * inp.inv_mass[i] * dt;
         let vy = a.vy + fy * inp.inv_mass[i] * dt;
         let w = a.w + tq * inp.inv_inertia[i] * dt;
@@ -545,6 +585,44 @@ fn step_range(inp: &StepInput<'_>, lo: usize, hi: usize, out: StepOutput<'_>) ->
     sa.merge(&sb)
 }
 
+/// The order-dependent statistics of the grains with ids `lo..hi`, added up as the engine
+/// added them when it stored grains by id: in id order within leaves of [`LEAF`] ids, the
+/// leaves merged pairwise (adding a 0 changes no bit, so a grain off a wall adds nothing).
+/// The walls' loads and the unbalanced sum are those sums bit for bit; the sum of f_n now adds
+/// each grain's subtotal, which may differ in the last bit (it only enters the stop rule's
+/// <f_n>, where that never changed a run: the three paper cases' truth is unchanged).
+fn ordered_sums(sums: &[GrainSums], internal: &[u32], lo: usize, hi: usize) -> StepStats {
+    if hi - lo > LEAF {
+        let mid = lo + (hi - lo) / 2;
+        let a = ordered_sums(sums, internal, lo, mid);
+        return a.merge(&ordered_sums(sums, internal, mid, hi));
+    }
+    let mut stats = StepStats::default();
+    for &k in &internal[lo..hi] {
+        let g = &sums[k as usize];
+        for (total, f) in stats.wall_force.iter_mut().zip(g.wall_fn) {
+            *total += f;
+        }
+        stats.unbalanced_sum += g.unbalanced;
+        stats.pair_fn_twice += g.pair_fn;
+    }
+    stats
+}
+
+/// Grains in the order of a row-major grid of cells one largest diameter wide (ties by id).
+fn space_order(disks: &[Disk], positions: &[Vec2]) -> Vec<u32> {
+    let size = 2.0 * disks.iter().map(|d| d.radius).fold(0.0, f64::max);
+    let low = |k: usize| positions.iter().map(|p| p[k]).fold(f64::INFINITY, f64::min);
+    let (x0, y0) = (low(0), low(1));
+    let cell = |p: &Vec2| {
+        let c = |v: f64, v0: f64| ((v - v0) / size.max(f64::MIN_POSITIVE)).floor() as i64;
+        (c(p[1], y0), c(p[0], x0))
+    };
+    let mut order: Vec<u32> = (0..positions.len() as u32).collect();
+    order.sort_by_key(|&i| cell(&positions[i as usize]));
+    order
+}
+
 impl Dem {
     /// A simulation of `disks` at `positions`, at rest, in `walls` (all fixed), with time step
     /// `dt` (s) and Verlet skin `skin` (m).
@@ -558,12 +636,18 @@ impl Dem {
     ) -> Dem {
         assert_eq!(disks.len(), positions.len(), "one position per disk");
         let n = disks.len();
-        let kin: Vec<Particle> = positions
+        let id = space_order(disks, positions);
+        let mut internal = vec![0u32; n];
+        for (k, &i) in id.iter().enumerate() {
+            internal[i as usize] = k as u32;
+        }
+        let disks: Vec<Disk> = id.iter().map(|&i| disks[i as usize]).collect();
+        let kin: Vec<Particle> = id
             .iter()
-            .zip(disks)
-            .map(|(p, d)| Particle {
-                x: p[0],
-                y: p[1],
+            .zip(&disks)
+            .map(|(&i, d)| Particle {
+                x: positions[i as usize][0],
+                y: positions[i as usize][1],
                 r: d.radius,
                 ..Particle::default()
             })
@@ -588,10 +672,13 @@ impl Dem {
                 .iter()
                 .map(|d| 2.0 * law.damping_ratio * (law.k_n * d.mass).sqrt())
                 .collect(),
+            id,
+            internal,
             next: kin.clone(),
             cur: kin,
             theta: vec![0.0; n],
             wall_ft: vec![0.0; 4 * n],
+            sums: vec![GrainSums::default(); n],
             walls: [
                 fixed(walls.x_left),
                 fixed(walls.x_right),
@@ -638,14 +725,16 @@ impl Dem {
             dt,
             skin,
         );
-        for (k, p) in dem.cur.iter_mut().enumerate() {
-            (p.vx, p.vy, p.w) = (state.vx[k], state.vy[k], state.w[k]);
+        for (k, &i) in dem.id.iter().enumerate() {
+            let i = i as usize;
+            let p = &mut dem.cur[k];
+            (p.vx, p.vy, p.w) = (state.vx[i], state.vy[i], state.w[i]);
+            dem.theta[k] = state.theta[i];
+            dem.wall_ft[4 * k..4 * k + 4].copy_from_slice(&state.wall_springs[4 * i..4 * i + 4]);
         }
-        dem.theta.clone_from(&state.theta);
         dem.walls = state.walls;
         dem.time = state.time;
         dem.steps = state.steps;
-        dem.wall_ft.clone_from(&state.wall_springs);
         for &(i, j, ft) in &state.springs {
             dem.set_spring(i as usize, j as usize, ft);
         }
@@ -656,32 +745,62 @@ impl Dem {
     pub fn state(&self) -> DemState {
         let mut springs = Vec::new();
         for i in 0..self.len() {
-            for p in self.list.pair_start[i]..self.list.pair_start[i + 1] {
+            for (j, p) in self.pairs_above(i) {
                 if self.list.ft[p] != 0.0 {
-                    springs.push((i as u32, self.list.pair_j[p], self.list.ft[p]));
+                    springs.push((i as u32, j as u32, self.list.ft[p]));
                 }
             }
         }
+        let by_id = |f: fn(&Particle) -> f64| self.by_id(|k| f(&self.cur[k]));
+        let mut wall_springs = Vec::with_capacity(4 * self.len());
+        for &k in &self.internal {
+            let k = k as usize;
+            wall_springs.extend_from_slice(&self.wall_ft[4 * k..4 * k + 4]);
+        }
         DemState {
-            x: self.cur.iter().map(|p| p.x).collect(),
-            y: self.cur.iter().map(|p| p.y).collect(),
-            vx: self.cur.iter().map(|p| p.vx).collect(),
-            vy: self.cur.iter().map(|p| p.vy).collect(),
-            w: self.cur.iter().map(|p| p.w).collect(),
-            theta: self.theta.clone(),
+            x: by_id(|p| p.x),
+            y: by_id(|p| p.y),
+            vx: by_id(|p| p.vx),
+            vy: by_id(|p| p.vy),
+            w: by_id(|p| p.w),
+            theta: self.by_id(|k| self.theta[k]),
             walls: self.walls,
             time: self.time,
             steps: self.steps,
             springs,
-            wall_springs: self.wall_ft.clone(),
+            wall_springs,
         }
     }
 
-    /// Set the spring of the pair (i, j), i < j, if it is in the list.
+    /// `f` of each grain's internal index, in the order of the grains' ids.
+    fn by_id<T>(&self, f: impl Fn(usize) -> T) -> Vec<T> {
+        self.internal.iter().map(|&k| f(k as usize)).collect()
+    }
+
+    /// The pairs of grain `i` (an id) with grains of higher ids: (the other's id, pair index),
+    /// in the order of the other's id.
+    fn pairs_above(&self, i: usize) -> impl Iterator<Item = (usize, usize)> + '_ {
+        let k = self.internal[i] as usize;
+        let list = &self.list;
+        list.row[list.start[k]..list.start[k + 1]]
+            .iter()
+            .map(move |&e| {
+                let p = (e & !SECOND) as usize;
+                let other = if e & SECOND == 0 {
+                    list.pair_j[p]
+                } else {
+                    list.pair_i[p]
+                };
+                (self.id[other as usize] as usize, p)
+            })
+            .filter(move |&(j, _)| j > i)
+    }
+
+    /// Set the spring of the pair of grains (ids) `i` and `j`, if it is in the list.
     fn set_spring(&mut self, i: usize, j: usize, ft: f64) {
-        let row = self.list.pair_start[i]..self.list.pair_start[i + 1];
-        if let Ok(k) = self.list.pair_j[row.clone()].binary_search(&(j as u32)) {
-            self.list.ft[row.start + k] = ft;
+        let pair = self.pairs_above(i.min(j)).find(|&(o, _)| o == i.max(j));
+        if let Some((_, p)) = pair {
+            self.list.ft[p] = ft;
         }
     }
 
@@ -745,29 +864,28 @@ impl Dem {
 
     /// Set a grain's velocity (m/s) and spin (rad/s).
     pub fn set_velocity(&mut self, i: usize, v: Vec2, w: f64) {
-        let p = &mut self.cur[i];
+        let p = &mut self.cur[self.internal[i] as usize];
         (p.vx, p.vy, p.w) = (v[0], v[1], w);
     }
 
     /// The grains now; theta is the rotation since the simulation started.
     pub fn grains(&self) -> Vec<Grain> {
-        (0..self.len())
-            .map(|i| Grain {
-                centre: [self.cur[i].x, self.cur[i].y],
-                radius: self.radius[i],
-                theta: self.theta[i],
-            })
-            .collect()
+        self.by_id(|k| Grain {
+            centre: [self.cur[k].x, self.cur[k].y],
+            radius: self.radius[k],
+            theta: self.theta[k],
+        })
     }
 
     /// Velocity (m/s) and spin (rad/s) of grain i (half a step behind its position).
     pub fn velocity(&self, i: usize) -> (Vec2, f64) {
-        let p = &self.cur[i];
+        let p = &self.cur[self.internal[i] as usize];
         ([p.vx, p.vy], p.w)
     }
 
-    pub fn masses(&self) -> &[f64] {
-        &self.mass
+    /// The grains' masses, in the order of their ids.
+    pub fn masses(&self) -> Vec<f64> {
+        self.by_id(|k| self.mass[k])
     }
 
     /// The closed contacts now (grain-grain with i < j, then grain-wall) and the forces they
@@ -777,10 +895,10 @@ impl Dem {
         let walls = self.walls();
         let (mut contacts, mut forces) = (Vec::new(), Vec::new());
         let law = &self.law;
+        let cur = |i: usize| &self.cur[self.internal[i] as usize];
         for i in 0..self.len() {
-            for p in self.list.pair_start[i]..self.list.pair_start[i + 1] {
-                let j = self.list.pair_j[p] as usize;
-                if let Some(c) = pair_kinematics(&self.cur[i], &self.cur[j]) {
+            for (j, p) in self.pairs_above(i) {
+                if let Some(c) = pair_kinematics(cur(i), cur(j)) {
                     let (fn_, ft) =
                         contact_force(&c, self.list.ft[p], law, law.mu, self.list.cn[p], self.dt);
                     contacts.push(Contact::between_grains(i, &grains[i], j, &grains[j]));
@@ -789,15 +907,16 @@ impl Dem {
             }
         }
         for (i, grain) in grains.iter().enumerate() {
+            let g = self.internal[i] as usize;
             for (k, side) in WallSide::ALL.into_iter().enumerate() {
                 let (offset, velocity) = self.wall_offset_velocity(k);
-                if let Some(c) = wall_kinematics(&self.cur[i], k, offset, velocity) {
+                if let Some(c) = wall_kinematics(&self.cur[g], k, offset, velocity) {
                     let (fn_, ft) = contact_force(
                         &c,
-                        self.wall_ft[4 * i + k],
+                        self.wall_ft[4 * g + k],
                         law,
                         law.mu_wall,
-                        self.c_wall[i],
+                        self.c_wall[g],
                         self.dt,
                     );
                     contacts.push(Contact::with_wall(i, grain, side, &walls));
@@ -880,8 +999,13 @@ impl Dem {
             p: &mut self.next,
             theta: &mut self.theta,
             wall_ft: &mut self.wall_ft,
+            sums: &mut self.sums,
         };
-        let stats = step_range(&inp, 0, n, out);
+        let mut stats = step_range(&inp, 0, n, out);
+        let ordered = ordered_sums(&self.sums, &self.internal, 0, n);
+        stats.wall_force = ordered.wall_force;
+        stats.unbalanced_sum = ordered.unbalanced_sum;
+        stats.pair_fn_twice = ordered.pair_fn_twice;
         std::mem::swap(&mut self.cur, &mut self.next);
         self.drift += stats.max_speed2.sqrt() * self.dt;
         self.move_walls(&stats);
@@ -957,6 +1081,7 @@ impl Dem {
         }
         let list = &mut self.list;
         list.pair_start.clear();
+        list.pair_i.clear();
         list.pair_j.clear();
         list.ft.clear();
         list.cn.clear();
@@ -989,10 +1114,11 @@ impl Dem {
                     .push(2.0 * self.law.damping_ratio * (self.law.k_n * m_eff).sqrt());
             }
             list.ft.resize(list.pair_j.len(), 0.0);
+            list.pair_i.resize(list.pair_j.len(), i as u32);
             carry_springs(&self.old, i, &list.pair_j[row..], &mut list.ft[row..]);
             list.pair_start.push(list.pair_j.len());
         }
-        full_rows(list, n);
+        full_rows(list, &self.id);
         self.pair_force.clear();
         self.pair_force
             .resize(self.list.pair_j.len(), PairForce::default());
@@ -1000,15 +1126,13 @@ impl Dem {
     }
 }
 
-/// Each grain's full row from the pairs: first the pairs (k, i) with k < i, in the order of k
-/// (the pairs come sorted by (k, i)), then its own pairs (i, j), in the order of j.
-fn full_rows(list: &mut NeighbourList, n: usize) {
+/// Each grain's full row from the pairs, in the order of the other grain's id.
+fn full_rows(list: &mut NeighbourList, id: &[u32]) {
+    let n = id.len();
     let mut degree = vec![0usize; n];
-    for i in 0..n {
-        degree[i] += list.pair_start[i + 1] - list.pair_start[i];
-        for &j in &list.pair_j[list.pair_start[i]..list.pair_start[i + 1]] {
-            degree[j as usize] += 1;
-        }
+    for (&i, &j) in list.pair_i.iter().zip(&list.pair_j) {
+        degree[i as usize] += 1;
+        degree[j as usize] += 1;
     }
     list.start.clear();
     list.start.push(0);
@@ -1018,18 +1142,23 @@ fn full_rows(list: &mut NeighbourList, n: usize) {
     list.row.clear();
     list.row.resize(list.pair_j.len() * 2, 0);
     let mut fill = list.start[..n].to_vec();
-    for i in 0..n {
-        for p in list.pair_start[i]..list.pair_start[i + 1] {
-            let j = list.pair_j[p] as usize;
-            list.row[fill[j]] = p as u32 | SECOND;
-            fill[j] += 1;
-        }
+    for (p, (&i, &j)) in list.pair_i.iter().zip(&list.pair_j).enumerate() {
+        list.row[fill[i as usize]] = p as u32;
+        fill[i as usize] += 1;
+        list.row[fill[j as usize]] = p as u32 | SECOND;
+        fill[j as usize] += 1;
     }
-    for (i, f) in fill.iter_mut().enumerate() {
-        for p in list.pair_start[i]..list.pair_start[i + 1] {
-            list.row[*f] = p as u32;
-            *f += 1;
-        }
+    for k in 0..n {
+        let row = &mut list.row[list.start[k]..list.start[k + 1]];
+        row.sort_unstable_by_key(|&e| {
+            let p = (e & !SECOND) as usize;
+            let other = if e & SECOND == 0 {
+                list.pair_j[p]
+            } else {
+                list.pair_i[p]
+            };
+            id[other as usize]
+        });
     }
 }
 
@@ -1165,71 +1294,165 @@ mod tests {
         out
     }
 
-    /// Naive reference of `steps` steps with fixed walls: every pair from an O(N^2) scan in
-    /// index order, springs in a map. The Verlet list and its two passes must reproduce it
-    /// bit for bit.
-    fn naive_positions(dem: &Dem, steps: usize) -> Vec<Particle> {
+    /// Naive reference of `steps` steps with fixed walls, grains in the order of their ids:
+    /// every pair from an O(N^2) scan in that order, springs in a map. The Verlet list, its two
+    /// passes and the space order must reproduce it bit for bit. Returns the final state and
+    /// the last step's wall loads, each grain's f_n on each wall summed in id order in leaves
+    /// of [`LEAF`] ids merged pairwise (what a parallel split by id adds up).
+    fn naive_steps(dem: &Dem, disks: &[Disk], steps: usize) -> (DemState, [f64; 4]) {
         let n = dem.len();
         let (law, dt) = (dem.law, dem.dt);
-        let mut cur = dem.cur.clone();
-        let mut theta = dem.theta.clone();
-        let mut wall_ft = dem.wall_ft.clone();
-        let mut springs: std::collections::HashMap<(usize, usize), f64> = dem
-            .state()
+        let mut state = dem.state();
+        let mut springs: std::collections::HashMap<(usize, usize), f64> = state
             .springs
             .iter()
             .map(|&(i, j, f)| ((i as usize, j as usize), f))
             .collect();
+        let particle = |s: &DemState, i: usize| Particle {
+            x: s.x[i],
+            y: s.y[i],
+            vx: s.vx[i],
+            vy: s.vy[i],
+            w: s.w[i],
+            r: disks[i].radius,
+        };
         let walls: Vec<(f64, f64)> = (0..4).map(|k| dem.wall_offset_velocity(k)).collect();
+        let mut wall_fn = vec![[0.0; 4]; n];
         for _ in 0..steps {
-            let mut next = cur.clone();
+            let old = state.clone();
+            wall_fn.fill([0.0; 4]);
             let mut new_springs = std::collections::HashMap::new();
             for i in 0..n {
-                let a = &cur[i];
+                let (a, d) = (particle(&old, i), disks[i]);
                 let (mut fx, mut fy, mut tq) = (0.0, 0.0, 0.0);
                 for j in (0..n).filter(|&j| j != i) {
-                    let Some(c) = pair_kinematics(a, &cur[j]) else {
+                    let Some(c) = pair_kinematics(&a, &particle(&old, j)) else {
                         continue;
                     };
                     let key = (i.min(j), i.max(j));
-                    let (mi, mj) = (dem.mass[i], dem.mass[j]);
+                    let (mi, mj) = (d.mass, disks[j].mass);
                     let cn = 2.0 * law.damping_ratio * (law.k_n * (mi * mj / (mi + mj))).sqrt();
-                    let old = springs.get(&key).copied().unwrap_or(0.0);
-                    let (f_n, ft) = contact_force(&c, old, &law, law.mu, cn, dt);
+                    let spring = springs.get(&key).copied().unwrap_or(0.0);
+                    let (f_n, ft) = contact_force(&c, spring, &law, law.mu, cn, dt);
                     new_springs.insert(key, ft);
                     fx -= f_n * c.nx - ft * c.ny;
                     fy -= f_n * c.ny + ft * c.nx;
                     tq -= c.arm_i * ft;
                 }
                 for (k, &(offset, velocity)) in walls.iter().enumerate() {
-                    let slot = &mut wall_ft[4 * i + k];
-                    let Some(c) = wall_kinematics(a, k, offset, velocity) else {
+                    let slot = &mut state.wall_springs[4 * i + k];
+                    let Some(c) = wall_kinematics(&a, k, offset, velocity) else {
                         *slot = 0.0;
                         continue;
                     };
-                    let (f_n, ft) = contact_force(&c, *slot, &law, law.mu_wall, dem.c_wall[i], dt);
+                    let c_wall = 2.0 * law.damping_ratio * (law.k_n * d.mass).sqrt();
+                    let (f_n, ft) = contact_force(&c, *slot, &law, law.mu_wall, c_wall, dt);
                     *slot = ft;
+                    wall_fn[i][k] = f_n;
                     fx -= f_n * c.nx - ft * c.ny;
                     fy -= f_n * c.ny + ft * c.nx;
                     tq -= c.arm_i * ft;
                 }
-                let vx = a.vx + fx * dem.inv_mass[i] * dt;
-                let vy = a.vy + fy * dem.inv_mass[i] * dt;
-                let w = a.w + tq * dem.inv_inertia[i] * dt;
-                next[i] = Particle {
-                    x: a.x + vx * dt,
-                    y: a.y + vy * dt,
-                    vx,
-                    vy,
-                    w,
-                    r: a.r,
-                };
-                theta[i] += w * dt;
+                let vx = a.vx + fx * (1.0 / d.mass) * dt;
+                let vy = a.vy + fy * (1.0 / d.mass) * dt;
+                let w = a.w + tq * (2.0 / (d.mass * d.radius * d.radius)) * dt;
+                (state.vx[i], state.vy[i], state.w[i]) = (vx, vy, w);
+                state.x[i] = a.x + vx * dt;
+                state.y[i] = a.y + vy * dt;
+                state.theta[i] += w * dt;
             }
-            cur = next;
             springs = new_springs;
         }
-        cur
+        (state, leaf_sums(&wall_fn))
+    }
+
+    /// Sums of `v` in order within leaves of [`LEAF`], the leaves' sums merged pairwise.
+    fn leaf_sums(v: &[[f64; 4]]) -> [f64; 4] {
+        if v.len() > LEAF {
+            let (a, b) = v.split_at(v.len() / 2);
+            let (a, b) = (leaf_sums(a), leaf_sums(b));
+            return [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3]];
+        }
+        v.iter().fold([0.0; 4], |mut s, f| {
+            for k in 0..4 {
+                s[k] += f[k];
+            }
+            s
+        })
+    }
+
+    /// A scene of disks at random in a 0.2 m box with random velocities, walls touched.
+    fn random_scene(pts: &[(f64, f64, f64, f64, f64)]) -> (Vec<Disk>, Dem) {
+        let disks: Vec<Disk> = pts
+            .iter()
+            .map(|p| Disk {
+                radius: p.2,
+                mass: 1e3 * p.2 * p.2,
+            })
+            .collect();
+        let centres: Vec<Vec2> = pts.iter().map(|p| [p.0, p.1]).collect();
+        let walls = Walls {
+            x_left: 0.0,
+            x_right: 0.2,
+            y_bottom: 0.0,
+            y_top: 0.2,
+        };
+        let mut law = law(0.5, 0.3);
+        law.mu_wall = 0.2;
+        let mut dem = Dem::new(&disks, &centres, walls, law, 2e-6, 2e-4);
+        for (k, p) in pts.iter().enumerate() {
+            dem.set_velocity(k, [p.3, p.4], 20.0 * p.3);
+        }
+        (disks, dem)
+    }
+
+    /// `steps` steps of `dem` match [`naive_steps`] bit for bit.
+    fn assert_matches_naive(disks: &[Disk], mut dem: Dem, steps: usize) {
+        let (want, want_walls) = naive_steps(&dem, disks, steps);
+        dem.run(steps as u64);
+        let got = dem.state();
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for (name, g, w) in [
+            ("x", &got.x, &want.x),
+            ("y", &got.y, &want.y),
+            ("vx", &got.vx, &want.vx),
+            ("w", &got.w, &want.w),
+            ("theta", &got.theta, &want.theta),
+            ("wall springs", &got.wall_springs, &want.wall_springs),
+            (
+                "wall loads",
+                &dem.last_stats().wall_force.to_vec(),
+                &want_walls.to_vec(),
+            ),
+        ] {
+            assert_eq!(bits(g), bits(w), "{name} differs");
+        }
+    }
+
+    #[test]
+    fn hundreds_of_grains_match_the_naive_reference_across_parallel_leaves() {
+        // 400 grains: four leaves of the id split, several of the space order
+        let mut rng = 12345u64;
+        let mut uniform = |lo: f64, hi: f64| {
+            rng = rng
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            lo + (hi - lo) * ((rng >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        let pts: Vec<_> = (0..400)
+            .map(|_| {
+                let r = uniform(0.002, 0.005);
+                (
+                    uniform(0.0, 0.2),
+                    uniform(0.0, 0.2),
+                    r,
+                    uniform(-0.5, 0.5),
+                    uniform(-0.5, 0.5),
+                )
+            })
+            .collect();
+        let (disks, dem) = random_scene(&pts);
+        assert_matches_naive(&disks, dem, 40);
     }
 
     proptest! {
@@ -1257,29 +1480,8 @@ mod tests {
                 2..60,
             )
         ) {
-            let disks: Vec<Disk> = pts
-                .iter()
-                .map(|p| Disk { radius: p.2, mass: 1e3 * p.2 * p.2 })
-                .collect();
-            let centres: Vec<Vec2> = pts.iter().map(|p| [p.0, p.1]).collect();
-            let walls = Walls { x_left: 0.0, x_right: 0.2, y_bottom: 0.0, y_top: 0.2 };
-            let mut law = law(0.5, 0.3);
-            law.mu_wall = 0.2;
-            let mut dem = Dem::new(&disks, &centres, walls, law, 2e-6, 2e-4);
-            for (k, p) in pts.iter().enumerate() {
-                dem.set_velocity(k, [p.3, p.4], 20.0 * p.3);
-            }
-            let steps = 300;
-            let reference = naive_positions(&dem, steps);
-            dem.run(steps as u64);
-            for (k, (got, want)) in dem.cur.iter().zip(&reference).enumerate() {
-                prop_assert!(
-                    got.x.to_bits() == want.x.to_bits()
-                        && got.y.to_bits() == want.y.to_bits()
-                        && got.w.to_bits() == want.w.to_bits(),
-                    "grain {}: {:?} against {:?}", k, got, want
-                );
-            }
+            let (disks, dem) = random_scene(&pts);
+            assert_matches_naive(&disks, dem, 300);
         }
     }
 }

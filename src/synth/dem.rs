@@ -204,6 +204,19 @@ struct NeighbourList {
     row: Vec<u32>,
 }
 
+impl NeighbourList {
+    /// The grain at the other end of full-row entry `e` (internal index).
+    fn other(&self, e: u32) -> usize {
+        let p = (e & !SECOND) as usize;
+        let other = if e & SECOND == 0 {
+            self.pair_j[p]
+        } else {
+            self.pair_i[p]
+        };
+        other as usize
+    }
+}
+
 /// Marks a full-row entry whose grain is the pair's j (the higher index).
 const SECOND: u32 = 1 << 31;
 
@@ -784,15 +797,7 @@ impl Dem {
         let list = &self.list;
         list.row[list.start[k]..list.start[k + 1]]
             .iter()
-            .map(move |&e| {
-                let p = (e & !SECOND) as usize;
-                let other = if e & SECOND == 0 {
-                    list.pair_j[p]
-                } else {
-                    list.pair_i[p]
-                };
-                (self.id[other as usize] as usize, p)
-            })
+            .map(move |&e| (self.id[list.other(e)] as usize, (e & !SECOND) as usize))
             .filter(move |&(j, _)| j > i)
     }
 
@@ -1129,37 +1134,35 @@ impl Dem {
 /// Each grain's full row from the pairs, in the order of the other grain's id.
 fn full_rows(list: &mut NeighbourList, id: &[u32]) {
     let n = id.len();
-    let mut degree = vec![0usize; n];
-    for (&i, &j) in list.pair_i.iter().zip(&list.pair_j) {
-        degree[i as usize] += 1;
-        degree[j as usize] += 1;
-    }
+    // compressed rows built in place: count, prefix-sum, fill with start[k] as row k's cursor
+    // (which leaves start[k] at row k's end), then shift back
     list.start.clear();
-    list.start.push(0);
-    for d in &degree {
-        list.start.push(list.start.last().unwrap_or(&0) + d);
+    list.start.resize(n + 1, 0);
+    for (&i, &j) in list.pair_i.iter().zip(&list.pair_j) {
+        list.start[i as usize + 1] += 1;
+        list.start[j as usize + 1] += 1;
+    }
+    for k in 0..n {
+        list.start[k + 1] += list.start[k];
     }
     list.row.clear();
     list.row.resize(list.pair_j.len() * 2, 0);
-    let mut fill = list.start[..n].to_vec();
     for (p, (&i, &j)) in list.pair_i.iter().zip(&list.pair_j).enumerate() {
-        list.row[fill[i as usize]] = p as u32;
-        fill[i as usize] += 1;
-        list.row[fill[j as usize]] = p as u32 | SECOND;
-        fill[j as usize] += 1;
+        for (g, entry) in [(i, p as u32), (j, p as u32 | SECOND)] {
+            list.row[list.start[g as usize]] = entry;
+            list.start[g as usize] += 1;
+        }
     }
+    list.start.copy_within(0..n, 1);
+    if let Some(first) = list.start.first_mut() {
+        *first = 0;
+    }
+    // sort each row by the other grain's id (the row is moved out while `list` is read)
+    let mut row = std::mem::take(&mut list.row);
     for k in 0..n {
-        let row = &mut list.row[list.start[k]..list.start[k + 1]];
-        row.sort_unstable_by_key(|&e| {
-            let p = (e & !SECOND) as usize;
-            let other = if e & SECOND == 0 {
-                list.pair_j[p]
-            } else {
-                list.pair_i[p]
-            };
-            id[other as usize]
-        });
+        row[list.start[k]..list.start[k + 1]].sort_unstable_by_key(|&e| id[list.other(e)]);
     }
+    list.row = row;
 }
 
 /// Copy grain i's springs from the old list into its new pairs (both rows sorted by j).
@@ -1187,6 +1190,7 @@ mod tests {
     use super::*;
     use crate::frame::Body;
     use proptest::prelude::*;
+    use rand::{Rng, SeedableRng};
 
     fn law(mu: f64, damping_ratio: f64) -> ContactLaw {
         ContactLaw {
@@ -1431,24 +1435,22 @@ mod tests {
 
     #[test]
     fn hundreds_of_grains_match_the_naive_reference_across_parallel_leaves() {
-        // 400 grains: four leaves of the id split, several of the space order
-        let mut rng = 12345u64;
-        let mut uniform = |lo: f64, hi: f64| {
-            rng = rng
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            lo + (hi - lo) * ((rng >> 11) as f64 / (1u64 << 53) as f64)
-        };
+        // 400 grains, ids random in space: four leaves of the id split, several of the space
+        // order; every other grain presses on a wall, so the walls' loads add up many terms
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(12345);
         let pts: Vec<_> = (0..400)
-            .map(|_| {
-                let r = uniform(0.002, 0.005);
-                (
-                    uniform(0.0, 0.2),
-                    uniform(0.0, 0.2),
-                    r,
-                    uniform(-0.5, 0.5),
-                    uniform(-0.5, 0.5),
-                )
+            .map(|k| {
+                let mut u = |lo: f64, hi: f64| rng.random_range(lo..hi);
+                let (r, along, v) = (u(0.002, 0.005), u(0.01, 0.19), [u(-0.5, 0.5), u(-0.5, 0.5)]);
+                let inset = 0.9 * r;
+                let [x, y] = match k % 8 {
+                    0 => [inset, along],
+                    2 => [0.2 - inset, along],
+                    4 => [along, inset],
+                    6 => [along, 0.2 - inset],
+                    _ => [u(0.0, 0.2), u(0.0, 0.2)],
+                };
+                (x, y, r, v[0], v[1])
             })
             .collect();
         let (disks, dem) = random_scene(&pts);

@@ -1,8 +1,9 @@
 //! Scoring inferred forces against ground truth (paper section 3): per state and method, the
 //! inferred contacts are matched to the true ones, and the agreement is measured by Pearson's
 //! r for f_n and f_t (paper eq. 2), the normalised normal-force error |f_n - f_n,true| /
-//! <f_n,true> (mean and variance, paper Fig. 4b), found / missed / spurious contacts, and the
-//! relative error of the Weber stress.
+//! <f_n,true> (mean and variance, paper Fig. 4b), found / missed / spurious contacts, the share
+//! of the inferred normal force that spurious contacts carry (a spurious contact is harmless
+//! when the method leaves it unloaded), and the relative error of the Weber stress.
 //!
 //! Grain ids of a result (from tracking) need not be the truth's: each result grain is mapped
 //! to the truth grain nearest its centre, within half the truth grain's radius, per state.
@@ -49,7 +50,41 @@ pub enum ScoreError {
          RESULT_DIR and TRUTH_DIR belong to the same experiment"
     )]
     NothingToScore,
+    #[error(
+        "{dir}: not a {what} folder ({reason}); `grainforce score RESULT_DIR --truth TRUTH_DIR` \
+         takes a `run` results folder and a `synth` experiment's truth/ folder"
+    )]
+    NotAFolder {
+        dir: String,
+        what: &'static str,
+        reason: String,
+    },
+    #[error(
+        "{file}: state {state} is picture {image}, which {truth} does not list; score against \
+         the truth of the same experiment"
+    )]
+    NoTruthPicture {
+        file: String,
+        state: usize,
+        image: String,
+        truth: String,
+    },
+    #[error(
+        "state {state} (picture {image}): only {matched} of the {found} grains found lie on a \
+         truth grain; check that {truth} is the truth of this experiment, in the same frame"
+    )]
+    Unmatched {
+        state: usize,
+        image: String,
+        matched: usize,
+        found: usize,
+        truth: String,
+    },
 }
+
+/// A result state is scored only if at least this fraction of its grains with a place lie on
+/// a truth grain: fewer means the truth is another experiment's (or another frame's).
+pub const MIN_MATCHED: f64 = 0.5;
 
 /// Pearson's correlation coefficient (paper eq. 2); None for fewer than 2 samples or a
 /// constant series.
@@ -108,6 +143,8 @@ pub struct StateScore {
     pub found: usize,
     pub missed: usize,
     pub spurious: usize,
+    /// Sum of f_n over the spurious contacts over the sum over all result contacts.
+    pub spurious_fn_share: Option<f64>,
     pub r_fn: Option<f64>,
     pub r_ft: Option<f64>,
     /// Mean of |f_n - f_n,true| / <f_n,true> over the found contacts.
@@ -221,6 +258,8 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
         y_t.push(t.ft);
     }
     let found = x_n.len();
+    let fn_all: f64 = result.contacts.iter().map(|c| c.fn_).sum();
+    let fn_found: f64 = x_n.iter().sum();
     let mean_true =
         truth.contacts.iter().map(|c| c.fn_).sum::<f64>() / truth.contacts.len().max(1) as f64;
     let errors: Vec<f64> = if mean_true > 0.0 {
@@ -249,6 +288,7 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
         found,
         missed: truth.contacts.len() - found,
         spurious: result.contacts.len() - found,
+        spurious_fn_share: (fn_all > 0.0).then(|| (fn_all - fn_found) / fn_all),
         r_fn: pearson(&x_n, &y_n),
         r_ft: pearson(&x_t, &y_t),
         fn_error_mean,
@@ -269,6 +309,8 @@ pub struct MethodSummary {
     pub found: usize,
     pub missed: usize,
     pub spurious: usize,
+    /// Mean over states of [`StateScore::spurious_fn_share`].
+    pub spurious_fn_share: Option<f64>,
 }
 
 /// The result of [`score`]: one summary per method that ran, and the per-state rows.
@@ -301,6 +343,7 @@ impl ScoreSummary {
                 found: of.iter().map(|r| r.found).sum(),
                 missed: of.iter().map(|r| r.missed).sum(),
                 spurious: of.iter().map(|r| r.spurious).sum(),
+                spurious_fn_share: mean_of(&of, |r| r.spurious_fn_share),
             });
         }
         ScoreSummary { methods, rows }
@@ -312,12 +355,12 @@ impl fmt::Display for ScoreSummary {
         let show = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4}"));
         writeln!(
             f,
-            "method  states  r_fn    r_ft    fn_err  stress_err  found  missed  spurious"
+            "method  states  r_fn    r_ft    fn_err  stress_err  found  missed  spurious  spurious_fn"
         )?;
         for m in &self.methods {
             writeln!(
                 f,
-                "{:<7} {:>6}  {:<7} {:<7} {:<7} {:<11} {:>5}  {:>6}  {:>8}",
+                "{:<7} {:>6}  {:<7} {:<7} {:<7} {:<11} {:>5}  {:>6}  {:>8}  {}",
                 m.method,
                 m.states,
                 show(m.r_fn),
@@ -326,7 +369,8 @@ impl fmt::Display for ScoreSummary {
                 show(m.stress_error),
                 m.found,
                 m.missed,
-                m.spurious
+                m.spurious,
+                show(m.spurious_fn_share)
             )?;
         }
         Ok(())
@@ -335,14 +379,17 @@ impl fmt::Display for ScoreSummary {
 
 type Grains = BTreeMap<usize, BTreeMap<usize, (Vec2, f64)>>;
 
-fn read_grains(path: &Path) -> Result<Grains, ScoreError> {
+/// Per state, its grains and its picture's name.
+fn read_grains(path: &Path) -> Result<(Grains, BTreeMap<usize, String>), ScoreError> {
     let mut out: Grains = BTreeMap::new();
+    let mut images = BTreeMap::new();
     for g in read_csv::<GrainRow>(path)? {
         out.entry(g.state)
             .or_default()
             .insert(g.grain, ([g.x_m, g.y_m], g.radius_m));
+        images.entry(g.state).or_insert(g.image);
     }
-    Ok(out)
+    Ok((out, images))
 }
 
 fn parse_body(file: &Path, row: usize, j: &str) -> Result<Body, ScoreError> {
@@ -435,18 +482,91 @@ fn read_result(
     Ok(out)
 }
 
+/// A folder to score holds grains.csv and a contacts.csv with the force column `column` (a
+/// truth's `fn_n`, a result's `fn_cdm_n`): the message says which folder is which when the
+/// arguments are swapped or point elsewhere.
+fn check_folder(dir: &Path, what: &'static str, column: &str) -> Result<(), ScoreError> {
+    let fail = |reason: String| ScoreError::NotAFolder {
+        dir: dir.display().to_string(),
+        what,
+        reason,
+    };
+    for file in ["grains.csv", "contacts.csv"] {
+        if !dir.join(file).is_file() {
+            return Err(fail(format!("it has no {file}")));
+        }
+    }
+    let contacts = dir.join("contacts.csv");
+    let header = csv::Reader::from_path(&contacts)
+        .and_then(|mut r| r.headers().cloned())
+        .map_err(|e| fail(format!("contacts.csv is unreadable: {e}")))?;
+    if !header.iter().any(|h| h == column) {
+        return Err(fail(format!("its contacts.csv has no `{column}` column")));
+    }
+    Ok(())
+}
+
+/// The truth state of each result state: the one of the same picture (a run on part of a
+/// sequence, or with a picture left out, numbers its states from its own first one), checked
+/// to hold the result's grains.
+fn truth_states(
+    r_grains: &Grains,
+    r_images: &BTreeMap<usize, String>,
+    t_grains: &Grains,
+    t_images: &BTreeMap<usize, String>,
+    result_dir: &Path,
+    truth_dir: &Path,
+) -> Result<BTreeMap<usize, usize>, ScoreError> {
+    let truth_file = truth_dir.join("grains.csv").display().to_string();
+    let by_image: HashMap<&str, usize> = t_images.iter().map(|(&s, i)| (i.as_str(), s)).collect();
+    let mut out = BTreeMap::new();
+    for (&state, image) in r_images {
+        let Some(&t) = by_image.get(image.as_str()) else {
+            return Err(ScoreError::NoTruthPicture {
+                file: result_dir.join("grains.csv").display().to_string(),
+                state,
+                image: image.clone(),
+                truth: truth_file,
+            });
+        };
+        let placed: BTreeMap<usize, (Vec2, f64)> = r_grains[&state]
+            .iter()
+            .filter(|(_, g)| g.0[0].is_finite() && g.0[1].is_finite())
+            .map(|(&k, &g)| (k, g))
+            .collect();
+        let matched = match_grains(&placed, &t_grains[&t]).len();
+        if (matched as f64) < MIN_MATCHED * placed.len() as f64 {
+            return Err(ScoreError::Unmatched {
+                state,
+                image: image.clone(),
+                matched,
+                found: placed.len(),
+                truth: truth_file,
+            });
+        }
+        out.insert(state, t);
+    }
+    Ok(out)
+}
+
 /// Score `RESULT_DIR/contacts.csv` (with `RESULT_DIR/grains.csv`) against
 /// `TRUTH_DIR/contacts.csv` and `TRUTH_DIR/grains.csv`; write `RESULT_DIR/score.csv`
 /// atomically, one row per state and method; return the summary to print.
 pub fn score(result_dir: &Path, truth_dir: &Path) -> Result<ScoreSummary, ScoreError> {
-    let r_grains = read_grains(&result_dir.join("grains.csv"))?;
-    let t_grains = read_grains(&truth_dir.join("grains.csv"))?;
+    check_folder(result_dir, "results", "fn_cdm_n")?;
+    check_folder(truth_dir, "truth", "fn_n")?;
+    let (r_grains, r_images) = read_grains(&result_dir.join("grains.csv"))?;
+    let (t_grains, t_images) = read_grains(&truth_dir.join("grains.csv"))?;
     let result = read_result(&result_dir.join("contacts.csv"), &r_grains)?;
     let truth = read_truth(&truth_dir.join("contacts.csv"), &t_grains)?;
+    let pairs = truth_states(
+        &r_grains, &r_images, &t_grains, &t_images, result_dir, truth_dir,
+    )?;
     let mut rows = Vec::new();
     for (method, states) in &result {
         for (state, contacts) in states {
-            let (Some(t), Some(tg)) = (truth.get(state), t_grains.get(state)) else {
+            let (Some(t), Some(tg)) = (truth.get(&pairs[state]), t_grains.get(&pairs[state]))
+            else {
                 continue;
             };
             let r_side = Side {
@@ -584,11 +704,58 @@ mod tests {
         // fn doubled: |2f - f| / <f> with <f> = 3 over the truth: mean of (1,2,3,4)/3
         assert!((r.fn_error_mean.unwrap() - 2.5 / 3.0).abs() < 1e-12);
         assert!(r.stress_error.unwrap() > 0.1);
+        // the spurious pair copies pair (11, 12)'s fn = 4 of the doubled 2 + 4 + 6 + 8
+        assert!((r.spurious_fn_share.unwrap() - 4.0 / 24.0).abs() < 1e-12);
+        assert_eq!(s.methods[0].spurious_fn_share, r.spurious_fn_share);
         let text = std::fs::read_to_string(dir.path().join("out/score.csv")).unwrap();
         assert!(text.starts_with("state,method,truth_contacts"));
         assert!(s.to_string().contains("cem"));
         let (bent, _) = scene(1.0);
         assert!(bent.rows[0].r_fn.unwrap() < 0.999);
+    }
+
+    /// Rewrite one column of a CSV file written by `scene`.
+    fn rewrite(path: &Path, column: &str, f: impl Fn(&str) -> String) {
+        let mut rdr = csv::Reader::from_path(path).unwrap();
+        let header = rdr.headers().unwrap().clone();
+        let k = header.iter().position(|h| h == column).unwrap();
+        let rows: Vec<csv::StringRecord> = rdr.records().map(Result::unwrap).collect();
+        let mut w = csv::Writer::from_path(path).unwrap();
+        w.write_record(&header).unwrap();
+        for r in rows {
+            let cells: Vec<String> = r
+                .iter()
+                .enumerate()
+                .map(|(i, c)| if i == k { f(c) } else { c.to_string() })
+                .collect();
+            w.write_record(&cells).unwrap();
+        }
+        w.flush().unwrap();
+    }
+
+    #[test]
+    fn states_are_paired_by_picture_and_a_foreign_truth_is_refused() {
+        let (_, dir) = scene(0.0);
+        let (rd, td) = (dir.path().join("out"), dir.path().join("truth"));
+        // a run on part of the sequence numbers its states from its own first one
+        for file in ["grains.csv", "contacts.csv"] {
+            rewrite(&rd.join(file), "state", |_| "5".into());
+        }
+        let s = score(&rd, &td).unwrap();
+        assert_eq!((s.rows[0].state, s.rows[0].found), (5, 4));
+        // the truth of another packing: no result grain lies on a truth grain
+        rewrite(&td.join("grains.csv"), "x_m", |x| {
+            (x.parse::<f64>().unwrap() + 3.0).to_string()
+        });
+        let err = score(&rd, &td).unwrap_err().to_string();
+        assert!(err.contains("only 0 of the 4 grains"), "{err}");
+        // a picture the truth does not have
+        rewrite(&td.join("grains.csv"), "image", |_| "b.png".into());
+        let err = score(&rd, &td).unwrap_err().to_string();
+        assert!(
+            err.contains("a.png") && err.contains("same experiment"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -617,6 +784,7 @@ mod tests {
         assert!((s.r_fn.unwrap() - 1.0).abs() < 1e-12);
         assert_eq!(s.fn_error_mean, Some(0.0));
         assert_eq!(s.stress_error, Some(0.0));
+        assert_eq!(s.spurious_fn_share, Some(0.0));
         let dir = tempfile::tempdir().unwrap();
         let err = score(dir.path(), dir.path()).unwrap_err().to_string();
         assert!(err.contains("grains.csv"), "{err}");

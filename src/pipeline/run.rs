@@ -298,7 +298,7 @@ pub fn run_experiment(
     lost.sort_unstable();
     lost.dedup();
     let mut summary = summary(&e.name, &state_rows, n_grains, lost.len(), plots);
-    if range.start == 0 && folder.folder.join("truth/contacts.csv").is_file() {
+    if folder.folder.join("truth/contacts.csv").is_file() {
         score_against_truth(&folder.folder.join("truth"), dir, &state_rows, &mut summary)?;
     }
     write_index(dir, &summary)?;

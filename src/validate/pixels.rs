@@ -660,7 +660,9 @@ fn contact_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measure
     let _ = write!(
         md,
         "**Contacts** (gap below {}, against the truth's touching pairs, summed over \
-         states):\n\n| test | truth | found | missed | spurious |\n|---|---|---|---|---|\n",
+         states; the last column is the share of CDM's total normal force, mean over states, that \
+         lands on the spurious contacts, whose true force is zero):\n\n\
+         | test | truth | found | missed | spurious | CDM fn on spurious |\n|---|---|---|---|---|---|\n",
         threshold_text(runs[0].0.experiment.contacts.gap_threshold)
     );
     for (run, m) in runs {
@@ -670,14 +672,16 @@ fn contact_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measure
         let truth = s.found + s.missed;
         let _ = writeln!(
             md,
-            "| {} | {truth} | {} ({:.1} %) | {} ({:.1} %) | {} ({:.1} %) |",
+            "| {} | {truth} | {} ({:.1} %) | {} ({:.1} %) | {} ({:.1} %) | {} |",
             run.experiment.name,
             s.found,
             100.0 * s.found as f64 / truth.max(1) as f64,
             s.missed,
             100.0 * s.missed as f64 / truth.max(1) as f64,
             s.spurious,
-            100.0 * s.spurious as f64 / truth.max(1) as f64
+            100.0 * s.spurious as f64 / truth.max(1) as f64,
+            s.spurious_fn_share
+                .map_or("-".into(), |x| format!("{:.1} %", 100.0 * x))
         );
         checks.push(Check::required(
             format!("{}: true contacts found, fraction", run.experiment.name),
@@ -693,14 +697,18 @@ fn contact_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measure
             spurious,
             Limit::AtMost(0.25),
         ));
-        checks.push(Check::target(
-            format!(
-                "{}: spurious contacts, fraction of the true, within the +-5 % CDM tolerates",
-                run.experiment.name
-            ),
-            spurious,
-            Limit::AtMost(0.05),
-        ));
+        // The paper's +-5 % tolerance on wrong contacts, on the load CDM puts on the
+        // spurious ones rather than their count: a spurious contact left unloaded is harmless.
+        if let (Some(share), "cdm") = (s.spurious_fn_share, s.method.as_str()) {
+            checks.push(Check::target(
+                format!(
+                    "{}: spurious contacts, share of the CDM normal force they carry",
+                    run.experiment.name
+                ),
+                share,
+                Limit::AtMost(0.05),
+            ));
+        }
     }
     md.push('\n');
 }

@@ -482,6 +482,29 @@ impl Campaign {
 
     /// The resolved configuration of one experiment as a campaign file of its own, to be
     /// written beside its results; reading it back gives the same experiment.
+    /// The settings detection and tracking read, as TOML: their finished states depend on
+    /// these (and the pictures) alone, so a change of any other setting keeps them on resume.
+    pub fn kinematics_toml(e: &Experiment) -> String {
+        #[derive(Serialize)]
+        struct Kinematics<'a> {
+            folder: &'a Path,
+            input: &'a Input,
+            pixel_size_m: f64,
+            states: &'a States,
+            detection: &'a Detection,
+            tracking: &'a Tracking,
+        }
+        toml::to_string(&Kinematics {
+            folder: &e.folder,
+            input: &e.input,
+            pixel_size_m: e.pixel_size_m,
+            states: &e.states,
+            detection: &e.detection,
+            tracking: &e.tracking,
+        })
+        .expect("resolved settings are plain TOML values")
+    }
+
     pub fn resolved_toml(&self, e: &Experiment) -> String {
         let doc = Resolved {
             campaign: CampaignTable {

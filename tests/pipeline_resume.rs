@@ -1,5 +1,7 @@
 //! `grainforce run` killed mid-way by a real signal and run again ends with the same tables
-//! as an uninterrupted run; a failed experiment does not stop the others.
+//! as an uninterrupted run; a failed experiment does not stop the others, and a failed re-run
+//! with other settings leaves no stale results beside its own; a change of force settings
+//! keeps the finished tracking, a change of tracking settings does not.
 //!
 //! The first experiment starts from kinematics (the MD truth's grains.csv) and is killed
 //! during CDM; the second starts from the pictures and is killed during tracking, which
@@ -180,6 +182,37 @@ fn tracking_killed_mid_sequence_resumes_after_its_last_finished_state() {
         let b = std::fs::read(killed.join("pics").join(table)).unwrap();
         assert!(a == b, "{table} differs after resume");
     }
+
+    // A force setting changed: tracking is kept, the rest redone. A tracking setting
+    // changed: everything is redone.
+    let grains = std::fs::read(whole.join("pics/grains.csv")).unwrap();
+    let log_of_next_run = |text: &str| {
+        let before = std::fs::read_to_string(whole.join("pics/run.log"))
+            .unwrap()
+            .len();
+        let campaign = dir.path().join("changed.toml");
+        std::fs::write(&campaign, text).unwrap();
+        let out = run(&campaign, &whole);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stdout)
+        );
+        std::fs::read_to_string(whole.join("pics/run.log")).unwrap()[before..].to_string()
+    };
+    let base = std::fs::read_to_string(&c).unwrap();
+    let log = log_of_next_run(&base.replace("kn_guess_n_m = 5e7", "kn_guess_n_m = 6e7"));
+    assert!(log.contains("resuming: 21 finished parts kept"), "{log}");
+    assert!(log.contains("other inputs or settings removed"), "{log}");
+    assert_eq!(
+        std::fs::read(whole.join("pics/grains.csv")).unwrap(),
+        grains
+    );
+    let log = log_of_next_run(&base.replace(
+        "methods = [\"cem\"]\n",
+        "methods = [\"cem\"]\ntracking = { search_px = 10 }\n",
+    ));
+    assert!(!log.contains("resuming: "), "{log}");
 }
 
 #[test]
@@ -198,4 +231,26 @@ fn a_failed_experiment_does_not_stop_the_others() {
     assert!(stdout.contains("/no/such/folder"), "{stdout}");
     assert!(stdout.contains("1 finished, 1 failed"), "{stdout}");
     assert!(dir.path().join("out/md/contacts.csv").exists());
+
+    // Run again with other settings that fail at calibration (after grains.csv, which is the
+    // new run's own): the old forces must not stay beside the new config.toml and grains, and
+    // run.log says what happened.
+    let other = dir.path().join("other");
+    std::fs::create_dir(&other).unwrap();
+    let c = campaign(&other, &exp, "calibration = { state = 99 }\n");
+    let out = run(&c, &dir.path().join("out"));
+    assert_eq!(out.status.code(), Some(1));
+    let md = dir.path().join("out/md");
+    for stale in ["contacts.csv", "states.csv", "index.md", "plots"] {
+        assert!(
+            !md.join(stale).exists(),
+            "{stale} of the earlier run is still there"
+        );
+    }
+    let log = std::fs::read_to_string(md.join("run.log")).unwrap();
+    assert!(log.contains("other inputs or settings removed"), "{log}");
+    assert!(
+        log.contains("FAILED: ") && log.contains("state 99"),
+        "{log}"
+    );
 }

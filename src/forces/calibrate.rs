@@ -38,11 +38,22 @@ pub enum CalibrateError {
     NoCemAt(usize),
     #[error(
         "the CEM pressure is zero at the calibration state(s): no contact is loaded, so no \
-         stiffness can make the forces match; choose a loaded state"
+         stiffness can make the forces match; choose a loaded state (or, if no contact was \
+         detected there, check `contacts.gap_threshold` and the grains found)"
     )]
     Unloaded,
     #[error("the guessed k_n {0} must be finite and positive")]
     BadGuess(f64),
+    #[error(
+        "the pressure at calibration state {state} is not a finite number (CEM {cem} Pa, \
+         machine {machine} Pa); check that state's picture (grains lost?) and machine.csv row, \
+         or calibrate on another state"
+    )]
+    NotFinite {
+        state: usize,
+        cem: f64,
+        machine: f64,
+    },
 }
 
 /// The calibrated stiffnesses and how they were obtained.
@@ -138,6 +149,11 @@ pub fn calibrate_kn(
     }
     let (scale, state) = match target {
         CalibrationTarget::LeastSquares => {
+            for (state, (c, &m)) in cem_pressure.iter().zip(machine_pressure).enumerate() {
+                if let Some(c) = *c {
+                    finite(state, c, m)?;
+                }
+            }
             let (num, den) = cem_pressure
                 .iter()
                 .zip(machine_pressure)
@@ -162,12 +178,25 @@ pub fn calibrate_kn(
     })
 }
 
+fn finite(state: usize, cem: f64, machine: f64) -> Result<(), CalibrateError> {
+    if cem.is_finite() && machine.is_finite() {
+        Ok(())
+    } else {
+        Err(CalibrateError::NotFinite {
+            state,
+            cem,
+            machine,
+        })
+    }
+}
+
 fn ratio_at(s: usize, cem: &[Option<f64>], machine: &[f64]) -> Result<f64, CalibrateError> {
     let c = cem
         .get(s)
         .copied()
         .flatten()
         .ok_or(CalibrateError::NoCemAt(s))?;
+    finite(s, c, machine[s])?;
     if c == 0.0 {
         return Err(CalibrateError::Unloaded);
     }
@@ -273,5 +302,15 @@ mod tests {
             Err(CalibrateError::NoCemAt(9))
         );
         assert!(calibrate_kn(-1.0, 1.0, &cem, &machine, CalibrationTarget::LeastSquares).is_err());
+        // a state whose grains were all lost gives a NaN pressure: named, never a NaN k_n
+        let mut lost = cem.clone();
+        lost[2] = Some(f64::NAN);
+        for target in [CalibrationTarget::State(2), CalibrationTarget::LeastSquares] {
+            let err = calibrate_kn(1e6, 1.0, &lost, &machine, target).unwrap_err();
+            assert!(
+                matches!(err, CalibrateError::NotFinite { state: 2, .. }),
+                "{err}"
+            );
+        }
     }
 }

@@ -221,7 +221,9 @@ fn coulomb(c: &Contact, p: &CemParams, fn_: f64, ft: f64) -> ContactForce {
 }
 
 /// One CEM step: the forces at state b from those at state a (`forces_a`, aligned with
-/// a's contacts) and the kinematics between them.
+/// a's contacts) and the kinematics between them. A contact with a grain that was not found
+/// at state a (no finite position there: lost by tracking) has no measured increment: it
+/// starts afresh, like a new contact, from zero (its overlap under the overlap law).
 pub fn step(
     a: &CemState,
     forces_a: &[ContactForce],
@@ -238,13 +240,16 @@ pub fn step(
         .iter()
         .map(|c| {
             let (du_n, du_t) = relative_displacement(c, a, b);
+            let measured = du_n.is_finite() && du_t.is_finite();
             let (old, share) = match memory.get(&key(c)) {
+                _ if !measured => (ContactForce::default(), 0.0),
                 Some(f) => (*f, 1.0),
                 None => (
                     ContactForce::default(),
                     closed_fraction(gap_before(c, a), c.gap),
                 ),
             };
+            let (du_n, du_t) = if measured { (du_n, du_t) } else { (0.0, 0.0) };
             let fn_ = match p.normal {
                 NormalLaw::Overlap => p.k_n * (-c.gap).max(0.0),
                 NormalLaw::Incremental => (old.fn_ - share * p.k_n * du_n).max(0.0),
@@ -475,6 +480,35 @@ mod tests {
         // the slide also opens the gap by dy^2 / 2d ~ 1e-12 m: 1e-4 N tolerance
         assert!((b.fn_ - 1e7 * 1e-6).abs() < 1e-4, "{b:?}");
         assert!((b.ft + 5e6 * 1e-7).abs() < 1e-4, "{b:?}");
+    }
+
+    #[test]
+    fn a_contact_after_a_state_where_its_grain_was_lost_starts_afresh() {
+        // grain j not found at the first state (NaN place, no contact), back at the second
+        let mut ga = pair(1e-6, 0.0, 0.0, 0.0);
+        ga[1] = Grain {
+            centre: [f64::NAN, f64::NAN],
+            radius: f64::NAN,
+            theta: f64::NAN,
+        };
+        let gb = pair(1e-6, 2e-7, 0.0, 0.0);
+        let cb = contacts_of(&gb);
+        let state = |grains, contacts| CemState {
+            grains,
+            walls: WALLS,
+            contacts,
+        };
+        let states = [state(&ga, &[]), state(&gb, &cb)];
+        for (law, fn_) in [
+            (NormalLaw::Incremental, 0.0),
+            (NormalLaw::Overlap, 1e7 * 1e-6),
+        ] {
+            let f = cem_sequence(&states, &params(law), None).unwrap();
+            let b = f[1].as_ref().unwrap()[0];
+            assert_eq!(b.ft, 0.0, "{law:?}: {b:?}");
+            // the slide opens the gap by dy^2 / 2d ~ 1e-12 m: 1e-4 N tolerance
+            assert!((b.fn_ - fn_).abs() < 1e-4, "{law:?}: {b:?}");
+        }
     }
 
     #[test]

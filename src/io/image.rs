@@ -109,7 +109,7 @@ pub enum PictureError {
     #[error("{path}: unsupported picture ({message}); use 8/16-bit gray or RGB PNG or TIFF")]
     Unsupported { path: PathBuf, message: String },
     #[error(
-        "{path}: picture is {found_w} x {found_h} px but the first picture is {expected_w} x {expected_h} px; all pictures of an experiment must have one size"
+        "{path}: picture is {found_w} x {found_h} px but the first picture is {expected_w} x {expected_h} px; all pictures of an experiment must have one size (replace the odd one out, which may be the first)"
     )]
     SizeMismatch {
         path: PathBuf,

@@ -153,18 +153,28 @@ pub fn write_csv<T: Serialize>(path: &Path, rows: &[T]) -> Result<(), IoError> {
 
 /// Read every row of a headed CSV; an error names the file and the line.
 pub fn read_csv<T: DeserializeOwned>(path: &Path) -> Result<Vec<T>, IoError> {
-    let mut rdr = csv::Reader::from_path(path).map_err(|e| csv_error(path, e))?;
+    let mut rdr = csv::Reader::from_path(path).map_err(|e| csv_error(path, None, e))?;
+    let headers = rdr.headers().map_err(|e| csv_error(path, None, e))?.clone();
     rdr.deserialize()
-        .map(|r| r.map_err(|e| csv_error(path, e)))
+        .map(|r| r.map_err(|e| csv_error(path, Some(&headers), e)))
         .collect()
 }
 
-fn csv_error(path: &Path, e: csv::Error) -> IoError {
+/// The error of a CSV file, naming the line and, for a bad cell, its column.
+fn csv_error(path: &Path, headers: Option<&csv::StringRecord>, e: csv::Error) -> IoError {
+    let column = match e.kind() {
+        csv::ErrorKind::Deserialize { err, .. } => err
+            .field()
+            .and_then(|k| headers?.get(k as usize))
+            .map(|name| format!("column `{name}`: {}", err.kind())),
+        _ => None,
+    };
     let message = match (e.position(), e.kind()) {
         (_, csv::ErrorKind::Io(io)) => io.to_string(),
         (Some(p), _) => format!(
-            "line {}: {e}; fix that row or regenerate the file",
-            p.line()
+            "line {}: {}; fix that row or regenerate the file",
+            p.line(),
+            column.unwrap_or_else(|| e.to_string())
         ),
         (None, _) => e.to_string(),
     };
@@ -227,7 +237,7 @@ mod tests {
         .unwrap();
         let err = read_csv::<MachineRow>(&p).unwrap_err().to_string();
         assert!(
-            err.contains("machine.csv") && err.contains("line 3"),
+            err.contains("machine.csv") && err.contains("line 3") && err.contains("`time_s`"),
             "{err}"
         );
     }

@@ -3,6 +3,7 @@
 //! recorded and the next one runs. The closing report says which failed and why, and the
 //! exit code says whether any did.
 
+use super::log::RunLog;
 use crate::config::{Campaign, Experiment};
 use crate::io::{IoError, atomic_write};
 use crate::report::index::Summary;
@@ -54,6 +55,11 @@ where
                     )),
                 },
             };
+            if let Err(why) = &result {
+                // the reason stays beside the results; the closing report prints it anyway
+                let _ =
+                    RunLog::open(&dir).and_then(|log| log.line(&format!("FAILED: {why}"), None));
+            }
             Outcome {
                 experiment: e.name.clone(),
                 dir,
@@ -172,6 +178,9 @@ mod tests {
                 && text.ends_with("3 experiment(s): 1 finished, 2 failed (bad, buggy)\n"),
             "{text}"
         );
+        // A failure's reason is also in that experiment's run.log.
+        let log = std::fs::read_to_string(c.experiment_dir(&c.experiments[1]).join("run.log"));
+        assert!(log.unwrap().contains("FAILED: "), "the reason is logged");
         // Each experiment's resolved configuration is beside its results and reads back.
         for e in &c.experiments {
             let written = c.experiment_dir(e).join(CONFIG_FILE);

@@ -7,7 +7,9 @@
 //! ranges such as `0-57 60`). A kill between the two only costs redoing that state. The final
 //! tables are assembled from the parts in state order, so they do not depend on which run,
 //! thread or order produced each state. The ledger carries a fingerprint of the experiment's
-//! inputs and settings: when it differs, the old parts are stale and are discarded.
+//! inputs and settings: when it differs, the old parts are stale and are discarded, except
+//! those of the upstream stages (detection and tracking) when the upstream fingerprint, of
+//! what those stages read, is unchanged ([`Ledger::open_keeping`]).
 
 use crate::io::experiment::ExperimentFolder;
 use crate::io::{IoError, atomic_write};
@@ -38,11 +40,21 @@ pub enum LedgerError {
     Io(#[from] IoError),
 }
 
-/// What is finished: the fingerprint it belongs to and, per stage, the states.
+/// What is finished: the fingerprint it belongs to (and the upstream one, see
+/// [`Ledger::open_keeping`]) and, per stage, the states.
 #[derive(Debug, Clone, PartialEq, Default)]
 struct Done {
     fingerprint: String,
+    upstream: Option<String>,
     stages: BTreeMap<String, BTreeSet<usize>>,
+}
+
+/// Stages whose finished states depend on part of the inputs only, and that part's
+/// fingerprint: they are kept when only the rest changed.
+#[derive(Debug, Clone, Copy)]
+pub struct Upstream<'a> {
+    pub fingerprint: &'a str,
+    pub stages: &'a [&'a str],
 }
 
 /// The resume ledger of one experiment; shareable between threads.
@@ -50,6 +62,7 @@ pub struct Ledger {
     dir: PathBuf,
     done: Mutex<Done>,
     resumed: usize,
+    afresh: bool,
 }
 
 impl Ledger {
@@ -57,6 +70,17 @@ impl Ledger {
     /// this fingerprint. A missing ledger or one of another fingerprint starts empty (and the
     /// stale parts are removed); temporaries left by a killed run are removed.
     pub fn open(dir: &Path, fingerprint: &str) -> Result<Ledger, LedgerError> {
+        Self::open_keeping(dir, fingerprint, None)
+    }
+
+    /// [`Ledger::open`], except that when the fingerprint differs but the previous ledger had
+    /// the same `upstream` fingerprint, the upstream stages' finished states and parts are
+    /// kept (detection and tracking when only force or report settings changed).
+    pub fn open_keeping(
+        dir: &Path,
+        fingerprint: &str,
+        upstream: Option<Upstream>,
+    ) -> Result<Ledger, LedgerError> {
         let resume = dir.join(RESUME_DIR);
         let path = resume.join(LEDGER_FILE);
         let previous = match fs::read_to_string(&path) {
@@ -64,16 +88,30 @@ impl Ledger {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
             Err(e) => return Err(IoError::io(&path, e).into()),
         };
+        let afresh = !matches!(&previous, Some(d) if d.fingerprint == fingerprint);
         let done = match previous {
             Some(d) if d.fingerprint == fingerprint => d,
-            _ => {
-                if resume.exists() {
-                    fs::remove_dir_all(&resume).map_err(|e| IoError::io(&resume, e))?;
-                }
-                Done {
+            previous => {
+                let kept = match (previous, upstream) {
+                    (Some(d), Some(u)) if d.upstream.as_deref() == Some(u.fingerprint) => d
+                        .stages
+                        .into_iter()
+                        .filter(|(stage, _)| u.stages.contains(&stage.as_str()))
+                        .collect(),
+                    _ => BTreeMap::new(),
+                };
+                remove_parts_except(&resume, &kept)?;
+                let done = Done {
                     fingerprint: fingerprint.to_string(),
-                    stages: BTreeMap::new(),
+                    upstream: upstream.map(|u| u.fingerprint.to_string()),
+                    stages: kept,
+                };
+                if !done.stages.is_empty() {
+                    // the kept parts stay listed if the run is killed before finishing more
+                    let text = render(&done);
+                    atomic_write(&path, |w| w.write_all(text.as_bytes()))?;
                 }
+                done
             }
         };
         remove_stale_temporaries(dir)?;
@@ -82,7 +120,14 @@ impl Ledger {
             dir: dir.to_path_buf(),
             done: Mutex::new(done),
             resumed,
+            afresh,
         })
+    }
+
+    /// Whether this run starts afresh: no ledger was found, or one of other inputs or
+    /// settings (whose results, if any are still in the folder, are then stale).
+    pub fn afresh(&self) -> bool {
+        self.afresh
     }
 
     /// How many (stage, state) pairs were already finished when the ledger was opened.
@@ -251,30 +296,33 @@ pub fn fingerprint(parts: &[&[u8]]) -> String {
     format!("{h:016x}")
 }
 
-/// The fingerprint of an experiment's run: the resume format, its resolved configuration, its machine.csv, and
-/// each picture's name, size and modification time (a picture replaced or touched makes the
-/// old results stale without reading 80-Mpixel files).
+/// The fingerprint of an experiment's run: the resume format, its resolved configuration
+/// (`settings`: all of it, or only the part some stages read), its machine.csv, and the name,
+/// size and modification time of each picture and of each kinematics file read instead of them
+/// (`inputs`: a grains_csv, TRACKER's dic_out files), so a file replaced or touched makes the
+/// old results stale without reading 80-Mpixel files.
 pub fn experiment_fingerprint(
-    resolved_config: &str,
+    settings: &str,
     folder: &ExperimentFolder,
+    inputs: &[PathBuf],
 ) -> Result<String, IoError> {
     let machine = fs::read(&folder.machine_csv).map_err(|e| IoError::io(&folder.machine_csv, e))?;
-    let mut pictures = Vec::new();
-    for p in &folder.pictures {
+    let mut files = Vec::new();
+    for p in folder.pictures.iter().chain(inputs) {
         let meta = fs::metadata(p).map_err(|e| IoError::io(p, e))?;
         let modified = meta
             .modified()
             .ok()
             .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
             .map_or(0, |d| d.as_nanos());
-        pictures.push(format!("{}\t{}\t{modified}\n", p.display(), meta.len()));
+        files.push(format!("{}\t{}\t{modified}\n", p.display(), meta.len()));
     }
-    let pictures = pictures.concat();
+    let files = files.concat();
     Ok(fingerprint(&[
         RESUME_FORMAT.as_bytes(),
-        resolved_config.as_bytes(),
+        settings.as_bytes(),
         &machine,
-        pictures.as_bytes(),
+        files.as_bytes(),
     ]))
 }
 
@@ -302,8 +350,39 @@ fn ranges(states: &BTreeSet<usize>) -> String {
     words.join(" ")
 }
 
+/// Empty `resume/` of everything but the parts of the `kept` stages.
+fn remove_parts_except(
+    resume: &Path,
+    kept: &BTreeMap<String, BTreeSet<usize>>,
+) -> Result<(), IoError> {
+    let Ok(entries) = fs::read_dir(resume) else {
+        return Ok(());
+    };
+    for entry in entries {
+        let path = entry.map_err(|e| IoError::io(resume, e))?.path();
+        let keep = path.is_dir()
+            && path
+                .file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| kept.contains_key(n));
+        if keep {
+            continue;
+        }
+        let removed = if path.is_dir() {
+            fs::remove_dir_all(&path)
+        } else {
+            fs::remove_file(&path)
+        };
+        removed.map_err(|e| IoError::io(&path, e))?;
+    }
+    Ok(())
+}
+
 fn render(done: &Done) -> String {
     let mut text = format!("{HEADER}fingerprint {}\n", done.fingerprint);
+    if let Some(u) = &done.upstream {
+        text.push_str(&format!("upstream {u}\n"));
+    }
     for (stage, states) in &done.stages {
         text.push_str(&format!("stage {stage} {}\n", ranges(states)));
     }
@@ -324,6 +403,9 @@ fn parse(path: &Path, text: &str) -> Result<Done, LedgerError> {
             Some(w) if w.starts_with('#') => {}
             Some("fingerprint") => {
                 done.fingerprint = words.next().unwrap_or_default().to_string();
+            }
+            Some("upstream") => {
+                done.upstream = words.next().map(str::to_string);
             }
             Some("stage") => {
                 let stage = words
@@ -465,6 +547,43 @@ mod tests {
     }
 
     #[test]
+    fn upstream_stages_survive_a_change_downstream_only() {
+        let dir = tempfile::tempdir().unwrap();
+        fn up(fingerprint: &str) -> Option<Upstream<'_>> {
+            Some(Upstream {
+                fingerprint,
+                stages: &["grains"],
+            })
+        }
+        let finish_both = |fp: &str, u: &str| {
+            let l = Ledger::open_keeping(dir.path(), fp, up(u)).unwrap();
+            for s in 0..3 {
+                l.finish_rows("grains", s, &compute(s)).unwrap();
+                l.finish_rows("forces", s, &compute(s)).unwrap();
+            }
+        };
+        finish_both("all1", "up1");
+        // the forces' settings changed: the grains are kept, the forces redone
+        let l = Ledger::open_keeping(dir.path(), "all2", up("up1")).unwrap();
+        assert!(l.afresh());
+        assert_eq!(l.resumed(), 3);
+        assert!(l.pending("grains", 0..3).is_empty());
+        assert_eq!(l.pending("forces", 0..3), vec![0, 1, 2]);
+        assert!(!l.part_path("forces", 1).exists());
+        assert_eq!(l.read_rows::<Row>("grains", 1).unwrap(), compute(1));
+        drop(l);
+        // killed before finishing anything more: the kept states are still listed
+        let l = Ledger::open_keeping(dir.path(), "all2", up("up1")).unwrap();
+        assert!(!l.afresh());
+        assert_eq!(l.resumed(), 3);
+        drop(l);
+        // the upstream inputs changed too: nothing is kept
+        let l = Ledger::open_keeping(dir.path(), "all3", up("up2")).unwrap();
+        assert_eq!(l.resumed(), 0);
+        assert!(!l.part_path("grains", 1).exists());
+    }
+
+    #[test]
     fn another_fingerprint_discards_stale_parts() {
         let dir = tempfile::tempdir().unwrap();
         run(dir.path(), "old", &[0, 1, 2], None);
@@ -489,6 +608,7 @@ mod tests {
     fn ledger_text_round_trips_and_corruption_names_the_line() {
         let mut done = Done {
             fingerprint: "abc".into(),
+            upstream: Some("up".into()),
             stages: BTreeMap::new(),
         };
         done.stages
@@ -502,7 +622,7 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            err.contains("/r/ledger.txt: line 5") && err.contains("10-9"),
+            err.contains("/r/ledger.txt: line 6") && err.contains("10-9"),
             "{err}"
         );
         let dir = tempfile::tempdir().unwrap();
@@ -525,7 +645,7 @@ mod tests {
     }
 
     #[test]
-    fn the_experiment_fingerprint_follows_settings_machine_data_and_pictures() {
+    fn the_experiment_fingerprint_follows_settings_machine_data_pictures_and_inputs() {
         let dir = tempfile::tempdir().unwrap();
         fs::create_dir(dir.path().join("images")).unwrap();
         fs::write(dir.path().join("images/a.png"), b"one").unwrap();
@@ -533,18 +653,28 @@ mod tests {
                        a.png,0,1,1,0,1,0,1\n";
         fs::write(dir.path().join("machine.csv"), machine).unwrap();
         let folder = ExperimentFolder::open(dir.path()).unwrap();
-        let f0 = experiment_fingerprint("cfg", &folder).unwrap();
-        assert_eq!(experiment_fingerprint("cfg", &folder).unwrap(), f0);
-        assert_ne!(experiment_fingerprint("cfg2", &folder).unwrap(), f0);
+        let f0 = experiment_fingerprint("cfg", &folder, &[]).unwrap();
+        assert_eq!(experiment_fingerprint("cfg", &folder, &[]).unwrap(), f0);
+        assert_ne!(experiment_fingerprint("cfg2", &folder, &[]).unwrap(), f0);
         fs::write(
             dir.path().join("machine.csv"),
             machine.replace(",0,1,1,", ",0,2,1,"),
         )
         .unwrap();
-        let f1 = experiment_fingerprint("cfg", &folder).unwrap();
+        let f1 = experiment_fingerprint("cfg", &folder, &[]).unwrap();
         assert_ne!(f1, f0);
         fs::write(dir.path().join("images/a.png"), b"longer").unwrap();
-        assert_ne!(experiment_fingerprint("cfg", &folder).unwrap(), f1);
+        let f2 = experiment_fingerprint("cfg", &folder, &[]).unwrap();
+        assert_ne!(f2, f1);
+        let grains = dir.path().join("grains.csv");
+        fs::write(&grains, b"state,grain\n").unwrap();
+        let f3 = experiment_fingerprint("cfg", &folder, std::slice::from_ref(&grains)).unwrap();
+        assert_ne!(f3, f2);
+        fs::write(&grains, b"state,grain\n0,0\n").unwrap();
+        assert_ne!(
+            experiment_fingerprint("cfg", &folder, std::slice::from_ref(&grains)).unwrap(),
+            f3
+        );
     }
 
     #[test]

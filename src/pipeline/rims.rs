@@ -18,7 +18,7 @@ use crate::io::tables::GrainRow;
 use serde::{Deserialize, Serialize};
 
 /// The ledger stage of the refits, one part per refitted picture.
-const RIMS: &str = "rims";
+pub(super) const RIMS: &str = "rims";
 
 /// A grain's rim refitted in one picture (image px); empty where it gave no clean fit.
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -9,7 +9,10 @@
 //! [`Ledger`]; a killed run redoes only what it had not finished (tracking, being sequential,
 //! continues after the last state it finished, from that state's positions and references).
 //! CEM and calibration are cheap and deterministic, so they are recomputed from the finished
-//! kinematics. Every table is written atomically.
+//! kinematics. Every table is written atomically. A change of settings or inputs removes the
+//! old results once the new kinematics are in hand (a bad picture loses nothing), so old and
+//! new never sit side by side; detection and tracking are kept when what they read is
+//! unchanged.
 //!
 //! Memory: detection holds one picture, tracking at most the campaign's
 //! `max_pictures_in_flight` ([`crate::track::sequence::track_sequence_from`]).
@@ -23,7 +26,7 @@
 //! large spread marks a force that the measured geometry does not determine.
 //! [`super::campaign::run_campaign`] calls [`run_experiment`] once per experiment.
 
-use super::ledger::{Ledger, LedgerError, experiment_fingerprint};
+use super::ledger::{Ledger, LedgerError, Upstream, experiment_fingerprint};
 use super::log::RunLog;
 use super::progress::Progress;
 use super::rims;
@@ -51,6 +54,7 @@ use crate::track::sequence::{self, GrainState, track_sequence_from};
 use crate::track::{GrainPx, Kinematics, Status};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -164,9 +168,12 @@ pub fn run_experiment(
     let states: Vec<usize> = range.clone().collect();
     if states.is_empty() {
         return Err(stage_error("states")(format!(
-            "the states selected ({:?}) hold none of the {} states of {}; widen [states]",
-            e.states,
+            "the states selected (first = {}, last = {}) hold none of the {} states (0 to {}) \
+             of {}; widen `states`",
+            e.states.first,
+            e.states.last.map_or("the end".into(), |l| l.to_string()),
             folder.machine.len(),
+            folder.machine.len().saturating_sub(1),
             folder.folder.display()
         )));
     }
@@ -179,7 +186,16 @@ pub fn run_experiment(
         folder.folder.display()
     ))?;
     let resolved = campaign.resolved_toml(e);
-    let ledger = Ledger::open(dir, &experiment_fingerprint(&resolved, &folder)?)?;
+    let inputs = kinematics_files(&e.input)?;
+    let upstream = experiment_fingerprint(&Campaign::kinematics_toml(e), &folder, &inputs)?;
+    let ledger = Ledger::open_keeping(
+        dir,
+        &experiment_fingerprint(&resolved, &folder, &inputs)?,
+        Some(Upstream {
+            fingerprint: &upstream,
+            stages: &[rims::RIMS, KINEMATICS],
+        }),
+    )?;
     if ledger.resumed() > 0 {
         say(format!(
             "resuming: {} finished parts kept",
@@ -208,6 +224,11 @@ pub fn run_experiment(
         }
         _ => rows,
     };
+    // The earlier results stay until this run has kinematics of its own (a bad picture
+    // loses nothing); from here on they would sit beside results they do not belong with.
+    if ledger.afresh() && remove_results(dir)? {
+        say("results of a run with other inputs or settings removed".into())?;
+    }
     write_csv(&dir.join("grains.csv"), &rows)?;
     let track = (t0.elapsed().as_secs_f64() - detect) / n;
     let lost = rows.iter().filter(|r| r.status == "lost").count();
@@ -344,6 +365,7 @@ const KINEMATICS: &str = "kinematics";
 
 fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, PipelineError> {
     let rows: Vec<GrainRow> = read_csv(path)?;
+    check_grain_rows(path, &rows, states).map_err(stage_error("kinematics"))?;
     Ok(states
         .iter()
         .enumerate()
@@ -358,6 +380,139 @@ fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, Pipel
         .collect())
 }
 
+/// The tables, plots and index a run writes at its end, beside `config.toml`, `run.log` and
+/// `resume/`.
+const RESULTS: [&str; 6] = [
+    "grains.csv",
+    "contacts.csv",
+    "states.csv",
+    "score.csv",
+    "index.md",
+    "plots",
+];
+
+/// Remove the results of an earlier run from `dir` once a run starting afresh writes its first
+/// (they must not stay beside its own if it then fails or is killed); whether there were any.
+fn remove_results(dir: &Path) -> Result<bool, IoError> {
+    let mut any = false;
+    for name in RESULTS {
+        let path = dir.join(name);
+        let removed = if path.is_dir() {
+            std::fs::remove_dir_all(&path)
+        } else if path.exists() {
+            std::fs::remove_file(&path)
+        } else {
+            continue;
+        };
+        removed.map_err(|e| IoError::io(&path, e))?;
+        any = true;
+    }
+    Ok(any)
+}
+
+/// A kinematics table must give every grain a finite place in every selected state: a found
+/// grain (status other than `lost`) finite numbers and a positive radius, and every state the
+/// same grains, each once. The message names the file, the line and the fix.
+fn check_grain_rows(path: &Path, rows: &[GrainRow], states: &[usize]) -> Result<(), String> {
+    let file = path.display();
+    let mut ids: BTreeMap<usize, BTreeSet<usize>> =
+        states.iter().map(|&s| (s, BTreeSet::new())).collect();
+    for (k, r) in rows.iter().enumerate() {
+        let Some(of_state) = ids.get_mut(&r.state) else {
+            continue;
+        };
+        let line = k + 2;
+        if !of_state.insert(r.grain) {
+            return Err(format!(
+                "{file}: line {line}: grain {} has a second row in state {}; keep one row per \
+                 grain and state",
+                r.grain, r.state
+            ));
+        }
+        if r.status == "lost" {
+            continue;
+        }
+        let numbers = [
+            ("x_m", r.x_m),
+            ("y_m", r.y_m),
+            ("radius_m", r.radius_m),
+            ("theta_rad", r.theta_rad),
+            ("dx_m", r.dx_m),
+            ("dy_m", r.dy_m),
+            ("dtheta_rad", r.dtheta_rad),
+        ];
+        if let Some((name, v)) = numbers.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(format!(
+                "{file}: line {line}: grain {} of state {} has {name} = {v}; a found grain needs \
+                 finite numbers (give status `lost` to a grain that was not found)",
+                r.grain, r.state
+            ));
+        }
+        if r.radius_m <= 0.0 {
+            return Err(format!(
+                "{file}: line {line}: grain {} of state {} has radius_m = {}; radii must be \
+                 positive",
+                r.grain, r.state, r.radius_m
+            ));
+        }
+    }
+    let mut by_state = ids.iter();
+    let Some((&first, reference)) = by_state.next() else {
+        return Ok(());
+    };
+    if reference.is_empty() {
+        return Err(format!(
+            "{file}: no row of state {first}; give one row per grain for every state of \
+             machine.csv"
+        ));
+    }
+    for (&s, of_state) in by_state {
+        if of_state.is_empty() {
+            return Err(format!(
+                "{file}: no row of state {s}; give one row per grain for every state of \
+                 machine.csv"
+            ));
+        }
+        let missing = reference.symmetric_difference(of_state).next();
+        if let Some(g) = missing {
+            let (has, lacks) = if reference.contains(g) {
+                (first, s)
+            } else {
+                (s, first)
+            };
+            return Err(format!(
+                "{file}: grain {g} has a row in state {has} but none in state {lacks}; list \
+                 every grain in every state (status `lost` where it was not found)"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The files an experiment reads its kinematics from instead of pictures (none for pictures):
+/// the grains_csv, or the dic_out files of a TRACKER folder.
+fn kinematics_files(input: &Input) -> Result<Vec<PathBuf>, PipelineError> {
+    Ok(match input {
+        Input::Pictures => Vec::new(),
+        Input::GrainsCsv(path) => vec![path.clone()],
+        Input::DicOut(dir) => dic_out_files(dir)?,
+    })
+}
+
+/// The `dic_out*.txt` files of a folder, in natural order.
+fn dic_out_files(dir: &Path) -> Result<Vec<PathBuf>, PipelineError> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|err| IoError::io(dir, err))?
+        .filter_map(|d| d.ok().map(|d| d.path()))
+        .filter(|p| {
+            let name = file_name(p);
+            name.starts_with("dic_out") && name.ends_with(".txt")
+        })
+        .collect();
+    files.sort_by(|a, b| natural_cmp(&file_name(a), &file_name(b)));
+    Ok(files)
+}
+
 /// Kinematics measured by TRACKER: `dic_out_N.txt` files of `dir` in natural order, one per
 /// state of machine.csv. The picture height (for the physical frame) is read from the first
 /// picture of the experiment's `images/`.
@@ -368,15 +523,7 @@ fn read_dic_out(
     states: &[usize],
 ) -> Result<Vec<GrainRow>, PipelineError> {
     let fail = stage_error("kinematics");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|err| IoError::io(dir, err))?
-        .filter_map(|d| d.ok().map(|d| d.path()))
-        .filter(|p| {
-            let name = file_name(p);
-            name.starts_with("dic_out") && name.ends_with(".txt")
-        })
-        .collect();
-    files.sort_by(|a, b| natural_cmp(&file_name(a), &file_name(b)));
+    let files = dic_out_files(dir)?;
     if files.len() < folder.machine.len() {
         return Err(fail(format!(
             "{}: {} dic_out files for {} machine.csv rows; give one per state",
@@ -1172,4 +1319,66 @@ fn score_against_truth(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(state: usize, grain: usize, x: f64, status: &str) -> GrainRow {
+        GrainRow {
+            state,
+            image: format!("{state}.png"),
+            grain,
+            x_m: x,
+            y_m: 0.0,
+            radius_m: 0.01,
+            theta_rad: 0.0,
+            dx_m: 0.0,
+            dy_m: 0.0,
+            dtheta_rad: 0.0,
+            x_px: 0.0,
+            y_px: 0.0,
+            radius_px: 10.0,
+            zncc: None,
+            status: status.into(),
+        }
+    }
+
+    #[test]
+    fn a_kinematics_table_is_checked_row_by_row() {
+        let path = Path::new("in/grains.csv");
+        let good: Vec<GrainRow> = (0..2)
+            .flat_map(|s| (0..3).map(move |g| row(s, g, g as f64, "ok")))
+            .collect();
+        assert_eq!(check_grain_rows(path, &good, &[0, 1]), Ok(()));
+        // a lost grain may have no place; a state not selected is not read
+        let mut lost = good.clone();
+        lost[4].x_m = f64::NAN;
+        lost[4].status = "lost".into();
+        lost.push(row(7, 0, f64::NAN, "ok"));
+        assert_eq!(check_grain_rows(path, &lost, &[0, 1]), Ok(()));
+        let fails = |rows: &[GrainRow], states: &[usize], words: &[&str]| {
+            let err = check_grain_rows(path, rows, states).unwrap_err();
+            for w in words {
+                assert!(err.contains(w), "{err} lacks {w}");
+            }
+        };
+        let mut nan = good.clone();
+        nan[4].x_m = f64::NAN;
+        fails(
+            &nan,
+            &[0, 1],
+            &["in/grains.csv", "line 6", "x_m = NaN", "lost"],
+        );
+        let mut flat = good.clone();
+        flat[1].radius_m = 0.0;
+        fails(&flat, &[0, 1], &["line 3", "radius_m = 0"]);
+        fails(&good[..5], &[0, 1], &["grain 2", "none in state 1"]);
+        let mut twice = good.clone();
+        twice[5].grain = 1;
+        fails(&twice, &[0, 1], &["line 7", "second row"]);
+        fails(&good, &[0, 1, 2], &["no row of state 2"]);
+        fails(&good, &[3], &["no row of state 3"]);
+    }
 }

@@ -454,7 +454,8 @@ fn render(done: &[(String, Result<Section, String>)], quick: bool) -> String {
                 let _ = write!(p, "## {}\n\n{}\n", s.title, s.markdown.trim_end());
                 let _ = writeln!(
                     p,
-                    "\n_(section `{name}`: {:.0} s when last computed, reusing the scenes and runs already made)_\n",
+                    "\n_(section `{name}`: {:.0} s when last computed, including the scenes and runs \
+                     it was the first to need; those an earlier section made are reused)_\n",
                     s.seconds
                 );
             }

@@ -167,15 +167,7 @@ pub fn run_experiment(
     let range = e.states.select(folder.machine.len());
     let states: Vec<usize> = range.clone().collect();
     if states.is_empty() {
-        return Err(stage_error("states")(format!(
-            "the states selected (first = {}, last = {}) hold none of the {} states (0 to {}) \
-             of {}; widen `states`",
-            e.states.first,
-            e.states.last.map_or("the end".into(), |l| l.to_string()),
-            folder.machine.len(),
-            folder.machine.len().saturating_sub(1),
-            folder.folder.display()
-        )));
+        return Err(no_states_selected(e, &folder));
     }
     let log = RunLog::open(dir)?;
     let say = |m: String| log.line(&m, Some(progress));
@@ -185,17 +177,7 @@ pub fn run_experiment(
         states.len(),
         folder.folder.display()
     ))?;
-    let resolved = campaign.resolved_toml(e);
-    let inputs = kinematics_files(&e.input)?;
-    let upstream = experiment_fingerprint(&Campaign::kinematics_toml(e), &folder, &inputs)?;
-    let ledger = Ledger::open_keeping(
-        dir,
-        &experiment_fingerprint(&resolved, &folder, &inputs)?,
-        Some(Upstream {
-            fingerprint: &upstream,
-            stages: &[rims::RIMS, KINEMATICS],
-        }),
-    )?;
+    let ledger = open_ledger(campaign, e, &folder, dir)?;
     if ledger.resumed() > 0 {
         say(format!(
             "resuming: {} finished parts kept",
@@ -260,24 +242,9 @@ pub fn run_experiment(
     } else {
         vec![None; states.len()]
     };
-    let unconverged = cdm_forces
-        .iter()
-        .flatten()
-        .filter(|c| !c.info.converged)
-        .count();
     if e.runs(Method::Cdm) {
-        say(format!(
-            "cdm: {unconverged} states not converged (see states.csv)"
-        ))?;
-        for (k, c) in cdm_forces.iter().enumerate() {
-            if let Some(c) = c.as_ref().filter(|c| !c.info.held_grains.is_empty()) {
-                say(format!(
-                    "cdm: state {k}: grains {} held in place: no static force set balanced \
-                     them on the detected network (a missed contact or a mechanism there); \
-                     the other grains are balanced around them",
-                    c.info.held_grains
-                ))?;
-            }
+        for line in cdm_log_lines(&cdm_forces) {
+            say(line)?;
         }
     }
     let forces = Forces {
@@ -295,36 +262,66 @@ pub fn run_experiment(
     };
     let state_rows = state_rows(e, &rows, &machine, &geometry, &forces, timing);
     write_csv(&dir.join("states.csv"), &state_rows)?;
-    let maps = MapStates {
-        states: e
-            .report
-            .map_states_in(range.clone())
-            .into_iter()
-            .map(|s| s - range.start)
-            .collect(),
-        pictures: match (e.report.background, &e.input) {
-            (config::Background::Picture, Input::Pictures) => {
-                states.iter().map(|&s| folder.pictures[s].clone()).collect()
-            }
-            _ => Vec::new(),
-        },
-    };
+    let maps = MapStates::of(e, &folder, range);
     let plots = write_plots(e, dir, &maps, &rows, &state_rows, &geometry, &forces)?;
     let n_grains = geometry.first().map_or(0, |g| g.grains.len());
-    let mut lost: Vec<usize> = rows
-        .iter()
-        .filter(|r| r.status == "lost")
-        .map(|r| r.grain)
-        .collect();
-    lost.sort_unstable();
-    lost.dedup();
-    let mut summary = summary(&e.name, &state_rows, n_grains, lost.len(), plots);
+    let mut summary = summary(&e.name, &state_rows, n_grains, lost_grains(&rows), plots);
     if folder.folder.join("truth/contacts.csv").is_file() {
         score_against_truth(&folder.folder.join("truth"), dir, &state_rows, &mut summary)?;
     }
     write_index(dir, &summary)?;
     say(summary.line())?;
     Ok(summary)
+}
+
+/// The error for a `states` selection that holds none of the experiment's states.
+fn no_states_selected(e: &Experiment, folder: &ExperimentFolder) -> PipelineError {
+    stage_error("states")(format!(
+        "the states selected (first = {}, last = {}) hold none of the {} states (0 to {}) \
+         of {}; widen `states`",
+        e.states.first,
+        e.states.last.map_or("the end".into(), |l| l.to_string()),
+        folder.machine.len(),
+        folder.machine.len().saturating_sub(1),
+        folder.folder.display()
+    ))
+}
+
+/// The experiment's resume ledger: keyed by all its settings and inputs, keeping detection and
+/// tracking when only what they do not read changed.
+fn open_ledger(
+    campaign: &Campaign,
+    e: &Experiment,
+    folder: &ExperimentFolder,
+    dir: &Path,
+) -> Result<Ledger, PipelineError> {
+    let inputs = kinematics_files(&e.input)?;
+    let upstream = experiment_fingerprint(&Campaign::kinematics_toml(e), folder, &inputs)?;
+    let all = experiment_fingerprint(&campaign.resolved_toml(e), folder, &inputs)?;
+    let upstream = Upstream {
+        fingerprint: &upstream,
+        stages: &[rims::RIMS, KINEMATICS],
+    };
+    Ok(Ledger::open_keeping(dir, &all, Some(upstream))?)
+}
+
+/// What run.log says of CDM: how many states did not converge, and each state's held grains.
+fn cdm_log_lines(cdm: &[Option<CdmState>]) -> Vec<String> {
+    let unconverged = cdm.iter().flatten().filter(|c| !c.info.converged).count();
+    let mut lines = vec![format!(
+        "cdm: {unconverged} states not converged (see states.csv)"
+    )];
+    for (k, c) in cdm.iter().enumerate() {
+        if let Some(c) = c.as_ref().filter(|c| !c.info.held_grains.is_empty()) {
+            lines.push(format!(
+                "cdm: state {k}: grains {} held in place: no static force set balanced them on \
+                 the detected network (a missed contact or a mechanism there); the other grains \
+                 are balanced around them",
+                c.info.held_grains
+            ));
+        }
+    }
+    lines
 }
 
 /// Grain kinematics of the selected states: tracked from the pictures, or read from a table;
@@ -1150,6 +1147,34 @@ fn method_forces(forces: &Forces, k: usize) -> Vec<(&'static str, [u8; 3], &[Con
 struct MapStates {
     states: Vec<usize>,
     pictures: Vec<PathBuf>,
+}
+
+impl MapStates {
+    /// The report's map states within the selected `range` (as indices into it), with their
+    /// pictures when the maps are drawn over them.
+    fn of(e: &Experiment, folder: &ExperimentFolder, range: std::ops::Range<usize>) -> Self {
+        let pictures = match (e.report.background, &e.input) {
+            (config::Background::Picture, Input::Pictures) => {
+                folder.pictures[range.clone()].to_vec()
+            }
+            _ => Vec::new(),
+        };
+        let states = e.report.map_states_in(range.clone());
+        MapStates {
+            states: states.into_iter().map(|s| s - range.start).collect(),
+            pictures,
+        }
+    }
+}
+
+/// How many grains were lost in at least one state.
+fn lost_grains(rows: &[GrainRow]) -> usize {
+    let lost: BTreeSet<usize> = rows
+        .iter()
+        .filter(|r| r.status == "lost")
+        .map(|r| r.grain)
+        .collect();
+    lost.len()
 }
 
 /// The picture of state k, lightened under the chains, when the maps are drawn over it.

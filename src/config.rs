@@ -480,8 +480,6 @@ impl Campaign {
         self.out.join(&e.name)
     }
 
-    /// The resolved configuration of one experiment as a campaign file of its own, to be
-    /// written beside its results; reading it back gives the same experiment.
     /// The settings detection and tracking read, as TOML: their finished states depend on
     /// these (and the pictures) alone, so a change of any other setting keeps them on resume.
     pub fn kinematics_toml(e: &Experiment) -> String {
@@ -505,6 +503,8 @@ impl Campaign {
         .expect("resolved settings are plain TOML values")
     }
 
+    /// The resolved configuration of one experiment as a campaign file of its own, to be
+    /// written beside its results; reading it back gives the same experiment.
     pub fn resolved_toml(&self, e: &Experiment) -> String {
         let doc = Resolved {
             campaign: CampaignTable {

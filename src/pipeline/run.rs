@@ -453,23 +453,16 @@ fn check_grain_rows(path: &Path, rows: &[GrainRow], states: &[usize]) -> Result<
             ));
         }
     }
+    if let Some(s) = ids.iter().find_map(|(&s, g)| g.is_empty().then_some(s)) {
+        return Err(format!(
+            "{file}: no row of state {s}; give one row per grain for every state of machine.csv"
+        ));
+    }
     let mut by_state = ids.iter();
     let Some((&first, reference)) = by_state.next() else {
         return Ok(());
     };
-    if reference.is_empty() {
-        return Err(format!(
-            "{file}: no row of state {first}; give one row per grain for every state of \
-             machine.csv"
-        ));
-    }
     for (&s, of_state) in by_state {
-        if of_state.is_empty() {
-            return Err(format!(
-                "{file}: no row of state {s}; give one row per grain for every state of \
-                 machine.csv"
-            ));
-        }
         let missing = reference.symmetric_difference(of_state).next();
         if let Some(g) = missing {
             let (has, lacks) = if reference.contains(g) {

@@ -31,8 +31,7 @@ pub const SCENES: [&str; 3] = ["kappa100", "kappa1000", "kappa10000"];
 /// number counted as the paper does, 2 N_c / N_p over all grains (a wall contact counts once).
 fn isotropic(ctx: &Context, scene: &str) -> anyhow::Result<(StateRow, usize, f64)> {
     let dir = ctx.scene(scene)?;
-    let first = |file: &str| -> anyhow::Result<Vec<_>> { state_zero(&dir, file) };
-    let state: StateRow = first("truth/states.csv")?
+    let state: StateRow = state_zero::<StateRow>(&dir, "truth/states.csv")?
         .into_iter()
         .next()
         .ok_or_else(|| anyhow::anyhow!("{scene}: truth/states.csv has no state"))?;
@@ -113,12 +112,12 @@ pub fn section(ctx: &Context) -> anyhow::Result<Section> {
     }
     md.push_str(
         "\nWhere we differ: phi is about 0.02 below the paper's at every kappa (friction is \
-         active during the isotropic compression; docs/STAGES.md). Counted as the paper counts, z is the paper's at \
-         kappa 1000 and 10000; at kappa 100 the packing is looser than the paper's (lower z, \
-         more rattlers, lower h). h is higher than the paper's at large kappa, where its own h \
-         is 80-100 below what its z and rattlers give through eq. 3 (z N_p - 3 (N_p - N_r)); \
-         ours counts each wall contact as two equations. \
-         The trends with kappa are the paper's.\n",
+         active during the isotropic compression; docs/STAGES.md). Counted as the paper \
+         counts, z is the paper's at kappa 1000 and 10000; at kappa 100 the packing is looser \
+         than the paper's (lower z, more rattlers, lower h). h is higher than the paper's at \
+         large kappa, where its own h is 80-100 below what its z and rattlers give through \
+         eq. 3 (z N_p - 3 (N_p - N_r)); ours counts each wall contact as two equations. The \
+         trends with kappa are the paper's.\n",
     );
     Ok(Section {
         title: "1. The MD cases (paper Table 1)".into(),

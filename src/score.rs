@@ -679,6 +679,8 @@ mod tests {
                     ft_cdm_n: None,
                     fn_spread_n: None,
                     ft_spread_n: None,
+                    equilibrium_cem: None,
+                    equilibrium_cdm: None,
                 }
             })
             .collect();

@@ -41,6 +41,29 @@ fn sample_run_writes_every_table_and_plot() {
         grains.is_multiple_of(6) && grains >= 6 * 150,
         "{grains} grain rows"
     );
+    // Every state's CDM converged: its forces balance every grain, so no contact is marked;
+    // CEM from the pictures' increments does not balance them (the paper's Section 4.2).
+    let mut rdr = csv::Reader::from_path(dir.join("contacts.csv")).unwrap();
+    let h = rdr.headers().unwrap().clone();
+    let col = |name: &str| h.iter().position(|x| x == name).unwrap();
+    let (cem_eq, cdm_eq) = (col("equilibrium_cem"), col("equilibrium_cdm"));
+    let (mut cem, mut cdm): (Vec<f64>, Vec<f64>) = rdr
+        .records()
+        .map(|r| {
+            let r = r.unwrap();
+            (
+                r[cem_eq].parse::<f64>().unwrap(),
+                r[cdm_eq].parse::<f64>().unwrap(),
+            )
+        })
+        .unzip();
+    cem.sort_by(f64::total_cmp);
+    cdm.sort_by(f64::total_cmp);
+    let (cdm_max, cem_median) = (cdm[cdm.len() - 1], cem[cem.len() / 2]);
+    assert!(
+        cdm_max <= 1e-3 && cem_median >= 100.0 * cdm_max,
+        "CDM max {cdm_max}, CEM median {cem_median}"
+    );
     let index = std::fs::read_to_string(dir.join("index.md")).unwrap();
     for plot in [
         "force_chains_cem_state0000.png",

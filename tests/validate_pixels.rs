@@ -81,14 +81,18 @@ fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
         );
         assert_picture(&dir.path().join("figures").join(figure));
     }
-    // The contacts table carries the CDM spread of every contact.
-    let contacts =
-        std::fs::read_to_string(dir.path().join("work/scratch/pixels/biaxial/contacts.csv"))
-            .unwrap();
-    let header = contacts.lines().next().unwrap();
-    assert!(header.ends_with(",fn_spread_n,ft_spread_n"), "{header}");
-    let second = contacts.lines().nth(1).unwrap();
-    assert!(!second.ends_with(",,"), "no spread: {second}");
+    // The contacts table carries the CDM spread and both methods' unbalance of every contact.
+    let contacts: Vec<grainforce::io::tables::ContactRow> = grainforce::io::tables::read_csv(
+        &dir.path().join("work/scratch/pixels/biaxial/contacts.csv"),
+    )
+    .unwrap();
+    assert!(
+        contacts.iter().all(|c| c.fn_spread_n.is_some()
+            && c.ft_spread_n.is_some()
+            && c.equilibrium_cem.is_some_and(f64::is_finite)
+            && c.equilibrium_cdm.is_some_and(f64::is_finite)),
+        "a contact without its spread or unbalance"
+    );
     // The default overlap start says per state how far it trusted the measured overlaps, and
     // the k_n they imply (the scene's MD has 5e7 N/m).
     let states: Vec<grainforce::report::states::StateRow> = grainforce::io::tables::read_csv(

@@ -53,6 +53,13 @@ pub struct ContactRow {
     pub fn_spread_n: Option<f64>,
     #[serde(default)]
     pub ft_spread_n: Option<f64>,
+    /// The larger distance from equilibrium |F| / <f_n> of the contact's grains under each
+    /// method's forces of the state (a wall side counts 0): where those forces are not a
+    /// static solution. Empty where the method did not run.
+    #[serde(default)]
+    pub equilibrium_cem: Option<f64>,
+    #[serde(default)]
+    pub equilibrium_cdm: Option<f64>,
 }
 
 impl ContactRow {
@@ -78,6 +85,8 @@ impl ContactRow {
             ft_cdm_n: cdm.map(|f| f.ft),
             fn_spread_n: None,
             ft_spread_n: None,
+            equilibrium_cem: None,
+            equilibrium_cdm: None,
         }
     }
 }
@@ -207,19 +216,28 @@ mod tests {
             ft_cdm_n: None,
             fn_spread_n: None,
             ft_spread_n: None,
+            equilibrium_cem: Some(0.25),
+            equilibrium_cdm: None,
         };
         write_csv(&p, std::slice::from_ref(&row)).unwrap();
         let text = std::fs::read_to_string(&p).unwrap();
         assert!(text.starts_with(
-            "state,i,j,x_m,y_m,nx,ny,gap_m,fn_cem_n,ft_cem_n,fn_cdm_n,ft_cdm_n,fn_spread_n,ft_spread_n\n"
+            "state,i,j,x_m,y_m,nx,ny,gap_m,fn_cem_n,ft_cem_n,fn_cdm_n,ft_cdm_n,fn_spread_n,ft_spread_n,equilibrium_cem,equilibrium_cdm\n"
         ));
-        assert!(text.trim_end().ends_with(",,,,"));
+        assert!(text.trim_end().ends_with(",,,,0.25,"));
         let back: Vec<ContactRow> = read_csv(&p).unwrap();
         assert_eq!(back, vec![row.clone()]);
-        // A table written before the spread columns existed still reads.
+        // A table written before the spread and equilibrium columns existed still reads.
         let old = text
-            .replace(",fn_spread_n,ft_spread_n\n", "\n")
-            .replace(",,,,\n", ",,\n");
+            .replace(
+                ",fn_spread_n,ft_spread_n,equilibrium_cem,equilibrium_cdm\n",
+                "\n",
+            )
+            .replace(",,,,,0.25,\n", ",,\n");
+        let row = ContactRow {
+            equilibrium_cem: None,
+            ..row
+        };
         std::fs::write(&p, old).unwrap();
         let back: Vec<ContactRow> = read_csv(&p).unwrap();
         assert_eq!(back, vec![row]);

@@ -976,6 +976,8 @@ fn write_contacts(
     for (k, g) in geometry.iter().enumerate() {
         let cem = forces.cem[k].as_ref();
         let cdm = forces.cdm[k].as_ref();
+        let cem_eq = cem.map(|f| contact_equilibrium(g, f));
+        let cdm_eq = cdm.map(|s| contact_equilibrium(g, &s.forces));
         for (c_idx, c) in g.contacts.iter().enumerate() {
             let mut row =
                 ContactRow::new(k, c, cem.map(|f| f[c_idx]), cdm.map(|s| s.forces[c_idx]));
@@ -983,6 +985,8 @@ fn write_contacts(
                 row.fn_spread_n = Some(spread[c_idx].fn_);
                 row.ft_spread_n = Some(spread[c_idx].ft);
             }
+            row.equilibrium_cem = cem_eq.as_ref().map(|e| e[c_idx]);
+            row.equilibrium_cdm = cdm_eq.as_ref().map(|e| e[c_idx]);
             rows.push(row);
         }
     }
@@ -997,6 +1001,20 @@ fn mean_max(values: &[f64]) -> (f64, f64) {
     }
     let mean = v.iter().sum::<f64>() / v.len() as f64;
     (mean, v.iter().copied().fold(f64::NEG_INFINITY, f64::max))
+}
+
+/// Per contact, the larger distance from equilibrium |F| / <f_n> of its grains under these
+/// forces (a wall side counts 0): a contact touching a grain the forces leave out of balance
+/// (a missed contact, a solve that did not converge, noisy CEM increments) is marked.
+fn contact_equilibrium(g: &StateGeometry, f: &[ContactForce]) -> Vec<f64> {
+    let eq = distance_from_equilibrium(&g.grains, &g.contacts, f);
+    g.contacts
+        .iter()
+        .map(|c| match c.j {
+            Body::Grain(j) => eq[c.i].max(eq[j]),
+            Body::Wall(_) => eq[c.i],
+        })
+        .collect()
 }
 
 /// Distance from equilibrium of the grains a state's contacts touch (rattler-free grains
@@ -1342,6 +1360,7 @@ fn score_against_truth(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::frame::WallSide;
 
     fn row(state: usize, grain: usize, x: f64, status: &str) -> GrainRow {
         GrainRow {
@@ -1360,6 +1379,46 @@ mod tests {
             radius_px: 10.0,
             zncc: None,
             status: status.into(),
+        }
+    }
+
+    #[test]
+    fn a_contact_is_marked_by_the_unbalance_of_its_grains() {
+        // three disks in a row squeezed between the left and right walls
+        let grains: Vec<Grain> = [1.0, 3.0, 5.0]
+            .iter()
+            .map(|&x| Grain {
+                centre: [x, 2.0],
+                radius: 1.0,
+                theta: 0.0,
+            })
+            .collect();
+        let walls = Walls {
+            x_left: 0.0,
+            x_right: 6.0,
+            y_bottom: 0.0,
+            y_top: 4.0,
+        };
+        let contacts = vec![
+            Contact::with_wall(0, &grains[0], WallSide::Left, &walls),
+            Contact::between_grains(0, &grains[0], 1, &grains[1]),
+            Contact::between_grains(1, &grains[1], 2, &grains[2]),
+            Contact::with_wall(2, &grains[2], WallSide::Right, &walls),
+        ];
+        let g = StateGeometry {
+            grains,
+            walls,
+            contacts,
+        };
+        let mut f = vec![ContactForce { fn_: 5.0, ft: 0.0 }; 4];
+        assert!(contact_equilibrium(&g, &f).iter().all(|&e| e < 1e-12));
+        // the middle contact carries nothing: grains 1 and 2 are out of balance, grain 0 is not
+        f[2].fn_ = 0.0;
+        let eq = contact_equilibrium(&g, &f);
+        assert!(eq[0] < 1e-12, "{eq:?}");
+        // |F| = 5 on each, <f_n> = 5 over the contacts that carry load
+        for e in &eq[1..] {
+            assert!((e - 1.0).abs() < 1e-9, "{eq:?}");
         }
     }
 

@@ -1141,6 +1141,55 @@ fn state_rows(
         .collect()
 }
 
+/// A CDM force-chain segment is drawn grey when its contact's grains are further than this
+/// from equilibrium (|F_i| / <f_n>): 100x the stop tolerance on the mean, 7x the largest a
+/// converged state of the sample leaves (1.4e-4).
+const UNBALANCED_MARK: f64 = 1e-3;
+
+/// Mark the segments whose contact is further than [`UNBALANCED_MARK`] from equilibrium under
+/// `forces` (one segment per contact, in order); how many.
+fn mark_unbalanced(
+    g: &StateGeometry,
+    forces: &[ContactForce],
+    segments: &mut [plots::Segment],
+) -> usize {
+    let eq = contact_equilibrium(g, forces);
+    for (s, e) in segments.iter_mut().zip(&eq) {
+        s.marked = *e > UNBALANCED_MARK;
+    }
+    segments.iter().filter(|s| s.marked).count()
+}
+
+/// Title and caption of a state's force-chain map for method `name`. Given the CDM forces
+/// of the map and whether the state converged, it greys the contacts they leave unbalanced
+/// and says when the state is not a static solution.
+fn chain_labels(
+    experiment: &str,
+    name: &str,
+    k: usize,
+    g: &StateGeometry,
+    cdm: Option<(&[ContactForce], bool)>,
+    segments: &mut [plots::Segment],
+) -> (String, String) {
+    let mut title = format!("{experiment} {name} normal forces, state {k}");
+    let mut caption = format!("Force chains ({name}), state {k}: line width proportional to fn");
+    let Some((forces, converged)) = cdm else {
+        return (title, caption);
+    };
+    let marked = mark_unbalanced(g, forces, segments);
+    if !converged {
+        title += ": NOT a static solution";
+    }
+    if marked > 0 {
+        caption += &format!(
+            "; grey: the {marked} of {} contacts whose grains the forces leave more than \
+             {UNBALANCED_MARK:e} <fn> out of balance",
+            segments.len()
+        );
+    }
+    (title, caption)
+}
+
 /// The forces of each method that ran at state k, with its name and map colour.
 fn method_forces(forces: &Forces, k: usize) -> Vec<(&'static str, [u8; 3], &[ContactForce])> {
     let mut out = Vec::new();
@@ -1232,9 +1281,13 @@ fn write_plots(
             },
         });
         for (name, colour, f) in method_forces(forces, k) {
-            let segments = plots::branch_segments(&g.grains, &g.contacts, f);
+            let mut segments = plots::branch_segments(&g.grains, &g.contacts, f);
             let file = format!("force_chains_{name}_state{k:04}.png");
-            let title = format!("{} {name} normal forces, state {k}", e.name);
+            let cdm = forces.cdm[k]
+                .as_ref()
+                .filter(|_| name == "cdm")
+                .map(|s| (s.forces.as_slice(), s.info.converged));
+            let (title, caption) = chain_labels(&e.name, name, k, g, cdm, &mut segments);
             let map = plots::ChainMap {
                 title: &title,
                 walls: g.walls,
@@ -1245,10 +1298,7 @@ fn write_plots(
                 colour,
             };
             plots::force_chain_map(&plots_dir.join(&file), &map).map_err(report_err)?;
-            add(
-                file,
-                format!("Force chains ({name}), state {k}: line width proportional to fn"),
-            );
+            add(file, caption);
         }
         let field: Vec<plots::FieldGrain> = rows
             .iter()
@@ -1420,6 +1470,23 @@ mod tests {
         for e in &eq[1..] {
             assert!((e - 1.0).abs() < 1e-9, "{eq:?}");
         }
+        // a CDM force-chain map greys them and says the state is not a static solution
+        let mut segments = plots::branch_segments(&g.grains, &g.contacts, &f);
+        let (title, caption) = chain_labels("t", "cdm", 3, &g, Some((&f, false)), &mut segments);
+        assert_eq!(title, "t cdm normal forces, state 3: NOT a static solution");
+        assert!(caption.contains("grey: the 3 of 4 contacts"), "{caption}");
+        let marked: Vec<bool> = segments.iter().map(|s| s.marked).collect();
+        assert_eq!(marked, [false, true, true, true]);
+        // balanced forces of a converged state: nothing to say
+        let balanced = [ContactForce { fn_: 5.0, ft: 0.0 }; 4];
+        let mut segments = plots::branch_segments(&g.grains, &g.contacts, &balanced);
+        let (title, caption) =
+            chain_labels("t", "cdm", 3, &g, Some((&balanced, true)), &mut segments);
+        assert!(
+            !title.contains("NOT") && !caption.contains("grey"),
+            "{title} {caption}"
+        );
+        assert!(segments.iter().all(|s| !s.marked));
     }
 
     #[test]

@@ -107,13 +107,18 @@ fn draw_outlines(
 }
 
 /// A branch vector carrying a normal force: drawn from `from` to `to` with a width
-/// proportional to `fn_`.
+/// proportional to `fn_`, in [`MARKED`] grey when `marked` (a force that leaves its grains
+/// out of balance, not part of a static solution).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Segment {
     pub from: Vec2,
     pub to: Vec2,
     pub fn_: f64,
+    pub marked: bool,
 }
+
+/// Colour of the marked segments of a force-chain map.
+pub const MARKED: [u8; 3] = [120, 120, 120];
 
 /// The segments of a state: each contact's branch vector (centre to centre, or centre to the
 /// contact point for a wall) with its normal force.
@@ -132,6 +137,7 @@ pub fn branch_segments(
                 from,
                 to: [from[0] + l[0], from[1] + l[1]],
                 fn_: f.fn_,
+                marked: false,
             }
         })
         .collect()
@@ -186,7 +192,8 @@ pub fn force_chain_map(path: &Path, m: &ChainMap) -> Result<(), ReportError> {
             .filter(|s| s.fn_.is_finite() && s.fn_ > 0.0)
         {
             let width = max_width * s.fn_ / fn_max;
-            draw_bar(root, map.px(s.from), map.px(s.to), width, rgb(m.colour))?;
+            let colour = if s.marked { MARKED } else { m.colour };
+            draw_bar(root, map.px(s.from), map.px(s.to), width, rgb(colour))?;
         }
         Ok(())
     })
@@ -771,6 +778,41 @@ mod tests {
             0
         );
         assert!(ink(&img, (0, 0), (840, 40)) > 200, "title drawn");
+    }
+
+    #[test]
+    fn marked_chains_are_drawn_grey() {
+        let grains = [grain(0.05, 0.05), grain(0.07, 0.05), grain(0.15, 0.05)];
+        let contacts = [
+            Contact::between_grains(0, &grains[0], 1, &grains[1]),
+            Contact::with_wall(2, &grains[2], WallSide::Right, &WALLS),
+        ];
+        let f = ContactForce {
+            fn_: 100.0,
+            ft: 0.0,
+        };
+        let mut segments = branch_segments(&grains, &contacts, &[f, f]);
+        segments[1].marked = true;
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("marked.png");
+        let m = ChainMap {
+            title: "marked",
+            walls: WALLS,
+            grains: &grains,
+            segments: &segments,
+            backdrop: None,
+            width_px: 840,
+            colour: CDM,
+        };
+        force_chain_map(&p, &m).unwrap();
+        let img = read_png(&p);
+        let (map, _) = BoxMap::new(&WALLS, 840);
+        let at = |x: f64| {
+            let (u, v) = map.px([x, 0.05]);
+            img.get_pixel(u as u32, v as u32).0
+        };
+        assert_eq!(at(0.06), CDM);
+        assert_eq!(at(0.165), MARKED);
     }
 
     #[test]

@@ -428,116 +428,19 @@ impl Tracker {
         half_window: usize,
         exclude: &dyn Fn(f64, f64) -> bool,
     ) -> Option<Coarse> {
-        let c0 = pattern.centre;
-        let c1 = [c0[0] + prediction.du, c0[1] + prediction.dv];
         // Large patterns are searched on f x f block means: a cell is f pixels.
-        let f = self.decimation(pattern.radius);
-        let fi = f as isize;
-        let h = (pattern.radius / f as f64).ceil() as usize + 1;
-        let p = 2 * h + 1;
-        let n = fft_size(p + 2 * half_window.div_ceil(f));
-        let m = (n - p) / 2;
-        let g = [c1[0].floor() as isize, c1[1].floor() as isize];
-        // Template: the reference as it would look rotated by theta, on the target's cells.
-        let mut template = vec![0.0f32; n * n];
-        let mut mask = vec![0.0f32; n * n];
-        let (s, c) = theta.sin_cos();
-        let (mut sw, mut swt) = (0.0f64, 0.0f64);
-        let half_cell = f as f64 / 2.0;
-        for j in 0..p {
-            for i in 0..p {
-                let q = [
-                    (g[0] + fi * (i as isize - h as isize)) as f64 + half_cell - c1[0],
-                    (g[1] + fi * (j as isize - h as isize)) as f64 + half_cell - c1[1],
-                ];
-                let w = taper_weight(
-                    (q[0] * q[0] + q[1] * q[1]).sqrt(),
-                    pattern.radius,
-                    self.params.taper,
-                );
-                if w <= 0.0 {
-                    continue;
-                }
-                // Reference offset R^-1 q.
-                let x = c0[0] + c * q[0] - s * q[1] - 0.5;
-                let y = c0[1] + s * q[0] + c * q[1] - 0.5;
-                if !ref_tile.contains(x, y) {
-                    continue;
-                }
-                let v = ref_tile.value(x, y);
-                template[j * n + i] = v as f32;
-                mask[j * n + i] = w as f32;
-                sw += w;
-                swt += w * v;
-            }
-        }
-        if sw <= 0.0 {
-            return None;
-        }
-        let mean_t = (swt / sw) as f32;
-        let mut var_t = 0.0f64;
-        for (t, &w) in template.iter_mut().zip(&mask) {
-            if w > 0.0 {
-                *t = (*t - mean_t) * w;
-                var_t += (*t as f64) * (*t as f64) / w as f64;
-            } else {
-                *t = 0.0;
-            }
-        }
-        // Window of the target (block means), mean removed for precision.
-        let x0 = g[0] - fi * (h + m) as isize;
-        let y0 = g[1] - fi * (h + m) as isize;
-        let mut window = vec![0.0f32; n * n];
-        for r in 0..n {
-            for col in 0..n {
-                window[r * n + col] =
-                    block_mean(target, x0 + fi * col as isize, y0 + fi * r as isize, f);
-            }
-        }
-        let mean_f = window.iter().map(|&v| v as f64).sum::<f64>() / (n * n) as f64;
-        window.iter_mut().for_each(|v| *v -= mean_f as f32);
-        let mut squares: Vec<f32> = window.iter().map(|v| v * v).collect();
-
-        let fft = self.fft2(n);
-        let len = fft.spectrum_len();
-        let mut spec_mask = vec![Complex32::default(); len];
-        let mut spec_tpl = vec![Complex32::default(); len];
-        let mut spec_f = vec![Complex32::default(); len];
-        let mut spec_ff = vec![Complex32::default(); len];
-        fft.forward(&mut mask, &mut spec_mask);
-        fft.forward(&mut template, &mut spec_tpl);
-        fft.forward(&mut window, &mut spec_f);
-        fft.forward(&mut squares, &mut spec_ff);
-        let mut sum_f = vec![0.0f32; n * n];
-        let mut sum_ff = vec![0.0f32; n * n];
-        let mut sum_ft = vec![0.0f32; n * n];
-        let mut work = vec![Complex32::default(); len];
-        for (dst, (a, b)) in [
-            (&mut sum_f, (&spec_mask, &spec_f)),
-            (&mut sum_ff, (&spec_mask, &spec_ff)),
-            (&mut sum_ft, (&spec_tpl, &spec_f)),
-        ] {
-            for ((w, x), y) in work.iter_mut().zip(a.iter()).zip(b.iter()) {
-                *w = x.conj() * y;
-            }
-            fft.inverse(&mut work, dst);
-        }
-        let norm = 1.0 / (n * n) as f64;
-        let shifts = n - p + 1;
-        let mut map = vec![f64::NEG_INFINITY; shifts * shifts];
-        for sy in 0..shifts {
-            for sx in 0..shifts {
-                let k = sy * n + sx;
-                let sf = sum_f[k] as f64 * norm;
-                let var_f = sum_ff[k] as f64 * norm - sf * sf / sw;
-                let cov = sum_ft[k] as f64 * norm;
-                let den = (var_t * var_f).sqrt();
-                if den > 0.0 {
-                    map[sy * shifts + sx] = cov / den;
-                }
-            }
-        }
+        let grid = Cells::new(
+            pattern,
+            prediction,
+            half_window,
+            self.decimation(pattern.radius),
+        );
+        let template = grid.template(ref_tile, pattern, theta, self.params.taper)?;
+        let (window, squares) = grid.window(target);
+        let map = self.zncc_map(&grid, template, window, squares);
+        let shifts = grid.shifts();
         // Shift s puts the grain's centre at c1 + (s - m).
+        let (f, m) = (grid.f, grid.m);
         let offset = |sx: usize, sy: usize| {
             [
                 prediction.du + (f * sx) as f64 - (f * m) as f64,
@@ -574,6 +477,65 @@ impl Tracker {
             theta,
             zncc: z,
         })
+    }
+
+    /// The masked ZNCC of the template at every shift of the window (row-major, shifts x
+    /// shifts; -inf where the window is flat), by FFT cross-correlations of the mask and the
+    /// template with the window and its squares.
+    fn zncc_map(
+        &mut self,
+        grid: &Cells,
+        template: Template,
+        mut window: Vec<f32>,
+        mut squares: Vec<f32>,
+    ) -> Vec<f64> {
+        let n = grid.n;
+        let Template {
+            mut values,
+            mut mask,
+            sw,
+            var_t,
+        } = template;
+        let fft = self.fft2(n);
+        let len = fft.spectrum_len();
+        let mut spec_mask = vec![Complex32::default(); len];
+        let mut spec_tpl = vec![Complex32::default(); len];
+        let mut spec_f = vec![Complex32::default(); len];
+        let mut spec_ff = vec![Complex32::default(); len];
+        fft.forward(&mut mask, &mut spec_mask);
+        fft.forward(&mut values, &mut spec_tpl);
+        fft.forward(&mut window, &mut spec_f);
+        fft.forward(&mut squares, &mut spec_ff);
+        let mut sum_f = vec![0.0f32; n * n];
+        let mut sum_ff = vec![0.0f32; n * n];
+        let mut sum_ft = vec![0.0f32; n * n];
+        let mut work = vec![Complex32::default(); len];
+        for (dst, (a, b)) in [
+            (&mut sum_f, (&spec_mask, &spec_f)),
+            (&mut sum_ff, (&spec_mask, &spec_ff)),
+            (&mut sum_ft, (&spec_tpl, &spec_f)),
+        ] {
+            for ((w, x), y) in work.iter_mut().zip(a.iter()).zip(b.iter()) {
+                *w = x.conj() * y;
+            }
+            fft.inverse(&mut work, dst);
+        }
+        let norm = 1.0 / (n * n) as f64;
+        let shifts = grid.shifts();
+        let mut map = vec![f64::NEG_INFINITY; shifts * shifts];
+        for sy in 0..shifts {
+            for sx in 0..shifts {
+                let k = sy * n + sx;
+                let sf = sum_f[k] as f64 * norm;
+                let var_f = sum_ff[k] as f64 * norm - sf * sf / sw;
+                let cov = sum_ft[k] as f64 * norm;
+                let den = (var_t * var_f).sqrt();
+                if den > 0.0 {
+                    map[sy * shifts + sx] = cov / den;
+                }
+            }
+        }
+        map
     }
 
     /// Rotation hypotheses from the Fourier magnitudes of the grain in both pictures, each in
@@ -804,6 +766,133 @@ fn polar_grid(
 fn remove_mean(v: &mut [f64]) {
     let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
     v.iter_mut().for_each(|x| *x -= mean);
+}
+
+/// The cells of one translation search: cells of f x f pixels, the pattern p = 2h + 1 cells
+/// wide about the predicted centre c1 (anchored at the pixel g holding it), padded to an FFT
+/// size n with m cells of search margin on each side.
+struct Cells {
+    f: usize,
+    h: usize,
+    p: usize,
+    n: usize,
+    m: usize,
+    g: [isize; 2],
+    c0: [f64; 2],
+    c1: [f64; 2],
+}
+
+/// The reference rotated onto the cells: tapered weights (mask), the weighted values with
+/// their weighted mean removed, the weights' sum and the template's weighted variance.
+struct Template {
+    values: Vec<f32>,
+    mask: Vec<f32>,
+    sw: f64,
+    var_t: f64,
+}
+
+impl Cells {
+    fn new(pattern: &Pattern, prediction: Prediction, half_window: usize, f: usize) -> Cells {
+        let c0 = pattern.centre;
+        let c1 = [c0[0] + prediction.du, c0[1] + prediction.dv];
+        let h = (pattern.radius / f as f64).ceil() as usize + 1;
+        let p = 2 * h + 1;
+        let n = fft_size(p + 2 * half_window.div_ceil(f));
+        Cells {
+            f,
+            h,
+            p,
+            n,
+            m: (n - p) / 2,
+            g: [c1[0].floor() as isize, c1[1].floor() as isize],
+            c0,
+            c1,
+        }
+    }
+
+    /// Shifts searched along each axis.
+    fn shifts(&self) -> usize {
+        self.n - self.p + 1
+    }
+
+    /// The template: the reference as it would look rotated by theta, on the target's cells;
+    /// None when no weighted cell falls on the reference tile.
+    fn template(
+        &self,
+        ref_tile: &SplineTile,
+        pattern: &Pattern,
+        theta: f64,
+        taper: f64,
+    ) -> Option<Template> {
+        let (n, p, h, fi) = (self.n, self.p, self.h, self.f as isize);
+        let (c0, c1, g) = (self.c0, self.c1, self.g);
+        let mut values = vec![0.0f32; n * n];
+        let mut mask = vec![0.0f32; n * n];
+        let (s, c) = theta.sin_cos();
+        let (mut sw, mut swt) = (0.0f64, 0.0f64);
+        let half_cell = self.f as f64 / 2.0;
+        for j in 0..p {
+            for i in 0..p {
+                let q = [
+                    (g[0] + fi * (i as isize - h as isize)) as f64 + half_cell - c1[0],
+                    (g[1] + fi * (j as isize - h as isize)) as f64 + half_cell - c1[1],
+                ];
+                let w = taper_weight((q[0] * q[0] + q[1] * q[1]).sqrt(), pattern.radius, taper);
+                if w <= 0.0 {
+                    continue;
+                }
+                // Reference offset R^-1 q.
+                let x = c0[0] + c * q[0] - s * q[1] - 0.5;
+                let y = c0[1] + s * q[0] + c * q[1] - 0.5;
+                if !ref_tile.contains(x, y) {
+                    continue;
+                }
+                let v = ref_tile.value(x, y);
+                values[j * n + i] = v as f32;
+                mask[j * n + i] = w as f32;
+                sw += w;
+                swt += w * v;
+            }
+        }
+        if sw <= 0.0 {
+            return None;
+        }
+        let mean_t = (swt / sw) as f32;
+        let mut var_t = 0.0f64;
+        for (t, &w) in values.iter_mut().zip(&mask) {
+            if w > 0.0 {
+                *t = (*t - mean_t) * w;
+                var_t += (*t as f64) * (*t as f64) / w as f64;
+            } else {
+                *t = 0.0;
+            }
+        }
+        Some(Template {
+            values,
+            mask,
+            sw,
+            var_t,
+        })
+    }
+
+    /// The target's window in block means with its mean removed (for precision), and its
+    /// squares.
+    fn window(&self, target: &Picture) -> (Vec<f32>, Vec<f32>) {
+        let (n, fi) = (self.n, self.f as isize);
+        let x0 = self.g[0] - fi * (self.h + self.m) as isize;
+        let y0 = self.g[1] - fi * (self.h + self.m) as isize;
+        let mut window = vec![0.0f32; n * n];
+        for r in 0..n {
+            for col in 0..n {
+                window[r * n + col] =
+                    block_mean(target, x0 + fi * col as isize, y0 + fi * r as isize, self.f);
+            }
+        }
+        let mean_f = window.iter().map(|&v| v as f64).sum::<f64>() / (n * n) as f64;
+        window.iter_mut().for_each(|v| *v -= mean_f as f32);
+        let squares: Vec<f32> = window.iter().map(|v| v * v).collect();
+        (window, squares)
+    }
 }
 
 /// Mean of the f x f pixels whose top-left one is (c0, r0), clamped to the picture.

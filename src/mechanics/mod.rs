@@ -99,6 +99,30 @@ pub fn distance_from_equilibrium(
         .collect()
 }
 
+/// Per contact, the larger distance from equilibrium of its grains under these forces (a wall
+/// side counts 0): a contact touching a grain the forces leave out of balance (a missed
+/// contact, a solve that did not converge, noisy CEM increments) shows it.
+pub fn contact_distance_from_equilibrium(
+    grains: &[Grain],
+    contacts: &[Contact],
+    forces: &[ContactForce],
+) -> Vec<f64> {
+    let eq = distance_from_equilibrium(grains, contacts, forces);
+    contacts
+        .iter()
+        .map(|c| match c.j {
+            Body::Grain(j) => eq[c.i].max(eq[j]),
+            Body::Wall(_) => eq[c.i],
+        })
+        .collect()
+}
+
+/// A contact whose grains are further than this from equilibrium (|F_i| / <f_n>) is marked as
+/// not part of a static solution (the CDM force-chain maps draw it grey): 100x CDM's stop
+/// tolerance on the mean, 7x the largest a converged state of the shipped sample leaves
+/// (1.4e-4).
+pub const UNBALANCED_MARK: f64 = 1e-3;
+
 #[cfg(test)]
 mod tests {
     use super::*;

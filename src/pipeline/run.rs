@@ -46,7 +46,9 @@ use crate::io::image::{PictureError, check_size, read_picture};
 use crate::io::tables::{ContactRow, GrainRow, MachineRow, read_csv, write_csv};
 use crate::io::tracker::{read_dic_out as read_dic_file, states_from_dic};
 use crate::mechanics::network::{NetworkStats, network_stats};
-use crate::mechanics::{distance_from_equilibrium, weber_stress};
+use crate::mechanics::{
+    UNBALANCED_MARK, contact_distance_from_equilibrium, distance_from_equilibrium, weber_stress,
+};
 use crate::report::index::{PlotEntry, Summary, write_index};
 use crate::report::plots;
 use crate::report::states::{StateRow, stress_plot, summary};
@@ -1003,18 +1005,9 @@ fn mean_max(values: &[f64]) -> (f64, f64) {
     (mean, v.iter().copied().fold(f64::NEG_INFINITY, f64::max))
 }
 
-/// Per contact, the larger distance from equilibrium |F| / <f_n> of its grains under these
-/// forces (a wall side counts 0): a contact touching a grain the forces leave out of balance
-/// (a missed contact, a solve that did not converge, noisy CEM increments) is marked.
+/// [`contact_distance_from_equilibrium`] of a state's contacts.
 fn contact_equilibrium(g: &StateGeometry, f: &[ContactForce]) -> Vec<f64> {
-    let eq = distance_from_equilibrium(&g.grains, &g.contacts, f);
-    g.contacts
-        .iter()
-        .map(|c| match c.j {
-            Body::Grain(j) => eq[c.i].max(eq[j]),
-            Body::Wall(_) => eq[c.i],
-        })
-        .collect()
+    contact_distance_from_equilibrium(&g.grains, &g.contacts, f)
 }
 
 /// Distance from equilibrium of the grains a state's contacts touch (rattler-free grains
@@ -1140,11 +1133,6 @@ fn state_rows(
         })
         .collect()
 }
-
-/// A CDM force-chain segment is drawn grey when its contact's grains are further than this
-/// from equilibrium (|F_i| / <f_n>): 100x the stop tolerance on the mean, 7x the largest a
-/// converged state of the sample leaves (1.4e-4).
-const UNBALANCED_MARK: f64 = 1e-3;
 
 /// Mark the segments whose contact is further than [`UNBALANCED_MARK`] from equilibrium under
 /// `forces` (one segment per contact, in order); how many.

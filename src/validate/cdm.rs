@@ -28,7 +28,7 @@ use crate::forces::cdm::{
 };
 use crate::frame::{Contact, ContactForce, Grain};
 use crate::io::tables::{GrainRow, MachineRow, TruthContactRow, read_csv};
-use crate::mechanics::mean_normal_force;
+use crate::mechanics::{UNBALANCED_MARK, contact_distance_from_equilibrium, mean_normal_force};
 use crate::report::plots::{LineChart, Series, empirical_cdf, line_chart};
 use crate::score::pearson;
 use crate::synth::config::SynthConfig;
@@ -386,6 +386,9 @@ struct Run {
     /// then met the criteria; 0 and false for an ensemble.
     held: usize,
     held_converged: bool,
+    /// Per contact of a single solve, the larger distance from equilibrium of its grains under
+    /// the forces (`equilibrium_cdm` of contacts.csv); empty for an ensemble.
+    unbalance: Vec<f64>,
 }
 
 impl Run {
@@ -398,6 +401,7 @@ impl Run {
             residuals: r.residuals,
             held: r.held.len(),
             held_converged: r.status == CdmStatus::Held,
+            unbalance: Vec::new(),
             forces: r.forces,
         }
     }
@@ -411,6 +415,7 @@ impl Run {
             residuals: e.mean_residuals,
             held: 0,
             held_converged: false,
+            unbalance: Vec::new(),
             forces: e.mean,
         }
     }
@@ -453,7 +458,11 @@ fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
 
 fn solve_run(p: &CdmProblem, seed: &Seed, o: &CdmOptions) -> anyhow::Result<Run> {
     let (r, ms) = timed(|| solve(p, seed, o));
-    Ok(Run::of(r?, ms))
+    let run = Run::of(r?, ms);
+    Ok(Run {
+        unbalance: contact_distance_from_equilibrium(p.grains, p.contacts, &run.forces),
+        ..run
+    })
 }
 
 /// The starts compared against the paper's zero start.
@@ -1930,6 +1939,7 @@ fn contacts_part(
         contacts_rows(case, xs, &curves[k], &r.perturbations[k], md, checks);
     }
     held_table(r, xs, &head, md);
+    marked_table(r, md);
     md.push_str(
         "\nThe paper finds r_n unchanged up to 4-5 % of wrong contacts both ways and a sudden \
          drop beyond 10 %. Compare the rows at random with those by threshold (the breakdown \
@@ -1940,6 +1950,92 @@ fn contacts_part(
          (Fig. 8)\n\n",
     );
     strength_part(ctx, r, md, checks)
+}
+
+/// The default start's solves on one kind and size of wrong network (random trials pooled):
+/// solves converged, the share of the common contacts marked unbalanced, and the mean
+/// normalised fn error of the marked and of the other contacts (NaN where there are none).
+fn marked_errors(runs: &[&Perturbation], truth: &[ContactForce]) -> (usize, f64, f64, f64) {
+    let (mut marked, mut clean) = (Vec::new(), Vec::new());
+    for q in runs {
+        let (pairs, unbalance): (Vec<_>, Vec<f64>) = q
+            .run
+            .forces
+            .iter()
+            .zip(&q.net.origin)
+            .zip(&q.run.unbalance)
+            .filter_map(|((f, o), u)| o.map(|k| ((*f, truth[k]), *u)))
+            .unzip();
+        let (f, t): (Vec<ContactForce>, Vec<ContactForce>) = pairs.into_iter().unzip();
+        for (e, u) in normalised_errors(&f, &t).into_iter().zip(unbalance) {
+            if u > UNBALANCED_MARK {
+                marked.push(e);
+            } else {
+                clean.push(e);
+            }
+        }
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let share = marked.len() as f64 / (marked.len() + clean.len()).max(1) as f64;
+    let converged = runs.iter().map(|q| q.run.converged).sum();
+    (converged, share, mean(&marked), mean(&clean))
+}
+
+/// What the per-contact marks of contacts.csv (`equilibrium_cdm`) say about the default
+/// start's forces on wrong networks.
+fn marked_table(r: &Results, md: &mut String) {
+    let _ = write!(
+        md,
+        "\nContacts the default overlap start's forces leave unbalanced, as `contacts.csv` marks \
+         them (`equilibrium_cdm`, the larger distance from equilibrium of the contact's grains, \
+         above {}; the force-chain maps draw them grey), on the contacts common to the true \
+         network, with the mean normalised fn error of the marked contacts and of the others:\n\n\
+         | kappa | wrong contacts | solves converged | marked | error, marked | error, others |\n\
+         |---|---|---|---|---|---|\n",
+        number(UNBALANCED_MARK)
+    );
+    let kinds = [
+        ("by threshold, -5 %", Wrong::Loosest, -5.0),
+        ("by threshold, -10 %", Wrong::Loosest, -10.0),
+        ("by threshold, +10 %", Wrong::Added, 10.0),
+        ("at random, -1 %", Wrong::Random(0), -1.0),
+        ("at random, -2 %", Wrong::Random(0), -2.0),
+        ("at random, -5 %", Wrong::Random(0), -5.0),
+    ];
+    for (case, perturbations) in r.cases.iter().zip(&r.perturbations) {
+        for (label, wrong, percent) in kinds {
+            let runs: Vec<&Perturbation> = perturbations
+                .iter()
+                .filter(|q| {
+                    q.start == MEASURED_DEFAULT
+                        && q.percent == percent
+                        && std::mem::discriminant(&q.wrong) == std::mem::discriminant(&wrong)
+                })
+                .collect();
+            if runs.is_empty() {
+                continue;
+            }
+            let (converged, share, marked, clean) = marked_errors(&runs, &case.isotropic().truth);
+            let cell = |v: f64| if v.is_nan() { "-".into() } else { number(v) };
+            let _ = writeln!(
+                md,
+                "| {} | {label} | {converged}/{} | {:.1} % | {} | {} |",
+                case.kappa,
+                runs.len(),
+                100.0 * share,
+                cell(marked),
+                cell(clean)
+            );
+        }
+    }
+    md.push_str(
+        "\nA converged solve marks next to nothing (its stop is on the mean distance from \
+         equilibrium, so a grain can still be above the mark). Where grains were held (the table \
+         above), the marks are the held grains' contacts, and their forces are the worse ones; \
+         where the solve stalled, the unbalance has spread over nearly every contact and the \
+         state's `cdm_converged = false` is the verdict. So the marks say where a failed solve \
+         failed, not which forces of the rest to trust.\n",
+    );
 }
 
 /// Grains the default start's solves held on each wrong network (of the case's grains).

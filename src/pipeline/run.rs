@@ -144,6 +144,23 @@ struct CdmState {
     info: CdmInfo,
 }
 
+impl CdmState {
+    /// The ledger's part rows of this state, one per contact (read back by
+    /// [`parts_to_result`]).
+    fn parts(&self) -> Vec<CdmPart> {
+        self.forces
+            .iter()
+            .enumerate()
+            .map(|(c, f)| CdmPart {
+                fn_n: f.fn_,
+                ft_n: f.ft,
+                fn_spread_n: self.spread.as_ref().map(|s| s[c].fn_),
+                ft_spread_n: self.spread.as_ref().map(|s| s[c].ft),
+            })
+            .collect()
+    }
+}
+
 /// CDM per state.
 type CdmForces = Vec<Option<CdmState>>;
 
@@ -807,13 +824,6 @@ fn cdm_states(
 ) -> Result<CdmForces, PipelineError> {
     const STAGE: &str = "cdm";
     const INFO: &str = "cdm_info";
-    let options = e.cdm.options();
-    let material = Material {
-        density_kg_m3: e.density_kg_m3,
-        rod_length_m: e.rod_length_m,
-        mu: e.friction,
-        mu_wall: e.wall_friction,
-    };
     let bar = progress.stage(&e.name, "cdm", geometry.len() as u64);
     let out: Result<Vec<_>, PipelineError> = (0..geometry.len())
         .into_par_iter()
@@ -824,72 +834,77 @@ fn cdm_states(
                 bar.finished(1);
                 return Ok(parts_to_result(parts, info));
             }
-            let g = &geometry[k];
-            let problem = CdmProblem {
-                grains: &g.grains,
-                contacts: &g.contacts,
-                walls: g.walls,
-                stress: WallStress {
-                    sigma_xx_pa: machine[k].sigma_xx_pa,
-                    sigma_yy_pa: machine[k].sigma_yy_pa,
-                },
-                material,
-            };
-            let t0 = Instant::now();
-            let (seed, trust) = warm_start(e, &problem, cem_forces[k].as_deref(), None)
-                .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
-            let result = cdm::solve(&problem, &seed, &options)
-                .map_err(|err| stage_error("cdm")(format!("state {k}: {err}")))?;
-            let spread = match e.cdm.uncertainty_runs {
-                0 => None,
-                runs => Some(uncertainty::force_spread(
-                    e,
-                    &problem,
-                    &options,
-                    runs,
-                    k,
-                    trust.map(|t| t.beta),
-                )?),
-            };
-            let info = CdmInfo {
-                converged: result.status == CdmStatus::Converged,
-                sweeps: result.sweeps,
-                impulse_change: result.residuals.impulse_change,
-                equilibrium_mean: result.residuals.equilibrium_mean,
-                wall_load_error: result.residuals.wall_load_error,
-                seconds: t0.elapsed().as_secs_f64(),
-                overlap_beta: trust.map(|t| t.beta),
-                overlap_kn_n_m: trust.map(|t| t.kn_n_m),
-                held_grains: result
-                    .held
-                    .iter()
-                    .map(|g| g.to_string())
-                    .collect::<Vec<_>>()
-                    .join(" "),
-            };
-            let parts: Vec<CdmPart> = result
-                .forces
-                .iter()
-                .enumerate()
-                .map(|(c, f)| CdmPart {
-                    fn_n: f.fn_,
-                    ft_n: f.ft,
-                    fn_spread_n: spread.as_ref().map(|s| s[c].fn_),
-                    ft_spread_n: spread.as_ref().map(|s| s[c].ft),
-                })
-                .collect();
-            ledger.finish_rows(STAGE, k, &parts)?;
-            ledger.finish_rows(INFO, k, std::slice::from_ref(&info))?;
+            let state = solve_state(e, &geometry[k], &machine[k], cem_forces[k].as_deref(), k)?;
+            ledger.finish_rows(STAGE, k, &state.parts())?;
+            ledger.finish_rows(INFO, k, std::slice::from_ref(&state.info))?;
             bar.finished(1);
-            Ok(Some(CdmState {
-                forces: result.forces,
-                spread,
-                info,
-            }))
+            Ok(Some(state))
         })
         .collect();
     bar.done();
     out
+}
+
+/// CDM on one state from the experiment's start, with its force spread when asked for.
+fn solve_state(
+    e: &Experiment,
+    g: &StateGeometry,
+    machine: &MachineRow,
+    cem: Option<&[ContactForce]>,
+    k: usize,
+) -> Result<CdmState, PipelineError> {
+    let problem = CdmProblem {
+        grains: &g.grains,
+        contacts: &g.contacts,
+        walls: g.walls,
+        stress: WallStress {
+            sigma_xx_pa: machine.sigma_xx_pa,
+            sigma_yy_pa: machine.sigma_yy_pa,
+        },
+        material: Material {
+            density_kg_m3: e.density_kg_m3,
+            rod_length_m: e.rod_length_m,
+            mu: e.friction,
+            mu_wall: e.wall_friction,
+        },
+    };
+    let options = e.cdm.options();
+    let t0 = Instant::now();
+    let failed = |err: cdm::CdmError| stage_error("cdm")(format!("state {k}: {err}"));
+    let (seed, trust) = warm_start(e, &problem, cem, None).map_err(failed)?;
+    let result = cdm::solve(&problem, &seed, &options).map_err(failed)?;
+    let spread = match e.cdm.uncertainty_runs {
+        0 => None,
+        runs => Some(uncertainty::force_spread(
+            e,
+            &problem,
+            &options,
+            runs,
+            k,
+            trust.map(|t| t.beta),
+        )?),
+    };
+    let info = CdmInfo {
+        converged: result.status == CdmStatus::Converged,
+        sweeps: result.sweeps,
+        impulse_change: result.residuals.impulse_change,
+        equilibrium_mean: result.residuals.equilibrium_mean,
+        wall_load_error: result.residuals.wall_load_error,
+        seconds: t0.elapsed().as_secs_f64(),
+        overlap_beta: trust.map(|t| t.beta),
+        overlap_kn_n_m: trust.map(|t| t.kn_n_m),
+        held_grains: result
+            .held
+            .iter()
+            .map(|g| g.to_string())
+            .collect::<Vec<_>>()
+            .join(" "),
+    };
+    Ok(CdmState {
+        forces: result.forces,
+        spread,
+        info,
+    })
 }
 
 /// The CDM start of one state, and what the overlap start trusted (that start only; `beta`

@@ -392,7 +392,7 @@ struct Run {
 }
 
 impl Run {
-    fn of(r: CdmResult, ms: f64) -> Run {
+    fn of(p: &CdmProblem, r: CdmResult, ms: f64) -> Run {
         Run {
             converged: usize::from(r.status == CdmStatus::Converged),
             solves: 1,
@@ -401,7 +401,7 @@ impl Run {
             residuals: r.residuals,
             held: r.held.len(),
             held_converged: r.status == CdmStatus::Held,
-            unbalance: Vec::new(),
+            unbalance: contact_distance_from_equilibrium(p.grains, p.contacts, &r.forces),
             forces: r.forces,
         }
     }
@@ -458,11 +458,7 @@ fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
 
 fn solve_run(p: &CdmProblem, seed: &Seed, o: &CdmOptions) -> anyhow::Result<Run> {
     let (r, ms) = timed(|| solve(p, seed, o));
-    let run = Run::of(r?, ms);
-    Ok(Run {
-        unbalance: contact_distance_from_equilibrium(p.grains, p.contacts, &run.forces),
-        ..run
-    })
+    Ok(Run::of(p, r?, ms))
 }
 
 /// The starts compared against the paper's zero start.
@@ -1994,22 +1990,23 @@ fn marked_table(r: &Results, md: &mut String) {
          |---|---|---|---|---|---|\n",
         number(UNBALANCED_MARK)
     );
+    // (label, at random, signed percentage): by threshold, removed is the loosest first
     let kinds = [
-        ("by threshold, -5 %", Wrong::Loosest, -5.0),
-        ("by threshold, -10 %", Wrong::Loosest, -10.0),
-        ("by threshold, +10 %", Wrong::Added, 10.0),
-        ("at random, -1 %", Wrong::Random(0), -1.0),
-        ("at random, -2 %", Wrong::Random(0), -2.0),
-        ("at random, -5 %", Wrong::Random(0), -5.0),
+        ("by threshold, -5 %", false, -5.0),
+        ("by threshold, -10 %", false, -10.0),
+        ("by threshold, +10 %", false, 10.0),
+        ("at random, -1 %", true, -1.0),
+        ("at random, -2 %", true, -2.0),
+        ("at random, -5 %", true, -5.0),
     ];
     for (case, perturbations) in r.cases.iter().zip(&r.perturbations) {
-        for (label, wrong, percent) in kinds {
+        for (label, random, percent) in kinds {
             let runs: Vec<&Perturbation> = perturbations
                 .iter()
                 .filter(|q| {
                     q.start == MEASURED_DEFAULT
                         && q.percent == percent
-                        && std::mem::discriminant(&q.wrong) == std::mem::discriminant(&wrong)
+                        && matches!(q.wrong, Wrong::Random(_)) == random
                 })
                 .collect();
             if runs.is_empty() {

@@ -732,6 +732,23 @@ mod tests {
         }
     }
 
+    /// A force-chain map of these segments in [`WALLS`], 840 px wide, read back.
+    fn chains_on_white(grains: &[Grain], segments: &[Segment], colour: [u8; 3]) -> image::RgbImage {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("chains.png");
+        let m = ChainMap {
+            title: "state 0, CDM",
+            walls: WALLS,
+            grains,
+            segments,
+            backdrop: None,
+            width_px: 840,
+            colour,
+        };
+        force_chain_map(&p, &m).unwrap();
+        read_png(&p)
+    }
+
     #[test]
     fn chain_map_draws_strong_chains_wide_and_skips_tensile_ones() {
         let grains = [grain(0.05, 0.05), grain(0.07, 0.05), grain(0.15, 0.05)];
@@ -747,19 +764,7 @@ mod tests {
         let segments = branch_segments(&grains, &[c01, c2w], &forces);
         assert_eq!(segments[1].to, c2w.point);
         assert_eq!(c2w.j, Body::Wall(WallSide::Right));
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("chains.png");
-        let m = ChainMap {
-            title: "state 0, CDM",
-            walls: WALLS,
-            grains: &grains,
-            segments: &segments,
-            backdrop: None,
-            width_px: 840,
-            colour: [0, 0, 0],
-        };
-        force_chain_map(&p, &m).unwrap();
-        let img = read_png(&p);
+        let img = chains_on_white(&grains, &segments, [0, 0, 0]);
         // 800 px over 0.2 m: 4000 px/m; the box is 400 px high under the title band.
         assert_eq!(img.dimensions(), (840, 40 + 40 + 400));
         let (map, _) = BoxMap::new(&WALLS, 840);
@@ -793,19 +798,7 @@ mod tests {
         };
         let mut segments = branch_segments(&grains, &contacts, &[f, f]);
         segments[1].marked = true;
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("marked.png");
-        let m = ChainMap {
-            title: "marked",
-            walls: WALLS,
-            grains: &grains,
-            segments: &segments,
-            backdrop: None,
-            width_px: 840,
-            colour: CDM,
-        };
-        force_chain_map(&p, &m).unwrap();
-        let img = read_png(&p);
+        let img = chains_on_white(&grains, &segments, CDM);
         let (map, _) = BoxMap::new(&WALLS, 840);
         let at = |x: f64| {
             let (u, v) = map.px([x, 0.05]);

@@ -774,11 +774,9 @@ fn remove_mean(v: &mut [f64]) {
 struct Cells {
     f: usize,
     h: usize,
-    p: usize,
     n: usize,
     m: usize,
     g: [isize; 2],
-    c0: [f64; 2],
     c1: [f64; 2],
 }
 
@@ -801,18 +799,21 @@ impl Cells {
         Cells {
             f,
             h,
-            p,
             n,
             m: (n - p) / 2,
             g: [c1[0].floor() as isize, c1[1].floor() as isize],
-            c0,
             c1,
         }
     }
 
+    /// The pattern's width in cells.
+    fn p(&self) -> usize {
+        2 * self.h + 1
+    }
+
     /// Shifts searched along each axis.
     fn shifts(&self) -> usize {
-        self.n - self.p + 1
+        self.n - self.p() + 1
     }
 
     /// The template: the reference as it would look rotated by theta, on the target's cells;
@@ -824,8 +825,8 @@ impl Cells {
         theta: f64,
         taper: f64,
     ) -> Option<Template> {
-        let (n, p, h, fi) = (self.n, self.p, self.h, self.f as isize);
-        let (c0, c1, g) = (self.c0, self.c1, self.g);
+        let (n, p, h, fi) = (self.n, self.p(), self.h, self.f as isize);
+        let (c0, c1, g) = (pattern.centre, self.c1, self.g);
         let mut values = vec![0.0f32; n * n];
         let mut mask = vec![0.0f32; n * n];
         let (s, c) = theta.sin_cos();

@@ -1,0 +1,507 @@
+//! The experiment's kinematics: grains tracked from its pictures (detection of the first, then
+//! tracking, resumable through the ledger), or read from a grains.csv or TRACKER `dic_out`
+//! table and checked row by row; and each state's geometry and contact network from them.
+
+use super::{PipelineError, StateGeometry, stage_error};
+use crate::config::{Experiment, Input};
+use crate::contacts::detect_contacts;
+use crate::detect::{self, Region};
+use crate::frame::{Body, Contact, Grain, PixelFrame, Walls};
+use crate::io::IoError;
+use crate::io::experiment::{ExperimentFolder, file_name, list_pictures, natural_cmp};
+use crate::io::image::{check_size, read_picture};
+use crate::io::tables::{GrainRow, MachineRow, read_csv};
+use crate::io::tracker::{read_dic_out as read_dic_file, states_from_dic};
+use crate::pipeline::ledger::Ledger;
+use crate::pipeline::progress::Progress;
+use crate::track::sequence::{self, GrainState, track_sequence_from};
+use crate::track::{GrainPx, Kinematics, Status};
+use rayon::prelude::*;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+/// Grain kinematics of the selected states: tracked from the pictures, or read from a table;
+/// with the seconds detection took (0 when it did not run).
+pub(super) fn experiment_kinematics(
+    e: &Experiment,
+    folder: &ExperimentFolder,
+    states: &[usize],
+    ledger: &Ledger,
+    max_pictures: usize,
+    progress: &Progress,
+) -> Result<(Vec<GrainRow>, f64), PipelineError> {
+    let detect = if states.iter().all(|&s| ledger.is_done(KINEMATICS, s)) {
+        0.0
+    } else if let Input::Pictures = e.input {
+        track_pictures(e, folder, states, ledger, max_pictures, progress)?
+    } else {
+        let rows = match &e.input {
+            Input::GrainsCsv(path) => read_grains_csv(path, states)?,
+            Input::DicOut(dir) => read_dic_out(e, folder, dir, states)?,
+            Input::Pictures => unreachable!("handled above"),
+        };
+        for (k, &s) in states.iter().enumerate() {
+            let of_state: Vec<&GrainRow> = rows.iter().filter(|r| r.state == k).collect();
+            ledger.finish_rows(KINEMATICS, s, &of_state)?;
+        }
+        0.0
+    };
+    let mut rows = Vec::new();
+    for &s in states {
+        rows.extend(ledger.read_rows::<GrainRow>(KINEMATICS, s)?);
+    }
+    Ok((rows, detect))
+}
+
+/// The ledger stage of the grain rows, one part per state.
+pub(super) const KINEMATICS: &str = "kinematics";
+
+fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, PipelineError> {
+    let rows: Vec<GrainRow> = read_csv(path)?;
+    check_grain_rows(path, &rows, states).map_err(stage_error("kinematics"))?;
+    Ok(states
+        .iter()
+        .enumerate()
+        .flat_map(|(k, &s)| {
+            rows.iter()
+                .filter(move |r| r.state == s)
+                .map(move |r| GrainRow {
+                    state: k,
+                    ..r.clone()
+                })
+        })
+        .collect())
+}
+
+/// The tables, plots and index a run writes at its end, beside `config.toml`, `run.log` and
+/// `resume/`.
+const RESULTS: [&str; 6] = [
+    "grains.csv",
+    "contacts.csv",
+    "states.csv",
+    "score.csv",
+    "index.md",
+    "plots",
+];
+
+/// Remove the results of an earlier run from `dir` once a run starting afresh writes its first
+/// (they must not stay beside its own if it then fails or is killed); whether there were any.
+pub(super) fn remove_results(dir: &Path) -> Result<bool, IoError> {
+    let mut any = false;
+    for name in RESULTS {
+        let path = dir.join(name);
+        let removed = if path.is_dir() {
+            std::fs::remove_dir_all(&path)
+        } else if path.exists() {
+            std::fs::remove_file(&path)
+        } else {
+            continue;
+        };
+        removed.map_err(|e| IoError::io(&path, e))?;
+        any = true;
+    }
+    Ok(any)
+}
+
+/// A kinematics table must give every grain a finite place in every selected state: a found
+/// grain (status other than `lost`) finite numbers and a positive radius, and every state the
+/// same grains, each once. The message names the file, the line and the fix.
+fn check_grain_rows(path: &Path, rows: &[GrainRow], states: &[usize]) -> Result<(), String> {
+    let file = path.display();
+    let mut ids: BTreeMap<usize, BTreeSet<usize>> =
+        states.iter().map(|&s| (s, BTreeSet::new())).collect();
+    for (k, r) in rows.iter().enumerate() {
+        let Some(of_state) = ids.get_mut(&r.state) else {
+            continue;
+        };
+        let line = k + 2;
+        if !of_state.insert(r.grain) {
+            return Err(format!(
+                "{file}: line {line}: grain {} has a second row in state {}; keep one row per \
+                 grain and state",
+                r.grain, r.state
+            ));
+        }
+        if r.status == "lost" {
+            continue;
+        }
+        let numbers = [
+            ("x_m", r.x_m),
+            ("y_m", r.y_m),
+            ("radius_m", r.radius_m),
+            ("theta_rad", r.theta_rad),
+            ("dx_m", r.dx_m),
+            ("dy_m", r.dy_m),
+            ("dtheta_rad", r.dtheta_rad),
+        ];
+        if let Some((name, v)) = numbers.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(format!(
+                "{file}: line {line}: grain {} of state {} has {name} = {v}; a found grain needs \
+                 finite numbers (give status `lost` to a grain that was not found)",
+                r.grain, r.state
+            ));
+        }
+        if r.radius_m <= 0.0 {
+            return Err(format!(
+                "{file}: line {line}: grain {} of state {} has radius_m = {}; radii must be \
+                 positive",
+                r.grain, r.state, r.radius_m
+            ));
+        }
+    }
+    if let Some(s) = ids.iter().find_map(|(&s, g)| g.is_empty().then_some(s)) {
+        return Err(format!(
+            "{file}: no row of state {s}; give one row per grain for every state of machine.csv"
+        ));
+    }
+    let mut by_state = ids.iter();
+    let Some((&first, reference)) = by_state.next() else {
+        return Ok(());
+    };
+    for (&s, of_state) in by_state {
+        let missing = reference.symmetric_difference(of_state).next();
+        if let Some(g) = missing {
+            let (has, lacks) = if reference.contains(g) {
+                (first, s)
+            } else {
+                (s, first)
+            };
+            return Err(format!(
+                "{file}: grain {g} has a row in state {has} but none in state {lacks}; list \
+                 every grain in every state (status `lost` where it was not found)"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The files an experiment reads its kinematics from instead of pictures (none for pictures):
+/// the grains_csv, or the dic_out files of a TRACKER folder.
+pub(super) fn kinematics_files(input: &Input) -> Result<Vec<PathBuf>, PipelineError> {
+    Ok(match input {
+        Input::Pictures => Vec::new(),
+        Input::GrainsCsv(path) => vec![path.clone()],
+        Input::DicOut(dir) => dic_out_files(dir)?,
+    })
+}
+
+/// The `dic_out*.txt` files of a folder, in natural order.
+fn dic_out_files(dir: &Path) -> Result<Vec<PathBuf>, PipelineError> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|err| IoError::io(dir, err))?
+        .filter_map(|d| d.ok().map(|d| d.path()))
+        .filter(|p| {
+            let name = file_name(p);
+            name.starts_with("dic_out") && name.ends_with(".txt")
+        })
+        .collect();
+    files.sort_by(|a, b| natural_cmp(&file_name(a), &file_name(b)));
+    Ok(files)
+}
+
+/// Kinematics measured by TRACKER: `dic_out_N.txt` files of `dir` in natural order, one per
+/// state of machine.csv. The picture height (for the physical frame) is read from the first
+/// picture of the experiment's `images/`.
+fn read_dic_out(
+    e: &Experiment,
+    folder: &ExperimentFolder,
+    dir: &Path,
+    states: &[usize],
+) -> Result<Vec<GrainRow>, PipelineError> {
+    let fail = stage_error("kinematics");
+    let files = dic_out_files(dir)?;
+    if files.len() < folder.machine.len() {
+        return Err(fail(format!(
+            "{}: {} dic_out files for {} machine.csv rows; give one per state",
+            dir.display(),
+            files.len(),
+            folder.machine.len()
+        )));
+    }
+    let pictures = list_pictures(&folder.folder.join("images"))?;
+    let first = read_picture(&pictures[0])?;
+    let frame = PixelFrame {
+        pixel_size_m: e.pixel_size_m,
+        height_px: first.height as f64,
+    };
+    let mut kin = Kinematics { states: Vec::new() };
+    for &s in states {
+        let dic = read_dic_file(&files[s])?;
+        kin.states
+            .push(states_from_dic(&dic, e.tracking.lost_below));
+    }
+    let images: Vec<String> = states
+        .iter()
+        .map(|&s| folder.machine[s].image.clone())
+        .collect();
+    Ok(kin.grain_rows(&frame, &images))
+}
+
+/// Detection on the first selected picture, then tracking through the others, each state
+/// finished through the ledger as soon as it is tracked; a resumed run continues after the
+/// states already finished (state 0 finished means detection is not redone). Returns the
+/// seconds detection took (0 when it did not run).
+fn track_pictures(
+    e: &Experiment,
+    folder: &ExperimentFolder,
+    states: &[usize],
+    ledger: &Ledger,
+    max_pictures: usize,
+    progress: &Progress,
+) -> Result<f64, PipelineError> {
+    let paths: Vec<&PathBuf> = states.iter().map(|&s| &folder.pictures[s]).collect();
+    let finished = states
+        .iter()
+        .take_while(|&&s| ledger.is_done(KINEMATICS, s))
+        .count();
+    let mut done = Vec::with_capacity(finished);
+    for &s in &states[..finished] {
+        let rows: Vec<GrainRow> = ledger.read_rows(KINEMATICS, s)?;
+        done.push(rows.iter().map(grain_state_of_row).collect::<Vec<_>>());
+    }
+    let (grains, size, first, detect_seconds) = match done.first() {
+        Some(state0) => {
+            let size = picture_size(paths[0], "tracking")?;
+            let grains = state0
+                .iter()
+                .map(|g| GrainPx {
+                    u: g.u,
+                    v: g.v,
+                    radius: g.radius,
+                })
+                .collect();
+            (grains, size, None, 0.0)
+        }
+        None => {
+            let (grains, first, seconds) = detect_first(e, folder, states, paths[0], progress)?;
+            (grains, (first.width, first.height), Some(first), seconds)
+        }
+    };
+    let frame = PixelFrame {
+        pixel_size_m: e.pixel_size_m,
+        height_px: size.1 as f64,
+    };
+    let params = e.tracking.params(progress.shows_bars());
+    let mut first = first;
+    let load = |k: usize| {
+        let pic = match (k, first.take()) {
+            (0, Some(p)) => p,
+            _ => read_picture(paths[k]).map_err(|err| crate::track::TrackError::Load {
+                index: k,
+                message: err.to_string(),
+            })?,
+        };
+        check_size(paths[k], &pic, size).map_err(|err| crate::track::TrackError::Load {
+            index: k,
+            message: err.to_string(),
+        })?;
+        Ok(pic)
+    };
+    let finish = |k: usize, state: &[GrainState]| {
+        let rows = sequence::state_rows(k, state, &frame, &file_name(paths[k]));
+        ledger
+            .finish_rows(KINEMATICS, states[k], &rows)
+            .map_err(|err| crate::track::TrackError::Load {
+                index: k,
+                message: err.to_string(),
+            })
+    };
+    track_sequence_from(
+        paths.len(),
+        load,
+        &grains,
+        &params,
+        done,
+        max_pictures,
+        finish,
+    )
+    .map_err(|err| stage_error("tracking")(err.to_string()))?;
+    Ok(detect_seconds)
+}
+
+/// A picture's (width, height) from its header, the error naming the stage and the file.
+pub(in crate::pipeline) fn picture_size(
+    path: &Path,
+    stage: &'static str,
+) -> Result<(usize, usize), PipelineError> {
+    image::image_dimensions(path)
+        .map(|(w, h)| (w as usize, h as usize))
+        .map_err(|err| stage_error(stage)(format!("{}: {err}", path.display())))
+}
+
+/// Grain detection on the first picture (inside the walls of its machine row): the grains,
+/// the picture (tracking starts from it) and the seconds it took.
+fn detect_first(
+    e: &Experiment,
+    folder: &ExperimentFolder,
+    states: &[usize],
+    path: &Path,
+    progress: &Progress,
+) -> Result<(Vec<GrainPx>, crate::track::Picture, f64), PipelineError> {
+    let first = read_picture(path)?;
+    let frame = PixelFrame {
+        pixel_size_m: e.pixel_size_m,
+        height_px: first.height as f64,
+    };
+    let region = Region::from_walls(&folder.machine[states[0]].walls(), &frame);
+    let options = e.detection.options(e.pixel_size_m);
+    let bar = progress.stage(&e.name, "detection", 1);
+    let found = detect::detect(&first, Some(&region), &options)
+        .map_err(|err| stage_error("detection")(format!("{}: {err}", path.display())))?;
+    bar.finished(1);
+    let seconds = bar.done().as_secs_f64();
+    let grains = found.grains.iter().map(GrainPx::from).collect();
+    Ok((grains, first, seconds))
+}
+
+/// A finished state's grain, read back from its row (what the tracker needs to continue:
+/// position, rotation and status; the row's numbers round-trip exactly).
+fn grain_state_of_row(r: &GrainRow) -> GrainState {
+    let status = match r.status.as_str() {
+        "ok" => Status::Ok,
+        "rescued" => Status::Rescued,
+        _ => Status::Lost,
+    };
+    let s = r.radius_m / r.radius_px;
+    GrainState {
+        u: r.x_px,
+        v: r.y_px,
+        radius: r.radius_px,
+        theta: r.theta_rad,
+        du: r.dx_m / s,
+        dv: -r.dy_m / s,
+        dtheta: r.dtheta_rad,
+        zncc: r.zncc,
+        zncc_rescue: None,
+        sigma_px: f64::NAN,
+        status,
+    }
+}
+
+/// Per state: the grains found, the machine's walls and the contact network.
+pub(super) fn geometry(
+    e: &Experiment,
+    rows: &[GrainRow],
+    machine: &[MachineRow],
+) -> Result<Vec<StateGeometry>, PipelineError> {
+    let n_grains = rows.iter().map(|r| r.grain + 1).max().unwrap_or(0);
+    let lost = Grain {
+        centre: [f64::NAN, f64::NAN],
+        radius: f64::NAN,
+        theta: f64::NAN,
+    };
+    (0..machine.len())
+        .into_par_iter()
+        .map(|k| {
+            let mut grains = vec![lost; n_grains];
+            for r in rows.iter().filter(|r| r.state == k) {
+                grains[r.grain] = Grain {
+                    centre: [r.x_m, r.y_m],
+                    radius: r.radius_m,
+                    theta: r.theta_rad,
+                };
+            }
+            let walls = machine[k].walls();
+            let contacts = contacts_of_found(&grains, &walls, e)?;
+            Ok(StateGeometry {
+                grains,
+                walls,
+                contacts,
+            })
+        })
+        .collect()
+}
+
+/// Whether a grain has a position in its state (lost grains have none).
+pub(super) fn is_found(g: &Grain) -> bool {
+    g.centre[0].is_finite() && g.centre[1].is_finite() && g.radius.is_finite()
+}
+
+/// Contacts among the grains with a position (lost grains are left out), in stable ids.
+pub(in crate::pipeline) fn contacts_of_found(
+    grains: &[Grain],
+    walls: &Walls,
+    e: &Experiment,
+) -> Result<Vec<Contact>, PipelineError> {
+    let ids: Vec<usize> = (0..grains.len())
+        .filter(|&g| is_found(&grains[g]))
+        .collect();
+    let found: Vec<Grain> = ids.iter().map(|&g| grains[g]).collect();
+    let threshold = e
+        .contacts
+        .gap_threshold
+        .metres(Some(e.pixel_size_m), crate::contacts::mean_radius(&found))
+        .map_err(|err| stage_error("contacts")(err.to_string()))?;
+    Ok(detect_contacts(&found, walls, threshold)
+        .into_iter()
+        .map(|mut c| {
+            c.i = ids[c.i];
+            if let Body::Grain(j) = c.j {
+                c.j = Body::Grain(ids[j]);
+            }
+            c
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(state: usize, grain: usize, x: f64, status: &str) -> GrainRow {
+        GrainRow {
+            state,
+            image: format!("{state}.png"),
+            grain,
+            x_m: x,
+            y_m: 0.0,
+            radius_m: 0.01,
+            theta_rad: 0.0,
+            dx_m: 0.0,
+            dy_m: 0.0,
+            dtheta_rad: 0.0,
+            x_px: 0.0,
+            y_px: 0.0,
+            radius_px: 10.0,
+            zncc: None,
+            status: status.into(),
+        }
+    }
+
+    #[test]
+    fn a_kinematics_table_is_checked_row_by_row() {
+        let path = Path::new("in/grains.csv");
+        let good: Vec<GrainRow> = (0..2)
+            .flat_map(|s| (0..3).map(move |g| row(s, g, g as f64, "ok")))
+            .collect();
+        assert_eq!(check_grain_rows(path, &good, &[0, 1]), Ok(()));
+        // a lost grain may have no place; a state not selected is not read
+        let mut lost = good.clone();
+        lost[4].x_m = f64::NAN;
+        lost[4].status = "lost".into();
+        lost.push(row(7, 0, f64::NAN, "ok"));
+        assert_eq!(check_grain_rows(path, &lost, &[0, 1]), Ok(()));
+        let fails = |rows: &[GrainRow], states: &[usize], words: &[&str]| {
+            let err = check_grain_rows(path, rows, states).unwrap_err();
+            for w in words {
+                assert!(err.contains(w), "{err} lacks {w}");
+            }
+        };
+        let mut nan = good.clone();
+        nan[4].x_m = f64::NAN;
+        fails(
+            &nan,
+            &[0, 1],
+            &["in/grains.csv", "line 6", "x_m = NaN", "lost"],
+        );
+        let mut flat = good.clone();
+        flat[1].radius_m = 0.0;
+        fails(&flat, &[0, 1], &["line 3", "radius_m = 0"]);
+        fails(&good[..5], &[0, 1], &["grain 2", "none in state 1"]);
+        let mut twice = good.clone();
+        twice[5].grain = 1;
+        fails(&twice, &[0, 1], &["line 7", "second row"]);
+        fails(&good, &[0, 1, 2], &["no row of state 2"]);
+        fails(&good, &[3], &["no row of state 3"]);
+    }
+}

@@ -1,0 +1,341 @@
+//! `grainforce run`: one campaign, each experiment through the paper's stages in order.
+//!
+//! pictures -> grains ([`crate::detect`]) -> kinematics ([`crate::track`]) -> contacts
+//! ([`crate::contacts`]) -> CEM ([`crate::forces::cem`]) -> k_n calibration
+//! ([`crate::forces::calibrate`]) -> CDM ([`crate::forces::cdm`], states in parallel) ->
+//! `grains.csv`, `contacts.csv`, `states.csv`, `plots/`, `index.md`.
+//!
+//! Resume: each tracked state and each state's CDM solution are finished through the
+//! [`Ledger`]; a killed run redoes only what it had not finished (tracking, being sequential,
+//! continues after the last state it finished, from that state's positions and references).
+//! CEM and calibration are cheap and deterministic, so they are recomputed from the finished
+//! kinematics. Every table is written atomically. A change of settings or inputs removes the
+//! old results once the new kinematics are in hand (a bad picture loses nothing), so old and
+//! new never sit side by side; detection and tracking are kept when what they read is
+//! unchanged.
+//!
+//! Memory: detection holds one picture, tracking at most the campaign's
+//! `max_pictures_in_flight` ([`crate::track::sequence::track_sequence_from`]).
+//!
+//! Force uncertainty (beyond the paper): with `cdm.uncertainty_runs = K > 0`, each state is
+//! also solved K times on geometries re-drawn within the measurement error (`gap_sigma_px`),
+//! contacts detected again, each member in its own random sweep order
+//! ([`super::uncertainty::force_spread`]); the standard deviation of fn and ft per contact
+//! over those K solutions (converged or not: a state's `cdm_converged` says whether its main
+//! solution is clean) goes to the `fn_spread_n`, `ft_spread_n` columns of `contacts.csv`. A
+//! large spread marks a force that the measured geometry does not determine.
+//! [`super::campaign::run_campaign`] calls [`run_experiment`] once per experiment.
+//!
+//! This file runs the stages in order ([`run_experiment`]) and holds the types they pass on.
+//! The stages' bodies live beside it: `kinematics` (pictures or tables to grains, geometry and
+//! contacts), `forces` (CEM, calibration, CDM) and `outputs` (tables, plots, scores).
+
+mod forces;
+mod kinematics;
+mod outputs;
+
+use crate::config::{Campaign, Experiment, Input, Method};
+use crate::frame::{Contact, ContactForce, Grain, Walls};
+use crate::io::IoError;
+use crate::io::experiment::{ExperimentError, ExperimentFolder};
+use crate::io::image::PictureError;
+use crate::io::tables::{MachineRow, write_csv};
+use crate::pipeline::ledger::{Ledger, LedgerError, Upstream, experiment_fingerprint};
+use crate::pipeline::log::RunLog;
+use crate::pipeline::progress::Progress;
+use crate::pipeline::rims;
+use crate::report::index::{Summary, write_index};
+use crate::report::states::summary;
+pub(super) use forces::warm_start;
+use forces::{cdm_states, cem_with_calibration};
+use kinematics::{KINEMATICS, experiment_kinematics, geometry, kinematics_files, remove_results};
+pub(super) use kinematics::{contacts_of_found, picture_size};
+use outputs::{
+    MapStates, Timing, lost_grains, score_against_truth, state_rows, write_contacts, write_plots,
+};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::time::Instant;
+
+/// Why an experiment failed; each names the file or the stage and what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    #[error(transparent)]
+    Experiment(#[from] ExperimentError),
+    #[error(transparent)]
+    Picture(#[from] PictureError),
+    #[error(transparent)]
+    Ledger(#[from] LedgerError),
+    #[error(transparent)]
+    Io(#[from] IoError),
+    #[error("{stage}: {message}")]
+    Stage {
+        stage: &'static str,
+        message: String,
+    },
+}
+
+pub(super) fn stage_error(stage: &'static str) -> impl Fn(String) -> PipelineError {
+    move |message| PipelineError::Stage { stage, message }
+}
+
+/// The geometry of one state as the force stages see it: the grains found in it (lost grains
+/// have no position and take part in no contact), the walls and the detected contacts.
+struct StateGeometry {
+    grains: Vec<Grain>,
+    walls: Walls,
+    contacts: Vec<Contact>,
+}
+
+/// What the CDM stage finished for one state (one part row per contact, then the info).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct CdmPart {
+    fn_n: f64,
+    ft_n: f64,
+    fn_spread_n: Option<f64>,
+    ft_spread_n: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct CdmInfo {
+    converged: bool,
+    sweeps: usize,
+    impulse_change: f64,
+    equilibrium_mean: f64,
+    wall_load_error: f64,
+    seconds: f64,
+    /// The overlap start's shrinkage and k_n (None for the other starts).
+    #[serde(default)]
+    overlap_beta: Option<f64>,
+    #[serde(default)]
+    overlap_kn_n_m: Option<f64>,
+    /// Grains CDM held in place because no static force set balanced them (ids separated by
+    /// spaces; empty when none).
+    #[serde(default)]
+    held_grains: String,
+}
+
+impl CdmInfo {
+    fn held_count(&self) -> usize {
+        self.held_grains.split_whitespace().count()
+    }
+}
+
+/// What the overlap start found in a state's measured overlaps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct OverlapTrust {
+    /// Shrinkage toward the compatible forces (0) or the overlaps (1).
+    pub beta: f64,
+    /// k_n calibrated from the overlaps on the machine's stress (N/m per rod).
+    pub kn_n_m: f64,
+}
+
+/// CEM forces per state (None where the strain window skips it).
+type CemForces = Vec<Option<Vec<ContactForce>>>;
+/// What CDM gave one state: forces, their spread over re-drawn geometry (when asked for) and the
+/// solver's report.
+#[derive(Debug, Clone)]
+struct CdmState {
+    forces: Vec<ContactForce>,
+    spread: Option<Vec<ContactForce>>,
+    info: CdmInfo,
+}
+
+impl CdmState {
+    /// The ledger's part rows of this state, one per contact (read back by
+    /// [`forces::parts_to_result`]).
+    fn parts(&self) -> Vec<CdmPart> {
+        self.forces
+            .iter()
+            .enumerate()
+            .map(|(c, f)| CdmPart {
+                fn_n: f.fn_,
+                ft_n: f.ft,
+                fn_spread_n: self.spread.as_ref().map(|s| s[c].fn_),
+                ft_spread_n: self.spread.as_ref().map(|s| s[c].ft),
+            })
+            .collect()
+    }
+}
+
+/// CDM per state.
+type CdmForces = Vec<Option<CdmState>>;
+
+/// Forces of both methods, per state, aligned with that state's contacts.
+struct Forces {
+    cem: CemForces,
+    kn: Option<f64>,
+    cdm: CdmForces,
+}
+
+/// Run one experiment into its results folder `dir` (the resolved configuration is already
+/// there, see [`super::campaign::run_campaign`]).
+pub fn run_experiment(
+    campaign: &Campaign,
+    e: &Experiment,
+    dir: &Path,
+    progress: &Progress,
+) -> Result<Summary, PipelineError> {
+    let folder = match e.input {
+        Input::Pictures => ExperimentFolder::open(&e.folder)?,
+        _ => ExperimentFolder::open_without_pictures(&e.folder)?,
+    };
+    let range = e.states.select(folder.machine.len());
+    let states: Vec<usize> = range.clone().collect();
+    if states.is_empty() {
+        return Err(no_states_selected(e, &folder));
+    }
+    let log = RunLog::open(dir)?;
+    let say = |m: String| log.line(&m, Some(progress));
+    say(format!(
+        "{}: {} states from {}",
+        e.name,
+        states.len(),
+        folder.folder.display()
+    ))?;
+    let ledger = open_ledger(campaign, e, &folder, dir)?;
+    if ledger.resumed() > 0 {
+        say(format!(
+            "resuming: {} finished parts kept",
+            ledger.resumed()
+        ))?;
+    }
+    let machine: Vec<MachineRow> = states.iter().map(|&s| folder.machine[s].clone()).collect();
+
+    let n = states.len() as f64;
+    let t0 = Instant::now();
+    let (rows, mut detect) = experiment_kinematics(
+        e,
+        &folder,
+        &states,
+        &ledger,
+        campaign.max_pictures_in_flight,
+        progress,
+    )?;
+    let rows = match e.input {
+        Input::Pictures if e.detection.average_pictures > 1 => {
+            let t = Instant::now();
+            let (rows, c) = rims::average_rims(e, &folder, &states, &ledger, rows)?;
+            detect += t.elapsed().as_secs_f64();
+            say(rims::summary(&c, e.detection.average_pictures))?;
+            rows
+        }
+        _ => rows,
+    };
+    // The earlier results stay until this run has kinematics of its own (a bad picture
+    // loses nothing); from here on they would sit beside results they do not belong with.
+    if ledger.afresh() && remove_results(dir)? {
+        say("results of a run with other inputs or settings removed".into())?;
+    }
+    write_csv(&dir.join("grains.csv"), &rows)?;
+    let track = (t0.elapsed().as_secs_f64() - detect) / n;
+    let lost = rows.iter().filter(|r| r.status == "lost").count();
+    say(format!(
+        "kinematics: {} grain rows, {lost} lost, detection {detect:.2} s, tracking {:.2} s",
+        rows.len(),
+        track * n
+    ))?;
+
+    let t0 = Instant::now();
+    let geometry = geometry(e, &rows, &machine)?;
+    let contacts = t0.elapsed().as_secs_f64() / n;
+    let found: usize = geometry.iter().map(|g| g.contacts.len()).sum();
+    say(format!("contacts: {found} over {} states", states.len()))?;
+
+    let t0 = Instant::now();
+    let (cem_forces, kn) = if e.runs(Method::Cem) {
+        cem_with_calibration(e, &geometry, &machine)?
+    } else {
+        (vec![None; states.len()], None)
+    };
+    let cem = t0.elapsed().as_secs_f64() / n;
+    if let Some(k) = kn {
+        say(format!("cem: k_n = {k:.4e} N/m"))?;
+    }
+
+    let cdm_forces = if e.runs(Method::Cdm) {
+        cdm_states(e, &geometry, &machine, &cem_forces, &ledger, progress)?
+    } else {
+        vec![None; states.len()]
+    };
+    if e.runs(Method::Cdm) {
+        for line in cdm_log_lines(&cdm_forces) {
+            say(line)?;
+        }
+    }
+    let forces = Forces {
+        cem: cem_forces,
+        kn,
+        cdm: cdm_forces,
+    };
+
+    write_contacts(dir, &geometry, &forces)?;
+    let timing = Timing {
+        detect,
+        track,
+        contacts,
+        cem,
+    };
+    let state_rows = state_rows(e, &rows, &machine, &geometry, &forces, timing);
+    write_csv(&dir.join("states.csv"), &state_rows)?;
+    let maps = MapStates::of(e, &folder, range);
+    let plots = write_plots(e, dir, &maps, &rows, &state_rows, &geometry, &forces)?;
+    let n_grains = geometry.first().map_or(0, |g| g.grains.len());
+    let mut summary = summary(&e.name, &state_rows, n_grains, lost_grains(&rows), plots);
+    if folder.folder.join("truth/contacts.csv").is_file() {
+        score_against_truth(&folder.folder.join("truth"), dir, &state_rows, &mut summary)?;
+    }
+    write_index(dir, &summary)?;
+    say(summary.line())?;
+    Ok(summary)
+}
+
+/// The error for a `states` selection that holds none of the experiment's states.
+fn no_states_selected(e: &Experiment, folder: &ExperimentFolder) -> PipelineError {
+    stage_error("states")(format!(
+        "the states selected (first = {}, last = {}) hold none of the {} states (0 to {}) \
+         of {}; widen `states`",
+        e.states.first,
+        e.states.last.map_or("the end".into(), |l| l.to_string()),
+        folder.machine.len(),
+        folder.machine.len().saturating_sub(1),
+        folder.folder.display()
+    ))
+}
+
+/// The experiment's resume ledger: keyed by all its settings and inputs, keeping detection and
+/// tracking when only what they do not read changed.
+fn open_ledger(
+    campaign: &Campaign,
+    e: &Experiment,
+    folder: &ExperimentFolder,
+    dir: &Path,
+) -> Result<Ledger, PipelineError> {
+    let inputs = kinematics_files(&e.input)?;
+    let upstream = experiment_fingerprint(&Campaign::kinematics_toml(e), folder, &inputs)?;
+    let all = experiment_fingerprint(&campaign.resolved_toml(e), folder, &inputs)?;
+    let upstream = Upstream {
+        fingerprint: &upstream,
+        stages: &[rims::RIMS, KINEMATICS],
+    };
+    Ok(Ledger::open_keeping(dir, &all, Some(upstream))?)
+}
+
+/// What run.log says of CDM: how many states did not converge, and each state's held grains.
+fn cdm_log_lines(cdm: &[Option<CdmState>]) -> Vec<String> {
+    let unconverged = cdm.iter().flatten().filter(|c| !c.info.converged).count();
+    let mut lines = vec![format!(
+        "cdm: {unconverged} states not converged (see states.csv)"
+    )];
+    for (k, c) in cdm.iter().enumerate() {
+        if let Some(c) = c.as_ref().filter(|c| !c.info.held_grains.is_empty()) {
+            lines.push(format!(
+                "cdm: state {k}: grains {} held in place: no static force set balanced them on \
+                 the detected network (a missed contact or a mechanism there); the other grains \
+                 are balanced around them",
+                c.info.held_grains
+            ));
+        }
+    }
+    lines
+}

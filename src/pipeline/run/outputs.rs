@@ -1,0 +1,513 @@
+//! The experiment's outputs: `contacts.csv` (with the per-contact marks of unbalanced forces),
+//! `states.csv`, the plots (force chains, stresses) and `index.md`, and the scores against a
+//! synthetic experiment's truth when there is one.
+
+use super::kinematics::is_found;
+use super::{Forces, PipelineError, StateGeometry, stage_error};
+use crate::config::{self, Experiment, Input};
+use crate::frame::{Body, Contact, ContactForce, Grain, PixelFrame};
+use crate::io::IoError;
+use crate::io::experiment::ExperimentFolder;
+use crate::io::tables::{ContactRow, GrainRow, MachineRow, write_csv};
+use crate::mechanics::network::{NetworkStats, network_stats};
+use crate::mechanics::{
+    UNBALANCED_MARK, contact_distance_from_equilibrium, distance_from_equilibrium, weber_stress,
+};
+use crate::report::index::{PlotEntry, Summary};
+use crate::report::plots;
+use crate::report::states::{StateRow, stress_plot};
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+pub(super) fn write_contacts(
+    dir: &Path,
+    geometry: &[StateGeometry],
+    forces: &Forces,
+) -> Result<(), PipelineError> {
+    let mut rows = Vec::new();
+    for (k, g) in geometry.iter().enumerate() {
+        let cem = forces.cem[k].as_ref();
+        let cdm = forces.cdm[k].as_ref();
+        let cem_eq = cem.map(|f| contact_equilibrium(g, f));
+        let cdm_eq = cdm.map(|s| contact_equilibrium(g, &s.forces));
+        for (c_idx, c) in g.contacts.iter().enumerate() {
+            let mut row =
+                ContactRow::new(k, c, cem.map(|f| f[c_idx]), cdm.map(|s| s.forces[c_idx]));
+            if let Some(spread) = cdm.and_then(|s| s.spread.as_ref()) {
+                row.fn_spread_n = Some(spread[c_idx].fn_);
+                row.ft_spread_n = Some(spread[c_idx].ft);
+            }
+            row.equilibrium_cem = cem_eq.as_ref().map(|e| e[c_idx]);
+            row.equilibrium_cdm = cdm_eq.as_ref().map(|e| e[c_idx]);
+            rows.push(row);
+        }
+    }
+    Ok(write_csv(&dir.join("contacts.csv"), &rows)?)
+}
+
+/// Mean and max of the finite values (NaN when there are none).
+fn mean_max(values: &[f64]) -> (f64, f64) {
+    let v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    (mean, v.iter().copied().fold(f64::NEG_INFINITY, f64::max))
+}
+
+/// [`contact_distance_from_equilibrium`] of a state's contacts.
+fn contact_equilibrium(g: &StateGeometry, f: &[ContactForce]) -> Vec<f64> {
+    contact_distance_from_equilibrium(&g.grains, &g.contacts, f)
+}
+
+/// Distance from equilibrium of the grains a state's contacts touch (rattler-free grains
+/// with no contact and lost grains are left out).
+fn equilibrium(g: &StateGeometry, f: &[ContactForce]) -> Vec<f64> {
+    let mut touched = vec![false; g.grains.len()];
+    for c in &g.contacts {
+        touched[c.i] = true;
+        if let Body::Grain(j) = c.j {
+            touched[j] = true;
+        }
+    }
+    distance_from_equilibrium(&g.grains, &g.contacts, f)
+        .into_iter()
+        .zip(touched)
+        .filter_map(|(d, t)| t.then_some(d))
+        .collect()
+}
+
+/// Network statistics over the found grains of a state; a contact is active where CDM gives
+/// it a load, or, without CDM, wherever it was detected.
+pub(super) fn network(g: &StateGeometry, cdm: Option<&[ContactForce]>) -> NetworkStats {
+    let found: Vec<usize> = (0..g.grains.len())
+        .filter(|&i| is_found(&g.grains[i]))
+        .collect();
+    let mut local = vec![usize::MAX; g.grains.len()];
+    for (n, &i) in found.iter().enumerate() {
+        local[i] = n;
+    }
+    let grains: Vec<Grain> = found.iter().map(|&i| g.grains[i]).collect();
+    let contacts: Vec<Contact> = g
+        .contacts
+        .iter()
+        .map(|c| Contact {
+            i: local[c.i],
+            j: match c.j {
+                Body::Grain(j) => Body::Grain(local[j]),
+                w => w,
+            },
+            ..*c
+        })
+        .collect();
+    let active: Vec<bool> = match cdm {
+        Some(f) => f.iter().map(|f| f.fn_ > 0.0).collect(),
+        None => vec![true; contacts.len()],
+    };
+    network_stats(&grains, &contacts, &active, &g.walls)
+}
+
+/// Wall time per state and stage (s).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Timing {
+    /// Detection runs once, on the first state.
+    pub(super) detect: f64,
+    pub(super) track: f64,
+    pub(super) contacts: f64,
+    pub(super) cem: f64,
+}
+
+pub(super) fn state_rows(
+    e: &Experiment,
+    rows: &[GrainRow],
+    machine: &[MachineRow],
+    geometry: &[StateGeometry],
+    forces: &Forces,
+    timing: Timing,
+) -> Vec<StateRow> {
+    let weber = |g: &StateGeometry, f: &[ContactForce]| {
+        weber_stress(&g.grains, &g.contacts, f, &g.walls, e.rod_length_m)
+    };
+    let h0 = machine[0].y_top_m - machine[0].y_bottom_m;
+    geometry
+        .iter()
+        .enumerate()
+        .map(|(k, g)| {
+            let cem = forces.cem[k].as_deref();
+            let cdm = forces.cdm[k].as_ref();
+            let net = network(g, cdm.map(|s| s.forces.as_slice()));
+            let cem_s = cem.map(|f| weber(g, f));
+            let cdm_s = cdm.map(|s| weber(g, &s.forces));
+            let cem_eq = cem.map(|f| mean_max(&equilibrium(g, f)));
+            let cdm_eq = cdm.map(|s| mean_max(&equilibrium(g, &s.forces)));
+            let m = &machine[k];
+            StateRow {
+                state: k,
+                image: m.image.clone(),
+                time_s: m.time_s,
+                strain_yy: (h0 - (m.y_top_m - m.y_bottom_m)) / h0,
+                grains: net.grains,
+                lost_grains: rows
+                    .iter()
+                    .filter(|r| r.state == k && r.status == "lost")
+                    .count(),
+                contacts: g.contacts.len(),
+                z: net.z,
+                rattler_fraction: net.rattler_fraction(),
+                h: net.h_eq3 as f64,
+                phi: net.phi,
+                sigma_xx_machine_pa: m.sigma_xx_pa,
+                sigma_yy_machine_pa: m.sigma_yy_pa,
+                sigma_xx_cem_pa: cem_s.map(|s| s[0][0]),
+                sigma_yy_cem_pa: cem_s.map(|s| s[1][1]),
+                sigma_xx_cdm_pa: cdm_s.map(|s| s[0][0]),
+                sigma_yy_cdm_pa: cdm_s.map(|s| s[1][1]),
+                kn_n_m: cem.and(forces.kn),
+                cdm_sweeps: cdm.map(|s| s.info.sweeps),
+                cdm_impulse_change: cdm.map(|s| s.info.impulse_change),
+                cdm_load_error: cdm.map(|s| s.info.wall_load_error),
+                cdm_converged: cdm.map(|s| s.info.converged),
+                cdm_overlap_beta: cdm.and_then(|s| s.info.overlap_beta),
+                cdm_overlap_kn_n_m: cdm.and_then(|s| s.info.overlap_kn_n_m),
+                cdm_held_grains: cdm.map(|s| s.info.held_count()),
+                equilibrium_mean_cem: cem_eq.map(|m| m.0),
+                equilibrium_max_cem: cem_eq.map(|m| m.1),
+                equilibrium_mean_cdm: cdm_eq.map(|m| m.0),
+                equilibrium_max_cdm: cdm_eq.map(|m| m.1),
+                seconds_detect: if k == 0 { timing.detect } else { 0.0 },
+                seconds_track: timing.track,
+                seconds_contacts: timing.contacts,
+                seconds_cem: timing.cem,
+                seconds_cdm: cdm.map_or(0.0, |s| s.info.seconds),
+            }
+        })
+        .collect()
+}
+
+/// Mark the segments whose contact is further than [`UNBALANCED_MARK`] from equilibrium under
+/// `forces` (one segment per contact, in order); how many.
+fn mark_unbalanced(
+    g: &StateGeometry,
+    forces: &[ContactForce],
+    segments: &mut [plots::Segment],
+) -> usize {
+    let eq = contact_equilibrium(g, forces);
+    for (s, e) in segments.iter_mut().zip(&eq) {
+        s.marked = *e > UNBALANCED_MARK;
+    }
+    segments.iter().filter(|s| s.marked).count()
+}
+
+/// Title and caption of a state's force-chain map for method `name`. Given the CDM forces
+/// of the map and whether the state converged, it greys the contacts they leave unbalanced
+/// and says when the state is not a static solution.
+fn chain_labels(
+    experiment: &str,
+    name: &str,
+    k: usize,
+    g: &StateGeometry,
+    cdm: Option<(&[ContactForce], bool)>,
+    segments: &mut [plots::Segment],
+) -> (String, String) {
+    let mut title = format!("{experiment} {name} normal forces, state {k}");
+    let mut caption = format!("Force chains ({name}), state {k}: line width proportional to fn");
+    let Some((forces, converged)) = cdm else {
+        return (title, caption);
+    };
+    let marked = mark_unbalanced(g, forces, segments);
+    if !converged {
+        title += ": NOT a static solution";
+    }
+    if marked > 0 {
+        caption += &format!(
+            "; grey: the {marked} of {} contacts whose grains the forces leave more than \
+             {UNBALANCED_MARK:e} <fn> out of balance",
+            segments.len()
+        );
+    }
+    (title, caption)
+}
+
+/// The forces of each method that ran at state k, with its name and map colour.
+fn method_forces(forces: &Forces, k: usize) -> Vec<(&'static str, [u8; 3], &[ContactForce])> {
+    let mut out = Vec::new();
+    if let Some(f) = &forces.cem[k] {
+        out.push(("cem", plots::CEM, f.as_slice()));
+    }
+    if let Some(s) = &forces.cdm[k] {
+        out.push(("cdm", plots::CDM, s.forces.as_slice()));
+    }
+    out
+}
+
+/// The states that get a force-chain map and a displacement field, and the picture of each
+/// state when the maps are drawn over the pictures (empty: on white).
+pub(super) struct MapStates {
+    states: Vec<usize>,
+    pictures: Vec<PathBuf>,
+}
+
+impl MapStates {
+    /// The report's map states within the selected `range` (as indices into it), with their
+    /// pictures when the maps are drawn over them.
+    pub(super) fn of(
+        e: &Experiment,
+        folder: &ExperimentFolder,
+        range: std::ops::Range<usize>,
+    ) -> Self {
+        let pictures = match (e.report.background, &e.input) {
+            (config::Background::Picture, Input::Pictures) => {
+                folder.pictures[range.clone()].to_vec()
+            }
+            _ => Vec::new(),
+        };
+        let states = e.report.map_states_in(range.clone());
+        MapStates {
+            states: states.into_iter().map(|s| s - range.start).collect(),
+            pictures,
+        }
+    }
+}
+
+/// How many grains were lost in at least one state.
+pub(super) fn lost_grains(rows: &[GrainRow]) -> usize {
+    let lost: BTreeSet<usize> = rows
+        .iter()
+        .filter(|r| r.status == "lost")
+        .map(|r| r.grain)
+        .collect();
+    lost.len()
+}
+
+/// The picture of state k, lightened under the chains, when the maps are drawn over it.
+fn backdrop_picture(maps: &MapStates, k: usize) -> Result<Option<image::GrayImage>, PipelineError> {
+    let Some(path) = maps.pictures.get(k) else {
+        return Ok(None);
+    };
+    let picture = image::ImageReader::open(path)
+        .and_then(|r| r.with_guessed_format())
+        .map_err(|err| IoError::io(path, err))?
+        .decode()
+        .map_err(|err| stage_error("plots")(format!("{}: {err}", path.display())))?;
+    Ok(Some(picture.to_luma8()))
+}
+
+/// Force-chain maps and displacement fields of the map states, the stress evolution and the
+/// equilibrium CDF of the last state.
+pub(super) fn write_plots(
+    e: &Experiment,
+    dir: &Path,
+    maps: &MapStates,
+    rows: &[GrainRow],
+    states: &[StateRow],
+    geometry: &[StateGeometry],
+    forces: &Forces,
+) -> Result<Vec<PlotEntry>, PipelineError> {
+    let plots_dir = dir.join("plots");
+    let report_err = |err: crate::report::ReportError| stage_error("plots")(err.to_string());
+    let mut entries = Vec::new();
+    let mut add = |file: String, caption: String| {
+        entries.push(PlotEntry {
+            file: format!("plots/{file}"),
+            caption,
+        })
+    };
+    for &k in &maps.states {
+        let g = &geometry[k];
+        let picture = backdrop_picture(maps, k)?;
+        let backdrop = picture.as_ref().map(|p| plots::Backdrop {
+            picture: p,
+            frame: PixelFrame {
+                pixel_size_m: e.pixel_size_m,
+                height_px: p.height() as f64,
+            },
+        });
+        for (name, colour, f) in method_forces(forces, k) {
+            let mut segments = plots::branch_segments(&g.grains, &g.contacts, f);
+            let file = format!("force_chains_{name}_state{k:04}.png");
+            let cdm = forces.cdm[k]
+                .as_ref()
+                .filter(|_| name == "cdm")
+                .map(|s| (s.forces.as_slice(), s.info.converged));
+            let (title, caption) = chain_labels(&e.name, name, k, g, cdm, &mut segments);
+            let map = plots::ChainMap {
+                title: &title,
+                walls: g.walls,
+                grains: &g.grains,
+                segments: &segments,
+                backdrop,
+                width_px: 900,
+                colour,
+            };
+            plots::force_chain_map(&plots_dir.join(&file), &map).map_err(report_err)?;
+            add(file, caption);
+        }
+        let field: Vec<plots::FieldGrain> = rows
+            .iter()
+            .filter(|r| r.state == k)
+            .map(|r| plots::FieldGrain {
+                centre: [r.x_m, r.y_m],
+                radius: r.radius_m,
+                displacement: [r.dx_m, r.dy_m],
+                rotation: r.dtheta_rad,
+            })
+            .collect();
+        let file = format!("displacements_state{k:04}.png");
+        let title = format!("{} grain increments, state {k}", e.name);
+        let f = plots::Field {
+            title: &title,
+            walls: g.walls,
+            grains: &field,
+            width_px: 900,
+        };
+        plots::displacement_field(&plots_dir.join(&file), &f).map_err(report_err)?;
+        add(
+            file,
+            format!("Displacement (arrows) and rotation (colour) increments, state {k}"),
+        );
+    }
+    stress_plot(&plots_dir.join("stress_evolution.png"), states).map_err(report_err)?;
+    add(
+        "stress_evolution.png".into(),
+        "Machine stresses against the Weber stresses of the inferred forces".into(),
+    );
+    let last = geometry.len() - 1;
+    let eq: Vec<(&str, [u8; 3], Vec<f64>)> = method_forces(forces, last)
+        .into_iter()
+        .map(|(m, c, f)| (m, c, equilibrium(&geometry[last], f)))
+        .collect();
+    let values: Vec<plots::MethodValues> = eq
+        .iter()
+        .map(|(method, colour, values)| plots::MethodValues {
+            method,
+            colour: *colour,
+            values,
+        })
+        .collect();
+    plots::equilibrium_cdf(&plots_dir.join("equilibrium_cdf.png"), &values).map_err(report_err)?;
+    add(
+        "equilibrium_cdf.png".into(),
+        format!("CDF of the distance from equilibrium |F_i|/<f_n>, state {last}"),
+    );
+    Ok(entries)
+}
+
+/// A synthetic experiment (its `truth/` beside `images/`) is scored against its truth:
+/// `score.csv`, the Pearson r plot (paper Figs. 2-5) and the r columns of the summary. The
+/// truth's states are the pictures', so this runs when the states selected start at 0.
+pub(super) fn score_against_truth(
+    truth: &Path,
+    dir: &Path,
+    states: &[StateRow],
+    summary: &mut Summary,
+) -> Result<(), PipelineError> {
+    let scored =
+        crate::score::score(dir, truth).map_err(|err| stage_error("score")(err.to_string()))?;
+    let strain: Vec<f64> = states.iter().map(|s| s.strain_yy).collect();
+    let per_state = |method: &str, f: fn(&crate::score::StateScore) -> Option<f64>| -> Vec<f64> {
+        let mut v = vec![f64::NAN; states.len()];
+        let n = v.len();
+        for r in scored
+            .rows
+            .iter()
+            .filter(|r| r.method == method && r.state < n)
+        {
+            v[r.state] = f(r).unwrap_or(f64::NAN);
+        }
+        v
+    };
+    let series: Vec<_> = [("cem", plots::CEM), ("cdm", plots::CDM)]
+        .into_iter()
+        .filter(|(m, _)| scored.methods.iter().any(|s| s.method == *m))
+        .map(|(m, c)| (m, c, [per_state(m, |r| r.r_fn), per_state(m, |r| r.r_ft)]))
+        .collect();
+    let methods: Vec<plots::MethodPearson> = series
+        .iter()
+        .map(|(method, colour, [r_fn, r_ft])| plots::MethodPearson {
+            method,
+            colour: *colour,
+            r_fn,
+            r_ft,
+        })
+        .collect();
+    plots::pearson_evolution(&dir.join("plots/pearson.png"), &strain, &methods)
+        .map_err(|err| stage_error("plots")(err.to_string()))?;
+    summary.plots.push(PlotEntry {
+        file: "plots/pearson.png".into(),
+        caption: "Pearson r of the inferred fn (solid) and ft (dashed) against the truth".into(),
+    });
+    for m in &mut summary.methods {
+        if let Some(s) = scored
+            .methods
+            .iter()
+            .find(|s| s.method.eq_ignore_ascii_case(&m.method))
+        {
+            m.pearson_fn = s.r_fn;
+            m.pearson_ft = s.r_ft;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::{WallSide, Walls};
+
+    #[test]
+    fn a_contact_is_marked_by_the_unbalance_of_its_grains() {
+        // three disks in a row squeezed between the left and right walls
+        let grains: Vec<Grain> = [1.0, 3.0, 5.0]
+            .iter()
+            .map(|&x| Grain {
+                centre: [x, 2.0],
+                radius: 1.0,
+                theta: 0.0,
+            })
+            .collect();
+        let walls = Walls {
+            x_left: 0.0,
+            x_right: 6.0,
+            y_bottom: 0.0,
+            y_top: 4.0,
+        };
+        let contacts = vec![
+            Contact::with_wall(0, &grains[0], WallSide::Left, &walls),
+            Contact::between_grains(0, &grains[0], 1, &grains[1]),
+            Contact::between_grains(1, &grains[1], 2, &grains[2]),
+            Contact::with_wall(2, &grains[2], WallSide::Right, &walls),
+        ];
+        let g = StateGeometry {
+            grains,
+            walls,
+            contacts,
+        };
+        let mut f = vec![ContactForce { fn_: 5.0, ft: 0.0 }; 4];
+        assert!(contact_equilibrium(&g, &f).iter().all(|&e| e < 1e-12));
+        // the middle contact carries nothing: grains 1 and 2 are out of balance, grain 0 is not
+        f[2].fn_ = 0.0;
+        let eq = contact_equilibrium(&g, &f);
+        assert!(eq[0] < 1e-12, "{eq:?}");
+        // |F| = 5 on each, <f_n> = 5 over the contacts that carry load
+        for e in &eq[1..] {
+            assert!((e - 1.0).abs() < 1e-9, "{eq:?}");
+        }
+        // a CDM force-chain map greys them and says the state is not a static solution
+        let mut segments = plots::branch_segments(&g.grains, &g.contacts, &f);
+        let (title, caption) = chain_labels("t", "cdm", 3, &g, Some((&f, false)), &mut segments);
+        assert_eq!(title, "t cdm normal forces, state 3: NOT a static solution");
+        assert!(caption.contains("grey: the 3 of 4 contacts"), "{caption}");
+        let marked: Vec<bool> = segments.iter().map(|s| s.marked).collect();
+        assert_eq!(marked, [false, true, true, true]);
+        // balanced forces of a converged state: nothing to say
+        let balanced = [ContactForce { fn_: 5.0, ft: 0.0 }; 4];
+        let mut segments = plots::branch_segments(&g.grains, &g.contacts, &balanced);
+        let (title, caption) =
+            chain_labels("t", "cdm", 3, &g, Some((&balanced, true)), &mut segments);
+        assert!(
+            !title.contains("NOT") && !caption.contains("grey"),
+            "{title} {caption}"
+        );
+        assert!(segments.iter().all(|s| !s.marked));
+    }
+}

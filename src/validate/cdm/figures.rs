@@ -350,7 +350,7 @@ pub(super) fn perturbation_figure(
     )
 }
 
-/// fn / <fn> of the added contacts of a perturbation (and of the original ones, for scale).
+/// fn / `<fn>` of the added contacts of a perturbation (and of the original ones, for scale).
 pub(super) fn added_strength(p: &Perturbation) -> (Vec<f64>, Vec<f64>) {
     let mean = mean_normal_force(&p.run.forces);
     let (mut added, mut kept) = (Vec::new(), Vec::new());

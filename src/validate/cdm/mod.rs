@@ -90,8 +90,8 @@ struct Plan {
     repeats: usize,
     /// CDM settings of the section: the defaults with a sweep cap that fits its budget, the
     /// paper's Coulomb flow rule and no held grains (the starts are compared under the paper's
-    /// solver; the rows of [`runs::Start::ZeroAssociated`] use grainforce's default associated flow,
-    /// those of the default overlap start its associated flow and held grains).
+    /// solver; the rows of [`runs::Start::ZeroAssociated`] use grainforce's default associated
+    /// flow, those of the default overlap start its associated flow and held grains).
     options: CdmOptions,
 }
 

@@ -1,6 +1,7 @@
 //! The experiment's outputs: `contacts.csv` (with the per-contact marks of unbalanced forces),
-//! `states.csv`, the plots (force chains, stresses) and `index.md`, and the scores against a
-//! synthetic experiment's truth when there is one.
+//! the rows of `states.csv`, the plots (force chains, stresses) and their entries in the
+//! summary that `index.md` is written from, and the scores against a synthetic experiment's
+//! truth when there is one.
 
 use super::kinematics::is_found;
 use super::{Forces, PipelineError, StateGeometry, stage_error};

@@ -495,7 +495,7 @@ fn narrow_rays(opts: &DetectOptions) -> RayParams {
 /// radius whose rim cannot be refined are dropped (necks and pores of the coarse mask) unless
 /// their refined neighbours box a grain in there ([`boxed`]); larger ones are kept, flagged
 /// `unrefined`. Refinement rounds: the first
-/// against the coarse neighbours (wide band, wide clearance), then [`NARROW_ROUNDS`] against
+/// against the coarse neighbours (wide band, wide clearance), then `NARROW_ROUNDS` against
 /// the refined ones (narrow band, 1 px clearance), which free the rays near contacts.
 pub fn detect(
     pic: &Picture,

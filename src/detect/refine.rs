@@ -436,7 +436,7 @@ fn robust_fit(pts: &[EdgePt], init: Disk, min_points: usize) -> Option<(Disk, us
 }
 
 /// Refine a grain's rim from the estimate `guess`: a wide pass seeding a consensus circle,
-/// then [`polish`] about its result with half that band. `others` are the neighbouring grains
+/// then `polish` about its result with half that band. `others` are the neighbouring grains
 /// (their rims block rays). None if the rim shows too few clean edge points.
 pub fn refine(
     pic: &Picture,

@@ -34,7 +34,7 @@
 //!   grains' pass then sums, for each grain, its pairs' forces in the order of the other
 //!   grain's id (branch-free: an open pair carries zeros), adds its walls' and integrates.
 //! - The sums that steer the run (the walls' loads the servos read, the unbalanced force the
-//!   stop rule reads) are added up in id order by [`ordered_sums`], in the leaves a parallel
+//!   stop rule reads) are added up in id order by `ordered_sums`, in the leaves a parallel
 //!   split by id would make, whatever the thread count and the internal order.
 //!
 //! Positions and velocities are double-buffered (read the step's state, write the next); both

@@ -4,7 +4,7 @@
 //! `grainforce synth SYNTH.toml --out DIR` ([`run`]): place the disks ([`packing`]), compress
 //! them isotropically to a static state ([`protocols::isotropic`]), fix the camera on it, then
 //! load (biaxial or oedometric, [`protocols::Loading`]) and record a snapshot every strain
-//! increment ([`snapshot`]): `machine.csv`, `truth/grains.csv`, `truth/contacts.csv`,
+//! increment ([`mod@snapshot`]): `machine.csv`, `truth/grains.csv`, `truth/contacts.csv`,
 //! `truth/states.csv`, with a checkpoint after each so an interrupted run resumes where it
 //! stopped.
 

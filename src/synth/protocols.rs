@@ -51,7 +51,7 @@ pub fn wall_stress_error(dem: &Dem, stats: &StepStats, p: f64) -> f64 {
 
 /// Compress with four servo walls to the isotropic p_2D, then relax until the unbalanced-force
 /// ratios and the wall stress errors are below the configured targets. `progress` sees the
-/// state of every check (every [`CHECK_EVERY`] steps).
+/// state of every check (every `CHECK_EVERY` steps).
 pub fn isotropic(
     dem: &mut Dem,
     cfg: &SynthConfig,

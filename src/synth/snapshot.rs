@@ -116,7 +116,7 @@ pub struct Recorder {
     pub theta0: Vec<f64>,
     /// The previous snapshot's grains (theta since state 0), for the increments.
     pub previous: Vec<Grain>,
-    /// Byte lengths of [`TABLES`] after the last snapshot.
+    /// Byte lengths of `TABLES` after the last snapshot.
     pub lengths: [u64; 4],
 }
 

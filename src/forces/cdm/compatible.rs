@@ -13,7 +13,7 @@
 //! energy metric). Pi is convex and once differentiable, so a semismooth Newton method with a
 //! backtracking line search converges: each step solves the tangent network (stuck contacts
 //! full stiffness, sliding ones the stiffness along their cone edge, open ones none) exactly,
-//! by sparse Cholesky on a pattern factorised once ([`super::tangent`]), started from the
+//! by sparse Cholesky on a pattern factorised once (`super::tangent`), started from the
 //! linear network.
 //!
 //! Measured gaps: a detected contact is a guess. With `gap_sigma_m`, each contact's springs are

@@ -39,7 +39,7 @@ use crate::frame::{Contact, ContactForce, Grain, Walls};
 use crate::io::IoError;
 use crate::io::experiment::{ExperimentError, ExperimentFolder};
 use crate::io::image::PictureError;
-use crate::io::tables::{MachineRow, write_csv};
+use crate::io::tables::{GrainRow, MachineRow, write_csv};
 use crate::pipeline::ledger::{Ledger, LedgerError, Upstream, experiment_fingerprint};
 use crate::pipeline::log::RunLog;
 use crate::pipeline::progress::Progress;
@@ -169,7 +169,8 @@ struct Forces {
 }
 
 /// Run one experiment into its results folder `dir` (the resolved configuration is already
-/// there, see [`super::campaign::run_campaign`]).
+/// there, see [`super::campaign::run_campaign`]): kinematics, contacts, forces, then the
+/// tables, plots and index.
 pub fn run_experiment(
     campaign: &Campaign,
     e: &Experiment,
@@ -201,40 +202,22 @@ pub fn run_experiment(
         ))?;
     }
     let machine: Vec<MachineRow> = states.iter().map(|&s| folder.machine[s].clone()).collect();
-
     let n = states.len() as f64;
-    let t0 = Instant::now();
-    let (rows, mut detect) = experiment_kinematics(
+
+    let kin = KinematicsStage {
+        campaign,
         e,
-        &folder,
-        &states,
-        &ledger,
-        campaign.max_pictures_in_flight,
+        folder: &folder,
+        states: &states,
+        ledger: &ledger,
+        dir,
         progress,
-    )?;
-    let rows = match e.input {
-        Input::Pictures if e.detection.average_pictures > 1 => {
-            let t = Instant::now();
-            let (rows, c) = rims::average_rims(e, &folder, &states, &ledger, rows)?;
-            detect += t.elapsed().as_secs_f64();
-            say(rims::summary(&c, e.detection.average_pictures))?;
-            rows
-        }
-        _ => rows,
     };
-    // The earlier results stay until this run has kinematics of its own (a bad picture
-    // loses nothing); from here on they would sit beside results they do not belong with.
-    if ledger.afresh() && remove_results(dir)? {
-        say("results of a run with other inputs or settings removed".into())?;
-    }
-    write_csv(&dir.join("grains.csv"), &rows)?;
-    let track = (t0.elapsed().as_secs_f64() - detect) / n;
-    let lost = rows.iter().filter(|r| r.status == "lost").count();
-    say(format!(
-        "kinematics: {} grain rows, {lost} lost, detection {detect:.2} s, tracking {:.2} s",
-        rows.len(),
-        track * n
-    ))?;
+    let Kinematics {
+        rows,
+        detect,
+        track,
+    } = kin.run(&say)?;
 
     let t0 = Instant::now();
     let geometry = geometry(e, &rows, &machine)?;
@@ -242,32 +225,7 @@ pub fn run_experiment(
     let found: usize = geometry.iter().map(|g| g.contacts.len()).sum();
     say(format!("contacts: {found} over {} states", states.len()))?;
 
-    let t0 = Instant::now();
-    let (cem_forces, kn) = if e.runs(Method::Cem) {
-        cem_with_calibration(e, &geometry, &machine)?
-    } else {
-        (vec![None; states.len()], None)
-    };
-    let cem = t0.elapsed().as_secs_f64() / n;
-    if let Some(k) = kn {
-        say(format!("cem: k_n = {k:.4e} N/m"))?;
-    }
-
-    let cdm_forces = if e.runs(Method::Cdm) {
-        cdm_states(e, &geometry, &machine, &cem_forces, &ledger, progress)?
-    } else {
-        vec![None; states.len()]
-    };
-    if e.runs(Method::Cdm) {
-        for line in cdm_log_lines(&cdm_forces) {
-            say(line)?;
-        }
-    }
-    let forces = Forces {
-        cem: cem_forces,
-        kn,
-        cdm: cdm_forces,
-    };
+    let (forces, cem) = forces_stage(e, &geometry, &machine, &ledger, progress, &say)?;
 
     write_contacts(dir, &geometry, &forces)?;
     let timing = Timing {
@@ -288,6 +246,114 @@ pub fn run_experiment(
     write_index(dir, &summary)?;
     say(summary.line())?;
     Ok(summary)
+}
+
+/// What the kinematics stage gives the others.
+struct Kinematics {
+    /// Every selected state's grain rows, as written to `grains.csv`.
+    rows: Vec<GrainRow>,
+    /// Detection time (s, all of it: it runs on the first state, and again when averaging).
+    detect: f64,
+    /// Tracking (or reading) time per state (s).
+    track: f64,
+}
+
+/// What the kinematics stage reads: the experiment, its selected states and where it finishes
+/// its parts.
+struct KinematicsStage<'a> {
+    campaign: &'a Campaign,
+    e: &'a Experiment,
+    folder: &'a ExperimentFolder,
+    states: &'a [usize],
+    ledger: &'a Ledger,
+    dir: &'a Path,
+    progress: &'a Progress,
+}
+
+impl KinematicsStage<'_> {
+    /// Grain rows of every state (detected and tracked, or read), rims averaged when asked
+    /// for, written to `grains.csv`.
+    fn run(
+        &self,
+        say: &impl Fn(String) -> Result<(), IoError>,
+    ) -> Result<Kinematics, PipelineError> {
+        let (e, folder, states, ledger) = (self.e, self.folder, self.states, self.ledger);
+        let t0 = Instant::now();
+        let (rows, mut detect) = experiment_kinematics(
+            e,
+            folder,
+            states,
+            ledger,
+            self.campaign.max_pictures_in_flight,
+            self.progress,
+        )?;
+        let rows = match e.input {
+            Input::Pictures if e.detection.average_pictures > 1 => {
+                let t = Instant::now();
+                let (rows, c) = rims::average_rims(e, folder, states, ledger, rows)?;
+                detect += t.elapsed().as_secs_f64();
+                say(rims::summary(&c, e.detection.average_pictures))?;
+                rows
+            }
+            _ => rows,
+        };
+        // The earlier results stay until this run has kinematics of its own (a bad picture
+        // loses nothing); from here on they would sit beside results they do not belong with.
+        if ledger.afresh() && remove_results(self.dir)? {
+            say("results of a run with other inputs or settings removed".into())?;
+        }
+        write_csv(&self.dir.join("grains.csv"), &rows)?;
+        let n = states.len() as f64;
+        let track = (t0.elapsed().as_secs_f64() - detect) / n;
+        let lost = rows.iter().filter(|r| r.status == "lost").count();
+        say(format!(
+            "kinematics: {} grain rows, {lost} lost, detection {detect:.2} s, tracking {:.2} s",
+            rows.len(),
+            track * n
+        ))?;
+        Ok(Kinematics {
+            rows,
+            detect,
+            track,
+        })
+    }
+}
+
+/// CEM with the k_n calibration, then CDM, for the methods the experiment runs; returns the
+/// forces with CEM's time per state (s).
+fn forces_stage(
+    e: &Experiment,
+    geometry: &[StateGeometry],
+    machine: &[MachineRow],
+    ledger: &Ledger,
+    progress: &Progress,
+    say: &impl Fn(String) -> Result<(), IoError>,
+) -> Result<(Forces, f64), PipelineError> {
+    let t0 = Instant::now();
+    let (cem_forces, kn) = if e.runs(Method::Cem) {
+        cem_with_calibration(e, geometry, machine)?
+    } else {
+        (vec![None; geometry.len()], None)
+    };
+    let cem = t0.elapsed().as_secs_f64() / geometry.len() as f64;
+    if let Some(k) = kn {
+        say(format!("cem: k_n = {k:.4e} N/m"))?;
+    }
+    let cdm_forces = if e.runs(Method::Cdm) {
+        let cdm = cdm_states(e, geometry, machine, &cem_forces, ledger, progress)?;
+        for line in cdm_log_lines(&cdm) {
+            say(line)?;
+        }
+        cdm
+    } else {
+        vec![None; geometry.len()]
+    };
+    let forces = Forces {
+        cem: cem_forces,
+        kn,
+        cdm: cdm_forces,
+    };
+    Ok((forces, cem))
 }
 
 /// The error for a `states` selection that holds none of the experiment's states.

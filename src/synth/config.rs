@@ -343,8 +343,17 @@ fn check(key: &str, v: f64, lo: f64, hi: f64, closed: bool) -> Result<(), Invali
     bad(key, format!("must be in {open}{lo}, {hi}], got {v}"))
 }
 
+/// Every table's values in their ranges, one table at a time.
 fn validate(t: &SynthToml) -> Result<(), Invalid> {
-    let p = &t.packing;
+    validate_packing(&t.packing)?;
+    validate_contact(&t.contact)?;
+    validate_isotropic(&t.isotropic)?;
+    validate_loading(t)?;
+    validate_snapshots(&t.snapshots)?;
+    validate_camera(&t.camera)
+}
+
+fn validate_packing(p: &PackingConfig) -> Result<(), Invalid> {
     if p.classes.is_empty() {
         return bad("packing.classes", "needs at least one size class".into());
     }
@@ -372,16 +381,20 @@ fn validate(t: &SynthToml) -> Result<(), Invalid> {
         0.6,
         false,
     )?;
-    check("packing.aspect_ratio", p.aspect_ratio, 0.05, 20.0, false)?;
-    let c = &t.contact;
+    check("packing.aspect_ratio", p.aspect_ratio, 0.05, 20.0, false)
+}
+
+fn validate_contact(c: &ContactConfig) -> Result<(), Invalid> {
     check("contact.k_n_n_per_m", c.k_n_n_per_m, 0.0, 1e15, false)?;
     check("contact.k_t_ratio", c.k_t_ratio, 0.0, 10.0, true)?;
     check("contact.mu", c.mu, 0.0, 10.0, true)?;
     check("contact.mu_wall", c.mu_wall, 0.0, 10.0, true)?;
     check("contact.damping_ratio", c.damping_ratio, 0.0, 1.0, true)?;
     check("contact.dt_fraction", c.dt_fraction, 0.0, 0.3, false)?;
-    check("contact.skin_fraction", c.skin_fraction, 0.0, 2.0, false)?;
-    let i = &t.isotropic;
+    check("contact.skin_fraction", c.skin_fraction, 0.0, 2.0, false)
+}
+
+fn validate_isotropic(i: &IsotropicConfig) -> Result<(), Invalid> {
     check("isotropic.kappa", i.kappa, 0.0, 1e9, false)?;
     check(
         "isotropic.inertial_number",
@@ -411,7 +424,11 @@ fn validate(t: &SynthToml) -> Result<(), Invalid> {
         0.0,
         0.5,
         false,
-    )?;
+    )
+}
+
+/// The loading after the isotropic state: biaxial or oedometric, not both.
+fn validate_loading(t: &SynthToml) -> Result<(), Invalid> {
     if t.biaxial.is_some() && t.oedometric.is_some() {
         return bad(
             "biaxial",
@@ -436,7 +453,7 @@ fn validate(t: &SynthToml) -> Result<(), Invalid> {
                 format!("must be >= 1, got {}", o.cycles),
             );
         }
-        let p_iso = c.k_n_n_per_m / i.kappa;
+        let p_iso = t.contact.k_n_n_per_m / t.isotropic.kappa;
         let unload = o.unload_pressure_n_per_m.unwrap_or(p_iso);
         check(
             "oedometric.unload_pressure_n_per_m",
@@ -460,7 +477,10 @@ fn validate(t: &SynthToml) -> Result<(), Invalid> {
             false,
         )?;
     }
-    let s = &t.snapshots;
+    Ok(())
+}
+
+fn validate_snapshots(s: &SnapshotConfig) -> Result<(), Invalid> {
     check(
         "snapshots.strain_increment",
         s.strain_increment,
@@ -471,7 +491,10 @@ fn validate(t: &SynthToml) -> Result<(), Invalid> {
     if s.every < 1 {
         return bad("snapshots.every", format!("must be >= 1, got {}", s.every));
     }
-    let cam = &t.camera;
+    Ok(())
+}
+
+fn validate_camera(cam: &CameraConfig) -> Result<(), Invalid> {
     match (cam.pixel_size_m, cam.width_px) {
         (Some(s), None) => check("camera.pixel_size_m", s, 0.0, 1.0, false)?,
         (None, Some(w)) if !(16..=200_000).contains(&w) => {

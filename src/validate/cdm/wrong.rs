@@ -23,8 +23,41 @@ pub(super) fn contacts_part(
     checks: &mut Vec<Check>,
 ) -> anyhow::Result<()> {
     md.push_str("### Wrong contacts: added and removed (Fig. 6), where CDM breaks down\n\n");
-    let curves: Vec<Vec<WrongCurve>> = r
-        .cases
+    let curves = wrong_curves(r);
+    md.push_str(&perturbation_figure(ctx, &r.cases, &curves)?);
+    let xs = &curves[0][0].curve.0;
+    let head: Vec<String> = xs
+        .iter()
+        .map(|x| {
+            if *x == 0.0 {
+                "0".into()
+            } else {
+                format!("{x:+} %")
+            }
+        })
+        .collect();
+    md.push_str(&contacts_intro(r, &head));
+    for (k, case) in r.cases.iter().enumerate() {
+        contacts_rows(case, xs, &curves[k], &r.perturbations[k], md, checks);
+    }
+    held_table(r, xs, &head, md);
+    marked_table(r, md);
+    md.push_str(
+        "\nThe paper finds r_n unchanged up to 4-5 % of wrong contacts both ways and a sudden \
+         drop beyond 10 %. Compare the rows at random with those by threshold (the breakdown \
+         column): a random contact is as likely a strong one as a weak one, and the grain that \
+         loses a strong contact can only be balanced by moving load through the network (or, \
+         held, still changes its neighbours' forces), while the loosest contacts, the ones a \
+         detection threshold misses, carry little.\n\n### Strength of the added contacts \
+         (Fig. 8)\n\n",
+    );
+    strength_part(ctx, r, md, checks)
+}
+
+/// The curves of Fig. 6 per case: each start and kind of wrong network, with its r_n on the
+/// true network.
+fn wrong_curves(r: &Results) -> Vec<Vec<WrongCurve>> {
+    r.cases
         .iter()
         .zip(&r.strain.runs)
         .zip(&r.perturbations)
@@ -84,22 +117,16 @@ pub(super) fn contacts_part(
                 ),
             ]
         })
-        .collect();
-    md.push_str(&perturbation_figure(ctx, &r.cases, &curves)?);
-    let xs = &curves[0][0].curve.0;
-    let head: Vec<String> = xs
-        .iter()
-        .map(|x| {
-            if *x == 0.0 {
-                "0".into()
-            } else {
-                format!("{x:+} %")
-            }
-        })
-        .collect();
+        .collect()
+}
+
+/// The text above the wrong-contacts table and the table's head, one column per size of
+/// perturbation (`head`).
+fn contacts_intro(r: &Results, head: &[String]) -> String {
     let limit = CdmOptions::default().hold_unbalanced.unwrap_or(f64::NAN);
     let beyond = number(HOLD_BEYOND * limit);
     let limit = number(limit);
+    let mut md = String::new();
     let _ = write!(
         md,
         "\nIsotropic state, zero start unless said. By threshold: the nearest non-contacts added \
@@ -125,21 +152,7 @@ pub(super) fn contacts_part(
         head.join(" | "),
         "---|".repeat(head.len())
     );
-    for (k, case) in r.cases.iter().enumerate() {
-        contacts_rows(case, xs, &curves[k], &r.perturbations[k], md, checks);
-    }
-    held_table(r, xs, &head, md);
-    marked_table(r, md);
-    md.push_str(
-        "\nThe paper finds r_n unchanged up to 4-5 % of wrong contacts both ways and a sudden \
-         drop beyond 10 %. Compare the rows at random with those by threshold (the breakdown \
-         column): a random contact is as likely a strong one as a weak one, and the grain that \
-         loses a strong contact can only be balanced by moving load through the network (or, \
-         held, still changes its neighbours' forces), while the loosest contacts, the ones a \
-         detection threshold misses, carry little.\n\n### Strength of the added contacts \
-         (Fig. 8)\n\n",
-    );
-    strength_part(ctx, r, md, checks)
+    md
 }
 
 /// The default start's solves on one kind and size of wrong network (random trials pooled):

@@ -917,12 +917,26 @@ fn oedometric(md: &mut String, checks: &mut Vec<Check>, m: &Measured, quick: boo
     );
 }
 
+/// The force-uncertainty part: does CDM's spread over re-drawn geometry rank its errors?
 fn spread(
     ctx: &Context,
     md: &mut String,
     checks: &mut Vec<Check>,
     runs: &[(Run, Measured)],
 ) -> anyhow::Result<()> {
+    let series = spread_table(md, checks, runs);
+    md.push('\n');
+    md.push_str(&spread_figure(ctx, &series)?);
+    md.push('\n');
+    Ok(())
+}
+
+/// The table of errors by spread, with its checks; returns each run's error per spread decile.
+fn spread_table(
+    md: &mut String,
+    checks: &mut Vec<Check>,
+    runs: &[(Run, Measured)],
+) -> Vec<(String, Vec<(f64, f64)>)> {
     md.push_str(
         "**Force uncertainty (beyond the paper).** Each state is solved again \
          `cdm.uncertainty_runs` times, each time on a geometry re-drawn within the measurement \
@@ -969,6 +983,11 @@ fn spread(
          error bar (the mean spread against the mean error is in the table; docs/STAGES.md \
          compares it with the spread over random orders alone).\n",
     );
+    series
+}
+
+/// The figure of error against spread per decile, with the diagonal error = spread.
+fn spread_figure(ctx: &Context, series: &[(String, Vec<(f64, f64)>)]) -> anyhow::Result<String> {
     let (path, fig) = ctx.figure(
         "pixels_spread_error.png",
         "CDM force spread over re-drawn geometry against the actual error, per spread decile",
@@ -1024,8 +1043,5 @@ fn spread(
             legend: SeriesLabelPosition::UpperLeft,
         },
     )?;
-    md.push('\n');
-    md.push_str(&fig);
-    md.push('\n');
-    Ok(())
+    Ok(fig)
 }

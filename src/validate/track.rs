@@ -514,6 +514,7 @@ const COLOURS: [[u8; 3]; 6] = [
     [90, 90, 90],
 ];
 
+/// Speed against accuracy: the tracker's settings swept on random steps, a table and a figure.
 fn sweep_part(ctx: &Context, sizes: &Sizes, md: &mut String) -> anyhow::Result<()> {
     let set = trials(
         PROBE_RADIUS,
@@ -525,12 +526,6 @@ fn sweep_part(ctx: &Context, sizes: &Sizes, md: &mut String) -> anyhow::Result<(
     let rows = timed(&set, sweep_settings());
     let csv = ctx.scratch("track")?.join("track_sweep.csv");
     sweep_csv(&csv, &rows)?;
-    let default = quiet_defaults();
-    let is_default = |r: &SweepRow| {
-        r.ratio == default.pattern_ratio
-            && r.smoothing == default.smoothing_px
-            && r.tolerance == default.tolerance_px
-    };
     let _ = write!(
         md,
         "### Speed against accuracy\n\nR = {PROBE_RADIUS} px, {} random steps (<= 8 px, \
@@ -552,6 +547,23 @@ fn sweep_part(ctx: &Context, sizes: &Sizes, md: &mut String) -> anyhow::Result<(
             r.ratio, r.smoothing, r.tolerance, r.ms, r.disp_rms, r.rot_rms, r.lost
         );
     }
+    md.push('\n');
+    md.push_str(&sweep_figure(ctx, &rows)?);
+    md.push('\n');
+    Ok(())
+}
+
+/// Whether a row of the sweep has the tracker's default settings.
+fn is_default(r: &SweepRow) -> bool {
+    let default = quiet_defaults();
+    r.ratio == default.pattern_ratio
+        && r.smoothing == default.smoothing_px
+        && r.tolerance == default.tolerance_px
+}
+
+/// Time against displacement error, one curve per pattern ratio and smoothing, the default
+/// marked.
+fn sweep_figure(ctx: &Context, rows: &[SweepRow]) -> anyhow::Result<String> {
     // one curve per (ratio, smoothing), its points in order of time; the default on its own
     let groups: Vec<(f64, f64)> =
         rows.iter()
@@ -619,10 +631,7 @@ fn sweep_part(ctx: &Context, sizes: &Sizes, md: &mut String) -> anyhow::Result<(
             legend: SeriesLabelPosition::UpperRight,
         },
     )?;
-    md.push('\n');
-    md.push_str(&link);
-    md.push('\n');
-    Ok(())
+    Ok(link)
 }
 
 // ---------------------------------------------------------------------------------------------

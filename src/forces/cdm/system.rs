@@ -265,17 +265,20 @@ fn interleave(order: &mut [(usize, usize, usize, usize)]) {
     }
 }
 
-impl System {
-    /// Pack a state: renumber bodies strip by strip, sort contacts into blocks and interface.
-    pub fn build(
-        specs: &[ContactSpec],
-        inertia: &Inertia,
-        relaxation: f64,
-        threads: usize,
-        associated: bool,
-    ) -> Self {
+/// The bodies renumbered strip by strip: each strip's grains by increasing x, then the walls
+/// only its grains touch; the walls shared by strips come last.
+struct Numbering {
+    body_of_grain: Vec<usize>,
+    body_of_wall: [usize; 4],
+    /// First body of each strip, then the end of the last strip's bodies (`threads + 1`).
+    starts: Vec<usize>,
+    /// Number of bodies, the shared walls included.
+    bodies: usize,
+}
+
+impl Numbering {
+    fn new(specs: &[ContactSpec], inertia: &Inertia, threads: usize) -> Self {
         let n_grains = inertia.grain_mass.len();
-        let threads = threads.clamp(1, n_grains.max(1));
         let strip = strips(&inertia.grain_x, threads);
         let wall_strip = wall_strips(specs, &strip);
         let mut body_of_grain = vec![0; n_grains];
@@ -300,18 +303,40 @@ impl System {
             next += 1;
         }
         starts.push(next);
-        let body_strip = |b: usize| starts.windows(2).position(|w| b >= w[0] && b < w[1]);
-        let body = |j: Body| match j {
-            Body::Grain(g) => body_of_grain[g],
-            Body::Wall(w) => body_of_wall[w as usize],
-        };
-        // Key: (block, i body, j body); block = threads for the interface.
+        Numbering {
+            body_of_grain,
+            body_of_wall,
+            starts,
+            bodies: next,
+        }
+    }
+
+    fn body(&self, j: Body) -> usize {
+        match j {
+            Body::Grain(g) => self.body_of_grain[g],
+            Body::Wall(w) => self.body_of_wall[w as usize],
+        }
+    }
+
+    /// The strip a body belongs to; None for a wall shared by strips.
+    fn strip_of(&self, b: usize) -> Option<usize> {
+        self.starts.windows(2).position(|w| b >= w[0] && b < w[1])
+    }
+
+    /// Every contact's key (block, low body, high body, contact), in sweep order: by block
+    /// (the strip both bodies lie in, or `threads` for the interface), then by bodies,
+    /// interleaved (`interleave`).
+    fn contact_order(
+        &self,
+        specs: &[ContactSpec],
+        threads: usize,
+    ) -> Vec<(usize, usize, usize, usize)> {
         let mut order: Vec<(usize, usize, usize, usize)> = specs
             .iter()
             .enumerate()
             .map(|(k, c)| {
-                let (bi, bj) = (body_of_grain[c.i], body(c.j));
-                let block = match (body_strip(bi), body_strip(bj)) {
+                let (bi, bj) = (self.body_of_grain[c.i], self.body(c.j));
+                let block = match (self.strip_of(bi), self.strip_of(bj)) {
                     (Some(a), Some(b)) if a == b => a,
                     _ => threads,
                 };
@@ -320,19 +345,48 @@ impl System {
             .collect();
         order.sort_unstable();
         interleave(&mut order);
+        order
+    }
+
+    /// Each body's inverse inertia, at rest.
+    fn body_states(&self, inertia: &Inertia) -> Vec<BodyState> {
+        let mut v = vec![BodyState::default(); self.bodies];
+        for (g, &b) in self.body_of_grain.iter().enumerate() {
+            let im = 1.0 / inertia.grain_mass[g];
+            v[b].inv = [im, im, 1.0 / inertia.grain_inertia[g]];
+        }
+        for (k, &b) in self.body_of_wall.iter().enumerate() {
+            v[b].inv = [1.0 / inertia.wall_mass[k], 0.0, 0.0];
+        }
+        v
+    }
+}
+
+impl System {
+    /// Pack a state: renumber bodies strip by strip, sort contacts into blocks and interface.
+    pub fn build(
+        specs: &[ContactSpec],
+        inertia: &Inertia,
+        relaxation: f64,
+        threads: usize,
+        associated: bool,
+    ) -> Self {
+        let threads = threads.clamp(1, inertia.grain_mass.len().max(1));
+        let num = Numbering::new(specs, inertia, threads);
+        let order = num.contact_order(specs, threads);
         let mut blocks = Vec::with_capacity(threads);
         let mut contacts = Vec::with_capacity(specs.len());
         let mut original = Vec::with_capacity(specs.len());
         let mut offsets = Vec::with_capacity(specs.len());
         for s in 0..=threads {
             let first = contacts.len();
-            let base = if s < threads { starts[s] } else { 0 };
+            let base = if s < threads { num.starts[s] } else { 0 };
             for &(_, _, _, k) in order.iter().filter(|o| o.0 == s) {
                 let c = &specs[k];
                 contacts.push(Self::pack(
                     c,
-                    body_of_grain[c.i] - base,
-                    body(c.j) - base,
+                    num.body_of_grain[c.i] - base,
+                    num.body(c.j) - base,
                     inertia,
                     relaxation,
                 ));
@@ -342,7 +396,7 @@ impl System {
             if s < threads {
                 blocks.push(Block {
                     contacts: first..contacts.len(),
-                    bodies: starts[s]..starts[s + 1],
+                    bodies: num.starts[s]..num.starts[s + 1],
                 });
             }
         }
@@ -350,20 +404,12 @@ impl System {
         let wall_inv_mass = inertia
             .wall_mass
             .map(|m| if m > 0.0 { 1.0 / m } else { 0.0 });
-        let mut v = vec![BodyState::default(); next];
-        for (g, &b) in body_of_grain.iter().enumerate() {
-            let im = 1.0 / inertia.grain_mass[g];
-            v[b].inv = [im, im, 1.0 / inertia.grain_inertia[g]];
-        }
-        for (k, &b) in body_of_wall.iter().enumerate() {
-            v[b].inv = [1.0 / inertia.wall_mass[k], 0.0, 0.0];
-        }
         System {
-            v,
+            v: num.body_states(inertia),
             contacts,
             blocks,
             interface,
-            body_of_wall,
+            body_of_wall: num.body_of_wall,
             original,
             wall_inv_mass,
             wall_impulse: inertia.wall_impulse,

@@ -305,16 +305,8 @@ pub(super) fn write_plots(
     forces: &Forces,
 ) -> Result<Vec<PlotEntry>, PipelineError> {
     let plots_dir = dir.join("plots");
-    let report_err = |err: crate::report::ReportError| stage_error("plots")(err.to_string());
     let mut entries = Vec::new();
-    let mut add = |file: String, caption: String| {
-        entries.push(PlotEntry {
-            file: format!("plots/{file}"),
-            caption,
-        })
-    };
     for &k in &maps.states {
-        let g = &geometry[k];
         let picture = backdrop_picture(maps, k)?;
         let backdrop = picture.as_ref().map(|p| plots::Backdrop {
             picture: p,
@@ -323,55 +315,109 @@ pub(super) fn write_plots(
                 height_px: p.height() as f64,
             },
         });
-        for (name, colour, f) in method_forces(forces, k) {
-            let mut segments = plots::branch_segments(&g.grains, &g.contacts, f);
-            let file = format!("force_chains_{name}_state{k:04}.png");
-            let cdm = forces.cdm[k]
-                .as_ref()
-                .filter(|_| name == "cdm")
-                .map(|s| (s.forces.as_slice(), s.info.converged));
-            let (title, caption) = chain_labels(&e.name, name, k, g, cdm, &mut segments);
-            let map = plots::ChainMap {
-                title: &title,
-                walls: g.walls,
-                grains: &g.grains,
-                segments: &segments,
-                backdrop,
-                width_px: 900,
-                colour,
-            };
-            plots::force_chain_map(&plots_dir.join(&file), &map).map_err(report_err)?;
-            add(file, caption);
-        }
-        let field: Vec<plots::FieldGrain> = rows
-            .iter()
-            .filter(|r| r.state == k)
-            .map(|r| plots::FieldGrain {
-                centre: [r.x_m, r.y_m],
-                radius: r.radius_m,
-                displacement: [r.dx_m, r.dy_m],
-                rotation: r.dtheta_rad,
-            })
-            .collect();
-        let file = format!("displacements_state{k:04}.png");
-        let title = format!("{} grain increments, state {k}", e.name);
-        let f = plots::Field {
-            title: &title,
-            walls: g.walls,
-            grains: &field,
-            width_px: 900,
-        };
-        plots::displacement_field(&plots_dir.join(&file), &f).map_err(report_err)?;
-        add(
-            file,
-            format!("Displacement (arrows) and rotation (colour) increments, state {k}"),
-        );
+        entries.extend(chain_maps(
+            e,
+            &plots_dir,
+            k,
+            &geometry[k],
+            forces,
+            backdrop,
+        )?);
+        entries.push(displacement_map(e, &plots_dir, k, &geometry[k], rows)?);
     }
     stress_plot(&plots_dir.join("stress_evolution.png"), states).map_err(report_err)?;
-    add(
+    entries.push(entry(
         "stress_evolution.png".into(),
         "Machine stresses against the Weber stresses of the inferred forces".into(),
-    );
+    ));
+    entries.push(equilibrium_plot(&plots_dir, geometry, forces)?);
+    Ok(entries)
+}
+
+fn report_err(err: crate::report::ReportError) -> PipelineError {
+    stage_error("plots")(err.to_string())
+}
+
+/// The index entry of a plot written to `plots/file`.
+fn entry(file: String, caption: String) -> PlotEntry {
+    PlotEntry {
+        file: format!("plots/{file}"),
+        caption,
+    }
+}
+
+/// State `k`'s force-chain map for each method that has forces there.
+fn chain_maps(
+    e: &Experiment,
+    plots_dir: &Path,
+    k: usize,
+    g: &StateGeometry,
+    forces: &Forces,
+    backdrop: Option<plots::Backdrop>,
+) -> Result<Vec<PlotEntry>, PipelineError> {
+    let mut entries = Vec::new();
+    for (name, colour, f) in method_forces(forces, k) {
+        let mut segments = plots::branch_segments(&g.grains, &g.contacts, f);
+        let file = format!("force_chains_{name}_state{k:04}.png");
+        let cdm = forces.cdm[k]
+            .as_ref()
+            .filter(|_| name == "cdm")
+            .map(|s| (s.forces.as_slice(), s.info.converged));
+        let (title, caption) = chain_labels(&e.name, name, k, g, cdm, &mut segments);
+        let map = plots::ChainMap {
+            title: &title,
+            walls: g.walls,
+            grains: &g.grains,
+            segments: &segments,
+            backdrop,
+            width_px: 900,
+            colour,
+        };
+        plots::force_chain_map(&plots_dir.join(&file), &map).map_err(report_err)?;
+        entries.push(entry(file, caption));
+    }
+    Ok(entries)
+}
+
+/// State `k`'s displacement and rotation increments.
+fn displacement_map(
+    e: &Experiment,
+    plots_dir: &Path,
+    k: usize,
+    g: &StateGeometry,
+    rows: &[GrainRow],
+) -> Result<PlotEntry, PipelineError> {
+    let field: Vec<plots::FieldGrain> = rows
+        .iter()
+        .filter(|r| r.state == k)
+        .map(|r| plots::FieldGrain {
+            centre: [r.x_m, r.y_m],
+            radius: r.radius_m,
+            displacement: [r.dx_m, r.dy_m],
+            rotation: r.dtheta_rad,
+        })
+        .collect();
+    let file = format!("displacements_state{k:04}.png");
+    let title = format!("{} grain increments, state {k}", e.name);
+    let f = plots::Field {
+        title: &title,
+        walls: g.walls,
+        grains: &field,
+        width_px: 900,
+    };
+    plots::displacement_field(&plots_dir.join(&file), &f).map_err(report_err)?;
+    Ok(entry(
+        file,
+        format!("Displacement (arrows) and rotation (colour) increments, state {k}"),
+    ))
+}
+
+/// The CDF of every method's per-grain distance from equilibrium in the last state.
+fn equilibrium_plot(
+    plots_dir: &Path,
+    geometry: &[StateGeometry],
+    forces: &Forces,
+) -> Result<PlotEntry, PipelineError> {
     let last = geometry.len() - 1;
     let eq: Vec<(&str, [u8; 3], Vec<f64>)> = method_forces(forces, last)
         .into_iter()
@@ -386,11 +432,10 @@ pub(super) fn write_plots(
         })
         .collect();
     plots::equilibrium_cdf(&plots_dir.join("equilibrium_cdf.png"), &values).map_err(report_err)?;
-    add(
+    Ok(entry(
         "equilibrium_cdf.png".into(),
         format!("CDF of the distance from equilibrium |F_i|/<f_n>, state {last}"),
-    );
-    Ok(entries)
+    ))
 }
 
 /// A synthetic experiment (its `truth/` beside `images/`) is scored against its truth:

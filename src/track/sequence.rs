@@ -329,7 +329,7 @@ fn track_state(
             (grain, prediction)
         })
         .collect();
-    let mut pairs: Vec<PairTrack> = (0..grains.len())
+    let normal: Vec<PairTrack> = (0..grains.len())
         .into_par_iter()
         .map_init(
             || Tracker::new(params.clone()),
@@ -347,9 +347,24 @@ fn track_state(
             },
         )
         .collect();
+    rescue_pass(pictures, target, refs, &inputs, normal, params, bar)
+}
+
+/// The rescue pass: every grain the normal search did not find (and that still has a
+/// reference) is searched again in a wider window, where no candidate may overlap a grain
+/// found around it.
+fn rescue_pass(
+    pictures: &HashMap<usize, Arc<Picture>>,
+    target: &Picture,
+    refs: &[RefState],
+    inputs: &[(GrainPx, Prediction)],
+    mut pairs: Vec<PairTrack>,
+    params: &TrackParams,
+    bar: &ProgressBar,
+) -> Vec<PairTrack> {
     let found: Vec<GrainPx> = pairs
         .iter()
-        .zip(&inputs)
+        .zip(inputs)
         .filter(|(p, _)| p.status == Status::Ok)
         .map(|(p, (g, _))| GrainPx {
             u: g.u + p.du,

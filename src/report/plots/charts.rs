@@ -1,0 +1,462 @@
+//! Charts: curves against strain or value (line charts, stress evolution of machine and Weber
+//! stresses, Fig. 10; CDF of the distance from equilibrium, Fig. 11; Pearson r of fn and ft,
+//! Figs. 2-5). A non-finite point is a gap in its curve.
+
+use super::{CHART_SIZE, MACHINE, rgb};
+use crate::report::{FAMILY, ReportError, render_png};
+use plotters::chart::SeriesLabelPosition;
+use plotters::prelude::*;
+use std::path::Path;
+
+/// One curve of a chart; points with a non-finite coordinate are gaps.
+#[derive(Debug, Clone)]
+pub struct Series<'a> {
+    pub label: String,
+    pub x: &'a [f64],
+    pub y: &'a [f64],
+    pub colour: [u8; 3],
+    /// Line width (px).
+    pub width: u32,
+    pub dashed: bool,
+    pub markers: bool,
+}
+
+/// A chart of curves in one frame.
+#[derive(Debug, Clone)]
+pub struct LineChart<'a> {
+    pub title: &'a str,
+    pub x_label: &'a str,
+    pub y_label: &'a str,
+    pub series: Vec<Series<'a>>,
+    /// Fixed y range; `None` = fit the data.
+    pub y_range: Option<(f64, f64)>,
+    /// Logarithmic x axis (non-positive x are left out).
+    pub log_x: bool,
+    /// Logarithmic y axis (non-positive y are left out; `y_range` is then in log10 units).
+    pub log_y: bool,
+    pub legend: SeriesLabelPosition,
+}
+
+/// The runs of consecutive plottable points of a series, x already on the axis' scale.
+fn runs(s: &Series, log_x: bool, log_y: bool) -> Vec<Vec<(f64, f64)>> {
+    let mut out: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
+    for (&x, &y) in s.x.iter().zip(s.y) {
+        let x = if log_x { x.log10() } else { x };
+        let y = if log_y { y.log10() } else { y };
+        if x.is_finite() && y.is_finite() {
+            out.last_mut().expect("never empty").push((x, y));
+        } else if !out.last().expect("never empty").is_empty() {
+            out.push(Vec::new());
+        }
+    }
+    out.retain(|r| !r.is_empty());
+    out
+}
+
+/// A padded range over values; a degenerate or empty one is widened to something drawable.
+fn span(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+        (a.min(v), b.max(v))
+    });
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    let d = if hi > lo {
+        (hi - lo) * pad
+    } else {
+        0.5 * lo.abs().max(1e-12)
+    };
+    (lo - d, hi + d)
+}
+
+/// Tick label of a log-scale axis at log10 value `v`.
+fn log_label(v: f64) -> String {
+    if (v - v.round()).abs() < 1e-9 {
+        format!("1e{}", v.round())
+    } else {
+        format!("{:.1e}", 10f64.powf(v))
+    }
+}
+
+/// Tick label of a linear axis: fixed point for ordinary magnitudes, exponent otherwise.
+fn linear_label(v: f64) -> String {
+    let a = v.abs();
+    if a != 0.0 && !(1e-2..1e4).contains(&a) {
+        format!("{v:.1e}")
+    } else {
+        let s = format!("{v:.3}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    }
+}
+
+/// Draw a line chart.
+pub fn line_chart(path: &Path, c: &LineChart) -> Result<(), ReportError> {
+    let all: Vec<Vec<Vec<(f64, f64)>>> =
+        c.series.iter().map(|s| runs(s, c.log_x, c.log_y)).collect();
+    let points = || all.iter().flatten().flatten();
+    let xr = span(points().map(|p| p.0), 0.02);
+    let yr = c
+        .y_range
+        .unwrap_or_else(|| span(points().map(|p| p.1), 0.05));
+    render_png(path, CHART_SIZE, None, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(c.title, (FAMILY, 24))
+            .margin(15)
+            .x_label_area_size(50)
+            .y_label_area_size(80)
+            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)?;
+        let x_fmt = |v: &f64| {
+            if c.log_x {
+                log_label(*v)
+            } else {
+                linear_label(*v)
+            }
+        };
+        let y_fmt = |v: &f64| {
+            if c.log_y {
+                log_label(*v)
+            } else {
+                linear_label(*v)
+            }
+        };
+        chart
+            .configure_mesh()
+            .x_desc(c.x_label)
+            .y_desc(c.y_label)
+            .label_style((FAMILY, 15))
+            .axis_desc_style((FAMILY, 17))
+            .x_label_formatter(&x_fmt)
+            .y_label_formatter(&y_fmt)
+            .draw()?;
+        for (s, runs) in c.series.iter().zip(&all) {
+            let style = rgb(s.colour).stroke_width(s.width);
+            for (k, run) in runs.iter().enumerate() {
+                let drawn = if s.dashed {
+                    chart.draw_series(DashedLineSeries::new(run.iter().copied(), 10, 6, style))?
+                } else {
+                    chart.draw_series(LineSeries::new(run.iter().copied(), style))?
+                };
+                if k == 0 {
+                    let dashed = s.dashed;
+                    drawn.label(s.label.clone()).legend(move |(x, y)| {
+                        let end = if dashed { x + 10 } else { x + 24 };
+                        PathElement::new(vec![(x, y), (end, y)], style)
+                    });
+                }
+                if s.markers {
+                    chart.draw_series(
+                        run.iter()
+                            .map(|&p| Circle::new(p, 3, rgb(s.colour).filled())),
+                    )?;
+                }
+            }
+        }
+        chart
+            .configure_series_labels()
+            .position(c.legend.clone())
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FAMILY, 15))
+            .draw()?;
+        Ok(())
+    })
+}
+
+/// The Weber stresses of one method over the states (Pa; NaN where it did not run).
+#[derive(Debug, Clone, Copy)]
+pub struct MethodStress<'a> {
+    pub method: &'a str,
+    pub colour: [u8; 3],
+    pub sigma_xx_pa: &'a [f64],
+    pub sigma_yy_pa: &'a [f64],
+}
+
+/// Stress evolution (paper Fig. 10): machine sigma_xx (dashed) and sigma_yy (solid), wide,
+/// against each method's Weber stresses (thin, with markers), in kPa, over `x` (strain, time
+/// or state).
+pub fn stress_evolution(
+    path: &Path,
+    x_label: &str,
+    x: &[f64],
+    machine_xx_pa: &[f64],
+    machine_yy_pa: &[f64],
+    methods: &[MethodStress],
+) -> Result<(), ReportError> {
+    let kpa = |v: &[f64]| v.iter().map(|s| s / 1e3).collect::<Vec<f64>>();
+    let machine = [kpa(machine_xx_pa), kpa(machine_yy_pa)];
+    let weber: Vec<[Vec<f64>; 2]> = methods
+        .iter()
+        .map(|m| [kpa(m.sigma_xx_pa), kpa(m.sigma_yy_pa)])
+        .collect();
+    let mut series = Vec::new();
+    for (k, comp) in ["xx", "yy"].into_iter().enumerate() {
+        series.push(Series {
+            label: format!("machine σ{comp}"),
+            x,
+            y: &machine[k],
+            colour: MACHINE,
+            width: 4,
+            dashed: k == 0,
+            markers: false,
+        });
+        for (m, w) in methods.iter().zip(&weber) {
+            series.push(Series {
+                label: format!("{} σ{comp}", m.method),
+                x,
+                y: &w[k],
+                colour: m.colour,
+                width: 1,
+                dashed: k == 0,
+                markers: true,
+            });
+        }
+    }
+    line_chart(
+        path,
+        &LineChart {
+            title: "Stress: machine against Weber stress of the inferred forces",
+            x_label,
+            y_label: "stress (kPa, compression positive)",
+            series,
+            y_range: None,
+            log_x: false,
+            log_y: false,
+            legend: SeriesLabelPosition::UpperLeft,
+        },
+    )
+}
+
+/// One method's values of a per-grain or per-state quantity.
+#[derive(Debug, Clone, Copy)]
+pub struct MethodValues<'a> {
+    pub method: &'a str,
+    pub colour: [u8; 3],
+    pub values: &'a [f64],
+}
+
+/// The empirical CDF of the finite values: sorted x and P(X <= x).
+pub fn empirical_cdf(values: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let mut x: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    x.sort_by(f64::total_cmp);
+    let n = x.len() as f64;
+    let p = (1..=x.len()).map(|k| k as f64 / n).collect();
+    (x, p)
+}
+
+/// CDF of the distance from equilibrium |F_i| / <f_n> per method (paper Fig. 11), log x.
+/// Zero distances (exact balance) sit at the left edge, a decade below the smallest positive.
+pub fn equilibrium_cdf(path: &Path, methods: &[MethodValues]) -> Result<(), ReportError> {
+    let floor = methods
+        .iter()
+        .flat_map(|m| m.values.iter().copied())
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .fold(f64::INFINITY, f64::min)
+        / 10.0;
+    let cdfs: Vec<(Vec<f64>, Vec<f64>)> = methods
+        .iter()
+        .map(|m| {
+            let (x, p) = empirical_cdf(m.values);
+            (
+                x.into_iter()
+                    .map(|v| if v > 0.0 { v } else { floor })
+                    .collect(),
+                p,
+            )
+        })
+        .collect();
+    let series = methods
+        .iter()
+        .zip(&cdfs)
+        .map(|(m, (x, p))| Series {
+            label: format!("{} ({} grains)", m.method, x.len()),
+            x,
+            y: p,
+            colour: m.colour,
+            width: 2,
+            dashed: false,
+            markers: false,
+        })
+        .collect();
+    line_chart(
+        path,
+        &LineChart {
+            title: "Distance from equilibrium per grain",
+            x_label: "|F_i| / <f_n>",
+            y_label: "cumulative fraction of grains",
+            series,
+            y_range: Some((0.0, 1.02)),
+            log_x: true,
+            log_y: false,
+            legend: SeriesLabelPosition::UpperLeft,
+        },
+    )
+}
+
+/// Pearson r of one method's fn and ft against truth over the states (NaN where unknown).
+#[derive(Debug, Clone, Copy)]
+pub struct MethodPearson<'a> {
+    pub method: &'a str,
+    pub colour: [u8; 3],
+    pub r_fn: &'a [f64],
+    pub r_ft: &'a [f64],
+}
+
+/// Pearson r of fn (solid) and ft (dashed) per method against strain (paper Figs. 2-5).
+pub fn pearson_evolution(
+    path: &Path,
+    strain: &[f64],
+    methods: &[MethodPearson],
+) -> Result<(), ReportError> {
+    let mut series = Vec::new();
+    for m in methods {
+        for (name, r, dashed) in [("fn", m.r_fn, false), ("ft", m.r_ft, true)] {
+            series.push(Series {
+                label: format!("{} {name}", m.method),
+                x: strain,
+                y: r,
+                colour: m.colour,
+                width: 2,
+                dashed,
+                markers: true,
+            });
+        }
+    }
+    let lowest = methods
+        .iter()
+        .flat_map(|m| m.r_fn.iter().chain(m.r_ft))
+        .copied()
+        .filter(|r| r.is_finite())
+        .fold(0.0, f64::min);
+    line_chart(
+        path,
+        &LineChart {
+            title: "Pearson r of inferred against true forces",
+            x_label: "strain ε_yy",
+            y_label: "Pearson r",
+            series,
+            y_range: Some((lowest - 0.02, 1.02)),
+            log_x: false,
+            log_y: false,
+            legend: SeriesLabelPosition::LowerRight,
+        },
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{CDM, CEM};
+    use super::*;
+    use crate::report::testing::*;
+
+    #[test]
+    fn charts_draw_each_series_and_break_at_missing_values() {
+        let dir = tempfile::tempdir().unwrap();
+        let x = [0.0, 0.01, 0.02, 0.03];
+        let p = dir.path().join("stress.png");
+        let nan = f64::NAN;
+        stress_evolution(
+            &p,
+            "strain",
+            &x,
+            &[1e5, 1.1e5, 1.2e5, 1.3e5],
+            &[1e5, 2e5, 3e5, 4e5],
+            &[
+                MethodStress {
+                    method: "CEM",
+                    colour: CEM,
+                    sigma_xx_pa: &[1e5, 1e5, 1e5, 1e5],
+                    sigma_yy_pa: &[1e5, 2e5, 3e5, 4e5],
+                },
+                MethodStress {
+                    method: "CDM",
+                    colour: CDM,
+                    sigma_xx_pa: &[nan; 4],
+                    sigma_yy_pa: &[nan; 4],
+                },
+            ],
+        )
+        .unwrap();
+        let img = read_png(&p);
+        assert_eq!(img.dimensions(), CHART_SIZE);
+        assert!(count_colour(&img, CEM) > 300, "CEM drawn");
+        // CDM has no finite value: only its legend swatches are red.
+        assert!(count_colour(&img, CDM) < 150, "{}", count_colour(&img, CDM));
+        let p = dir.path().join("pearson.png");
+        pearson_evolution(
+            &p,
+            &x,
+            &[MethodPearson {
+                method: "CEM",
+                colour: CEM,
+                r_fn: &[0.9, 0.95, nan, 0.99],
+                r_ft: &[0.5, 0.6, 0.7, 0.8],
+            }],
+        )
+        .unwrap();
+        assert!(count_colour(&read_png(&p), CEM) > 300);
+    }
+
+    #[test]
+    fn cdf_is_the_empirical_one_on_a_log_axis() {
+        let (x, p) = empirical_cdf(&[3.0, f64::NAN, 1.0, 2.0, 2.0]);
+        assert_eq!(x, [1.0, 2.0, 2.0, 3.0]);
+        assert_eq!(p, [0.25, 0.5, 0.75, 1.0]);
+        assert_eq!(log_label(-3.0), "1e-3");
+        assert_eq!(log_label(0.5), "3.2e0");
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("cdf.png");
+        let cem: Vec<f64> = (1..200).map(|k| 1e-3 * k as f64).collect();
+        let cdm: Vec<f64> = (0..200).map(|k| 1e-7 * k as f64).collect();
+        equilibrium_cdf(
+            &p,
+            &[
+                MethodValues {
+                    method: "CEM",
+                    colour: CEM,
+                    values: &cem,
+                },
+                MethodValues {
+                    method: "CDM",
+                    colour: CDM,
+                    values: &cdm,
+                },
+            ],
+        )
+        .unwrap();
+        let img = read_png(&p);
+        assert!(count_colour(&img, CEM) > 200 && count_colour(&img, CDM) > 200);
+        // CDM is the left curve: its pixels lie left of CEM's on average.
+        let mean_u = |c: [u8; 3]| {
+            let (mut s, mut n) = (0.0, 0.0);
+            for (u, _, px) in img.enumerate_pixels() {
+                if (0..3).all(|k| (px.0[k] as i32 - c[k] as i32).abs() <= 40) {
+                    s += u as f64;
+                    n += 1.0;
+                }
+            }
+            s / n
+        };
+        assert!(mean_u(CDM) < mean_u(CEM));
+    }
+
+    #[test]
+    fn ranges_survive_empty_and_flat_data() {
+        assert_eq!(span(std::iter::empty(), 0.1), (0.0, 1.0));
+        let (lo, hi) = span([2.0, 2.0].into_iter(), 0.1);
+        assert!(lo < 2.0 && hi > 2.0);
+        let s = Series {
+            label: String::new(),
+            x: &[1.0, 2.0, 3.0, 4.0],
+            y: &[1.0, f64::NAN, 3.0, 4.0],
+            colour: CEM,
+            width: 1,
+            dashed: false,
+            markers: false,
+        };
+        assert_eq!(
+            runs(&s, false, false),
+            vec![vec![(1.0, 1.0)], vec![(3.0, 3.0), (4.0, 4.0)]]
+        );
+        assert_eq!(runs(&s, true, false)[1][1], (4f64.log10(), 4.0));
+    }
+}

@@ -1,0 +1,37 @@
+//! The report's plots, after the paper's figures: force-chain maps (Fig. 12), stress
+//! evolution of machine and Weber stresses (Fig. 10), CDF of the distance from equilibrium
+//! (Fig. 11), Pearson r of fn and ft against strain (Figs. 2-5), and a grain displacement /
+//! rotation field.
+//!
+//! Inputs are plain data in SI units and the physical frame; a non-finite number means
+//! "missing" (a state a method did not solve, a lost grain) and is left out or drawn grey,
+//! never plotted as a value. Maps keep the walls' aspect ratio: one scale in px per metre.
+//!
+//! Two files: `maps` (force chains and displacement fields in the physical frame) and `charts`
+//! (curves), re-exported here.
+
+mod charts;
+mod maps;
+
+pub use charts::{
+    LineChart, MethodPearson, MethodStress, MethodValues, Series, empirical_cdf, equilibrium_cdf,
+    line_chart, pearson_evolution, stress_evolution,
+};
+pub use maps::{
+    Backdrop, ChainMap, Field, FieldGrain, MARKED, Segment, branch_segments, displacement_field,
+    force_chain_map,
+};
+use plotters::prelude::RGBColor;
+
+/// Colours of the sources, shared by all plots so a method looks the same everywhere.
+pub const MACHINE: [u8; 3] = [0, 0, 0];
+pub const CEM: [u8; 3] = [31, 119, 180];
+pub const CDM: [u8; 3] = [214, 39, 40];
+pub const TRUTH: [u8; 3] = [44, 160, 44];
+
+/// Size of the charts (px).
+pub const CHART_SIZE: (u32, u32) = (1000, 700);
+
+fn rgb(c: [u8; 3]) -> RGBColor {
+    RGBColor(c[0], c[1], c[2])
+}

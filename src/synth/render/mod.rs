@@ -15,18 +15,26 @@
 //! depth) follow. Rows are rendered in parallel; a cell grid over the picture lets each point
 //! test only nearby grains, and each grain's blobs are bucketed on a small body-frame grid so a
 //! point tests only the few blobs near it.
+//!
+//! Files: `speckle` (the grains' patterns and edge coverage), `raster` (the supersampled
+//! pixels), `camera` (blur, noise, quantisation); this one holds the options, the scene and
+//! [`render`].
 
+mod camera;
+mod raster;
+mod speckle;
+
+use camera::{add_noise_and_quantise, gaussian_blur};
+use rand::{Rng, SeedableRng};
+use raster::prepare;
 use std::f64::consts::PI;
 use std::path::Path;
 
-use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, Poisson, StandardNormal};
+use crate::frame::{PixelFrame, Vec2, Walls};
+use crate::io::image::{BitDepth, Picture, PictureError, PictureFormat, write_gray};
 use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use serde::Deserialize;
-
-use crate::frame::{PixelFrame, Vec2, Walls};
-use crate::io::image::{BitDepth, Picture, PictureError, PictureFormat, write_gray};
 
 /// The `[render]` table of a synth TOML.
 #[derive(Deserialize, Clone, Debug, PartialEq)]
@@ -162,423 +170,6 @@ pub struct Scene {
     pub picture_index: u64,
 }
 
-/// SplitMix64 finaliser: a well-mixed 64-bit hash of a seed.
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
-
-/// A grain's speckle in its body frame (px, y up): blob centres bucketed on a square grid.
-struct Speckle {
-    /// Half-width of the gridded square [-half, half]^2.
-    half: f64,
-    /// Cell size of the grid.
-    cell: f64,
-    /// Cells per side.
-    n: usize,
-    /// CSR offsets into `blobs`, one per cell plus one.
-    starts: Vec<u32>,
-    /// Blob centres, grouped by cell (a blob appears in every cell its rim can reach).
-    blobs: Vec<[f32; 2]>,
-}
-
-impl Speckle {
-    /// Draw the Poisson blob set of one grain of radius `r` px and bucket it.
-    fn new(r: f64, blob_r: f64, fill: f64, reach: f64, seed: u64) -> Speckle {
-        let half = r + blob_r;
-        let mut rng = Pcg64::seed_from_u64(seed);
-        let lambda = -(1.0 - fill).ln() / (PI * blob_r * blob_r);
-        let mean = lambda * 4.0 * half * half;
-        let count = if mean > 0.0 {
-            Poisson::new(mean).map_or(0, |p| p.sample(&mut rng) as usize)
-        } else {
-            0
-        };
-        let centres: Vec<[f64; 2]> = (0..count)
-            .map(|_| [rng.random_range(-half..half), rng.random_range(-half..half)])
-            .filter(|p| p[0].hypot(p[1]) < half)
-            .collect();
-        let cell = 2.0 * blob_r;
-        let n = ((2.0 * half / cell).ceil() as usize).max(1);
-        let mut speckle = Speckle {
-            half,
-            cell,
-            n,
-            starts: Vec::new(),
-            blobs: Vec::new(),
-        };
-        speckle.bucket(&centres, blob_r + reach);
-        speckle
-    }
-
-    /// Cell range (inclusive) covering [lo, hi] along one axis.
-    fn cell_range(&self, lo: f64, hi: f64) -> (usize, usize) {
-        let last = self.n as isize - 1;
-        let a = (((lo + self.half) / self.cell).floor() as isize).clamp(0, last);
-        let b = (((hi + self.half) / self.cell).floor() as isize).clamp(0, last);
-        (a as usize, b as usize)
-    }
-
-    /// Put each blob into every cell its disk of radius `reach` overlaps.
-    fn bucket(&mut self, centres: &[[f64; 2]], reach: f64) {
-        let mut lists: Vec<Vec<[f32; 2]>> = vec![Vec::new(); self.n * self.n];
-        for p in centres {
-            let (x0, x1) = self.cell_range(p[0] - reach, p[0] + reach);
-            let (y0, y1) = self.cell_range(p[1] - reach, p[1] + reach);
-            for cy in y0..=y1 {
-                for cx in x0..=x1 {
-                    lists[cy * self.n + cx].push([p[0] as f32, p[1] as f32]);
-                }
-            }
-        }
-        self.starts = Vec::with_capacity(lists.len() + 1);
-        self.starts.push(0);
-        for l in &lists {
-            self.blobs.extend_from_slice(l);
-            self.starts.push(self.blobs.len() as u32);
-        }
-    }
-
-    /// The blobs that can darken any point of a pixel whose centre is at body point (x, y).
-    #[inline]
-    fn blobs_near(&self, x: f64, y: f64) -> &[[f32; 2]] {
-        let (cx, _) = self.cell_range(x, x);
-        let (cy, _) = self.cell_range(y, y);
-        let k = cy * self.n + cx;
-        &self.blobs[self.starts[k] as usize..self.starts[k + 1] as usize]
-    }
-}
-
-/// Darkness (0 = face, 1 = blob) at body point (x, y) under the given blobs: the union of
-/// their sample-cell coverages, taken as independent where two rims cross one cell
-/// (1 - prod(1 - c)); (cos, sin) of the grain's rotation orient the cell.
-#[inline]
-fn darkness(blobs: &[[f32; 2]], x: f64, y: f64, blob: &Rim, cos: f64, sin: f64) -> f64 {
-    let mut light = 1.0f64;
-    for p in blobs {
-        let dx = x - p[0] as f64;
-        let dy = y - p[1] as f64;
-        let d2 = dx * dx + dy * dy;
-        if d2 >= blob.outer2 {
-            continue;
-        }
-        if d2 <= blob.inner2 {
-            return 1.0;
-        }
-        // The cell is square in the image frame: rotate the offset back to it.
-        let du = cos * dx - sin * dy;
-        let dv = sin * dx + cos * dy;
-        light *= 1.0 - blob.coverage(d2, du, dv);
-    }
-    1.0 - light
-}
-
-/// A circular rim of radius r seen by square sample cells of side h: the exact area of the cell
-/// on the inner side of the rim's tangent line (an axis-aligned square cut by a line at any
-/// angle), so a sample's value is continuous in the pose and the cells tile each pixel.
-struct Rim {
-    r: f64,
-    h: f64,
-    /// (r -+ h/sqrt 2)^2: closer than inner2 the whole cell is inside, beyond outer2 outside.
-    inner2: f64,
-    outer2: f64,
-}
-
-impl Rim {
-    fn new(r: f64, h: f64) -> Rim {
-        let reach = h * std::f64::consts::FRAC_1_SQRT_2;
-        let inner = (r - reach).max(0.0);
-        Rim {
-            r,
-            h,
-            inner2: inner * inner,
-            outer2: (r + reach) * (r + reach),
-        }
-    }
-
-    /// Fraction of the sample cell inside the rim, for a sample at distance sqrt(d2) from the
-    /// rim's centre in image direction (du, dv) (any length).
-    #[inline]
-    fn coverage(&self, d2: f64, du: f64, dv: f64) -> f64 {
-        let d = d2.sqrt();
-        if d == 0.0 {
-            return 1.0;
-        }
-        let a = self.h * du.abs().max(dv.abs()) / d;
-        let b = self.h * du.abs().min(dv.abs()) / d;
-        square_cut_area(self.r - d, a, b)
-    }
-}
-
-/// P(a U1 + b U2 < t) for independent U uniform on (-1/2, 1/2), a >= b >= 0 (a > 0): the area
-/// fraction of a unit cell on the inner side of a line at signed distance t from its centre.
-#[inline]
-fn square_cut_area(t: f64, a: f64, b: f64) -> f64 {
-    let half = 0.5 * (a + b);
-    if t <= -half {
-        return 0.0;
-    }
-    if t >= half {
-        return 1.0;
-    }
-    let flat = 0.5 * (a - b);
-    if t.abs() <= flat {
-        return 0.5 + t / a;
-    }
-    let tail = (half - t.abs()).powi(2) / (2.0 * a * b);
-    if t < 0.0 { tail } else { 1.0 - tail }
-}
-
-/// A grain in pixel units, ready to be sampled.
-struct PixGrain {
-    u: f64,
-    v: f64,
-    rim: Rim,
-    cos: f64,
-    sin: f64,
-    speckle: Speckle,
-}
-
-/// Uniform cell grid over the picture listing the grains whose disk reaches each cell.
-struct GrainGrid {
-    cell: f64,
-    nx: usize,
-    ny: usize,
-    starts: Vec<u32>,
-    items: Vec<u32>,
-}
-
-impl GrainGrid {
-    const CELL_PX: f64 = 32.0;
-
-    fn new(grains: &[PixGrain], width: usize, height: usize) -> GrainGrid {
-        let cell = Self::CELL_PX;
-        let nx = (width as f64 / cell).ceil().max(1.0) as usize;
-        let ny = (height as f64 / cell).ceil().max(1.0) as usize;
-        let span = |lo: f64, hi: f64, n: usize| -> Option<(usize, usize)> {
-            let a = (lo / cell).floor().max(0.0) as usize;
-            let b = ((hi / cell).floor() as isize).min(n as isize - 1);
-            (b >= 0 && a as isize <= b).then_some((a, b as usize))
-        };
-        let mut lists: Vec<Vec<u32>> = vec![Vec::new(); nx * ny];
-        for (i, g) in grains.iter().enumerate() {
-            let reach = g.rim.r + g.rim.h + 1.0;
-            let (Some((x0, x1)), Some((y0, y1))) = (
-                span(g.u - reach, g.u + reach, nx),
-                span(g.v - reach, g.v + reach, ny),
-            ) else {
-                continue;
-            };
-            for cy in y0..=y1 {
-                for cx in x0..=x1 {
-                    lists[cy * nx + cx].push(i as u32);
-                }
-            }
-        }
-        let mut starts = Vec::with_capacity(nx * ny + 1);
-        starts.push(0u32);
-        let mut items = Vec::new();
-        for l in &lists {
-            items.extend_from_slice(l);
-            starts.push(items.len() as u32);
-        }
-        GrainGrid {
-            cell,
-            nx,
-            ny,
-            starts,
-            items,
-        }
-    }
-
-    /// Grains that may cover the pixel (c, r).
-    #[inline]
-    fn near(&self, c: usize, r: usize) -> &[u32] {
-        let cx = ((c as f64 / self.cell) as usize).min(self.nx - 1);
-        let cy = ((r as f64 / self.cell) as usize).min(self.ny - 1);
-        let k = cy * self.nx + cx;
-        &self.items[self.starts[k] as usize..self.starts[k + 1] as usize]
-    }
-}
-
-/// Everything a row renderer needs, prepared once per picture.
-struct Prepared<'a> {
-    grains: Vec<PixGrain>,
-    grid: GrainGrid,
-    /// Wall faces in image coordinates: (u_left, u_right, v_top, v_bottom), if drawn.
-    walls: Option<[f64; 4]>,
-    blob: Rim,
-    opts: &'a RenderOptions,
-}
-
-impl Prepared<'_> {
-    /// Gray level of the background (void or wall) at image point (u, v).
-    #[inline]
-    fn background(&self, u: f64, v: f64) -> f64 {
-        match self.walls {
-            Some([ul, ur, vt, vb]) if u < ul || u >= ur || v < vt || v >= vb => {
-                self.opts.wall_level
-            }
-            _ => self.opts.void_level,
-        }
-    }
-
-    /// Gray level of the continuous scene at image point (u, v).
-    #[inline]
-    fn sample(&self, u: f64, v: f64, near: &[u32]) -> f64 {
-        for &i in near {
-            let g = &self.grains[i as usize];
-            let du = u - g.u;
-            let dv = v - g.v;
-            let d2 = du * du + dv * dv;
-            if d2 >= g.rim.outer2 {
-                continue;
-            }
-            // Body frame: physical offset (du, -dv) rotated by -theta.
-            let bx = g.cos * du - g.sin * dv;
-            let by = -g.sin * du - g.cos * dv;
-            let blobs = g.speckle.blobs_near(bx, by);
-            let dark = darkness(blobs, bx, by, &self.blob, g.cos, g.sin);
-            let face =
-                self.opts.grain_level + (self.opts.speckle_level - self.opts.grain_level) * dark;
-            if d2 <= g.rim.inner2 {
-                return face;
-            }
-            let cover = g.rim.coverage(d2, du, dv);
-            return cover * face + (1.0 - cover) * self.background(u, v);
-        }
-        self.background(u, v)
-    }
-
-    /// Render one row of pixels.
-    fn row(&self, r: usize, out: &mut [f32]) {
-        for (c, px) in out.iter_mut().enumerate() {
-            let near = self.grid.near(c, r);
-            let (uc, vc) = (c as f64 + 0.5, r as f64 + 0.5);
-            let value = match self.sole_cover(uc, vc, near) {
-                Some(g) => self.interior_pixel(g, uc, vc),
-                None => None,
-            };
-            *px = value.unwrap_or_else(|| self.supersampled(c, r, near)) as f32;
-        }
-    }
-
-    /// The grain covering the whole pixel centred at (uc, vc), if one does.
-    #[inline]
-    fn sole_cover(&self, uc: f64, vc: f64, near: &[u32]) -> Option<&PixGrain> {
-        near.iter().map(|&i| &self.grains[i as usize]).find(|g| {
-            let inner = g.rim.r - PIXEL_REACH;
-            let d2 = (uc - g.u).powi(2) + (vc - g.v).powi(2);
-            inner > 0.0 && d2 <= inner * inner
-        })
-    }
-
-    /// A pixel inside one grain: uniform if no blob rim crosses it, else supersampled over only
-    /// the few blobs whose rim does. None if too many rims cross it (then the general path).
-    fn interior_pixel(&self, g: &PixGrain, uc: f64, vc: f64) -> Option<f64> {
-        let (du, dv) = (uc - g.u, vc - g.v);
-        let bx = g.cos * du - g.sin * dv;
-        let by = -g.sin * du - g.cos * dv;
-        let rb = self.blob.r;
-        let (full, clear) = (
-            (rb - PIXEL_REACH).max(0.0).powi(2),
-            (rb + PIXEL_REACH).powi(2),
-        );
-        let mut crossing = [[0.0f32; 2]; 16];
-        let mut n = 0;
-        for p in g.speckle.blobs_near(bx, by) {
-            let d2 = (bx - p[0] as f64).powi(2) + (by - p[1] as f64).powi(2);
-            if d2 <= full {
-                return Some(self.opts.speckle_level);
-            }
-            if d2 < clear {
-                *crossing.get_mut(n)? = *p;
-                n += 1;
-            }
-        }
-        let (face, speck) = (self.opts.grain_level, self.opts.speckle_level);
-        if n == 0 {
-            return Some(face);
-        }
-        let ss = self.opts.supersample as usize;
-        let step = 1.0 / ss as f64;
-        let mut acc = 0.0;
-        for j in 0..ss {
-            let ov = (j as f64 + 0.5) * step - 0.5;
-            for i in 0..ss {
-                let ou = (i as f64 + 0.5) * step - 0.5;
-                let x = bx + g.cos * ou - g.sin * ov;
-                let y = by - g.sin * ou - g.cos * ov;
-                acc += darkness(&crossing[..n], x, y, &self.blob, g.cos, g.sin);
-            }
-        }
-        Some(face + (speck - face) * acc / (ss * ss) as f64)
-    }
-
-    /// The general pixel (grain rims, walls, several grains): every sample point evaluated.
-    fn supersampled(&self, c: usize, r: usize, near: &[u32]) -> f64 {
-        let ss = self.opts.supersample as usize;
-        let step = 1.0 / ss as f64;
-        let mut acc = 0.0;
-        for j in 0..ss {
-            let v = r as f64 + (j as f64 + 0.5) * step;
-            for i in 0..ss {
-                let u = c as f64 + (i as f64 + 0.5) * step;
-                acc += self.sample(u, v, near);
-            }
-        }
-        acc / (ss * ss) as f64
-    }
-}
-
-/// Distance from a pixel's centre to its corners (plus rounding room): a rim farther than
-/// this from the centre does not cross the pixel.
-const PIXEL_REACH: f64 = std::f64::consts::FRAC_1_SQRT_2 + 1e-9;
-
-/// Bring the scene to pixel units and build the patterns and the grid.
-fn prepare<'a>(scene: &Scene, opts: &'a RenderOptions) -> Prepared<'a> {
-    let s = scene.frame.pixel_size_m;
-    let h = 1.0 / opts.supersample as f64;
-    let blob = Rim::new(opts.speckle_radius_px, h);
-    let grains: Vec<PixGrain> = scene
-        .grains
-        .par_iter()
-        .map(|g| {
-            let [u, v] = scene.frame.to_pixels(g.centre);
-            let r = g.radius / s;
-            PixGrain {
-                u,
-                v,
-                rim: Rim::new(r, h),
-                cos: g.theta.cos(),
-                sin: g.theta.sin(),
-                speckle: Speckle::new(
-                    r,
-                    opts.speckle_radius_px,
-                    opts.fill_fraction,
-                    PIXEL_REACH + 0.01,
-                    mix(opts.seed ^ mix(g.id)),
-                ),
-            }
-        })
-        .collect();
-    let grid = GrainGrid::new(&grains, scene.width_px, scene.height_px);
-    let walls = scene.walls.filter(|_| opts.draw_walls).map(|w| {
-        let [ul, vt] = scene.frame.to_pixels([w.x_left, w.y_top]);
-        let [ur, vb] = scene.frame.to_pixels([w.x_right, w.y_bottom]);
-        [ul, ur, vt, vb]
-    });
-    Prepared {
-        grains,
-        grid,
-        walls,
-        blob,
-        opts,
-    }
-}
-
 /// Render the scene: supersampled speckle, then blur, camera noise and quantisation to the
 /// bit depth (so the picture equals what [`write_picture`] stores). `opts` must be valid.
 pub fn render(scene: &Scene, opts: &RenderOptions) -> Picture {
@@ -594,65 +185,6 @@ pub fn render(scene: &Scene, opts: &RenderOptions) -> Picture {
     }
     add_noise_and_quantise(&mut pic, opts, scene.picture_index);
     pic
-}
-
-/// Normalised Gaussian kernel of standard deviation `sigma`, half-width ceil(4 sigma).
-fn gaussian_kernel(sigma: f64) -> Vec<f32> {
-    let half = (4.0 * sigma).ceil() as isize;
-    let k: Vec<f64> = (-half..=half)
-        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
-        .collect();
-    let sum: f64 = k.iter().sum();
-    k.iter().map(|x| (x / sum) as f32).collect()
-}
-
-/// Separable Gaussian blur with clamped edges, in place, parallel over rows in both passes.
-fn gaussian_blur(pic: &mut Picture, sigma: f64) {
-    let k = gaussian_kernel(sigma);
-    let half = (k.len() / 2) as isize;
-    let (w, h) = (pic.width, pic.height);
-    let mut tmp = Picture::filled(w, h, 0.0);
-    tmp.data.par_chunks_mut(w).enumerate().for_each(|(r, out)| {
-        let src = pic.row(r);
-        for (c, o) in out.iter_mut().enumerate() {
-            *o = k
-                .iter()
-                .enumerate()
-                .map(|(t, kt)| {
-                    let cc = (c as isize + t as isize - half).clamp(0, w as isize - 1);
-                    kt * src[cc as usize]
-                })
-                .sum();
-        }
-    });
-    pic.data.par_chunks_mut(w).enumerate().for_each(|(r, o)| {
-        o.fill(0.0);
-        for (t, kt) in k.iter().enumerate() {
-            let rr = (r as isize + t as isize - half).clamp(0, h as isize - 1);
-            for (x, s) in o.iter_mut().zip(tmp.row(rr as usize)) {
-                *x += kt * s;
-            }
-        }
-    });
-}
-
-/// Add Gaussian camera noise (per-row deterministic streams) and quantise to the bit depth.
-fn add_noise_and_quantise(pic: &mut Picture, opts: &RenderOptions, picture_index: u64) {
-    let sigma = (opts.noise_sigma / 255.0) as f32;
-    let max = opts.bit_depth.max_code();
-    let w = pic.width.max(1);
-    let base = mix(opts.seed ^ mix(picture_index ^ 0x006e_6f69_7365));
-    pic.data.par_chunks_mut(w).enumerate().for_each(|(r, row)| {
-        let mut rng = Pcg64::seed_from_u64(mix(base ^ r as u64));
-        for x in row {
-            let n: f32 = if sigma > 0.0 {
-                sigma * rng.sample::<f32, _>(StandardNormal)
-            } else {
-                0.0
-            };
-            *x = ((*x + n).clamp(0.0, 1.0) * max).round() / max;
-        }
-    });
 }
 
 /// Write a rendered picture in the options' bit depth and format, atomically.
@@ -742,7 +274,7 @@ mod tests {
 
     const S: f64 = 1e-4;
 
-    fn scene(grains: Vec<SceneGrain>, w: usize, h: usize) -> Scene {
+    pub(super) fn scene(grains: Vec<SceneGrain>, w: usize, h: usize) -> Scene {
         Scene {
             grains,
             walls: None,
@@ -756,7 +288,7 @@ mod tests {
         }
     }
 
-    fn grain_px(id: u64, u: f64, v: f64, r: f64, theta: f64, h: usize) -> SceneGrain {
+    pub(super) fn grain_px(id: u64, u: f64, v: f64, r: f64, theta: f64, h: usize) -> SceneGrain {
         SceneGrain {
             id,
             centre: [u * S, (h as f64 - v) * S],
@@ -765,7 +297,7 @@ mod tests {
         }
     }
 
-    fn quiet() -> RenderOptions {
+    pub(super) fn quiet() -> RenderOptions {
         RenderOptions {
             noise_sigma: 0.0,
             blur_sigma_px: 0.0,
@@ -880,33 +412,6 @@ mod tests {
                 "rotation {dtheta}: measured {measured}, error {err}"
             );
         }
-    }
-
-    #[test]
-    fn interior_fast_path_equals_every_sample_evaluated() {
-        let opts = quiet();
-        let sc = scene(vec![grain_px(5, 40.3, 39.8, 35.0, 0.7, 80)], 80, 80);
-        let prep = prepare(&sc, &opts);
-        let mut checked = 0;
-        for r in 0..80 {
-            for c in 0..80 {
-                let near = prep.grid.near(c, r);
-                let (uc, vc) = (c as f64 + 0.5, r as f64 + 0.5);
-                let Some(g) = prep.sole_cover(uc, vc, near) else {
-                    continue;
-                };
-                let Some(fast) = prep.interior_pixel(g, uc, vc) else {
-                    continue;
-                };
-                let slow = prep.supersampled(c, r, near);
-                assert!(
-                    (fast - slow).abs() < 1e-12,
-                    "pixel ({c}, {r}): {fast} vs {slow}"
-                );
-                checked += 1;
-            }
-        }
-        assert!(checked > 3000, "only {checked} interior pixels");
     }
 
     #[test]

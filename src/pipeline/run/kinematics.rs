@@ -3,6 +3,7 @@
 //! table and checked row by row; and each state's geometry and contact network from them.
 
 use super::{PipelineError, StateGeometry, stage_error};
+use crate::config::Campaign;
 use crate::config::{Experiment, Input};
 use crate::contacts::detect_contacts;
 use crate::detect::{self, Region};
@@ -10,47 +11,184 @@ use crate::frame::{Body, Contact, Grain, PixelFrame, Walls};
 use crate::io::IoError;
 use crate::io::experiment::{ExperimentFolder, file_name, list_pictures, natural_cmp};
 use crate::io::image::{check_size, read_picture};
-use crate::io::tables::{GrainRow, MachineRow, read_csv};
+use crate::io::tables::{GrainRow, MachineRow, read_csv, write_csv};
 use crate::io::tracker::{read_dic_out as read_dic_file, states_from_dic};
 use crate::pipeline::ledger::Ledger;
 use crate::pipeline::progress::Progress;
+use crate::pipeline::rims;
 use crate::track::sequence::{self, GrainState, track_sequence_from};
 use crate::track::{GrainPx, Kinematics, Status};
 use rayon::prelude::*;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
-/// Grain kinematics of the selected states: tracked from the pictures, or read from a table;
-/// with the seconds detection took (0 when it did not run).
-pub(super) fn experiment_kinematics(
-    e: &Experiment,
-    folder: &ExperimentFolder,
-    states: &[usize],
-    ledger: &Ledger,
-    max_pictures: usize,
-    progress: &Progress,
-) -> Result<(Vec<GrainRow>, f64), PipelineError> {
-    let detect = if states.iter().all(|&s| ledger.is_done(KINEMATICS, s)) {
-        0.0
-    } else if let Input::Pictures = e.input {
-        track_pictures(e, folder, states, ledger, max_pictures, progress)?
-    } else {
-        let rows = match &e.input {
-            Input::GrainsCsv(path) => read_grains_csv(path, states)?,
-            Input::DicOut(dir) => read_dic_out(e, folder, dir, states)?,
-            Input::Pictures => unreachable!("handled above"),
+/// What the kinematics stage gives the others.
+pub(super) struct KinematicRows {
+    /// Every selected state's grain rows, as written to `grains.csv`.
+    pub(super) rows: Vec<GrainRow>,
+    /// Detection time (s, all of it: it runs on the first state, and again when averaging).
+    pub(super) detect: f64,
+    /// Tracking (or reading) time per state (s).
+    pub(super) track: f64,
+}
+
+/// What the kinematics stage reads: the experiment, its selected states and where it finishes
+/// its parts.
+pub(super) struct KinematicsStage<'a> {
+    pub(super) campaign: &'a Campaign,
+    pub(super) e: &'a Experiment,
+    pub(super) folder: &'a ExperimentFolder,
+    pub(super) states: &'a [usize],
+    pub(super) ledger: &'a Ledger,
+    pub(super) dir: &'a Path,
+    pub(super) progress: &'a Progress,
+}
+
+impl KinematicsStage<'_> {
+    /// Grain rows of every state (detected and tracked, or read), rims averaged when asked
+    /// for, written to `grains.csv`.
+    pub(super) fn run(
+        &self,
+        say: &impl Fn(String) -> Result<(), IoError>,
+    ) -> Result<KinematicRows, PipelineError> {
+        let (e, folder, states, ledger) = (self.e, self.folder, self.states, self.ledger);
+        let t0 = Instant::now();
+        let (rows, mut detect) = self.grain_rows()?;
+        let rows = match e.input {
+            Input::Pictures if e.detection.average_pictures > 1 => {
+                let t = Instant::now();
+                let (rows, c) = rims::average_rims(e, folder, states, ledger, rows)?;
+                detect += t.elapsed().as_secs_f64();
+                say(rims::summary(&c, e.detection.average_pictures))?;
+                rows
+            }
+            _ => rows,
         };
-        for (k, &s) in states.iter().enumerate() {
-            let of_state: Vec<&GrainRow> = rows.iter().filter(|r| r.state == k).collect();
-            ledger.finish_rows(KINEMATICS, s, &of_state)?;
+        // The earlier results stay until this run has kinematics of its own (a bad picture
+        // loses nothing); from here on they would sit beside results they do not belong with.
+        if ledger.afresh() && remove_results(self.dir)? {
+            say("results of a run with other inputs or settings removed".into())?;
         }
-        0.0
-    };
-    let mut rows = Vec::new();
-    for &s in states {
-        rows.extend(ledger.read_rows::<GrainRow>(KINEMATICS, s)?);
+        write_csv(&self.dir.join("grains.csv"), &rows)?;
+        let n = states.len() as f64;
+        let track = (t0.elapsed().as_secs_f64() - detect) / n;
+        let lost = rows.iter().filter(|r| r.status == "lost").count();
+        say(format!(
+            "kinematics: {} grain rows, {lost} lost, detection {detect:.2} s, tracking {:.2} s",
+            rows.len(),
+            track * n
+        ))?;
+        Ok(KinematicRows {
+            rows,
+            detect,
+            track,
+        })
     }
-    Ok((rows, detect))
+
+    /// Grain kinematics of the selected states: tracked from the pictures, or read from a
+    /// table; with the seconds detection took (0 when it did not run).
+    fn grain_rows(&self) -> Result<(Vec<GrainRow>, f64), PipelineError> {
+        let (e, folder, states, ledger) = (self.e, self.folder, self.states, self.ledger);
+        let detect = if states.iter().all(|&s| ledger.is_done(KINEMATICS, s)) {
+            0.0
+        } else if let Input::Pictures = e.input {
+            self.track_pictures()?
+        } else {
+            let rows = match &e.input {
+                Input::GrainsCsv(path) => read_grains_csv(path, states)?,
+                Input::DicOut(dir) => read_dic_out(e, folder, dir, states)?,
+                Input::Pictures => unreachable!("handled above"),
+            };
+            for (k, &s) in states.iter().enumerate() {
+                let of_state: Vec<&GrainRow> = rows.iter().filter(|r| r.state == k).collect();
+                ledger.finish_rows(KINEMATICS, s, &of_state)?;
+            }
+            0.0
+        };
+        let mut rows = Vec::new();
+        for &s in states {
+            rows.extend(ledger.read_rows::<GrainRow>(KINEMATICS, s)?);
+        }
+        Ok((rows, detect))
+    }
+
+    /// Detection on the first selected picture, then tracking through the others, each state
+    /// finished through the ledger as soon as it is tracked; a resumed run continues after the
+    /// states already finished (state 0 finished means detection is not redone). Returns the
+    /// seconds detection took (0 when it did not run).
+    fn track_pictures(&self) -> Result<f64, PipelineError> {
+        let (e, folder, states, ledger, progress) =
+            (self.e, self.folder, self.states, self.ledger, self.progress);
+        let paths: Vec<&PathBuf> = states.iter().map(|&s| &folder.pictures[s]).collect();
+        let finished = states
+            .iter()
+            .take_while(|&&s| ledger.is_done(KINEMATICS, s))
+            .count();
+        let mut done = Vec::with_capacity(finished);
+        for &s in &states[..finished] {
+            let rows: Vec<GrainRow> = ledger.read_rows(KINEMATICS, s)?;
+            done.push(rows.iter().map(grain_state_of_row).collect::<Vec<_>>());
+        }
+        let (grains, size, first, detect_seconds) = match done.first() {
+            Some(state0) => {
+                let size = picture_size(paths[0], "tracking")?;
+                let grains = state0
+                    .iter()
+                    .map(|g| GrainPx {
+                        u: g.u,
+                        v: g.v,
+                        radius: g.radius,
+                    })
+                    .collect();
+                (grains, size, None, 0.0)
+            }
+            None => {
+                let (grains, first, seconds) = detect_first(e, folder, states, paths[0], progress)?;
+                (grains, (first.width, first.height), Some(first), seconds)
+            }
+        };
+        let frame = PixelFrame {
+            pixel_size_m: e.pixel_size_m,
+            height_px: size.1 as f64,
+        };
+        let params = e.tracking.params(progress.shows_bars());
+        let mut first = first;
+        let load = |k: usize| {
+            let pic = match (k, first.take()) {
+                (0, Some(p)) => p,
+                _ => read_picture(paths[k]).map_err(|err| crate::track::TrackError::Load {
+                    index: k,
+                    message: err.to_string(),
+                })?,
+            };
+            check_size(paths[k], &pic, size).map_err(|err| crate::track::TrackError::Load {
+                index: k,
+                message: err.to_string(),
+            })?;
+            Ok(pic)
+        };
+        let finish = |k: usize, state: &[GrainState]| {
+            let rows = sequence::state_rows(k, state, &frame, &file_name(paths[k]));
+            ledger
+                .finish_rows(KINEMATICS, states[k], &rows)
+                .map_err(|err| crate::track::TrackError::Load {
+                    index: k,
+                    message: err.to_string(),
+                })
+        };
+        track_sequence_from(
+            paths.len(),
+            load,
+            &grains,
+            &params,
+            done,
+            self.campaign.max_pictures_in_flight,
+            finish,
+        )
+        .map_err(|err| stage_error("tracking")(err.to_string()))?;
+        Ok(detect_seconds)
+    }
 }
 
 /// The ledger stage of the grain rows, one part per state.
@@ -235,88 +373,6 @@ fn read_dic_out(
         .map(|&s| folder.machine[s].image.clone())
         .collect();
     Ok(kin.grain_rows(&frame, &images))
-}
-
-/// Detection on the first selected picture, then tracking through the others, each state
-/// finished through the ledger as soon as it is tracked; a resumed run continues after the
-/// states already finished (state 0 finished means detection is not redone). Returns the
-/// seconds detection took (0 when it did not run).
-fn track_pictures(
-    e: &Experiment,
-    folder: &ExperimentFolder,
-    states: &[usize],
-    ledger: &Ledger,
-    max_pictures: usize,
-    progress: &Progress,
-) -> Result<f64, PipelineError> {
-    let paths: Vec<&PathBuf> = states.iter().map(|&s| &folder.pictures[s]).collect();
-    let finished = states
-        .iter()
-        .take_while(|&&s| ledger.is_done(KINEMATICS, s))
-        .count();
-    let mut done = Vec::with_capacity(finished);
-    for &s in &states[..finished] {
-        let rows: Vec<GrainRow> = ledger.read_rows(KINEMATICS, s)?;
-        done.push(rows.iter().map(grain_state_of_row).collect::<Vec<_>>());
-    }
-    let (grains, size, first, detect_seconds) = match done.first() {
-        Some(state0) => {
-            let size = picture_size(paths[0], "tracking")?;
-            let grains = state0
-                .iter()
-                .map(|g| GrainPx {
-                    u: g.u,
-                    v: g.v,
-                    radius: g.radius,
-                })
-                .collect();
-            (grains, size, None, 0.0)
-        }
-        None => {
-            let (grains, first, seconds) = detect_first(e, folder, states, paths[0], progress)?;
-            (grains, (first.width, first.height), Some(first), seconds)
-        }
-    };
-    let frame = PixelFrame {
-        pixel_size_m: e.pixel_size_m,
-        height_px: size.1 as f64,
-    };
-    let params = e.tracking.params(progress.shows_bars());
-    let mut first = first;
-    let load = |k: usize| {
-        let pic = match (k, first.take()) {
-            (0, Some(p)) => p,
-            _ => read_picture(paths[k]).map_err(|err| crate::track::TrackError::Load {
-                index: k,
-                message: err.to_string(),
-            })?,
-        };
-        check_size(paths[k], &pic, size).map_err(|err| crate::track::TrackError::Load {
-            index: k,
-            message: err.to_string(),
-        })?;
-        Ok(pic)
-    };
-    let finish = |k: usize, state: &[GrainState]| {
-        let rows = sequence::state_rows(k, state, &frame, &file_name(paths[k]));
-        ledger
-            .finish_rows(KINEMATICS, states[k], &rows)
-            .map_err(|err| crate::track::TrackError::Load {
-                index: k,
-                message: err.to_string(),
-            })
-    };
-    track_sequence_from(
-        paths.len(),
-        load,
-        &grains,
-        &params,
-        done,
-        max_pictures,
-        finish,
-    )
-    .map_err(|err| stage_error("tracking")(err.to_string()))?;
-    Ok(detect_seconds)
 }
 
 /// A picture's (width, height) from its header, the error naming the stage and the file.

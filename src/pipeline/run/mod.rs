@@ -39,7 +39,7 @@ use crate::frame::{Contact, ContactForce, Grain, Walls};
 use crate::io::IoError;
 use crate::io::experiment::{ExperimentError, ExperimentFolder};
 use crate::io::image::PictureError;
-use crate::io::tables::{GrainRow, MachineRow, write_csv};
+use crate::io::tables::{MachineRow, write_csv};
 use crate::pipeline::ledger::{Ledger, LedgerError, Upstream, experiment_fingerprint};
 use crate::pipeline::log::RunLog;
 use crate::pipeline::progress::Progress;
@@ -48,7 +48,7 @@ use crate::report::index::{Summary, write_index};
 use crate::report::states::summary;
 pub(super) use forces::warm_start;
 use forces::{cdm_states, cem_with_calibration};
-use kinematics::{KINEMATICS, experiment_kinematics, geometry, kinematics_files, remove_results};
+use kinematics::{KINEMATICS, KinematicRows, KinematicsStage, geometry, kinematics_files};
 pub(super) use kinematics::{contacts_of_found, picture_size};
 use outputs::{
     MapStates, Timing, lost_grains, score_against_truth, state_rows, write_contacts, write_plots,
@@ -213,7 +213,7 @@ pub fn run_experiment(
         dir,
         progress,
     };
-    let Kinematics {
+    let KinematicRows {
         rows,
         detect,
         track,
@@ -246,77 +246,6 @@ pub fn run_experiment(
     write_index(dir, &summary)?;
     say(summary.line())?;
     Ok(summary)
-}
-
-/// What the kinematics stage gives the others.
-struct Kinematics {
-    /// Every selected state's grain rows, as written to `grains.csv`.
-    rows: Vec<GrainRow>,
-    /// Detection time (s, all of it: it runs on the first state, and again when averaging).
-    detect: f64,
-    /// Tracking (or reading) time per state (s).
-    track: f64,
-}
-
-/// What the kinematics stage reads: the experiment, its selected states and where it finishes
-/// its parts.
-struct KinematicsStage<'a> {
-    campaign: &'a Campaign,
-    e: &'a Experiment,
-    folder: &'a ExperimentFolder,
-    states: &'a [usize],
-    ledger: &'a Ledger,
-    dir: &'a Path,
-    progress: &'a Progress,
-}
-
-impl KinematicsStage<'_> {
-    /// Grain rows of every state (detected and tracked, or read), rims averaged when asked
-    /// for, written to `grains.csv`.
-    fn run(
-        &self,
-        say: &impl Fn(String) -> Result<(), IoError>,
-    ) -> Result<Kinematics, PipelineError> {
-        let (e, folder, states, ledger) = (self.e, self.folder, self.states, self.ledger);
-        let t0 = Instant::now();
-        let (rows, mut detect) = experiment_kinematics(
-            e,
-            folder,
-            states,
-            ledger,
-            self.campaign.max_pictures_in_flight,
-            self.progress,
-        )?;
-        let rows = match e.input {
-            Input::Pictures if e.detection.average_pictures > 1 => {
-                let t = Instant::now();
-                let (rows, c) = rims::average_rims(e, folder, states, ledger, rows)?;
-                detect += t.elapsed().as_secs_f64();
-                say(rims::summary(&c, e.detection.average_pictures))?;
-                rows
-            }
-            _ => rows,
-        };
-        // The earlier results stay until this run has kinematics of its own (a bad picture
-        // loses nothing); from here on they would sit beside results they do not belong with.
-        if ledger.afresh() && remove_results(self.dir)? {
-            say("results of a run with other inputs or settings removed".into())?;
-        }
-        write_csv(&self.dir.join("grains.csv"), &rows)?;
-        let n = states.len() as f64;
-        let track = (t0.elapsed().as_secs_f64() - detect) / n;
-        let lost = rows.iter().filter(|r| r.status == "lost").count();
-        say(format!(
-            "kinematics: {} grain rows, {lost} lost, detection {detect:.2} s, tracking {:.2} s",
-            rows.len(),
-            track * n
-        ))?;
-        Ok(Kinematics {
-            rows,
-            detect,
-            track,
-        })
-    }
 }
 
 /// CEM with the k_n calibration, then CDM, for the methods the experiment runs; returns the

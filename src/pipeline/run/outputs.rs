@@ -477,7 +477,7 @@ pub(super) fn score_against_truth(
         })
         .collect();
     plots::pearson_evolution(&dir.join("plots/pearson.png"), &strain, &methods)
-        .map_err(|err| stage_error("plots")(err.to_string()))?;
+        .map_err(report_err)?;
     summary.plots.push(PlotEntry {
         file: "plots/pearson.png".into(),
         caption: "Pearson r of the inferred fn (solid) and ft (dashed) against the truth".into(),

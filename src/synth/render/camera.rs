@@ -1,5 +1,6 @@
-//! The camera after the scene: optics (a separable Gaussian blur) and sensor noise (Gaussian,
-//! then quantisation to the bit depth, seeded per picture).
+//! The camera after the scene: lighting (vignetting, a gradient across the picture, exposure
+//! flicker), optics (a separable Gaussian blur) and sensor noise (Gaussian, then quantisation to
+//! the bit depth, seeded per picture).
 
 use super::RenderOptions;
 use super::speckle::mix;
@@ -8,6 +9,42 @@ use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use rand_pcg::Pcg64;
 use rayon::prelude::*;
+
+/// This picture's exposure: 1 + `exposure_jitter` x a standard normal drawn from the seed and
+/// the picture index (clamped to 0.5..1.5), or exactly 1 without jitter.
+fn exposure(opts: &RenderOptions, picture_index: u64) -> f64 {
+    if opts.exposure_jitter == 0.0 {
+        return 1.0;
+    }
+    let mut rng = Pcg64::seed_from_u64(mix(opts.seed ^ mix(picture_index ^ 0x006c_6967_6874)));
+    let z: f64 = rng.sample(StandardNormal);
+    (1.0 + opts.exposure_jitter * z).clamp(0.5, 1.5)
+}
+
+/// Multiply the scene by its lighting: the exposure, the vignetting (quadratic in the distance
+/// from the picture centre, `vignetting` lost at the corners) and the gradient (`light_gradient`
+/// lost from the left edge to the right). Leaves the picture untouched when all three are off.
+pub(super) fn illuminate(pic: &mut Picture, opts: &RenderOptions, picture_index: u64) {
+    let gain = exposure(opts, picture_index);
+    if gain == 1.0 && opts.vignetting == 0.0 && opts.light_gradient == 0.0 {
+        return;
+    }
+    let (w, h) = (pic.width as f64, pic.height as f64);
+    let half_diagonal2 = (w * w + h * h) / 4.0;
+    pic.data
+        .par_chunks_mut(pic.width.max(1))
+        .enumerate()
+        .for_each(|(r, row)| {
+            let dv = r as f64 + 0.5 - h / 2.0;
+            for (c, x) in row.iter_mut().enumerate() {
+                let u = c as f64 + 0.5;
+                let du = u - w / 2.0;
+                let vignette = 1.0 - opts.vignetting * (du * du + dv * dv) / half_diagonal2;
+                let light = gain * vignette * (1.0 - opts.light_gradient * u / w);
+                *x = (*x as f64 * light) as f32;
+            }
+        });
+}
 
 /// Normalised Gaussian kernel of standard deviation `sigma`, half-width ceil(4 sigma).
 fn gaussian_kernel(sigma: f64) -> Vec<f32> {

@@ -11,20 +11,21 @@
 //! sub-pixel translation and any rotation is rendered exactly, never by warping a picture. Each
 //! point edge (grain rim, blob rim) is given the coverage of a sample cell across it (a linear
 //! ramp one sample spacing wide), which makes the pixel values continuous in the grain's pose.
-//! Optional optics (a Gaussian blur) and camera noise (Gaussian, then quantisation to the bit
-//! depth) follow. Rows are rendered in parallel; a cell grid over the picture lets each point
+//! Optional uneven lighting (lens vignetting, a gradient from a lamp on one side, and exposure
+//! flicker from picture to picture), optics (a Gaussian blur) and camera noise (Gaussian, then
+//! quantisation to the bit depth) follow. Rows are rendered in parallel; a cell grid over the picture lets each point
 //! test only nearby grains, and each grain's blobs are bucketed on a small body-frame grid so a
 //! point tests only the few blobs near it.
 //!
 //! Files: `speckle` (the grains' patterns and edge coverage), `raster` (the supersampled
-//! pixels), `camera` (blur, noise, quantisation); this one holds the options, the scene and
+//! pixels), `camera` (lighting, blur, noise, quantisation); this one holds the options, the scene and
 //! [`render`].
 
 mod camera;
 mod raster;
 mod speckle;
 
-use camera::{add_noise_and_quantise, gaussian_blur};
+use camera::{add_noise_and_quantise, gaussian_blur, illuminate};
 use rand::{Rng, SeedableRng};
 use raster::prepare;
 use std::f64::consts::PI;
@@ -66,6 +67,15 @@ pub struct RenderOptions {
     pub draw_walls: bool,
     /// Seed of the speckle patterns (mixed with each grain id) and of the camera noise.
     pub seed: u64,
+    /// Light lost at the picture's corners to lens vignetting (0..0.9; 0 = none): the scene is
+    /// lit by 1 - vignetting x (distance from the picture centre / half its diagonal)^2.
+    pub vignetting: f64,
+    /// Light lost across the picture from its left edge to its right (0..0.9; 0 = none), as
+    /// under a lamp on one side: the scene is lit by 1 - light_gradient x u / width.
+    pub light_gradient: f64,
+    /// Standard deviation of each picture's exposure about 1 (0..0.2; 0 = none), as lamp
+    /// flicker or auto-exposure would make it: one gain per picture, seeded by its index.
+    pub exposure_jitter: f64,
 }
 
 impl Default for RenderOptions {
@@ -84,6 +94,9 @@ impl Default for RenderOptions {
             wall_level: 0.5,
             draw_walls: true,
             seed: 1,
+            vignetting: 0.0,
+            light_gradient: 0.0,
+            exposure_jitter: 0.0,
         }
     }
 }
@@ -141,6 +154,16 @@ impl RenderOptions {
                 return bad(key, format!("must be a gray level in 0..=1, got {v}"));
             }
         }
+        let lighting = [
+            ("vignetting", self.vignetting, 0.9),
+            ("light_gradient", self.light_gradient, 0.9),
+            ("exposure_jitter", self.exposure_jitter, 0.2),
+        ];
+        for (key, v, max) in lighting {
+            if !(0.0..=max).contains(&v) {
+                return bad(key, format!("must be a fraction in 0..={max}, got {v}"));
+            }
+        }
         Ok(())
     }
 }
@@ -170,8 +193,9 @@ pub struct Scene {
     pub picture_index: u64,
 }
 
-/// Render the scene: supersampled speckle, then blur, camera noise and quantisation to the
-/// bit depth (so the picture equals what [`write_picture`] stores). `opts` must be valid.
+/// Render the scene: supersampled speckle, lit by the lighting options, then blur, camera
+/// noise and quantisation to the bit depth (so the picture equals what [`write_picture`]
+/// stores). `opts` must be valid.
 pub fn render(scene: &Scene, opts: &RenderOptions) -> Picture {
     let prepared = prepare(scene, opts);
     let (w, h) = (scene.width_px, scene.height_px);
@@ -180,6 +204,7 @@ pub fn render(scene: &Scene, opts: &RenderOptions) -> Picture {
         .par_chunks_mut(w.max(1))
         .enumerate()
         .for_each(|(r, row)| prepared.row(r, row));
+    illuminate(&mut pic, opts, scene.picture_index);
     if opts.blur_sigma_px > 0.0 {
         gaussian_blur(&mut pic, opts.blur_sigma_px);
     }
@@ -565,6 +590,62 @@ mod tests {
     }
 
     #[test]
+    fn lighting_multiplies_the_scene_by_vignetting_gradient_and_exposure() {
+        let (w, h) = (80usize, 60usize);
+        let gray = RenderOptions {
+            void_level: 0.5,
+            ..quiet()
+        };
+        let plain = render(&scene(Vec::new(), w, h), &gray);
+        assert!(plain.data.iter().all(|&x| (x - 0.5).abs() < 1e-4));
+        let lit = |o: RenderOptions, index: u64| {
+            let mut s = scene(Vec::new(), w, h);
+            s.picture_index = index;
+            render(&s, &o)
+        };
+        // vignetting: the corner pixel's centre is 0.987 of the half diagonal out
+        let v = lit(
+            RenderOptions {
+                vignetting: 0.4,
+                ..gray.clone()
+            },
+            0,
+        );
+        let rho2 = (39.5f64.powi(2) + 29.5f64.powi(2)) / (40f64.powi(2) + 30f64.powi(2));
+        assert!((v.get(0, 0) as f64 - 0.5 * (1.0 - 0.4 * rho2)).abs() < 1e-4);
+        assert!((v.get(40, 30) as f64 - 0.5 * (1.0 - 0.4 * 0.5 / 2500.0)).abs() < 1e-4);
+        // the gradient: full light at the left edge, 1 - 0.6 at the right
+        let g = lit(
+            RenderOptions {
+                light_gradient: 0.6,
+                ..gray.clone()
+            },
+            0,
+        );
+        assert!((g.get(0, 10) as f64 - 0.5 * (1.0 - 0.6 * 0.5 / 80.0)).abs() < 1e-4);
+        assert!((g.get(79, 10) as f64 - 0.5 * (1.0 - 0.6 * 79.5 / 80.0)).abs() < 1e-4);
+        // exposure: one gain per picture, different between pictures, fixed by the index
+        let jitter = RenderOptions {
+            exposure_jitter: 0.05,
+            ..gray.clone()
+        };
+        let gains: Vec<f32> = (0..6)
+            .map(|k| lit(jitter.clone(), k).get(3, 3) / 0.5)
+            .collect();
+        assert!(gains.iter().all(|g| (g - 1.0).abs() < 0.25), "{gains:?}");
+        assert!(gains.windows(2).all(|p| p[0] != p[1]), "{gains:?}");
+        assert_eq!(lit(jitter.clone(), 4).data, lit(jitter, 4).data);
+        let one = lit(
+            RenderOptions {
+                exposure_jitter: 0.05,
+                ..gray.clone()
+            },
+            2,
+        );
+        assert!(one.data.iter().all(|&x| (x - one.data[0]).abs() < 1e-4));
+    }
+
+    #[test]
     fn bad_options_name_the_key() {
         let bad = RenderOptions {
             supersample: 2,
@@ -576,6 +657,16 @@ mod tests {
             ..RenderOptions::default()
         };
         assert_eq!(bad.validate().unwrap_err().key, "void_level");
+        let bad = RenderOptions {
+            light_gradient: 1.0,
+            ..RenderOptions::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().key, "light_gradient");
+        let bad = RenderOptions {
+            exposure_jitter: f64::NAN,
+            ..RenderOptions::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().key, "exposure_jitter");
         assert!(RenderOptions::default().validate().is_ok());
         let parsed: Result<RenderOptions, _> = toml::from_str("bit_depth = 12");
         assert!(parsed.unwrap_err().to_string().contains("8 or 16"));

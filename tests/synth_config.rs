@@ -83,6 +83,11 @@ fn out_of_range_values_are_named() {
         "{GOOD}[biaxial]\ntotal_strain = 0.01\n[oedometric]\ncycles = 1\npeak_pressure_n_per_m = 1e5\n"
     );
     assert!(error_of(&both).contains("biaxial"));
+    // the [render] table's ranges are checked too (they were not before 2026-12-21)
+    let e = error_of(&format!("{GOOD}[render]\nsupersample = 2\n"));
+    assert!(e.contains("render.supersample"), "{e}");
+    let e = error_of(&format!("{GOOD}[render]\nvignetting = 1.5\n"));
+    assert!(e.contains("render.vignetting"), "{e}");
 }
 
 #[test]

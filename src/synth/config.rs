@@ -350,7 +350,16 @@ fn validate(t: &SynthToml) -> Result<(), Invalid> {
     validate_isotropic(&t.isotropic)?;
     validate_loading(t)?;
     validate_snapshots(&t.snapshots)?;
-    validate_camera(&t.camera)
+    validate_camera(&t.camera)?;
+    validate_render(t.render.as_ref())
+}
+
+/// The `[render]` table's own ranges ([`RenderOptions::validate`]), keys named in full.
+fn validate_render(render: Option<&RenderOptions>) -> Result<(), Invalid> {
+    match render.map(RenderOptions::validate) {
+        Some(Err(e)) => bad(&format!("render.{}", e.key), e.message),
+        _ => Ok(()),
+    }
 }
 
 fn validate_packing(p: &PackingConfig) -> Result<(), Invalid> {

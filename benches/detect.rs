@@ -1,5 +1,6 @@
 //! Speed of grain detection (ms per Mpixel) on a rendered picture of touching speckled grains
-//! with the real set-up's radii (70-180 px), default options, both cores.
+//! with the real set-up's radii (70-180 px), default options, both cores; and without the flat
+//! field (`flat_field = false`), so the ratio is its cost.
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use grainforce::detect::{DetectOptions, detect};
@@ -12,16 +13,25 @@ fn bench_detect(c: &mut Criterion) {
         &Scene::of_pixel_disks(&disks, w, h, 5.6e-5),
         &RenderOptions::default(),
     );
-    let opts = DetectOptions::default();
-    let found = detect(&pic, None, &opts).unwrap().grains.len();
-    assert_eq!(found, disks.len(), "bench scene not detected in full");
     let mut group = c.benchmark_group("detect");
     group.sample_size(10);
     group.throughput(Throughput::Elements((w * h) as u64));
-    group.bench_function(
-        format!("{:.1}_mpixel_{}_grains", (w * h) as f64 / 1e6, disks.len()),
-        |b| b.iter(|| detect(&pic, None, &opts).unwrap()),
-    );
+    for (name, flat_field) in [("", true), ("_no_flat_field", false)] {
+        let opts = DetectOptions {
+            flat_field,
+            ..DetectOptions::default()
+        };
+        let found = detect(&pic, None, &opts).unwrap().grains.len();
+        assert_eq!(found, disks.len(), "bench scene not detected in full");
+        group.bench_function(
+            format!(
+                "{:.1}_mpixel_{}_grains{name}",
+                (w * h) as f64 / 1e6,
+                disks.len()
+            ),
+            |b| b.iter(|| detect(&pic, None, &opts).unwrap()),
+        );
+    }
     group.finish();
 }
 

@@ -98,6 +98,8 @@ pub struct Detection {
     /// rim is fitted again, to average its detection (`detect::average`); 1 = the first
     /// picture's detection only.
     pub average_pictures: usize,
+    /// Even out uneven lighting before the threshold (`detect::flat`).
+    pub flat_field: bool,
 }
 
 impl Detection {
@@ -105,6 +107,7 @@ impl Detection {
     pub fn options(&self, pixel_size_m: f64) -> crate::detect::DetectOptions {
         crate::detect::DetectOptions {
             threshold: self.fixed_threshold,
+            flat_field: self.flat_field,
             min_radius_px: self.min_radius_px,
             diameter_classes_px: self
                 .diameter_classes_m

@@ -66,6 +66,7 @@ pub(super) struct RawDetection {
     pub(super) min_radius_px: S<f64>,
     pub(super) diameter_classes_m: S<Vec<f64>>,
     pub(super) average_pictures: S<usize>,
+    pub(super) flat_field: S<bool>,
 }
 
 #[derive(Deserialize, Default, Clone)]
@@ -163,7 +164,8 @@ overlay!(RawDetection {
     fixed_threshold,
     min_radius_px,
     diameter_classes_m,
-    average_pictures
+    average_pictures,
+    flat_field
 });
 overlay!(RawTracking {
     pattern_ratio,

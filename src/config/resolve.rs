@@ -354,6 +354,7 @@ impl Ctx<'_> {
                 1,
                 1,
             )?,
+            flat_field: r.flat_field.is_none_or(|f| *f.get_ref()),
         })
     }
 

@@ -61,8 +61,15 @@ pub fn block_max(pic: &Picture, factor: usize) -> Grid<f32> {
 /// Void level and noise (mean and sigma, from the lower quantiles) of the full-resolution
 /// pixels of the coarse blocks that `dark` marks (blocks whose maximum is under the threshold:
 /// void only). None if no block is dark. The quantiles are read off a 16-bit histogram (exact
-/// for 8- and 16-bit pictures), built in parallel over bands of rows.
-pub fn void_level(pic: &Picture, factor: usize, dark: &[bool], width: usize) -> Option<(f32, f32)> {
+/// for 8- and 16-bit pictures), built in parallel over bands of rows. With a `gain` (the flat
+/// field, [`super::flat`]) each pixel is first multiplied by its block's.
+pub fn void_level(
+    pic: &Picture,
+    factor: usize,
+    dark: &[bool],
+    width: usize,
+    gain: Option<&Grid<f32>>,
+) -> Option<(f32, f32)> {
     let hist = (0..pic.height.div_ceil(factor))
         .into_par_iter()
         .fold(
@@ -70,9 +77,13 @@ pub fn void_level(pic: &Picture, factor: usize, dark: &[bool], width: usize) -> 
             |mut hist, cy| {
                 let dark_row = &dark[cy * width..(cy + 1) * width];
                 for r in cy * factor..((cy + 1) * factor).min(pic.height) {
-                    for (chunk, _) in pic.row(r).chunks(factor).zip(dark_row).filter(|(_, d)| **d) {
+                    for (cx, chunk) in pic.row(r).chunks(factor).enumerate() {
+                        if !dark_row[cx] {
+                            continue;
+                        }
+                        let g = gain.map_or(1.0, |g| g.get(cx, cy));
                         for &x in chunk {
-                            hist[level_bin(x)] += 1;
+                            hist[level_bin(x * g)] += 1;
                         }
                     }
                 }
@@ -121,8 +132,14 @@ fn histogram_quantile(hist: &[u64], q: f64) -> Option<f32> {
 
 /// Blocks of which at least half the pixels are below `level` (void). Speckle is darker than
 /// the face but lighter than the void, so this marks the pores between grains in contact,
-/// however small, and never a speckle cluster; a block-maximum mask closes such pores.
-pub fn void_blocks(pic: &Picture, factor: usize, level: f32) -> Grid<bool> {
+/// however small, and never a speckle cluster; a block-maximum mask closes such pores. With a
+/// `gain` each pixel is first multiplied by its block's.
+pub fn void_blocks(
+    pic: &Picture,
+    factor: usize,
+    level: f32,
+    gain: Option<&Grid<f32>>,
+) -> Grid<bool> {
     let w = pic.width.div_ceil(factor);
     let h = pic.height.div_ceil(factor);
     let mut data = vec![false; w * h];
@@ -132,7 +149,8 @@ pub fn void_blocks(pic: &Picture, factor: usize, level: f32) -> Grid<bool> {
         let mut total = vec![0usize; w];
         for r in rows {
             for (cx, chunk) in pic.row(r).chunks(factor).enumerate() {
-                dark[cx] += chunk.iter().filter(|&&x| x < level).count();
+                let g = gain.map_or(1.0, |g| g.get(cx, cy));
+                dark[cx] += chunk.iter().filter(|&&x| x * g < level).count();
                 total[cx] += chunk.len();
             }
         }

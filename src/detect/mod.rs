@@ -2,10 +2,11 @@
 //!
 //! The paper's recipe (binarise, distance transform, one grain per maximum), made robust to the
 //! speckle and fast on 80-Mpixel pictures by splitting it in two:
-//! 1. a coarse pass ([`binarise`], [`distance`]): block maximum by the coarse factor, Otsu (or
-//!    fixed) threshold, closing, holes without void filled (speckle clusters), pores (blocks
-//!    mostly at the void level) cleared, Euclidean distance transform, one
-//!    candidate per distance-map maximum (non-maximum suppression, minimum radius);
+//! 1. a coarse pass ([`binarise`], [`flat`], [`distance`]): block maximum by the coarse factor,
+//!    a flat field that evens out uneven lighting, Otsu (or fixed) threshold, closing, holes
+//!    without void filled (speckle clusters), pores (blocks mostly at the void level) cleared,
+//!    Euclidean distance transform, one candidate per distance-map maximum (non-maximum
+//!    suppression, minimum radius);
 //! 2. a local pass at full resolution ([`refine`]): a circle fitted to the gray-level rim of
 //!    each candidate, in parallel over grains;
 //! 3. a second look at the small candidates left unrefined ([`boxed`]): a grain boxed in by its
@@ -20,6 +21,7 @@ pub mod average;
 pub mod binarise;
 pub mod boxed;
 pub mod distance;
+pub mod flat;
 pub mod refine;
 
 use rayon::prelude::*;
@@ -27,6 +29,7 @@ use serde::Deserialize;
 
 use crate::frame::{PixelFrame, Walls};
 use crate::io::image::Picture;
+use flat::FlatField;
 use refine::{Disk, EdgeFit, RayParams};
 
 /// The `[detect]` table of a campaign TOML.
@@ -38,8 +41,14 @@ pub struct DetectOptions {
     /// Half-width of the closing that fills speckle-covered blocks (px, full resolution);
     /// absent = 0.12 min_radius_px, which keeps open the pores between grains in contact.
     pub closing_radius_px: Option<f64>,
-    /// Fixed threshold on the coarse blocks' maxima (0..1); absent = Otsu.
+    /// Fixed threshold on the coarse blocks' maxima (0..1, after the flat field if on);
+    /// absent = Otsu.
     pub threshold: Option<f64>,
+    /// Even out uneven lighting (vignetting, a lamp on one side) before the threshold: each
+    /// coarse block is divided by the local face level ([`flat`]), over tiles 8 min_radius_px
+    /// wide (grain face in every tile of a packing whose largest radius is up to 4x the
+    /// smallest).
+    pub flat_field: bool,
     /// Smallest grain radius (px).
     pub min_radius_px: f64,
     /// Rim length per refinement ray (px).
@@ -60,6 +69,7 @@ impl Default for DetectOptions {
             coarse_factor: 4,
             closing_radius_px: None,
             threshold: None,
+            flat_field: true,
             min_radius_px: 20.0,
             ray_spacing_px: 1.0,
             edge_search_px: 12.0,
@@ -250,7 +260,7 @@ fn coarse_mask(
     opts: &DetectOptions,
 ) -> Result<(Vec<bool>, usize, usize, f32), DetectError> {
     let f = opts.coarse_factor;
-    let coarse = binarise::block_max(pic, f);
+    let mut coarse = binarise::block_max(pic, f);
     let (w, h) = (coarse.width, coarse.height);
     let inside: Vec<bool> = (0..w * h)
         .map(|i| {
@@ -263,6 +273,10 @@ fn coarse_mask(
         .collect();
     if !inside.iter().any(|&b| b) {
         return Err(DetectError::EmptyRegion);
+    }
+    let flat = flat_field(&coarse, &inside, opts);
+    if let Some(flat) = &flat {
+        flat.apply(&mut coarse);
     }
     let t = match opts.threshold {
         Some(t) => t as f32,
@@ -282,7 +296,8 @@ fn coarse_mask(
     let mut mask: Vec<bool> = closed.iter().zip(&inside).map(|(&m, &i)| m && i).collect();
     // the pore between three touching disks of radius r has area (sqrt 3 - pi/2) r^2 = 0.16 r^2
     let max_hole = (0.1 * (opts.min_radius_px / f as f64).powi(2)).floor() as usize;
-    let pores = pore_blocks(pic, &coarse.data, &inside, (w, t, f));
+    let gain = flat.as_ref().map(|flat| &flat.gain);
+    let pores = pore_blocks(pic, &coarse.data, &inside, (w, t, f), gain);
     let voids = pores.as_ref().map(|p| p.data.as_slice());
     binarise::fill_holes(&mut mask, &inside, (w, h), max_hole, voids);
     // clear the blocks that are mostly void: the closing and the block maximum fill the small
@@ -294,6 +309,20 @@ fn coarse_mask(
     Ok((mask, w, h, t))
 }
 
+/// The flat field of the block maxima when the options ask for one, over tiles 8 min_radius_px
+/// wide; None when off or when no tile shows grain face (the picture is then thresholded raw).
+fn flat_field(
+    coarse: &binarise::Grid<f32>,
+    inside: &[bool],
+    opts: &DetectOptions,
+) -> Option<FlatField> {
+    if !opts.flat_field {
+        return None;
+    }
+    let tile = (8.0 * opts.min_radius_px / opts.coarse_factor as f64).round() as usize;
+    FlatField::estimate(coarse, inside, tile)
+}
+
 /// The blocks that are mostly void at full resolution (below the void level plus 3 noise
 /// sigma; the void level is read off the blocks under the threshold); None if no block is.
 fn pore_blocks(
@@ -301,14 +330,16 @@ fn pore_blocks(
     block_max: &[f32],
     inside: &[bool],
     (w, t, f): (usize, f32, usize),
+    gain: Option<&binarise::Grid<f32>>,
 ) -> Option<binarise::Grid<bool>> {
     let dark: Vec<bool> = block_max
         .iter()
         .zip(inside)
         .map(|(&x, &i)| i && x <= t)
         .collect();
-    let (void, noise) = binarise::void_level(pic, f, &dark, w)?;
-    Some(binarise::void_blocks(pic, f, void + 3.0 * noise.max(1e-3)))
+    let (void, noise) = binarise::void_level(pic, f, &dark, w, gain)?;
+    let level = void + 3.0 * noise.max(1e-3);
+    Some(binarise::void_blocks(pic, f, level, gain))
 }
 
 /// Disks near `d` (whose rims could block its rays), excluding `d` itself.
@@ -628,6 +659,58 @@ mod tests {
         assert!(m.iter().all(|&(_, j)| det.grains[j].flags.trusted()));
         assert!(centre <= 0.05, "centre RMS {centre} px");
         assert!(radius <= 0.1, "radius RMS {radius} px");
+    }
+
+    /// (found and trusted, centre RMS, radius RMS) of a detection against the truth.
+    fn score(truth: &[[f64; 3]], det: &Detection) -> (usize, f64, f64) {
+        let m: Vec<(usize, usize)> = matches(truth, &det.grains)
+            .into_iter()
+            .filter(|&(_, j)| det.grains[j].flags.trusted())
+            .collect();
+        let centre = rms(m
+            .iter()
+            .map(|&(i, j)| (det.grains[j].u - truth[i][0]).hypot(det.grains[j].v - truth[i][1])));
+        let radius = rms(m.iter().map(|&(i, j)| det.grains[j].radius - truth[i][2]));
+        (m.len(), centre, radius)
+    }
+
+    #[test]
+    fn the_flat_field_finds_every_grain_under_a_lamp_on_one_side_and_vignetting() {
+        let (w, h) = (1000usize, 800usize);
+        let truth = touching_disks(w as f64, h as f64, (30.0, 80.0), 40, 0.1, 6.0, 11);
+        let scene = Scene::of_pixel_disks(&truth, w, h, 1e-4);
+        let mut lost_raw = 0;
+        for (gradient, vignetting) in [(0.7, 0.0), (0.6, 0.4), (0.0, 0.8)] {
+            let lit = RenderOptions {
+                light_gradient: gradient,
+                vignetting,
+                ..RenderOptions::default()
+            };
+            let pic = render(&scene, &lit);
+            let flat = detect(&pic, None, &DetectOptions::default()).unwrap();
+            let raw = DetectOptions {
+                flat_field: false,
+                ..DetectOptions::default()
+            };
+            let raw = detect(&pic, None, &raw).unwrap();
+            let (found, centre, radius) = score(&truth, &flat);
+            let (found_raw, ..) = score(&truth, &raw);
+            eprintln!(
+                "gradient {gradient}, vignetting {vignetting}: {found} of {} found and trusted \
+                 (centre RMS {centre:.4} px, radius RMS {radius:.4} px), {} detections; \
+                 {found_raw} without the flat field",
+                truth.len(),
+                flat.grains.len()
+            );
+            assert_eq!(found, truth.len(), "found {found} of {}", truth.len());
+            assert_eq!(flat.grains.len(), truth.len(), "spurious grains");
+            assert!(centre <= 0.05, "centre RMS {centre} px");
+            assert!(radius <= 0.1, "radius RMS {radius} px");
+            lost_raw += truth.len() - found_raw;
+        }
+        // the raw picture's one threshold loses grains on the dark side (3, 1 and 4 here), so
+        // these scenes test the flat field
+        assert!(lost_raw > 0, "the raw threshold found every grain");
     }
 
     #[test]

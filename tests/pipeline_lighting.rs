@@ -1,0 +1,141 @@
+//! The whole pipeline on pictures lit unevenly, as a shear apparatus photographed under a lamp
+//! on one side often is: the shipped sample's scene (`config/synth_sample.toml`, 200 grains,
+//! 6 states) rendered with 30 % of the light lost from left to right, 30 % lens vignetting at
+//! the corners and 3 % exposure flicker between pictures. With the detection's flat field
+//! (the default) every grain and contact is found and CDM converges on every state to the
+//! accuracy of the evenly lit sample; thresholding the raw pictures loses a quarter of the
+//! grains on the dark side, and CDM says it found no static solution.
+
+use std::fs;
+use std::path::Path;
+use std::process::Command;
+
+use grainforce::synth::{SynthOptions, run_text};
+
+const BIN: &str = env!("CARGO_BIN_EXE_grainforce");
+
+/// The sample's scene with uneven lighting in its `[render]` table.
+fn lit_sample(dir: &Path) {
+    let text = fs::read_to_string("config/synth_sample.toml").unwrap();
+    let lit = text.replace(
+        "[render]",
+        "[render]\nlight_gradient = 0.3\nvignetting = 0.3\nexposure_jitter = 0.03",
+    );
+    assert_ne!(lit, text, "the sample's synth config has no [render] table");
+    run_text(&lit, "lit", dir, SynthOptions::default()).unwrap();
+}
+
+/// A campaign of the lit pictures, detected with and without the flat field.
+fn campaign(folder: &Path) -> String {
+    let experiment = |name: &str, flat: bool| {
+        format!(
+            "[[experiment]]\nname = \"{name}\"\nfolder = \"{}\"\npixel_size_m = 1.6e-4\n\
+             kn_guess_n_m = 5.0e7\ncem = {{ normal = \"overlap\" }}\n\
+             detection = {{ min_radius_px = 20.0, flat_field = {flat} }}\n",
+            folder.display()
+        )
+    };
+    format!("{}\n{}", experiment("flat", true), experiment("raw", false))
+}
+
+/// The values of column `name` of a CSV table, on the rows that `keep` accepts.
+fn column_where(path: &Path, name: &str, keep: impl Fn(&csv::StringRecord) -> bool) -> Vec<String> {
+    let mut rdr = csv::Reader::from_path(path).unwrap();
+    let col = rdr.headers().unwrap().iter().position(|x| x == name);
+    let col = col.unwrap_or_else(|| panic!("{} has no column {name}", path.display()));
+    rdr.records()
+        .map(|r| r.unwrap())
+        .filter(|r| keep(r))
+        .map(|r| r[col].to_string())
+        .collect()
+}
+
+fn column(path: &Path, name: &str) -> Vec<String> {
+    column_where(path, name, |_| true)
+}
+
+/// A score.csv column on CDM's rows (method is its second column).
+fn cdm_score(path: &Path, name: &str) -> Vec<String> {
+    column_where(path, name, |r| &r[1] == "cdm")
+}
+
+fn mean(v: &[String]) -> f64 {
+    v.iter().map(|x| x.parse::<f64>().unwrap()).sum::<f64>() / v.len() as f64
+}
+
+#[test]
+fn the_flat_field_keeps_every_grain_and_force_under_uneven_lighting() {
+    let work = tempfile::tempdir().unwrap();
+    let pictures = work.path().join("lit");
+    lit_sample(&pictures);
+    let toml = work.path().join("lit.toml");
+    fs::write(&toml, campaign(&pictures)).unwrap();
+    let out = work.path().join("out");
+    let run = Command::new(BIN)
+        .arg("run")
+        .arg(&toml)
+        .args(["--quiet", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let mut seen = Vec::new();
+    for name in ["flat", "raw"] {
+        let dir = out.join(name);
+        let score = Command::new(BIN)
+            .arg("score")
+            .arg(&dir)
+            .arg("--truth")
+            .arg(pictures.join("truth"))
+            .output()
+            .unwrap();
+        assert!(
+            score.status.success(),
+            "{}",
+            String::from_utf8_lossy(&score.stderr)
+        );
+        let grains = column(&dir.join("states.csv"), "grains");
+        let converged = column(&dir.join("states.csv"), "cdm_converged");
+        let missed = mean(&cdm_score(&dir.join("score.csv"), "missed"));
+        let r_fn = mean(&cdm_score(&dir.join("score.csv"), "r_fn"));
+        eprintln!(
+            "{name}: grains {grains:?}, CDM converged {converged:?}, contacts missed per \
+             state {missed:.1}, CDM r_fn {r_fn:.4}"
+        );
+        seen.push((grains, converged, missed, r_fn));
+    }
+    // measured when this was written: flat 200 grains, 0 missed, r_fn 0.974 (the evenly
+    // lit sample: 0.977); raw 150 grains, 110 of 298 contacts missed per state, r_fn 0.35,
+    // no state converged
+    let (grains, converged, missed, r_fn) = &seen[0];
+    assert!(
+        grains.iter().all(|g| g == "200"),
+        "flat field: grains {grains:?}"
+    );
+    assert!(
+        converged.iter().all(|c| c == "true"),
+        "flat field: {converged:?}"
+    );
+    assert!(
+        *missed == 0.0 && *r_fn >= 0.95,
+        "flat field: {missed} missed, r_fn {r_fn}"
+    );
+    let (grains, converged, missed, _) = &seen[1];
+    assert!(
+        grains.iter().all(|g| g != "200"),
+        "raw threshold: grains {grains:?}"
+    );
+    assert!(
+        converged.iter().all(|c| c == "false"),
+        "raw threshold: {converged:?}"
+    );
+    assert!(
+        *missed > 10.0,
+        "raw threshold: {missed} contacts missed per state"
+    );
+}

@@ -130,14 +130,16 @@ fn histogram_quantile(hist: &[u64], q: f64) -> Option<f32> {
         .map(|i| i as f32 / (LEVELS - 1) as f32)
 }
 
-/// Blocks of which at least half the pixels are below `level` (void). Speckle is darker than
-/// the face but lighter than the void, so this marks the pores between grains in contact,
-/// however small, and never a speckle cluster; a block-maximum mask closes such pores. With a
-/// `gain` each pixel is first multiplied by its block's.
+/// Blocks of which at least half the pixels are below the void level `void` plus 3 noise sigma
+/// `noise` (void). Speckle is darker than the face but lighter than the void, so this marks the
+/// pores between grains in contact, however small, and never a speckle cluster; a
+/// block-maximum mask closes such pores. With a `gain` each pixel is first multiplied by its
+/// block's, and so is the noise of a block the gain amplifies (a dimly lit one): its speckle
+/// is then told from the void only as far as its own noise allows.
 pub fn void_blocks(
     pic: &Picture,
     factor: usize,
-    level: f32,
+    (void, noise): (f32, f32),
     gain: Option<&Grid<f32>>,
 ) -> Grid<bool> {
     let w = pic.width.div_ceil(factor);
@@ -150,6 +152,7 @@ pub fn void_blocks(
         for r in rows {
             for (cx, chunk) in pic.row(r).chunks(factor).enumerate() {
                 let g = gain.map_or(1.0, |g| g.get(cx, cy));
+                let level = void + 3.0 * noise * g.max(1.0);
                 dark[cx] += chunk.iter().filter(|&&x| x * g < level).count();
                 total[cx] += chunk.len();
             }

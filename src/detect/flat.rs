@@ -20,8 +20,11 @@
 //! What no gain can undo is the dark side's lower signal-to-noise ratio: where the speckle is
 //! within a few noise sigma of the void, pores can no longer be told from speckle, and grains
 //! are lost there (the sample's scene with its darkest corner lit at a quarter of the
-//! brightest loses a third of its grains). A lost grain leaves a hole in the network, and CDM
-//! then reports that it found no static solution.
+//! brightest loses nearly a third of its grains). A lost grain leaves a hole in the network,
+//! and CDM then reports that it found no static solution. So that the dark side's amplified
+//! noise cannot spoil the bright side, the pores' void level is read off the blocks the flat
+//! field does not brighten, and each block's noise is scaled by its gain
+//! ([`super::binarise::void_blocks`]).
 
 use rayon::prelude::*;
 

@@ -325,6 +325,8 @@ fn flat_field(
 
 /// The blocks that are mostly void at full resolution (below the void level plus 3 noise
 /// sigma; the void level is read off the blocks under the threshold); None if no block is.
+/// With a flat field the void level and noise are read off the blocks it does not brighten
+/// (gain <= 1), where its gain has not amplified the noise, if there are any.
 fn pore_blocks(
     pic: &Picture,
     block_max: &[f32],
@@ -332,14 +334,16 @@ fn pore_blocks(
     (w, t, f): (usize, f32, usize),
     gain: Option<&binarise::Grid<f32>>,
 ) -> Option<binarise::Grid<bool>> {
-    let dark: Vec<bool> = block_max
-        .iter()
-        .zip(inside)
-        .map(|(&x, &i)| i && x <= t)
-        .collect();
-    let (void, noise) = binarise::void_level(pic, f, &dark, w, gain)?;
-    let level = void + 3.0 * noise.max(1e-3);
-    Some(binarise::void_blocks(pic, f, level, gain))
+    let dark = |lit: &dyn Fn(usize) -> bool| -> Vec<bool> {
+        (0..block_max.len())
+            .map(|k| inside[k] && block_max[k] <= t && lit(k))
+            .collect()
+    };
+    let well_lit = gain.map(|g| dark(&|k| g.data[k] <= 1.0));
+    let (void, noise) = well_lit
+        .and_then(|d| binarise::void_level(pic, f, &d, w, gain))
+        .or_else(|| binarise::void_level(pic, f, &dark(&|_| true), w, gain))?;
+    Some(binarise::void_blocks(pic, f, (void, noise.max(1e-3)), gain))
 }
 
 /// Disks near `d` (whose rims could block its rays), excluding `d` itself.

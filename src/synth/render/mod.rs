@@ -13,13 +13,13 @@
 //! ramp one sample spacing wide), which makes the pixel values continuous in the grain's pose.
 //! Optional uneven lighting (lens vignetting, a gradient from a lamp on one side, and exposure
 //! flicker from picture to picture), optics (a Gaussian blur) and camera noise (Gaussian, then
-//! quantisation to the bit depth) follow. Rows are rendered in parallel; a cell grid over the picture lets each point
-//! test only nearby grains, and each grain's blobs are bucketed on a small body-frame grid so a
-//! point tests only the few blobs near it.
+//! quantisation to the bit depth) follow. Rows are rendered in parallel; a cell grid over the
+//! picture lets each point test only nearby grains, and each grain's blobs are bucketed on a
+//! small body-frame grid so a point tests only the few blobs near it.
 //!
 //! Files: `speckle` (the grains' patterns and edge coverage), `raster` (the supersampled
-//! pixels), `camera` (lighting, blur, noise, quantisation); this one holds the options, the scene and
-//! [`render`].
+//! pixels), `camera` (lighting, blur, noise, quantisation); this one holds the options, the
+//! scene and [`render`].
 
 mod camera;
 mod raster;

@@ -93,16 +93,19 @@ fn rms(v: &[f64]) -> f64 {
     (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
 }
 
-/// Render a cluster of touching grains, detect them, and score against the disks: a truth disk
-/// is found if a detection lies within 3 px of its centre.
-fn detect_scene(&(w, h, count, radii, seed): &DetectScene) -> DetectScore {
+/// Render a cluster of touching grains with `lighting`'s renderer, detect them (with or
+/// without the flat field), and score against the disks: a truth disk is found if a detection
+/// lies within 3 px of its centre.
+fn detect_scene(
+    &(w, h, count, radii, seed): &DetectScene,
+    lighting: &RenderOptions,
+    flat_field: bool,
+) -> DetectScore {
     let truth = touching_disks(w as f64, h as f64, radii, count, 0.1, 6.0, seed);
-    let pic = render(
-        &Scene::of_pixel_disks(&truth, w, h, PIXEL_M),
-        &RenderOptions::default(),
-    );
+    let pic = render(&Scene::of_pixel_disks(&truth, w, h, PIXEL_M), lighting);
     let opts = DetectOptions {
         min_radius_px: 0.8 * radii.0,
+        flat_field,
         ..DetectOptions::default()
     };
     let start = Instant::now();
@@ -148,7 +151,10 @@ fn detection_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
     let scores: Vec<(String, (f64, f64), DetectScore)> = sizes
         .detect
         .iter()
-        .map(|s| (format!("{} x {}", s.0, s.1), s.3, detect_scene(s)))
+        .map(|s| {
+            let score = detect_scene(s, &RenderOptions::default(), true);
+            (format!("{} x {}", s.0, s.1), s.3, score)
+        })
         .collect();
     for (name, radii, s) in &scores {
         let _ = writeln!(
@@ -201,6 +207,76 @@ fn detection_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
          speckled grains at 8 px centre error (issue 3). On the shipped sample (an MD packing \
          with walls, radii 25-62 px, `tests/detect_sample.rs`) the centre RMS is larger for the \
          r = 25 px grains boxed in by neighbours, which show least free rim.\n\n",
+    );
+}
+
+/// The lightings of the uneven-lighting table: (light lost left to right, vignetting).
+const LIGHTINGS: [(f64, f64); 7] = [
+    (0.3, 0.0),
+    (0.5, 0.0),
+    (0.7, 0.0),
+    (0.85, 0.0),
+    (0.0, 0.5),
+    (0.0, 0.8),
+    (0.6, 0.4),
+];
+
+/// Light at the darkest pixel centre of a `w` x `h` picture under (gradient, vignetting).
+fn darkest(w: usize, h: usize, (gradient, vignetting): (f64, f64)) -> f64 {
+    let (w, h) = (w as f64, h as f64);
+    let corner = ((w - 1.0).powi(2) + (h - 1.0).powi(2)) / (w * w + h * h);
+    (1.0 - gradient * (w - 0.5) / w) * (1.0 - vignetting * corner)
+}
+
+/// The first detection scene under uneven lighting, with and without the flat field: where
+/// the flat field finds every grain, and where the dark side's noise defeats it.
+fn lighting_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
+    let scene = &sizes.detect[0];
+    let _ = write!(
+        md,
+        "### Detection under uneven lighting\n\nThe first scene above ({} x {}, {} grains) \
+         rendered with a light gradient (the share of the light lost from the left edge to \
+         the right, as under a lamp on one side) and lens vignetting (lost at the corners), \
+         before the camera noise, so the dark side has the lower signal-to-noise ratio it has \
+         on a sensor. Detected with the flat field (`[detection] flat_field`, the default: each \
+         coarse block divided by the local face level) and without it (one threshold on the \
+         raw picture).\n\n\
+         | light gradient | vignetting | darkest light | found, raw threshold | found, flat field \
+         | untrusted | centre RMS (px) | radius RMS (px) |\n|---|---|---|---|---|---|---|---|\n",
+        scene.0, scene.1, scene.2
+    );
+    let mut missed_lit = 0;
+    for &(gradient, vignetting) in &LIGHTINGS {
+        let lit = RenderOptions {
+            light_gradient: gradient,
+            vignetting,
+            ..RenderOptions::default()
+        };
+        let (flat, raw) = (
+            detect_scene(scene, &lit, true),
+            detect_scene(scene, &lit, false),
+        );
+        let light = darkest(scene.0, scene.1, (gradient, vignetting));
+        if light >= 0.3 {
+            missed_lit += flat.grains - flat.found + flat.spurious;
+        }
+        let _ = writeln!(
+            md,
+            "| {gradient} | {vignetting} | {light:.2} | {} | {} | {} | {:.4} | {:.4} |",
+            raw.found, flat.found, flat.untrusted, flat.centre_rms, flat.radius_rms
+        );
+    }
+    checks.push(Check::required(
+        "detection under uneven lighting (darkest light >= 0.3), flat field: grains missed or spurious",
+        missed_lit as f64,
+        Limit::AtMost(0.0),
+    ));
+    md.push_str(
+        "\nThe required check covers the lightings whose darkest light is at least 0.3 of the \
+         brightest. Darker, the speckle on the dark side is within a few noise sigma of the \
+         void, no gain can tell the two apart, and grains can be lost with either threshold \
+         (the rows below 0.3). On the shipped sample's dense packing the flat field finds every grain \
+         down to about half the light (`tests/pipeline_lighting.rs`, docs/STAGES.md).\n\n",
     );
 }
 
@@ -875,6 +951,7 @@ pub fn section(ctx: &Context) -> anyhow::Result<Section> {
     let mut md = String::new();
     let mut checks = Vec::new();
     detection_part(&sizes, &mut md, &mut checks);
+    lighting_part(&sizes, &mut md, &mut checks);
     accuracy_part(&sizes, &mut md, &mut checks);
     sweep_part(ctx, &sizes, &mut md)?;
     failure_part(ctx, &sizes, &mut md, &mut checks)?;

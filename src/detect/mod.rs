@@ -334,15 +334,20 @@ fn pore_blocks(
     (w, t, f): (usize, f32, usize),
     gain: Option<&binarise::Grid<f32>>,
 ) -> Option<binarise::Grid<bool>> {
-    let dark = |lit: &dyn Fn(usize) -> bool| -> Vec<bool> {
-        (0..block_max.len())
-            .map(|k| inside[k] && block_max[k] <= t && lit(k))
+    let dark: Vec<bool> = block_max
+        .iter()
+        .zip(inside)
+        .map(|(&x, &i)| i && x <= t)
+        .collect();
+    let well_lit = gain.map(|g| -> Vec<bool> {
+        dark.iter()
+            .zip(&g.data)
+            .map(|(&d, &g)| d && g <= 1.0)
             .collect()
-    };
-    let well_lit = gain.map(|g| dark(&|k| g.data[k] <= 1.0));
+    });
     let (void, noise) = well_lit
         .and_then(|d| binarise::void_level(pic, f, &d, w, gain))
-        .or_else(|| binarise::void_level(pic, f, &dark(&|_| true), w, gain))?;
+        .or_else(|| binarise::void_level(pic, f, &dark, w, gain))?;
     Some(binarise::void_blocks(pic, f, (void, noise.max(1e-3)), gain))
 }
 

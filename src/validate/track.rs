@@ -221,13 +221,6 @@ const LIGHTINGS: [(f64, f64); 7] = [
     (0.6, 0.4),
 ];
 
-/// Light at the darkest pixel centre of a `w` x `h` picture under (gradient, vignetting).
-fn darkest(w: usize, h: usize, (gradient, vignetting): (f64, f64)) -> f64 {
-    let (w, h) = (w as f64, h as f64);
-    let corner = ((w - 1.0).powi(2) + (h - 1.0).powi(2)) / (w * w + h * h);
-    (1.0 - gradient * (w - 0.5) / w) * (1.0 - vignetting * corner)
-}
-
 /// The first detection scene under uneven lighting, with and without the flat field: where
 /// the flat field finds every grain, and where the dark side's noise defeats it.
 fn lighting_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
@@ -256,7 +249,9 @@ fn lighting_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
             detect_scene(scene, &lit, true),
             detect_scene(scene, &lit, false),
         );
-        let light = darkest(scene.0, scene.1, (gradient, vignetting));
+        // the darkest pixel centre: a right-hand corner
+        let (w, h) = (scene.0 as f64, scene.1 as f64);
+        let light = lit.light_at(w - 0.5, h - 0.5, (w, h));
         if light >= 0.3 {
             missed_lit += flat.grains - flat.found + flat.spurious;
         }

@@ -29,18 +29,14 @@ pub(super) fn illuminate(pic: &mut Picture, opts: &RenderOptions, picture_index:
     if gain == 1.0 && opts.vignetting == 0.0 && opts.light_gradient == 0.0 {
         return;
     }
-    let (w, h) = (pic.width as f64, pic.height as f64);
-    let half_diagonal2 = (w * w + h * h) / 4.0;
+    let size = (pic.width as f64, pic.height as f64);
     pic.data
         .par_chunks_mut(pic.width.max(1))
         .enumerate()
         .for_each(|(r, row)| {
-            let dv = r as f64 + 0.5 - h / 2.0;
+            let v = r as f64 + 0.5;
             for (c, x) in row.iter_mut().enumerate() {
-                let u = c as f64 + 0.5;
-                let du = u - w / 2.0;
-                let vignette = 1.0 - opts.vignetting * (du * du + dv * dv) / half_diagonal2;
-                let light = gain * vignette * (1.0 - opts.light_gradient * u / w);
+                let light = gain * opts.light_at(c as f64 + 0.5, v, size);
                 *x = (*x as f64 * light) as f32;
             }
         });

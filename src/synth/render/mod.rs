@@ -101,6 +101,17 @@ impl Default for RenderOptions {
     }
 }
 
+impl RenderOptions {
+    /// The light on the scene at image point (u, v) of a picture of `(width, height)` px, from
+    /// the vignetting and the gradient (the exposure aside): 1 where both are off.
+    pub fn light_at(&self, u: f64, v: f64, (width, height): (f64, f64)) -> f64 {
+        let (du, dv) = (u - width / 2.0, v - height / 2.0);
+        let half_diagonal2 = (width * width + height * height) / 4.0;
+        let vignette = 1.0 - self.vignetting * (du * du + dv * dv) / half_diagonal2;
+        vignette * (1.0 - self.light_gradient * u / width)
+    }
+}
+
 /// A `[render]` value out of range; names the key.
 #[derive(Debug, thiserror::Error, PartialEq)]
 #[error("[render] {key}: {message}")]

@@ -33,6 +33,7 @@ fn hex_scene(width: usize, height: usize) -> Scene {
         frame: PixelFrame {
             pixel_size_m: s,
             height_px: height as f64,
+            lens: None,
         },
         width_px: width,
         height_px: height,

@@ -152,6 +152,7 @@ fn main() -> anyhow::Result<()> {
     let frame = PixelFrame {
         pixel_size_m: s,
         height_px: h as f64,
+        lens: None,
     };
     let px = |g: &[f64; 4]| {
         let [u, v] = frame.to_pixels([g[0], g[1]]);

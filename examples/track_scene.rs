@@ -63,6 +63,7 @@ fn main() -> anyhow::Result<()> {
     let frame = PixelFrame {
         pixel_size_m: 1e-4,
         height_px: height as f64,
+        lens: None,
     };
     let opts = RenderOptions::default();
     let mut truth = vec![poses.clone()];

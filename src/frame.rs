@@ -3,9 +3,13 @@
 //! Image coordinates are (u right, v down) in pixels, pixel (c, r) covering [c, c+1) x [r, r+1);
 //! the physical frame is x = u s, y = (H - v) s in metres (DESIGN.md section 3). Angles are
 //! radians, counter-clockwise positive in the physical frame (which is clockwise on screen
-//! because v points down).
+//! because v points down). Where a lens is calibrated ([`lens`]), picture points are first
+//! brought to the ideal (undistorted) pinhole picture, and the scale applies there.
 
 use std::fmt;
+
+pub mod lens;
+pub use lens::Lens;
 
 /// A 2D vector in metres (or pixels where a name says so).
 pub type Vec2 = [f64; 2];
@@ -13,15 +17,21 @@ pub type Vec2 = [f64; 2];
 /// The mapping between the picture and the physical frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PixelFrame {
-    /// Pixel size s in metres per pixel.
+    /// Pixel size s in metres per pixel (of the ideal picture, where a lens is given).
     pub pixel_size_m: f64,
     /// Picture height H in pixels.
     pub height_px: f64,
+    /// The camera's lens distortion, if calibrated; None reads the picture as a uniform grid.
+    pub lens: Option<Lens>,
 }
 
 impl PixelFrame {
     /// Physical position (m) of the image point (u, v) (px).
     pub fn to_metres(&self, u: f64, v: f64) -> Vec2 {
+        let [u, v] = match &self.lens {
+            Some(lens) => lens.undistort([u, v]),
+            None => [u, v],
+        };
         [
             u * self.pixel_size_m,
             (self.height_px - v) * self.pixel_size_m,
@@ -30,10 +40,44 @@ impl PixelFrame {
 
     /// Image point (u, v) (px) of the physical position (x, y) (m).
     pub fn to_pixels(&self, p: Vec2) -> Vec2 {
-        [
+        let ideal = [
             p[0] / self.pixel_size_m,
             self.height_px - p[1] / self.pixel_size_m,
-        ]
+        ];
+        match &self.lens {
+            Some(lens) => lens.distort(ideal),
+            None => ideal,
+        }
+    }
+
+    /// Physical length (m) of a short length `len` (px) seen at image point (u, v): the lens's
+    /// local scale there undone (its mean over directions).
+    pub fn length_to_metres(&self, u: f64, v: f64, len: f64) -> f64 {
+        match &self.lens {
+            Some(lens) => len * self.pixel_size_m / lens.local_scale(lens.undistort([u, v])),
+            None => len * self.pixel_size_m,
+        }
+    }
+
+    /// Physical displacement (m) of a point now at image point (u, v) that moved by (du, dv)
+    /// (px) in the picture: the difference of the two positions' physical points.
+    pub fn displacement_to_metres(&self, u: f64, v: f64, du: f64, dv: f64) -> Vec2 {
+        match &self.lens {
+            Some(_) => {
+                let [x1, y1] = self.to_metres(u, v);
+                let [x0, y0] = self.to_metres(u - du, v - dv);
+                [x1 - x0, y1 - y0]
+            }
+            None => [du * self.pixel_size_m, -dv * self.pixel_size_m],
+        }
+    }
+
+    /// The same frame seen through an ideal (distortion-free) lens.
+    pub fn ideal(&self) -> PixelFrame {
+        PixelFrame {
+            lens: None,
+            ..*self
+        }
     }
 }
 
@@ -238,6 +282,7 @@ mod tests {
         let f = PixelFrame {
             pixel_size_m: 1e-4,
             height_px: 1000.0,
+            lens: None,
         };
         let p = f.to_metres(10.5, 990.5);
         assert!((p[0] - 1.05e-3).abs() < 1e-15 && (p[1] - 0.95e-3).abs() < 1e-15);

@@ -41,6 +41,7 @@ fn every_sample_grain_is_found_to_sub_pixel_accuracy() {
     let frame = PixelFrame {
         pixel_size_m: 1.6e-4,
         height_px: pic.height as f64,
+        lens: None,
     };
     let region = Region::from_walls(&machine[0].walls(), &frame);
     let opts = DetectOptions {

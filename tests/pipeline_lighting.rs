@@ -12,6 +12,9 @@ use std::process::Command;
 
 use grainforce::synth::{SynthOptions, run_text};
 
+mod pipeline_support;
+use pipeline_support::{cdm_score, column, mean};
+
 const BIN: &str = env!("CARGO_BIN_EXE_grainforce");
 
 /// The sample's scene with uneven lighting in its `[render]` table.
@@ -36,31 +39,6 @@ fn campaign(folder: &Path) -> String {
         )
     };
     format!("{}\n{}", experiment("flat", true), experiment("raw", false))
-}
-
-/// The values of column `name` of a CSV table, on the rows that `keep` accepts.
-fn column_where(path: &Path, name: &str, keep: impl Fn(&csv::StringRecord) -> bool) -> Vec<String> {
-    let mut rdr = csv::Reader::from_path(path).unwrap();
-    let col = rdr.headers().unwrap().iter().position(|x| x == name);
-    let col = col.unwrap_or_else(|| panic!("{} has no column {name}", path.display()));
-    rdr.records()
-        .map(|r| r.unwrap())
-        .filter(|r| keep(r))
-        .map(|r| r[col].to_string())
-        .collect()
-}
-
-fn column(path: &Path, name: &str) -> Vec<String> {
-    column_where(path, name, |_| true)
-}
-
-/// A score.csv column on CDM's rows (method is its second column).
-fn cdm_score(path: &Path, name: &str) -> Vec<String> {
-    column_where(path, name, |r| &r[1] == "cdm")
-}
-
-fn mean(v: &[String]) -> f64 {
-    v.iter().map(|x| x.parse::<f64>().unwrap()).sum::<f64>() / v.len() as f64
 }
 
 #[test]

@@ -384,6 +384,9 @@ pub struct Experiment {
     pub folder: PathBuf,
     pub input: Input,
     pub pixel_size_m: f64,
+    /// The camera's calibrated lens distortion (OpenCV's model), if given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lens: Option<crate::frame::Lens>,
     pub rod_length_m: f64,
     pub density_kg_m3: f64,
     /// Grain-grain friction coefficient.
@@ -404,6 +407,23 @@ pub struct Experiment {
 }
 
 impl Experiment {
+    /// The pixel frame of this experiment's pictures, `height_px` high, through its lens.
+    pub fn pixel_frame(&self, height_px: usize) -> crate::frame::PixelFrame {
+        crate::frame::PixelFrame {
+            pixel_size_m: self.pixel_size_m,
+            height_px: height_px as f64,
+            lens: self.lens,
+        }
+    }
+
+    /// Detection's options for this experiment's pictures (its pixel size and lens).
+    pub fn detect_options(&self) -> crate::detect::DetectOptions {
+        crate::detect::DetectOptions {
+            lens: self.lens,
+            ..self.detection.options(self.pixel_size_m)
+        }
+    }
+
     pub fn runs(&self, m: Method) -> bool {
         self.methods.contains(&m)
     }
@@ -498,6 +518,8 @@ impl Campaign {
             folder: &'a Path,
             input: &'a Input,
             pixel_size_m: f64,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            lens: Option<crate::frame::Lens>,
             states: &'a States,
             detection: &'a Detection,
             tracking: &'a Tracking,
@@ -506,6 +528,7 @@ impl Campaign {
             folder: &e.folder,
             input: &e.input,
             pixel_size_m: e.pixel_size_m,
+            lens: e.lens,
             states: &e.states,
             detection: &e.detection,
             tracking: &e.tracking,
@@ -699,6 +722,34 @@ pattern_ratio = 0.6
             assert!(err.contains(want), "{to}: {err}");
             assert!(err.contains(&format!("line {line}:")), "{to}: {err}");
         }
+    }
+
+    #[test]
+    fn a_lens_is_read_checked_and_kept_out_of_the_kinematics_key_when_absent() {
+        let head = "[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\n\
+                    pixel_size_m = 1e-4\n";
+        let plain = parse(head).unwrap();
+        let e = &plain.experiments[0];
+        assert_eq!(e.lens, None);
+        assert!(!Campaign::kinematics_toml(e).contains("lens"));
+        let given = parse(&format!(
+            "{head}lens = {{ fx = 900.0, fy = 900.0, cx = 500.0, cy = 400.0, k1 = -0.01 }}\n"
+        ))
+        .unwrap();
+        let e = &given.experiments[0];
+        assert_eq!(e.lens.map(|l| (l.k1, l.k2)), Some((-0.01, 0.0)));
+        assert_eq!(e.detect_options().lens, e.lens);
+        assert!(Campaign::kinematics_toml(e).contains("k1 = -0.01"));
+        let err = parse(&format!(
+            "{head}lens = {{ fx = 0.0, fy = 900.0, cx = 500.0, cy = 400.0 }}\n"
+        ))
+        .unwrap_err();
+        assert!(err.contains("line 6:") && err.contains("lens.fx"), "{err}");
+        let err = parse(&format!(
+            "{head}lens = {{ fx = 900.0, fy = 900.0, cx = 5.0 }}\n"
+        ))
+        .unwrap_err();
+        assert!(err.contains("cy"), "{err}");
     }
 
     #[test]

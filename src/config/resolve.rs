@@ -119,6 +119,21 @@ impl Ctx<'_> {
         }
     }
 
+    /// The lens table, checked: finite coefficients and positive focal lengths (whether it
+    /// maps the pictures one to one is checked on the first picture, whose size it needs).
+    fn lens(&self, v: &S<crate::frame::Lens>) -> Result<Option<crate::frame::Lens>, ConfigError> {
+        let Some(l) = v else {
+            return Ok(None);
+        };
+        l.get_ref().validate().map_err(|err| {
+            self.error(
+                Some(l.span()),
+                format!("{err} (the camera matrix and distortion coefficients OpenCV's calibration gives)"),
+            )
+        })?;
+        Ok(Some(*l.get_ref()))
+    }
+
     fn required(
         &self,
         v: &S<f64>,
@@ -231,11 +246,13 @@ impl Ctx<'_> {
         } else {
             self.num(&r.kn_guess_n_m, "kn_guess_n_m", 0.0, Check::NonNegative)?
         };
+        let lens = self.lens(&r.lens)?;
         Ok(Experiment {
             name,
             folder,
             input,
             pixel_size_m,
+            lens,
             rod_length_m: self.num(&r.rod_length_m, "rod_length_m", 0.06, Check::Positive)?,
             density_kg_m3: self.num(&r.density_kg_m3, "density_kg_m3", 700.0, Check::Positive)?,
             friction: self.num(&r.friction, "friction", 0.5, Check::NonNegative)?,

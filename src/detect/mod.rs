@@ -61,6 +61,10 @@ pub struct DetectOptions {
     pub diameter_classes_px: Vec<f64>,
     /// Snap only if the measured diameter is within this of a class (px).
     pub snap_tolerance_px: f64,
+    /// The lens the picture was taken through (the experiment's `lens`, not this table's):
+    /// rims are fitted as circles in the ideal picture.
+    #[serde(skip)]
+    pub lens: Option<crate::frame::Lens>,
 }
 
 impl Default for DetectOptions {
@@ -76,6 +80,7 @@ impl Default for DetectOptions {
             min_edge_points: 16,
             diameter_classes_px: Vec::new(),
             snap_tolerance_px: 1.0,
+            lens: None,
         }
     }
 }
@@ -171,23 +176,59 @@ pub struct Region {
     pub u_max: f64,
     pub v_min: f64,
     pub v_max: f64,
+    /// Walls a lens bends: the lens and the walls' faces in the ideal picture (u_min, u_max,
+    /// v_min, v_max); the box above then bounds the bent faces, and [`Region::contains`]
+    /// tests the ideal point.
+    pub bent: Option<(crate::frame::Lens, [f64; 4])>,
 }
 
 impl Region {
-    /// The walls' inner faces seen in the picture.
+    /// The walls' inner faces seen in the picture: through a lens, whose distortion bends
+    /// them, the box around the bent faces.
     pub fn from_walls(walls: &Walls, frame: &PixelFrame) -> Region {
         let [u_min, v_min] = frame.to_pixels([walls.x_left, walls.y_top]);
         let [u_max, v_max] = frame.to_pixels([walls.x_right, walls.y_bottom]);
-        Region {
+        let mut region = Region {
             u_min,
             u_max,
             v_min,
             v_max,
+            bent: None,
+        };
+        if let Some(lens) = frame.lens {
+            let ideal = Region::from_walls(walls, &frame.ideal());
+            region.bent = Some((lens, [ideal.u_min, ideal.u_max, ideal.v_min, ideal.v_max]));
+            const STEPS: usize = 64;
+            for k in 0..=STEPS {
+                let t = k as f64 / STEPS as f64;
+                let x = walls.x_left + t * walls.width();
+                let y = walls.y_bottom + t * walls.height();
+                for p in [
+                    [x, walls.y_top],
+                    [x, walls.y_bottom],
+                    [walls.x_left, y],
+                    [walls.x_right, y],
+                ] {
+                    let [u, v] = frame.to_pixels(p);
+                    region.u_min = region.u_min.min(u);
+                    region.u_max = region.u_max.max(u);
+                    region.v_min = region.v_min.min(v);
+                    region.v_max = region.v_max.max(v);
+                }
+            }
         }
+        region
     }
 
     pub fn contains(&self, u: f64, v: f64) -> bool {
-        u >= self.u_min && u < self.u_max && v >= self.v_min && v < self.v_max
+        let inside_box = u >= self.u_min && u < self.u_max && v >= self.v_min && v < self.v_max;
+        match &self.bent {
+            Some((lens, [u0, u1, v0, v1])) if inside_box => {
+                let [u, v] = lens.undistort([u, v]);
+                u >= *u0 && u < *u1 && v >= *v0 && v < *v1
+            }
+            _ => inside_box,
+        }
     }
 
     /// How far a disk reaches beyond the region (px; <= 0 if inside).
@@ -527,6 +568,7 @@ fn narrow_rays(opts: &DetectOptions) -> RayParams {
         band_per_radius: 0.0,
         min_points: opts.min_edge_points,
         clearance_px: 1.0,
+        lens: opts.lens,
     }
 }
 
@@ -561,6 +603,7 @@ pub fn detect(
         band_per_radius: 0.2,
         min_points: opts.min_edge_points,
         clearance_px: 3.0,
+        lens: opts.lens,
     };
     let first = deduplicate(
         refine_round(pic, &coarse, region, &wide),
@@ -939,6 +982,7 @@ mod tests {
             u_max: 200.0,
             v_min: 0.0,
             v_max: 10.0,
+            bent: None,
         };
         assert_eq!(
             detect(&pic, Some(&off), &DetectOptions::default()).unwrap_err(),

@@ -54,6 +54,54 @@ pub struct RayParams {
     /// Rays passing closer than this to a neighbour's rim are not cast (px): a few px while
     /// the neighbours are coarse estimates, about 1 px once they are refined.
     pub clearance_px: f64,
+    /// The lens the picture was taken through: rims are then fitted as circles in the ideal
+    /// picture (a lens draws them as slightly oval), and the fit is seen back in the picture.
+    pub lens: Option<crate::frame::Lens>,
+}
+
+/// A disk of the picture in the ideal picture of `lens` (its radius by the local scale).
+fn ideal_disk(lens: &crate::frame::Lens, d: &Disk) -> Disk {
+    let [u, v] = lens.undistort([d.u, d.v]);
+    Disk {
+        u,
+        v,
+        r: d.r / lens.local_scale([u, v]),
+    }
+}
+
+/// A disk of the ideal picture of `lens` as the picture shows it.
+fn picture_disk(lens: &crate::frame::Lens, d: &Disk) -> Disk {
+    let [u, v] = lens.distort([d.u, d.v]);
+    Disk {
+        u,
+        v,
+        r: d.r * lens.local_scale([d.u, d.v]),
+    }
+}
+
+/// Edge points in the frame rims are fitted in: the ideal picture where a lens is given.
+fn fit_frame(params: &RayParams, pts: Vec<EdgePt>, at: Disk) -> (Vec<EdgePt>, Disk) {
+    match &params.lens {
+        Some(lens) => {
+            let ideal = pts
+                .into_iter()
+                .map(|(u, v, w)| {
+                    let [u, v] = lens.undistort([u, v]);
+                    (u, v, w)
+                })
+                .collect();
+            (ideal, ideal_disk(lens, &at))
+        }
+        None => (pts, at),
+    }
+}
+
+/// A disk fitted in [`fit_frame`] back in the picture.
+fn from_fit_frame(params: &RayParams, d: Disk) -> Disk {
+    match &params.lens {
+        Some(lens) => picture_disk(lens, &d),
+        None => d,
+    }
 }
 
 const STEP: f64 = 0.25;
@@ -457,9 +505,17 @@ pub fn refine(
         sparse(params, &guess),
     );
     let min_points = params.min_points.max(rays / 10);
-    let start = consensus_circle(&pts, guess, band)?;
+    let (pts, ideal_guess) = fit_frame(params, pts, guess);
+    let start = consensus_circle(&pts, ideal_guess, band)?;
     let (at, _, _) = robust_fit(&pts, start, min_points)?;
-    polish(pic, at, 0.5 * first, others, region, params)
+    polish(
+        pic,
+        from_fit_frame(params, at),
+        0.5 * first,
+        others,
+        region,
+        params,
+    )
 }
 
 /// The spacing of the passes that only bring a rim closer: at most 256 rays (the final pass
@@ -488,7 +544,9 @@ fn polish(
         let band = band.min(0.9 * at.r);
         let (pts, rays) = edge_points(pic, &at, band, others, region, params, spacing);
         let min_points = params.min_points.max(rays / 10);
-        let (disk, points, rms) = robust_fit(&pts, at, min_points)?;
+        let (pts, ideal_at) = fit_frame(params, pts, at);
+        let (disk, points, rms) = robust_fit(&pts, ideal_at, min_points)?;
+        let disk = from_fit_frame(params, disk);
         at = disk;
         last = Some(EdgeFit {
             disk,

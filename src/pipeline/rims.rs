@@ -70,12 +70,7 @@ fn refits(
         // lost grains are left out, as neighbours too
         let present: Vec<usize> = (0..disks.len()).filter(|&g| disks[g].is_some()).collect();
         let known: Vec<Disk> = present.iter().filter_map(|&g| disks[g]).collect();
-        let fits = refit(
-            &pic,
-            &known,
-            Some(&region),
-            &e.detection.options(e.pixel_size_m),
-        );
+        let fits = refit(&pic, &known, Some(&region), &e.detect_options());
         let rows: Vec<RimRow> = present
             .iter()
             .zip(fits)
@@ -114,10 +109,7 @@ pub(super) fn average_rims(
         states,
         ledger,
         size,
-        frame: PixelFrame {
-            pixel_size_m: e.pixel_size_m,
-            height_px: size.1 as f64,
-        },
+        frame: e.pixel_frame(size.1),
     };
     let picked = chosen(states.len(), e.detection.average_pictures);
     let mut all_tracked = Vec::with_capacity(picked.len());
@@ -146,7 +138,7 @@ pub(super) fn average_rims(
         [r.x_m, r.y_m] = q.frame.to_metres(r.x_px, r.y_px);
         if !snapped {
             r.radius_px = g.radius;
-            r.radius_m = g.radius * e.pixel_size_m;
+            r.radius_m = q.frame.length_to_metres(r.x_px, r.y_px, g.radius);
         }
     }
     Ok((rows, c))

@@ -217,6 +217,52 @@ pub struct CameraConfig {
     /// Picture border around the isotropic box (px), room for the walls to move.
     #[serde(default = "default_margin")]
     pub margin_px: i64,
+    /// The lens the pictures are taken through; None is an ideal (pinhole) lens.
+    pub lens: Option<SynthLens>,
+}
+
+/// `[camera] lens`: lens distortion in OpenCV's model ([`crate::frame::Lens`]), the camera
+/// matrix defaulting to the picture's (known only once the isotropic box is framed): principal
+/// point at the picture's centre, focal length its half-diagonal in px (so k1 = -0.01 pulls
+/// the corners in by 1 %). The run writes the lens it used to `lens.toml`, the campaign's
+/// `lens` line.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SynthLens {
+    pub fx: Option<f64>,
+    pub fy: Option<f64>,
+    pub cx: Option<f64>,
+    pub cy: Option<f64>,
+    #[serde(default)]
+    pub k1: f64,
+    #[serde(default)]
+    pub k2: f64,
+    #[serde(default)]
+    pub k3: f64,
+    #[serde(default)]
+    pub p1: f64,
+    #[serde(default)]
+    pub p2: f64,
+}
+
+impl SynthLens {
+    /// The lens on a picture of `(width, height)` px.
+    pub fn on_picture(&self, (width, height): (f64, f64)) -> crate::frame::Lens {
+        let centred =
+            crate::frame::Lens::radial(self.k1, width.hypot(height) / 2.0, (width, height));
+        let f = self.fx.unwrap_or(centred.fx);
+        crate::frame::Lens {
+            fx: f,
+            fy: self.fy.unwrap_or(f),
+            cx: self.cx.unwrap_or(centred.cx),
+            cy: self.cy.unwrap_or(centred.cy),
+            k1: self.k1,
+            k2: self.k2,
+            k3: self.k3,
+            p1: self.p1,
+            p2: self.p2,
+        }
+    }
 }
 
 fn default_margin() -> i64 {
@@ -522,6 +568,12 @@ fn validate_camera(cam: &CameraConfig) -> Result<(), Invalid> {
             "camera.margin_px",
             format!("must be 0..=100000, got {}", cam.margin_px),
         );
+    }
+    if let Some(lens) = &cam.lens {
+        // any picture size will do for the values' own checks
+        if let Err(err) = lens.on_picture((1000.0, 1000.0)).validate() {
+            return bad(&format!("camera.lens.{}", err.key), err.message);
+        }
     }
     Ok(())
 }

@@ -41,6 +41,8 @@ pub enum SynthError {
     Checkpoint(#[from] CheckpointError),
     #[error(transparent)]
     Picture(#[from] crate::io::image::PictureError),
+    #[error("{message}")]
+    Lens { message: String },
     #[error(
         "{dir}: holds a run of a different configuration; use another --out folder or delete \
          {dir}/checkpoint.bin to start over"
@@ -116,6 +118,7 @@ fn prepare(cfg: &SynthConfig, dir: &Path) -> Result<(Run, IsotropicReport), Synt
     };
     let report = protocols::isotropic(&mut dem, cfg, &mut log)?;
     let (camera, shift) = Camera::fit(&dem.walls(), &cfg.toml.camera);
+    camera.write_lens(dir)?;
     dem.translate(shift);
     let loading = Loading::new(&dem, cfg);
     let extension = cfg
@@ -152,7 +155,7 @@ fn resume(cfg: &SynthConfig, cp: Checkpoint, dir: &Path) -> Result<Run, SynthErr
     Ok(Run {
         dem: Dem::from_state(&disks, cfg.law(), dt, skin, &cp.dem),
         loading: cp.loading,
-        camera: cp.camera,
+        camera: cp.camera.with_lens(&cfg.toml.camera),
         recorder: cp.recorder,
     })
 }

@@ -50,13 +50,47 @@ impl Camera {
             frame: PixelFrame {
                 pixel_size_m: s,
                 height_px: height_px as f64,
+                lens: None,
             },
             width_px,
             height_px,
             margin_px: margin,
         };
         let offset = margin as f64 * s;
-        (camera, [offset - walls.x_left, offset - walls.y_bottom])
+        (
+            camera.with_lens(cfg),
+            [offset - walls.x_left, offset - walls.y_bottom],
+        )
+    }
+
+    /// This camera seen through the configured lens (on its picture size), if any.
+    pub fn with_lens(mut self, cfg: &CameraConfig) -> Camera {
+        let size = (self.width_px as f64, self.height_px as f64);
+        self.frame.lens = cfg.lens.map(|l| l.on_picture(size));
+        self
+    }
+
+    /// Check that the lens maps the whole picture one to one, and write it as the campaign's
+    /// `lens` line to `<dir>/lens.toml` (nothing without a lens).
+    pub fn write_lens(&self, dir: &Path) -> Result<(), super::SynthError> {
+        let Some(lens) = &self.frame.lens else {
+            return Ok(());
+        };
+        let size = (self.width_px as f64, self.height_px as f64);
+        lens.check_picture(size)
+            .map_err(|err| super::SynthError::Lens {
+                message: format!("[camera] {err}"),
+            })?;
+        let line = format!(
+            "# The lens the pictures were rendered through, as a campaign's `lens` key reads it\n\
+             # (OpenCV's camera matrix and distortion coefficients, px).\n\
+             lens = {{ fx = {}, fy = {}, cx = {}, cy = {}, k1 = {}, k2 = {}, k3 = {}, p1 = {}, \
+             p2 = {} }}\n",
+            lens.fx, lens.fy, lens.cx, lens.cy, lens.k1, lens.k2, lens.k3, lens.p1, lens.p2
+        );
+        let path = dir.join("lens.toml");
+        crate::io::atomic_write(&path, |w| w.write_all(line.as_bytes()))?;
+        Ok(())
     }
 }
 
@@ -455,6 +489,7 @@ impl Checkpoint {
                 frame: PixelFrame {
                     pixel_size_m: d.f64()?,
                     height_px: d.f64()?,
+                    lens: None,
                 },
                 width_px: d.u64()? as usize,
                 height_px: d.u64()? as usize,

@@ -82,22 +82,22 @@ pub fn state_rows(
     frame: &PixelFrame,
     image: &str,
 ) -> Vec<GrainRow> {
-    let s = frame.pixel_size_m;
     grains
         .iter()
         .enumerate()
         .map(|(grain, g)| {
             let [x_m, y_m] = frame.to_metres(g.u, g.v);
+            let [dx_m, dy_m] = frame.displacement_to_metres(g.u, g.v, g.du, g.dv);
             GrainRow {
                 state,
                 image: image.to_string(),
                 grain,
                 x_m,
                 y_m,
-                radius_m: g.radius * s,
+                radius_m: frame.length_to_metres(g.u, g.v, g.radius),
                 theta_rad: g.theta,
-                dx_m: g.du * s,
-                dy_m: -g.dv * s,
+                dx_m,
+                dy_m,
                 dtheta_rad: g.dtheta,
                 x_px: g.u,
                 y_px: g.v,
@@ -505,6 +505,7 @@ mod tests {
         let frame = PixelFrame {
             pixel_size_m: 1e-4,
             height_px: 500.0,
+            lens: None,
         };
         let rows = kin.grain_rows(&frame, &["IMG_1.tif".to_string()]);
         let r = &rows[0];

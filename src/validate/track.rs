@@ -299,6 +299,7 @@ fn one_grain(
     let frame = PixelFrame {
         pixel_size_m: PIXEL_M,
         height_px: size as f64,
+        lens: None,
     };
     let scene = Scene {
         grains: vec![SceneGrain {

@@ -44,6 +44,7 @@ pub fn picture(
     let frame = PixelFrame {
         pixel_size_m: PIXEL_M,
         height_px: height as f64,
+        lens: None,
     };
     let grains = poses
         .iter()

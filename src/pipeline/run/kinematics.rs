@@ -7,7 +7,7 @@ use crate::config::Campaign;
 use crate::config::{Experiment, Input};
 use crate::contacts::detect_contacts;
 use crate::detect::{self, Region};
-use crate::frame::{Body, Contact, Grain, PixelFrame, Walls};
+use crate::frame::{Body, Contact, Grain, Walls};
 use crate::io::IoError;
 use crate::io::experiment::{ExperimentFolder, file_name, list_pictures, natural_cmp};
 use crate::io::image::{check_size, read_picture};
@@ -148,10 +148,7 @@ impl KinematicsStage<'_> {
                 (grains, (first.width, first.height), Some(first), seconds)
             }
         };
-        let frame = PixelFrame {
-            pixel_size_m: e.pixel_size_m,
-            height_px: size.1 as f64,
-        };
+        let frame = e.pixel_frame(size.1);
         let params = e.tracking.params(progress.shows_bars());
         let mut first = first;
         let load = |k: usize| {
@@ -358,10 +355,7 @@ fn read_dic_out(
     }
     let pictures = list_pictures(&folder.folder.join("images"))?;
     let first = read_picture(&pictures[0])?;
-    let frame = PixelFrame {
-        pixel_size_m: e.pixel_size_m,
-        height_px: first.height as f64,
-    };
+    let frame = checked_frame(e, &pictures[0], &first, "tracking")?;
     let mut kin = Kinematics { states: Vec::new() };
     for &s in states {
         let dic = read_dic_file(&files[s])?;
@@ -373,6 +367,21 @@ fn read_dic_out(
         .map(|&s| folder.machine[s].image.clone())
         .collect();
     Ok(kin.grain_rows(&frame, &images))
+}
+
+/// The pixel frame of `picture` (read from `path`), its lens checked to map the whole picture
+/// one to one; the error names the stage, the file and the coefficient.
+fn checked_frame(
+    e: &Experiment,
+    path: &Path,
+    picture: &crate::track::Picture,
+    stage: &'static str,
+) -> Result<crate::frame::PixelFrame, PipelineError> {
+    if let Some(lens) = &e.lens {
+        lens.check_picture((picture.width as f64, picture.height as f64))
+            .map_err(|err| stage_error(stage)(format!("{}: {err}", path.display())))?;
+    }
+    Ok(e.pixel_frame(picture.height))
 }
 
 /// A picture's (width, height) from its header, the error naming the stage and the file.
@@ -395,12 +404,9 @@ fn detect_first(
     progress: &Progress,
 ) -> Result<(Vec<GrainPx>, crate::track::Picture, f64), PipelineError> {
     let first = read_picture(path)?;
-    let frame = PixelFrame {
-        pixel_size_m: e.pixel_size_m,
-        height_px: first.height as f64,
-    };
+    let frame = checked_frame(e, path, &first, "detection")?;
     let region = Region::from_walls(&folder.machine[states[0]].walls(), &frame);
-    let options = e.detection.options(e.pixel_size_m);
+    let options = e.detect_options();
     let bar = progress.stage(&e.name, "detection", 1);
     let found = detect::detect(&first, Some(&region), &options)
         .map_err(|err| stage_error("detection")(format!("{}: {err}", path.display())))?;

@@ -6,7 +6,7 @@
 use super::kinematics::is_found;
 use super::{Forces, PipelineError, StateGeometry, stage_error};
 use crate::config::{self, Experiment, Input};
-use crate::frame::{Body, Contact, ContactForce, Grain, PixelFrame};
+use crate::frame::{Body, Contact, ContactForce, Grain};
 use crate::io::IoError;
 use crate::io::experiment::ExperimentFolder;
 use crate::io::tables::{ContactRow, GrainRow, MachineRow, write_csv};
@@ -310,10 +310,7 @@ pub(super) fn write_plots(
         let picture = backdrop_picture(maps, k)?;
         let backdrop = picture.as_ref().map(|p| plots::Backdrop {
             picture: p,
-            frame: PixelFrame {
-                pixel_size_m: e.pixel_size_m,
-                height_px: p.height() as f64,
-            },
+            frame: e.pixel_frame(p.height() as usize),
         });
         entries.extend(chain_maps(
             e,

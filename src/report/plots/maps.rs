@@ -456,6 +456,7 @@ mod tests {
         let frame = PixelFrame {
             pixel_size_m: 5e-4,
             height_px: 200.0,
+            lens: None,
         };
         let picture = image::GrayImage::from_fn(400, 200, |u, _| {
             image::Luma([if u < 200 { 0 } else { 255 }])

@@ -282,6 +282,7 @@ impl Scene {
         let frame = PixelFrame {
             pixel_size_m,
             height_px: height as f64,
+            lens: None,
         };
         let grains = disks
             .iter()
@@ -317,6 +318,7 @@ mod tests {
             frame: PixelFrame {
                 pixel_size_m: S,
                 height_px: h as f64,
+                lens: None,
             },
             width_px: w,
             height_px: h,

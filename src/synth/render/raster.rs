@@ -1,9 +1,12 @@
 //! The rasteriser: a cell grid over the picture so each sub-pixel point tests only nearby
 //! grains, the scene's grains prepared in pixels (pose, speckle), and the supersampled pixel
-//! means, rows in parallel.
+//! means, rows in parallel. Through a lens the scene is sampled where each sensor point sees
+//! it: the pixel's centre brought to the ideal picture, its sub-pixel points spread by the
+//! lens's local Jacobian there.
 
 use super::speckle::{Rim, Speckle, darkness, mix};
 use super::{RenderOptions, Scene};
+use crate::frame::Lens;
 use rayon::prelude::*;
 
 /// A grain in pixel units, ready to be sampled.
@@ -71,8 +74,14 @@ impl GrainGrid {
     /// Grains that may cover the pixel (c, r).
     #[inline]
     fn near(&self, c: usize, r: usize) -> &[u32] {
-        let cx = ((c as f64 / self.cell) as usize).min(self.nx - 1);
-        let cy = ((r as f64 / self.cell) as usize).min(self.ny - 1);
+        self.near_point(c as f64, r as f64)
+    }
+
+    /// Grains that may cover points within a pixel of (u, v) (clamped to the grid).
+    #[inline]
+    fn near_point(&self, u: f64, v: f64) -> &[u32] {
+        let cx = ((u.max(0.0) / self.cell) as usize).min(self.nx - 1);
+        let cy = ((v.max(0.0) / self.cell) as usize).min(self.ny - 1);
         let k = cy * self.nx + cx;
         &self.items[self.starts[k] as usize..self.starts[k + 1] as usize]
     }
@@ -86,6 +95,8 @@ pub(super) struct Prepared<'a> {
     walls: Option<[f64; 4]>,
     blob: Rim,
     opts: &'a RenderOptions,
+    /// The lens the sensor sees the scene through (grains and walls are in the ideal picture).
+    lens: Option<Lens>,
 }
 
 impl Prepared<'_> {
@@ -129,6 +140,9 @@ impl Prepared<'_> {
 
     /// Render one row of pixels.
     pub(super) fn row(&self, r: usize, out: &mut [f32]) {
+        if let Some(lens) = &self.lens {
+            return self.row_through(lens, r, out);
+        }
         for (c, px) in out.iter_mut().enumerate() {
             let near = self.grid.near(c, r);
             let (uc, vc) = (c as f64 + 0.5, r as f64 + 0.5);
@@ -192,6 +206,35 @@ impl Prepared<'_> {
         Some(face + (speck - face) * acc / (ss * ss) as f64)
     }
 
+    /// One row seen through `lens`: each pixel's sample points taken in the ideal picture
+    /// (every point evaluated; the fast paths assume an undistorted pixel square).
+    fn row_through(&self, lens: &Lens, r: usize, out: &mut [f32]) {
+        let ss = self.opts.supersample as usize;
+        let step = 1.0 / ss as f64;
+        for (c, px) in out.iter_mut().enumerate() {
+            let [uc, vc] = lens.undistort([c as f64 + 0.5, r as f64 + 0.5]);
+            let j = lens.jacobian([uc, vc]);
+            // d(ideal)/d(picture) is the inverse of the lens's Jacobian
+            let det = j[0][0] * j[1][1] - j[0][1] * j[1][0];
+            let inv = [
+                [j[1][1] / det, -j[0][1] / det],
+                [-j[1][0] / det, j[0][0] / det],
+            ];
+            let near = self.grid.near_point(uc, vc);
+            let mut acc = 0.0;
+            for jv in 0..ss {
+                let ov = (jv as f64 + 0.5) * step - 0.5;
+                for iu in 0..ss {
+                    let ou = (iu as f64 + 0.5) * step - 0.5;
+                    let u = uc + inv[0][0] * ou + inv[0][1] * ov;
+                    let v = vc + inv[1][0] * ou + inv[1][1] * ov;
+                    acc += self.sample(u, v, near);
+                }
+            }
+            *px = (acc / (ss * ss) as f64) as f32;
+        }
+    }
+
     /// The general pixel (grain rims, walls, several grains): every sample point evaluated.
     fn supersampled(&self, c: usize, r: usize, near: &[u32]) -> f64 {
         let ss = self.opts.supersample as usize;
@@ -215,13 +258,14 @@ const PIXEL_REACH: f64 = std::f64::consts::FRAC_1_SQRT_2 + 1e-9;
 /// Bring the scene to pixel units and build the patterns and the grid.
 pub(super) fn prepare<'a>(scene: &Scene, opts: &'a RenderOptions) -> Prepared<'a> {
     let s = scene.frame.pixel_size_m;
+    let ideal = scene.frame.ideal();
     let h = 1.0 / opts.supersample as f64;
     let blob = Rim::new(opts.speckle_radius_px, h);
     let grains: Vec<PixGrain> = scene
         .grains
         .par_iter()
         .map(|g| {
-            let [u, v] = scene.frame.to_pixels(g.centre);
+            let [u, v] = ideal.to_pixels(g.centre);
             let r = g.radius / s;
             PixGrain {
                 u,
@@ -241,8 +285,8 @@ pub(super) fn prepare<'a>(scene: &Scene, opts: &'a RenderOptions) -> Prepared<'a
         .collect();
     let grid = GrainGrid::new(&grains, scene.width_px, scene.height_px);
     let walls = scene.walls.filter(|_| opts.draw_walls).map(|w| {
-        let [ul, vt] = scene.frame.to_pixels([w.x_left, w.y_top]);
-        let [ur, vb] = scene.frame.to_pixels([w.x_right, w.y_bottom]);
+        let [ul, vt] = ideal.to_pixels([w.x_left, w.y_top]);
+        let [ur, vb] = ideal.to_pixels([w.x_right, w.y_bottom]);
         [ul, ur, vt, vb]
     });
     Prepared {
@@ -251,6 +295,7 @@ pub(super) fn prepare<'a>(scene: &Scene, opts: &'a RenderOptions) -> Prepared<'a
         walls,
         blob,
         opts,
+        lens: scene.frame.lens,
     }
 }
 

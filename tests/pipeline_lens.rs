@@ -1,0 +1,117 @@
+//! The whole pipeline on pictures taken through a lens with barrel distortion, as a wide
+//! lens on an 80-Mpixel camera gives them: the shipped sample's scene (`config/synth_sample.toml`,
+//! 200 grains, 6 states) rendered through OpenCV's one-term radial model, k1 = -0.005 on a
+//! focal length of the picture's half-diagonal (the corners pulled in by 0.5 %, 4 px here).
+//! With the calibrated lens given to the campaign (`lens`, the line the synth run writes to
+//! `lens.toml`) contacts are found and CDM converges on every state; read as a uniform grid,
+//! the grains near the walls seem to stand off them, about 40 of the 296 contacts are missed and no
+//! state converges.
+
+use std::fs;
+use std::path::Path;
+use std::process::Command;
+
+use grainforce::synth::{SynthOptions, run_text};
+
+mod pipeline_support;
+use pipeline_support::{cdm_score, column, mean};
+
+const BIN: &str = env!("CARGO_BIN_EXE_grainforce");
+
+/// The sample's scene photographed through a barrel lens; returns the campaign's `lens` line.
+fn distorted_sample(dir: &Path) -> String {
+    let text = fs::read_to_string("config/synth_sample.toml").unwrap();
+    let distorted = text.replace("[camera]", "[camera]\nlens = { k1 = -0.005 }");
+    assert_ne!(
+        distorted, text,
+        "the sample's synth config has no [camera] table"
+    );
+    run_text(&distorted, "lens", dir, SynthOptions::default()).unwrap();
+    let written = fs::read_to_string(dir.join("lens.toml")).unwrap();
+    let line = written.lines().find(|l| l.starts_with("lens = "));
+    line.expect("lens.toml holds the lens line").to_string()
+}
+
+/// A campaign of the distorted pictures, read with and without the lens.
+fn campaign(folder: &Path, lens: &str) -> String {
+    let experiment = |name: &str, lens: &str| {
+        format!(
+            "[[experiment]]\nname = \"{name}\"\nfolder = \"{}\"\npixel_size_m = 1.6e-4\n\
+             kn_guess_n_m = 5.0e7\ncem = {{ normal = \"overlap\" }}\n{lens}\n",
+            folder.display()
+        )
+    };
+    format!(
+        "{}\n{}",
+        experiment("corrected", lens),
+        experiment("uniform", "")
+    )
+}
+
+#[test]
+fn the_calibrated_lens_brings_back_the_contacts_a_barrel_distortion_hides() {
+    let work = tempfile::tempdir().unwrap();
+    let pictures = work.path().join("lens");
+    let lens = distorted_sample(&pictures);
+    let toml = work.path().join("lens.toml");
+    fs::write(&toml, campaign(&pictures, &lens)).unwrap();
+    let out = work.path().join("out");
+    let run = Command::new(BIN)
+        .arg("run")
+        .arg(&toml)
+        .args(["--quiet", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let mut seen = Vec::new();
+    for name in ["corrected", "uniform"] {
+        let dir = out.join(name);
+        let score = Command::new(BIN)
+            .arg("score")
+            .arg(&dir)
+            .arg("--truth")
+            .arg(pictures.join("truth"))
+            .output()
+            .unwrap();
+        assert!(
+            score.status.success(),
+            "{}",
+            String::from_utf8_lossy(&score.stderr)
+        );
+        let converged = column(&dir.join("states.csv"), "cdm_converged");
+        let missed = mean(&cdm_score(&dir.join("score.csv"), "missed"));
+        let r_fn = mean(&cdm_score(&dir.join("score.csv"), "r_fn"));
+        eprintln!(
+            "{name}: CDM converged {converged:?}, contacts missed per state {missed:.1}, \
+             CDM r_fn {r_fn:.4}"
+        );
+        seen.push((converged, missed, r_fn));
+    }
+    // measured when this was written: corrected 3 of 296 contacts missed per state, r_fn
+    // 0.894, 6 of 6 converged (the undistorted sample: 1 missed, 0.969); uniform 40 missed,
+    // r_fn 0.25, none converged
+    let (converged, missed, r_fn) = &seen[0];
+    assert!(
+        converged.iter().all(|c| c == "true"),
+        "corrected: {converged:?}"
+    );
+    assert!(
+        *missed <= 6.0 && *r_fn >= 0.85,
+        "corrected: {missed} missed, r_fn {r_fn}"
+    );
+    let (converged, missed, r_fn) = &seen[1];
+    assert!(
+        converged.iter().all(|c| c == "false"),
+        "uniform grid: {converged:?}"
+    );
+    assert!(
+        *missed > 20.0 && *r_fn < 0.6,
+        "uniform grid: {missed} missed, r_fn {r_fn}"
+    );
+}

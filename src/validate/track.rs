@@ -12,7 +12,7 @@
 
 use super::{Check, Context, Limit, Section, number};
 use crate::detect::{DetectOptions, DetectedGrain, detect};
-use crate::frame::PixelFrame;
+use crate::frame::{Lens, PixelFrame};
 use crate::io::image::Picture;
 use crate::report::plots::{LineChart, Series, line_chart};
 use crate::synth::render::{RenderOptions, Scene, SceneGrain, render, touching_disks};
@@ -96,21 +96,39 @@ fn rms(v: &[f64]) -> f64 {
 /// Render a cluster of touching grains with `lighting`'s renderer, detect them (with or
 /// without the flat field), and score against the disks: a truth disk is found if a detection
 /// lies within 3 px of its centre.
-fn detect_scene(
+fn detect_scene(scene: &DetectScene, lighting: &RenderOptions, flat_field: bool) -> DetectScore {
+    detect_through(scene, lighting, None, flat_field, false)
+}
+
+/// [`detect_scene`] photographed through `lens` (the cluster's disks are the ideal picture's),
+/// detected with the lens given (`corrected`: rims fitted in the ideal picture, and the
+/// grains scored there) or read as a uniform grid (scored where the picture shows them).
+fn detect_through(
     &(w, h, count, radii, seed): &DetectScene,
     lighting: &RenderOptions,
+    lens: Option<Lens>,
     flat_field: bool,
+    corrected: bool,
 ) -> DetectScore {
     let truth = touching_disks(w as f64, h as f64, radii, count, 0.1, 6.0, seed);
-    let pic = render(&Scene::of_pixel_disks(&truth, w, h, PIXEL_M), lighting);
+    let mut scene = Scene::of_pixel_disks(&truth, w, h, PIXEL_M);
+    scene.frame.lens = lens;
+    let pic = render(&scene, lighting);
     let opts = DetectOptions {
         min_radius_px: 0.8 * radii.0,
         flat_field,
+        lens: lens.filter(|_| corrected),
         ..DetectOptions::default()
     };
     let start = Instant::now();
-    let found = detect(&pic, None, &opts).map_or_else(|_| Vec::new(), |d| d.grains);
+    let mut found = detect(&pic, None, &opts).map_or_else(|_| Vec::new(), |d| d.grains);
     let seconds = start.elapsed().as_secs_f64();
+    if let Some(lens) = opts.lens {
+        for g in &mut found {
+            let [u, v] = lens.undistort([g.u, g.v]);
+            (g.u, g.v, g.radius) = (u, v, g.radius / lens.local_scale([u, v]));
+        }
+    }
     let near = |t: &[f64; 3], g: &DetectedGrain| (g.u - t[0]).hypot(g.v - t[1]) < 3.0;
     let (mut centre, mut radius, mut untrusted, mut hits) = (Vec::new(), Vec::new(), 0, 0);
     for t in &truth {
@@ -220,6 +238,81 @@ const LIGHTINGS: [(f64, f64); 7] = [
     (0.0, 0.8),
     (0.6, 0.4),
 ];
+
+/// The lenses of the report's lens table: (k1, k2, p1, p2) on a focal length of the picture's
+/// half-diagonal, centred (k1 = -0.01 pulls the corners in by 1 %).
+const LENSES: [(f64, f64, f64, f64); 5] = [
+    (-0.005, 0.0, 0.0, 0.0),
+    (-0.01, 0.0, 0.0, 0.0),
+    (-0.02, 0.0, 0.0, 0.0),
+    (0.01, 0.0, 0.0, 0.0),
+    (-0.01, 0.002, 5e-4, -5e-4),
+];
+
+/// The first detection scene through distorting lenses, detected with the calibrated lens and
+/// read as a uniform grid.
+fn lens_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
+    let scene = &sizes.detect[0];
+    let (w, h) = (scene.0 as f64, scene.1 as f64);
+    let _ = write!(
+        md,
+        "### Detection through a lens\n\nThe first scene above ({} x {}, {} grains) rendered \
+         through OpenCV's distortion model (`frame::lens`; the renderer samples the scene where \
+         each sensor point sees it), focal length the picture's half-diagonal, principal point \
+         its centre. Detected with the calibrated lens (`lens`: rims fitted as circles in the \
+         ideal picture, scored there) and read as a uniform grid (scored where the picture \
+         shows the grains). Found within 3 px, RMS over the found, trusted grains.\n\n\
+         | k1 | k2 | p1 | p2 | corner shift (px) | found, lens / uniform | centre RMS (px), lens / uniform \
+         | radius RMS (px), lens / uniform |\n|---|---|---|---|---|---|---|---|\n",
+        scene.0, scene.1, scene.2
+    );
+    let mut worst: (usize, f64) = (0, 0.0);
+    for &(k1, k2, p1, p2) in &LENSES {
+        let lens = Lens {
+            k2,
+            p1,
+            p2,
+            ..Lens::radial(k1, w.hypot(h) / 2.0, (w, h))
+        };
+        let lit = RenderOptions::default();
+        let (fixed, plain) = (
+            detect_through(scene, &lit, Some(lens), true, true),
+            detect_through(scene, &lit, Some(lens), true, false),
+        );
+        let corner = lens.distort([0.0, 0.0]);
+        let shift = corner[0].hypot(corner[1]);
+        if shift <= 0.01 * w.hypot(h) / 2.0 + 1e-9 {
+            worst.0 += fixed.grains - fixed.found + fixed.spurious;
+            worst.1 = worst.1.max(fixed.centre_rms);
+        }
+        let _ = writeln!(
+            md,
+            "| {k1} | {k2} | {p1} | {p2} | {shift:.1} | {} / {} | {:.4} / {:.4} | {:.4} / {:.4} |",
+            fixed.found,
+            plain.found,
+            fixed.centre_rms,
+            plain.centre_rms,
+            fixed.radius_rms,
+            plain.radius_rms
+        );
+    }
+    checks.push(Check::required(
+        "detection through a calibrated lens (corner shift <= 1 %): grains missed or spurious",
+        worst.0 as f64,
+        Limit::AtMost(0.0),
+    ));
+    checks.push(Check::required(
+        "detection through a calibrated lens (corner shift <= 1 %): worst centre RMS (px)",
+        worst.1,
+        Limit::AtMost(0.05),
+    ));
+    md.push_str(
+        "\nOn the shipped sample's dense packing (200 grains, 6 states) through k1 = -0.005 the \
+         whole pipeline with the calibrated lens converges on every state and the uniform grid \
+         on none (`tests/pipeline_lens.rs`); from k1 = -0.01 on, 2-3 small grains there keep \
+         their coarse estimate even with the lens and CDM flags the states (docs/STAGES.md).\n\n",
+    );
+}
 
 /// The first detection scene under uneven lighting, with and without the flat field: where
 /// the flat field finds every grain, and where the dark side's noise defeats it.
@@ -948,6 +1041,7 @@ pub fn section(ctx: &Context) -> anyhow::Result<Section> {
     let mut checks = Vec::new();
     detection_part(&sizes, &mut md, &mut checks);
     lighting_part(&sizes, &mut md, &mut checks);
+    lens_part(&sizes, &mut md, &mut checks);
     accuracy_part(&sizes, &mut md, &mut checks);
     sweep_part(ctx, &sizes, &mut md)?;
     failure_part(ctx, &sizes, &mut md, &mut checks)?;

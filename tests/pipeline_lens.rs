@@ -1,10 +1,10 @@
 //! The whole pipeline on pictures taken through a lens with barrel distortion, as a wide
 //! lens on an 80-Mpixel camera gives them: the shipped sample's scene (`config/synth_sample.toml`,
-//! 200 grains, 6 states) rendered through OpenCV's one-term radial model, k1 = -0.005 on a
-//! focal length of the picture's half-diagonal (the corners pulled in by 0.5 %, 4 px here).
+//! 200 grains, 6 states) rendered through OpenCV's one-term radial model, k1 = -0.01 on a
+//! focal length of the picture's half-diagonal (the corners pulled in by 1 %, 8 px here).
 //! With the calibrated lens given to the campaign (`lens`, the line the synth run writes to
 //! `lens.toml`) contacts are found and CDM converges on every state; read as a uniform grid,
-//! the grains near the walls seem to stand off them, about 40 of the 296 contacts are missed and no
+//! the grains near the walls seem to stand off them, about 46 of the 296 contacts are missed and no
 //! state converges.
 
 use std::fs;
@@ -21,7 +21,7 @@ const BIN: &str = env!("CARGO_BIN_EXE_grainforce");
 /// The sample's scene photographed through a barrel lens; returns the campaign's `lens` line.
 fn distorted_sample(dir: &Path) -> String {
     let text = fs::read_to_string("config/synth_sample.toml").unwrap();
-    let distorted = text.replace("[camera]", "[camera]\nlens = { k1 = -0.005 }");
+    let distorted = text.replace("[camera]", "[camera]\nlens = { k1 = -0.01 }");
     assert_ne!(
         distorted, text,
         "the sample's synth config has no [camera] table"
@@ -94,8 +94,9 @@ fn the_calibrated_lens_brings_back_the_contacts_a_barrel_distortion_hides() {
         seen.push((converged, missed, r_fn));
     }
     // measured when this was written: corrected 3 of 296 contacts missed per state, r_fn
-    // 0.894, 6 of 6 converged (the undistorted sample: 1 missed, 0.969); uniform 40 missed,
-    // r_fn 0.25, none converged
+    // 0.893, 6 of 6 converged (the undistorted sample: 1 missed, 0.969; before the refit
+    // about the consensus circle, 4 missed and none converged); uniform 46 missed, r_fn
+    // 0.02, none converged
     let (converged, missed, r_fn) = &seen[0];
     assert!(
         converged.iter().all(|c| c == "true"),

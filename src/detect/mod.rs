@@ -493,12 +493,24 @@ fn refine_round(
             } else {
                 &[(d, *params)]
             };
-            let fit = tries.iter().find_map(|(guess, p)| {
+            let others_of = |guess: &Disk, p: &RayParams| {
                 // as far as refine's widest band reaches
                 let band = p.band_px.max(p.band_per_radius * guess.r);
-                let reach = guess.r - d.r + band + p.clearance_px + 1.0;
-                let others = neighbours(&disks, i, reach);
-                refine::refine(pic, *guess, &others, region, p)
+                neighbours(&disks, i, guess.r - d.r + band + p.clearance_px + 1.0)
+            };
+            let fit = tries.iter().find_map(|(guess, p)| {
+                refine::refine(pic, *guess, &others_of(guess, p), region, p)
+            });
+            // last, the narrow band again about the circle most of its edge points agree on:
+            // a coarse disk a block off (small grains boxed in by a wall and neighbours)
+            // can leave too few rays on the rim for a fit, though the consensus is right
+            let fit = fit.or_else(|| {
+                if est[i].fit.is_some() {
+                    return None;
+                }
+                let others = others_of(&d, &short);
+                let better = refine::consensus(pic, d, &others, region, &short)?;
+                refine::refine(pic, better, &others, region, &short)
             });
             let fit = fit.or(est[i].fit);
             Estimate { fit, ..est[i] }

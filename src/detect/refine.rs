@@ -493,6 +493,40 @@ pub fn refine(
     region: Option<&Region>,
     params: &RayParams,
 ) -> Option<EdgeFit> {
+    let (pts, start, min_points, first) = first_pass(pic, guess, others, region, params)?;
+    let (at, _, _) = robust_fit(&pts, start, min_points)?;
+    polish(
+        pic,
+        from_fit_frame(params, at),
+        0.5 * first,
+        others,
+        region,
+        params,
+    )
+}
+
+/// The consensus circle of [`refine`]'s wide pass about `guess`, in the picture, even where too
+/// few edge points agree with it for a fit: a better guess to refine from again.
+pub fn consensus(
+    pic: &Picture,
+    guess: Disk,
+    others: &[Disk],
+    region: Option<&Region>,
+    params: &RayParams,
+) -> Option<Disk> {
+    let (_, start, _, _) = first_pass(pic, guess, others, region, params)?;
+    Some(from_fit_frame(params, start))
+}
+
+/// The wide pass: edge points within the first band about `guess` (in the fit frame), their
+/// consensus circle, the fewest points a fit may rest on, and the band.
+fn first_pass(
+    pic: &Picture,
+    guess: Disk,
+    others: &[Disk],
+    region: Option<&Region>,
+    params: &RayParams,
+) -> Option<(Vec<EdgePt>, Disk, usize, f64)> {
     let first = params.band_px.max(params.band_per_radius * guess.r);
     let band = first.min(0.9 * guess.r);
     let (pts, rays) = edge_points(
@@ -507,15 +541,7 @@ pub fn refine(
     let min_points = params.min_points.max(rays / 10);
     let (pts, ideal_guess) = fit_frame(params, pts, guess);
     let start = consensus_circle(&pts, ideal_guess, band)?;
-    let (at, _, _) = robust_fit(&pts, start, min_points)?;
-    polish(
-        pic,
-        from_fit_frame(params, at),
-        0.5 * first,
-        others,
-        region,
-        params,
-    )
+    Some((pts, start, min_points, first))
 }
 
 /// The spacing of the passes that only bring a rim closer: at most 256 rays (the final pass

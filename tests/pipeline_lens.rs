@@ -9,14 +9,11 @@
 
 use std::fs;
 use std::path::Path;
-use std::process::Command;
 
 use grainforce::synth::{SynthOptions, run_text};
 
 mod pipeline_support;
-use pipeline_support::{cdm_score, column, mean};
-
-const BIN: &str = env!("CARGO_BIN_EXE_grainforce");
+use pipeline_support::{cdm_score, column, mean, run_and_score};
 
 /// The sample's scene photographed through a barrel lens; returns the campaign's `lens` line.
 fn distorted_sample(dir: &Path) -> String {
@@ -56,34 +53,10 @@ fn the_calibrated_lens_brings_back_the_contacts_a_barrel_distortion_hides() {
     let toml = work.path().join("lens.toml");
     fs::write(&toml, campaign(&pictures, &lens)).unwrap();
     let out = work.path().join("out");
-    let run = Command::new(BIN)
-        .arg("run")
-        .arg(&toml)
-        .args(["--quiet", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}{}",
-        String::from_utf8_lossy(&run.stdout),
-        String::from_utf8_lossy(&run.stderr)
-    );
+    let names = ["corrected", "uniform"];
+    let dirs = run_and_score(&toml, &out, &names, &pictures.join("truth"));
     let mut seen = Vec::new();
-    for name in ["corrected", "uniform"] {
-        let dir = out.join(name);
-        let score = Command::new(BIN)
-            .arg("score")
-            .arg(&dir)
-            .arg("--truth")
-            .arg(pictures.join("truth"))
-            .output()
-            .unwrap();
-        assert!(
-            score.status.success(),
-            "{}",
-            String::from_utf8_lossy(&score.stderr)
-        );
+    for (name, dir) in names.iter().zip(&dirs) {
         let converged = column(&dir.join("states.csv"), "cdm_converged");
         let missed = mean(&cdm_score(&dir.join("score.csv"), "missed"));
         let r_fn = mean(&cdm_score(&dir.join("score.csv"), "r_fn"));

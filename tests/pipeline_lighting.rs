@@ -8,14 +8,11 @@
 
 use std::fs;
 use std::path::Path;
-use std::process::Command;
 
 use grainforce::synth::{SynthOptions, run_text};
 
 mod pipeline_support;
-use pipeline_support::{cdm_score, column, mean};
-
-const BIN: &str = env!("CARGO_BIN_EXE_grainforce");
+use pipeline_support::{cdm_score, column, mean, run_and_score};
 
 /// The sample's scene with uneven lighting in its `[render]` table.
 fn lit_sample(dir: &Path) {
@@ -49,34 +46,10 @@ fn the_flat_field_keeps_every_grain_and_force_under_uneven_lighting() {
     let toml = work.path().join("lit.toml");
     fs::write(&toml, campaign(&pictures)).unwrap();
     let out = work.path().join("out");
-    let run = Command::new(BIN)
-        .arg("run")
-        .arg(&toml)
-        .args(["--quiet", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        run.status.success(),
-        "{}{}",
-        String::from_utf8_lossy(&run.stdout),
-        String::from_utf8_lossy(&run.stderr)
-    );
+    let names = ["flat", "raw"];
+    let dirs = run_and_score(&toml, &out, &names, &pictures.join("truth"));
     let mut seen = Vec::new();
-    for name in ["flat", "raw"] {
-        let dir = out.join(name);
-        let score = Command::new(BIN)
-            .arg("score")
-            .arg(&dir)
-            .arg("--truth")
-            .arg(pictures.join("truth"))
-            .output()
-            .unwrap();
-        assert!(
-            score.status.success(),
-            "{}",
-            String::from_utf8_lossy(&score.stderr)
-        );
+    for (name, dir) in names.iter().zip(&dirs) {
         let grains = column(&dir.join("states.csv"), "grains");
         let converged = column(&dir.join("states.csv"), "cdm_converged");
         let missed = mean(&cdm_score(&dir.join("score.csv"), "missed"));

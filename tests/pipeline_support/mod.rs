@@ -1,7 +1,48 @@
-//! Reading a pipeline run's tables in the tests that run it on rendered pictures: a column of
-//! `states.csv` or `score.csv`, CDM's rows of a score, a mean.
+//! The tests that run the whole pipeline on rendered pictures: running a campaign and scoring
+//! its experiments against the truth, and reading their tables (a column of `states.csv` or
+//! `score.csv`, CDM's rows of a score, a mean).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_grainforce");
+
+/// Run the campaign `toml` into `out`, then score each experiment of `names` against the
+/// truth folder `truth`: their results folders, in order.
+pub fn run_and_score(toml: &Path, out: &Path, names: &[&str], truth: &Path) -> Vec<PathBuf> {
+    let run = Command::new(BIN)
+        .arg("run")
+        .arg(toml)
+        .args(["--quiet", "--out"])
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    names
+        .iter()
+        .map(|name| {
+            let dir = out.join(name);
+            let score = Command::new(BIN)
+                .arg("score")
+                .arg(&dir)
+                .arg("--truth")
+                .arg(truth)
+                .output()
+                .unwrap();
+            assert!(
+                score.status.success(),
+                "{}",
+                String::from_utf8_lossy(&score.stderr)
+            );
+            dir
+        })
+        .collect()
+}
 
 /// The values of column `name` of a CSV table, on the rows that `keep` accepts.
 pub fn column_where(

@@ -28,7 +28,7 @@ use super::Vec2;
 /// OpenCV's pixel centres sit at integers, ours at half-integers.
 const OPENCV_OFFSET: f64 = 0.5;
 
-/// Newton steps of [`Lens::undistort`]; it converges in 3-5 on any calibrated lens.
+/// Most Newton steps of [`Lens::undistort`].
 const MAX_NEWTON: usize = 50;
 
 /// A calibrated lens: OpenCV's camera matrix (fx, fy, cx, cy in px) and distortion
@@ -145,7 +145,7 @@ impl Lens {
     /// [`Lens::check_picture`] accepted, Newton's method converges to rounding; elsewhere the
     /// best iterate is returned.
     pub fn undistort(&self, p: Vec2) -> Vec2 {
-        self.try_undistort(p).unwrap_or_else(|| self.newton(p).0)
+        self.newton(p).0
     }
 
     /// The Jacobian d(distorted)/d(ideal) at the ideal point `p`, in px per px (row-major).

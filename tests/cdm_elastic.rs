@@ -1,9 +1,7 @@
 //! The elastically compatible starts: the linear elastic network on the detected contacts, and
 //! the static admissible forces of least complementary energy (the unilateral network).
 
-mod cdm_support;
-
-use cdm_support::{column, hexagonal};
+use crate::cdm_support::{column, hexagonal};
 use grainforce::forces::cdm::compatible::{CompatibleOptions, compatible_forces};
 use grainforce::forces::cdm::elastic::{ElasticOptions, elastic_network};
 use grainforce::forces::cdm::*;
@@ -125,7 +123,7 @@ const MU: f64 = 0.3;
 const RATIO: f64 = 0.3;
 
 /// A hexagonal box with friction `mu` under sigma_yy = 1e5 Pa and sigma_xx = `ratio` x that.
-fn deviatoric_box(mu: f64, ratio: f64) -> cdm_support::Scene {
+fn deviatoric_box(mu: f64, ratio: f64) -> crate::cdm_support::Scene {
     let mut s = hexagonal(12, 12, 0.005, 2e-3, 1e5, 21);
     s.stress.sigma_xx_pa = ratio * 1e5;
     s.material.mu = mu;

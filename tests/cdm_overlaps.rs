@@ -5,9 +5,7 @@
 //! far above the overlaps it returns the compatible forces themselves. Its forces are always static
 //! admissible, and k_n is calibrated from the overlaps without being given.
 
-mod cdm_support;
-
-use cdm_support::{Scene, md_state};
+use crate::cdm_support::{Scene, md_state};
 use grainforce::forces::cdm::compatible::{CompatibleOptions, compatible_forces};
 use grainforce::forces::cdm::overlaps::{
     DAMPING, GeometryNoise, OverlapForces, OverlapOptions, overlap_forces, rebuild, redraw,

@@ -2,9 +2,7 @@
 //! (hexagonal packings in a box loaded by wall stresses), and on the regimes where it must
 //! flag its result.
 
-mod cdm_support;
-
-use cdm_support::{column, hexagonal};
+use crate::cdm_support::{column, hexagonal};
 use grainforce::forces::cdm::ensemble::sample;
 use grainforce::forces::cdm::*;
 use grainforce::frame::ContactForce;
@@ -365,7 +363,7 @@ fn fixed_forces_that_cannot_carry_the_load_end_as_stalled_not_converged() {
 
 /// The column with the contact between grains 2 and 3 missed: no static force set carries the
 /// wall load across the gap.
-fn broken_column() -> cdm_support::Scene {
+fn broken_column() -> crate::cdm_support::Scene {
     let mut s = column(6, 0.01, 1e4);
     let missed =
         |c: &grainforce::frame::Contact| c.i == 2 && c.j == grainforce::frame::Body::Grain(3);
@@ -376,7 +374,7 @@ fn broken_column() -> cdm_support::Scene {
 
 /// An 8 x 8 box with 20 of its grain-grain contacts missed (drawn at random): a few grains
 /// that no static force set balances, the rest of the box able to carry the load.
-fn box_with_missed_contacts() -> cdm_support::Scene {
+fn box_with_missed_contacts() -> crate::cdm_support::Scene {
     use rand::{Rng, SeedableRng};
     let mut s = hexagonal(8, 8, 0.005, 1e-3, 1e5, 4);
     let mut rng = rand_pcg::Pcg64::seed_from_u64(420);

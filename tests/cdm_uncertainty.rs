@@ -3,9 +3,7 @@
 //! with a determinate start, a spread that grows with the error, and contacts near the
 //! detection threshold that come and go.
 
-mod cdm_support;
-
-use cdm_support::hexagonal;
+use crate::cdm_support::hexagonal;
 use grainforce::config::Campaign;
 use grainforce::forces::cdm::CdmProblem;
 use grainforce::frame::ContactForce;

@@ -12,8 +12,7 @@ use std::path::Path;
 
 use grainforce::synth::{SynthOptions, run_text};
 
-mod pipeline_support;
-use pipeline_support::{cdm_score, column, mean, run_and_score};
+use crate::pipeline_support::{cdm_score, column, mean, run_and_score};
 
 /// The sample's scene photographed through a barrel lens; returns the campaign's `lens` line.
 fn distorted_sample(dir: &Path) -> String {

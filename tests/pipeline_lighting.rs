@@ -11,8 +11,7 @@ use std::path::Path;
 
 use grainforce::synth::{SynthOptions, run_text};
 
-mod pipeline_support;
-use pipeline_support::{cdm_score, column, mean, run_and_score};
+use crate::pipeline_support::{cdm_score, column, mean, run_and_score};
 
 /// The sample's scene with uneven lighting in its `[render]` table.
 fn lit_sample(dir: &Path) {

@@ -2,14 +2,12 @@
 //! displacement and rotation errors over random sub-pixel steps (up to 8 px) and rotations
 //! (up to +-15 degrees), for grain radii 40, 80 and 160 px (issue 3's acceptance figures).
 
-mod track_scenes;
-
+use crate::track_scenes::{Pose, mean_std, picture};
 use grainforce::synth::render::RenderOptions;
 use grainforce::track::search::Prediction;
 use grainforce::track::{Status, TrackParams, Tracker};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use track_scenes::{Pose, mean_std, picture};
 
 struct Errors {
     du: Vec<f64>,

@@ -3,13 +3,11 @@
 //! (`rescued` or `lost`), never an `ok` with a wrong number; the sequence driver carries the
 //! grain identities through and finds a grain again after a dropped frame.
 
-mod track_scenes;
-
+use crate::track_scenes::{Pose, picture};
 use grainforce::io::image::Picture;
 use grainforce::synth::render::RenderOptions;
 use grainforce::track::search::Prediction;
 use grainforce::track::{Status, TrackParams, Tracker, track_sequence};
-use track_scenes::{Pose, picture};
 
 /// A 3 x 3 block of grains of radius 40 px with 6 px gaps, in a 360 x 360 picture.
 fn block() -> Vec<Pose> {

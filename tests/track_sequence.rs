@@ -3,13 +3,11 @@
 //! (pattern from the previous picture, or always from the first one), and the grains.csv
 //! rows in the physical frame.
 
-mod track_scenes;
-
+use crate::track_scenes::{PIXEL_M, Pose, picture};
 use grainforce::frame::PixelFrame;
 use grainforce::io::image::Picture;
 use grainforce::synth::render::RenderOptions;
 use grainforce::track::{Reference, Status, TrackParams, track_sequence};
-use track_scenes::{PIXEL_M, Pose, picture};
 
 /// Four grains of radius 50 px, each turning 12 degrees per picture (alternate senses) and
 /// moving 2-4 px per picture, over five pictures.

@@ -1,5 +1,6 @@
 //! Hand-built scenes for the CDM tests and benchmark: a column of disks between walls and
 //! hexagonal packings in a box, with an O(N^2) gap-threshold contact detection.
+// `benches/cdm.rs` includes this file too and uses only some of it.
 #![allow(dead_code)]
 
 use grainforce::forces::cdm::{CdmProblem, Material, WallStress};

@@ -2,8 +2,6 @@
 //! known sub-pixel step and rotation, drawn by the speckle renderer (never by warping a
 //! picture), so every error is measured against exact ground truth.
 
-#![allow(dead_code)]
-
 use grainforce::frame::PixelFrame;
 use grainforce::io::image::Picture;
 use grainforce::synth::render::{RenderOptions, Scene, SceneGrain, render};

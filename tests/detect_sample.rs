@@ -35,6 +35,16 @@ fn rms(v: &[f64]) -> f64 {
 
 #[test]
 fn every_sample_grain_is_found_to_sub_pixel_accuracy() {
+    // the sample campaign's smallest radius, then the campaign default: below twice the
+    // smallest radius an unrefined candidate gets the second look of `detect::boxed`, above it
+    // too (grain 53, r = 25 px, kept its coarse estimate 3.3 px off at 10 px before)
+    for min_radius_px in [20.0, 10.0] {
+        eprintln!("min_radius_px {min_radius_px}:");
+        check_sample(min_radius_px);
+    }
+}
+
+fn check_sample(min_radius_px: f64) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_images");
     let pic = read_picture(&dir.join("images/IMG_0001.png")).unwrap();
     let machine: Vec<MachineRow> = read_csv(&dir.join("machine.csv")).unwrap();
@@ -45,7 +55,7 @@ fn every_sample_grain_is_found_to_sub_pixel_accuracy() {
     };
     let region = Region::from_walls(&machine[0].walls(), &frame);
     let opts = DetectOptions {
-        min_radius_px: 20.0,
+        min_radius_px,
         ..DetectOptions::default()
     };
     let det = detect(&pic, Some(&region), &opts).unwrap();
@@ -87,8 +97,9 @@ fn every_sample_grain_is_found_to_sub_pixel_accuracy() {
         trusted,
         big.0.len(),
     );
-    // reached: every grain found and trusted; centre RMS 0.056 px over all, 0.035 px for
-    // radii >= 30 px (the issue's <= 0.05); radius RMS 0.030 px, 0.019 px for radii >= 30 px;
+    // reached (smallest radius 20 px; 10 px): every grain found and trusted; centre RMS 0.056
+    // px over all (0.059), 0.035 px for radii >= 30 px (the issue's <= 0.05); radius RMS 0.030
+    // px (0.028), 0.020 px for radii >= 30 px;
     // the r = 25 px grains boxed in by neighbours show least rim and err most (up to 0.35 px)
     assert!(missed.is_empty(), "missed {missed:?}");
     assert_eq!(trusted, truth.len(), "grains found but not trusted");

@@ -65,17 +65,17 @@ fn the_calibrated_lens_brings_back_the_contacts_a_barrel_distortion_hides() {
         );
         seen.push((converged, missed, r_fn));
     }
-    // measured when this was written: corrected 3 of 296 contacts missed per state, r_fn
-    // 0.893, 6 of 6 converged (the undistorted sample: 1 missed, 0.969; before the refit
-    // about the consensus circle, 4 missed and none converged); uniform 46 missed, r_fn
-    // 0.02, none converged
+    // measured: corrected 2 of 296 contacts missed per state, r_fn 0.959, 6 of 6 converged
+    // (the undistorted sample: 1 missed, 0.969; before the refit about the consensus circle
+    // of the usual band, 3 missed, r_fn 0.893, and before any refit 4 missed and none
+    // converged); uniform 46 missed, r_fn 0.05, none converged
     let (converged, missed, r_fn) = &seen[0];
     assert!(
         converged.iter().all(|c| c == "true"),
         "corrected: {converged:?}"
     );
     assert!(
-        *missed <= 6.0 && *r_fn >= 0.85,
+        *missed <= 3.0 && *r_fn >= 0.93,
         "corrected: {missed} missed, r_fn {r_fn}"
     );
     let (converged, missed, r_fn) = &seen[1];

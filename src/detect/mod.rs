@@ -9,7 +9,7 @@
 //!    suppression, minimum radius);
 //! 2. a local pass at full resolution ([`refine`]): a circle fitted to the gray-level rim of
 //!    each candidate, in parallel over grains;
-//! 3. a second look at the small candidates left unrefined ([`boxed`]): a grain boxed in by its
+//! 3. a second look at the candidates left unrefined ([`boxed`]): a grain boxed in by its
 //!    refined neighbours is the largest disk between them, refined from there.
 //!
 //! Radii may be snapped to known diameter classes. Grains cut by the picture border or by the
@@ -405,6 +405,18 @@ fn neighbours(all: &[Disk], i: usize, reach: f64) -> Vec<Disk> {
         .collect()
 }
 
+/// The disks of `all` (a grain's neighbours, itself not among them) whose rims a guess's rays
+/// may meet, as far as the rays reach.
+fn others_near(all: &[Disk]) -> impl Fn(&Disk, &RayParams) -> Vec<Disk> + '_ {
+    move |g, p| {
+        let reach = p.band_px.max(p.band_per_radius * g.r) + p.clearance_px + 1.0;
+        all.iter()
+            .filter(|o| (o.u - g.u).hypot(o.v - g.v) < g.r + o.r + reach)
+            .copied()
+            .collect()
+    }
+}
+
 /// Snap a radius to the nearest diameter class within tolerance.
 fn snap(radius: f64, opts: &DetectOptions) -> Option<f64> {
     opts.diameter_classes_px
@@ -478,11 +490,7 @@ fn refine_round(
             // (a bay only ever shrinks the distance map's radius); the wide band first would
             // end its rays on the neighbours of a dense packing
             let d = disks[i];
-            let short = RayParams {
-                band_px: 0.7 * params.band_px,
-                band_per_radius: 0.0,
-                ..*params
-            };
+            let short = short_rays(params);
             let wide = RayParams {
                 band_per_radius: 0.5,
                 ..*params
@@ -501,21 +509,45 @@ fn refine_round(
             let fit = tries.iter().find_map(|(guess, p)| {
                 refine::refine(pic, *guess, &others_of(guess, p), region, p)
             });
-            // last, the narrow band again about the circle most of its edge points agree on:
-            // a coarse disk a block off (small grains boxed in by a wall and neighbours)
-            // can leave too few rays on the rim for a fit, though the consensus is right
             let fit = fit.or_else(|| {
                 if est[i].fit.is_some() {
                     return None;
                 }
-                let others = others_of(&d, &short);
-                let better = refine::consensus(pic, d, &others, region, &short)?;
-                refine::refine(pic, better, &others, region, &short)
+                refine_about_consensus(pic, d, &others_of, region, params)
             });
             let fit = fit.or(est[i].fit);
             Estimate { fit, ..est[i] }
         })
         .collect()
+}
+
+/// The last try at a rim that failed every band: the narrow band again about the circle most
+/// of its edge points agree on (that of the usual band `params`, then of the narrow one). A
+/// coarse disk a block off (small grains boxed in by a wall and neighbours) can leave too few
+/// rays on the rim for a fit, though the consensus is right. `others_of` gives the disks near
+/// a guess that its rays may meet.
+fn refine_about_consensus(
+    pic: &Picture,
+    d: Disk,
+    others_of: &dyn Fn(&Disk, &RayParams) -> Vec<Disk>,
+    region: Option<&Region>,
+    params: &RayParams,
+) -> Option<EdgeFit> {
+    let short = short_rays(params);
+    [params, &short].into_iter().find_map(|p| {
+        let better = refine::consensus(pic, d, &others_of(&d, p), region, p)?;
+        refine::refine(pic, better, &others_of(&better, &short), region, &short)
+    })
+}
+
+/// The narrow band of a retry (a small grain boxed in by its neighbours and a wall shows its
+/// rim on short rays only).
+fn short_rays(params: &RayParams) -> RayParams {
+    RayParams {
+        band_px: 0.7 * params.band_px,
+        band_per_radius: 0.0,
+        ..*params
+    }
 }
 
 /// Drop estimates smaller than the minimum or whose centre lies inside a larger one already
@@ -567,6 +599,40 @@ fn boxed_in(
     deduplicate(found, opts.min_radius_px)
 }
 
+/// The second look of [`boxed`] at the large candidates left unrefined (kept in any case): one
+/// whose refined neighbours box in a disk whose rim can be fitted (from it, or about its
+/// consensus circle) is moved there. A coarse estimate a block or two off and small leaves
+/// too few clean rays, whatever the grain's size.
+fn rescue_boxed(
+    pic: &Picture,
+    mask: &boxed::CoarseMask,
+    kept: &mut [Estimate],
+    region: Option<&Region>,
+    params: &RayParams,
+    opts: &DetectOptions,
+) {
+    let refined: Vec<Disk> = kept
+        .iter()
+        .filter(|e| e.fit.is_some())
+        .map(Estimate::disk)
+        .collect();
+    let min = opts.min_radius_px;
+    kept.par_iter_mut()
+        .filter(|e| e.fit.is_none())
+        .for_each(|e| {
+            let Some((gap, fit)) =
+                boxed::boxed_grain(pic, mask, e.coarse, &refined, region, params, min)
+            else {
+                return;
+            };
+            let others_of = others_near(&refined);
+            let fit = fit.or_else(|| refine_about_consensus(pic, gap, &others_of, region, params));
+            if fit.is_some() {
+                *e = Estimate { coarse: gap, fit };
+            }
+        });
+}
+
 /// Refinement rounds against the refined neighbours: each frees the rays near contacts that
 /// the previous round's rims still blocked or biased (on the shipped sample the second round
 /// takes the centre error RMS from 0.089 to 0.056 px; a third changes it by < 0.001 px).
@@ -587,7 +653,8 @@ fn narrow_rays(opts: &DetectOptions) -> RayParams {
 /// Detect the grains of a picture; `region` (the inside of the walls) limits the search.
 /// `opts` must be valid ([`DetectOptions::validate`]). Candidates under twice the minimum
 /// radius whose rim cannot be refined are dropped (necks and pores of the coarse mask) unless
-/// their refined neighbours box a grain in there ([`boxed`]); larger ones are kept, flagged
+/// their refined neighbours box a grain in there ([`boxed`]); larger ones are kept, moved to
+/// the disk their refined neighbours box in where its rim can be fitted there, else flagged
 /// `unrefined`. Refinement rounds: the first
 /// against the coarse neighbours (wide band, wide clearance), then `NARROW_ROUNDS` against
 /// the refined ones (narrow band, 1 px clearance), which free the rays near contacts.
@@ -639,6 +706,7 @@ pub fn detect(
         width: w,
         factor: opts.coarse_factor,
     };
+    rescue_boxed(pic, &mask, &mut kept, region, &narrow, opts);
     let boxed = boxed_in(pic, &mask, &kept, &unrefined, region, &narrow, opts);
     kept.extend(boxed);
     let mut grains: Vec<DetectedGrain> = kept

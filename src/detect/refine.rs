@@ -498,7 +498,7 @@ pub fn refine(
     polish(
         pic,
         from_fit_frame(params, at),
-        0.5 * first,
+        (0.5 * first).max(FINAL_BAND),
         others,
         region,
         params,

@@ -12,7 +12,7 @@ use std::path::Path;
 
 use grainforce::synth::{SynthOptions, run_text};
 
-use crate::pipeline_support::{cdm_score, column, mean, run_and_score};
+use crate::pipeline_support::{cdm_score, column, column_where, mean, run_and_score};
 
 /// The sample's scene photographed through a barrel lens; returns the campaign's `lens` line.
 fn distorted_sample(dir: &Path) -> String {
@@ -78,6 +78,7 @@ fn the_calibrated_lens_brings_back_the_contacts_a_barrel_distortion_hides() {
         *missed <= 3.0 && *r_fn >= 0.93,
         "corrected: {missed} missed, r_fn {r_fn}"
     );
+    check_detection_flags(&dirs[0], &pictures.join("truth/grains.csv"));
     let (converged, missed, r_fn) = &seen[1];
     assert!(
         converged.iter().all(|c| c == "false"),
@@ -86,5 +87,42 @@ fn the_calibrated_lens_brings_back_the_contacts_a_barrel_distortion_hides() {
     assert!(
         *missed > 20.0 && *r_fn < 0.6,
         "uniform grid: {missed} missed, r_fn {r_fn}"
+    );
+}
+
+/// The corrected run's `detection.csv` is honest: every grain it gives a refined rim lies
+/// within 0.5 px of a true centre in the picture, and the grains it gives only a coarse
+/// estimate (measured: one, at 0.4 px with a radius 1.6 px short) are named in `run.log`.
+fn check_detection_flags(dir: &Path, truth: &Path) {
+    let detection = dir.join("detection.csv");
+    let num = |v: Vec<String>| -> Vec<f64> { v.iter().map(|x| x.parse().unwrap()).collect() };
+    let first = |name| num(column_where(truth, name, |r| &r[0] == "0"));
+    let (tx, ty) = (first("x_px"), first("y_px"));
+    let (x, y) = (
+        num(column(&detection, "x_px")),
+        num(column(&detection, "y_px")),
+    );
+    let rim = column(&detection, "rim");
+    let mut coarse = Vec::new();
+    for k in 0..rim.len() {
+        let off = (0..tx.len())
+            .map(|t| (x[k] - tx[t]).hypot(y[k] - ty[t]))
+            .fold(f64::INFINITY, f64::min);
+        if rim[k] == "coarse" {
+            coarse.push(k.to_string());
+        } else {
+            assert!(off <= 0.5, "grain {k}: refined rim {off} px off");
+        }
+    }
+    assert!(coarse.len() <= 2, "coarse estimates: {coarse:?}");
+    let log = fs::read_to_string(dir.join("run.log")).unwrap();
+    let named = if coarse.is_empty() {
+        "none".to_string()
+    } else {
+        coarse.join(" ")
+    };
+    assert!(
+        log.contains(&format!("see detection.csv): {named};")),
+        "{named} not in {log}"
     );
 }

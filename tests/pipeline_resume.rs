@@ -143,6 +143,8 @@ fn killed_run_resumes_to_the_same_tables() {
         let b = std::fs::read(killed.join("md").join(table)).unwrap();
         assert!(a == b, "{table} differs after resume");
     }
+    // kinematics read from a table: no detection ran, so there is no detection.csv
+    assert!(!whole.join("md/detection.csv").exists());
     assert_eq!(
         states_without_timings(&whole.join("md/states.csv")),
         states_without_timings(&killed.join("md/states.csv"))
@@ -177,14 +179,14 @@ fn tracking_killed_mid_sequence_resumes_after_its_last_finished_state() {
     );
     let log = std::fs::read_to_string(killed.join("pics/run.log")).unwrap();
     assert!(log.contains("resuming: "), "{log}");
-    for table in ["grains.csv", "contacts.csv"] {
+    for table in ["grains.csv", "detection.csv", "contacts.csv"] {
         let a = std::fs::read(whole.join("pics").join(table)).unwrap();
         let b = std::fs::read(killed.join("pics").join(table)).unwrap();
         assert!(a == b, "{table} differs after resume");
     }
 
-    // A force setting changed: tracking is kept, the rest redone. A tracking setting
-    // changed: everything is redone.
+    // A force setting changed: tracking is kept (21 states and the detection), the rest
+    // redone. A tracking setting changed: everything is redone.
     let grains = std::fs::read(whole.join("pics/grains.csv")).unwrap();
     let log_of_next_run = |text: &str| {
         let before = std::fs::read_to_string(whole.join("pics/run.log"))
@@ -202,7 +204,7 @@ fn tracking_killed_mid_sequence_resumes_after_its_last_finished_state() {
     };
     let base = std::fs::read_to_string(&c).unwrap();
     let log = log_of_next_run(&base.replace("kn_guess_n_m = 5e7", "kn_guess_n_m = 6e7"));
-    assert!(log.contains("resuming: 21 finished parts kept"), "{log}");
+    assert!(log.contains("resuming: 22 finished parts kept"), "{log}");
     assert!(log.contains("other inputs or settings removed"), "{log}");
     assert_eq!(
         std::fs::read(whole.join("pics/grains.csv")).unwrap(),

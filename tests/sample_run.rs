@@ -28,6 +28,7 @@ fn sample_run_writes_every_table_and_plot() {
     let dir = out.path().join("sample");
     for f in [
         "grains.csv",
+        "detection.csv",
         "contacts.csv",
         "states.csv",
         "config.toml",
@@ -36,6 +37,11 @@ fn sample_run_writes_every_table_and_plot() {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
     assert_eq!(rows(&dir.join("states.csv")), 6);
+    // every grain of the sample's first picture rests on a refined, fully visible rim
+    let detection = std::fs::read_to_string(dir.join("detection.csv")).unwrap();
+    let untrusted = detection.lines().skip(1).filter(|l| !l.ends_with(",true"));
+    assert_eq!(untrusted.count(), 0, "{detection}");
+    assert_eq!(detection.lines().count(), 201);
     let grains = rows(&dir.join("grains.csv"));
     assert!(
         grains.is_multiple_of(6) && grains >= 6 * 150,

@@ -30,6 +30,53 @@ pub struct GrainRow {
     pub status: String,
 }
 
+/// A row of `detection.csv` written by `run`: how each grain was found in the first picture
+/// (image coordinates, px), so that the centres and radii resting on no refined rim are known.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectionRow {
+    pub grain: usize,
+    pub x_px: f64,
+    pub y_px: f64,
+    pub radius_px: f64,
+    /// `refined` (a circle fitted to the rim's edge points) or `coarse` (no clean rim: the
+    /// distance map's disk on coarse blocks, or the disk the neighbours box in; a few px off).
+    pub rim: String,
+    /// Edge points the refined rim rests on (0 if coarse) and their RMS distance to it.
+    pub edge_points: usize,
+    pub edge_rms_px: Option<f64>,
+    /// Part of the disk lies beyond the walls (more than 1 px), or outside the picture.
+    pub cut_by_wall: bool,
+    pub cut_by_border: bool,
+    /// The radius was snapped to a diameter class.
+    pub snapped: bool,
+    /// Refined and cut by neither: centre and radius measured on a fully visible rim.
+    pub trusted: bool,
+}
+
+impl DetectionRow {
+    /// The row of detected grain `grain`.
+    pub fn of(grain: usize, g: &crate::detect::DetectedGrain) -> DetectionRow {
+        DetectionRow {
+            grain,
+            x_px: g.u,
+            y_px: g.v,
+            radius_px: g.radius,
+            rim: if g.flags.unrefined {
+                "coarse"
+            } else {
+                "refined"
+            }
+            .into(),
+            edge_points: g.edge_points,
+            edge_rms_px: g.edge_rms_px.is_finite().then_some(g.edge_rms_px),
+            cut_by_wall: g.flags.cut_by_wall,
+            cut_by_border: g.flags.cut_by_border,
+            snapped: g.flags.snapped,
+            trusted: g.flags.trusted(),
+        }
+    }
+}
+
 /// A row of `contacts.csv` written by `run`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ContactRow {

@@ -307,10 +307,11 @@ fn lens_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
         Limit::AtMost(0.05),
     ));
     md.push_str(
-        "\nOn the shipped sample's dense packing (200 grains, 6 states) through k1 = -0.005 the \
-         whole pipeline with the calibrated lens converges on every state and the uniform grid \
-         on none (`tests/pipeline_lens.rs`); from k1 = -0.01 on, 2-3 small grains there keep \
-         their coarse estimate even with the lens and CDM flags the states (docs/STAGES.md).\n\n",
+        "\nOn the shipped sample's dense packing (200 grains, 6 states) through k1 = -0.005, \
+         -0.01 and -0.02 the whole pipeline with the calibrated lens converges on every state \
+         and the uniform grid on none (`tests/pipeline_lens.rs`); from k1 = -0.01 on, 1-2 \
+         small grains boxed in by their neighbours keep a coarse estimate even with the lens, \
+         flagged in `detection.csv` (docs/STAGES.md).\n\n",
     );
 }
 

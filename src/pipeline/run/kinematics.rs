@@ -11,7 +11,7 @@ use crate::frame::{Body, Contact, Grain, Walls};
 use crate::io::IoError;
 use crate::io::experiment::{ExperimentFolder, file_name, list_pictures, natural_cmp};
 use crate::io::image::{check_size, read_picture};
-use crate::io::tables::{GrainRow, MachineRow, read_csv, write_csv};
+use crate::io::tables::{DetectionRow, GrainRow, MachineRow, read_csv, write_csv};
 use crate::io::tracker::{read_dic_out as read_dic_file, states_from_dic};
 use crate::pipeline::ledger::Ledger;
 use crate::pipeline::progress::Progress;
@@ -71,6 +71,11 @@ impl KinematicsStage<'_> {
             say("results of a run with other inputs or settings removed".into())?;
         }
         write_csv(&self.dir.join("grains.csv"), &rows)?;
+        if ledger.is_done(DETECTION, states[0]) {
+            let found: Vec<DetectionRow> = ledger.read_rows(DETECTION, states[0])?;
+            write_csv(&self.dir.join("detection.csv"), &found)?;
+            say(detection_summary(&found))?;
+        }
         let n = states.len() as f64;
         let track = (t0.elapsed().as_secs_f64() - detect) / n;
         let lost = rows.iter().filter(|r| r.status == "lost").count();
@@ -144,7 +149,14 @@ impl KinematicsStage<'_> {
                 (grains, size, None, 0.0)
             }
             None => {
-                let (grains, first, seconds) = detect_first(e, folder, states, paths[0], progress)?;
+                let (found, first, seconds) = detect_first(e, folder, states, paths[0], progress)?;
+                let rows: Vec<DetectionRow> = found
+                    .iter()
+                    .enumerate()
+                    .map(|(i, g)| DetectionRow::of(i, g))
+                    .collect();
+                ledger.finish_rows(DETECTION, states[0], &rows)?;
+                let grains: Vec<GrainPx> = found.iter().map(GrainPx::from).collect();
                 (grains, (first.width, first.height), Some(first), seconds)
             }
         };
@@ -191,6 +203,36 @@ impl KinematicsStage<'_> {
 /// The ledger stage of the grain rows, one part per state.
 pub(super) const KINEMATICS: &str = "kinematics";
 
+/// The ledger stage of how the grains were found in the first picture (one part, the first
+/// state's).
+pub(super) const DETECTION: &str = "detection";
+
+/// What run.log says of detection: the grains whose centre and radius rest on no refined,
+/// fully visible rim, by id.
+fn detection_summary(found: &[DetectionRow]) -> String {
+    let ids = |keep: &dyn Fn(&DetectionRow) -> bool| -> String {
+        let ids: Vec<String> = found
+            .iter()
+            .filter(|r| keep(r))
+            .map(|r| r.grain.to_string())
+            .collect();
+        if ids.is_empty() {
+            "none".into()
+        } else {
+            ids.join(" ")
+        }
+    };
+    let trusted = found.iter().filter(|r| r.trusted).count();
+    format!(
+        "detection: {} grains in the first picture, {trusted} on a refined, fully visible rim; \
+         coarse estimate only (centre and radius off by up to a few px, see detection.csv): \
+         {}; cut by a wall or the picture border: {}",
+        found.len(),
+        ids(&|r| r.rim == "coarse"),
+        ids(&|r| r.cut_by_wall || r.cut_by_border),
+    )
+}
+
 fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, PipelineError> {
     let rows: Vec<GrainRow> = read_csv(path)?;
     check_grain_rows(path, &rows, states).map_err(stage_error("kinematics"))?;
@@ -210,8 +252,9 @@ fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, Pipel
 
 /// The tables, plots and index a run writes at its end, beside `config.toml`, `run.log` and
 /// `resume/`.
-const RESULTS: [&str; 6] = [
+const RESULTS: [&str; 7] = [
     "grains.csv",
+    "detection.csv",
     "contacts.csv",
     "states.csv",
     "score.csv",
@@ -402,7 +445,7 @@ fn detect_first(
     states: &[usize],
     path: &Path,
     progress: &Progress,
-) -> Result<(Vec<GrainPx>, crate::track::Picture, f64), PipelineError> {
+) -> Result<(Vec<detect::DetectedGrain>, crate::track::Picture, f64), PipelineError> {
     let first = read_picture(path)?;
     let frame = checked_frame(e, path, &first, "detection")?;
     let region = Region::from_walls(&folder.machine[states[0]].walls(), &frame);
@@ -412,8 +455,7 @@ fn detect_first(
         .map_err(|err| stage_error("detection")(format!("{}: {err}", path.display())))?;
     bar.finished(1);
     let seconds = bar.done().as_secs_f64();
-    let grains = found.grains.iter().map(GrainPx::from).collect();
-    Ok((grains, first, seconds))
+    Ok((found.grains, first, seconds))
 }
 
 /// A finished state's grain, read back from its row (what the tracker needs to continue:

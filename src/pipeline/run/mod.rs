@@ -48,7 +48,9 @@ use crate::report::index::{Summary, write_index};
 use crate::report::states::summary;
 pub(super) use forces::warm_start;
 use forces::{cdm_states, cem_with_calibration};
-use kinematics::{KINEMATICS, KinematicRows, KinematicsStage, geometry, kinematics_files};
+use kinematics::{
+    DETECTION, KINEMATICS, KinematicRows, KinematicsStage, geometry, kinematics_files,
+};
 pub(super) use kinematics::{contacts_of_found, picture_size};
 use outputs::{
     MapStates, Timing, lost_grains, score_against_truth, state_rows, write_contacts, write_plots,
@@ -311,7 +313,7 @@ fn open_ledger(
     let all = experiment_fingerprint(&campaign.resolved_toml(e), folder, &inputs)?;
     let upstream = Upstream {
         fingerprint: &upstream,
-        stages: &[rims::RIMS, KINEMATICS],
+        stages: &[rims::RIMS, KINEMATICS, DETECTION],
     };
     Ok(Ledger::open_keeping(dir, &all, Some(upstream))?)
 }

@@ -41,6 +41,11 @@ fn sample_run_writes_every_table_and_plot() {
     let detection = std::fs::read_to_string(dir.join("detection.csv")).unwrap();
     let untrusted = detection.lines().skip(1).filter(|l| !l.ends_with(",true"));
     assert_eq!(untrusted.count(), 0, "{detection}");
+    let index = std::fs::read_to_string(dir.join("index.md")).unwrap();
+    assert!(
+        index.contains("in the first picture | 0 (see detection.csv) |"),
+        "{index}"
+    );
     assert_eq!(detection.lines().count(), 201);
     let grains = rows(&dir.join("grains.csv"));
     assert!(

@@ -39,6 +39,9 @@ pub struct Summary {
     pub grains: usize,
     /// Grains `lost` by tracking in at least one state.
     pub lost_grains: usize,
+    /// Grains of the first picture whose centre and radius rest on no refined, fully visible
+    /// rim (`detection.csv`); None where no detection ran (kinematics read from a table).
+    pub untrusted_detections: Option<usize>,
     pub mean_contacts: f64,
     /// k_n used by CEM after calibration (N/m).
     pub kn_n_m: Option<f64>,
@@ -94,6 +97,12 @@ pub fn render_index(s: &Summary) -> String {
         "| grains | {} ({} lost in some state) |",
         s.grains, s.lost_grains
     );
+    if let Some(n) = s.untrusted_detections {
+        let _ = writeln!(
+            md,
+            "| grains on no refined, fully visible rim in the first picture | {n} (see detection.csv) |"
+        );
+    }
     let _ = writeln!(md, "| contacts per state (mean) | {:.1} |", s.mean_contacts);
     let kn = s
         .kn_n_m
@@ -153,6 +162,7 @@ mod tests {
             states: 6,
             grains: 210,
             lost_grains: 1,
+            untrusted_detections: Some(2),
             mean_contacts: 401.5,
             kn_n_m: Some(5.1e7),
             methods: vec![
@@ -188,6 +198,7 @@ mod tests {
         let md = render_index(&summary());
         assert!(md.starts_with("# sample\n"));
         assert!(md.contains("| grains | 210 (1 lost in some state) |"));
+        assert!(md.contains("visible rim in the first picture | 2 (see detection.csv) |"));
         assert!(
             md.contains("| CEM | 1.23 % | 5.000e-2 | 0.9991 | - | none |"),
             "{md}"

@@ -31,6 +31,8 @@ pub(super) struct KinematicRows {
     pub(super) detect: f64,
     /// Tracking (or reading) time per state (s).
     pub(super) track: f64,
+    /// Grains detected on no refined, fully visible rim; None where no detection ran.
+    pub(super) untrusted: Option<usize>,
 }
 
 /// What the kinematics stage reads: the experiment, its selected states and where it finishes
@@ -71,10 +73,12 @@ impl KinematicsStage<'_> {
             say("results of a run with other inputs or settings removed".into())?;
         }
         write_csv(&self.dir.join("grains.csv"), &rows)?;
+        let mut untrusted = None;
         if ledger.is_done(DETECTION, states[0]) {
             let found: Vec<DetectionRow> = ledger.read_rows(DETECTION, states[0])?;
             write_csv(&self.dir.join("detection.csv"), &found)?;
             say(detection_summary(&found))?;
+            untrusted = Some(found.iter().filter(|r| !r.trusted).count());
         }
         let n = states.len() as f64;
         let track = (t0.elapsed().as_secs_f64() - detect) / n;
@@ -88,6 +92,7 @@ impl KinematicsStage<'_> {
             rows,
             detect,
             track,
+            untrusted,
         })
     }
 

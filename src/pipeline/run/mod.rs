@@ -219,6 +219,7 @@ pub fn run_experiment(
         rows,
         detect,
         track,
+        untrusted,
     } = kin.run(&say)?;
 
     let t0 = Instant::now();
@@ -242,6 +243,7 @@ pub fn run_experiment(
     let plots = write_plots(e, dir, &maps, &rows, &state_rows, &geometry, &forces)?;
     let n_grains = geometry.first().map_or(0, |g| g.grains.len());
     let mut summary = summary(&e.name, &state_rows, n_grains, lost_grains(&rows), plots);
+    summary.untrusted_detections = untrusted;
     if folder.folder.join("truth/contacts.csv").is_file() {
         score_against_truth(&folder.folder.join("truth"), dir, &state_rows, &mut summary)?;
     }

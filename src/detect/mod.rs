@@ -57,7 +57,8 @@ pub struct DetectOptions {
     pub edge_search_px: f64,
     /// Fewest clean edge points a refined rim may rest on.
     pub min_edge_points: usize,
-    /// Known grain diameters (px) to snap radii to; empty = no snapping.
+    /// Known grain diameters (px of the ideal picture, through a lens) to snap radii to;
+    /// empty = no snapping.
     pub diameter_classes_px: Vec<f64>,
     /// Snap only if the measured diameter is within this of a class (px).
     pub snap_tolerance_px: f64,
@@ -444,9 +445,14 @@ fn finish(
         cut_by_wall: region.is_some_and(|g| g.overhang(&disk) > 1.0),
         snapped: false,
     };
+    // the classes are physical: through a lens, the ideal picture's radius is snapped and
+    // shown at the lens's scale where the grain is
+    let scale = opts
+        .lens
+        .map_or(1.0, |l| l.local_scale(l.undistort([disk.u, disk.v])));
     let mut radius = disk.r;
-    if let Some(r) = snap(radius, opts).filter(|_| !flags.unrefined) {
-        radius = r;
+    if let Some(r) = snap(radius / scale, opts).filter(|_| !flags.unrefined) {
+        radius = r * scale;
         flags.snapped = true;
     }
     DetectedGrain {
@@ -1068,5 +1074,45 @@ mod tests {
             detect(&pic, Some(&off), &DetectOptions::default()).unwrap_err(),
             DetectError::EmptyRegion
         );
+    }
+
+    #[test]
+    fn through_a_lens_the_ideal_radius_is_snapped_to_its_physical_class() {
+        // a grain near a corner of a picture taken through a 2 % barrel, whose radius in the
+        // ideal picture is 25.3 px; the class is 50 px across in the ideal picture
+        let (w, h): (f64, f64) = (1200.0, 1000.0);
+        let lens = crate::frame::Lens::radial(-0.02, 0.5 * w.hypot(h), (w, h));
+        let (u, v) = (150.0, 140.0);
+        let scale = lens.local_scale(lens.undistort([u, v]));
+        assert!(
+            scale < 0.99,
+            "scale {scale}: the test needs a strong lens there"
+        );
+        let fit = EdgeFit {
+            disk: Disk {
+                u,
+                v,
+                r: 25.3 * scale,
+            },
+            points: 100,
+            rays: 150,
+            rms: 0.05,
+        };
+        let opts = DetectOptions {
+            diameter_classes_px: vec![50.0],
+            lens: Some(lens),
+            ..DetectOptions::default()
+        };
+        let pic = Picture::filled(w as usize, h as usize, 0.0);
+        let g = finish(&pic, fit.disk, Some(fit), None, &opts);
+        assert!(g.flags.snapped);
+        assert!((g.radius - 25.0 * scale).abs() < 1e-12, "{}", g.radius);
+        let frame = PixelFrame {
+            pixel_size_m: 1e-4,
+            height_px: h,
+            lens: Some(lens),
+        };
+        let radius_m = frame.length_to_metres(g.u, g.v, g.radius);
+        assert!((radius_m - 25.0e-4).abs() < 1e-15, "{radius_m}");
     }
 }

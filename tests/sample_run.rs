@@ -4,6 +4,8 @@
 use std::path::Path;
 use std::process::Command;
 
+use crate::pipeline_support::{cdm_score, mean, score};
+
 const BIN: &str = env!("CARGO_BIN_EXE_grainforce");
 
 fn rows(path: &Path) -> usize {
@@ -90,32 +92,11 @@ fn sample_run_writes_every_table_and_plot() {
         assert!(index.contains(plot), "index.md does not show {plot}");
     }
 
-    let score = Command::new(BIN)
-        .arg("score")
-        .arg(&dir)
-        .arg("--truth")
-        .arg("sample_images/truth")
-        .output()
-        .unwrap();
-    assert!(
-        score.status.success(),
-        "{}",
-        String::from_utf8_lossy(&score.stderr)
-    );
+    score(&dir, Path::new("sample_images/truth"));
     assert_eq!(rows(&dir.join("score.csv")), 12);
     // The sample's CDM (the default start, measured overlaps shrunk by their noise) against the
     // truth: r_fn 0.977 over the states when this was written; the compatible start gives 0.876
     // and the paper's zero start 0.81 here.
-    let mut rdr = csv::Reader::from_path(dir.join("score.csv")).unwrap();
-    let h = rdr.headers().unwrap().clone();
-    let col = |name: &str| h.iter().position(|x| x == name).unwrap();
-    let (method, r_fn) = (col("method"), col("r_fn"));
-    let r: Vec<f64> = rdr
-        .records()
-        .map(|r| r.unwrap())
-        .filter(|r| &r[method] == "cdm")
-        .map(|r| r[r_fn].parse().unwrap())
-        .collect();
-    let mean = r.iter().sum::<f64>() / r.len() as f64;
-    assert!(r.len() == 6 && mean >= 0.93, "CDM r_fn {r:?}");
+    let r = cdm_score(&dir.join("score.csv"), "r_fn");
+    assert!(r.len() == 6 && mean(&r) >= 0.93, "CDM r_fn {r:?}");
 }

@@ -406,11 +406,17 @@ fn neighbours(all: &[Disk], i: usize, reach: f64) -> Vec<Disk> {
         .collect()
 }
 
+/// How far beyond a guess's rim its rays may meet a neighbour's (px): refine's widest band and
+/// the clearance.
+fn ray_reach(guess: &Disk, p: &RayParams) -> f64 {
+    p.band_px.max(p.band_per_radius * guess.r) + p.clearance_px + 1.0
+}
+
 /// The disks of `all` (a grain's neighbours, itself not among them) whose rims a guess's rays
-/// may meet, as far as the rays reach.
+/// may meet.
 fn others_near(all: &[Disk]) -> impl Fn(&Disk, &RayParams) -> Vec<Disk> + '_ {
     move |g, p| {
-        let reach = p.band_px.max(p.band_per_radius * g.r) + p.clearance_px + 1.0;
+        let reach = ray_reach(g, p);
         all.iter()
             .filter(|o| (o.u - g.u).hypot(o.v - g.v) < g.r + o.r + reach)
             .copied()
@@ -508,9 +514,7 @@ fn refine_round(
                 &[(d, *params)]
             };
             let others_of = |guess: &Disk, p: &RayParams| {
-                // as far as refine's widest band reaches
-                let band = p.band_px.max(p.band_per_radius * guess.r);
-                neighbours(&disks, i, guess.r - d.r + band + p.clearance_px + 1.0)
+                neighbours(&disks, i, guess.r - d.r + ray_reach(guess, p))
             };
             let fit = tries.iter().find_map(|(guess, p)| {
                 refine::refine(pic, *guess, &others_of(guess, p), region, p)

@@ -27,21 +27,26 @@ pub fn run_and_score(toml: &Path, out: &Path, names: &[&str], truth: &Path) -> V
         .iter()
         .map(|name| {
             let dir = out.join(name);
-            let score = Command::new(BIN)
-                .arg("score")
-                .arg(&dir)
-                .arg("--truth")
-                .arg(truth)
-                .output()
-                .unwrap();
-            assert!(
-                score.status.success(),
-                "{}",
-                String::from_utf8_lossy(&score.stderr)
-            );
+            score(&dir, truth);
             dir
         })
         .collect()
+}
+
+/// `grainforce score` of the results folder `dir` against the truth folder `truth`.
+pub fn score(dir: &Path, truth: &Path) {
+    let score = Command::new(BIN)
+        .arg("score")
+        .arg(dir)
+        .arg("--truth")
+        .arg(truth)
+        .output()
+        .unwrap();
+    assert!(
+        score.status.success(),
+        "{}",
+        String::from_utf8_lossy(&score.stderr)
+    );
 }
 
 /// The values of column `name` of a CSV table, on the rows that `keep` accepts.

@@ -3,7 +3,8 @@
 //! r for f_n and f_t (paper eq. 2), the normalised normal-force error |f_n - f_n,true| /
 //! <f_n,true> (mean and variance, paper Fig. 4b), found / missed / spurious contacts, the share
 //! of the inferred normal force that spurious contacts carry (a spurious contact is harmless
-//! when the method leaves it unloaded), and the relative error of the Weber stress.
+//! when the method leaves it unloaded), the relative error of the Weber stress, and the errors
+//! of the fabric and force anisotropies (`mechanics::fabric`).
 //!
 //! Grain ids of a result (from tracking) need not be the truth's: each result grain is mapped
 //! to the truth grain nearest its centre, within half the truth grain's radius, per state.
@@ -18,6 +19,7 @@ use crate::contacts::NeighbourGrid;
 use crate::frame::{Body, Contact, ContactForce, Vec2};
 use crate::io::IoError;
 use crate::io::tables::{ContactRow, GrainRow, TruthContactRow, read_csv, write_csv};
+use crate::mechanics::fabric::{Harmonic, Oriented, anisotropies, load_bearing};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
@@ -153,6 +155,12 @@ pub struct StateScore {
     pub fn_error_var: Option<f64>,
     /// ||S - S_true||_F / ||S_true||_F of the Weber stress sums.
     pub stress_error: Option<f64>,
+    /// |A - A_true| of the fabric, normal-force and tangential-force anisotropies
+    /// (`mechanics::fabric`) of the grain-grain contacts carrying f_n > 0, as doubled-angle
+    /// vectors: the amplitude's error where the directions agree, more where they do not.
+    pub a_c_error: Option<f64>,
+    pub a_n_error: Option<f64>,
+    pub a_t_error: Option<f64>,
 }
 
 /// Unordered identity of a contact in truth-grain ids.
@@ -211,6 +219,43 @@ fn stress_sum(contacts: &[ScoredContact], centres: &BTreeMap<usize, (Vec2, f64)>
         s[3] += f[1] * l[1];
     }
     s
+}
+
+/// A side's grain-grain contacts.
+fn grain_grain(contacts: &[ScoredContact]) -> Vec<Oriented> {
+    contacts
+        .iter()
+        .filter(|c| matches!(c.j, Body::Grain(_)))
+        .map(|c| Oriented {
+            normal: c.normal,
+            fn_: c.fn_,
+            ft: c.ft,
+        })
+        .collect()
+}
+
+/// |A - A_true| of each anisotropy (fabric, normal, tangential): the result's as `fabric.csv`
+/// gives them (its load-bearing grain-grain contacts) against every true grain-grain contact's.
+fn anisotropy_errors(result: &[ScoredContact], truth: &[ScoredContact]) -> [Option<f64>; 3] {
+    let truth: Vec<Oriented> = grain_grain(truth)
+        .into_iter()
+        .filter(|c| c.fn_ > 0.0)
+        .collect();
+    let (Some(a), Some(b)) = (
+        anisotropies(&load_bearing(&grain_grain(result))),
+        anisotropies(&truth),
+    ) else {
+        return [None; 3];
+    };
+    let gap = |x: Harmonic, y: Harmonic| {
+        let (u, v) = (x.vector(), y.vector());
+        Some((u[0] - v[0]).hypot(u[1] - v[1]))
+    };
+    [
+        gap(a.fabric, b.fabric),
+        gap(a.normal, b.normal),
+        gap(a.tangential, b.tangential),
+    ]
 }
 
 fn mean_var(x: &[f64]) -> (Option<f64>, Option<f64>) {
@@ -280,6 +325,7 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
         s[2] - s_true[2],
         s[3] - s_true[3],
     ]);
+    let [a_c_error, a_n_error, a_t_error] = anisotropy_errors(result.contacts, truth.contacts);
     StateScore {
         state,
         method: method.to_string(),
@@ -294,6 +340,9 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
         fn_error_mean,
         fn_error_var,
         stress_error: (norm(s_true) > 0.0).then(|| diff / norm(s_true)),
+        a_c_error,
+        a_n_error,
+        a_t_error,
     }
 }
 

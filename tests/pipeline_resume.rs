@@ -179,7 +179,7 @@ fn tracking_killed_mid_sequence_resumes_after_its_last_finished_state() {
     );
     let log = std::fs::read_to_string(killed.join("pics/run.log")).unwrap();
     assert!(log.contains("resuming: "), "{log}");
-    for table in ["grains.csv", "detection.csv", "contacts.csv"] {
+    for table in ["grains.csv", "detection.csv", "contacts.csv", "fabric.csv"] {
         let a = std::fs::read(whole.join("pics").join(table)).unwrap();
         let b = std::fs::read(killed.join("pics").join(table)).unwrap();
         assert!(a == b, "{table} differs after resume");

@@ -32,6 +32,7 @@ fn sample_run_writes_every_table_and_plot() {
         "grains.csv",
         "detection.csv",
         "contacts.csv",
+        "fabric.csv",
         "states.csv",
         "config.toml",
         "index.md",
@@ -85,6 +86,7 @@ fn sample_run_writes_every_table_and_plot() {
         "stress_evolution.png",
         "equilibrium_cdf.png",
         "pearson.png",
+        "anisotropy.png",
     ] {
         let p = dir.join("plots").join(plot);
         assert!(p.is_file(), "{plot} missing");
@@ -99,4 +101,34 @@ fn sample_run_writes_every_table_and_plot() {
     // and the paper's zero start 0.81 here.
     let r = cdm_score(&dir.join("score.csv"), "r_fn");
     assert!(r.len() == 6 && mean(&r) >= 0.93, "CDM r_fn {r:?}");
+    fabric_follows_the_loading(&dir);
+}
+
+/// `fabric.csv`: a network row and a row per method for each of the 6 states. The sample is
+/// loaded vertically: CDM's a_n grows with the strain (0.113 -> 0.266 when this was written),
+/// points up (90 degrees at the last state), and stays within 0.06 of the truth's (0.007-0.033;
+/// CEM from the increments 0.093-0.110), and the anisotropies give the Weber stress's q / p to
+/// within 0.03 (0.003-0.016; equal branch lengths assumed).
+fn fabric_follows_the_loading(dir: &Path) {
+    let mut rdr = csv::Reader::from_path(dir.join("fabric.csv")).unwrap();
+    let h = rdr.headers().unwrap().clone();
+    let col = |name: &str| h.iter().position(|x| x == name).unwrap();
+    let (method, a_n, a_n_deg) = (col("method"), col("a_n"), col("a_n_deg"));
+    let (weber, fabric) = (col("q_over_p_weber"), col("q_over_p_fabric"));
+    let records: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+    assert_eq!(records.len(), 18);
+    let cdm: Vec<&csv::StringRecord> = records.iter().filter(|r| &r[method] == "cdm").collect();
+    let num = |r: &csv::StringRecord, k: usize| r[k].parse::<f64>().unwrap();
+    assert_eq!(cdm.len(), 6);
+    let (first, last) = (num(cdm[0], a_n), num(cdm[5], a_n));
+    assert!(last > first + 0.1, "CDM a_n {first} -> {last}");
+    assert!((num(cdm[5], a_n_deg) - 90.0).abs() < 10.0);
+    for r in &cdm {
+        assert!((num(r, weber) - num(r, fabric)).abs() < 0.03, "{r:?}");
+    }
+    let errors = cdm_score(&dir.join("score.csv"), "a_n_error");
+    assert!(
+        errors.iter().all(|e| e.parse::<f64>().unwrap() < 0.06),
+        "CDM a_n error {errors:?}"
+    );
 }

@@ -77,6 +77,27 @@ impl DetectionRow {
     }
 }
 
+/// A row of `fabric.csv` written by `run`: the fabric and force anisotropies of one state's
+/// grain-grain contacts (`mechanics::fabric`), for the detected network (`network`: every
+/// contact, fabric only) or for the contacts a method loads (`cem`, `cdm`: f_n > 0).
+/// Directions in degrees counter-clockwise from x, in [0, 180).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FabricRow {
+    pub state: usize,
+    pub method: String,
+    pub contacts: usize,
+    pub a_c: f64,
+    pub a_c_deg: f64,
+    pub a_n: Option<f64>,
+    pub a_n_deg: Option<f64>,
+    pub a_t: Option<f64>,
+    pub a_t_deg: Option<f64>,
+    /// q / p of the method's Weber stress (every contact, walls included).
+    pub q_over_p_weber: Option<f64>,
+    /// q / p the anisotropies give (stress-force-fabric, equal branch lengths).
+    pub q_over_p_fabric: Option<f64>,
+}
+
 /// A row of `contacts.csv` written by `run`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ContactRow {

@@ -1,9 +1,11 @@
 //! The mechanics that judge a set of contact forces: Weber stress, per-grain distance from
-//! equilibrium, and the network statistics of the paper's Table 1 (z, rattlers, h).
+//! equilibrium, and the network statistics of the paper's Table 1 (z, rattlers, h), and the fabric and force
+//! anisotropies (beyond the paper).
 //!
 //! These functions take plain geometry and forces, so the same code scores the MD ground
 //! truth, CEM and CDM alike.
 
+pub mod fabric;
 pub mod network;
 
 use crate::frame::{Body, Contact, ContactForce, Grain, Vec2, Walls};

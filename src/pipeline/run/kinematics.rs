@@ -257,10 +257,11 @@ fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, Pipel
 
 /// The tables, plots and index a run writes at its end, beside `config.toml`, `run.log` and
 /// `resume/`.
-const RESULTS: [&str; 7] = [
+const RESULTS: [&str; 8] = [
     "grains.csv",
     "detection.csv",
     "contacts.csv",
+    "fabric.csv",
     "states.csv",
     "score.csv",
     "index.md",

@@ -3,7 +3,7 @@
 //! pictures -> grains ([`crate::detect`]) -> kinematics ([`crate::track`]) -> contacts
 //! ([`crate::contacts`]) -> CEM ([`crate::forces::cem`]) -> k_n calibration
 //! ([`crate::forces::calibrate`]) -> CDM ([`crate::forces::cdm`], states in parallel) ->
-//! `grains.csv`, `contacts.csv`, `states.csv`, `plots/`, `index.md`.
+//! `grains.csv`, `contacts.csv`, `fabric.csv`, `states.csv`, `plots/`, `index.md`.
 //!
 //! Resume: each tracked state and each state's CDM solution are finished through the
 //! [`Ledger`]; a killed run redoes only what it had not finished (tracking, being sequential,
@@ -53,7 +53,8 @@ use kinematics::{
 };
 pub(super) use kinematics::{contacts_of_found, picture_size};
 use outputs::{
-    MapStates, Timing, lost_grains, score_against_truth, state_rows, write_contacts, write_plots,
+    MapStates, Timing, anisotropy_plot, fabric_rows, lost_grains, score_against_truth, state_rows,
+    write_contacts, write_plots,
 };
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -231,6 +232,8 @@ pub fn run_experiment(
     let (forces, cem) = forces_stage(e, &geometry, &machine, &ledger, progress, &say)?;
 
     write_contacts(dir, &geometry, &forces)?;
+    let fabric = fabric_rows(e, &geometry, &forces);
+    write_csv(&dir.join("fabric.csv"), &fabric)?;
     let timing = Timing {
         detect,
         track,
@@ -240,7 +243,8 @@ pub fn run_experiment(
     let state_rows = state_rows(e, &rows, &machine, &geometry, &forces, timing);
     write_csv(&dir.join("states.csv"), &state_rows)?;
     let maps = MapStates::of(e, &folder, range);
-    let plots = write_plots(e, dir, &maps, &rows, &state_rows, &geometry, &forces)?;
+    let mut plots = write_plots(e, dir, &maps, &rows, &state_rows, &geometry, &forces)?;
+    plots.push(anisotropy_plot(&dir.join("plots"), &state_rows, &fabric)?);
     let n_grains = geometry.first().map_or(0, |g| g.grains.len());
     let mut summary = summary(&e.name, &state_rows, n_grains, lost_grains(&rows), plots);
     summary.untrusted_detections = untrusted;

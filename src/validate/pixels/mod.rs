@@ -15,10 +15,13 @@
 //! The pipeline's settings are `pixels_campaign.toml` beside the scene TOMLs; the section
 //! points each experiment at its scene and takes the pixel size from the scene's camera.
 //!
+//! Beyond the paper too: the fabric and force anisotropies of `fabric.csv` against the truth's.
+//!
 //! Files: `scoring` (grains and spreads against the truth), `thresholds` (CDM on the detected
 //! geometry, the reference row and the gap-threshold study), `page` (text and tables),
-//! `figures`; this one runs the tests and assembles the section.
+//! `figures`, `anisotropy`; this one runs the tests and assembles the section.
 
+mod anisotropy;
 mod figures;
 mod page;
 mod scoring;
@@ -32,6 +35,7 @@ use crate::pipeline::progress::{Progress, Verbosity};
 use crate::pipeline::run::run_experiment;
 use crate::score::ScoreSummary;
 use crate::synth::config::SynthConfig;
+use anisotropy::anisotropy;
 use figures::{figures, spread};
 use page::{contact_table, force_table, grain_table, intro, oedometric, reference_row};
 use scoring::{GrainScore, SpreadError, score_grains, spread_errors};
@@ -183,6 +187,7 @@ pub fn section(ctx: &Context) -> anyhow::Result<Section> {
     threshold_table(&mut md, &runs[0].0, &thresholds);
     figures(ctx, &mut md, &runs)?;
     oedometric(&mut md, &mut checks, &runs[1].1, ctx.quick);
+    anisotropy(ctx, &mut md, &mut checks, &runs)?;
     spread(ctx, &mut md, &mut checks, &runs)?;
     Ok(Section {
         title: "4. End to end from pixels".into(),

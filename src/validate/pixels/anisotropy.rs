@@ -1,0 +1,316 @@
+//! The fabric and force anisotropies from pixels (beyond the paper): the pipeline's
+//! `fabric.csv` against the anisotropies of the truth's contacts ([`crate::mechanics::fabric`]),
+//! state by state, with the figure of their evolution and the checks of their error.
+
+use super::{Measured, Run};
+use crate::io::tables::{ContactRow, FabricRow, TruthContactRow, read_csv};
+use crate::mechanics::fabric::{Anisotropies, Harmonic, Oriented, anisotropies};
+use crate::report::plots::{self, LineChart, Series};
+use crate::validate::{Check, Context, Limit};
+use plotters::chart::SeriesLabelPosition;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+/// The anisotropies of the truth's grain-grain contacts, per state.
+fn truth_anisotropies(run: &Run) -> anyhow::Result<BTreeMap<usize, Anisotropies>> {
+    let rows: Vec<TruthContactRow> = read_csv(&run.scene.join("truth/contacts.csv"))?;
+    let mut by_state: BTreeMap<usize, Vec<Oriented>> = BTreeMap::new();
+    for r in rows
+        .iter()
+        .filter(|r| !r.j.starts_with("wall") && r.fn_n > 0.0)
+    {
+        by_state.entry(r.state).or_default().push(Oriented {
+            normal: [r.nx, r.ny],
+            fn_: r.fn_n,
+            ft: r.ft_n,
+        });
+    }
+    Ok(by_state
+        .into_iter()
+        .filter_map(|(k, c)| anisotropies(&c).map(|a| (k, a)))
+        .collect())
+}
+
+/// The anisotropies of every grain-grain contact CDM loads (f_n > 0, the weak ones included:
+/// what `fabric.csv` would give without [`crate::mechanics::fabric::load_bearing`]), per state.
+fn every_loaded_anisotropies(run: &Run) -> anyhow::Result<BTreeMap<usize, Anisotropies>> {
+    let rows: Vec<ContactRow> = read_csv(&run.results.join("contacts.csv"))?;
+    let mut by_state: BTreeMap<usize, Vec<Oriented>> = BTreeMap::new();
+    for r in rows.iter().filter(|r| !r.j.starts_with("wall")) {
+        let (Some(f_n), Some(f_t)) = (r.fn_cdm_n, r.ft_cdm_n) else {
+            continue;
+        };
+        if f_n > 0.0 {
+            by_state.entry(r.state).or_default().push(Oriented {
+                normal: [r.nx, r.ny],
+                fn_: f_n,
+                ft: f_t,
+            });
+        }
+    }
+    Ok(by_state
+        .into_iter()
+        .filter_map(|(k, c)| anisotropies(&c).map(|a| (k, a)))
+        .collect())
+}
+
+/// One test's anisotropies: the truth's per state, the pipeline's rows, the strain per state,
+/// and CDM's over every contact it loads.
+struct Evolution {
+    truth: BTreeMap<usize, Anisotropies>,
+    fabric: Vec<FabricRow>,
+    strain: Vec<f64>,
+    every_loaded: BTreeMap<usize, Anisotropies>,
+}
+
+impl Evolution {
+    fn of(run: &Run, m: &Measured) -> anyhow::Result<Evolution> {
+        Ok(Evolution {
+            truth: truth_anisotropies(run)?,
+            fabric: read_csv(&run.results.join("fabric.csv"))?,
+            strain: m.states.iter().map(|s| s.strain_yy).collect(),
+            every_loaded: every_loaded_anisotropies(run)?,
+        })
+    }
+
+    /// The largest error of CDM's a_c and a_n over every contact it loads, against the truth.
+    fn every_loaded_errors(&self) -> (f64, f64) {
+        let gap = |a: Harmonic, b: Harmonic| {
+            let (u, v) = (a.vector(), b.vector());
+            (u[0] - v[0]).hypot(u[1] - v[1])
+        };
+        self.every_loaded
+            .iter()
+            .filter_map(|(k, a)| Some((a, self.truth.get(k)?)))
+            .fold((f64::NAN, f64::NAN), |(c, n), (a, t)| {
+                (
+                    c.max(gap(a.fabric, t.fabric)),
+                    n.max(gap(a.normal, t.normal)),
+                )
+            })
+    }
+
+    fn row(&self, state: usize, method: &str) -> Option<&FabricRow> {
+        self.fabric
+            .iter()
+            .find(|r| r.state == state && r.method == method)
+    }
+
+    /// A column of the pipeline's rows of `method`, per state (NaN where it has none).
+    fn column(&self, method: &str, f: fn(&FabricRow) -> Option<f64>) -> Vec<f64> {
+        (0..self.strain.len())
+            .map(|k| self.row(k, method).and_then(f).unwrap_or(f64::NAN))
+            .collect()
+    }
+
+    /// A column of the truth's anisotropies, per state.
+    fn truth_column(&self, f: fn(&Anisotropies) -> f64) -> Vec<f64> {
+        (0..self.strain.len())
+            .map(|k| self.truth.get(&k).map_or(f64::NAN, f))
+            .collect()
+    }
+}
+
+/// The largest of a score column over CDM's states (NaN where none has it).
+fn worst_cdm(m: &Measured, f: fn(&crate::score::StateScore) -> Option<f64>) -> f64 {
+    m.score
+        .rows
+        .iter()
+        .filter(|r| r.method == "cdm")
+        .filter_map(f)
+        .fold(f64::NAN, f64::max)
+}
+
+pub(super) fn anisotropy(
+    ctx: &Context,
+    md: &mut String,
+    checks: &mut Vec<Check>,
+    runs: &[(Run, Measured)],
+) -> anyhow::Result<()> {
+    md.push_str(
+        "**Fabric and force anisotropies** (beyond the paper; `fabric.csv`, docs/DATA.md): the \
+         second harmonics of the grain-grain contacts' directions (a_c), of their mean normal \
+         force (a_n) and tangential force (a_t) per direction, the truth's over its contacts, \
+         CDM's from pixels over the contacts it loads above 5 % of its mean normal force, and \
+         the detected network's a_c over every detected contact. q / p is the Weber stress's \
+         and what the anisotropies give (|A_c + A_n + A_t| / (1 + A_c . A_n / 2), equal branch \
+         lengths).\n\n\
+         | test | state | strain | a_c truth / CDM / network | a_n truth / CDM | a_t truth / CDM | q/p Weber / anisotropies (CDM) |\n\
+         |---|---|---|---|---|---|---|\n",
+    );
+    let mut evolutions = Vec::new();
+    for (run, m) in runs {
+        let ev = Evolution::of(run, m)?;
+        let n = ev.strain.len();
+        let mut shown: Vec<usize> = (0..5).map(|q| q * (n - 1) / 4).collect();
+        shown.dedup();
+        for k in shown {
+            let (Some(t), Some(c), Some(net)) =
+                (ev.truth.get(&k), ev.row(k, "cdm"), ev.row(k, "network"))
+            else {
+                continue;
+            };
+            let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
+            let _ = writeln!(
+                md,
+                "| {} | {k} | {:.2} % | {:.3} / {:.3} / {:.3} | {:.3} / {} | {:.3} / {} | {} / {} |",
+                run.experiment.name,
+                100.0 * ev.strain[k],
+                t.fabric.amplitude,
+                c.a_c,
+                net.a_c,
+                t.normal.amplitude,
+                opt(c.a_n),
+                t.tangential.amplitude,
+                opt(c.a_t),
+                opt(c.q_over_p_weber),
+                opt(c.q_over_p_fabric),
+            );
+        }
+        anisotropy_checks(checks, &run.experiment.name, m, &ev, ctx.quick);
+        evolutions.push(ev);
+    }
+    md.push('\n');
+    let tests: Vec<String> = runs
+        .iter()
+        .zip(&evolutions)
+        .map(|((run, _), ev)| {
+            let (c, n) = ev.every_loaded_errors();
+            format!("{c:.3} / {n:.3} ({})", run.experiment.name)
+        })
+        .collect();
+    let _ = write!(
+        md,
+        "The detected network's a_c is low because of its spurious contacts (near pairs within \
+         the gap threshold), which count as much as a true one. CDM leaves most of them unloaded or \
+         nearly so: over every contact it loads (f_n > 0), its largest a_c / a_n errors are {}, \
+         against the checks' figures above for the load-bearing ones.\n\n",
+        tests.join(", ")
+    );
+    figure(ctx, md, &runs[0].0.experiment.name, &evolutions[0])
+}
+
+/// The largest errors of a_c, a_n and a_t the checks allow. The quick scenes' 200 grains (about
+/// 260 contacts against 2600) leave a_c's estimate about three times noisier, so their limits
+/// are twice and one and a half times the full scenes'.
+fn limits(quick: bool) -> [f64; 3] {
+    if quick {
+        [0.08, 0.08, 0.03]
+    } else {
+        [0.04, 0.04, 0.02]
+    }
+}
+
+fn anisotropy_checks(
+    checks: &mut Vec<Check>,
+    test: &str,
+    m: &Measured,
+    ev: &Evolution,
+    quick: bool,
+) {
+    let [c, n, t] = limits(quick);
+    for (name, worst, limit) in [
+        ("a_c", worst_cdm(m, |r| r.a_c_error), c),
+        ("a_n", worst_cdm(m, |r| r.a_n_error), n),
+        ("a_t", worst_cdm(m, |r| r.a_t_error), t),
+    ] {
+        checks.push(Check::target(
+            format!(
+                "{test}: CDM {name} from pixels, largest error over the states (doubled-angle vector against the truth's)"
+            ),
+            worst,
+            Limit::AtMost(limit),
+        ));
+    }
+    let gap = ev
+        .fabric
+        .iter()
+        .filter(|r| r.method == "cdm")
+        .filter_map(|r| Some((r.q_over_p_fabric? - r.q_over_p_weber?).abs()))
+        .fold(f64::NAN, f64::max);
+    checks.push(Check::target(
+        format!(
+            "{test}: q/p of the CDM anisotropies against its Weber stress's, largest difference"
+        ),
+        gap,
+        Limit::AtMost(0.05),
+    ));
+}
+
+/// The biaxial test's anisotropies against strain: the truth's solid, CDM's from pixels
+/// dashed, the detected network's a_c dotted grey.
+fn figure(ctx: &Context, md: &mut String, test: &str, ev: &Evolution) -> anyhow::Result<()> {
+    let x: Vec<f64> = ev.strain.iter().map(|e| 100.0 * e).collect();
+    let curves = [
+        (
+            "a_c truth",
+            plots::TRUTH,
+            2,
+            false,
+            ev.truth_column(|a| a.fabric.amplitude),
+        ),
+        (
+            "a_c CDM",
+            plots::TRUTH,
+            2,
+            true,
+            ev.column("cdm", |r| Some(r.a_c)),
+        ),
+        (
+            "a_c network",
+            plots::MACHINE,
+            1,
+            true,
+            ev.column("network", |r| Some(r.a_c)),
+        ),
+        (
+            "a_n truth",
+            plots::CDM,
+            3,
+            false,
+            ev.truth_column(|a| a.normal.amplitude),
+        ),
+        ("a_n CDM", plots::CDM, 3, true, ev.column("cdm", |r| r.a_n)),
+        (
+            "a_t truth",
+            plots::CEM,
+            2,
+            false,
+            ev.truth_column(|a| a.tangential.amplitude),
+        ),
+        ("a_t CDM", plots::CEM, 2, true, ev.column("cdm", |r| r.a_t)),
+    ];
+    let series = curves
+        .iter()
+        .map(|(label, colour, width, dashed, y)| Series {
+            label: label.to_string(),
+            x: &x,
+            y,
+            colour: *colour,
+            width: *width,
+            dashed: *dashed,
+            markers: false,
+        })
+        .collect();
+    let file = format!("pixels_{test}_anisotropy.png");
+    let caption = format!(
+        "{test} test: fabric and force anisotropies against strain, truth (solid) and CDM from pixels (dashed)"
+    );
+    let (path, figure) = ctx.figure(&file, &caption)?;
+    plots::line_chart(
+        &path,
+        &LineChart {
+            title: "Anisotropies: truth against CDM from pixels",
+            x_label: "vertical strain ε_yy (%)",
+            y_label: "anisotropy (second harmonic)",
+            series,
+            y_range: None,
+            log_x: false,
+            log_y: false,
+            legend: SeriesLabelPosition::UpperLeft,
+        },
+    )?;
+    md.push_str(&figure);
+    md.push('\n');
+    Ok(())
+}

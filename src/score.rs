@@ -360,6 +360,8 @@ pub struct MethodSummary {
     pub spurious: usize,
     /// Mean over states of [`StateScore::spurious_fn_share`].
     pub spurious_fn_share: Option<f64>,
+    /// Mean over states of [`StateScore::a_n_error`].
+    pub a_n_error: Option<f64>,
 }
 
 /// The result of [`score`]: one summary per method that ran, and the per-state rows.
@@ -393,6 +395,7 @@ impl ScoreSummary {
                 missed: of.iter().map(|r| r.missed).sum(),
                 spurious: of.iter().map(|r| r.spurious).sum(),
                 spurious_fn_share: mean_of(&of, |r| r.spurious_fn_share),
+                a_n_error: mean_of(&of, |r| r.a_n_error),
             });
         }
         ScoreSummary { methods, rows }
@@ -404,12 +407,12 @@ impl fmt::Display for ScoreSummary {
         let show = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4}"));
         writeln!(
             f,
-            "method  states  r_fn    r_ft    fn_err  stress_err  found  missed  spurious  spurious_fn"
+            "method  states  r_fn    r_ft    fn_err  stress_err  found  missed  spurious  spurious_fn  a_n_err"
         )?;
         for m in &self.methods {
             writeln!(
                 f,
-                "{:<7} {:>6}  {:<7} {:<7} {:<7} {:<11} {:>5}  {:>6}  {:>8}  {}",
+                "{:<7} {:>6}  {:<7} {:<7} {:<7} {:<11} {:>5}  {:>6}  {:>8}  {:<11}  {}",
                 m.method,
                 m.states,
                 show(m.r_fn),
@@ -419,7 +422,8 @@ impl fmt::Display for ScoreSummary {
                 m.found,
                 m.missed,
                 m.spurious,
-                show(m.spurious_fn_share)
+                show(m.spurious_fn_share),
+                show(m.a_n_error)
             )?;
         }
         Ok(())
@@ -836,6 +840,10 @@ mod tests {
         assert_eq!(s.fn_error_mean, Some(0.0));
         assert_eq!(s.stress_error, Some(0.0));
         assert_eq!(s.spurious_fn_share, Some(0.0));
+        assert_eq!(
+            [s.a_c_error, s.a_n_error, s.a_t_error],
+            [Some(0.0), Some(0.0), Some(0.0)]
+        );
         let dir = tempfile::tempdir().unwrap();
         let err = score(dir.path(), dir.path()).unwrap_err().to_string();
         assert!(err.contains("grains.csv"), "{err}");

@@ -1,13 +1,13 @@
 //! The per-contact force spread of the pipeline (`pipeline::uncertainty`): solves on geometry
 //! re-drawn within the measurement error. On a hexagonal box: no spread without an error and
-//! with a determinate start, a spread that grows with the error, and contacts near the
-//! detection threshold that come and go.
+//! with a determinate start, a spread that grows with the error (of the forces and of the
+//! anisotropies), and contacts near the detection threshold that come and go.
 
 use crate::cdm_support::hexagonal;
 use grainforce::config::Campaign;
 use grainforce::forces::cdm::CdmProblem;
 use grainforce::frame::ContactForce;
-use grainforce::pipeline::uncertainty::force_spread;
+use grainforce::pipeline::uncertainty::{Spread, force_spread};
 use std::path::Path;
 
 const R: f64 = 0.005;
@@ -28,9 +28,13 @@ fn mean_fn(spread: &[ContactForce]) -> f64 {
     spread.iter().map(|s| s.fn_).sum::<f64>() / spread.len() as f64
 }
 
-fn spread(gap_sigma_px: f64, problem: &CdmProblem) -> Vec<ContactForce> {
+fn ensemble(gap_sigma_px: f64, problem: &CdmProblem) -> Spread {
     let e = experiment(gap_sigma_px);
     force_spread(&e, problem, &e.cdm.options(), 4, 0, None).unwrap()
+}
+
+fn spread(gap_sigma_px: f64, problem: &CdmProblem) -> Vec<ContactForce> {
+    ensemble(gap_sigma_px, problem).forces
 }
 
 #[test]
@@ -52,4 +56,12 @@ fn the_spread_follows_the_geometry_error() {
     let large = mean_fn(&spread(3.0, &p));
     assert!(small > 1e-6 * load && small < large, "{small} {large}");
     assert!(large > 1e-2 * load, "{large}");
+    // the anisotropies spread the same way: not beyond the solver tolerance without an
+    // error, more with more
+    let a_n = |g: f64| ensemble(g, &p).anisotropies.expect("members' anisotropies")[1];
+    let (none, small, large) = (a_n(0.0), a_n(0.07), a_n(3.0));
+    assert!(
+        none < 1e-6 && small > 1e-3 && large > small,
+        "{none} {small} {large}"
+    );
 }

@@ -87,6 +87,7 @@ fn sample_run_writes_every_table_and_plot() {
         "equilibrium_cdf.png",
         "pearson.png",
         "anisotropy.png",
+        "rose_cdm_state0005.png",
     ] {
         let p = dir.join("plots").join(plot);
         assert!(p.is_file(), "{plot} missing");

@@ -96,6 +96,14 @@ pub struct FabricRow {
     pub q_over_p_weber: Option<f64>,
     /// q / p the anisotropies give (stress-force-fabric, equal branch lengths).
     pub q_over_p_fabric: Option<f64>,
+    /// CDM only, with `cdm.uncertainty_runs` >= 2: the RMS deviation of a_c, a_n, a_t (as
+    /// doubled-angle vectors) over the solves on re-drawn geometry (`contacts.csv`'s spreads).
+    #[serde(default)]
+    pub a_c_spread: Option<f64>,
+    #[serde(default)]
+    pub a_n_spread: Option<f64>,
+    #[serde(default)]
+    pub a_t_spread: Option<f64>,
 }
 
 /// A row of `contacts.csv` written by `run`.

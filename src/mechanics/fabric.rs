@@ -3,9 +3,9 @@
 //! granular-mechanics labs read beside the stresses (beyond the method paper).
 //!
 //! With theta a contact normal's direction (mod pi), the model is
-//! - contacts per direction E(theta) = (1 + a_c cos 2(theta - theta_c)) / pi,
-//! - mean normal force f_n(theta) = <f> (1 + a_n cos 2(theta - theta_n)),
-//! - mean tangential force f_t(theta) = -<f> a_t sin 2(theta - theta_t),
+//! - contacts per direction `E(theta) = (1 + a_c cos 2(theta - theta_c)) / pi`,
+//! - mean normal force `f_n(theta) = <f> (1 + a_n cos 2(theta - theta_n))`,
+//! - mean tangential force `f_t(theta) = -<f> a_t sin 2(theta - theta_t)`,
 //!
 //! with t the normal turned by +90 degrees (the data contract's). Each harmonic is kept as its
 //! vector in the doubled angle, A = a (cos 2 theta_0, sin 2 theta_0), so that the
@@ -116,7 +116,7 @@ pub fn load_bearing(contacts: &[Oriented]) -> Vec<Oriented> {
 /// The anisotropies of the given contacts, each counted once (the caller chooses the set: the
 /// grain-grain contacts a method loads, say). None for an empty set or one whose normal forces
 /// sum to zero or less, or where the model cannot hold the data (a few contacts whose spread
-/// puts the model's directional mean force <f> at zero or below).
+/// puts the model's directional mean force `<f>` at zero or below).
 pub fn anisotropies(contacts: &[Oriented]) -> Option<Anisotropies> {
     let n = contacts.len() as f64;
     let (mut e, mut wn, mut wt, mut fn_sum) = ([0.0; 2], [0.0; 2], [0.0; 2], 0.0);
@@ -158,6 +158,33 @@ pub fn anisotropies(contacts: &[Oriented]) -> Option<Anisotropies> {
         normal: Harmonic::from_vector(a_n),
         tangential: Harmonic::from_vector(a_t),
     })
+}
+
+/// Contacts and their normal force in one direction bin of [`direction_bins`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct DirectionBin {
+    pub contacts: usize,
+    pub fn_sum: f64,
+}
+
+/// The contacts binned by direction over [0, pi) in `bins` equal bins (a normal and its
+/// opposite are the same direction), with the sum of their normal forces: the rose diagram's
+/// data.
+pub fn direction_bins(contacts: &[Oriented], bins: usize) -> Vec<DirectionBin> {
+    let mut out = vec![DirectionBin::default(); bins];
+    if bins == 0 {
+        return out;
+    }
+    let width = std::f64::consts::PI / bins as f64;
+    for c in contacts {
+        let theta = c.normal[1]
+            .atan2(c.normal[0])
+            .rem_euclid(std::f64::consts::PI);
+        let b = ((theta / width) as usize).min(bins - 1);
+        out[b].contacts += 1;
+        out[b].fn_sum += c.fn_;
+    }
+    out
 }
 
 /// q / p of a stress tensor (paper's q = s_1 - s_2, p = (s_1 + s_2) / 2); None where p <= 0.
@@ -318,6 +345,33 @@ mod tests {
         let kept: Vec<f64> = load_bearing(&contacts).iter().map(|c| c.fn_).collect();
         assert_eq!(kept, vec![0.06, 1.9, 2.0]);
         assert!(load_bearing(&[at(0.0)]).is_empty());
+    }
+
+    #[test]
+    fn direction_bins_fold_opposite_normals_together() {
+        let at = |deg: f64, f_n: f64| {
+            let t = deg.to_radians();
+            Oriented {
+                normal: [t.cos(), t.sin()],
+                fn_: f_n,
+                ft: 0.0,
+            }
+        };
+        // 18 bins of 10 degrees: 5 and 185 degrees share bin 0, 95 and -85 share bin 9
+        let bins = direction_bins(
+            &[
+                at(5.0, 1.0),
+                at(185.0, 2.0),
+                at(95.0, 4.0),
+                at(-85.0, 8.0),
+                at(179.0, 1.0),
+            ],
+            18,
+        );
+        assert_eq!((bins[0].contacts, bins[0].fn_sum), (2, 3.0));
+        assert_eq!((bins[9].contacts, bins[9].fn_sum), (2, 12.0));
+        assert_eq!(bins[17].contacts, 1);
+        assert_eq!(bins.iter().map(|b| b.contacts).sum::<usize>(), 5);
     }
 
     #[test]

@@ -19,6 +19,10 @@
 //! - its forces are mapped back to the main network by pair (a contact the member did not
 //!   find carries 0 there), and the spread is their standard deviation per contact.
 //!
+//! The same members give the spread of the state's fabric and force anisotropies
+//! ([`crate::mechanics::fabric`], over each member's own load-bearing grain-grain contacts): the
+//! RMS distance of each member's a_c, a_n, a_t (as doubled-angle vectors) from their mean.
+//!
 //! With `gap_sigma_px = 0` the geometry is not moved and only the sweep order varies, which
 //! samples the indeterminacy of a hyperstatic network from a zero start.
 
@@ -27,12 +31,22 @@ use crate::config::Experiment;
 use crate::forces::cdm::overlaps::redraw;
 use crate::forces::cdm::{self, CdmOptions, CdmProblem, SweepOrder};
 use crate::frame::{Body, Contact, ContactForce};
+use crate::mechanics::fabric::{Anisotropies, Harmonic, Oriented, anisotropies, load_bearing};
 use rayon::prelude::*;
 use std::collections::HashMap;
 
-/// Standard deviation of fn and ft per contact of `problem` over `runs` members, each solved
-/// on a geometry re-drawn within the measurement error (state `state`, for the seeds); an
-/// overlap start keeps the main solve's shrinkage `overlap_beta`.
+/// What the members of a state's uncertainty ensemble spread over.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Spread {
+    /// Standard deviation of fn and ft per contact of the main network.
+    pub forces: Vec<ContactForce>,
+    /// RMS deviation of a_c, a_n, a_t from the members' mean (None if a member had none).
+    pub anisotropies: Option<[f64; 3]>,
+}
+
+/// The spread over `runs` members, each solved on a geometry re-drawn within the measurement
+/// error (state `state`, for the seeds); an overlap start keeps the main solve's shrinkage
+/// `overlap_beta`.
 pub fn force_spread(
     e: &Experiment,
     problem: &CdmProblem,
@@ -40,9 +54,9 @@ pub fn force_spread(
     runs: usize,
     state: usize,
     overlap_beta: Option<f64>,
-) -> Result<Vec<ContactForce>, PipelineError> {
+) -> Result<Spread, PipelineError> {
     let noise = e.cdm.geometry_noise(e.pixel_size_m);
-    let members: Vec<Vec<ContactForce>> = (0..runs)
+    let members: Vec<(Vec<ContactForce>, Option<Anisotropies>)> = (0..runs)
         .into_par_iter()
         .map(|m| {
             let seed = member_seed(e.cdm.seed, state, m);
@@ -60,11 +74,55 @@ pub fn force_spread(
             let fail = |err: cdm::CdmError| stage_error("cdm")(format!("state {state}: {err}"));
             let (start, _) = warm_start(e, &member, None, overlap_beta).map_err(fail)?;
             let result = cdm::solve(&member, &start, &o).map_err(fail)?;
-            Ok(on_network(problem.contacts, &contacts, &result.forces))
+            Ok((
+                on_network(problem.contacts, &contacts, &result.forces),
+                member_anisotropies(&contacts, &result.forces),
+            ))
         })
         .collect::<Result<_, PipelineError>>()?;
-    let solutions: Vec<&[ContactForce]> = members.iter().map(Vec::as_slice).collect();
-    Ok(cdm::ensemble::moments(&solutions, problem.contacts.len()).1)
+    let solutions: Vec<&[ContactForce]> = members.iter().map(|m| m.0.as_slice()).collect();
+    let anisotropies: Option<Vec<Anisotropies>> = members.iter().map(|m| m.1).collect();
+    Ok(Spread {
+        forces: cdm::ensemble::moments(&solutions, problem.contacts.len()).1,
+        anisotropies: anisotropies.as_deref().and_then(anisotropy_spread),
+    })
+}
+
+/// A member's anisotropies over its own load-bearing grain-grain contacts.
+fn member_anisotropies(contacts: &[Contact], forces: &[ContactForce]) -> Option<Anisotropies> {
+    let grain_grain: Vec<Oriented> = contacts
+        .iter()
+        .zip(forces)
+        .filter(|(c, _)| matches!(c.j, Body::Grain(_)))
+        .map(|(c, f)| Oriented {
+            normal: c.normal,
+            fn_: f.fn_,
+            ft: f.ft,
+        })
+        .collect();
+    anisotropies(&load_bearing(&grain_grain))
+}
+
+/// RMS distance of the members' a_c, a_n, a_t (doubled-angle vectors) from their mean; None
+/// for fewer than two members.
+fn anisotropy_spread(members: &[Anisotropies]) -> Option<[f64; 3]> {
+    if members.len() < 2 {
+        return None;
+    }
+    let rms = |f: fn(&Anisotropies) -> Harmonic| {
+        let v: Vec<[f64; 2]> = members.iter().map(|a| f(a).vector()).collect();
+        let n = v.len() as f64;
+        let mean = [
+            v.iter().map(|p| p[0]).sum::<f64>() / n,
+            v.iter().map(|p| p[1]).sum::<f64>() / n,
+        ];
+        let ss: f64 = v
+            .iter()
+            .map(|p| (p[0] - mean[0]).powi(2) + (p[1] - mean[1]).powi(2))
+            .sum();
+        (ss / (n - 1.0)).sqrt()
+    };
+    Some([rms(|a| a.fabric), rms(|a| a.normal), rms(|a| a.tangential)])
 }
 
 /// A seed per (run seed, state, member), far apart for neighbouring states and members.

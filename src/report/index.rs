@@ -22,6 +22,8 @@ pub struct MethodSummary {
     /// Mean Pearson r against truth, where truth exists.
     pub pearson_fn: Option<f64>,
     pub pearson_ft: Option<f64>,
+    /// The last state's a_c, a_n, a_t over the contacts the method loads (`fabric.csv`).
+    pub anisotropies: Option<(usize, [f64; 3])>,
 }
 
 /// A plot of the experiment, relative to the experiment's folder.
@@ -71,6 +73,14 @@ fn optional(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"))
 }
 
+/// The anisotropies of a method's last state, or a dash.
+fn anisotropy_cell(a: Option<(usize, [f64; 3])>) -> String {
+    a.map_or_else(
+        || "-".to_string(),
+        |(k, [c, n, t])| format!("{c:.3} / {n:.3} / {t:.3} ({k})"),
+    )
+}
+
 /// The states, each with the grains held there when there were.
 fn state_list(states: &[usize], held: &[(usize, usize)]) -> String {
     if states.is_empty() {
@@ -112,17 +122,18 @@ pub fn render_index(s: &Summary) -> String {
         let _ = writeln!(md, "## Forces\n");
         let _ = writeln!(
             md,
-            "| method | pressure error vs machine | mean distance from equilibrium | Pearson r fn | Pearson r ft | non-converged states |\n|---|---|---|---|---|---|"
+            "| method | pressure error vs machine | mean distance from equilibrium | Pearson r fn | Pearson r ft | a_c / a_n / a_t (state) | non-converged states |\n|---|---|---|---|---|---|---|"
         );
         for m in &s.methods {
             let _ = writeln!(
                 md,
-                "| {} | {:.2} % | {:.3e} | {} | {} | {} |",
+                "| {} | {:.2} % | {:.3e} | {} | {} | {} | {} |",
                 m.method,
                 100.0 * m.stress_error,
                 m.mean_equilibrium_distance,
                 optional(m.pearson_fn, 4),
                 optional(m.pearson_ft, 4),
+                anisotropy_cell(m.anisotropies),
                 state_list(&m.non_converged_states, &m.held_grains)
             );
         }
@@ -135,7 +146,7 @@ pub fn render_index(s: &Summary) -> String {
     md.push('\n');
     let _ = writeln!(
         md,
-        "Tables: `grains.csv`, `contacts.csv`, `states.csv`; settings: `config.toml`.\n"
+        "Tables: `grains.csv`, `detection.csv` (where detection ran), `contacts.csv`, `fabric.csv`, `states.csv`; settings: `config.toml`.\n"
     );
     if !s.plots.is_empty() {
         let _ = writeln!(md, "## Plots\n");
@@ -174,6 +185,7 @@ mod tests {
                     held_grains: vec![],
                     pearson_fn: Some(0.9991),
                     pearson_ft: None,
+                    anisotropies: None,
                 },
                 MethodSummary {
                     method: "CDM".into(),
@@ -183,6 +195,7 @@ mod tests {
                     held_grains: vec![(5, 3)],
                     pearson_fn: None,
                     pearson_ft: None,
+                    anisotropies: Some((5, [0.0752, 0.2848, 0.0371])),
                 },
             ],
             stage_seconds: vec![("detect".into(), 1.25), ("cdm".into(), 3.0)],
@@ -200,11 +213,13 @@ mod tests {
         assert!(md.contains("| grains | 210 (1 lost in some state) |"));
         assert!(md.contains("visible rim in the first picture | 2 (see detection.csv) |"));
         assert!(
-            md.contains("| CEM | 1.23 % | 5.000e-2 | 0.9991 | - | none |"),
+            md.contains("| CEM | 1.23 % | 5.000e-2 | 0.9991 | - | - | none |"),
             "{md}"
         );
         assert!(
-            md.contains("| CDM | 0.04 % | 2.000e-5 | - | - | 2, 5 (3 grains held) |"),
+            md.contains(
+                "| CDM | 0.04 % | 2.000e-5 | - | - | 0.075 / 0.285 / 0.037 (5) | 2, 5 (3 grains held) |"
+            ),
             "{md}"
         );
         assert!(md.contains("| detect | 1.25 |"));

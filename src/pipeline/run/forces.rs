@@ -124,7 +124,7 @@ fn solve_state(
     let failed = |err: cdm::CdmError| stage_error("cdm")(format!("state {k}: {err}"));
     let (seed, trust) = warm_start(e, &problem, cem, None).map_err(failed)?;
     let result = cdm::solve(&problem, &seed, &options).map_err(failed)?;
-    let spread = match e.cdm.uncertainty_runs {
+    let uncertainty = match e.cdm.uncertainty_runs {
         0 => None,
         runs => Some(uncertainty::force_spread(
             e,
@@ -134,6 +134,12 @@ fn solve_state(
             k,
             trust.map(|t| t.beta),
         )?),
+    };
+    let spread_of = |k: usize| {
+        uncertainty
+            .as_ref()
+            .and_then(|u| u.anisotropies)
+            .map(|a| a[k])
     };
     let info = CdmInfo {
         converged: result.status == CdmStatus::Converged,
@@ -150,10 +156,13 @@ fn solve_state(
             .map(|g| g.to_string())
             .collect::<Vec<_>>()
             .join(" "),
+        a_c_spread: spread_of(0),
+        a_n_spread: spread_of(1),
+        a_t_spread: spread_of(2),
     };
     Ok(CdmState {
         forces: result.forces,
-        spread,
+        spread: uncertainty.map(|u| u.forces),
         info,
     })
 }

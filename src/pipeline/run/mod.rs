@@ -54,7 +54,7 @@ use kinematics::{
 pub(super) use kinematics::{contacts_of_found, picture_size};
 use outputs::{
     MapStates, Timing, anisotropy_plot, fabric_rows, lost_grains, score_against_truth, state_rows,
-    write_contacts, write_plots,
+    summarise_fabric, write_contacts, write_plots,
 };
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -116,6 +116,22 @@ struct CdmInfo {
     /// spaces; empty when none).
     #[serde(default)]
     held_grains: String,
+    /// RMS deviation of a_c, a_n, a_t over the uncertainty members (`fabric.csv`'s spreads;
+    /// None without members, or in a ledger written before them). Three fields, as the
+    /// ledger's rows are plain CSV.
+    #[serde(default)]
+    a_c_spread: Option<f64>,
+    #[serde(default)]
+    a_n_spread: Option<f64>,
+    #[serde(default)]
+    a_t_spread: Option<f64>,
+}
+
+impl CdmInfo {
+    /// The anisotropies' spread, where the members gave one.
+    fn anisotropy_spread(&self) -> Option<[f64; 3]> {
+        Some([self.a_c_spread?, self.a_n_spread?, self.a_t_spread?])
+    }
 }
 
 impl CdmInfo {
@@ -248,6 +264,7 @@ pub fn run_experiment(
     let n_grains = geometry.first().map_or(0, |g| g.grains.len());
     let mut summary = summary(&e.name, &state_rows, n_grains, lost_grains(&rows), plots);
     summary.untrusted_detections = untrusted;
+    summarise_fabric(&mut summary, &fabric);
     if folder.folder.join("truth/contacts.csv").is_file() {
         score_against_truth(&folder.folder.join("truth"), dir, &state_rows, &mut summary)?;
     }

@@ -10,7 +10,9 @@ use crate::frame::{Body, Contact, ContactForce, Grain};
 use crate::io::IoError;
 use crate::io::experiment::ExperimentFolder;
 use crate::io::tables::{ContactRow, FabricRow, GrainRow, MachineRow, write_csv};
-use crate::mechanics::fabric::{Oriented, anisotropies, load_bearing, stress_q_over_p};
+use crate::mechanics::fabric::{
+    Oriented, anisotropies, direction_bins, load_bearing, stress_q_over_p,
+};
 use crate::mechanics::network::{NetworkStats, network_stats};
 use crate::mechanics::{
     UNBALANCED_MARK, contact_distance_from_equilibrium, distance_from_equilibrium, weber_stress,
@@ -70,12 +72,33 @@ pub(super) fn fabric_rows(
         ] {
             let Some(f) = f else { continue };
             let weber = weber_stress(&g.grains, &g.contacts, f, &g.walls, e.rod_length_m);
-            if let Some(row) = fabric_row(k, method, g, f, Some(weber)) {
+            if let Some(mut row) = fabric_row(k, method, g, f, Some(weber)) {
+                let spread = forces.cdm[k]
+                    .as_ref()
+                    .filter(|_| method == "cdm")
+                    .and_then(|s| s.info.anisotropy_spread());
+                if let Some([c, n, t]) = spread {
+                    (row.a_c_spread, row.a_n_spread, row.a_t_spread) = (Some(c), Some(n), Some(t));
+                }
                 rows.push(row);
             }
         }
     }
     rows
+}
+
+/// A state's grain-grain contacts with `forces`, as the anisotropies see them.
+fn grain_grain(g: &StateGeometry, forces: &[ContactForce]) -> Vec<Oriented> {
+    g.contacts
+        .iter()
+        .zip(forces)
+        .filter(|(c, _)| matches!(c.j, Body::Grain(_)))
+        .map(|(c, f)| Oriented {
+            normal: c.normal,
+            fn_: f.fn_,
+            ft: f.ft,
+        })
+        .collect()
 }
 
 /// One row of `fabric.csv`: the anisotropies of the state's grain-grain contacts under
@@ -88,21 +111,10 @@ fn fabric_row(
     forces: &[ContactForce],
     weber: Option<[[f64; 2]; 2]>,
 ) -> Option<FabricRow> {
-    let grain_grain: Vec<Oriented> = g
-        .contacts
-        .iter()
-        .zip(forces)
-        .filter(|(c, _)| matches!(c.j, Body::Grain(_)))
-        .map(|(c, f)| Oriented {
-            normal: c.normal,
-            fn_: f.fn_,
-            ft: f.ft,
-        })
-        .collect();
     let loaded = if weber.is_some() {
-        load_bearing(&grain_grain)
+        load_bearing(&grain_grain(g, forces))
     } else {
-        grain_grain
+        grain_grain(g, forces)
     };
     let a = anisotropies(&loaded)?;
     let of_forces = |v: f64| weber.is_some().then_some(v);
@@ -118,6 +130,9 @@ fn fabric_row(
         a_t_deg: of_forces(a.tangential.angle_deg()),
         q_over_p_weber: weber.and_then(stress_q_over_p),
         q_over_p_fabric: of_forces(a.q_over_p()),
+        a_c_spread: None,
+        a_n_spread: None,
+        a_t_spread: None,
     })
 }
 
@@ -406,6 +421,18 @@ pub(super) fn write_plots(
     Ok(entries)
 }
 
+/// Each method's anisotropies at the last state `fabric.csv` has them for, in the summary.
+pub(super) fn summarise_fabric(summary: &mut Summary, fabric: &[FabricRow]) {
+    for m in &mut summary.methods {
+        let method = m.method.to_lowercase();
+        m.anisotropies = fabric
+            .iter()
+            .rev()
+            .find(|r| r.method == method)
+            .and_then(|r| Some((r.state, [r.a_c, r.a_n?, r.a_t?])));
+    }
+}
+
 /// The anisotropies of `fabric.csv` against the vertical strain: the detected network's a_c,
 /// and each method's a_c, a_n, a_t over the contacts it loads.
 pub(super) fn anisotropy_plot(
@@ -526,8 +553,53 @@ fn chain_maps(
         };
         plots::force_chain_map(&plots_dir.join(&file), &map).map_err(report_err)?;
         entries.push(entry(file, caption));
+        entries.extend(rose(&e.name, plots_dir, k, g, name, colour, f)?);
     }
     Ok(entries)
+}
+
+/// Direction bins of a rose diagram (10 degrees each).
+const ROSE_BINS: usize = 18;
+
+/// The rose diagram of a method's load-bearing grain-grain contacts at state `k` (the set of
+/// its `fabric.csv` row); none where they have no anisotropies.
+fn rose(
+    experiment: &str,
+    plots_dir: &Path,
+    k: usize,
+    g: &StateGeometry,
+    method: &str,
+    colour: [u8; 3],
+    forces: &[ContactForce],
+) -> Result<Option<PlotEntry>, PipelineError> {
+    let loaded = load_bearing(&grain_grain(g, forces));
+    let Some(a) = anisotropies(&loaded) else {
+        return Ok(None);
+    };
+    let title = format!(
+        "{experiment}, state {k}, {}: a_c {:.3} at {:.0}°, a_n {:.3} at {:.0}°",
+        method.to_uppercase(),
+        a.fabric.amplitude,
+        a.fabric.angle_deg(),
+        a.normal.amplitude,
+        a.normal.angle_deg()
+    );
+    let file = format!("rose_{method}_state{k:04}.png");
+    let rose = plots::Rose {
+        title: &title,
+        bins: &direction_bins(&loaded, ROSE_BINS),
+        fabric: a.fabric,
+        normal: a.normal,
+        colour,
+    };
+    plots::rose_diagram(&plots_dir.join(&file), &rose).map_err(report_err)?;
+    Ok(Some(entry(
+        file,
+        format!(
+            "Rose diagram, {} state {k}: directions and mean normal force of the load-bearing grain-grain contacts, with the fabric.csv fits",
+            method.to_uppercase()
+        ),
+    )))
 }
 
 /// State `k`'s displacement and rotation increments.

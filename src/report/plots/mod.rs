@@ -1,17 +1,18 @@
 //! The report's plots, after the paper's figures: force-chain maps (Fig. 12), stress
 //! evolution of machine and Weber stresses (Fig. 10), CDF of the distance from equilibrium
-//! (Fig. 11), Pearson r of fn and ft against strain (Figs. 2-5), and a grain displacement /
-//! rotation field.
+//! (Fig. 11), Pearson r of fn and ft against strain (Figs. 2-5), a grain displacement /
+//! rotation field, and rose diagrams of the contacts' directions and forces (beyond the paper).
 //!
 //! Inputs are plain data in SI units and the physical frame; a non-finite number means
 //! "missing" (a state a method did not solve, a lost grain) and is left out or drawn grey,
 //! never plotted as a value. Maps keep the walls' aspect ratio: one scale in px per metre.
 //!
-//! Two files: `maps` (force chains and displacement fields in the physical frame) and `charts`
-//! (curves), re-exported here.
+//! Three files: `maps` (force chains and displacement fields in the physical frame), `charts`
+//! (curves) and `rose` (polar histograms), re-exported here.
 
 mod charts;
 mod maps;
+mod rose;
 
 pub use charts::{
     LineChart, MethodPearson, MethodStress, MethodValues, Series, empirical_cdf, equilibrium_cdf,
@@ -22,6 +23,7 @@ pub use maps::{
     force_chain_map,
 };
 use plotters::prelude::RGBColor;
+pub use rose::{Rose, rose_diagram};
 
 /// Colours of the sources, shared by all plots so a method looks the same everywhere.
 pub const MACHINE: [u8; 3] = [0, 0, 0];

@@ -4,15 +4,15 @@
 
 use super::{Measured, Run};
 use crate::io::tables::{ContactRow, FabricRow, TruthContactRow, read_csv};
-use crate::mechanics::fabric::{Anisotropies, Harmonic, Oriented, anisotropies};
+use crate::mechanics::fabric::{Anisotropies, Harmonic, Oriented, anisotropies, direction_bins};
 use crate::report::plots::{self, LineChart, Series};
 use crate::validate::{Check, Context, Limit};
 use plotters::chart::SeriesLabelPosition;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
-/// The anisotropies of the truth's grain-grain contacts, per state.
-fn truth_anisotropies(run: &Run) -> anyhow::Result<BTreeMap<usize, Anisotropies>> {
+/// The truth's grain-grain contacts, per state.
+fn truth_contacts(run: &Run) -> anyhow::Result<BTreeMap<usize, Vec<Oriented>>> {
     let rows: Vec<TruthContactRow> = read_csv(&run.scene.join("truth/contacts.csv"))?;
     let mut by_state: BTreeMap<usize, Vec<Oriented>> = BTreeMap::new();
     for r in rows
@@ -25,10 +25,7 @@ fn truth_anisotropies(run: &Run) -> anyhow::Result<BTreeMap<usize, Anisotropies>
             ft: r.ft_n,
         });
     }
-    Ok(by_state
-        .into_iter()
-        .filter_map(|(k, c)| anisotropies(&c).map(|a| (k, a)))
-        .collect())
+    Ok(by_state)
 }
 
 /// The anisotropies of every grain-grain contact CDM loads (f_n > 0, the weak ones included:
@@ -57,6 +54,7 @@ fn every_loaded_anisotropies(run: &Run) -> anyhow::Result<BTreeMap<usize, Anisot
 /// One test's anisotropies: the truth's per state, the pipeline's rows, the strain per state,
 /// and CDM's over every contact it loads.
 struct Evolution {
+    truth_contacts: BTreeMap<usize, Vec<Oriented>>,
     truth: BTreeMap<usize, Anisotropies>,
     fabric: Vec<FabricRow>,
     strain: Vec<f64>,
@@ -65,8 +63,13 @@ struct Evolution {
 
 impl Evolution {
     fn of(run: &Run, m: &Measured) -> anyhow::Result<Evolution> {
+        let truth_contacts = truth_contacts(run)?;
         Ok(Evolution {
-            truth: truth_anisotropies(run)?,
+            truth: truth_contacts
+                .iter()
+                .filter_map(|(k, c)| anisotropies(c).map(|a| (*k, a)))
+                .collect(),
+            truth_contacts,
             fabric: read_csv(&run.results.join("fabric.csv"))?,
             strain: m.states.iter().map(|s| s.strain_yy).collect(),
             every_loaded: every_loaded_anisotropies(run)?,
@@ -111,6 +114,48 @@ impl Evolution {
     }
 }
 
+/// Median over the states of CDM's actual error over its spread (`fabric.csv`), for a_c, a_n,
+/// a_t; None where the run had no spread.
+fn error_over_spread(m: &Measured, ev: &Evolution) -> Option<[f64; 3]> {
+    let median = |f: fn(&crate::score::StateScore) -> Option<f64>,
+                  s: fn(&FabricRow) -> Option<f64>| {
+        let mut r: Vec<f64> = m
+            .score
+            .rows
+            .iter()
+            .filter(|r| r.method == "cdm")
+            .filter_map(|r| Some(f(r)? / s(ev.row(r.state, "cdm")?)?))
+            .filter(|x| x.is_finite())
+            .collect();
+        r.sort_by(f64::total_cmp);
+        r.get(r.len() / 2).copied()
+    };
+    Some([
+        median(|r| r.a_c_error, |f| f.a_c_spread)?,
+        median(|r| r.a_n_error, |f| f.a_n_spread)?,
+        median(|r| r.a_t_error, |f| f.a_t_spread)?,
+    ])
+}
+
+/// Median over the states of CDM's spreads of a_c, a_n, a_t.
+fn median_spread(ev: &Evolution) -> [f64; 3] {
+    let median = |s: fn(&FabricRow) -> Option<f64>| {
+        let mut v: Vec<f64> = ev
+            .fabric
+            .iter()
+            .filter(|r| r.method == "cdm")
+            .filter_map(s)
+            .collect();
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    [
+        median(|r| r.a_c_spread),
+        median(|r| r.a_n_spread),
+        median(|r| r.a_t_spread),
+    ]
+}
+
 /// The largest of a score column over CDM's states (NaN where none has it).
 fn worst_cdm(m: &Measured, f: fn(&crate::score::StateScore) -> Option<f64>) -> f64 {
     m.score
@@ -139,6 +184,7 @@ pub(super) fn anisotropy(
          |---|---|---|---|---|---|---|\n",
     );
     let mut evolutions = Vec::new();
+    let mut spread_note = None;
     for (run, m) in runs {
         let ev = Evolution::of(run, m)?;
         let n = ev.strain.len();
@@ -168,6 +214,9 @@ pub(super) fn anisotropy(
             );
         }
         anisotropy_checks(checks, &run.experiment.name, m, &ev, ctx.quick);
+        if let Some(ratio) = error_over_spread(m, &ev) {
+            spread_note = Some((run.experiment.name.clone(), ratio, median_spread(&ev)));
+        }
         evolutions.push(ev);
     }
     md.push('\n');
@@ -187,7 +236,71 @@ pub(super) fn anisotropy(
          against the checks' figures above for the load-bearing ones.\n\n",
         tests.join(", ")
     );
-    figure(ctx, md, &runs[0].0.experiment.name, &evolutions[0])
+    if let Some((test, [c, n, t], [sc, sn, st])) = spread_note {
+        let _ = write!(
+            md,
+            "The {test} test's `fabric.csv` also gives each anisotropy's spread over CDM's solves \
+             on re-drawn geometry (`a_c_spread` etc., `cdm.uncertainty_runs`): median {sc:.4} / \
+             {sn:.4} / {st:.4} for a_c / a_n / a_t, and the median state's actual error is \
+             {c:.2} / {n:.2} / {t:.2} times its spread (about 0.8 for an error bar of one \
+             standard deviation).\n\n"
+        );
+        checks.push(Check::target(
+            format!("{test}: CDM a_n error over its spread (fabric.csv), median over the states"),
+            n,
+            Limit::AtMost(2.0),
+        ));
+    }
+    figure(ctx, md, &runs[0].0.experiment.name, &evolutions[0])?;
+    roses(ctx, md, &runs[0].0, &evolutions[0])
+}
+
+/// The rose diagrams of the biaxial test's last state: the truth's, drawn here, and the
+/// pipeline's own of CDM (where that state is mapped).
+fn roses(ctx: &Context, md: &mut String, run: &Run, ev: &Evolution) -> anyhow::Result<()> {
+    let last = ev.strain.len().saturating_sub(1);
+    let test = &run.experiment.name;
+    let (Some(contacts), Some(a)) = (ev.truth_contacts.get(&last), ev.truth.get(&last)) else {
+        return Ok(());
+    };
+    let (path, figure) = ctx.figure(
+        &format!("pixels_{test}_rose_truth.png"),
+        &format!("{test} test, state {last}: rose diagram of the truth's contacts"),
+    )?;
+    let title = format!(
+        "truth, state {last}: a_c {:.3} at {:.0}°, a_n {:.3} at {:.0}°",
+        a.fabric.amplitude,
+        a.fabric.angle_deg(),
+        a.normal.amplitude,
+        a.normal.angle_deg()
+    );
+    plots::rose_diagram(
+        &path,
+        &plots::Rose {
+            title: &title,
+            bins: &direction_bins(contacts, 18),
+            fabric: a.fabric,
+            normal: a.normal,
+            colour: plots::TRUTH,
+        },
+    )?;
+    md.push_str(&figure);
+    md.push('\n');
+    let plot = run
+        .results
+        .join(format!("plots/rose_cdm_state{last:04}.png"));
+    if plot.is_file() {
+        let (path, figure) = ctx.figure(
+            &format!("pixels_{test}_rose_cdm.png"),
+            &format!(
+                "{test} test, state {last}: the pipeline's rose diagram of CDM's load-bearing contacts from pixels"
+            ),
+        )?;
+        std::fs::copy(&plot, &path)?;
+        md.push_str(&figure);
+        md.push('\n');
+    }
+    Ok(())
 }
 
 /// The largest errors of a_c, a_n and a_t the checks allow. The quick scenes' 200 grains (about

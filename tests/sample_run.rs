@@ -88,6 +88,7 @@ fn sample_run_writes_every_table_and_plot() {
         "pearson.png",
         "anisotropy.png",
         "rose_cdm_state0005.png",
+        "force_distribution.png",
     ] {
         let p = dir.join("plots").join(plot);
         assert!(p.is_file(), "{plot} missing");

@@ -1,6 +1,7 @@
 //! The mechanics that judge a set of contact forces: Weber stress, per-grain distance from
-//! equilibrium, and the network statistics of the paper's Table 1 (z, rattlers, h), and the fabric and force
-//! anisotropies (beyond the paper).
+//! equilibrium, the distribution of the normalised normal forces, the network statistics of
+//! the paper's Table 1 (z, rattlers, h), and the fabric and force anisotropies (beyond the
+//! paper).
 //!
 //! These functions take plain geometry and forces, so the same code scores the MD ground
 //! truth, CEM and CDM alike.
@@ -81,6 +82,42 @@ pub fn mean_normal_force(forces: &[ContactForce]) -> f64 {
     if n == 0 { 0.0 } else { sum / n as f64 }
 }
 
+/// f_n / <f_n> of each load-bearing contact (f_n above [`fabric::LOAD_BEARING_SHARE`] of the
+/// loaded contacts' mean), <f_n> over those: the normalised forces whose distribution is the
+/// classic picture of force chains. The cut keeps the near pairs an inferred network loads
+/// weakly from lowering <f_n>: on the 1852-grain biaxial pictures, CDM's share above 3 <f_n>
+/// is 2.45 % over every loaded contact and 1.19 % over the load-bearing ones, against the
+/// truth's 1.28 % (docs/STAGES.md).
+pub fn normalised_normal_forces(forces: &[ContactForce]) -> Vec<f64> {
+    let floor = fabric::LOAD_BEARING_SHARE * mean_normal_force(forces);
+    let kept: Vec<f64> = forces
+        .iter()
+        .map(|f| f.fn_)
+        .filter(|&f| f > 0.0 && f > floor)
+        .collect();
+    let mean = kept.iter().sum::<f64>() / kept.len().max(1) as f64;
+    kept.iter().map(|f| f / mean).collect()
+}
+
+/// The probability density of the values over `bins` equal bins of [0, max): (bin centre,
+/// density), the density integrating over the bins to the share of values below `max`.
+pub fn histogram_density(values: &[f64], bins: usize, max: f64) -> Vec<(f64, f64)> {
+    let width = max / bins.max(1) as f64;
+    let mut count = vec![0usize; bins];
+    for &v in values {
+        let b = (v / width).floor();
+        if v >= 0.0 && b < bins as f64 {
+            count[b as usize] += 1;
+        }
+    }
+    let n = values.len().max(1) as f64;
+    count
+        .iter()
+        .enumerate()
+        .map(|(b, &c)| ((b as f64 + 0.5) * width, c as f64 / (n * width)))
+        .collect()
+}
+
 /// The paper's distance from equilibrium per grain: |F_i| / <f_n>, with F_i the unbalanced
 /// force on grain i and <f_n> the mean normal force over the network.
 pub fn distance_from_equilibrium(
@@ -128,6 +165,23 @@ pub const UNBALANCED_MARK: f64 = 1e-3;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn force_density_integrates_to_the_share_below_its_range() {
+        let f = |x: f64| ContactForce { fn_: x, ft: 0.0 };
+        // mean of the load-bearing 2.0: ratios 0.25, 0.75, 1, 2 (the unloaded one and the one
+        // under 5 % of the loaded mean, 0.05 < 0.1, left out)
+        let r = normalised_normal_forces(&[f(0.5), f(1.5), f(2.0), f(4.0), f(0.0), f(0.05)]);
+        assert_eq!(r, vec![0.25, 0.75, 1.0, 2.0]);
+        let d = histogram_density(&r, 4, 2.0);
+        assert_eq!(d.len(), 4);
+        // bins of 0.5: 0.25 and 0.75 in the first two, 1.0 in the third, 2.0 beyond the range
+        assert_eq!(d[0], (0.25, 0.5));
+        assert_eq!(d[2], (1.25, 0.5));
+        let integral: f64 = d.iter().map(|(_, p)| p * 0.5).sum();
+        assert!((integral - 0.75).abs() < 1e-12);
+        assert!(normalised_normal_forces(&[f(0.0)]).is_empty());
+    }
     use crate::frame::WallSide;
 
     /// One disk squeezed between the left and right walls by force P.

@@ -15,7 +15,8 @@ use crate::mechanics::fabric::{
 };
 use crate::mechanics::network::{NetworkStats, network_stats};
 use crate::mechanics::{
-    UNBALANCED_MARK, contact_distance_from_equilibrium, distance_from_equilibrium, weber_stress,
+    UNBALANCED_MARK, contact_distance_from_equilibrium, distance_from_equilibrium,
+    histogram_density, normalised_normal_forces, weber_stress,
 };
 use crate::report::index::{PlotEntry, Summary};
 use crate::report::plots;
@@ -418,7 +419,75 @@ pub(super) fn write_plots(
         "Machine stresses against the Weber stresses of the inferred forces".into(),
     ));
     entries.push(equilibrium_plot(&plots_dir, geometry, forces)?);
+    entries.push(force_distribution_plot(&plots_dir, forces)?);
     Ok(entries)
+}
+
+/// Bins of the force distribution over [0, [`FORCE_RANGE`]) <f_n>.
+const FORCE_BINS: usize = 40;
+const FORCE_RANGE: f64 = 5.0;
+
+/// The distribution of f_n / <f_n> per method, pooled over the states (each state normalised
+/// by its own mean), log density, with exp(-f / <f_n>) as the guide the force-chain literature
+/// compares with.
+fn force_distribution_plot(plots_dir: &Path, forces: &Forces) -> Result<PlotEntry, PipelineError> {
+    let mut pooled: Vec<(&str, [u8; 3], Vec<f64>)> = Vec::new();
+    for k in 0..forces.cem.len() {
+        for (name, colour, f) in method_forces(forces, k) {
+            let ratios = normalised_normal_forces(f);
+            match pooled.iter_mut().find(|p| p.0 == name) {
+                Some(p) => p.2.extend(ratios),
+                None => pooled.push((name, colour, ratios)),
+            }
+        }
+    }
+    let densities: Vec<(Vec<f64>, Vec<f64>)> = pooled
+        .iter()
+        .map(|(_, _, r)| {
+            histogram_density(r, FORCE_BINS, FORCE_RANGE)
+                .into_iter()
+                .unzip()
+        })
+        .collect();
+    let guide_x: Vec<f64> = (0..=50).map(|k| FORCE_RANGE * k as f64 / 50.0).collect();
+    let guide_y: Vec<f64> = guide_x.iter().map(|v| (-v).exp()).collect();
+    let mut series: Vec<plots::Series> = pooled
+        .iter()
+        .zip(&densities)
+        .map(|((name, colour, r), (x, y))| plots::Series {
+            label: format!("{} ({} contact-states)", name.to_uppercase(), r.len()),
+            x,
+            y,
+            colour: *colour,
+            width: 2,
+            dashed: false,
+            markers: true,
+        })
+        .collect();
+    series.push(plots::Series {
+        label: "exp(-f_n / <f_n>)".into(),
+        x: &guide_x,
+        y: &guide_y,
+        colour: plots::MACHINE,
+        width: 1,
+        dashed: true,
+        markers: false,
+    });
+    let chart = plots::LineChart {
+        title: "Distribution of the normal forces (all states)",
+        x_label: "f_n / <f_n>",
+        y_label: "probability density",
+        series,
+        y_range: None,
+        log_x: false,
+        log_y: true,
+        legend: SeriesLabelPosition::UpperRight,
+    };
+    plots::line_chart(&plots_dir.join("force_distribution.png"), &chart).map_err(report_err)?;
+    Ok(entry(
+        "force_distribution.png".into(),
+        "Distribution of f_n / <f_n> over the loaded contacts, all states pooled".into(),
+    ))
 }
 
 /// Each method's anisotropies at the last state `fabric.csv` has them for, in the summary.

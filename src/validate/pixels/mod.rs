@@ -15,13 +15,15 @@
 //! The pipeline's settings are `pixels_campaign.toml` beside the scene TOMLs; the section
 //! points each experiment at its scene and takes the pixel size from the scene's camera.
 //!
-//! Beyond the paper too: the fabric and force anisotropies of `fabric.csv` against the truth's.
+//! Beyond the paper too: the fabric and force anisotropies of `fabric.csv` against the truth's,
+//! and the distribution of the normal forces.
 //!
 //! Files: `scoring` (grains and spreads against the truth), `thresholds` (CDM on the detected
 //! geometry, the reference row and the gap-threshold study), `page` (text and tables),
-//! `figures`, `anisotropy`; this one runs the tests and assembles the section.
+//! `figures`, `anisotropy`, `distribution`; this one runs the tests and assembles the section.
 
 mod anisotropy;
+mod distribution;
 mod figures;
 mod page;
 mod scoring;
@@ -36,6 +38,7 @@ use crate::pipeline::run::run_experiment;
 use crate::score::ScoreSummary;
 use crate::synth::config::SynthConfig;
 use anisotropy::anisotropy;
+use distribution::distribution;
 use figures::{figures, spread};
 use page::{contact_table, force_table, grain_table, intro, oedometric, reference_row};
 use scoring::{GrainScore, SpreadError, score_grains, spread_errors};
@@ -188,6 +191,7 @@ pub fn section(ctx: &Context) -> anyhow::Result<Section> {
     figures(ctx, &mut md, &runs)?;
     oedometric(&mut md, &mut checks, &runs[1].1, ctx.quick);
     anisotropy(ctx, &mut md, &mut checks, &runs)?;
+    distribution(ctx, &mut md, &mut checks, &runs[0].0)?;
     spread(ctx, &mut md, &mut checks, &runs)?;
     Ok(Section {
         title: "4. End to end from pixels".into(),

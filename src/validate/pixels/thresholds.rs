@@ -21,6 +21,13 @@ pub(super) fn md_geometry(campaign: &Campaign, biaxial: &Run) -> anyhow::Result<
     cdm_variant(campaign, biaxial, "md_geometry", truth, |_| {})
 }
 
+/// Where [`md_geometry`] puts its results: beside the biaxial test's.
+pub(super) fn md_geometry_results(biaxial: &Run) -> PathBuf {
+    biaxial
+        .results
+        .with_file_name(format!("{}_md_geometry", biaxial.experiment.name))
+}
+
 /// Contact gap thresholds of the threshold study, fractions of the mean radius.
 const THRESHOLDS: [f64; 5] = [0.0025, 0.005, 0.01, 0.02, 0.04];
 

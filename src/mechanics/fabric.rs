@@ -16,7 +16,7 @@
 //! (the product of E and f_n puts A_c . A_n / 2 into the mean force), not by the first-order
 //! shortcut a_n = a_(c+n) - a_c.
 
-use crate::frame::Vec2;
+use crate::frame::{Body, Contact, ContactForce, Vec2};
 
 /// The share of the mean normal force below which an inferred contact is not counted in the
 /// anisotropies of a method's forces ([`load_bearing`]). A detected network holds near pairs
@@ -100,6 +100,21 @@ fn dot(a: Vec2, b: Vec2) -> f64 {
 /// cos 2 theta and sin 2 theta of a unit normal.
 fn doubled(n: Vec2) -> Vec2 {
     [n[0] * n[0] - n[1] * n[1], 2.0 * n[0] * n[1]]
+}
+
+/// The grain-grain contacts of a network with their forces, as the anisotropies see them
+/// (wall contacts left out).
+pub fn grain_grain(contacts: &[Contact], forces: &[ContactForce]) -> Vec<Oriented> {
+    contacts
+        .iter()
+        .zip(forces)
+        .filter(|(c, _)| matches!(c.j, Body::Grain(_)))
+        .map(|(c, f)| Oriented {
+            normal: c.normal,
+            fn_: f.fn_,
+            ft: f.ft,
+        })
+        .collect()
 }
 
 /// The contacts carrying more than [`LOAD_BEARING_SHARE`] of the mean normal force of those

@@ -31,7 +31,7 @@ use crate::config::Experiment;
 use crate::forces::cdm::overlaps::redraw;
 use crate::forces::cdm::{self, CdmOptions, CdmProblem, SweepOrder};
 use crate::frame::{Body, Contact, ContactForce};
-use crate::mechanics::fabric::{Anisotropies, Harmonic, Oriented, anisotropies, load_bearing};
+use crate::mechanics::fabric::{Anisotropies, Harmonic, anisotropies, grain_grain, load_bearing};
 use rayon::prelude::*;
 use std::collections::HashMap;
 
@@ -90,17 +90,7 @@ pub fn force_spread(
 
 /// A member's anisotropies over its own load-bearing grain-grain contacts.
 fn member_anisotropies(contacts: &[Contact], forces: &[ContactForce]) -> Option<Anisotropies> {
-    let grain_grain: Vec<Oriented> = contacts
-        .iter()
-        .zip(forces)
-        .filter(|(c, _)| matches!(c.j, Body::Grain(_)))
-        .map(|(c, f)| Oriented {
-            normal: c.normal,
-            fn_: f.fn_,
-            ft: f.ft,
-        })
-        .collect();
-    anisotropies(&load_bearing(&grain_grain))
+    anisotropies(&load_bearing(&grain_grain(contacts, forces)))
 }
 
 /// RMS distance of the members' a_c, a_n, a_t (doubled-angle vectors) from their mean; None

@@ -10,9 +10,7 @@ use crate::frame::{Body, Contact, ContactForce, Grain};
 use crate::io::IoError;
 use crate::io::experiment::ExperimentFolder;
 use crate::io::tables::{ContactRow, FabricRow, GrainRow, MachineRow, write_csv};
-use crate::mechanics::fabric::{
-    Oriented, anisotropies, direction_bins, load_bearing, stress_q_over_p,
-};
+use crate::mechanics::fabric::{self, anisotropies, direction_bins, load_bearing, stress_q_over_p};
 use crate::mechanics::network::{NetworkStats, network_stats};
 use crate::mechanics::{
     UNBALANCED_MARK, contact_distance_from_equilibrium, distance_from_equilibrium,
@@ -88,20 +86,6 @@ pub(super) fn fabric_rows(
     rows
 }
 
-/// A state's grain-grain contacts with `forces`, as the anisotropies see them.
-fn grain_grain(g: &StateGeometry, forces: &[ContactForce]) -> Vec<Oriented> {
-    g.contacts
-        .iter()
-        .zip(forces)
-        .filter(|(c, _)| matches!(c.j, Body::Grain(_)))
-        .map(|(c, f)| Oriented {
-            normal: c.normal,
-            fn_: f.fn_,
-            ft: f.ft,
-        })
-        .collect()
-}
-
 /// One row of `fabric.csv`: the anisotropies of the state's grain-grain contacts under
 /// `forces`, the force columns only where a Weber stress is given (a method's forces, whose
 /// contacts count where they are load-bearing, `fabric::load_bearing`).
@@ -113,9 +97,9 @@ fn fabric_row(
     weber: Option<[[f64; 2]; 2]>,
 ) -> Option<FabricRow> {
     let loaded = if weber.is_some() {
-        load_bearing(&grain_grain(g, forces))
+        load_bearing(&fabric::grain_grain(&g.contacts, forces))
     } else {
-        grain_grain(g, forces)
+        fabric::grain_grain(&g.contacts, forces)
     };
     let a = anisotropies(&loaded)?;
     let of_forces = |v: f64| weber.is_some().then_some(v);
@@ -641,7 +625,7 @@ fn rose(
     colour: [u8; 3],
     forces: &[ContactForce],
 ) -> Result<Option<PlotEntry>, PipelineError> {
-    let loaded = load_bearing(&grain_grain(g, forces));
+    let loaded = load_bearing(&fabric::grain_grain(&g.contacts, forces));
     let Some(a) = anisotropies(&loaded) else {
         return Ok(None);
     };

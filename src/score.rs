@@ -19,7 +19,7 @@ use crate::contacts::NeighbourGrid;
 use crate::frame::{Body, Contact, ContactForce, Vec2};
 use crate::io::IoError;
 use crate::io::tables::{ContactRow, GrainRow, TruthContactRow, read_csv, write_csv};
-use crate::mechanics::fabric::{Harmonic, Oriented, anisotropies, load_bearing};
+use crate::mechanics::fabric::{Oriented, anisotropies, load_bearing};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
@@ -156,8 +156,9 @@ pub struct StateScore {
     /// ||S - S_true||_F / ||S_true||_F of the Weber stress sums.
     pub stress_error: Option<f64>,
     /// |A - A_true| of the fabric, normal-force and tangential-force anisotropies
-    /// (`mechanics::fabric`) of the grain-grain contacts carrying f_n > 0, as doubled-angle
-    /// vectors: the amplitude's error where the directions agree, more where they do not.
+    /// (`mechanics::fabric`): the result's load-bearing grain-grain contacts (as `fabric.csv`
+    /// counts them) against every true grain-grain contact, as doubled-angle vectors
+    /// ([`crate::mechanics::fabric::Harmonic::distance`]).
     pub a_c_error: Option<f64>,
     pub a_n_error: Option<f64>,
     pub a_t_error: Option<f64>,
@@ -247,14 +248,10 @@ fn anisotropy_errors(result: &[ScoredContact], truth: &[ScoredContact]) -> [Opti
     ) else {
         return [None; 3];
     };
-    let gap = |x: Harmonic, y: Harmonic| {
-        let (u, v) = (x.vector(), y.vector());
-        Some((u[0] - v[0]).hypot(u[1] - v[1]))
-    };
     [
-        gap(a.fabric, b.fabric),
-        gap(a.normal, b.normal),
-        gap(a.tangential, b.tangential),
+        Some(a.fabric.distance(b.fabric)),
+        Some(a.normal.distance(b.normal)),
+        Some(a.tangential.distance(b.tangential)),
     ]
 }
 

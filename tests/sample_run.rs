@@ -110,7 +110,7 @@ fn sample_run_writes_every_table_and_plot() {
 /// loaded vertically: CDM's a_n grows with the strain (0.113 -> 0.266 when this was written),
 /// points up (90 degrees at the last state), and stays within 0.06 of the truth's (0.007-0.033;
 /// CEM from the increments 0.093-0.110), and the anisotropies give the Weber stress's q / p to
-/// within 0.03 (0.003-0.016; equal branch lengths assumed).
+/// within 0.02 (0.003-0.016; equal branch lengths assumed).
 fn fabric_follows_the_loading(dir: &Path) {
     let mut rdr = csv::Reader::from_path(dir.join("fabric.csv")).unwrap();
     let h = rdr.headers().unwrap().clone();
@@ -126,7 +126,7 @@ fn fabric_follows_the_loading(dir: &Path) {
     assert!(last > first + 0.1, "CDM a_n {first} -> {last}");
     assert!((num(cdm[5], a_n_deg) - 90.0).abs() < 10.0);
     for r in &cdm {
-        assert!((num(r, weber) - num(r, fabric)).abs() < 0.03, "{r:?}");
+        assert!((num(r, weber) - num(r, fabric)).abs() < 0.02, "{r:?}");
     }
     let errors = cdm_score(&dir.join("score.csv"), "a_n_error");
     assert!(

@@ -79,7 +79,8 @@ impl DetectionRow {
 
 /// A row of `fabric.csv` written by `run`: the fabric and force anisotropies of one state's
 /// grain-grain contacts (`mechanics::fabric`), for the detected network (`network`: every
-/// contact, fabric only) or for the contacts a method loads (`cem`, `cdm`: f_n > 0).
+/// contact, fabric only) or for the contacts a method loads above 5 % of its mean f_n (`cem`,
+/// `cdm`: `mechanics::fabric::load_bearing`).
 /// Directions in degrees counter-clockwise from x, in [0, 180).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FabricRow {

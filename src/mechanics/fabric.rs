@@ -24,8 +24,8 @@ use crate::frame::{Body, Contact, ContactForce, Vec2};
 /// count fully in a_c and pull it toward isotropy. Measured on the 1852-grain biaxial pictures
 /// (report section 4; 18 % spurious contacts): a_c over every loaded contact 0.029-0.096
 /// against the truth's 0.035-0.119, the largest error 0.054; over those above 5 % of <f_n>
-/// within 0.020 of it (median state 0.008), while the truth's own a_c moves by at most 0.01
-/// when its contacts under 5 % are left out. 2 % and 10 % give 0.025 (docs/STAGES.md).
+/// within 0.020 of it (median state 0.008), while the truth's own a_c moves by at most 0.014
+/// (median 0.008) when its contacts under 5 % are left out. 2 % and 10 % give 0.025 (docs/STAGES.md).
 pub const LOAD_BEARING_SHARE: f64 = 0.05;
 
 /// One harmonic: its amplitude and its major direction.
@@ -50,6 +50,14 @@ impl Harmonic {
     pub fn vector(&self) -> Vec2 {
         let (s, c) = (2.0 * self.angle).sin_cos();
         [self.amplitude * c, self.amplitude * s]
+    }
+
+    /// The distance to another harmonic as doubled-angle vectors: the amplitudes' difference
+    /// where the directions agree, more where they do not (a direction counts modulo pi, and
+    /// not at all where the amplitude is nought).
+    pub fn distance(&self, other: Harmonic) -> f64 {
+        let (u, v) = (self.vector(), other.vector());
+        (u[0] - v[0]).hypot(u[1] - v[1])
     }
 
     /// The major direction in degrees, in [0, 180).
@@ -248,16 +256,12 @@ mod tests {
             .collect()
     }
 
-    /// The distance between two harmonics, as doubled-angle vectors (so a direction is
-    /// compared modulo pi, and not at all where the amplitude is nought).
+    /// The distance of a harmonic from the one of amplitude `a` at `angle`.
     fn gap(h: Harmonic, a: f64, angle: f64) -> f64 {
-        let v = h.vector();
-        let w = Harmonic {
+        h.distance(Harmonic {
             amplitude: a,
             angle,
-        }
-        .vector();
-        (v[0] - w[0]).hypot(v[1] - w[1])
+        })
     }
 
     proptest! {

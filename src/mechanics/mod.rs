@@ -165,6 +165,7 @@ pub const UNBALANCED_MARK: f64 = 1e-3;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::frame::WallSide;
 
     #[test]
     fn force_density_integrates_to_the_share_below_its_range() {
@@ -182,7 +183,6 @@ mod tests {
         assert!((integral - 0.75).abs() < 1e-12);
         assert!(normalised_normal_forces(&[f(0.0)]).is_empty());
     }
-    use crate::frame::WallSide;
 
     /// One disk squeezed between the left and right walls by force P.
     fn squeezed_disk(p: f64) -> (Vec<Grain>, Vec<Contact>, Vec<ContactForce>, Walls) {

@@ -128,15 +128,13 @@ struct CdmInfo {
 }
 
 impl CdmInfo {
+    fn held_count(&self) -> usize {
+        self.held_grains.split_whitespace().count()
+    }
+
     /// The anisotropies' spread, where the members gave one.
     fn anisotropy_spread(&self) -> Option<[f64; 3]> {
         Some([self.a_c_spread?, self.a_n_spread?, self.a_t_spread?])
-    }
-}
-
-impl CdmInfo {
-    fn held_count(&self) -> usize {
-        self.held_grains.split_whitespace().count()
     }
 }
 

@@ -1,7 +1,8 @@
 //! The experiment's outputs: `contacts.csv` (with the per-contact marks of unbalanced forces),
-//! the rows of `states.csv`, `fabric.csv` (the anisotropies of each state's network and forces), the plots (force chains, stresses) and their entries in the
-//! summary that `index.md` is written from, and the scores against a synthetic experiment's
-//! truth when there is one.
+//! the rows of `states.csv`, `fabric.csv` (the anisotropies of each state's network and
+//! forces), the plots (force chains, stresses, anisotropies, force distribution, rose diagrams)
+//! and their entries in the summary that `index.md` is written from, and the scores against a
+//! synthetic experiment's truth when there is one.
 
 use super::kinematics::is_found;
 use super::{Forces, PipelineError, StateGeometry, stage_error};
@@ -14,7 +15,7 @@ use crate::mechanics::fabric::{self, anisotropies, direction_bins, load_bearing,
 use crate::mechanics::network::{NetworkStats, network_stats};
 use crate::mechanics::{
     UNBALANCED_MARK, contact_distance_from_equilibrium, distance_from_equilibrium,
-    histogram_density, normalised_normal_forces, weber_stress,
+    normalised_normal_forces, weber_stress,
 };
 use crate::report::index::{PlotEntry, Summary};
 use crate::report::plots;
@@ -52,8 +53,7 @@ pub(super) fn write_contacts(
 /// The rows of `fabric.csv`: per state, the fabric of the detected network's grain-grain
 /// contacts, then for each method that ran the anisotropies of the grain-grain contacts it
 /// loads above 5 % of the mean (`fabric::LOAD_BEARING_SHARE`), beside the q / p of its Weber
-/// stress. A set with no anisotropies (no loaded
-/// contact) has no row.
+/// stress. A set with no anisotropies (no loaded contact) has no row.
 pub(super) fn fabric_rows(
     e: &Experiment,
     geometry: &[StateGeometry],
@@ -86,9 +86,9 @@ pub(super) fn fabric_rows(
     rows
 }
 
-/// One row of `fabric.csv`: the anisotropies of the state's grain-grain contacts under
-/// `forces`, the force columns only where a Weber stress is given (a method's forces, whose
-/// contacts count where they are load-bearing, `fabric::load_bearing`).
+/// One row of `fabric.csv`: the anisotropies of the state's load-bearing grain-grain contacts
+/// under `forces` (`fabric::load_bearing`; unit forces keep every contact), the force columns
+/// only where a Weber stress is given (a method's forces).
 fn fabric_row(
     state: usize,
     method: &str,
@@ -96,12 +96,7 @@ fn fabric_row(
     forces: &[ContactForce],
     weber: Option<[[f64; 2]; 2]>,
 ) -> Option<FabricRow> {
-    let loaded = if weber.is_some() {
-        load_bearing(&fabric::grain_grain(&g.contacts, forces))
-    } else {
-        fabric::grain_grain(&g.contacts, forces)
-    };
-    let a = anisotropies(&loaded)?;
+    let a = anisotropies(&load_bearing(&fabric::grain_grain(&g.contacts, forces)))?;
     let of_forces = |v: f64| weber.is_some().then_some(v);
     Some(FabricRow {
         state,
@@ -407,17 +402,13 @@ pub(super) fn write_plots(
     Ok(entries)
 }
 
-/// Bins of the force distribution over [0, [`FORCE_RANGE`]) <f_n>.
-const FORCE_BINS: usize = 40;
-const FORCE_RANGE: f64 = 5.0;
-
-/// The distribution of f_n / <f_n> per method, pooled over the states (each state normalised
-/// by its own mean), log density, with exp(-f / <f_n>) as the guide the force-chain literature
-/// compares with.
+/// The distribution of f_n / <f_n> per method over its load-bearing contacts, pooled over the
+/// states (each state normalised by its own mean).
 fn force_distribution_plot(plots_dir: &Path, forces: &Forces) -> Result<PlotEntry, PipelineError> {
-    let mut pooled: Vec<(&str, [u8; 3], Vec<f64>)> = Vec::new();
+    let mut pooled: Vec<(String, [u8; 3], Vec<f64>)> = Vec::new();
     for k in 0..forces.cem.len() {
         for (name, colour, f) in method_forces(forces, k) {
+            let name = name.to_uppercase();
             let ratios = normalised_normal_forces(f);
             match pooled.iter_mut().find(|p| p.0 == name) {
                 Some(p) => p.2.extend(ratios),
@@ -425,52 +416,23 @@ fn force_distribution_plot(plots_dir: &Path, forces: &Forces) -> Result<PlotEntr
             }
         }
     }
-    let densities: Vec<(Vec<f64>, Vec<f64>)> = pooled
+    let sources: Vec<plots::MethodValues> = pooled
         .iter()
-        .map(|(_, _, r)| {
-            histogram_density(r, FORCE_BINS, FORCE_RANGE)
-                .into_iter()
-                .unzip()
-        })
-        .collect();
-    let guide_x: Vec<f64> = (0..=50).map(|k| FORCE_RANGE * k as f64 / 50.0).collect();
-    let guide_y: Vec<f64> = guide_x.iter().map(|v| (-v).exp()).collect();
-    let mut series: Vec<plots::Series> = pooled
-        .iter()
-        .zip(&densities)
-        .map(|((name, colour, r), (x, y))| plots::Series {
-            label: format!("{} ({} contact-states)", name.to_uppercase(), r.len()),
-            x,
-            y,
+        .map(|(method, colour, values)| plots::MethodValues {
+            method,
             colour: *colour,
-            width: 2,
-            dashed: false,
-            markers: true,
+            values,
         })
         .collect();
-    series.push(plots::Series {
-        label: "exp(-f_n / <f_n>)".into(),
-        x: &guide_x,
-        y: &guide_y,
-        colour: plots::MACHINE,
-        width: 1,
-        dashed: true,
-        markers: false,
-    });
-    let chart = plots::LineChart {
-        title: "Distribution of the normal forces (all states)",
-        x_label: "f_n / <f_n>",
-        y_label: "probability density",
-        series,
-        y_range: None,
-        log_x: false,
-        log_y: true,
-        legend: SeriesLabelPosition::UpperRight,
-    };
-    plots::line_chart(&plots_dir.join("force_distribution.png"), &chart).map_err(report_err)?;
+    plots::force_distribution(
+        &plots_dir.join("force_distribution.png"),
+        "Distribution of the normal forces (all states)",
+        &sources,
+    )
+    .map_err(report_err)?;
     Ok(entry(
         "force_distribution.png".into(),
-        "Distribution of f_n / <f_n> over the loaded contacts, all states pooled".into(),
+        "Distribution of f_n / <f_n> over the load-bearing contacts, all states pooled".into(),
     ))
 }
 
@@ -611,9 +573,6 @@ fn chain_maps(
     Ok(entries)
 }
 
-/// Direction bins of a rose diagram (10 degrees each).
-const ROSE_BINS: usize = 18;
-
 /// The rose diagram of a method's load-bearing grain-grain contacts at state `k` (the set of
 /// its `fabric.csv` row); none where they have no anisotropies.
 fn rose(
@@ -640,7 +599,7 @@ fn rose(
     let file = format!("rose_{method}_state{k:04}.png");
     let rose = plots::Rose {
         title: &title,
-        bins: &direction_bins(&loaded, ROSE_BINS),
+        bins: &direction_bins(&loaded, plots::ROSE_BINS),
         fabric: a.fabric,
         normal: a.normal,
         colour,

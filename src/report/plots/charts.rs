@@ -1,8 +1,9 @@
 //! Charts: curves against strain or value (line charts, stress evolution of machine and Weber
 //! stresses, Fig. 10; CDF of the distance from equilibrium, Fig. 11; Pearson r of fn and ft,
-//! Figs. 2-5). A non-finite point is a gap in its curve.
+//! Figs. 2-5; the distribution of the normal forces, beyond the paper). A non-finite point is a gap in its curve.
 
 use super::{CHART_SIZE, MACHINE, rgb};
+use crate::mechanics::histogram_density;
 use crate::report::{FAMILY, ReportError, render_png};
 use plotters::chart::SeriesLabelPosition;
 use plotters::prelude::*;
@@ -288,6 +289,66 @@ pub fn equilibrium_cdf(path: &Path, methods: &[MethodValues]) -> Result<(), Repo
             log_x: true,
             log_y: false,
             legend: SeriesLabelPosition::UpperLeft,
+        },
+    )
+}
+
+/// Bins of the force distribution over [0, [`FORCE_RANGE`]) <f_n>.
+const FORCE_BINS: usize = 40;
+const FORCE_RANGE: f64 = 5.0;
+
+/// The distribution of f_n / <f_n> of each source (its values are the normalised forces, e.g.
+/// [`crate::mechanics::normalised_normal_forces`] pooled over states): the probability density
+/// over 40 bins of [0, 5) on a log axis, beside `exp(-f_n / <f_n>)`,
+/// the guide the force-chain literature compares with. An empty bin is a gap.
+pub fn force_distribution(
+    path: &Path,
+    title: &str,
+    sources: &[MethodValues],
+) -> Result<(), ReportError> {
+    let densities: Vec<(Vec<f64>, Vec<f64>)> = sources
+        .iter()
+        .map(|s| {
+            histogram_density(s.values, FORCE_BINS, FORCE_RANGE)
+                .into_iter()
+                .unzip()
+        })
+        .collect();
+    let guide_x: Vec<f64> = (0..=50).map(|k| FORCE_RANGE * k as f64 / 50.0).collect();
+    let guide_y: Vec<f64> = guide_x.iter().map(|v| (-v).exp()).collect();
+    let mut series: Vec<Series> = sources
+        .iter()
+        .zip(&densities)
+        .map(|(s, (x, y))| Series {
+            label: format!("{} ({} contact-states)", s.method, s.values.len()),
+            x,
+            y,
+            colour: s.colour,
+            width: 2,
+            dashed: false,
+            markers: true,
+        })
+        .collect();
+    series.push(Series {
+        label: "exp(-f_n / <f_n>)".into(),
+        x: &guide_x,
+        y: &guide_y,
+        colour: MACHINE,
+        width: 1,
+        dashed: true,
+        markers: false,
+    });
+    line_chart(
+        path,
+        &LineChart {
+            title,
+            x_label: "f_n / <f_n>",
+            y_label: "probability density",
+            series,
+            y_range: None,
+            log_x: false,
+            log_y: true,
+            legend: SeriesLabelPosition::UpperRight,
         },
     )
 }

@@ -16,14 +16,14 @@ mod rose;
 
 pub use charts::{
     LineChart, MethodPearson, MethodStress, MethodValues, Series, empirical_cdf, equilibrium_cdf,
-    line_chart, pearson_evolution, stress_evolution,
+    force_distribution, line_chart, pearson_evolution, stress_evolution,
 };
 pub use maps::{
     Backdrop, ChainMap, Field, FieldGrain, MARKED, Segment, branch_segments, displacement_field,
     force_chain_map,
 };
 use plotters::prelude::RGBColor;
-pub use rose::{Rose, rose_diagram};
+pub use rose::{ROSE_BINS, Rose, rose_diagram};
 
 /// Colours of the sources, shared by all plots so a method looks the same everywhere.
 pub const MACHINE: [u8; 3] = [0, 0, 0];

@@ -21,6 +21,9 @@ pub struct Rose<'a> {
     pub colour: [u8; 3],
 }
 
+/// Direction bins of a rose diagram over [0, pi) (10 degrees each).
+pub const ROSE_BINS: usize = 18;
+
 /// Size of a rose diagram: two square panels side by side (px).
 const SIZE: (u32, u32) = (1300, 700);
 

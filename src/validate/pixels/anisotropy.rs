@@ -4,7 +4,7 @@
 
 use super::{Measured, Run};
 use crate::io::tables::{ContactRow, FabricRow, TruthContactRow, read_csv};
-use crate::mechanics::fabric::{Anisotropies, Harmonic, Oriented, anisotropies, direction_bins};
+use crate::mechanics::fabric::{Anisotropies, Oriented, anisotropies, direction_bins};
 use crate::report::plots::{self, LineChart, Series};
 use crate::validate::{Check, Context, Limit};
 use plotters::chart::SeriesLabelPosition;
@@ -78,17 +78,13 @@ impl Evolution {
 
     /// The largest error of CDM's a_c and a_n over every contact it loads, against the truth.
     fn every_loaded_errors(&self) -> (f64, f64) {
-        let gap = |a: Harmonic, b: Harmonic| {
-            let (u, v) = (a.vector(), b.vector());
-            (u[0] - v[0]).hypot(u[1] - v[1])
-        };
         self.every_loaded
             .iter()
             .filter_map(|(k, a)| Some((a, self.truth.get(k)?)))
             .fold((f64::NAN, f64::NAN), |(c, n), (a, t)| {
                 (
-                    c.max(gap(a.fabric, t.fabric)),
-                    n.max(gap(a.normal, t.normal)),
+                    c.max(a.fabric.distance(t.fabric)),
+                    n.max(a.normal.distance(t.normal)),
                 )
             })
     }
@@ -114,45 +110,42 @@ impl Evolution {
     }
 }
 
+/// The median of the finite values (the upper one of an even count); None if there are none.
+fn median(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let mut v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied()
+}
+
 /// Median over the states of CDM's actual error over its spread (`fabric.csv`), for a_c, a_n,
 /// a_t; None where the run had no spread.
 fn error_over_spread(m: &Measured, ev: &Evolution) -> Option<[f64; 3]> {
-    let median = |f: fn(&crate::score::StateScore) -> Option<f64>,
-                  s: fn(&FabricRow) -> Option<f64>| {
-        let mut r: Vec<f64> = m
-            .score
-            .rows
-            .iter()
-            .filter(|r| r.method == "cdm")
-            .filter_map(|r| Some(f(r)? / s(ev.row(r.state, "cdm")?)?))
-            .filter(|x| x.is_finite())
-            .collect();
-        r.sort_by(f64::total_cmp);
-        r.get(r.len() / 2).copied()
+    let ratio = |f: fn(&crate::score::StateScore) -> Option<f64>,
+                 s: fn(&FabricRow) -> Option<f64>| {
+        median(
+            m.score
+                .rows
+                .iter()
+                .filter(|r| r.method == "cdm")
+                .filter_map(|r| Some(f(r)? / s(ev.row(r.state, "cdm")?)?)),
+        )
     };
     Some([
-        median(|r| r.a_c_error, |f| f.a_c_spread)?,
-        median(|r| r.a_n_error, |f| f.a_n_spread)?,
-        median(|r| r.a_t_error, |f| f.a_t_spread)?,
+        ratio(|r| r.a_c_error, |f| f.a_c_spread)?,
+        ratio(|r| r.a_n_error, |f| f.a_n_spread)?,
+        ratio(|r| r.a_t_error, |f| f.a_t_spread)?,
     ])
 }
 
 /// Median over the states of CDM's spreads of a_c, a_n, a_t.
 fn median_spread(ev: &Evolution) -> [f64; 3] {
-    let median = |s: fn(&FabricRow) -> Option<f64>| {
-        let mut v: Vec<f64> = ev
-            .fabric
-            .iter()
-            .filter(|r| r.method == "cdm")
-            .filter_map(s)
-            .collect();
-        v.sort_by(f64::total_cmp);
-        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    let of = |s: fn(&FabricRow) -> Option<f64>| {
+        median(ev.fabric.iter().filter(|r| r.method == "cdm").filter_map(s)).unwrap_or(f64::NAN)
     };
     [
-        median(|r| r.a_c_spread),
-        median(|r| r.a_n_spread),
-        median(|r| r.a_t_spread),
+        of(|r| r.a_c_spread),
+        of(|r| r.a_n_spread),
+        of(|r| r.a_t_spread),
     ]
 }
 
@@ -278,7 +271,7 @@ fn roses(ctx: &Context, md: &mut String, run: &Run, ev: &Evolution) -> anyhow::R
         &path,
         &plots::Rose {
             title: &title,
-            bins: &direction_bins(contacts, 18),
+            bins: &direction_bins(contacts, plots::ROSE_BINS),
             fabric: a.fabric,
             normal: a.normal,
             colour: plots::TRUTH,

@@ -6,10 +6,9 @@ use super::Run;
 use super::thresholds::md_geometry_results;
 use crate::frame::ContactForce;
 use crate::io::tables::{ContactRow, TruthContactRow, read_csv};
-use crate::mechanics::{histogram_density, normalised_normal_forces};
-use crate::report::plots::{self, LineChart, Series};
+use crate::mechanics::normalised_normal_forces;
+use crate::report::plots;
 use crate::validate::{Check, Context, Limit};
-use plotters::chart::SeriesLabelPosition;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
@@ -108,7 +107,7 @@ pub(super) fn distribution(
     figure(ctx, md, test, &truth, &cdm)
 }
 
-/// The two densities on a log axis, with `exp(-f / <f>)` as the guide.
+/// The two distributions on the pipeline's chart.
 fn figure(
     ctx: &Context,
     md: &mut String,
@@ -116,58 +115,28 @@ fn figure(
     truth: &[f64],
     cdm: &[f64],
 ) -> anyhow::Result<()> {
-    let density =
-        |v: &[f64]| -> (Vec<f64>, Vec<f64>) { histogram_density(v, 40, 5.0).into_iter().unzip() };
-    let ((xt, yt), (xc, yc)) = (density(truth), density(cdm));
-    let xe: Vec<f64> = (0..=50).map(|k| 0.1 * k as f64).collect();
-    let ye: Vec<f64> = xe.iter().map(|x| (-x).exp()).collect();
-    let series = vec![
-        Series {
-            label: format!("truth ({} contact-states)", truth.len()),
-            x: &xt,
-            y: &yt,
-            colour: plots::TRUTH,
-            width: 2,
-            dashed: false,
-            markers: true,
-        },
-        Series {
-            label: format!("CDM from pixels ({})", cdm.len()),
-            x: &xc,
-            y: &yc,
-            colour: plots::CDM,
-            width: 2,
-            dashed: false,
-            markers: true,
-        },
-        Series {
-            label: "exp(-f_n / <f_n>)".into(),
-            x: &xe,
-            y: &ye,
-            colour: plots::MACHINE,
-            width: 1,
-            dashed: true,
-            markers: false,
-        },
-    ];
     let (path, figure) = ctx.figure(
         &format!("pixels_{test}_force_distribution.png"),
         &format!(
             "{test} test: distribution of f_n / <f_n>, truth against CDM from pixels, all states"
         ),
     )?;
-    plots::line_chart(
-        &path,
-        &LineChart {
-            title: "Normal forces: truth against CDM from pixels",
-            x_label: "f_n / <f_n>",
-            y_label: "probability density",
-            series,
-            y_range: None,
-            log_x: false,
-            log_y: true,
-            legend: SeriesLabelPosition::UpperRight,
+    let sources = [
+        plots::MethodValues {
+            method: "truth",
+            colour: plots::TRUTH,
+            values: truth,
         },
+        plots::MethodValues {
+            method: "CDM from pixels",
+            colour: plots::CDM,
+            values: cdm,
+        },
+    ];
+    plots::force_distribution(
+        &path,
+        "Normal forces: truth against CDM from pixels",
+        &sources,
     )?;
     md.push_str(&figure);
     md.push('\n');

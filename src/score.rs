@@ -223,21 +223,25 @@ fn stress_sum(contacts: &[ScoredContact], centres: &BTreeMap<usize, (Vec2, f64)>
 }
 
 /// A side's grain-grain contacts.
-fn grain_grain(contacts: &[ScoredContact]) -> Vec<Oriented> {
-    contacts
+fn grain_grain(side: &Side) -> Vec<Oriented> {
+    side.contacts
         .iter()
-        .filter(|c| matches!(c.j, Body::Grain(_)))
-        .map(|c| Oriented {
-            normal: c.normal,
-            fn_: c.fn_,
-            ft: c.ft,
+        .filter_map(|c| {
+            let Body::Grain(j) = c.j else { return None };
+            let (xi, xj) = (side.grains[&c.i].0, side.grains[&j].0);
+            Some(Oriented {
+                normal: c.normal,
+                fn_: c.fn_,
+                ft: c.ft,
+                branch: (xj[0] - xi[0]).hypot(xj[1] - xi[1]),
+            })
         })
         .collect()
 }
 
 /// |A - A_true| of each anisotropy (fabric, normal, tangential): the result's as `fabric.csv`
 /// gives them (its load-bearing grain-grain contacts) against every true grain-grain contact's.
-fn anisotropy_errors(result: &[ScoredContact], truth: &[ScoredContact]) -> [Option<f64>; 3] {
+fn anisotropy_errors(result: &Side, truth: &Side) -> [Option<f64>; 3] {
     let truth: Vec<Oriented> = grain_grain(truth)
         .into_iter()
         .filter(|c| c.fn_ > 0.0)
@@ -322,7 +326,7 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
         s[2] - s_true[2],
         s[3] - s_true[3],
     ]);
-    let [a_c_error, a_n_error, a_t_error] = anisotropy_errors(result.contacts, truth.contacts);
+    let [a_c_error, a_n_error, a_t_error] = anisotropy_errors(result, truth);
     StateScore {
         state,
         method: method.to_string(),

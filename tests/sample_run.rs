@@ -89,6 +89,7 @@ fn sample_run_writes_every_table_and_plot() {
         "anisotropy.png",
         "rose_cdm_state0005.png",
         "force_distribution.png",
+        "force_networks.png",
     ] {
         let p = dir.join("plots").join(plot);
         assert!(p.is_file(), "{plot} missing");
@@ -104,6 +105,35 @@ fn sample_run_writes_every_table_and_plot() {
     let r = cdm_score(&dir.join("score.csv"), "r_fn");
     assert!(r.len() == 6 && mean(&r) >= 0.93, "CDM r_fn {r:?}");
     fabric_follows_the_loading(&dir);
+    force_networks_are_bimodal(&dir);
+}
+
+/// `fabric.csv`'s strong and weak networks of CDM (Radjai et al. 1998): at every state the
+/// strong network is 35-50 % of the contacts (0.42-0.47 when this was written) and carries
+/// 65-85 % of p (0.73-0.80), the weak network adds next to nothing to q / p (-0.06 to -0.03)
+/// and its contacts lean across the strong one's (a_c weak along the strong -0.32 to -0.16);
+/// at the last state the strong network's contacts point up (91 degrees).
+fn force_networks_are_bimodal(dir: &Path) {
+    let mut rdr = csv::Reader::from_path(dir.join("fabric.csv")).unwrap();
+    let h = rdr.headers().unwrap().clone();
+    let col = |name: &str| h.iter().position(|x| x == name).unwrap();
+    let cdm: Vec<csv::StringRecord> = rdr
+        .records()
+        .map(|r| r.unwrap())
+        .filter(|r| &r[col("method")] == "cdm")
+        .collect();
+    assert_eq!(cdm.len(), 6);
+    let num = |r: &csv::StringRecord, name: &str| r[col(name)].parse::<f64>().unwrap();
+    for r in &cdm {
+        let share = num(r, "strong_contacts");
+        assert!((0.35..0.5).contains(&share), "strong share {share}: {r:?}");
+        let p = num(r, "strong_p_share");
+        assert!((0.65..0.85).contains(&p), "strong share of p {p}: {r:?}");
+        assert!(num(r, "weak_q_over_p").abs() < 0.1, "{r:?}");
+        let turn = 2.0 * (num(r, "a_c_weak_deg") - num(r, "a_c_strong_deg")).to_radians();
+        assert!(num(r, "a_c_weak") * turn.cos() < 0.0, "{r:?}");
+    }
+    assert!((num(&cdm[5], "a_c_strong_deg") - 90.0).abs() < 20.0);
 }
 
 /// `fabric.csv`: a network row and a row per method for each of the 6 states. The sample is

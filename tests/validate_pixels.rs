@@ -65,6 +65,22 @@ fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
         "biaxial: error of the highest-spread quarter over the lowest's",
     );
     assert!(ranks > 1.3, "spread quarter ratio {ranks}");
+    // The strong and weak force networks from pixels against the truth's (measured 0.030 /
+    // 0.035 for the strong share of p and 0.025 / 0.029 for the weak q / p on these scenes).
+    for test in ["biaxial", "oedometric"] {
+        for (what, limit) in [
+            ("strong network's share of p", 0.05),
+            ("weak network's q / p", 0.05),
+        ] {
+            let d = measured(
+                &s,
+                &format!(
+                    "{test}: CDM {what} from pixels, largest difference from the truth's over the states"
+                ),
+            );
+            assert!(d < limit, "{test}: {what} off by {d}");
+        }
+    }
     // only this section ran, so the page is the partial one beside the doc
     assert_eq!(summary.doc, dir.path().join("VALIDATION.partial.md"));
     let page = std::fs::read_to_string(&summary.doc).unwrap();
@@ -74,6 +90,7 @@ fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
         "pixels_oedometric_equilibrium_cdf.png",
         "pixels_oedometric_chains_cdm.png",
         "pixels_spread_error.png",
+        "pixels_biaxial_force_networks.png",
     ] {
         assert!(
             page.contains(&format!("figures/{figure}")),

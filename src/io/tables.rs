@@ -105,6 +105,24 @@ pub struct FabricRow {
     pub a_n_spread: Option<f64>,
     #[serde(default)]
     pub a_t_spread: Option<f64>,
+    /// `cem`, `cdm`: the strong force network (`mechanics::force_networks`: the contacts of the
+    /// row above the row's mean f_n), its share of the contacts and of p; the weak network's q
+    /// over the row's p (its deviator projected on the row's); a_c of the strong and of the
+    /// weak network.
+    #[serde(default)]
+    pub strong_contacts: Option<f64>,
+    #[serde(default)]
+    pub strong_p_share: Option<f64>,
+    #[serde(default)]
+    pub weak_q_over_p: Option<f64>,
+    #[serde(default)]
+    pub a_c_strong: Option<f64>,
+    #[serde(default)]
+    pub a_c_strong_deg: Option<f64>,
+    #[serde(default)]
+    pub a_c_weak: Option<f64>,
+    #[serde(default)]
+    pub a_c_weak_deg: Option<f64>,
 }
 
 /// A row of `contacts.csv` written by `run`.

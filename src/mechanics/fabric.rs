@@ -16,7 +16,8 @@
 //! (the product of E and f_n puts A_c . A_n / 2 into the mean force), not by the first-order
 //! shortcut a_n = a_(c+n) - a_c.
 
-use crate::frame::{Body, Contact, ContactForce, Vec2};
+use super::branch_vector;
+use crate::frame::{Body, Contact, ContactForce, Grain, Vec2};
 
 /// The share of the mean normal force below which an inferred contact is not counted in the
 /// anisotropies of a method's forces ([`load_bearing`]). A detected network holds near pairs
@@ -66,12 +67,14 @@ impl Harmonic {
     }
 }
 
-/// A contact as the anisotropies see it: its unit normal and force components (N).
+/// A contact as the anisotropies see it: its unit normal, force components (N) and branch
+/// length (m, centre to centre; the partial stresses of [`super::force_networks`] weigh by it).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Oriented {
     pub normal: Vec2,
     pub fn_: f64,
     pub ft: f64,
+    pub branch: f64,
 }
 
 /// The three anisotropies of a set of contacts.
@@ -106,21 +109,29 @@ fn dot(a: Vec2, b: Vec2) -> f64 {
 }
 
 /// cos 2 theta and sin 2 theta of a unit normal.
-fn doubled(n: Vec2) -> Vec2 {
+pub(super) fn doubled(n: Vec2) -> Vec2 {
     [n[0] * n[0] - n[1] * n[1], 2.0 * n[0] * n[1]]
 }
 
 /// The grain-grain contacts of a network with their forces, as the anisotropies see them
 /// (wall contacts left out).
-pub fn grain_grain(contacts: &[Contact], forces: &[ContactForce]) -> Vec<Oriented> {
+pub fn grain_grain(
+    grains: &[Grain],
+    contacts: &[Contact],
+    forces: &[ContactForce],
+) -> Vec<Oriented> {
     contacts
         .iter()
         .zip(forces)
         .filter(|(c, _)| matches!(c.j, Body::Grain(_)))
-        .map(|(c, f)| Oriented {
-            normal: c.normal,
-            fn_: f.fn_,
-            ft: f.ft,
+        .map(|(c, f)| {
+            let l = branch_vector(grains, c);
+            Oriented {
+                normal: c.normal,
+                fn_: f.fn_,
+                ft: f.ft,
+                branch: l[0].hypot(l[1]),
+            }
         })
         .collect()
 }
@@ -156,8 +167,7 @@ pub fn anisotropies(contacts: &[Oriented]) -> Option<Anisotropies> {
     if contacts.is_empty() || fn_sum.is_nan() || fn_sum <= 0.0 {
         return None;
     }
-    // <cos 2 theta> = a_c cos 2 theta_c / 2 over E(theta)
-    let a_c = [2.0 * e[0] / n, 2.0 * e[1] / n];
+    let a_c = fabric_vector(e, n);
     // sum f_n (cos, sin) 2 theta / sum f_n = (A_c + A_n) / (2 (1 + A_c . A_n / 2)), solved for
     // A_n by Sherman-Morrison: (I - R_n A_c^T) A_n = 2 R_n - A_c
     let r_n = [wn[0] / fn_sum, wn[1] / fn_sum];
@@ -181,6 +191,21 @@ pub fn anisotropies(contacts: &[Oriented]) -> Option<Anisotropies> {
         normal: Harmonic::from_vector(a_n),
         tangential: Harmonic::from_vector(a_t),
     })
+}
+
+/// a_c of the given contacts' directions alone (whatever their forces); None for an empty set.
+pub fn fabric(contacts: &[Oriented]) -> Option<Harmonic> {
+    let e = contacts.iter().fold([0.0; 2], |e, c| {
+        let d = doubled(c.normal);
+        [e[0] + d[0], e[1] + d[1]]
+    });
+    (!contacts.is_empty()).then(|| Harmonic::from_vector(fabric_vector(e, contacts.len() as f64)))
+}
+
+/// A_c from the sum `e` of the doubled-angle normals of `n` contacts: `<cos 2 theta>` is
+/// `a_c cos 2 theta_c / 2` over E(theta).
+fn fabric_vector(e: Vec2, n: f64) -> Vec2 {
+    [2.0 * e[0] / n, 2.0 * e[1] / n]
 }
 
 /// Contacts and their normal force in one direction bin of [`direction_bins`].
@@ -251,6 +276,7 @@ mod tests {
                     normal: [t.cos(), t.sin()],
                     fn_: mean_f * (1.0 + an * (2.0 * (t - tn)).cos()),
                     ft: -mean_f * at * (2.0 * (t - tt)).sin(),
+                    branch: 1.0,
                 }
             })
             .collect()
@@ -289,7 +315,7 @@ mod tests {
             let contacts: Vec<Oriented> = angles
                 .iter()
                 .zip(&forces)
-                .map(|(&t, &(f_n, f_t))| Oriented { normal: [t.cos(), t.sin()], fn_: f_n, ft: f_t })
+                .map(|(&t, &(f_n, f_t))| Oriented { normal: [t.cos(), t.sin()], fn_: f_n, ft: f_t, branch: 1.0 })
                 .collect();
             let mut s = [[0.0; 2]; 2];
             for c in &contacts {
@@ -348,6 +374,7 @@ mod tests {
             normal: [1.0, 0.0],
             fn_: 0.0,
             ft: 0.0,
+            branch: 1.0,
         };
         assert_eq!(anisotropies(&[unloaded; 3]), None);
     }
@@ -358,6 +385,7 @@ mod tests {
             normal: [1.0, 0.0],
             fn_: f_n,
             ft: 0.0,
+            branch: 1.0,
         };
         // mean of the loaded: 1.0; 5 % of it is 0.05
         let contacts = [at(0.0), at(0.04), at(0.06), at(1.9), at(2.0)];
@@ -374,6 +402,7 @@ mod tests {
                 normal: [t.cos(), t.sin()],
                 fn_: f_n,
                 ft: 0.0,
+                branch: 1.0,
             }
         };
         // 18 bins of 10 degrees: 5 and 185 degrees share bin 0, 95 and -85 share bin 9

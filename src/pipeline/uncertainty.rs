@@ -30,7 +30,7 @@ use super::run::{PipelineError, contacts_of_found, stage_error, warm_start};
 use crate::config::Experiment;
 use crate::forces::cdm::overlaps::redraw;
 use crate::forces::cdm::{self, CdmOptions, CdmProblem, SweepOrder};
-use crate::frame::{Body, Contact, ContactForce};
+use crate::frame::{Body, Contact, ContactForce, Grain};
 use crate::mechanics::fabric::{Anisotropies, Harmonic, anisotropies, grain_grain, load_bearing};
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -76,7 +76,7 @@ pub fn force_spread(
             let result = cdm::solve(&member, &start, &o).map_err(fail)?;
             Ok((
                 on_network(problem.contacts, &contacts, &result.forces),
-                member_anisotropies(&contacts, &result.forces),
+                member_anisotropies(&grains, &contacts, &result.forces),
             ))
         })
         .collect::<Result<_, PipelineError>>()?;
@@ -89,8 +89,12 @@ pub fn force_spread(
 }
 
 /// A member's anisotropies over its own load-bearing grain-grain contacts.
-fn member_anisotropies(contacts: &[Contact], forces: &[ContactForce]) -> Option<Anisotropies> {
-    anisotropies(&load_bearing(&grain_grain(contacts, forces)))
+fn member_anisotropies(
+    grains: &[Grain],
+    contacts: &[Contact],
+    forces: &[ContactForce],
+) -> Option<Anisotropies> {
+    anisotropies(&load_bearing(&grain_grain(grains, contacts, forces)))
 }
 
 /// RMS distance of the members' a_c, a_n, a_t (doubled-angle vectors) from their mean; None

@@ -28,8 +28,10 @@
 //!
 //! This file runs the stages in order ([`run_experiment`]) and holds the types they pass on.
 //! The stages' bodies live beside it: `kinematics` (pictures or tables to grains, geometry and
-//! contacts), `forces` (CEM, calibration, CDM) and `outputs` (tables, plots, scores).
+//! contacts), `forces` (CEM, calibration, CDM), `outputs` (tables, plots, scores) and `fabric`
+//! (`fabric.csv`, its plots).
 
+mod fabric;
 mod forces;
 mod kinematics;
 mod outputs;
@@ -46,6 +48,7 @@ use crate::pipeline::progress::Progress;
 use crate::pipeline::rims;
 use crate::report::index::{Summary, write_index};
 use crate::report::states::summary;
+use fabric::{anisotropy_plot, fabric_rows, force_networks_plot, summarise_fabric};
 pub(super) use forces::warm_start;
 use forces::{cdm_states, cem_with_calibration};
 use kinematics::{
@@ -53,8 +56,7 @@ use kinematics::{
 };
 pub(super) use kinematics::{contacts_of_found, picture_size};
 use outputs::{
-    MapStates, Timing, anisotropy_plot, fabric_rows, lost_grains, score_against_truth, state_rows,
-    summarise_fabric, write_contacts, write_plots,
+    MapStates, Timing, lost_grains, score_against_truth, state_rows, write_contacts, write_plots,
 };
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -259,6 +261,11 @@ pub fn run_experiment(
     let maps = MapStates::of(e, &folder, range);
     let mut plots = write_plots(e, dir, &maps, &rows, &state_rows, &geometry, &forces)?;
     plots.push(anisotropy_plot(&dir.join("plots"), &state_rows, &fabric)?);
+    plots.push(force_networks_plot(
+        &dir.join("plots"),
+        &state_rows,
+        &fabric,
+    )?);
     let n_grains = geometry.first().map_or(0, |g| g.grains.len());
     let mut summary = summary(&e.name, &state_rows, n_grains, lost_grains(&rows), plots);
     summary.untrusted_detections = untrusted;

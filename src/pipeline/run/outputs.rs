@@ -1,7 +1,6 @@
 //! The experiment's outputs: `contacts.csv` (with the per-contact marks of unbalanced forces),
-//! the rows of `states.csv`, `fabric.csv` (the anisotropies of each state's network and
-//! forces), the plots (force chains, stresses, anisotropies, force distribution, rose diagrams)
-//! and their entries in the summary that `index.md` is written from, and the scores against a
+//! the rows of `states.csv`, the plots (force chains, stresses, force distribution, rose
+//! diagrams; `fabric.csv` and its plots are in `fabric`) and their entries in the summary that `index.md` is written from, and the scores against a
 //! synthetic experiment's truth when there is one.
 
 use super::kinematics::is_found;
@@ -10,8 +9,8 @@ use crate::config::{self, Experiment, Input};
 use crate::frame::{Body, Contact, ContactForce, Grain};
 use crate::io::IoError;
 use crate::io::experiment::ExperimentFolder;
-use crate::io::tables::{ContactRow, FabricRow, GrainRow, MachineRow, write_csv};
-use crate::mechanics::fabric::{self, anisotropies, direction_bins, load_bearing, stress_q_over_p};
+use crate::io::tables::{ContactRow, GrainRow, MachineRow, write_csv};
+use crate::mechanics::fabric::{self, anisotropies, direction_bins, load_bearing};
 use crate::mechanics::network::{NetworkStats, network_stats};
 use crate::mechanics::{
     UNBALANCED_MARK, contact_distance_from_equilibrium, distance_from_equilibrium,
@@ -20,7 +19,6 @@ use crate::mechanics::{
 use crate::report::index::{PlotEntry, Summary};
 use crate::report::plots;
 use crate::report::states::{StateRow, stress_plot};
-use plotters::chart::SeriesLabelPosition;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
@@ -48,72 +46,6 @@ pub(super) fn write_contacts(
         }
     }
     Ok(write_csv(&dir.join("contacts.csv"), &rows)?)
-}
-
-/// The rows of `fabric.csv`: per state, the fabric of the detected network's grain-grain
-/// contacts, then for each method that ran the anisotropies of the grain-grain contacts it
-/// loads above 5 % of the mean (`fabric::LOAD_BEARING_SHARE`), beside the q / p of its Weber
-/// stress. A set with no anisotropies (no loaded contact) has no row.
-pub(super) fn fabric_rows(
-    e: &Experiment,
-    geometry: &[StateGeometry],
-    forces: &Forces,
-) -> Vec<FabricRow> {
-    let mut rows = Vec::new();
-    for (k, g) in geometry.iter().enumerate() {
-        let unit = vec![ContactForce { fn_: 1.0, ft: 0.0 }; g.contacts.len()];
-        if let Some(row) = fabric_row(k, "network", g, &unit, None) {
-            rows.push(row);
-        }
-        for (method, f) in [
-            ("cem", forces.cem[k].as_deref()),
-            ("cdm", forces.cdm[k].as_ref().map(|s| s.forces.as_slice())),
-        ] {
-            let Some(f) = f else { continue };
-            let weber = weber_stress(&g.grains, &g.contacts, f, &g.walls, e.rod_length_m);
-            if let Some(mut row) = fabric_row(k, method, g, f, Some(weber)) {
-                let spread = forces.cdm[k]
-                    .as_ref()
-                    .filter(|_| method == "cdm")
-                    .and_then(|s| s.info.anisotropy_spread());
-                if let Some([c, n, t]) = spread {
-                    (row.a_c_spread, row.a_n_spread, row.a_t_spread) = (Some(c), Some(n), Some(t));
-                }
-                rows.push(row);
-            }
-        }
-    }
-    rows
-}
-
-/// One row of `fabric.csv`: the anisotropies of the state's load-bearing grain-grain contacts
-/// under `forces` (`fabric::load_bearing`; unit forces keep every contact), the force columns
-/// only where a Weber stress is given (a method's forces).
-fn fabric_row(
-    state: usize,
-    method: &str,
-    g: &StateGeometry,
-    forces: &[ContactForce],
-    weber: Option<[[f64; 2]; 2]>,
-) -> Option<FabricRow> {
-    let a = anisotropies(&load_bearing(&fabric::grain_grain(&g.contacts, forces)))?;
-    let of_forces = |v: f64| weber.is_some().then_some(v);
-    Some(FabricRow {
-        state,
-        method: method.to_string(),
-        contacts: a.contacts,
-        a_c: a.fabric.amplitude,
-        a_c_deg: a.fabric.angle_deg(),
-        a_n: of_forces(a.normal.amplitude),
-        a_n_deg: of_forces(a.normal.angle_deg()),
-        a_t: of_forces(a.tangential.amplitude),
-        a_t_deg: of_forces(a.tangential.angle_deg()),
-        q_over_p_weber: weber.and_then(stress_q_over_p),
-        q_over_p_fabric: of_forces(a.q_over_p()),
-        a_c_spread: None,
-        a_n_spread: None,
-        a_t_spread: None,
-    })
 }
 
 /// Mean and max of the finite values (NaN when there are none).
@@ -436,103 +368,12 @@ fn force_distribution_plot(plots_dir: &Path, forces: &Forces) -> Result<PlotEntr
     ))
 }
 
-/// Each method's anisotropies at the last state `fabric.csv` has them for, in the summary.
-pub(super) fn summarise_fabric(summary: &mut Summary, fabric: &[FabricRow]) {
-    for m in &mut summary.methods {
-        let method = m.method.to_lowercase();
-        m.anisotropies = fabric
-            .iter()
-            .rev()
-            .find(|r| r.method == method)
-            .and_then(|r| Some((r.state, [r.a_c, r.a_n?, r.a_t?])));
-    }
-}
-
-/// The anisotropies of `fabric.csv` against the vertical strain: the detected network's a_c,
-/// and each method's a_c, a_n, a_t over the contacts it loads.
-pub(super) fn anisotropy_plot(
-    plots_dir: &Path,
-    states: &[StateRow],
-    fabric: &[FabricRow],
-) -> Result<PlotEntry, PipelineError> {
-    let strain: Vec<f64> = states.iter().map(|r| r.strain_yy).collect();
-    let column = |method: &str, f: fn(&FabricRow) -> Option<f64>| -> Vec<f64> {
-        let mut v = vec![f64::NAN; states.len()];
-        for r in fabric.iter().filter(|r| r.method == method) {
-            if let Some(slot) = v.get_mut(r.state) {
-                *slot = f(r).unwrap_or(f64::NAN);
-            }
-        }
-        v
-    };
-    let mut curves = vec![(
-        "a_c, detected network".to_string(),
-        plots::MACHINE,
-        2,
-        false,
-        column("network", |r| Some(r.a_c)),
-    )];
-    for (method, name, colour) in [("cem", "CEM", plots::CEM), ("cdm", "CDM", plots::CDM)] {
-        if !fabric.iter().any(|r| r.method == method) {
-            continue;
-        }
-        curves.push((
-            format!("a_c, {name}'s loaded contacts"),
-            colour,
-            1,
-            true,
-            column(method, |r| Some(r.a_c)),
-        ));
-        curves.push((
-            format!("a_n, {name}"),
-            colour,
-            3,
-            false,
-            column(method, |r| r.a_n),
-        ));
-        curves.push((
-            format!("a_t, {name}"),
-            colour,
-            1,
-            false,
-            column(method, |r| r.a_t),
-        ));
-    }
-    let series = curves
-        .iter()
-        .map(|(label, colour, width, dashed, y)| plots::Series {
-            label: label.clone(),
-            x: &strain,
-            y,
-            colour: *colour,
-            width: *width,
-            dashed: *dashed,
-            markers: true,
-        })
-        .collect();
-    let chart = plots::LineChart {
-        title: "Fabric and force anisotropies (grain-grain contacts)",
-        x_label: "vertical strain ε_yy",
-        y_label: "anisotropy (second harmonic)",
-        series,
-        y_range: None,
-        log_x: false,
-        log_y: false,
-        legend: SeriesLabelPosition::UpperLeft,
-    };
-    plots::line_chart(&plots_dir.join("anisotropy.png"), &chart).map_err(report_err)?;
-    Ok(entry(
-        "anisotropy.png".into(),
-        "Fabric a_c and force anisotropies a_n, a_t against strain (fabric.csv)".into(),
-    ))
-}
-
-fn report_err(err: crate::report::ReportError) -> PipelineError {
+pub(super) fn report_err(err: crate::report::ReportError) -> PipelineError {
     stage_error("plots")(err.to_string())
 }
 
 /// The index entry of a plot written to `plots/file`.
-fn entry(file: String, caption: String) -> PlotEntry {
+pub(super) fn entry(file: String, caption: String) -> PlotEntry {
     PlotEntry {
         file: format!("plots/{file}"),
         caption,
@@ -584,7 +425,7 @@ fn rose(
     colour: [u8; 3],
     forces: &[ContactForce],
 ) -> Result<Option<PlotEntry>, PipelineError> {
-    let loaded = load_bearing(&fabric::grain_grain(&g.contacts, forces));
+    let loaded = load_bearing(&fabric::grain_grain(&g.grains, &g.contacts, forces));
     let Some(a) = anisotropies(&loaded) else {
         return Ok(None);
     };

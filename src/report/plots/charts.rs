@@ -79,10 +79,14 @@ fn log_label(v: f64) -> String {
     }
 }
 
-/// Tick label of a linear axis: fixed point for ordinary magnitudes, exponent otherwise.
-fn linear_label(v: f64) -> String {
+/// Tick label of a linear axis spanning `range`: fixed point for ordinary magnitudes, exponent
+/// otherwise; a tick within rounding of zero (1e-9 of the span, as in 0.2 * 3 - 0.6) is 0.
+fn linear_label(v: f64, range: (f64, f64)) -> String {
     let a = v.abs();
-    if a != 0.0 && !(1e-2..1e4).contains(&a) {
+    if a <= 1e-9 * (range.1 - range.0).abs() {
+        return "0".into();
+    }
+    if !(1e-2..1e4).contains(&a) {
         format!("{v:.1e}")
     } else {
         let s = format!("{v:.3}");
@@ -110,14 +114,14 @@ pub fn line_chart(path: &Path, c: &LineChart) -> Result<(), ReportError> {
             if c.log_x {
                 log_label(*v)
             } else {
-                linear_label(*v)
+                linear_label(*v, xr)
             }
         };
         let y_fmt = |v: &f64| {
             if c.log_y {
                 log_label(*v)
             } else {
-                linear_label(*v)
+                linear_label(*v, yr)
             }
         };
         chart
@@ -455,6 +459,16 @@ mod tests {
         )
         .unwrap();
         assert!(count_colour(&read_png(&p), CEM) > 300);
+    }
+
+    #[test]
+    fn linear_labels_round_a_tick_at_zero_and_keep_small_scales() {
+        let range = (-0.5, 1.6);
+        assert_eq!(linear_label(-5.6e-17, range), "0");
+        assert_eq!(linear_label(0.25, range), "0.25");
+        assert_eq!(linear_label(1.0, range), "1");
+        // a chart of tiny values keeps them
+        assert_eq!(linear_label(2e-14, (0.0, 1e-13)), "2.0e-14");
     }
 
     #[test]

@@ -3,26 +3,52 @@
 //! state by state, with the figure of their evolution and the checks of their error.
 
 use super::{Measured, Run};
-use crate::io::tables::{ContactRow, FabricRow, TruthContactRow, read_csv};
+use crate::frame::Vec2;
+use crate::io::tables::{ContactRow, FabricRow, GrainRow, TruthContactRow, read_csv};
 use crate::mechanics::fabric::{Anisotropies, Oriented, anisotropies, direction_bins};
 use crate::report::plots::{self, LineChart, Series};
 use crate::validate::{Check, Context, Limit};
 use plotters::chart::SeriesLabelPosition;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
+use std::path::Path;
+
+/// The centres of a `grains.csv`'s grains, by state and grain id.
+struct Centres(HashMap<(usize, usize), Vec2>);
+
+impl Centres {
+    fn read(path: &Path) -> anyhow::Result<Centres> {
+        let rows: Vec<GrainRow> = read_csv(path)?;
+        Ok(Centres(
+            rows.iter()
+                .map(|r| ((r.state, r.grain), [r.x_m, r.y_m]))
+                .collect(),
+        ))
+    }
+
+    /// The branch length of the contact of grains `i` and `j` (a grain id; None for a wall or a
+    /// grain the file does not list) at `state`.
+    fn branch(&self, state: usize, i: usize, j: &str) -> Option<f64> {
+        let xj = self.0.get(&(state, j.parse().ok()?))?;
+        let xi = self.0.get(&(state, i))?;
+        Some((xj[0] - xi[0]).hypot(xj[1] - xi[1]))
+    }
+}
 
 /// The truth's grain-grain contacts, per state.
 fn truth_contacts(run: &Run) -> anyhow::Result<BTreeMap<usize, Vec<Oriented>>> {
     let rows: Vec<TruthContactRow> = read_csv(&run.scene.join("truth/contacts.csv"))?;
+    let centres = Centres::read(&run.scene.join("truth/grains.csv"))?;
     let mut by_state: BTreeMap<usize, Vec<Oriented>> = BTreeMap::new();
-    for r in rows
-        .iter()
-        .filter(|r| !r.j.starts_with("wall") && r.fn_n > 0.0)
-    {
+    for r in rows.iter().filter(|r| r.fn_n > 0.0) {
+        let Some(branch) = centres.branch(r.state, r.i, &r.j) else {
+            continue;
+        };
         by_state.entry(r.state).or_default().push(Oriented {
             normal: [r.nx, r.ny],
             fn_: r.fn_n,
             ft: r.ft_n,
+            branch,
         });
     }
     Ok(by_state)
@@ -32,9 +58,12 @@ fn truth_contacts(run: &Run) -> anyhow::Result<BTreeMap<usize, Vec<Oriented>>> {
 /// what `fabric.csv` would give without [`crate::mechanics::fabric::load_bearing`]), per state.
 fn every_loaded_anisotropies(run: &Run) -> anyhow::Result<BTreeMap<usize, Anisotropies>> {
     let rows: Vec<ContactRow> = read_csv(&run.results.join("contacts.csv"))?;
+    let centres = Centres::read(&run.results.join("grains.csv"))?;
     let mut by_state: BTreeMap<usize, Vec<Oriented>> = BTreeMap::new();
-    for r in rows.iter().filter(|r| !r.j.starts_with("wall")) {
-        let (Some(f_n), Some(f_t)) = (r.fn_cdm_n, r.ft_cdm_n) else {
+    for r in &rows {
+        let (Some(f_n), Some(f_t), Some(branch)) =
+            (r.fn_cdm_n, r.ft_cdm_n, centres.branch(r.state, r.i, &r.j))
+        else {
             continue;
         };
         if f_n > 0.0 {
@@ -42,6 +71,7 @@ fn every_loaded_anisotropies(run: &Run) -> anyhow::Result<BTreeMap<usize, Anisot
                 normal: [r.nx, r.ny],
                 fn_: f_n,
                 ft: f_t,
+                branch,
             });
         }
     }
@@ -53,11 +83,11 @@ fn every_loaded_anisotropies(run: &Run) -> anyhow::Result<BTreeMap<usize, Anisot
 
 /// One test's anisotropies: the truth's per state, the pipeline's rows, the strain per state,
 /// and CDM's over every contact it loads.
-struct Evolution {
-    truth_contacts: BTreeMap<usize, Vec<Oriented>>,
+pub(super) struct Evolution {
+    pub(super) truth_contacts: BTreeMap<usize, Vec<Oriented>>,
     truth: BTreeMap<usize, Anisotropies>,
     fabric: Vec<FabricRow>,
-    strain: Vec<f64>,
+    pub(super) strain: Vec<f64>,
     every_loaded: BTreeMap<usize, Anisotropies>,
 }
 
@@ -89,14 +119,14 @@ impl Evolution {
             })
     }
 
-    fn row(&self, state: usize, method: &str) -> Option<&FabricRow> {
+    pub(super) fn row(&self, state: usize, method: &str) -> Option<&FabricRow> {
         self.fabric
             .iter()
             .find(|r| r.state == state && r.method == method)
     }
 
     /// A column of the pipeline's rows of `method`, per state (NaN where it has none).
-    fn column(&self, method: &str, f: fn(&FabricRow) -> Option<f64>) -> Vec<f64> {
+    pub(super) fn column(&self, method: &str, f: fn(&FabricRow) -> Option<f64>) -> Vec<f64> {
         (0..self.strain.len())
             .map(|k| self.row(k, method).and_then(f).unwrap_or(f64::NAN))
             .collect()
@@ -111,7 +141,7 @@ impl Evolution {
 }
 
 /// The median of the finite values (the upper one of an even count); None if there are none.
-fn median(values: impl Iterator<Item = f64>) -> Option<f64> {
+pub(super) fn median(values: impl Iterator<Item = f64>) -> Option<f64> {
     let mut v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied()
@@ -159,12 +189,14 @@ fn worst_cdm(m: &Measured, f: fn(&crate::score::StateScore) -> Option<f64>) -> f
         .fold(f64::NAN, f64::max)
 }
 
+/// The anisotropy part of the section; returns each test's [`Evolution`] for the force
+/// networks that follow.
 pub(super) fn anisotropy(
     ctx: &Context,
     md: &mut String,
     checks: &mut Vec<Check>,
     runs: &[(Run, Measured)],
-) -> anyhow::Result<()> {
+) -> anyhow::Result<Vec<Evolution>> {
     md.push_str(
         "**Fabric and force anisotropies** (beyond the paper; `fabric.csv`, docs/DATA.md): the \
          second harmonics of the grain-grain contacts' directions (a_c), of their mean normal \
@@ -245,7 +277,8 @@ pub(super) fn anisotropy(
         ));
     }
     figure(ctx, md, &runs[0].0.experiment.name, &evolutions[0])?;
-    roses(ctx, md, &runs[0].0, &evolutions[0])
+    roses(ctx, md, &runs[0].0, &evolutions[0])?;
+    Ok(evolutions)
 }
 
 /// The rose diagrams of the biaxial test's last state: the truth's, drawn here, and the

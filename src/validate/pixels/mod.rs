@@ -16,15 +16,16 @@
 //! points each experiment at its scene and takes the pixel size from the scene's camera.
 //!
 //! Beyond the paper too: the fabric and force anisotropies of `fabric.csv` against the truth's,
-//! and the distribution of the normal forces.
+//! the strong and weak force networks, and the distribution of the normal forces.
 //!
 //! Files: `scoring` (grains and spreads against the truth), `thresholds` (CDM on the detected
 //! geometry, the reference row and the gap-threshold study), `page` (text and tables),
-//! `figures`, `anisotropy`, `distribution`; this one runs the tests and assembles the section.
+//! `figures`, `anisotropy`, `force_networks`, `distribution`; this one runs the tests and assembles the section.
 
 mod anisotropy;
 mod distribution;
 mod figures;
+mod force_networks;
 mod page;
 mod scoring;
 mod thresholds;
@@ -40,6 +41,7 @@ use crate::synth::config::SynthConfig;
 use anisotropy::anisotropy;
 use distribution::distribution;
 use figures::{figures, spread};
+use force_networks::force_networks;
 use page::{contact_table, force_table, grain_table, intro, oedometric, reference_row};
 use scoring::{GrainScore, SpreadError, score_grains, spread_errors};
 use std::path::{Path, PathBuf};
@@ -190,7 +192,8 @@ pub fn section(ctx: &Context) -> anyhow::Result<Section> {
     threshold_table(&mut md, &runs[0].0, &thresholds);
     figures(ctx, &mut md, &runs)?;
     oedometric(&mut md, &mut checks, &runs[1].1, ctx.quick);
-    anisotropy(ctx, &mut md, &mut checks, &runs)?;
+    let evolutions = anisotropy(ctx, &mut md, &mut checks, &runs)?;
+    force_networks(ctx, &mut md, &mut checks, &runs, &evolutions)?;
     distribution(ctx, &mut md, &mut checks, &runs[0].0)?;
     spread(ctx, &mut md, &mut checks, &runs)?;
     Ok(Section {

@@ -24,6 +24,9 @@ pub struct MethodSummary {
     pub pearson_ft: Option<f64>,
     /// The last state's a_c, a_n, a_t over the contacts the method loads (`fabric.csv`).
     pub anisotropies: Option<(usize, [f64; 3])>,
+    /// The last state's strong force network: its share of the loaded contacts and of p
+    /// (`fabric.csv`).
+    pub strong_network: Option<(usize, [f64; 2])>,
 }
 
 /// A plot of the experiment, relative to the experiment's folder.
@@ -81,6 +84,14 @@ fn anisotropy_cell(a: Option<(usize, [f64; 3])>) -> String {
     )
 }
 
+/// The strong network's shares of a method's last state, or a dash.
+fn strong_network_cell(a: Option<(usize, [f64; 2])>) -> String {
+    a.map_or_else(
+        || "-".to_string(),
+        |(k, [c, p])| format!("{c:.2} / {p:.2} ({k})"),
+    )
+}
+
 /// The states, each with the grains held there when there were.
 fn state_list(states: &[usize], held: &[(usize, usize)]) -> String {
     if states.is_empty() {
@@ -122,18 +133,19 @@ pub fn render_index(s: &Summary) -> String {
         let _ = writeln!(md, "## Forces\n");
         let _ = writeln!(
             md,
-            "| method | pressure error vs machine | mean distance from equilibrium | Pearson r fn | Pearson r ft | a_c / a_n / a_t (state) | non-converged states |\n|---|---|---|---|---|---|---|"
+            "| method | pressure error vs machine | mean distance from equilibrium | Pearson r fn | Pearson r ft | a_c / a_n / a_t (state) | strong network: share of contacts / of p (state) | non-converged states |\n|---|---|---|---|---|---|---|---|"
         );
         for m in &s.methods {
             let _ = writeln!(
                 md,
-                "| {} | {:.2} % | {:.3e} | {} | {} | {} | {} |",
+                "| {} | {:.2} % | {:.3e} | {} | {} | {} | {} | {} |",
                 m.method,
                 100.0 * m.stress_error,
                 m.mean_equilibrium_distance,
                 optional(m.pearson_fn, 4),
                 optional(m.pearson_ft, 4),
                 anisotropy_cell(m.anisotropies),
+                strong_network_cell(m.strong_network),
                 state_list(&m.non_converged_states, &m.held_grains)
             );
         }
@@ -186,6 +198,7 @@ mod tests {
                     pearson_fn: Some(0.9991),
                     pearson_ft: None,
                     anisotropies: None,
+                    strong_network: None,
                 },
                 MethodSummary {
                     method: "CDM".into(),
@@ -196,6 +209,7 @@ mod tests {
                     pearson_fn: None,
                     pearson_ft: None,
                     anisotropies: Some((5, [0.0752, 0.2848, 0.0371])),
+                    strong_network: Some((5, [0.4226, 0.7346])),
                 },
             ],
             stage_seconds: vec![("detect".into(), 1.25), ("cdm".into(), 3.0)],
@@ -213,12 +227,12 @@ mod tests {
         assert!(md.contains("| grains | 210 (1 lost in some state) |"));
         assert!(md.contains("visible rim in the first picture | 2 (see detection.csv) |"));
         assert!(
-            md.contains("| CEM | 1.23 % | 5.000e-2 | 0.9991 | - | - | none |"),
+            md.contains("| CEM | 1.23 % | 5.000e-2 | 0.9991 | - | - | - | none |"),
             "{md}"
         );
         assert!(
             md.contains(
-                "| CDM | 0.04 % | 2.000e-5 | - | - | 0.075 / 0.285 / 0.037 (5) | 2, 5 (3 grains held) |"
+                "| CDM | 0.04 % | 2.000e-5 | - | - | 0.075 / 0.285 / 0.037 (5) | 0.42 / 0.73 (5) | 2, 5 (3 grains held) |"
             ),
             "{md}"
         );

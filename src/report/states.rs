@@ -129,6 +129,7 @@ fn method_summary(
         pearson_fn: None,
         pearson_ft: None,
         anisotropies: None,
+        strong_network: None,
     })
 }
 

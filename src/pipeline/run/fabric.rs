@@ -93,15 +93,15 @@ fn fabric_row(
     })
 }
 
-/// Each method's anisotropies at the last state `fabric.csv` has them for, in the summary.
+/// Each method's anisotropies and strong network at the last state `fabric.csv` has them
+/// for, in the summary.
 pub(super) fn summarise_fabric(summary: &mut Summary, fabric: &[FabricRow]) {
     for m in &mut summary.methods {
         let method = m.method.to_lowercase();
-        m.anisotropies = fabric
-            .iter()
-            .rev()
-            .find(|r| r.method == method)
-            .and_then(|r| Some((r.state, [r.a_c, r.a_n?, r.a_t?])));
+        let last = fabric.iter().rev().find(|r| r.method == method);
+        m.anisotropies = last.and_then(|r| Some((r.state, [r.a_c, r.a_n?, r.a_t?])));
+        m.strong_network =
+            last.and_then(|r| Some((r.state, [r.strong_contacts?, r.strong_p_share?])));
     }
 }
 

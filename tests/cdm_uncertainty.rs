@@ -64,4 +64,14 @@ fn the_spread_follows_the_geometry_error() {
         none < 1e-6 && small > 1e-3 && large > small,
         "{none} {small} {large}"
     );
+    // and the force networks: the strong network's share of p has no spread without an error.
+    // With one it is large on this lattice (measured 0.12 at 0.07 px, 0.045 at 3 px): its
+    // forces are nearly equal, so the split at the mean moves many contacts between the
+    // networks, and the spread says the split is not to be trusted there.
+    let p_share = |g: f64| ensemble(g, &p).networks.expect("members' networks")[1];
+    let (none, small, large) = (p_share(0.0), p_share(0.07), p_share(3.0));
+    assert!(
+        none < 1e-6 && small > 1e-2 && large > 1e-2,
+        "{none} {small} {large}"
+    );
 }

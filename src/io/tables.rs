@@ -123,6 +123,15 @@ pub struct FabricRow {
     pub a_c_weak: Option<f64>,
     #[serde(default)]
     pub a_c_weak_deg: Option<f64>,
+    /// CDM only, with `cdm.uncertainty_runs` >= 2: the standard deviation of
+    /// `strong_contacts`, `strong_p_share` and `weak_q_over_p` over the same solves as the
+    /// anisotropies' spreads.
+    #[serde(default)]
+    pub strong_contacts_spread: Option<f64>,
+    #[serde(default)]
+    pub strong_p_spread: Option<f64>,
+    #[serde(default)]
+    pub weak_q_spread: Option<f64>,
 }
 
 /// A row of `contacts.csv` written by `run`.

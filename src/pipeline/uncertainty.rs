@@ -21,7 +21,9 @@
 //!
 //! The same members give the spread of the state's fabric and force anisotropies
 //! ([`crate::mechanics::fabric`], over each member's own load-bearing grain-grain contacts): the
-//! RMS distance of each member's a_c, a_n, a_t (as doubled-angle vectors) from their mean.
+//! RMS distance of each member's a_c, a_n, a_t (as doubled-angle vectors) from their mean; and
+//! that of its strong and weak force networks ([`crate::mechanics::force_networks`]: the strong
+//! network's share of the contacts and of p, the weak network's q / p).
 //!
 //! With `gap_sigma_px = 0` the geometry is not moved and only the sweep order varies, which
 //! samples the indeterminacy of a hyperstatic network from a zero start.
@@ -30,8 +32,9 @@ use super::run::{PipelineError, contacts_of_found, stage_error, warm_start};
 use crate::config::Experiment;
 use crate::forces::cdm::overlaps::redraw;
 use crate::forces::cdm::{self, CdmOptions, CdmProblem, SweepOrder};
-use crate::frame::{Body, Contact, ContactForce, Grain};
+use crate::frame::{Body, Contact, ContactForce};
 use crate::mechanics::fabric::{Anisotropies, Harmonic, anisotropies, grain_grain, load_bearing};
+use crate::mechanics::force_networks::{ForceNetworks, force_networks};
 use rayon::prelude::*;
 use std::collections::HashMap;
 
@@ -42,7 +45,18 @@ pub struct Spread {
     pub forces: Vec<ContactForce>,
     /// RMS deviation of a_c, a_n, a_t from the members' mean (None if a member had none).
     pub anisotropies: Option<[f64; 3]>,
+    /// RMS deviation of the strong network's share of the contacts and of p, and of the weak
+    /// network's q / p (None if a member had none).
+    pub networks: Option<[f64; 3]>,
 }
+
+/// What one member gives: its forces on the main network, and the anisotropies and force
+/// networks of its own load-bearing grain-grain contacts.
+type Member = (
+    Vec<ContactForce>,
+    Option<Anisotropies>,
+    Option<ForceNetworks>,
+);
 
 /// The spread over `runs` members, each solved on a geometry re-drawn within the measurement
 /// error (state `state`, for the seeds); an overlap start keeps the main solve's shrinkage
@@ -56,7 +70,7 @@ pub fn force_spread(
     overlap_beta: Option<f64>,
 ) -> Result<Spread, PipelineError> {
     let noise = e.cdm.geometry_noise(e.pixel_size_m);
-    let members: Vec<(Vec<ContactForce>, Option<Anisotropies>)> = (0..runs)
+    let members: Vec<Member> = (0..runs)
         .into_par_iter()
         .map(|m| {
             let seed = member_seed(e.cdm.seed, state, m);
@@ -74,27 +88,45 @@ pub fn force_spread(
             let fail = |err: cdm::CdmError| stage_error("cdm")(format!("state {state}: {err}"));
             let (start, _) = warm_start(e, &member, None, overlap_beta).map_err(fail)?;
             let result = cdm::solve(&member, &start, &o).map_err(fail)?;
+            let loaded = load_bearing(&grain_grain(&grains, &contacts, &result.forces));
             Ok((
                 on_network(problem.contacts, &contacts, &result.forces),
-                member_anisotropies(&grains, &contacts, &result.forces),
+                anisotropies(&loaded),
+                force_networks(&loaded),
             ))
         })
         .collect::<Result<_, PipelineError>>()?;
     let solutions: Vec<&[ContactForce]> = members.iter().map(|m| m.0.as_slice()).collect();
     let anisotropies: Option<Vec<Anisotropies>> = members.iter().map(|m| m.1).collect();
+    let networks: Option<Vec<ForceNetworks>> = members.iter().map(|m| m.2).collect();
     Ok(Spread {
         forces: cdm::ensemble::moments(&solutions, problem.contacts.len()).1,
         anisotropies: anisotropies.as_deref().and_then(anisotropy_spread),
+        networks: networks.as_deref().and_then(network_spread),
     })
 }
 
-/// A member's anisotropies over its own load-bearing grain-grain contacts.
-fn member_anisotropies(
-    grains: &[Grain],
-    contacts: &[Contact],
-    forces: &[ContactForce],
-) -> Option<Anisotropies> {
-    anisotropies(&load_bearing(&grain_grain(grains, contacts, forces)))
+/// The sample standard deviation of `v` (at least two values).
+fn std_dev(v: &[f64]) -> f64 {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+}
+
+/// The standard deviation over the members of the strong network's share of the contacts and
+/// of p and of the weak network's q / p; None for fewer than two members or where a member
+/// has no weak q / p.
+fn network_spread(members: &[ForceNetworks]) -> Option<[f64; 3]> {
+    if members.len() < 2 {
+        return None;
+    }
+    let weak_q: Option<Vec<f64>> = members.iter().map(|m| m.weak_q_over_p).collect();
+    let of = |f: fn(&ForceNetworks) -> f64| std_dev(&members.iter().map(f).collect::<Vec<_>>());
+    Some([
+        of(|m| m.strong_contacts),
+        of(|m| m.strong_p),
+        std_dev(&weak_q?),
+    ])
 }
 
 /// RMS distance of the members' a_c, a_n, a_t (doubled-angle vectors) from their mean; None

@@ -39,12 +39,16 @@ pub(super) fn fabric_rows(
             let Some(f) = f else { continue };
             let weber = weber_stress(&g.grains, &g.contacts, f, &g.walls, e.rod_length_m);
             if let Some(mut row) = fabric_row(k, method, g, f, Some(weber)) {
-                let spread = forces.cdm[k]
-                    .as_ref()
-                    .filter(|_| method == "cdm")
-                    .and_then(|s| s.info.anisotropy_spread());
-                if let Some([c, n, t]) = spread {
+                let info = forces.cdm[k].as_ref().filter(|_| method == "cdm");
+                if let Some([c, n, t]) = info.and_then(|s| s.info.anisotropy_spread()) {
                     (row.a_c_spread, row.a_n_spread, row.a_t_spread) = (Some(c), Some(n), Some(t));
+                }
+                if let Some([c, p, q]) = info.and_then(|s| s.info.network_spread()) {
+                    (
+                        row.strong_contacts_spread,
+                        row.strong_p_spread,
+                        row.weak_q_spread,
+                    ) = (Some(c), Some(p), Some(q));
                 }
                 rows.push(row);
             }
@@ -90,6 +94,9 @@ fn fabric_row(
         a_c_strong_deg: of_networks(|n| n.strong_fabric.angle_deg()),
         a_c_weak: of_networks(|n| n.weak_fabric.amplitude),
         a_c_weak_deg: of_networks(|n| n.weak_fabric.angle_deg()),
+        strong_contacts_spread: None,
+        strong_p_spread: None,
+        weak_q_spread: None,
     })
 }
 

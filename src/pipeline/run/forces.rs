@@ -141,6 +141,7 @@ fn solve_state(
             .and_then(|u| u.anisotropies)
             .map(|a| a[k])
     };
+    let network_spread_of = |k: usize| uncertainty.as_ref().and_then(|u| u.networks).map(|a| a[k]);
     let info = CdmInfo {
         converged: result.status == CdmStatus::Converged,
         sweeps: result.sweeps,
@@ -159,6 +160,9 @@ fn solve_state(
         a_c_spread: spread_of(0),
         a_n_spread: spread_of(1),
         a_t_spread: spread_of(2),
+        strong_contacts_spread: network_spread_of(0),
+        strong_p_spread: network_spread_of(1),
+        weak_q_spread: network_spread_of(2),
     };
     Ok(CdmState {
         forces: result.forces,

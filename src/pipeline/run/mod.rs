@@ -127,6 +127,14 @@ struct CdmInfo {
     a_n_spread: Option<f64>,
     #[serde(default)]
     a_t_spread: Option<f64>,
+    /// Standard deviation over the members of the strong network's share of the contacts and
+    /// of p and of the weak network's q / p (`fabric.csv`'s; None as the anisotropies').
+    #[serde(default)]
+    strong_contacts_spread: Option<f64>,
+    #[serde(default)]
+    strong_p_spread: Option<f64>,
+    #[serde(default)]
+    weak_q_spread: Option<f64>,
 }
 
 impl CdmInfo {
@@ -137,6 +145,15 @@ impl CdmInfo {
     /// The anisotropies' spread, where the members gave one.
     fn anisotropy_spread(&self) -> Option<[f64; 3]> {
         Some([self.a_c_spread?, self.a_n_spread?, self.a_t_spread?])
+    }
+
+    /// The force networks' spread, where the members gave one.
+    fn network_spread(&self) -> Option<[f64; 3]> {
+        Some([
+            self.strong_contacts_spread?,
+            self.strong_p_spread?,
+            self.weak_q_spread?,
+        ])
     }
 }
 
@@ -363,4 +380,25 @@ fn cdm_log_lines(cdm: &[Option<CdmState>]) -> Vec<String> {
         }
     }
     lines
+}
+
+#[cfg(test)]
+mod tests {
+    use super::CdmInfo;
+
+    /// A ledger's `cdm_info` row, headerless and positional, as grainforce wrote it before the
+    /// force networks' spreads (2026-12-23): it still reads, without them.
+    #[test]
+    fn an_older_cdm_info_row_reads_without_the_newer_fields() {
+        let row =
+            "true,756,9.98e-7,4.57e-6,4.27e-6,3.31,0.957,52028689.9,,0.00378,0.00900,0.00232\n";
+        let mut rdr = csv::ReaderBuilder::new()
+            .has_headers(false)
+            .from_reader(row.as_bytes());
+        let info: CdmInfo = rdr.deserialize().next().expect("a row").expect("reads");
+        assert!(info.converged && info.sweeps == 756);
+        assert_eq!(info.anisotropy_spread(), Some([0.00378, 0.00900, 0.00232]));
+        assert_eq!(info.network_spread(), None);
+        assert_eq!(info.held_count(), 0);
+    }
 }

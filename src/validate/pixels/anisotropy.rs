@@ -119,6 +119,14 @@ impl Evolution {
             })
     }
 
+    /// The pipeline's rows of `method`.
+    pub(super) fn fabric_rows<'a>(
+        &'a self,
+        method: &'a str,
+    ) -> impl Iterator<Item = &'a FabricRow> {
+        self.fabric.iter().filter(move |r| r.method == method)
+    }
+
     pub(super) fn row(&self, state: usize, method: &str) -> Option<&FabricRow> {
         self.fabric
             .iter()
@@ -170,7 +178,7 @@ fn error_over_spread(m: &Measured, ev: &Evolution) -> Option<[f64; 3]> {
 /// Median over the states of CDM's spreads of a_c, a_n, a_t.
 fn median_spread(ev: &Evolution) -> [f64; 3] {
     let of = |s: fn(&FabricRow) -> Option<f64>| {
-        median(ev.fabric.iter().filter(|r| r.method == "cdm").filter_map(s)).unwrap_or(f64::NAN)
+        median(ev.fabric_rows("cdm").filter_map(s)).unwrap_or(f64::NAN)
     };
     [
         of(|r| r.a_c_spread),
@@ -362,9 +370,7 @@ fn anisotropy_checks(
         ));
     }
     let gap = ev
-        .fabric
-        .iter()
-        .filter(|r| r.method == "cdm")
+        .fabric_rows("cdm")
         .filter_map(|r| Some((r.q_over_p_fabric? - r.q_over_p_weber?).abs()))
         .fold(f64::NAN, f64::max);
     checks.push(Check::target(

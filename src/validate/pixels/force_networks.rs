@@ -84,6 +84,50 @@ fn worst(
         })
 }
 
+/// CDM's spreads of the strong network's share of the contacts and of p and of the weak
+/// network's q / p, per state where the run had them.
+fn spreads(ev: &Evolution) -> BTreeMap<usize, [f64; 3]> {
+    ev.fabric_rows("cdm")
+        .filter_map(|r| {
+            Some((
+                r.state,
+                [
+                    r.strong_contacts_spread?,
+                    r.strong_p_spread?,
+                    r.weak_q_spread?,
+                ],
+            ))
+        })
+        .collect()
+}
+
+/// The median over the states of CDM's difference from the truth over its spread, for the
+/// strong network's share of the contacts and of p and the weak network's q / p; None where
+/// the run had no spread.
+fn error_over_spread(
+    ev: &Evolution,
+    ours: &BTreeMap<usize, ForceNetworks>,
+    truth: &BTreeMap<usize, ForceNetworks>,
+) -> Option<[f64; 3]> {
+    let spreads = spreads(ev);
+    let ratios: Vec<[f64; 3]> = spreads
+        .iter()
+        .filter_map(|(k, s)| {
+            let d = differences(ours.get(k)?, truth.get(k)?);
+            Some([d[0] / s[0], d[1] / s[1], d[2] / s[2]])
+        })
+        .collect();
+    let of = |i: usize| median(ratios.iter().map(|r| r[i]));
+    Some([of(0)?, of(1)?, of(2)?])
+}
+
+/// The median over the states of each of CDM's three spreads.
+fn median_spread(ev: &Evolution) -> [f64; 3] {
+    let spreads = spreads(ev);
+    let of = |i: usize| median(spreads.values().map(|s| s[i])).unwrap_or(f64::NAN);
+    [of(0), of(1), of(2)]
+}
+
 /// The largest differences each check allows: strong share of the contacts, of p, weak q / p,
 /// a_c strong, a_c weak. A network of n contacts has an a_c whose components scatter by about
 /// sqrt(2 / n) between samples of the same packing: 0.04 for the full scenes' 1100-1500
@@ -124,6 +168,7 @@ pub(super) fn force_networks(
          |---|---|---|---|---|---|---|---|\n",
     );
     let mut cut_moves = Vec::new();
+    let mut spread_notes = Vec::new();
     let mut series = Vec::new();
     for ((run, _), ev) in runs.iter().zip(evolutions) {
         let truth = Truth::of(ev);
@@ -146,9 +191,29 @@ pub(super) fn force_networks(
             ));
         }
         cut_moves.push((run.experiment.name.clone(), worst(&truth.cut, &truth.all)));
+        if let Some(ratios) = error_over_spread(ev, &ours, &truth.all) {
+            spread_notes.push((run.experiment.name.clone(), ratios, median_spread(ev)));
+        }
         series.push(ours);
     }
     md.push('\n');
+    for (test, [c, p, q], [sc, sp, sq]) in &spread_notes {
+        let _ = writeln!(
+            md,
+            "The {test} test's `fabric.csv` gives their spread over CDM's solves on re-drawn \
+             geometry (`strong_contacts_spread`, `strong_p_spread`, `weak_q_spread`): median \
+             {sc:.4} / {sp:.4} / {sq:.4}, and the median state's difference from the truth is \
+             {c:.2} / {p:.2} / {q:.2} times it (about 0.8 for an error bar of one standard \
+             deviation).\n"
+        );
+        checks.push(Check::target(
+            format!(
+                "{test}: CDM strong network's share of p, difference from the truth's over its spread (fabric.csv), median over the states"
+            ),
+            *p,
+            Limit::AtMost(2.0),
+        ));
+    }
     for (test, [c, p, q, s, w]) in &cut_moves {
         let _ = writeln!(
             md,

@@ -179,6 +179,24 @@ fn column(states: usize, fabric: &[FabricRow], method: &str, f: Quantity) -> Vec
 /// One column of a `fabric.csv` row.
 type Quantity = fn(&FabricRow) -> Option<f64>;
 
+/// A curve of one method (its rows of `fabric.csv`, in its colour) per (label, line width,
+/// dashed, quantity).
+fn method_curves<const K: usize>(
+    states: usize,
+    fabric: &[FabricRow],
+    method: &str,
+    colour: [u8; 3],
+    quantities: [(String, u32, bool, Quantity); K],
+) -> [Curve; K] {
+    quantities.map(|(label, width, dashed, f)| Curve {
+        label,
+        colour,
+        width,
+        dashed,
+        y: column(states, fabric, method, f),
+    })
+}
+
 /// The methods with rows in `fabric.csv`, with their names and colours.
 fn methods(fabric: &[FabricRow]) -> impl Iterator<Item = (&'static str, &'static str, [u8; 3])> {
     [("cem", "CEM", plots::CEM), ("cdm", "CDM", plots::CDM)]
@@ -209,13 +227,7 @@ pub(super) fn anisotropy_plot(
             (format!("a_n, {name}"), 3, false, |r| r.a_n),
             (format!("a_t, {name}"), 1, false, |r| r.a_t),
         ];
-        curves.extend(quantities.map(|(label, width, dashed, f)| Curve {
-            label,
-            colour,
-            width,
-            dashed,
-            y: column(n, fabric, method, f),
-        }));
+        curves.extend(method_curves(n, fabric, method, colour, quantities));
     }
     let frame = Frame {
         file: "anisotropy.png",
@@ -262,13 +274,7 @@ pub(super) fn force_networks_plot(
                 weak_along_strong,
             ),
         ];
-        curves.extend(quantities.map(|(label, width, dashed, f)| Curve {
-            label,
-            colour,
-            width,
-            dashed,
-            y: column(n, fabric, method, f),
-        }));
+        curves.extend(method_curves(n, fabric, method, colour, quantities));
     }
     let frame = Frame {
         file: "force_networks.png",

@@ -194,7 +194,7 @@ pub(super) fn force_networks(
         if let Some(ratios) = error_over_spread(ev, &ours, &truth.all) {
             spread_notes.push((run.experiment.name.clone(), ratios, median_spread(ev)));
         }
-        series.push(ours);
+        series.push((truth, ours));
     }
     md.push('\n');
     for (test, [c, p, q], [sc, sp, sq]) in &spread_notes {
@@ -222,12 +222,14 @@ pub(super) fn force_networks(
              network's shares of the contacts and of p, the weak network's q / p) and {s:.3} / {w:.3} (a_c strong / weak) in the {test} test.\n"
         );
     }
+    let (truth, ours) = &series[0];
     figure(
         ctx,
         md,
         &runs[0].0.experiment.name,
         &evolutions[0],
-        &series[0],
+        truth,
+        ours,
     )
 }
 
@@ -299,9 +301,9 @@ fn figure(
     md: &mut String,
     test: &str,
     ev: &Evolution,
+    truth: &Truth,
     ours: &BTreeMap<usize, ForceNetworks>,
 ) -> anyhow::Result<()> {
-    let truth = Truth::of(ev);
     let x: Vec<f64> = ev.strain.iter().map(|e| 100.0 * e).collect();
     let column = |m: &BTreeMap<usize, ForceNetworks>, f: Quantity| {
         (0..x.len())

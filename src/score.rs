@@ -4,7 +4,8 @@
 //! <f_n,true> (mean and variance, paper Fig. 4b), found / missed / spurious contacts, the share
 //! of the inferred normal force that spurious contacts carry (a spurious contact is harmless
 //! when the method leaves it unloaded), the relative error of the Weber stress, and the errors
-//! of the fabric and force anisotropies (`mechanics::fabric`).
+//! of the fabric and force anisotropies (`mechanics::fabric`) and of the strong and weak force
+//! networks (`mechanics::force_networks`).
 //!
 //! Grain ids of a result (from tracking) need not be the truth's: each result grain is mapped
 //! to the truth grain nearest its centre, within half the truth grain's radius, per state.
@@ -20,6 +21,7 @@ use crate::frame::{Body, Contact, ContactForce, Vec2};
 use crate::io::IoError;
 use crate::io::tables::{ContactRow, GrainRow, TruthContactRow, read_csv, write_csv};
 use crate::mechanics::fabric::{Oriented, anisotropies, load_bearing};
+use crate::mechanics::force_networks::force_networks;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
@@ -162,6 +164,14 @@ pub struct StateScore {
     pub a_c_error: Option<f64>,
     pub a_n_error: Option<f64>,
     pub a_t_error: Option<f64>,
+    /// The same sets' strong and weak force networks (`mechanics::force_networks`): the
+    /// absolute errors of the strong network's share of the contacts and of p and of the weak
+    /// network's q / p, and the distances of the strong and weak networks' a_c.
+    pub strong_contacts_error: Option<f64>,
+    pub strong_p_error: Option<f64>,
+    pub weak_q_error: Option<f64>,
+    pub a_c_strong_error: Option<f64>,
+    pub a_c_weak_error: Option<f64>,
 }
 
 /// Unordered identity of a contact in truth-grain ids.
@@ -239,17 +249,19 @@ fn grain_grain(side: &Side) -> Vec<Oriented> {
         .collect()
 }
 
-/// |A - A_true| of each anisotropy (fabric, normal, tangential): the result's as `fabric.csv`
-/// gives them (its load-bearing grain-grain contacts) against every true grain-grain contact's.
-fn anisotropy_errors(result: &Side, truth: &Side) -> [Option<f64>; 3] {
+/// The result's load-bearing grain-grain contacts (as `fabric.csv` counts them) and every
+/// loaded true grain-grain contact, for the fabric errors.
+fn fabric_sets(result: &Side, truth: &Side) -> (Vec<Oriented>, Vec<Oriented>) {
     let truth: Vec<Oriented> = grain_grain(truth)
         .into_iter()
         .filter(|c| c.fn_ > 0.0)
         .collect();
-    let (Some(a), Some(b)) = (
-        anisotropies(&load_bearing(&grain_grain(result))),
-        anisotropies(&truth),
-    ) else {
+    (load_bearing(&grain_grain(result)), truth)
+}
+
+/// |A - A_true| of each anisotropy (fabric, normal, tangential), as doubled-angle vectors.
+fn anisotropy_errors(result: &[Oriented], truth: &[Oriented]) -> [Option<f64>; 3] {
+    let (Some(a), Some(b)) = (anisotropies(result), anisotropies(truth)) else {
         return [None; 3];
     };
     [
@@ -257,6 +269,15 @@ fn anisotropy_errors(result: &Side, truth: &Side) -> [Option<f64>; 3] {
         Some(a.normal.distance(b.normal)),
         Some(a.tangential.distance(b.tangential)),
     ]
+}
+
+/// The differences of the strong and weak force networks from the truth's
+/// ([`crate::mechanics::force_networks::ForceNetworks::differences`]).
+fn network_errors(result: &[Oriented], truth: &[Oriented]) -> [Option<f64>; 5] {
+    match (force_networks(result), force_networks(truth)) {
+        (Some(a), Some(b)) => a.differences(&b),
+        _ => [None; 5],
+    }
 }
 
 fn mean_var(x: &[f64]) -> (Option<f64>, Option<f64>) {
@@ -326,7 +347,15 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
         s[2] - s_true[2],
         s[3] - s_true[3],
     ]);
-    let [a_c_error, a_n_error, a_t_error] = anisotropy_errors(result, truth);
+    let (ours, theirs) = fabric_sets(result, truth);
+    let [a_c_error, a_n_error, a_t_error] = anisotropy_errors(&ours, &theirs);
+    let [
+        strong_contacts_error,
+        strong_p_error,
+        weak_q_error,
+        a_c_strong_error,
+        a_c_weak_error,
+    ] = network_errors(&ours, &theirs);
     StateScore {
         state,
         method: method.to_string(),
@@ -344,6 +373,11 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
         a_c_error,
         a_n_error,
         a_t_error,
+        strong_contacts_error,
+        strong_p_error,
+        weak_q_error,
+        a_c_strong_error,
+        a_c_weak_error,
     }
 }
 
@@ -363,6 +397,8 @@ pub struct MethodSummary {
     pub spurious_fn_share: Option<f64>,
     /// Mean over states of [`StateScore::a_n_error`].
     pub a_n_error: Option<f64>,
+    /// Mean over states of [`StateScore::strong_p_error`].
+    pub strong_p_error: Option<f64>,
 }
 
 /// The result of [`score`]: one summary per method that ran, and the per-state rows.
@@ -397,6 +433,7 @@ impl ScoreSummary {
                 spurious: of.iter().map(|r| r.spurious).sum(),
                 spurious_fn_share: mean_of(&of, |r| r.spurious_fn_share),
                 a_n_error: mean_of(&of, |r| r.a_n_error),
+                strong_p_error: mean_of(&of, |r| r.strong_p_error),
             });
         }
         ScoreSummary { methods, rows }
@@ -408,12 +445,12 @@ impl fmt::Display for ScoreSummary {
         let show = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4}"));
         writeln!(
             f,
-            "method  states  r_fn    r_ft    fn_err  stress_err  found  missed  spurious  spurious_fn  a_n_err"
+            "method  states  r_fn    r_ft    fn_err  stress_err  found  missed  spurious  spurious_fn  a_n_err  strong_p_err"
         )?;
         for m in &self.methods {
             writeln!(
                 f,
-                "{:<7} {:>6}  {:<7} {:<7} {:<7} {:<11} {:>5}  {:>6}  {:>8}  {:<11}  {}",
+                "{:<7} {:>6}  {:<7} {:<7} {:<7} {:<11} {:>5}  {:>6}  {:>8}  {:<11}  {:<7}  {}",
                 m.method,
                 m.states,
                 show(m.r_fn),
@@ -424,7 +461,8 @@ impl fmt::Display for ScoreSummary {
                 m.missed,
                 m.spurious,
                 show(m.spurious_fn_share),
-                show(m.a_n_error)
+                show(m.a_n_error),
+                show(m.strong_p_error)
             )?;
         }
         Ok(())
@@ -816,22 +854,29 @@ mod tests {
 
     #[test]
     fn exact_forces_score_perfectly_and_bad_files_are_named() {
-        let centres: BTreeMap<usize, (Vec2, f64)> =
-            [(0, ([0.0, 0.0], 1.0)), (1, ([2.0, 0.0], 1.0))].into();
-        let c: Vec<ScoredContact> = (0..2)
-            .map(|k| ScoredContact {
-                i: 0,
-                j: if k == 0 {
-                    Body::Grain(1)
-                } else {
-                    Body::Wall(WallSide::Top)
-                },
-                point: [1.0, k as f64],
-                normal: [1.0, 0.0],
-                fn_: k as f64 + 1.0,
-                ft: -(k as f64),
-            })
-            .collect();
+        // a square of four grains: three grain-grain contacts of unequal forces (a strong
+        // one and two weak ones) and a wall contact
+        let centres: BTreeMap<usize, (Vec2, f64)> = [
+            (0, ([0.0, 0.0], 1.0)),
+            (1, ([2.0, 0.0], 1.0)),
+            (2, ([0.0, 2.0], 1.0)),
+            (3, ([2.0, 2.0], 1.0)),
+        ]
+        .into();
+        let contact = |i: usize, j: Body, normal: Vec2, fn_: f64, ft: f64| ScoredContact {
+            i,
+            j,
+            point: [1.0, 1.0],
+            normal,
+            fn_,
+            ft,
+        };
+        let c = vec![
+            contact(0, Body::Grain(1), [1.0, 0.0], 1.0, 0.0),
+            contact(0, Body::Grain(2), [0.0, 1.0], 2.0, 0.5),
+            contact(1, Body::Grain(3), [0.0, 1.0], 6.0, -1.0),
+            contact(2, Body::Wall(WallSide::Top), [0.0, 1.0], 3.0, 0.0),
+        ];
         let side = Side {
             contacts: &c,
             grains: &centres,
@@ -844,6 +889,16 @@ mod tests {
         assert_eq!(
             [s.a_c_error, s.a_n_error, s.a_t_error],
             [Some(0.0), Some(0.0), Some(0.0)]
+        );
+        assert_eq!(
+            [
+                s.strong_contacts_error,
+                s.strong_p_error,
+                s.weak_q_error,
+                s.a_c_strong_error,
+                s.a_c_weak_error
+            ],
+            [Some(0.0); 5]
         );
         let dir = tempfile::tempdir().unwrap();
         let err = score(dir.path(), dir.path()).unwrap_err().to_string();

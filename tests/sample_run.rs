@@ -134,6 +134,15 @@ fn force_networks_are_bimodal(dir: &Path) {
         assert!(num(r, "a_c_weak") * turn.cos() < 0.0, "{r:?}");
     }
     assert!((num(&cdm[5], "a_c_strong_deg") - 90.0).abs() < 20.0);
+    // against the truth (score.csv): the strong share of p within 0.05 (0.001-0.023 when
+    // this was written), the weak q / p within 0.05 (0.002-0.027)
+    for column in ["strong_p_error", "weak_q_error"] {
+        let errors = cdm_score(&dir.join("score.csv"), column);
+        assert!(
+            errors.len() == 6 && errors.iter().all(|e| e.parse::<f64>().unwrap() < 0.05),
+            "CDM {column} {errors:?}"
+        );
+    }
 }
 
 /// `fabric.csv`: a network row and a row per method for each of the 6 states. The sample is

@@ -38,6 +38,26 @@ pub struct ForceNetworks {
     pub weak_fabric: Harmonic,
 }
 
+impl ForceNetworks {
+    /// How far `other` is from these networks: the absolute differences of the strong
+    /// network's share of the contacts and of p and of the weak network's q / p (None where
+    /// either has none), and the distances of the strong and of the weak network's a_c (as
+    /// doubled-angle vectors, [`Harmonic::distance`]).
+    pub fn differences(&self, other: &ForceNetworks) -> [Option<f64>; 5] {
+        let q = self
+            .weak_q_over_p
+            .zip(other.weak_q_over_p)
+            .map(|(a, b)| (a - b).abs());
+        [
+            Some((self.strong_contacts - other.strong_contacts).abs()),
+            Some((self.strong_p - other.strong_p).abs()),
+            q,
+            Some(self.strong_fabric.distance(other.strong_fabric)),
+            Some(self.weak_fabric.distance(other.weak_fabric)),
+        ]
+    }
+}
+
 /// The sums of a partial stress times 2V: `sum L f_n` and the deviator's doubled-angle vector.
 #[derive(Debug, Clone, Copy, Default)]
 struct Partial {
@@ -191,6 +211,13 @@ mod tests {
         let net = force_networks(&contacts).expect("two networks");
         assert_eq!(net.weak_q_over_p, None);
         assert!((net.strong_p - 2.0 / 3.0).abs() < 1e-12);
+        let sheared = force_networks(&[at(90.0, 3.0, 0.0, 1.0), at(0.0, 1.0, 0.0, 1.0)]).unwrap();
+        let d = net.differences(&sheared);
+        assert_eq!(d[2], None);
+        assert!(
+            (d[0].unwrap()).abs() < 1e-12 && (d[1].unwrap() - (0.75 - 2.0 / 3.0)).abs() < 1e-12
+        );
+        assert_eq!(sheared.differences(&sheared), [Some(0.0); 5]);
         assert_eq!(force_networks(&[at(0.0, 1.0, 0.0, 1.0); 3]), None);
         assert_eq!(force_networks(&[]), None);
         assert_eq!(force_networks(&[at(0.0, 0.0, 0.0, 1.0); 2]), None);

@@ -56,29 +56,13 @@ fn cdm_networks(row: &FabricRow) -> Option<ForceNetworks> {
     })
 }
 
-/// The five differences the checks bound: the strong network's share of the contacts and of
-/// p, the weak network's q / p, and the strong and weak networks' a_c (doubled-angle distance).
-fn differences(a: &ForceNetworks, b: &ForceNetworks) -> [f64; 5] {
-    let q = match (a.weak_q_over_p, b.weak_q_over_p) {
-        (Some(x), Some(y)) => (x - y).abs(),
-        _ => f64::NAN,
-    };
-    [
-        (a.strong_contacts - b.strong_contacts).abs(),
-        (a.strong_p - b.strong_p).abs(),
-        q,
-        a.strong_fabric.distance(b.strong_fabric),
-        a.weak_fabric.distance(b.weak_fabric),
-    ]
-}
-
 /// The largest of each difference over the states both sides have (NaN where none has it).
 fn worst(
     ours: &BTreeMap<usize, ForceNetworks>,
     truth: &BTreeMap<usize, ForceNetworks>,
 ) -> [f64; 5] {
     ours.iter()
-        .filter_map(|(k, a)| Some(differences(a, truth.get(k)?)))
+        .filter_map(|(k, a)| Some(a.differences(truth.get(k)?).map(|d| d.unwrap_or(f64::NAN))))
         .fold([f64::NAN; 5], |w, d| {
             std::array::from_fn(|i| w[i].max(d[i]))
         })
@@ -113,8 +97,8 @@ fn error_over_spread(
     let ratios: Vec<[f64; 3]> = spreads
         .iter()
         .filter_map(|(k, s)| {
-            let d = differences(ours.get(k)?, truth.get(k)?);
-            Some([d[0] / s[0], d[1] / s[1], d[2] / s[2]])
+            let d = ours.get(k)?.differences(truth.get(k)?);
+            Some([d[0]? / s[0], d[1]? / s[1], d[2]? / s[2]])
         })
         .collect();
     let of = |i: usize| median(ratios.iter().map(|r| r[i]));

@@ -135,18 +135,11 @@ fn anisotropy_spread(members: &[Anisotropies]) -> Option<[f64; 3]> {
     if members.len() < 2 {
         return None;
     }
+    // the RMS distance of 2-vectors from their mean: the two components' deviations combined
     let rms = |f: fn(&Anisotropies) -> Harmonic| {
-        let v: Vec<[f64; 2]> = members.iter().map(|a| f(a).vector()).collect();
-        let n = v.len() as f64;
-        let mean = [
-            v.iter().map(|p| p[0]).sum::<f64>() / n,
-            v.iter().map(|p| p[1]).sum::<f64>() / n,
-        ];
-        let ss: f64 = v
-            .iter()
-            .map(|p| (p[0] - mean[0]).powi(2) + (p[1] - mean[1]).powi(2))
-            .sum();
-        (ss / (n - 1.0)).sqrt()
+        let component =
+            |i: usize| std_dev(&members.iter().map(|a| f(a).vector()[i]).collect::<Vec<_>>());
+        component(0).hypot(component(1))
     };
     Some([rms(|a| a.fabric), rms(|a| a.normal), rms(|a| a.tangential)])
 }

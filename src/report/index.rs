@@ -24,7 +24,7 @@ pub struct MethodSummary {
     pub pearson_ft: Option<f64>,
     /// The last state's a_c, a_n, a_t over the contacts the method loads (`fabric.csv`).
     pub anisotropies: Option<(usize, [f64; 3])>,
-    /// The last state's strong force network: its share of the loaded contacts and of p
+    /// The last state's strong force network: its share of the load-bearing contacts and of p
     /// (`fabric.csv`).
     pub strong_network: Option<(usize, [f64; 2])>,
 }

@@ -348,14 +348,7 @@ fn force_distribution_plot(plots_dir: &Path, forces: &Forces) -> Result<PlotEntr
             }
         }
     }
-    let sources: Vec<plots::MethodValues> = pooled
-        .iter()
-        .map(|(method, colour, values)| plots::MethodValues {
-            method,
-            colour: *colour,
-            values,
-        })
-        .collect();
+    let sources = method_values(&pooled);
     plots::force_distribution(
         &plots_dir.join("force_distribution.png"),
         "Distribution of the normal forces (all states)",
@@ -488,6 +481,17 @@ fn displacement_map(
     ))
 }
 
+/// Each method's values as a chart takes them.
+fn method_values<S: AsRef<str>>(v: &[(S, [u8; 3], Vec<f64>)]) -> Vec<plots::MethodValues<'_>> {
+    v.iter()
+        .map(|(method, colour, values)| plots::MethodValues {
+            method: method.as_ref(),
+            colour: *colour,
+            values,
+        })
+        .collect()
+}
+
 /// The CDF of every method's per-grain distance from equilibrium in the last state.
 fn equilibrium_plot(
     plots_dir: &Path,
@@ -499,14 +503,7 @@ fn equilibrium_plot(
         .into_iter()
         .map(|(m, c, f)| (m, c, equilibrium(&geometry[last], f)))
         .collect();
-    let values: Vec<plots::MethodValues> = eq
-        .iter()
-        .map(|(method, colour, values)| plots::MethodValues {
-            method,
-            colour: *colour,
-            values,
-        })
-        .collect();
+    let values = method_values(&eq);
     plots::equilibrium_cdf(&plots_dir.join("equilibrium_cdf.png"), &values).map_err(report_err)?;
     Ok(entry(
         "equilibrium_cdf.png".into(),

@@ -115,12 +115,13 @@ fn median_spread(ev: &Evolution) -> [f64; 3] {
 /// The largest differences each check allows: strong share of the contacts, of p, weak q / p,
 /// a_c strong, a_c weak. A network of n contacts has an a_c whose components scatter by about
 /// sqrt(2 / n) between samples of the same packing: 0.04 for the full scenes' 1100-1500
-/// contacts per network, 0.12 for the quick scenes' 100-150, so the quick limits are wider.
+/// contacts per network, 0.12 for the quick scenes' 100-150, so the quick limits are wider
+/// (their a_c measured up to 0.16 against the 0.1 first set).
 fn limits(quick: bool) -> [f64; 5] {
     if quick {
-        [0.05, 0.05, 0.05, 0.2, 0.2]
+        [0.04, 0.04, 0.05, 0.2, 0.2]
     } else {
-        [0.02, 0.02, 0.03, 0.06, 0.06]
+        [0.02, 0.02, 0.03, 0.05, 0.05]
     }
 }
 

@@ -4,8 +4,9 @@
 //! <f_n,true> (mean and variance, paper Fig. 4b), found / missed / spurious contacts, the share
 //! of the inferred normal force that spurious contacts carry (a spurious contact is harmless
 //! when the method leaves it unloaded), the relative error of the Weber stress, and the errors
-//! of the fabric and force anisotropies (`mechanics::fabric`) and of the strong and weak force
-//! networks (`mechanics::force_networks`).
+//! of the fabric and force anisotropies (`mechanics::fabric`), of the strong and weak force
+//! networks (`mechanics::force_networks`) and of the per-grain stress
+//! (`mechanics::grain_stress`).
 //!
 //! Grain ids of a result (from tracking) need not be the truth's: each result grain is mapped
 //! to the truth grain nearest its centre, within half the truth grain's radius, per state.
@@ -22,6 +23,7 @@ use crate::io::IoError;
 use crate::io::tables::{ContactRow, GrainRow, TruthContactRow, read_csv, write_csv};
 use crate::mechanics::fabric::{Oriented, anisotropies, load_bearing};
 use crate::mechanics::force_networks::force_networks;
+use crate::mechanics::grain_stress::{GrainStress, LoveSum};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
@@ -172,6 +174,13 @@ pub struct StateScore {
     pub weak_q_error: Option<f64>,
     pub a_c_strong_error: Option<f64>,
     pub a_c_weak_error: Option<f64>,
+    /// Per-grain stress (`mechanics::grain_stress`, each side's own contacts and geometry):
+    /// Pearson r of the grains' mean stress p against the truth's over the result grains that
+    /// lie on a truth grain, the mean of |p - p_true| / <p_true> over them, and Pearson r of
+    /// their deviator q.
+    pub grain_p_r: Option<f64>,
+    pub grain_p_error: Option<f64>,
+    pub grain_q_r: Option<f64>,
 }
 
 /// Unordered identity of a contact in truth-grain ids.
@@ -280,6 +289,68 @@ fn network_errors(result: &[Oriented], truth: &[Oriented]) -> [Option<f64>; 5] {
     }
 }
 
+/// Each grain's stress from a side's own contacts, per unit rod length (the length cancels
+/// in the scores); a grain no contact touches has none.
+fn grain_stresses(side: &Side) -> BTreeMap<usize, GrainStress> {
+    let mut sums: BTreeMap<usize, LoveSum> = BTreeMap::new();
+    for c in side.contacts {
+        let t = [-c.normal[1], c.normal[0]];
+        let f = [
+            c.fn_ * c.normal[0] + c.ft * t[0],
+            c.fn_ * c.normal[1] + c.ft * t[1],
+        ];
+        let mut add = |g: usize, sign: f64| {
+            let x = side.grains[&g].0;
+            let arm = [c.point[0] - x[0], c.point[1] - x[1]];
+            sums.entry(g)
+                .or_default()
+                .add([sign * f[0], sign * f[1]], arm);
+        };
+        add(c.i, 1.0);
+        if let Body::Grain(j) = c.j {
+            add(j, -1.0);
+        }
+    }
+    sums.into_iter()
+        .map(|(g, s)| {
+            (
+                g,
+                s.stress(std::f64::consts::PI * side.grains[&g].1.powi(2)),
+            )
+        })
+        .collect()
+}
+
+/// Pearson r of the grains' p, their mean normalised p error and Pearson r of their q, over
+/// the result grains mapped to a truth grain (an untouched grain counts 0 on its side).
+fn grain_stress_scores(
+    result: &Side,
+    truth: &Side,
+    map: &HashMap<usize, usize>,
+) -> [Option<f64>; 3] {
+    let (ours, theirs) = (grain_stresses(result), grain_stresses(truth));
+    let of = |m: &BTreeMap<usize, GrainStress>, g: usize| m.get(&g).copied().unwrap_or_default();
+    let pairs: Vec<(GrainStress, GrainStress)> = result
+        .grains
+        .keys()
+        .filter_map(|g| map.get(g).map(|t| (of(&ours, *g), of(&theirs, *t))))
+        .collect();
+    let p: Vec<f64> = pairs.iter().map(|(a, _)| a.p()).collect();
+    let p_true: Vec<f64> = pairs.iter().map(|(_, b)| b.p()).collect();
+    let q: Vec<f64> = pairs.iter().map(|(a, _)| a.q()).collect();
+    let q_true: Vec<f64> = pairs.iter().map(|(_, b)| b.q()).collect();
+    let mean_true = mean_var(&p_true).0.filter(|m| *m > 0.0);
+    let error = mean_true.and_then(|m| {
+        let e: Vec<f64> = p
+            .iter()
+            .zip(&p_true)
+            .map(|(a, b)| (a - b).abs() / m)
+            .collect();
+        mean_var(&e).0
+    });
+    [pearson(&p, &p_true), error, pearson(&q, &q_true)]
+}
+
 fn mean_var(x: &[f64]) -> (Option<f64>, Option<f64>) {
     if x.is_empty() {
         return (None, None);
@@ -356,6 +427,7 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
         a_c_strong_error,
         a_c_weak_error,
     ] = network_errors(&ours, &theirs);
+    let [grain_p_r, grain_p_error, grain_q_r] = grain_stress_scores(result, truth, &map);
     StateScore {
         state,
         method: method.to_string(),
@@ -378,6 +450,9 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
         weak_q_error,
         a_c_strong_error,
         a_c_weak_error,
+        grain_p_r,
+        grain_p_error,
+        grain_q_r,
     }
 }
 
@@ -399,6 +474,9 @@ pub struct MethodSummary {
     pub a_n_error: Option<f64>,
     /// Mean over states of [`StateScore::strong_p_error`].
     pub strong_p_error: Option<f64>,
+    /// Means over states of [`StateScore::grain_p_r`] and [`StateScore::grain_p_error`].
+    pub grain_p_r: Option<f64>,
+    pub grain_p_error: Option<f64>,
 }
 
 /// The result of [`score`]: one summary per method that ran, and the per-state rows.
@@ -434,6 +512,8 @@ impl ScoreSummary {
                 spurious_fn_share: mean_of(&of, |r| r.spurious_fn_share),
                 a_n_error: mean_of(&of, |r| r.a_n_error),
                 strong_p_error: mean_of(&of, |r| r.strong_p_error),
+                grain_p_r: mean_of(&of, |r| r.grain_p_r),
+                grain_p_error: mean_of(&of, |r| r.grain_p_error),
             });
         }
         ScoreSummary { methods, rows }
@@ -445,12 +525,12 @@ impl fmt::Display for ScoreSummary {
         let show = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4}"));
         writeln!(
             f,
-            "method  states  r_fn    r_ft    fn_err  stress_err  found  missed  spurious  spurious_fn  a_n_err  strong_p_err"
+            "method  states  r_fn    r_ft    fn_err  stress_err  found  missed  spurious  spurious_fn  a_n_err  strong_p_err  grain_p_r"
         )?;
         for m in &self.methods {
             writeln!(
                 f,
-                "{:<7} {:>6}  {:<7} {:<7} {:<7} {:<11} {:>5}  {:>6}  {:>8}  {:<11}  {:<7}  {}",
+                "{:<7} {:>6}  {:<7} {:<7} {:<7} {:<11} {:>5}  {:>6}  {:>8}  {:<11}  {:<7}  {:<12}  {}",
                 m.method,
                 m.states,
                 show(m.r_fn),
@@ -462,7 +542,8 @@ impl fmt::Display for ScoreSummary {
                 m.spurious,
                 show(m.spurious_fn_share),
                 show(m.a_n_error),
-                show(m.strong_p_error)
+                show(m.strong_p_error),
+                show(m.grain_p_r)
             )?;
         }
         Ok(())
@@ -863,13 +944,16 @@ mod tests {
             (3, ([2.0, 2.0], 1.0)),
         ]
         .into();
-        let contact = |i: usize, j: Body, normal: Vec2, fn_: f64, ft: f64| ScoredContact {
-            i,
-            j,
-            point: [1.0, 1.0],
-            normal,
-            fn_,
-            ft,
+        let contact = |i: usize, j: Body, normal: Vec2, fn_: f64, ft: f64| {
+            let x = centres[&i].0;
+            ScoredContact {
+                i,
+                j,
+                point: [x[0] + normal[0], x[1] + normal[1]],
+                normal,
+                fn_,
+                ft,
+            }
         };
         let c = vec![
             contact(0, Body::Grain(1), [1.0, 0.0], 1.0, 0.0),
@@ -900,6 +984,25 @@ mod tests {
             ],
             [Some(0.0); 5]
         );
+        assert!((s.grain_p_r.unwrap() - 1.0).abs() < 1e-12);
+        assert!((s.grain_q_r.unwrap() - 1.0).abs() < 1e-12);
+        assert_eq!(s.grain_p_error, Some(0.0));
+        // every force doubled: the grains' p too, so r stays 1 and |2p - p| / <p> is 1
+        let doubled: Vec<ScoredContact> = c
+            .iter()
+            .map(|c| ScoredContact {
+                fn_: 2.0 * c.fn_,
+                ft: 2.0 * c.ft,
+                ..*c
+            })
+            .collect();
+        let twice = Side {
+            contacts: &doubled,
+            grains: &centres,
+        };
+        let s = score_state(0, "cdm", &twice, &side);
+        assert!((s.grain_p_r.unwrap() - 1.0).abs() < 1e-12);
+        assert!((s.grain_p_error.unwrap() - 1.0).abs() < 1e-12);
         let dir = tempfile::tempdir().unwrap();
         let err = score(dir.path(), dir.path()).unwrap_err().to_string();
         assert!(err.contains("grains.csv"), "{err}");

@@ -33,6 +33,7 @@ fn sample_run_writes_every_table_and_plot() {
         "detection.csv",
         "contacts.csv",
         "fabric.csv",
+        "grain_stress.csv",
         "states.csv",
         "config.toml",
         "index.md",
@@ -90,6 +91,8 @@ fn sample_run_writes_every_table_and_plot() {
         "rose_cdm_state0005.png",
         "force_distribution.png",
         "force_networks.png",
+        "grain_stress_cdm_state0005.png",
+        "grain_stress_cem_state0000.png",
     ] {
         let p = dir.join("plots").join(plot);
         assert!(p.is_file(), "{plot} missing");
@@ -106,6 +109,53 @@ fn sample_run_writes_every_table_and_plot() {
     assert!(r.len() == 6 && mean(&r) >= 0.93, "CDM r_fn {r:?}");
     fabric_follows_the_loading(&dir);
     force_networks_are_bimodal(&dir);
+    grain_stresses_add_up_and_follow_the_truth(&dir);
+}
+
+/// `grain_stress.csv`: a row per grain and state; at every state the grains' CDM stresses,
+/// weighted by their areas, add up to the Weber stress of `states.csv` (phi x the
+/// area-weighted mean p is the box's p); against the truth (score.csv) each grain's p has
+/// Pearson r of at least 0.95 (0.985-0.989 when this was written) and a mean error under
+/// 0.15 of the mean true p (0.079-0.097).
+fn grain_stresses_add_up_and_follow_the_truth(dir: &Path) {
+    let read = |file: &str| {
+        let mut rdr = csv::Reader::from_path(dir.join(file)).unwrap();
+        let h = rdr.headers().unwrap().clone();
+        let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+        (h, rows)
+    };
+    let num = |h: &csv::StringRecord, r: &csv::StringRecord, name: &str| {
+        let k = h.iter().position(|x| x == name).unwrap();
+        r[k].parse::<f64>().unwrap()
+    };
+    let (hs, stresses) = read("grain_stress.csv");
+    let (hg, grains) = read("grains.csv");
+    let (hst, states) = read("states.csv");
+    assert_eq!(stresses.len(), grains.len());
+    for (k, st) in states.iter().enumerate() {
+        let (mut weighted, mut area) = (0.0, 0.0);
+        for (s, g) in stresses.iter().zip(&grains) {
+            assert_eq!((&s[0], &s[1]), (&g[0], &g[2]), "rows in grains.csv's order");
+            if num(&hs, s, "state") as usize == k {
+                let r2 = num(&hg, g, "radius_m").powi(2);
+                weighted += r2 * num(&hs, s, "p_cdm_pa");
+                area += r2;
+            }
+        }
+        let p = num(&hst, st, "phi") * weighted / area;
+        let weber = 0.5 * (num(&hst, st, "sigma_xx_cdm_pa") + num(&hst, st, "sigma_yy_cdm_pa"));
+        assert!(
+            (p - weber).abs() < 1e-9 * weber,
+            "state {k}: {p} against {weber}"
+        );
+    }
+    let r = cdm_score(&dir.join("score.csv"), "grain_p_r");
+    assert!(
+        r.len() == 6 && r.iter().all(|r| r.parse::<f64>().unwrap() >= 0.95),
+        "{r:?}"
+    );
+    let e = cdm_score(&dir.join("score.csv"), "grain_p_error");
+    assert!(e.iter().all(|e| e.parse::<f64>().unwrap() < 0.15), "{e:?}");
 }
 
 /// `fabric.csv`'s strong and weak networks of CDM (Radjai et al. 1998): at every state the

@@ -134,6 +134,25 @@ pub struct FabricRow {
     pub weak_q_spread: Option<f64>,
 }
 
+/// A row of `grain_stress.csv` written by `run`: a found grain's stress under each method's
+/// forces (`mechanics::grain_stress`; Pa, compression positive), empty where the method did
+/// not run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GrainStressRow {
+    pub state: usize,
+    pub grain: usize,
+    pub p_cem_pa: Option<f64>,
+    pub q_cem_pa: Option<f64>,
+    pub sxx_cem_pa: Option<f64>,
+    pub syy_cem_pa: Option<f64>,
+    pub sxy_cem_pa: Option<f64>,
+    pub p_cdm_pa: Option<f64>,
+    pub q_cdm_pa: Option<f64>,
+    pub sxx_cdm_pa: Option<f64>,
+    pub syy_cdm_pa: Option<f64>,
+    pub sxy_cdm_pa: Option<f64>,
+}
+
 /// A row of `contacts.csv` written by `run`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ContactRow {

@@ -158,7 +158,7 @@ pub fn render_index(s: &Summary) -> String {
     md.push('\n');
     let _ = writeln!(
         md,
-        "Tables: `grains.csv`, `detection.csv` (where detection ran), `contacts.csv`, `fabric.csv`, `states.csv`; settings: `config.toml`.\n"
+        "Tables: `grains.csv`, `detection.csv` (where detection ran), `contacts.csv`, `fabric.csv`, `grain_stress.csv`, `states.csv`; settings: `config.toml`.\n"
     );
     if !s.plots.is_empty() {
         let _ = writeln!(md, "## Plots\n");

@@ -3,7 +3,8 @@
 //! pictures -> grains ([`crate::detect`]) -> kinematics ([`crate::track`]) -> contacts
 //! ([`crate::contacts`]) -> CEM ([`crate::forces::cem`]) -> k_n calibration
 //! ([`crate::forces::calibrate`]) -> CDM ([`crate::forces::cdm`], states in parallel) ->
-//! `grains.csv`, `contacts.csv`, `fabric.csv`, `states.csv`, `plots/`, `index.md`.
+//! `grains.csv`, `contacts.csv`, `fabric.csv`, `grain_stress.csv`, `states.csv`, `plots/`,
+//! `index.md`.
 //!
 //! Resume: each tracked state and each state's CDM solution are finished through the
 //! [`Ledger`]; a killed run redoes only what it had not finished (tracking, being sequential,
@@ -28,11 +29,12 @@
 //!
 //! This file runs the stages in order ([`run_experiment`]) and holds the types they pass on.
 //! The stages' bodies live beside it: `kinematics` (pictures or tables to grains, geometry and
-//! contacts), `forces` (CEM, calibration, CDM), `outputs` (tables, plots, scores) and `fabric`
-//! (`fabric.csv`, its plots).
+//! contacts), `forces` (CEM, calibration, CDM), `outputs` (tables, plots, scores), `fabric`
+//! (`fabric.csv`, its plots) and `grain_stress` (`grain_stress.csv`, the stress maps).
 
 mod fabric;
 mod forces;
+mod grain_stress;
 mod kinematics;
 mod outputs;
 
@@ -51,6 +53,7 @@ use crate::report::states::summary;
 use fabric::{anisotropy_plot, fabric_rows, force_networks_plot, summarise_fabric};
 pub(super) use forces::warm_start;
 use forces::{cdm_states, cem_with_calibration};
+use grain_stress::grain_stress_rows;
 use kinematics::{
     DETECTION, KINEMATICS, KinematicRows, KinematicsStage, geometry, kinematics_files,
 };
@@ -267,6 +270,10 @@ pub fn run_experiment(
     write_contacts(dir, &geometry, &forces)?;
     let fabric = fabric_rows(e, &geometry, &forces);
     write_csv(&dir.join("fabric.csv"), &fabric)?;
+    write_csv(
+        &dir.join("grain_stress.csv"),
+        &grain_stress_rows(e, &geometry, &forces),
+    )?;
     let timing = Timing {
         detect,
         track,

@@ -1,8 +1,9 @@
 //! The experiment's outputs: `contacts.csv` (with the per-contact marks of unbalanced forces),
-//! the rows of `states.csv`, the plots (force chains, stresses, force distribution, rose
+//! the rows of `states.csv`, the plots (force chains, grain stress maps, stresses, force distribution, rose
 //! diagrams; `fabric.csv` and its plots are in `fabric`) and their entries in the summary that `index.md` is written from, and the scores against a
 //! synthetic experiment's truth when there is one.
 
+use super::grain_stress::stress_map;
 use super::kinematics::is_found;
 use super::{Forces, PipelineError, StateGeometry, stage_error};
 use crate::config::{self, Experiment, Input};
@@ -402,6 +403,7 @@ fn chain_maps(
         };
         plots::force_chain_map(&plots_dir.join(&file), &map).map_err(report_err)?;
         entries.push(entry(file, caption));
+        entries.push(stress_map(e, plots_dir, k, g, name, f)?);
         entries.extend(rose(&e.name, plots_dir, k, g, name, colour, f)?);
     }
     Ok(entries)

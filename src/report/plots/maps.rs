@@ -309,6 +309,88 @@ pub fn displacement_field(path: &Path, f: &Field) -> Result<(), ReportError> {
     })
 }
 
+/// A grain of a stress map: its mean stress (Pa); non-finite where it is unknown (lost).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StressGrain {
+    pub centre: Vec2,
+    pub radius: f64,
+    pub p: f64,
+}
+
+/// A per-grain stress map of one state.
+#[derive(Debug, Clone, Copy)]
+pub struct StressMap<'a> {
+    pub title: &'a str,
+    pub walls: Walls,
+    pub grains: &'a [StressGrain],
+    pub width_px: u32,
+}
+
+/// The top of a stress map's colour scale, in mean grain stresses: about the share of grains
+/// a force-chain picture singles out.
+pub const STRESS_MAP_TOP: f64 = 3.0;
+
+/// Draw a stress map: disks filled from white (p <= 0, a rattler) through orange to dark red
+/// at [`STRESS_MAP_TOP`] times the volume-weighted mean of the grains' p (the subtitle gives
+/// it); unknown grains grey.
+pub fn grain_stress_map(path: &Path, m: &StressMap) -> Result<(), ReportError> {
+    let (map, size) = BoxMap::new(&m.walls, m.width_px);
+    let (weighted, volume) = m
+        .grains
+        .iter()
+        .filter(|g| g.p.is_finite())
+        .fold((0.0, 0.0), |(s, v), g| {
+            (s + g.p * g.radius * g.radius, v + g.radius * g.radius)
+        });
+    let mean = if volume > 0.0 { weighted / volume } else { 0.0 };
+    let subtitle = format!(
+        "colour: the grain's mean stress p, white 0 to dark red {STRESS_MAP_TOP} x the grains' mean {mean:.3e} Pa   grey: unknown"
+    );
+    render_png(path, size, None, |root| {
+        draw_title(root, m.title)?;
+        root.draw(&Text::new(
+            subtitle.clone(),
+            (MARGIN as i32, 36),
+            (FAMILY, 13).into_font(),
+        ))?;
+        for g in m.grains {
+            let fill = if !g.p.is_finite() {
+                RGBColor(160, 160, 160)
+            } else if mean > 0.0 {
+                sequential(g.p / (STRESS_MAP_TOP * mean))
+            } else {
+                sequential(0.0)
+            };
+            let radius = (g.radius * map.scale).round().max(1.0) as i32;
+            root.draw(&Circle::new(ipt(map.px(g.centre)), radius, fill.filled()))?;
+        }
+        draw_outlines(
+            root,
+            &map,
+            m.grains.iter().map(|g| (g.centre, g.radius)),
+            RGBColor(150, 150, 150),
+        )?;
+        draw_walls(root, &map, &m.walls)
+    })
+}
+
+/// White (0) through orange (0.5) to dark red (1).
+fn sequential(t: f64) -> RGBColor {
+    let t = t.clamp(0.0, 1.0);
+    let lerp =
+        |from: u8, to: u8, s: f64| (from as f64 + (to as f64 - from as f64) * s).round() as u8;
+    let (a, b, s) = if t < 0.5 {
+        ([255, 255, 255], [253, 141, 60], 2.0 * t)
+    } else {
+        ([253, 141, 60], [128, 0, 38], 2.0 * t - 1.0)
+    };
+    RGBColor(
+        lerp(a[0], b[0], s),
+        lerp(a[1], b[1], s),
+        lerp(a[2], b[2], s),
+    )
+}
+
 /// Blue (-1) through white (0) to red (+1).
 fn diverging(t: f64) -> RGBColor {
     let t = t.clamp(-1.0, 1.0);
@@ -538,5 +620,40 @@ mod tests {
         assert_eq!(at(0.15, 0.055), [160, 160, 160], "unknown: grey");
         // The arrow of grain 0 points +x, 1.5 mean radii long: black on its axis.
         assert_eq!(at(0.058, 0.05), [0, 0, 0]);
+    }
+
+    #[test]
+    fn stress_map_colours_grains_by_their_share_of_the_mean_stress() {
+        let grain = |x: f64, p: f64| StressGrain {
+            centre: [x, 0.05],
+            radius: 0.01,
+            p,
+        };
+        // Equal disks: the mean of the known p is 1, so 3 is the top of the scale.
+        let grains = [
+            grain(0.05, 3.0),
+            grain(0.1, 0.0),
+            grain(0.15, f64::NAN),
+            grain(0.2, 0.0),
+        ];
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("stress.png");
+        let m = StressMap {
+            title: "stress",
+            walls: WALLS,
+            grains: &grains,
+            width_px: 820,
+        };
+        grain_stress_map(&p, &m).unwrap();
+        let img = read_png(&p);
+        let (map, _) = BoxMap::new(&WALLS, 820);
+        let at = |x: f64| {
+            let (u, v) = map.px([x, 0.05]);
+            img.get_pixel(u as u32, v as u32).0
+        };
+        assert_eq!(at(0.05), [128, 0, 38], "three times the mean: dark red");
+        assert_eq!(at(0.1), [255, 255, 255], "unloaded: white");
+        assert_eq!(at(0.15), [160, 160, 160], "unknown: grey");
+        assert_eq!(sequential(0.5), RGBColor(253, 141, 60));
     }
 }

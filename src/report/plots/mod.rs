@@ -1,13 +1,14 @@
 //! The report's plots, after the paper's figures: force-chain maps (Fig. 12), stress
 //! evolution of machine and Weber stresses (Fig. 10), CDF of the distance from equilibrium
 //! (Fig. 11), Pearson r of fn and ft against strain (Figs. 2-5), a grain displacement /
-//! rotation field, and rose diagrams of the contacts' directions and forces (beyond the paper).
+//! rotation field, a per-grain stress map and rose diagrams of the contacts' directions and
+//! forces (beyond the paper).
 //!
 //! Inputs are plain data in SI units and the physical frame; a non-finite number means
 //! "missing" (a state a method did not solve, a lost grain) and is left out or drawn grey,
 //! never plotted as a value. Maps keep the walls' aspect ratio: one scale in px per metre.
 //!
-//! Three files: `maps` (force chains and displacement fields in the physical frame), `charts`
+//! Three files: `maps` (force chains, displacement fields and stress maps in the physical frame), `charts`
 //! (curves) and `rose` (polar histograms), re-exported here.
 
 mod charts;
@@ -19,8 +20,8 @@ pub use charts::{
     force_distribution, line_chart, pearson_evolution, stress_evolution,
 };
 pub use maps::{
-    Backdrop, ChainMap, Field, FieldGrain, MARKED, Segment, branch_segments, displacement_field,
-    force_chain_map,
+    Backdrop, ChainMap, Field, FieldGrain, MARKED, STRESS_MAP_TOP, Segment, StressGrain, StressMap,
+    branch_segments, displacement_field, force_chain_map, grain_stress_map,
 };
 use plotters::prelude::RGBColor;
 pub use rose::{ROSE_BINS, Rose, rose_diagram};

@@ -217,6 +217,12 @@ fn cdm_limits(quick: bool) -> (f64, f64) {
     if quick { (0.8, 0.01) } else { (0.55, 0.15) }
 }
 
+/// Per-grain p from pixels: least Pearson r and largest mean error (the quick profile's
+/// 200-grain scenes have fewer grains per state to average over).
+fn grain_limits(quick: bool) -> (f64, f64) {
+    if quick { (0.97, 0.12) } else { (0.98, 0.1) }
+}
+
 pub(super) fn force_table(
     md: &mut String,
     checks: &mut Vec<Check>,
@@ -226,8 +232,11 @@ pub(super) fn force_table(
     md.push_str(
         "**Forces** on the matched contacts (means over states; error = the mean over contacts \
          of the absolute difference fn - fn_true over the state's mean true fn). For scale, CDM on the MD truth's own geometry (issue 4, kappa = 1000, a \
-         standard solver): r_n 0.88, r_t 0.79, error 0.23.\n\n\
-         | test | method | r_n | r_t | error | Weber stress error |\n|---|---|---|---|---|---|\n",
+         standard solver): r_n 0.88, r_t 0.79, error 0.23. Per grain (beyond the paper, \
+         `grain_stress.csv`): Pearson r of each matched grain's mean stress p (Love-Weber, \
+         from its own contacts) against the truth's, and the mean of |p - p_true| over the \
+         state's mean true p.\n\n\
+         | test | method | r_n | r_t | error | Weber stress error | grain p: r | grain p: error |\n|---|---|---|---|---|---|---|---|\n",
     );
     for (run, m) in runs {
         let name = &run.experiment.name;
@@ -235,12 +244,14 @@ pub(super) fn force_table(
             let show = |x: Option<f64>| x.map_or("-".into(), number);
             let _ = writeln!(
                 md,
-                "| {name} | {} | {} | {} | {} | {} |",
+                "| {name} | {} | {} | {} | {} | {} | {} | {} |",
                 s.method.to_uppercase(),
                 show(s.r_fn),
                 show(s.r_ft),
                 show(s.fn_error_mean),
-                show(s.stress_error)
+                show(s.stress_error),
+                show(s.grain_p_r),
+                show(s.grain_p_error)
             );
         }
         if let Some(s) = method(&m.score, "cdm") {
@@ -257,6 +268,19 @@ pub(super) fn force_table(
                 )
                 .paper("0.88 (MD geometry, kappa 1000)"),
             );
+            let (r_min, error_max) = grain_limits(quick);
+            checks.push(Check::target(
+                format!("{name}: CDM per-grain mean stress from pixels, Pearson r"),
+                s.grain_p_r.unwrap_or(f64::NAN),
+                Limit::AtLeast(r_min),
+            ));
+            checks.push(Check::target(
+                format!(
+                    "{name}: CDM per-grain mean stress from pixels, mean error over the mean p"
+                ),
+                s.grain_p_error.unwrap_or(f64::NAN),
+                Limit::AtMost(error_max),
+            ));
         }
     }
     md.push_str(

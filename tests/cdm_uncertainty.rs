@@ -1,7 +1,7 @@
 //! The per-contact force spread of the pipeline (`pipeline::uncertainty`): solves on geometry
 //! re-drawn within the measurement error. On a hexagonal box: no spread without an error and
-//! with a determinate start, a spread that grows with the error (of the forces and of the
-//! anisotropies), and contacts near the detection threshold that come and go.
+//! with a determinate start, a spread that grows with the error (of the forces, of the
+//! anisotropies, force networks and grains' stresses), and contacts near the detection threshold that come and go.
 
 use crate::cdm_support::hexagonal;
 use grainforce::config::Campaign;
@@ -68,6 +68,20 @@ fn the_spread_follows_the_geometry_error() {
     // With one it is large on this lattice (measured 0.12 at 0.07 px, 0.045 at 3 px): its
     // forces are nearly equal, so the split at the mean moves many contacts between the
     // networks, and the spread says the split is not to be trusted there.
+    // each grain's mean stress: no spread without an error, more with more (relative to the
+    // walls' 1e5 Pa, about the grains' mean p; measured 5e-9, 0.30 and 0.96: on this lattice
+    // the grains' load sharing is as unstable as the networks' split below)
+    let grain_p = |g: f64| {
+        let s = ensemble(g, &p).grain_p;
+        assert_eq!(s.len(), p.grains.len());
+        s.iter().sum::<f64>() / s.len() as f64
+    };
+    let mean_p = 1e5;
+    let (none, small, large) = (grain_p(0.0), grain_p(0.07), grain_p(3.0));
+    assert!(
+        none < 1e-6 * mean_p && small > 1e-2 * mean_p && large > small,
+        "{none} {small} {large}"
+    );
     let p_share = |g: f64| ensemble(g, &p).networks.expect("members' networks")[1];
     let (none, small, large) = (p_share(0.0), p_share(0.07), p_share(3.0));
     assert!(

@@ -1,7 +1,8 @@
 //! `grainforce run` killed mid-way by a real signal and run again ends with the same tables
 //! as an uninterrupted run; a failed experiment does not stop the others, and a failed re-run
 //! with other settings leaves no stale results beside its own; a change of force settings
-//! keeps the finished tracking, a change of tracking settings does not.
+//! keeps the finished tracking, a change of tracking settings does not; a ledger from before
+//! the grains' spread of p has CDM solved again.
 //!
 //! The first experiment starts from kinematics (the MD truth's grains.csv) and is killed
 //! during CDM; the second starts from the pictures and is killed during tracking, which
@@ -149,6 +150,54 @@ fn killed_run_resumes_to_the_same_tables() {
         states_without_timings(&whole.join("md/states.csv")),
         states_without_timings(&killed.join("md/states.csv"))
     );
+}
+
+/// The `p_cdm_spread_pa` column of `grain_stress.csv`.
+fn grain_p_spread(dir: &Path) -> Vec<String> {
+    let mut rdr = csv::Reader::from_path(dir.join("grain_stress.csv")).unwrap();
+    let k = rdr
+        .headers()
+        .unwrap()
+        .iter()
+        .position(|h| h == "p_cdm_spread_pa")
+        .unwrap();
+    rdr.records().map(|r| r.unwrap()[k].to_string()).collect()
+}
+
+/// A ledger written before the grains' spread of p (no `cdm_grains` stage) has CDM solved
+/// again, so the resumed run fills the column as a fresh one does; a complete ledger is read.
+#[test]
+fn a_ledger_without_the_grains_spread_solves_cdm_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = synth(dir.path());
+    let c = campaign(
+        dir.path(),
+        &exp,
+        "states = { last = 2 }
+cdm = { uncertainty_runs = 2 }
+",
+    );
+    let out_dir = dir.path().join("out");
+    assert!(run(&c, &out_dir).status.success());
+    let md = out_dir.join("md");
+    let fresh = grain_p_spread(&md);
+    assert!(!fresh.is_empty() && fresh.iter().all(|v| v.parse::<f64>().is_ok()));
+    // read back from the ledger: the same cells
+    assert!(run(&c, &out_dir).status.success());
+    assert_eq!(grain_p_spread(&md), fresh);
+    // the older ledger: the stage's line and parts gone
+    let ledger = md.join("resume/ledger.txt");
+    let text = std::fs::read_to_string(&ledger).unwrap();
+    assert!(text.contains("stage cdm_grains "));
+    let older: String = text
+        .lines()
+        .filter(|l| !l.starts_with("stage cdm_grains "))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(&ledger, older).unwrap();
+    std::fs::remove_dir_all(md.join("resume/cdm_grains")).unwrap();
+    assert!(run(&c, &out_dir).status.success());
+    assert_eq!(grain_p_spread(&md), fresh);
 }
 
 #[test]

@@ -65,6 +65,20 @@ fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
         "biaxial: error of the highest-spread quarter over the lowest's",
     );
     assert!(ranks > 1.3, "spread quarter ratio {ranks}");
+    // Each grain's stress from pixels (measured r 0.986 / 0.989, error 0.092 / 0.081), and
+    // its spread ranks its error too (1.70 over the loaded grains).
+    for test in ["biaxial", "oedometric"] {
+        let r = measured(
+            &s,
+            &format!("{test}: CDM per-grain mean stress from pixels, Pearson r"),
+        );
+        assert!(r > 0.95, "{test}: grain p r {r}");
+    }
+    let ranks = measured(
+        &s,
+        "biaxial: grains' p, error of the highest-spread quarter over the lowest's",
+    );
+    assert!(ranks > 1.3, "grain spread quarter ratio {ranks}");
     // The strong and weak force networks from pixels against the truth's (measured 0.030 /
     // 0.035 for the strong share of p and 0.025 / 0.029 for the weak q / p on these scenes).
     for test in ["biaxial", "oedometric"] {

@@ -151,6 +151,9 @@ pub struct GrainStressRow {
     pub sxx_cdm_pa: Option<f64>,
     pub syy_cdm_pa: Option<f64>,
     pub sxy_cdm_pa: Option<f64>,
+    /// Standard deviation of p_cdm over the `cdm.uncertainty_runs` solves on re-drawn
+    /// geometry (those of `contacts.csv`'s `fn_spread_n`); empty without them.
+    pub p_cdm_spread_pa: Option<f64>,
 }
 
 /// A row of `contacts.csv` written by `run`.

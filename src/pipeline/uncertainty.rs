@@ -23,7 +23,9 @@
 //! ([`crate::mechanics::fabric`], over each member's own load-bearing grain-grain contacts): the
 //! RMS distance of each member's a_c, a_n, a_t (as doubled-angle vectors) from their mean; and
 //! that of its strong and weak force networks ([`crate::mechanics::force_networks`]: the strong
-//! network's share of the contacts and of p, the weak network's q / p).
+//! network's share of the contacts and of p, the weak network's q / p), and that of each
+//! grain's mean stress ([`crate::mechanics::grain_stress`], on the member's own radii and
+//! contacts).
 //!
 //! With `gap_sigma_px = 0` the geometry is not moved and only the sweep order varies, which
 //! samples the indeterminacy of a hyperstatic network from a zero start.
@@ -35,6 +37,7 @@ use crate::forces::cdm::{self, CdmOptions, CdmProblem, SweepOrder};
 use crate::frame::{Body, Contact, ContactForce};
 use crate::mechanics::fabric::{Anisotropies, Harmonic, anisotropies, grain_grain, load_bearing};
 use crate::mechanics::force_networks::{ForceNetworks, force_networks};
+use crate::mechanics::grain_stress::grain_stresses;
 use rayon::prelude::*;
 use std::collections::HashMap;
 
@@ -48,14 +51,18 @@ pub struct Spread {
     /// RMS deviation of the strong network's share of the contacts and of p, and of the weak
     /// network's q / p (None if a member had none).
     pub networks: Option<[f64; 3]>,
+    /// Standard deviation of each grain's mean stress p (Pa, `mechanics::grain_stress`) over
+    /// the members, each on its own geometry and contacts; by grain index.
+    pub grain_p: Vec<f64>,
 }
 
-/// What one member gives: its forces on the main network, and the anisotropies and force
-/// networks of its own load-bearing grain-grain contacts.
+/// What one member gives: its forces on the main network, the anisotropies and force
+/// networks of its own load-bearing grain-grain contacts, and its grains' mean stresses.
 type Member = (
     Vec<ContactForce>,
     Option<Anisotropies>,
     Option<ForceNetworks>,
+    Vec<f64>,
 );
 
 /// The spread over `runs` members, each solved on a geometry re-drawn within the measurement
@@ -89,10 +96,12 @@ pub fn force_spread(
             let (start, _) = warm_start(e, &member, None, overlap_beta).map_err(fail)?;
             let result = cdm::solve(&member, &start, &o).map_err(fail)?;
             let loaded = load_bearing(&grain_grain(&grains, &contacts, &result.forces));
+            let stresses = grain_stresses(&grains, &contacts, &result.forces, e.rod_length_m);
             Ok((
                 on_network(problem.contacts, &contacts, &result.forces),
                 anisotropies(&loaded),
                 force_networks(&loaded),
+                stresses.iter().map(|s| s.p()).collect(),
             ))
         })
         .collect::<Result<_, PipelineError>>()?;
@@ -103,7 +112,18 @@ pub fn force_spread(
         forces: cdm::ensemble::moments(&solutions, problem.contacts.len()).1,
         anisotropies: anisotropies.as_deref().and_then(anisotropy_spread),
         networks: networks.as_deref().and_then(network_spread),
+        grain_p: grain_spread(&members, problem.grains.len()),
     })
+}
+
+/// The standard deviation of each grain's p over the members (0 for fewer than two).
+fn grain_spread(members: &[Member], grains: usize) -> Vec<f64> {
+    if members.len() < 2 {
+        return vec![0.0; grains];
+    }
+    (0..grains)
+        .map(|g| std_dev(&members.iter().map(|m| m.3[g]).collect::<Vec<_>>()))
+        .collect()
 }
 
 /// The sample standard deviation of `v` (at least two values).

@@ -3,8 +3,8 @@
 //! force spread.
 
 use super::{
-    CdmForces, CdmInfo, CdmPart, CdmState, CemForces, OverlapTrust, PipelineError, StateGeometry,
-    stage_error,
+    CdmForces, CdmInfo, CdmPart, CdmState, CemForces, GrainSpreadPart, OverlapTrust, PipelineError,
+    StateGeometry, stage_error,
 };
 use crate::config::{self, Experiment};
 use crate::forces::calibrate::{calibrate_kn, weber_pressure};
@@ -75,18 +75,32 @@ pub(super) fn cdm_states(
 ) -> Result<CdmForces, PipelineError> {
     const STAGE: &str = "cdm";
     const INFO: &str = "cdm_info";
+    // the grains' spread of p, with uncertainty members: a ledger written before it (or
+    // without members) lacks it, and the state is solved again
+    const GRAINS: &str = "cdm_grains";
+    let spread = e.cdm.uncertainty_runs > 0;
     let bar = progress.stage(&e.name, "cdm", geometry.len() as u64);
     let out: Result<Vec<_>, PipelineError> = (0..geometry.len())
         .into_par_iter()
         .map(|k| {
-            if ledger.is_done(STAGE, k) && ledger.is_done(INFO, k) {
+            let done = |stage| ledger.is_done(stage, k);
+            if done(STAGE) && done(INFO) && (!spread || done(GRAINS)) {
                 let parts: Vec<CdmPart> = ledger.read_rows(STAGE, k)?;
                 let info: Vec<CdmInfo> = ledger.read_rows(INFO, k)?;
+                let grains: Option<Vec<GrainSpreadPart>> =
+                    spread.then(|| ledger.read_rows(GRAINS, k)).transpose()?;
                 bar.finished(1);
-                return Ok(parts_to_result(parts, info));
+                return Ok(parts_to_result(parts, info, grains));
             }
             let state = solve_state(e, &geometry[k], &machine[k], cem_forces[k].as_deref(), k)?;
             ledger.finish_rows(STAGE, k, &state.parts())?;
+            if let Some(g) = &state.grain_p_spread {
+                let rows: Vec<GrainSpreadPart> = g
+                    .iter()
+                    .map(|&p_spread_pa| GrainSpreadPart { p_spread_pa })
+                    .collect();
+                ledger.finish_rows(GRAINS, k, &rows)?;
+            }
             ledger.finish_rows(INFO, k, std::slice::from_ref(&state.info))?;
             bar.finished(1);
             Ok(Some(state))
@@ -164,9 +178,11 @@ fn solve_state(
         strong_p_spread: network_spread_of(1),
         weak_q_spread: network_spread_of(2),
     };
+    let (spread, grain_p_spread) = uncertainty.map(|u| (u.forces, u.grain_p)).unzip();
     Ok(CdmState {
         forces: result.forces,
-        spread: uncertainty.map(|u| u.forces),
+        spread,
+        grain_p_spread,
         info,
     })
 }
@@ -223,7 +239,11 @@ pub(in crate::pipeline) fn warm_start(
     Ok((seed, None))
 }
 
-pub(super) fn parts_to_result(parts: Vec<CdmPart>, mut info: Vec<CdmInfo>) -> Option<CdmState> {
+pub(super) fn parts_to_result(
+    parts: Vec<CdmPart>,
+    mut info: Vec<CdmInfo>,
+    grains: Option<Vec<GrainSpreadPart>>,
+) -> Option<CdmState> {
     let spread = parts
         .iter()
         .map(|p| {
@@ -244,6 +264,7 @@ pub(super) fn parts_to_result(parts: Vec<CdmPart>, mut info: Vec<CdmInfo>) -> Op
     info.pop().map(|info| CdmState {
         forces,
         spread,
+        grain_p_spread: grains.map(|g| g.into_iter().map(|g| g.p_spread_pa).collect()),
         info,
     })
 }

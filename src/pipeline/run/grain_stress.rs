@@ -2,7 +2,8 @@
 //! Love-Weber stress under each method's forces ([`crate::mechanics::grain_stress`]), and for
 //! the report's map states a map of the grains coloured by their mean stress, the picture a
 //! photoelastic experiment gives. Lost grains have no row; a grain no loaded contact touches
-//! (a rattler) has zero stress.
+//! (a rattler) has zero stress. With `cdm.uncertainty_runs`, each grain's CDM p also gets its
+//! spread over the solves on re-drawn geometry ([`crate::pipeline::uncertainty`]).
 
 use super::kinematics::is_found;
 use super::outputs::{entry, report_err};
@@ -28,6 +29,9 @@ pub(super) fn grain_stress_rows(
         };
         let cem = of(forces.cem[k].as_deref());
         let cdm = of(forces.cdm[k].as_ref().map(|s| s.forces.as_slice()));
+        let spread = forces.cdm[k]
+            .as_ref()
+            .and_then(|s| s.grain_p_spread.as_ref());
         for (i, _) in g.grains.iter().enumerate().filter(|(_, g)| is_found(g)) {
             let [p_cem_pa, q_cem_pa, sxx_cem_pa, syy_cem_pa, sxy_cem_pa] = columns(&cem, i);
             let [p_cdm_pa, q_cdm_pa, sxx_cdm_pa, syy_cdm_pa, sxy_cdm_pa] = columns(&cdm, i);
@@ -44,6 +48,7 @@ pub(super) fn grain_stress_rows(
                 sxx_cdm_pa,
                 syy_cdm_pa,
                 sxy_cdm_pa,
+                p_cdm_spread_pa: spread.map(|s| s[i]),
             });
         }
     }

@@ -104,6 +104,12 @@ struct CdmPart {
     ft_spread_n: Option<f64>,
 }
 
+/// A grain's row of the CDM stage's grain part: its spread of p (`grain_stress.csv`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct GrainSpreadPart {
+    p_spread_pa: f64,
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct CdmInfo {
     converged: bool,
@@ -171,12 +177,14 @@ pub(super) struct OverlapTrust {
 
 /// CEM forces per state (None where the strain window skips it).
 type CemForces = Vec<Option<Vec<ContactForce>>>;
-/// What CDM gave one state: forces, their spread over re-drawn geometry (when asked for) and the
-/// solver's report.
+/// What CDM gave one state: forces, their spread and the grains' spread of p over re-drawn
+/// geometry (when asked for) and the solver's report.
 #[derive(Debug, Clone)]
 struct CdmState {
     forces: Vec<ContactForce>,
     spread: Option<Vec<ContactForce>>,
+    /// Each grain's spread of p over the members (Pa), when asked for.
+    grain_p_spread: Option<Vec<f64>>,
     info: CdmInfo,
 }
 

@@ -103,6 +103,7 @@ pub(super) fn spread(
     runs: &[(Run, Measured)],
 ) -> anyhow::Result<()> {
     let series = spread_table(md, checks, runs);
+    grain_spread_table(md, checks, runs);
     md.push('\n');
     md.push_str(&spread_figure(ctx, &series)?);
     md.push('\n');
@@ -162,6 +163,53 @@ fn spread_table(
          compares it with the spread over random orders alone).\n",
     );
     series
+}
+
+/// The grains' table of errors by spread of p (`grain_stress.csv`), with its check.
+fn grain_spread_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measured)]) {
+    md.push_str(
+        "\nThe same members give each grain's spread of p (`p_cdm_spread_pa` in \
+         `grain_stress.csv`). The grains CDM loads (p above 5 % of the state's mean) ranked by \
+         it, both normalised by the state's mean true p (for a normal error of that standard \
+         deviation, the median error would be 0.67 spreads):\n\n\
+         | test | grain-states | Pearson r (spread, error) | error, lowest-spread quarter | error, highest-spread quarter | mean spread | mean error | median error / spread |\n\
+         |---|---|---|---|---|---|---|---|\n",
+    );
+    for (run, m) in runs.iter().filter(|(_, m)| !m.grain_spread.is_empty()) {
+        let name = &run.experiment.name;
+        let s: Vec<f64> = m.grain_spread.iter().map(|p| p.spread).collect();
+        let e: Vec<f64> = m.grain_spread.iter().map(|p| p.error).collect();
+        let q = error_by_spread(&m.grain_spread, 4);
+        let (low, high) = (
+            q.first().map_or(f64::NAN, |b| b.1),
+            q.last().map_or(f64::NAN, |b| b.1),
+        );
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let mut ratio: Vec<f64> = m
+            .grain_spread
+            .iter()
+            .filter(|p| p.spread > 0.0)
+            .map(|p| p.error / p.spread)
+            .collect();
+        ratio.sort_by(f64::total_cmp);
+        let median = ratio.get(ratio.len() / 2).copied().unwrap_or(f64::NAN);
+        let _ = writeln!(
+            md,
+            "| {name} | {} | {} | {} | {} | {} | {} | {} |",
+            s.len(),
+            number(pearson(&s, &e).unwrap_or(f64::NAN)),
+            number(low),
+            number(high),
+            number(mean(&s)),
+            number(mean(&e)),
+            number(median)
+        );
+        checks.push(Check::target(
+            format!("{name}: grains' p, error of the highest-spread quarter over the lowest's"),
+            high / low,
+            Limit::AtLeast(1.5),
+        ));
+    }
 }
 
 /// The figure of error against spread per decile, with the diagonal error = spread.

@@ -43,7 +43,7 @@ use distribution::distribution;
 use figures::{figures, spread};
 use force_networks::force_networks;
 use page::{contact_table, force_table, grain_table, intro, oedometric, reference_row};
-use scoring::{GrainScore, SpreadError, score_grains, spread_errors};
+use scoring::{GrainScore, SpreadError, grain_spread_errors, score_grains, spread_errors};
 use std::path::{Path, PathBuf};
 use thresholds::{md_geometry, threshold_study, threshold_table};
 
@@ -149,6 +149,8 @@ struct Measured {
     grains: GrainScore,
     score: ScoreSummary,
     spread: Vec<SpreadError>,
+    /// The same for each grain's p (`grain_stress.csv`).
+    grain_spread: Vec<SpreadError>,
     states: Vec<crate::report::states::StateRow>,
     /// The MD's k_n (N/m per rod), for the k_n the overlap start calibrates.
     md_kn: f64,
@@ -164,6 +166,13 @@ fn measure(run: &Run) -> anyhow::Result<Measured> {
         grains: score_grains(&grains, &truth_grains, run.experiment.pixel_size_m),
         score: crate::score::score(&run.results, &truth)?,
         spread: spread_errors(&contacts, &truth_contacts, &grains, &truth_grains),
+        grain_spread: grain_spread_errors(
+            &read_csv(&run.results.join("grain_stress.csv"))?,
+            &truth_contacts,
+            &grains,
+            &truth_grains,
+            run.experiment.rod_length_m,
+        ),
         states: read_csv(&run.results.join("states.csv"))?,
         md_kn: SynthConfig::load(&run.scene.join("synth.toml"))?
             .toml

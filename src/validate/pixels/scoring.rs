@@ -1,8 +1,10 @@
 //! Scoring the pipeline's grains against the truth (position and rotation errors, outliers)
-//! and pairing each CDM force's spread with its actual error.
+//! and pairing each CDM force's spread, and each grain's spread of p, with its actual error.
 
 use crate::frame::{Body, Vec2};
-use crate::io::tables::{ContactRow, GrainRow, TruthContactRow};
+use crate::io::tables::{ContactRow, GrainRow, GrainStressRow, TruthContactRow};
+use crate::mechanics::fabric::LOAD_BEARING_SHARE;
+use crate::mechanics::grain_stress::LoveSum;
 use crate::score::{match_grains, pair_key};
 use std::collections::{BTreeMap, HashMap};
 
@@ -170,8 +172,90 @@ pub(super) fn spread_errors(
     out
 }
 
-/// Mean error and mean spread of the contacts in each of `bins` equal-count spread classes,
-/// lowest spread first.
+/// The truth's grain stresses per state (p by truth grain, per unit rod length as the
+/// truth's forces are per rod: divide by the rod length for Pa), from its contacts.
+fn truth_grain_p(
+    truth_contacts: &[TruthContactRow],
+    truth: &BTreeMap<usize, Centres>,
+) -> BTreeMap<usize, BTreeMap<usize, f64>> {
+    let mut sums: BTreeMap<usize, BTreeMap<usize, LoveSum>> = BTreeMap::new();
+    for t in truth_contacts {
+        let (Ok(j), Some(grains)) = (t.j.parse::<Body>(), truth.get(&t.state)) else {
+            continue;
+        };
+        let (n, c) = ([t.nx, t.ny], [t.x_m, t.y_m]);
+        let f = [t.fn_n * n[0] - t.ft_n * n[1], t.fn_n * n[1] + t.ft_n * n[0]];
+        let state = sums.entry(t.state).or_default();
+        let mut add = |g: usize, sign: f64| {
+            if let Some(&(x, _)) = grains.get(&g) {
+                let arm = [c[0] - x[0], c[1] - x[1]];
+                state
+                    .entry(g)
+                    .or_default()
+                    .add([sign * f[0], sign * f[1]], arm);
+            }
+        };
+        add(t.i, 1.0);
+        if let Body::Grain(j) = j {
+            add(j, -1.0);
+        }
+    }
+    truth
+        .iter()
+        .map(|(state, grains)| {
+            let of = sums.get(state);
+            let p = grains
+                .iter()
+                .map(|(g, (_, r))| {
+                    let sum = of.and_then(|m| m.get(g)).copied().unwrap_or_default();
+                    (*g, sum.stress(std::f64::consts::PI * r * r).p())
+                })
+                .collect();
+            (*state, p)
+        })
+        .collect()
+}
+
+/// The grains CDM loads (p above [`LOAD_BEARING_SHARE`] of the state's mean CDM p) whose p
+/// carries a spread (`grain_stress.csv`), matched to the truth's grains, with their spread and
+/// error normalised by the state's mean true p. The unloaded ones are left out: a rattler's
+/// zero spread and zero error would make any ranking look good.
+pub(super) fn grain_spread_errors(
+    stresses: &[GrainStressRow],
+    truth_contacts: &[TruthContactRow],
+    grains: &[GrainRow],
+    truth_grains: &[GrainRow],
+    rod_length_m: f64,
+) -> Vec<SpreadError> {
+    let (res, tru) = (centres(grains), centres(truth_grains));
+    let truth_p = truth_grain_p(truth_contacts, &tru);
+    let mut out = Vec::new();
+    for (state, g) in &res {
+        let (Some(t), Some(p_true)) = (tru.get(state), truth_p.get(state)) else {
+            continue;
+        };
+        let map = match_grains(g, t);
+        let mean = p_true.values().sum::<f64>() / (p_true.len().max(1) as f64 * rod_length_m);
+        let rows: Vec<&GrainStressRow> = stresses.iter().filter(|r| r.state == *state).collect();
+        let cdm: Vec<f64> = rows.iter().filter_map(|r| r.p_cdm_pa).collect();
+        let floor = LOAD_BEARING_SHARE * cdm.iter().sum::<f64>() / cdm.len().max(1) as f64;
+        for r in rows.into_iter().filter(|r| r.p_cdm_pa > Some(floor)) {
+            let (Some(p), Some(spread), Some(t)) =
+                (r.p_cdm_pa, r.p_cdm_spread_pa, map.get(&r.grain))
+            else {
+                continue;
+            };
+            out.push(SpreadError {
+                spread: spread / mean,
+                error: (p - p_true[t] / rod_length_m).abs() / mean,
+            });
+        }
+    }
+    out
+}
+
+/// Mean spread and mean error of the contacts (or grains) in each of `bins` equal-count spread
+/// classes, lowest spread first.
 pub(super) fn error_by_spread(v: &[SpreadError], bins: usize) -> Vec<(f64, f64)> {
     let mut sorted = v.to_vec();
     sorted.sort_by(|a, b| a.spread.total_cmp(&b.spread));

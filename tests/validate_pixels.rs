@@ -103,6 +103,8 @@ fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
         "pixels_oedometric_stress.png",
         "pixels_oedometric_equilibrium_cdf.png",
         "pixels_oedometric_chains_cdm.png",
+        "pixels_oedometric_grain_stress_cdm.png",
+        "pixels_oedometric_grain_stress_truth.png",
         "pixels_spread_error.png",
         "pixels_biaxial_force_networks.png",
     ] {

@@ -274,31 +274,18 @@ pub fn displacement_field(path: &Path, f: &Field) -> Result<(), ReportError> {
         "arrows: displacement x{magnify:.3e}   colour: rotation, blue -{rot_max:.2e} rad to red +{rot_max:.2e} rad   grey: unknown"
     );
     render_png(path, size, None, |root| {
-        draw_title(root, f.title)?;
-        root.draw(&Text::new(
-            subtitle.clone(),
-            (MARGIN as i32, 36),
-            (FAMILY, 13).into_font(),
-        ))?;
-        for g in f.grains {
-            let fill = if known(&g) {
-                diverging(if rot_max > 0.0 {
-                    g.rotation / rot_max
-                } else {
-                    0.0
-                })
+        draw_heading(root, f.title, &subtitle)?;
+        let fill = |g: &FieldGrain| {
+            if !known(&g) {
+                UNKNOWN
+            } else if rot_max > 0.0 {
+                diverging(g.rotation / rot_max)
             } else {
-                RGBColor(160, 160, 160)
-            };
-            let radius = (g.radius * map.scale).round().max(1.0) as i32;
-            root.draw(&Circle::new(ipt(map.px(g.centre)), radius, fill.filled()))?;
-        }
-        draw_outlines(
-            root,
-            &map,
-            f.grains.iter().map(|g| (g.centre, g.radius)),
-            RGBColor(120, 120, 120),
-        )?;
+                diverging(0.0)
+            }
+        };
+        let disks = f.grains.iter().map(|g| (g.centre, g.radius, fill(g)));
+        draw_disks(root, &map, disks, RGBColor(120, 120, 120))?;
         draw_walls(root, &map, &f.walls)?;
         for g in f.grains.iter().filter(known) {
             let d = g.displacement;
@@ -347,65 +334,82 @@ pub fn grain_stress_map(path: &Path, m: &StressMap) -> Result<(), ReportError> {
         "colour: the grain's mean stress p, white 0 to dark red {STRESS_MAP_TOP} x the grains' mean {mean:.3e} Pa   grey: unknown"
     );
     render_png(path, size, None, |root| {
-        draw_title(root, m.title)?;
-        root.draw(&Text::new(
-            subtitle.clone(),
-            (MARGIN as i32, 36),
-            (FAMILY, 13).into_font(),
-        ))?;
-        for g in m.grains {
-            let fill = if !g.p.is_finite() {
-                RGBColor(160, 160, 160)
+        draw_heading(root, m.title, &subtitle)?;
+        let fill = |g: &StressGrain| {
+            if !g.p.is_finite() {
+                UNKNOWN
             } else if mean > 0.0 {
                 sequential(g.p / (STRESS_MAP_TOP * mean))
             } else {
                 sequential(0.0)
-            };
-            let radius = (g.radius * map.scale).round().max(1.0) as i32;
-            root.draw(&Circle::new(ipt(map.px(g.centre)), radius, fill.filled()))?;
-        }
-        draw_outlines(
-            root,
-            &map,
-            m.grains.iter().map(|g| (g.centre, g.radius)),
-            RGBColor(150, 150, 150),
-        )?;
+            }
+        };
+        let disks = m.grains.iter().map(|g| (g.centre, g.radius, fill(g)));
+        draw_disks(root, &map, disks, RGBColor(150, 150, 150))?;
         draw_walls(root, &map, &m.walls)
     })
+}
+
+/// The fill of a grain whose value is unknown.
+const UNKNOWN: RGBColor = RGBColor(160, 160, 160);
+
+/// A map's title with a line of explanation under it.
+fn draw_heading(
+    root: &DrawingArea<BitMapBackend<'_>, Shift>,
+    title: &str,
+    subtitle: &str,
+) -> DrawResult {
+    draw_title(root, title)?;
+    root.draw(&Text::new(
+        subtitle.to_string(),
+        (MARGIN as i32, 36),
+        (FAMILY, 13).into_font(),
+    ))?;
+    Ok(())
+}
+
+/// Filled disks (centre, radius, fill), then their outlines over them.
+fn draw_disks(
+    root: &DrawingArea<BitMapBackend<'_>, Shift>,
+    map: &BoxMap,
+    disks: impl Iterator<Item = (Vec2, f64, RGBColor)> + Clone,
+    outline: RGBColor,
+) -> DrawResult {
+    for (c, r, fill) in disks.clone() {
+        let radius = (r * map.scale).round().max(1.0) as i32;
+        root.draw(&Circle::new(ipt(map.px(c)), radius, fill.filled()))?;
+    }
+    draw_outlines(root, map, disks.map(|(c, r, _)| (c, r)), outline)
+}
+
+/// The colour a share `s` of the way from `from` to `to`.
+fn blend(from: [u8; 3], to: [u8; 3], s: f64) -> RGBColor {
+    let lerp = |a: u8, b: u8| (a as f64 + (b as f64 - a as f64) * s).round() as u8;
+    RGBColor(
+        lerp(from[0], to[0]),
+        lerp(from[1], to[1]),
+        lerp(from[2], to[2]),
+    )
 }
 
 /// White (0) through orange (0.5) to dark red (1).
 fn sequential(t: f64) -> RGBColor {
     let t = t.clamp(0.0, 1.0);
-    let lerp =
-        |from: u8, to: u8, s: f64| (from as f64 + (to as f64 - from as f64) * s).round() as u8;
-    let (a, b, s) = if t < 0.5 {
-        ([255, 255, 255], [253, 141, 60], 2.0 * t)
+    if t < 0.5 {
+        blend([255, 255, 255], [253, 141, 60], 2.0 * t)
     } else {
-        ([253, 141, 60], [128, 0, 38], 2.0 * t - 1.0)
-    };
-    RGBColor(
-        lerp(a[0], b[0], s),
-        lerp(a[1], b[1], s),
-        lerp(a[2], b[2], s),
-    )
+        blend([253, 141, 60], [128, 0, 38], 2.0 * t - 1.0)
+    }
 }
 
 /// Blue (-1) through white (0) to red (+1).
 fn diverging(t: f64) -> RGBColor {
     let t = t.clamp(-1.0, 1.0);
-    let lerp =
-        |from: u8, to: u8, s: f64| (from as f64 + (to as f64 - from as f64) * s).round() as u8;
-    let (end, s) = if t < 0.0 {
-        ([33, 102, 172], -t)
+    if t < 0.0 {
+        blend([255, 255, 255], [33, 102, 172], -t)
     } else {
-        ([178, 24, 43], t)
-    };
-    RGBColor(
-        lerp(255, end[0], s),
-        lerp(255, end[1], s),
-        lerp(255, end[2], s),
-    )
+        blend([255, 255, 255], [178, 24, 43], t)
+    }
 }
 
 fn draw_arrow(

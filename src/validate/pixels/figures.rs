@@ -1,13 +1,16 @@
 //! The section's figures: the pipeline's own plots shown from its results, the force-chain
-//! map over the picture, and the force spread against the actual error.
+//! map over the picture, the grains' stress map beside the truth's, and the force spread
+//! against the actual error.
 
-use super::scoring::error_by_spread;
+use super::scoring::{error_by_spread, truth_stress_grains};
 use super::{Measured, Run};
+use crate::io::tables::{MachineRow, read_csv};
 use crate::report::plots::{self, LineChart, Series};
 use crate::score::pearson;
 use crate::validate::{Check, Context, Limit, number};
 use plotters::chart::SeriesLabelPosition;
 use std::fmt::Write as _;
+use std::path::Path;
 
 /// Copy a plot of the pipeline into the report's figures; the markdown that shows it.
 fn show(ctx: &Context, run: &Run, plot: &str, file: &str, caption: &str) -> anyhow::Result<String> {
@@ -20,16 +23,9 @@ fn show(ctx: &Context, run: &Run, plot: &str, file: &str, caption: &str) -> anyh
 /// pipeline's 900 px map of 1852 grains is over 1 MB: nearest-pixel scaling adds no colours
 /// and six levels per channel keep the antialiased edges from filling the palette, so the
 /// copy stays small); the markdown that shows it.
-fn show_map(
-    ctx: &Context,
-    run: &Run,
-    plot: &str,
-    file: &str,
-    caption: &str,
-) -> anyhow::Result<String> {
+fn show_map(ctx: &Context, source: &Path, file: &str, caption: &str) -> anyhow::Result<String> {
     let (path, md) = ctx.figure(file, caption)?;
-    let source = run.results.join("plots").join(plot);
-    let map = image::open(&source)
+    let map = image::open(source)
         .map_err(|e| anyhow::anyhow!("{}: {e}", source.display()))?
         .to_rgb8();
     let width = MAP_WIDTH.min(map.width());
@@ -84,15 +80,63 @@ pub(super) fn figures(
         "Oedometric cycle from pixels (paper Fig. 11): CDF of the distance from equilibrium, last state",
     )?);
     md.push('\n');
+    let plot = |name: &str| oedo.results.join("plots").join(name);
     md.push_str(&show_map(
         ctx,
-        oedo,
-        &format!("force_chains_cdm_state{peak:04}.png"),
+        &plot(&format!("force_chains_cdm_state{peak:04}.png")),
         "pixels_oedometric_chains_cdm.png",
         &format!("Oedometric peak (state {peak}) from pixels (paper Fig. 12): CDM force chains"),
     )?);
     md.push('\n');
+    md.push_str(&show_map(
+        ctx,
+        &plot(&format!("grain_stress_cdm_state{peak:04}.png")),
+        "pixels_oedometric_grain_stress_cdm.png",
+        &format!(
+            "Oedometric peak (state {peak}) from pixels: CDM's mean stress per grain (grain_stress.csv; white 0, dark red 3x the grains' mean)"
+        ),
+    )?);
+    md.push('\n');
+    md.push_str(&truth_stress_map(ctx, oedo, peak)?);
+    md.push('\n');
     Ok(())
+}
+
+/// The truth's stress map of a run's state, drawn as the pipeline draws its own.
+fn truth_stress_map(ctx: &Context, run: &Run, state: usize) -> anyhow::Result<String> {
+    let truth = run.scene.join("truth");
+    let grains = truth_stress_grains(
+        &read_csv(&truth.join("contacts.csv"))?,
+        &read_csv(&truth.join("grains.csv"))?,
+        state,
+        run.experiment.rod_length_m,
+    );
+    let machine: Vec<MachineRow> = read_csv(&run.scene.join("machine.csv"))?;
+    let walls = machine
+        .get(state)
+        .ok_or_else(|| anyhow::anyhow!("{}: no state {state}", run.scene.display()))?
+        .walls();
+    let title = format!(
+        "{}, state {state}, the truth: mean stress per grain",
+        run.experiment.name
+    );
+    // drawn full size beside the run's results folder, then scaled into the figures
+    let source = run
+        .results
+        .with_file_name(format!("{}_truth_grain_stress.png", run.experiment.name));
+    let map = plots::StressMap {
+        title: &title,
+        walls,
+        grains: &grains,
+        width_px: 900,
+    };
+    plots::grain_stress_map(&source, &map)?;
+    show_map(
+        ctx,
+        &source,
+        "pixels_oedometric_grain_stress_truth.png",
+        "The same state's truth, drawn the same way from the MD's forces",
+    )
 }
 
 /// The force-uncertainty part: does CDM's spread over re-drawn geometry rank its errors?

@@ -5,6 +5,7 @@ use crate::frame::{Body, Vec2};
 use crate::io::tables::{ContactRow, GrainRow, GrainStressRow, TruthContactRow};
 use crate::mechanics::fabric::LOAD_BEARING_SHARE;
 use crate::mechanics::grain_stress::LoveSum;
+use crate::report::plots::StressGrain;
 use crate::score::{match_grains, pair_key};
 use std::collections::{BTreeMap, HashMap};
 
@@ -212,6 +213,28 @@ fn truth_grain_p(
                 })
                 .collect();
             (*state, p)
+        })
+        .collect()
+}
+
+/// The truth's grains of one state as a stress map draws them (p in Pa).
+pub(super) fn truth_stress_grains(
+    truth_contacts: &[TruthContactRow],
+    truth_grains: &[GrainRow],
+    state: usize,
+    rod_length_m: f64,
+) -> Vec<StressGrain> {
+    let tru = centres(truth_grains);
+    let p = truth_grain_p(truth_contacts, &tru);
+    let (Some(grains), Some(p)) = (tru.get(&state), p.get(&state)) else {
+        return Vec::new();
+    };
+    grains
+        .iter()
+        .map(|(g, &(centre, radius))| StressGrain {
+            centre,
+            radius,
+            p: p[g] / rod_length_m,
         })
         .collect()
 }

@@ -22,6 +22,8 @@ pub struct MethodSummary {
     /// Mean Pearson r against truth, where truth exists.
     pub pearson_fn: Option<f64>,
     pub pearson_ft: Option<f64>,
+    /// Mean Pearson r of the grains' mean stress p against truth (`grain_stress.csv`).
+    pub pearson_grain_p: Option<f64>,
     /// The last state's a_c, a_n, a_t over the contacts the method loads (`fabric.csv`).
     pub anisotropies: Option<(usize, [f64; 3])>,
     /// The last state's strong force network: its share of the load-bearing contacts and of p
@@ -133,17 +135,18 @@ pub fn render_index(s: &Summary) -> String {
         let _ = writeln!(md, "## Forces\n");
         let _ = writeln!(
             md,
-            "| method | pressure error vs machine | mean distance from equilibrium | Pearson r fn | Pearson r ft | a_c / a_n / a_t (state) | strong network: share of contacts / of p (state) | non-converged states |\n|---|---|---|---|---|---|---|---|"
+            "| method | pressure error vs machine | mean distance from equilibrium | Pearson r fn | Pearson r ft | Pearson r grain p | a_c / a_n / a_t (state) | strong network: share of contacts / of p (state) | non-converged states |\n|---|---|---|---|---|---|---|---|---|"
         );
         for m in &s.methods {
             let _ = writeln!(
                 md,
-                "| {} | {:.2} % | {:.3e} | {} | {} | {} | {} | {} |",
+                "| {} | {:.2} % | {:.3e} | {} | {} | {} | {} | {} | {} |",
                 m.method,
                 100.0 * m.stress_error,
                 m.mean_equilibrium_distance,
                 optional(m.pearson_fn, 4),
                 optional(m.pearson_ft, 4),
+                optional(m.pearson_grain_p, 4),
                 anisotropy_cell(m.anisotropies),
                 strong_network_cell(m.strong_network),
                 state_list(&m.non_converged_states, &m.held_grains)
@@ -197,6 +200,7 @@ mod tests {
                     held_grains: vec![],
                     pearson_fn: Some(0.9991),
                     pearson_ft: None,
+                    pearson_grain_p: Some(0.9876),
                     anisotropies: None,
                     strong_network: None,
                 },
@@ -208,6 +212,7 @@ mod tests {
                     held_grains: vec![(5, 3)],
                     pearson_fn: None,
                     pearson_ft: None,
+                    pearson_grain_p: None,
                     anisotropies: Some((5, [0.0752, 0.2848, 0.0371])),
                     strong_network: Some((5, [0.4226, 0.7346])),
                 },
@@ -227,12 +232,12 @@ mod tests {
         assert!(md.contains("| grains | 210 (1 lost in some state) |"));
         assert!(md.contains("visible rim in the first picture | 2 (see detection.csv) |"));
         assert!(
-            md.contains("| CEM | 1.23 % | 5.000e-2 | 0.9991 | - | - | - | none |"),
+            md.contains("| CEM | 1.23 % | 5.000e-2 | 0.9991 | - | 0.9876 | - | - | none |"),
             "{md}"
         );
         assert!(
             md.contains(
-                "| CDM | 0.04 % | 2.000e-5 | - | - | 0.075 / 0.285 / 0.037 (5) | 0.42 / 0.73 (5) | 2, 5 (3 grains held) |"
+                "| CDM | 0.04 % | 2.000e-5 | - | - | - | 0.075 / 0.285 / 0.037 (5) | 0.42 / 0.73 (5) | 2, 5 (3 grains held) |"
             ),
             "{md}"
         );

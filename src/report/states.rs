@@ -128,6 +128,7 @@ fn method_summary(
             .collect(),
         pearson_fn: None,
         pearson_ft: None,
+        pearson_grain_p: None,
         anisotropies: None,
         strong_network: None,
     })

@@ -565,6 +565,7 @@ pub(super) fn score_against_truth(
         {
             m.pearson_fn = s.r_fn;
             m.pearson_ft = s.r_ft;
+            m.pearson_grain_p = s.grain_p_r;
         }
     }
     Ok(())

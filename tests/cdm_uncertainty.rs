@@ -72,7 +72,7 @@ fn the_spread_follows_the_geometry_error() {
     // walls' 1e5 Pa, about the grains' mean p; measured 5e-9, 0.30 and 0.96: on this lattice
     // the grains' load sharing is as unstable as the networks' split below)
     let grain_p = |g: f64| {
-        let s = ensemble(g, &p).grain_p;
+        let s = ensemble(g, &p).grain_p.expect("four members' spread");
         assert_eq!(s.len(), p.grains.len());
         s.iter().sum::<f64>() / s.len() as f64
     };

@@ -52,8 +52,9 @@ pub struct Spread {
     /// network's q / p (None if a member had none).
     pub networks: Option<[f64; 3]>,
     /// Standard deviation of each grain's mean stress p (Pa, `mechanics::grain_stress`) over
-    /// the members, each on its own geometry and contacts; by grain index.
-    pub grain_p: Vec<f64>,
+    /// the members, each on its own geometry and contacts; by grain index (None for fewer
+    /// than two members).
+    pub grain_p: Option<Vec<f64>>,
 }
 
 /// What one member gives: its forces on the main network, the anisotropies and force
@@ -116,14 +117,13 @@ pub fn force_spread(
     })
 }
 
-/// The standard deviation of each grain's p over the members (0 for fewer than two).
-fn grain_spread(members: &[Member], grains: usize) -> Vec<f64> {
-    if members.len() < 2 {
-        return vec![0.0; grains];
-    }
-    (0..grains)
-        .map(|g| std_dev(&members.iter().map(|m| m.3[g]).collect::<Vec<_>>()))
-        .collect()
+/// The standard deviation of each grain's p over the members; None for fewer than two.
+fn grain_spread(members: &[Member], grains: usize) -> Option<Vec<f64>> {
+    (members.len() >= 2).then(|| {
+        (0..grains)
+            .map(|g| std_dev(&members.iter().map(|m| m.3[g]).collect::<Vec<_>>()))
+            .collect()
+    })
 }
 
 /// The sample standard deviation of `v` (at least two values).

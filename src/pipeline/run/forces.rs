@@ -75,10 +75,10 @@ pub(super) fn cdm_states(
 ) -> Result<CdmForces, PipelineError> {
     const STAGE: &str = "cdm";
     const INFO: &str = "cdm_info";
-    // the grains' spread of p, with uncertainty members: a ledger written before it (or
-    // without members) lacks it, and the state is solved again
+    // the grains' spread of p, with two or more uncertainty members: a ledger written
+    // before it lacks it, and the state is solved again
     const GRAINS: &str = "cdm_grains";
-    let spread = e.cdm.uncertainty_runs > 0;
+    let spread = e.cdm.uncertainty_runs >= 2;
     let bar = progress.stage(&e.name, "cdm", geometry.len() as u64);
     let out: Result<Vec<_>, PipelineError> = (0..geometry.len())
         .into_par_iter()
@@ -179,6 +179,7 @@ fn solve_state(
         weak_q_spread: network_spread_of(2),
     };
     let (spread, grain_p_spread) = uncertainty.map(|u| (u.forces, u.grain_p)).unzip();
+    let grain_p_spread = grain_p_spread.flatten();
     Ok(CdmState {
         forces: result.forces,
         spread,

@@ -126,6 +126,15 @@ pub struct ScoredContact {
 }
 
 impl ScoredContact {
+    /// The force vector fn n + ft t (of i on j).
+    pub fn force(&self) -> Vec2 {
+        let t = [-self.normal[1], self.normal[0]];
+        [
+            self.fn_ * self.normal[0] + self.ft * t[0],
+            self.fn_ * self.normal[1] + self.ft * t[1],
+        ]
+    }
+
     /// A detected contact with the force a method inferred on it.
     pub fn new(c: &Contact, f: &ContactForce) -> ScoredContact {
         ScoredContact {
@@ -228,11 +237,7 @@ fn stress_sum(contacts: &[ScoredContact], centres: &BTreeMap<usize, (Vec2, f64)>
             Body::Wall(_) => c.point,
         };
         let l = [xj[0] - xi[0], xj[1] - xi[1]];
-        let t = [-c.normal[1], c.normal[0]];
-        let f = [
-            c.fn_ * c.normal[0] + c.ft * t[0],
-            c.fn_ * c.normal[1] + c.ft * t[1],
-        ];
+        let f = c.force();
         s[0] += f[0] * l[0];
         s[1] += f[0] * l[1];
         s[2] += f[1] * l[0];
@@ -290,15 +295,12 @@ fn network_errors(result: &[Oriented], truth: &[Oriented]) -> [Option<f64>; 5] {
 }
 
 /// Each grain's stress from a side's own contacts, per unit rod length (the length cancels
-/// in the scores); a grain no contact touches has none.
-fn grain_stresses(side: &Side) -> BTreeMap<usize, GrainStress> {
+/// in the scores; divide by it for Pa); a grain no contact touches has none. Every contact's
+/// grains must be in the side's grains.
+pub fn grain_stresses(side: &Side) -> BTreeMap<usize, GrainStress> {
     let mut sums: BTreeMap<usize, LoveSum> = BTreeMap::new();
     for c in side.contacts {
-        let t = [-c.normal[1], c.normal[0]];
-        let f = [
-            c.fn_ * c.normal[0] + c.ft * t[0],
-            c.fn_ * c.normal[1] + c.ft * t[1],
-        ];
+        let f = c.force();
         let mut add = |g: usize, sign: f64| {
             let x = side.grains[&g].0;
             let arm = [c.point[0] - x[0], c.point[1] - x[1]];

@@ -4,9 +4,8 @@
 use crate::frame::{Body, Vec2};
 use crate::io::tables::{ContactRow, GrainRow, GrainStressRow, TruthContactRow};
 use crate::mechanics::fabric::LOAD_BEARING_SHARE;
-use crate::mechanics::grain_stress::LoveSum;
 use crate::report::plots::StressGrain;
-use crate::score::{match_grains, pair_key};
+use crate::score::{ScoredContact, Side, grain_stresses, match_grains, pair_key};
 use std::collections::{BTreeMap, HashMap};
 
 /// Detection and tracking against the truth. Grain ids are stable through a sequence on both
@@ -174,43 +173,40 @@ pub(super) fn spread_errors(
 }
 
 /// The truth's grain stresses per state (p by truth grain, per unit rod length as the
-/// truth's forces are per rod: divide by the rod length for Pa), from its contacts.
+/// truth's forces are per rod: divide by the rod length for Pa), from its contacts
+/// ([`crate::score::grain_stresses`]); a grain no contact touches has 0.
 fn truth_grain_p(
     truth_contacts: &[TruthContactRow],
     truth: &BTreeMap<usize, Centres>,
 ) -> BTreeMap<usize, BTreeMap<usize, f64>> {
-    let mut sums: BTreeMap<usize, BTreeMap<usize, LoveSum>> = BTreeMap::new();
+    let mut contacts: BTreeMap<usize, Vec<ScoredContact>> = BTreeMap::new();
     for t in truth_contacts {
         let (Ok(j), Some(grains)) = (t.j.parse::<Body>(), truth.get(&t.state)) else {
             continue;
         };
-        let (n, c) = ([t.nx, t.ny], [t.x_m, t.y_m]);
-        let f = [t.fn_n * n[0] - t.ft_n * n[1], t.fn_n * n[1] + t.ft_n * n[0]];
-        let state = sums.entry(t.state).or_default();
-        let mut add = |g: usize, sign: f64| {
-            if let Some(&(x, _)) = grains.get(&g) {
-                let arm = [c[0] - x[0], c[1] - x[1]];
-                state
-                    .entry(g)
-                    .or_default()
-                    .add([sign * f[0], sign * f[1]], arm);
-            }
-        };
-        add(t.i, 1.0);
-        if let Body::Grain(j) = j {
-            add(j, -1.0);
+        let known = |b: Body| !matches!(b, Body::Grain(g) if !grains.contains_key(&g));
+        if grains.contains_key(&t.i) && known(j) {
+            contacts.entry(t.state).or_default().push(ScoredContact {
+                i: t.i,
+                j,
+                point: [t.x_m, t.y_m],
+                normal: [t.nx, t.ny],
+                fn_: t.fn_n,
+                ft: t.ft_n,
+            });
         }
     }
     truth
         .iter()
         .map(|(state, grains)| {
-            let of = sums.get(state);
+            let side = Side {
+                contacts: contacts.get(state).map_or(&[], Vec::as_slice),
+                grains,
+            };
+            let stresses = grain_stresses(&side);
             let p = grains
-                .iter()
-                .map(|(g, (_, r))| {
-                    let sum = of.and_then(|m| m.get(g)).copied().unwrap_or_default();
-                    (*g, sum.stress(std::f64::consts::PI * r * r).p())
-                })
+                .keys()
+                .map(|g| (*g, stresses.get(g).map_or(0.0, |s| s.p())))
                 .collect();
             (*state, p)
         })
@@ -262,7 +258,10 @@ pub(super) fn grain_spread_errors(
         let rows: Vec<&GrainStressRow> = stresses.iter().filter(|r| r.state == *state).collect();
         let cdm: Vec<f64> = rows.iter().filter_map(|r| r.p_cdm_pa).collect();
         let floor = LOAD_BEARING_SHARE * cdm.iter().sum::<f64>() / cdm.len().max(1) as f64;
-        for r in rows.into_iter().filter(|r| r.p_cdm_pa > Some(floor)) {
+        for r in rows
+            .into_iter()
+            .filter(|r| r.p_cdm_pa.is_some_and(|p| p > floor))
+        {
             let (Some(p), Some(spread), Some(t)) =
                 (r.p_cdm_pa, r.p_cdm_spread_pa, map.get(&r.grain))
             else {

@@ -1,10 +1,10 @@
 //! The whole pipeline on pictures lit unevenly, as a shear apparatus photographed under a lamp
 //! on one side often is: the shipped sample's scene (`config/synth_sample.toml`, 200 grains,
-//! 6 states) rendered with 30 % of the light lost from left to right, 30 % lens vignetting at
-//! the corners and 3 % exposure flicker between pictures. With the detection's flat field
-//! (the default) every grain and contact is found and CDM converges on every state to the
-//! accuracy of the evenly lit sample; thresholding the raw pictures loses a quarter of the
-//! grains on the dark side, and CDM says it found no static solution.
+//! 6 states) rendered with 50 % of the light lost from left to right, 50 % lens vignetting at
+//! the corners (the darkest corner gets a quarter of the light) and 3 % exposure flicker
+//! between pictures. With the detection's flat field (the default) every grain is found, nearly
+//! every contact, and CDM converges on every state; thresholding the raw pictures loses a
+//! tenth of the grains on the dark side, and CDM says it found no static solution.
 
 use std::fs;
 use std::path::Path;
@@ -18,7 +18,7 @@ fn lit_sample(dir: &Path) {
     let text = fs::read_to_string("config/synth_sample.toml").unwrap();
     let lit = text.replace(
         "[render]",
-        "[render]\nlight_gradient = 0.3\nvignetting = 0.3\nexposure_jitter = 0.03",
+        "[render]\nlight_gradient = 0.5\nvignetting = 0.5\nexposure_jitter = 0.03",
     );
     assert_ne!(lit, text, "the sample's synth config has no [render] table");
     run_text(&lit, "lit", dir, SynthOptions::default()).unwrap();
@@ -59,9 +59,9 @@ fn the_flat_field_keeps_every_grain_and_force_under_uneven_lighting() {
         );
         seen.push((grains, converged, missed, r_fn));
     }
-    // measured when this was written: flat 200 grains, 0 missed, r_fn 0.974 (the evenly
-    // lit sample: 0.977); raw 150 grains, 110 of 298 contacts missed per state, r_fn 0.35,
-    // no state converged
+    // measured when this was written: flat 200 grains, 1 of 298 contacts missed per state,
+    // r_fn 0.930 (the evenly lit sample: 0.977, 0 missed; the dark side's noise moves its
+    // rims); raw 176 grains, 62 contacts missed per state, r_fn 0.47, no state converged
     let (grains, converged, missed, r_fn) = &seen[0];
     assert!(
         grains.iter().all(|g| g == "200"),
@@ -72,7 +72,7 @@ fn the_flat_field_keeps_every_grain_and_force_under_uneven_lighting() {
         "flat field: {converged:?}"
     );
     assert!(
-        *missed == 0.0 && *r_fn >= 0.95,
+        *missed <= 2.0 && *r_fn >= 0.91,
         "flat field: {missed} missed, r_fn {r_fn}"
     );
     let (grains, converged, missed, _) = &seen[1];

@@ -130,12 +130,16 @@ fn histogram_quantile(hist: &[u64], q: f64) -> Option<f32> {
         .map(|i| i as f32 / (LEVELS - 1) as f32)
 }
 
-/// Blocks of which at least half the pixels are below the void level `void` plus 3 noise sigma
-/// `noise` (void). Speckle is darker than the face but lighter than the void, so this marks the
-/// pores between grains in contact, however small, and never a speckle cluster; a
-/// block-maximum mask closes such pores. With a `gain` each pixel is first multiplied by its
-/// block's, and so is the noise of a block the gain amplifies (a dimly lit one): its speckle
-/// is then told from the void only as far as its own noise allows.
+/// Void blocks: at least half their pixels are below the void level `void` plus 3 noise sigma
+/// `noise`, and at least half of those below the void level plus 1 sigma. Speckle is darker
+/// than the face but lighter than the void, so this marks the pores between grains in contact,
+/// however small, and never a speckle cluster; a block-maximum mask closes such pores. With a
+/// `gain` each pixel is first multiplied by its block's, and so is the noise of a block the
+/// gain amplifies (a dimly lit one). There the speckle can lie within 3 sigma of the void, but
+/// the pixels still tell them apart by how they fall about it: 84 % of a void's pixels are
+/// below its level plus 1 sigma, and of speckle 2 sigma above the void, which passes the first
+/// test, about 15 % are (the second test). A pore block half covered by speckle still holds
+/// more void than speckle under 1 sigma, and stays a pore.
 pub fn void_blocks(
     pic: &Picture,
     factor: usize,
@@ -148,17 +152,22 @@ pub fn void_blocks(
     data.par_chunks_mut(w).enumerate().for_each(|(cy, out)| {
         let rows = cy * factor..((cy + 1) * factor).min(pic.height);
         let mut dark = vec![0usize; w];
+        let mut clear = vec![0usize; w];
         let mut total = vec![0usize; w];
         for r in rows {
             for (cx, chunk) in pic.row(r).chunks(factor).enumerate() {
                 let g = gain.map_or(1.0, |g| g.get(cx, cy));
-                let level = void + 3.0 * noise * g.max(1.0);
-                dark[cx] += chunk.iter().filter(|&&x| x * g < level).count();
+                let sigma = noise * g.max(1.0);
+                let (level, near) = (void + 3.0 * sigma, void + sigma);
+                for x in chunk.iter().map(|&x| x * g) {
+                    dark[cx] += usize::from(x < level);
+                    clear[cx] += usize::from(x < near);
+                }
                 total[cx] += chunk.len();
             }
         }
         for (cx, o) in out.iter_mut().enumerate() {
-            *o = 2 * dark[cx] >= total[cx];
+            *o = 2 * dark[cx] >= total[cx] && 2 * clear[cx] >= dark[cx];
         }
     });
     Grid {
@@ -321,6 +330,52 @@ mod tests {
                 assert_eq!(g.get(cx, cy), m);
             }
         }
+    }
+
+    /// A picture of `blocks` (mean level of each 8 x 8 block, in a row) with normal noise of
+    /// sigma `noise`, drawn from a fixed seed.
+    fn noisy_blocks(blocks: &[f32], noise: f32) -> Picture {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+        let normal = Normal::new(0.0f32, noise).unwrap();
+        let width = 8 * blocks.len();
+        let data = (0..8 * width)
+            .map(|i| blocks[(i % width) / 8] + normal.sample(&mut rng))
+            .collect();
+        Picture {
+            width,
+            height: 8,
+            data,
+        }
+    }
+
+    #[test]
+    fn void_blocks_tell_dim_speckle_from_the_void_by_how_its_pixels_fall() {
+        // void at 0.03, noise 0.01: a pore, speckle 2 sigma and 5 sigma above the void, a
+        // pore block with a quarter of its pixels speckle 2 sigma above, and the face
+        let (void, noise) = (0.03f32, 0.01f32);
+        let mut pic = noisy_blocks(&[void, void + 0.02, void + 0.05, void, 0.9], noise);
+        for r in 0..8 {
+            for c in 24..26 {
+                pic.data[r * pic.width + c] += 0.02;
+            }
+        }
+        let found = void_blocks(&pic, 8, (void, noise), None);
+        assert_eq!(found.data, [true, false, false, true, false]);
+        // the same blocks lit at a quarter, on a sensor with a quarter of that noise: the
+        // flat field's gain of 4 brings both back, and the test scales its levels with it
+        let dim = Picture {
+            data: pic.data.iter().map(|x| x / 4.0).collect(),
+            ..pic
+        };
+        let gain = Grid {
+            width: 5,
+            height: 1,
+            data: vec![4.0; 5],
+        };
+        let found = void_blocks(&dim, 8, (void, noise / 4.0), Some(&gain));
+        assert_eq!(found.data, [true, false, false, true, false]);
     }
 
     #[test]

@@ -5,8 +5,8 @@
 //! (vignetting) and lamps on one side leave a gradient across the rods. A grain's face on the
 //! dark side can then be darker than the global threshold between faces and voids, and its
 //! speckle darker than the void level measured on the bright side, so grains are lost or
-//! split: the shipped sample's scene rendered with 30 % of the light lost from left to right
-//! and 30 % vignetting keeps 150 of its 200 grains without this (`tests/pipeline_lighting.rs`).
+//! split: the shipped sample's scene rendered with 50 % of the light lost from left to right
+//! and 50 % vignetting keeps 176 of its 200 grains without this (`tests/pipeline_lighting.rs`).
 //!
 //! Light multiplies what the scene reflects, so dividing by the local face level undoes it.
 //! The coarse picture (block maxima, [`super::binarise::block_max`]) is cut into square tiles
@@ -17,14 +17,14 @@
 //! the level of the typically lit ones, so thresholds keep their gray-level meaning. The rim
 //! refinement reads the picture locally and needs no flat field.
 //!
-//! What no gain can undo is the dark side's lower signal-to-noise ratio: where the speckle is
-//! within a few noise sigma of the void, pores can no longer be told from speckle, and grains
-//! are lost there (the sample's scene with its darkest corner lit at a quarter of the
-//! brightest loses nearly a third of its grains). A lost grain leaves a hole in the network,
+//! What no gain can undo is the dark side's lower signal-to-noise ratio. Down to about a fifth
+//! of the light the speckle there, though within 3 noise sigma of the void, is still told
+//! from the pores by how a block's pixels fall about the void level
+//! ([`super::binarise::void_blocks`]); darker (the sample's scene with its darkest corner lit
+//! at 0.15 loses 14 of its 200 grains) it is not. A lost grain leaves a hole in the network,
 //! and CDM then reports that it found no static solution. So that the dark side's amplified
 //! noise cannot spoil the bright side, the pores' void level is read off the blocks the flat
-//! field does not brighten, and each block's noise is scaled by its gain
-//! ([`super::binarise::void_blocks`]).
+//! field does not brighten, and each block's noise is scaled by its gain.
 
 use rayon::prelude::*;
 

@@ -822,7 +822,7 @@ mod tests {
         let truth = touching_disks(w as f64, h as f64, (30.0, 80.0), 40, 0.1, 6.0, 11);
         let scene = Scene::of_pixel_disks(&truth, w, h, 1e-4);
         let mut lost_raw = 0;
-        for (gradient, vignetting) in [(0.7, 0.0), (0.6, 0.4), (0.0, 0.8)] {
+        for (gradient, vignetting) in [(0.8, 0.0), (0.7, 0.3), (0.6, 0.5), (0.0, 0.8)] {
             let lit = RenderOptions {
                 light_gradient: gradient,
                 vignetting,
@@ -850,8 +850,8 @@ mod tests {
             assert!(radius <= 0.1, "radius RMS {radius} px");
             lost_raw += truth.len() - found_raw;
         }
-        // the raw picture's one threshold loses grains on the dark side (3, 1 and 4 here), so
-        // these scenes test the flat field
+        // the darkest corners get a fifth of the light; the raw picture's one threshold loses
+        // grains on the dark side (6, 2, 2 and 0 here), so these scenes test the flat field
         assert!(lost_raw > 0, "the raw threshold found every grain");
     }
 

@@ -228,6 +228,10 @@ fn detection_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
     );
 }
 
+/// The darkest light (share of the brightest) down to which the flat field must find every
+/// grain of the lighting scenes.
+const DIMMEST_CHECKED: f64 = 0.2;
+
 /// The lightings of the uneven-lighting table: (light lost left to right, vignetting).
 const LIGHTINGS: [(f64, f64); 7] = [
     (0.3, 0.0),
@@ -346,7 +350,7 @@ fn lighting_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
         // the darkest pixel centre: a right-hand corner
         let (w, h) = (scene.0 as f64, scene.1 as f64);
         let light = lit.light_at(w - 0.5, h - 0.5, (w, h));
-        if light >= 0.3 {
+        if light >= DIMMEST_CHECKED {
             missed_lit += flat.grains - flat.found + flat.spurious;
         }
         let _ = writeln!(
@@ -356,16 +360,20 @@ fn lighting_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
         );
     }
     checks.push(Check::required(
-        "detection under uneven lighting (darkest light >= 0.3), flat field: grains missed or spurious",
+        "detection under uneven lighting (darkest light >= 0.2), flat field: grains missed or spurious",
         missed_lit as f64,
         Limit::AtMost(0.0),
     ));
     md.push_str(
-        "\nThe required check covers the lightings whose darkest light is at least 0.3 of the \
-         brightest. Darker, the speckle on the dark side is within a few noise sigma of the \
-         void, no gain can tell the two apart, and grains can be lost with either threshold \
-         (the rows below 0.3). On the shipped sample's dense packing the flat field finds every grain \
-         down to about half the light (`tests/pipeline_lighting.rs`, docs/STAGES.md).\n\n",
+        "\nThe required check covers the lightings whose darkest light is at least 0.2 of the \
+         brightest. At 0.2 the speckle on the dark side is 1.8 noise sigma above the void, \
+         inside the 3 sigma a pore's pixels reach, and a block is still told from a pore by how \
+         its pixels fall about the void level (`detect::binarise::void_blocks`: most of a \
+         pore's within 1 sigma of it, few of the speckle's). Darker (the 0.15 row, 1.3 sigma) \
+         a block's 16 pixels no longer tell them apart, and a grain can be lost with either \
+         threshold. On the shipped sample's dense packing the flat field finds every grain and \
+         CDM converges on every state down to a fifth of the light (`tests/pipeline_lighting.rs`, \
+         docs/STAGES.md).\n\n",
     );
 }
 

@@ -54,6 +54,34 @@ fn the_default_packing_is_the_papers() {
 }
 
 #[test]
+fn a_diameter_deviation_scatters_each_rods_diameter_about_its_class() {
+    let scattered = GOOD
+        .replace("count = 20 }", "count = 2000, diameter_sd_m = 5e-5 }")
+        .replace("count = 10 }", "count = 10, diameter_sd_m = 0.0 }");
+    let d = SynthConfig::parse(&scattered, "x").unwrap().disks();
+    let first: Vec<f64> = d[..2000].iter().map(|d| 2.0 * d.radius).collect();
+    let mean = first.iter().sum::<f64>() / 2000.0;
+    let sd = (first.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / 1999.0).sqrt();
+    // 2000 draws: the mean within 4 standard errors, the deviation within 10 %
+    assert!(
+        (mean - 0.01).abs() < 4.0 * 5e-5 / 2000f64.sqrt(),
+        "mean {mean}"
+    );
+    assert!((sd / 5e-5 - 1.0).abs() < 0.1, "sd {sd}");
+    assert!(first.iter().all(|x| (x - 0.01).abs() <= 3.0 * 5e-5 + 1e-15));
+    let m = |r: f64| 700.0 * std::f64::consts::PI * r * r * 0.06;
+    assert!(d.iter().all(|d| (d.mass - m(d.radius)).abs() < 1e-15));
+    // a class without deviation keeps its diameter, and so do the draws of the others
+    assert!(d[2000..].iter().all(|d| d.radius == 0.007));
+    let again = SynthConfig::parse(&scattered, "x").unwrap().disks();
+    assert_eq!(d, again, "the scatter is not fixed by the seed");
+    let e = error_of(&GOOD.replace("count = 10 }", "count = 10, diameter_sd_m = 0.002 }"));
+    assert!(e.contains("packing.classes[1].diameter_sd_m"), "{e}");
+    let e = error_of(&GOOD.replace("count = 10 }", "count = 10, diameter_sd_m = -1e-5 }"));
+    assert!(e.contains("packing.classes[1].diameter_sd_m"), "{e}");
+}
+
+#[test]
 fn an_unknown_key_is_named() {
     let e = error_of(&GOOD.replace("kappa = 1000.0", "kappa = 1000.0\nkapa = 3.0"));
     assert!(e.contains("bad.toml") && e.contains("kapa"), "{e}");

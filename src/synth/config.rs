@@ -8,6 +8,9 @@
 //! sigma_file = p_2D / rod_length. Pressures in the TOML are therefore 2D pressures (N/m);
 //! the isotropic one is given through kappa.
 
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+use rand_pcg::Pcg64;
 use serde::Deserialize;
 use std::path::Path;
 
@@ -33,12 +36,20 @@ pub enum ConfigError {
     },
 }
 
+/// Mixed into the scene's seed for the rods' diameter scatter, a stream of its own.
+const DIAMETER_STREAM: u64 = 0x6469_616d_6574_6572;
+
 /// One size class of rods.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SizeClass {
     pub diameter_m: f64,
     pub count: i64,
+    /// Standard deviation of the rods' diameters about `diameter_m` (m; default 0): real rods
+    /// are made to a tolerance. Each rod's diameter is drawn from a normal law cut at 3
+    /// deviations, seeded by the scene's seed.
+    #[serde(default)]
+    pub diameter_sd_m: f64,
 }
 
 /// `[packing]`: the assembly and its random initial placement.
@@ -60,6 +71,7 @@ impl Default for PackingConfig {
         let class = |d: f64, count| SizeClass {
             diameter_m: d * 1e-3,
             count,
+            diameter_sd_m: 0.0,
         };
         PackingConfig {
             classes: vec![
@@ -323,18 +335,28 @@ impl SynthConfig {
         Ok(SynthConfig { toml, pressure_2d })
     }
 
-    /// The disks, class by class: grain ids follow this order.
+    /// The disks, class by class: grain ids follow this order. A class with a diameter
+    /// deviation draws each rod's diameter (its own random stream, so a class without one
+    /// leaves every other draw of the scene as it was).
     pub fn disks(&self) -> Vec<Disk> {
         let p = &self.toml.packing;
-        p.classes
-            .iter()
-            .flat_map(|c| {
-                let radius = 0.5 * c.diameter_m;
+        let mut rng = Pcg64::seed_from_u64(self.toml.seed ^ DIAMETER_STREAM);
+        let mut disks = Vec::new();
+        for c in &p.classes {
+            for _ in 0..c.count {
+                let scatter = if c.diameter_sd_m > 0.0 {
+                    let z: f64 = rng.sample(StandardNormal);
+                    z.clamp(-3.0, 3.0) * c.diameter_sd_m
+                } else {
+                    0.0
+                };
+                let radius = 0.5 * (c.diameter_m + scatter);
                 let mass =
                     p.density_kg_m3 * std::f64::consts::PI * radius * radius * p.rod_length_m;
-                std::iter::repeat_n(Disk { radius, mass }, c.count as usize)
-            })
-            .collect()
+                disks.push(Disk { radius, mass });
+            }
+        }
+        disks
     }
 
     pub fn law(&self) -> ContactLaw {
@@ -419,6 +441,13 @@ fn validate_packing(p: &PackingConfig) -> Result<(), Invalid> {
             0.0,
             10.0,
             false,
+        )?;
+        check(
+            &format!("packing.classes[{k}].diameter_sd_m"),
+            c.diameter_sd_m,
+            0.0,
+            0.1 * c.diameter_m,
+            true,
         )?;
         if c.count < 1 {
             return bad(

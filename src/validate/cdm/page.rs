@@ -5,7 +5,7 @@
 use super::figures::{
     column, error_cdf_figure, fixed_figure, friction_figure, speed_figure, strain_figure,
 };
-use super::runs::{MEASURED_DEFAULT, Run, Start, score_forces};
+use super::runs::{MEASURED_DEFAULT, Run, Start, score_forces, score_grains};
 use super::truth::{Case, TruthState};
 use super::{
     DEFAULT_RATIO, MIDDLE, PAPER_ERROR, Plan, Results, SPEED_TARGET_MS, STANDARD, TARGET_ERROR,
@@ -254,18 +254,25 @@ pub(super) fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>)
          ensemble's members. The compatible start is the static admissible force set of least \
          complementary energy sum fn^2 + ft^2 / (k_t/k_n) (Olsen & Kamrin's selection, solved \
          exactly as a no-tension elastic network with Coulomb sliding; default k_t/k_n 0.5, two \
-         other ratios shown for sensitivity, not counted as our best); CDM then starts from it.\n\n\
-         | kappa | start | r_n | r_t | error mean | sweeps | time (ms) | status |\n|---|---|---|---|---|---|---|---|\n",
+         other ratios shown for sensitivity, not counted as our best); CDM then starts from it. \
+         The grain columns score each grain's mean stress p (Love-Weber, `grain_stress.csv`) on \
+         the same network: Pearson r and the mean abs(p - p_true) / <p_true> over every grain.\n\n\
+         | kappa | start | r_n | r_t | error mean | grain p r | grain p error | sweeps | time (ms) | status |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
     );
     for (k, case) in r.cases.iter().enumerate() {
-        let truth = &case.isotropic().truth;
+        let state = case.isotropic();
         let mut best: Option<(f64, Start)> = None;
         for (s, run) in Start::TABLE.iter().zip(&r.starts[k]) {
-            let sc = score_forces(&run.forces, truth);
+            let sc = score_forces(&run.forces, &state.truth);
             let cells = if run.has_forces() {
-                format!("{:.3} | {:.3} | {:.3}", sc.r_n, sc.r_t, sc.error_mean)
+                let (grain_r, grain_error) = score_grains(state, &run.forces);
+                format!(
+                    "{:.3} | {:.3} | {:.3} | {grain_r:.3} | {grain_error:.3}",
+                    sc.r_n, sc.r_t, sc.error_mean
+                )
             } else {
-                "- | - | -".into()
+                "- | - | - | - | -".into()
             };
             let _ = writeln!(
                 md,
@@ -299,7 +306,7 @@ pub(super) fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>)
             .position(|s| *s == MEASURED_DEFAULT)
             .map(|i| &r.starts[k][i])
         {
-            let e = score_forces(&run.forces, truth).error_mean;
+            let e = score_forces(&run.forces, &state.truth).error_mean;
             checks.push(
                 Check::target(
                     format!(
@@ -388,13 +395,20 @@ fn history_row(case: &Case, (zero, hist): &(Vec<Run>, Vec<Run>), md: &mut String
         let refs: Vec<&Run> = runs.iter().collect();
         let avg = |v: Vec<f64>| v.iter().sum::<f64>() / n as f64;
         let conv = runs.iter().filter(|r| r.all_converged()).count();
+        let grains: Vec<(f64, f64)> = runs
+            .iter()
+            .zip(&states)
+            .map(|(r, s)| score_grains(s, &r.forces))
+            .collect();
         let _ = writeln!(
             md,
-            "| {} | {label}{n} (mean) | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {conv}/{n} converged |",
+            "| {} | {label}{n} (mean) | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {conv}/{n} converged |",
             number(case.kappa),
             avg(column(&refs, &states, |s| s.r_n)),
             avg(column(&refs, &states, |s| s.r_t)),
             avg(column(&refs, &states, |s| s.error_mean)),
+            avg(grains.iter().map(|g| g.0).collect()),
+            avg(grains.iter().map(|g| g.1).collect()),
             avg(runs.iter().map(|r| r.sweeps as f64).collect()),
             avg(runs.iter().map(|r| r.ms).collect()),
         );

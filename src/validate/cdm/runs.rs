@@ -16,6 +16,7 @@ use crate::forces::cdm::{
     CdmOptions, CdmProblem, CdmResult, CdmStatus, Fixed, FlowRule, Residuals, Seed, solve,
 };
 use crate::frame::{Contact, ContactForce, Grain};
+use crate::mechanics::grain_stress::grain_stresses;
 use crate::mechanics::{contact_distance_from_equilibrium, mean_normal_force};
 use crate::score::pearson;
 use crate::validate::number;
@@ -60,6 +61,28 @@ pub(super) fn score_forces(forces: &[ContactForce], truth: &[ContactForce]) -> F
         error_mean,
         error_var,
     }
+}
+
+/// Agreement of the grains' mean stress p (Love-Weber, [`grain_stresses`]) under `forces`
+/// with the truth's on the state's own network: (Pearson r, mean abs(p - p_true) / <p_true>),
+/// over every grain (an unloaded one counts 0 on its side), as `grainforce score` gives it.
+pub(super) fn score_grains(state: &TruthState, forces: &[ContactForce]) -> (f64, f64) {
+    let p = |f: &[ContactForce]| -> Vec<f64> {
+        grain_stresses(&state.grains, &state.contacts, f, 1.0)
+            .iter()
+            .map(|g| g.p())
+            .collect()
+    };
+    let (found, truth) = (p(forces), p(&state.truth));
+    let mean = truth.iter().sum::<f64>() / truth.len().max(1) as f64;
+    let error = found
+        .iter()
+        .zip(&truth)
+        .map(|(a, b)| (a - b).abs())
+        .sum::<f64>()
+        / truth.len().max(1) as f64
+        / mean;
+    (pearson(&found, &truth).unwrap_or(f64::NAN), error)
 }
 
 /// The score on the contacts a perturbed network shares with the true one.
@@ -475,5 +498,75 @@ mod tests {
         // <fn_true> = 2, errors 0 and 1: mean 0.5, variance 0.25.
         let s = score_forces(&off, &t);
         assert!((s.error_mean - 0.5).abs() < 1e-12 && (s.error_var - 0.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_grains_score_is_exact_for_the_truth_and_scales_with_the_error() {
+        use crate::frame::{Body, Grain};
+        use crate::io::tables::MachineRow;
+        // a row of three disks pressed together, and a fourth on the first one's top
+        let grain = |x: f64, y: f64| Grain {
+            centre: [x, y],
+            radius: 1.0,
+            theta: 0.0,
+        };
+        let contact = |i: usize, j: usize, point: [f64; 2], normal: [f64; 2]| Contact {
+            i,
+            j: Body::Grain(j),
+            point,
+            normal,
+            gap: 0.0,
+        };
+        let state = TruthState {
+            eps_yy: 0.0,
+            unbalanced_ratio: 0.0,
+            grains: vec![
+                grain(0.0, 0.0),
+                grain(2.0, 0.0),
+                grain(4.0, 0.0),
+                grain(0.0, 2.0),
+            ],
+            contacts: vec![
+                contact(0, 1, [1.0, 0.0], [1.0, 0.0]),
+                contact(1, 2, [3.0, 0.0], [1.0, 0.0]),
+                contact(0, 3, [0.0, 1.0], [0.0, 1.0]),
+            ],
+            truth: vec![
+                ContactForce { fn_: 2.0, ft: 0.1 },
+                ContactForce { fn_: 1.0, ft: 0.0 },
+                ContactForce { fn_: 3.0, ft: -0.2 },
+            ],
+            machine: MachineRow {
+                image: "x".into(),
+                time_s: 0.0,
+                sigma_xx_pa: 0.0,
+                sigma_yy_pa: 0.0,
+                x_left_m: -1.0,
+                x_right_m: 5.0,
+                y_bottom_m: -1.0,
+                y_top_m: 3.0,
+            },
+        };
+        let (r, error) = score_grains(&state, &state.truth);
+        assert!((r - 1.0).abs() < 1e-12 && error == 0.0, "{r} {error}");
+        // every force doubled: the same ranking, every grain's p off by its own
+        let doubled: Vec<ContactForce> = state
+            .truth
+            .iter()
+            .map(|f| ContactForce {
+                fn_: 2.0 * f.fn_,
+                ft: 2.0 * f.ft,
+            })
+            .collect();
+        let (r, error) = score_grains(&state, &doubled);
+        assert!(
+            (r - 1.0).abs() < 1e-12 && (error - 1.0).abs() < 1e-12,
+            "{r} {error}"
+        );
+        // one contact unloaded moves only its grains' p
+        let mut off = state.truth.clone();
+        off[1].fn_ = 0.0;
+        let (r, error) = score_grains(&state, &off);
+        assert!(r < 1.0 && error > 0.0 && error < 1.0, "{r} {error}");
     }
 }

@@ -86,6 +86,7 @@ fn each_grain_moves_by_one_correction_in_every_state_and_a_rerun_reuses_the_refi
         moved += usize::from(d.0 != 0.0 || d.1 != 0.0);
     }
     assert!(moved > 0, "the refits moved the grains");
+    spread_ranks_the_error(&dir.path().join("plain/s"), &out.join("s"));
     // a re-run with everything finished writes the same table
     assert_eq!(run(&config, &out), text);
     let log = std::fs::read_to_string(out.join("s/run.log")).unwrap();
@@ -113,6 +114,66 @@ fn each_grain_moves_by_one_correction_in_every_state_and_a_rerun_reuses_the_refi
         );
     }
     assert!(!shifted.is_empty());
+}
+
+/// detection.csv's averaging columns: empty without averaging; with it, every grain's count
+/// of pictures and, from two on, the spread of its fits, which ranks the averaged centres'
+/// error against the truth (measured: the highest-spread quarter errs 4.7x as much as the
+/// lowest, 0.107 against 0.023 px RMS).
+fn spread_ranks_the_error(plain: &Path, averaged: &Path) {
+    let table = |dir: &Path, file: &str| {
+        let text = std::fs::read_to_string(dir.join(file)).unwrap();
+        let mut r = csv::Reader::from_reader(text.as_bytes());
+        let h = r.headers().unwrap().clone();
+        let rows: Vec<HashMap<String, String>> = r
+            .records()
+            .map(|rec| {
+                let rec = rec.unwrap();
+                h.iter()
+                    .zip(rec.iter())
+                    .map(|(k, v)| (k.into(), v.into()))
+                    .collect()
+            })
+            .collect();
+        rows
+    };
+    for row in table(plain, "detection.csv") {
+        assert!(row["averaged_pictures"].is_empty() && row["rim_spread_px"].is_empty());
+    }
+    let truth: Vec<(f64, f64)> = table(Path::new("sample_images/truth"), "grains.csv")
+        .iter()
+        .filter(|r| r["state"] == "0")
+        .map(|r| (r["x_px"].parse().unwrap(), r["y_px"].parse().unwrap()))
+        .collect();
+    let centres: HashMap<String, (f64, f64)> = table(averaged, "grains.csv")
+        .iter()
+        .filter(|r| r["state"] == "0")
+        .map(|r| {
+            let x = (r["x_px"].parse().unwrap(), r["y_px"].parse().unwrap());
+            (r["grain"].clone(), x)
+        })
+        .collect();
+    let mut scored: Vec<(f64, f64)> = Vec::new();
+    for row in table(averaged, "detection.csv") {
+        let pictures: usize = row["averaged_pictures"].parse().unwrap();
+        assert!((1..=3).contains(&pictures), "{row:?}");
+        assert_eq!(row["rim_spread_px"].is_empty(), pictures < 2, "{row:?}");
+        let Ok(spread) = row["rim_spread_px"].parse::<f64>() else {
+            continue;
+        };
+        let (x, y) = centres[&row["grain"]];
+        let error = truth
+            .iter()
+            .map(|t| (t.0 - x).hypot(t.1 - y))
+            .fold(f64::INFINITY, f64::min);
+        scored.push((spread, error));
+    }
+    scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let q = scored.len() / 4;
+    let rms = |v: &[(f64, f64)]| (v.iter().map(|s| s.1 * s.1).sum::<f64>() / v.len() as f64).sqrt();
+    let (low, high) = (rms(&scored[..q]), rms(&scored[scored.len() - q..]));
+    eprintln!("averaged centre error RMS, lowest-spread quarter {low:.4} px, highest {high:.4} px");
+    assert!(scored.len() > 150 && high > 2.5 * low, "{low} {high}");
 }
 
 /// The parts of the refitted pictures (headerless `grain,u,v,r` rows), in picture order.

@@ -43,7 +43,12 @@ fn sample_run_writes_every_table_and_plot() {
     assert_eq!(rows(&dir.join("states.csv")), 6);
     // every grain of the sample's first picture rests on a refined, fully visible rim
     let detection = std::fs::read_to_string(dir.join("detection.csv")).unwrap();
-    let untrusted = detection.lines().skip(1).filter(|l| !l.ends_with(",true"));
+    let mut table = csv::Reader::from_reader(detection.as_bytes());
+    let trusted = table.headers().unwrap().iter().position(|c| c == "trusted");
+    let trusted = trusted.expect("detection.csv has a trusted column");
+    let untrusted = table
+        .records()
+        .filter(|r| &r.as_ref().unwrap()[trusted] != "true");
     assert_eq!(untrusted.count(), 0, "{detection}");
     let index = std::fs::read_to_string(dir.join("index.md")).unwrap();
     assert!(

@@ -13,14 +13,18 @@
 
 use super::refine::Disk;
 
-/// The correction of one grain: centre offset (px, image axes) and averaged radius (px), and
-/// the number of pictures it rests on (the first included).
+/// The correction of one grain: centre offset (px, image axes) and averaged radius (px), the
+/// number of pictures it rests on (the first included), and the spread of its fits: the RMS
+/// distance of each picture's offset from their mean (px; NaN under two pictures). A rim that
+/// the speckle or its neighbours make hard to fit disagrees with itself from picture to
+/// picture.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Correction {
     pub du: f64,
     pub dv: f64,
     pub radius: f64,
     pub pictures: usize,
+    pub spread_px: f64,
 }
 
 /// Per grain, from its tracked disks and its refits in each picture (`tracked[p][g]`,
@@ -30,28 +34,35 @@ pub fn corrections(tracked: &[Vec<Option<Disk>>], fits: &[Vec<Option<Disk>>]) ->
     let grains = tracked.first().map_or(0, Vec::len);
     (0..grains)
         .map(|g| {
-            let (mut du, mut dv, mut r, mut n) = (0.0, 0.0, 0.0, 0usize);
-            for (t, f) in tracked.iter().zip(fits) {
-                if let (Some(t), Some(f)) = (t[g], f[g]) {
-                    du += f.u - t.u;
-                    dv += f.v - t.v;
-                    r += f.r;
-                    n += 1;
-                }
-            }
-            match n {
-                0 => Correction {
+            let (offsets, radii): (Vec<[f64; 2]>, Vec<f64>) = tracked
+                .iter()
+                .zip(fits)
+                .filter_map(|(t, f)| Some((t[g]?, f[g]?)))
+                .map(|(t, f)| ([f.u - t.u, f.v - t.v], f.r))
+                .unzip();
+            let n = offsets.len();
+            if n == 0 {
+                return Correction {
                     du: 0.0,
                     dv: 0.0,
                     radius: tracked[0][g].map_or(f64::NAN, |d| d.r),
                     pictures: 0,
-                },
-                _ => Correction {
-                    du: du / n as f64,
-                    dv: dv / n as f64,
-                    radius: r / n as f64,
-                    pictures: n,
-                },
+                    spread_px: f64::NAN,
+                };
+            }
+            let mean = |k: usize| offsets.iter().map(|o| o[k]).sum::<f64>() / n as f64;
+            let (du, dv) = (mean(0), mean(1));
+            let spread = offsets
+                .iter()
+                .map(|o| (o[0] - du).powi(2) + (o[1] - dv).powi(2))
+                .sum::<f64>()
+                / n as f64;
+            Correction {
+                du,
+                dv,
+                radius: radii.iter().sum::<f64>() / n as f64,
+                pictures: n,
+                spread_px: if n > 1 { spread.sqrt() } else { f64::NAN },
             }
         })
         .collect()
@@ -109,6 +120,11 @@ mod tests {
         assert!((c.du + 0.04).abs() < 1e-12, "{c:?}");
         assert!((c.dv - 0.02).abs() < 1e-12, "{c:?}");
         assert!((c.radius - (5.02 + 4.99 + 5.01) / 3.0).abs() < 1e-12);
+        // offsets (0, 0), (-0.08, 0.04), (-0.04, 0.02) about their mean (-0.04, 0.02)
+        assert!(
+            (c.spread_px - (0.004f64 / 3.0).sqrt()).abs() < 1e-12,
+            "{c:?}"
+        );
     }
 
     #[test]
@@ -119,15 +135,9 @@ mod tests {
             vec![disk(1.0, 0.0, 4.0)],
         ];
         let fits = vec![tracked[0].clone(), vec![disk(9.0, 9.0, 9.0)], vec![None]];
-        assert_eq!(
-            corrections(&tracked, &fits)[0],
-            Correction {
-                du: 0.0,
-                dv: 0.0,
-                radius: 4.0,
-                pictures: 1
-            }
-        );
+        let c = corrections(&tracked, &fits)[0];
+        assert_eq!((c.du, c.dv, c.radius, c.pictures), (0.0, 0.0, 4.0, 1));
+        assert!(c.spread_px.is_nan(), "a spread from one picture: {c:?}");
     }
 
     proptest! {

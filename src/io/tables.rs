@@ -51,6 +51,13 @@ pub struct DetectionRow {
     pub snapped: bool,
     /// Refined and cut by neither: centre and radius measured on a fully visible rim.
     pub trusted: bool,
+    /// With `detection.average_pictures`: the pictures whose refits the grain's centre and
+    /// radius average (the first included), and the RMS distance of those fits' offsets from
+    /// their mean (px; empty under two pictures). Empty without averaging.
+    #[serde(default)]
+    pub averaged_pictures: Option<usize>,
+    #[serde(default)]
+    pub rim_spread_px: Option<f64>,
 }
 
 impl DetectionRow {
@@ -73,6 +80,8 @@ impl DetectionRow {
             cut_by_border: g.flags.cut_by_border,
             snapped: g.flags.snapped,
             trusted: g.flags.trusted(),
+            averaged_pictures: None,
+            rim_spread_px: None,
         }
     }
 }

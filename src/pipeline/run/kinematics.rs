@@ -57,15 +57,15 @@ impl KinematicsStage<'_> {
         let (e, folder, states, ledger) = (self.e, self.folder, self.states, self.ledger);
         let t0 = Instant::now();
         let (rows, mut detect) = self.grain_rows()?;
-        let rows = match e.input {
+        let (rows, averaged) = match e.input {
             Input::Pictures if e.detection.average_pictures > 1 => {
                 let t = Instant::now();
                 let (rows, c) = rims::average_rims(e, folder, states, ledger, rows)?;
                 detect += t.elapsed().as_secs_f64();
                 say(rims::summary(&c, e.detection.average_pictures))?;
-                rows
+                (rows, c)
             }
-            _ => rows,
+            _ => (rows, Vec::new()),
         };
         // The earlier results stay until this run has kinematics of its own (a bad picture
         // loses nothing); from here on they would sit beside results they do not belong with.
@@ -75,7 +75,14 @@ impl KinematicsStage<'_> {
         write_csv(&self.dir.join("grains.csv"), &rows)?;
         let mut untrusted = None;
         if ledger.is_done(DETECTION, states[0]) {
-            let found: Vec<DetectionRow> = ledger.read_rows(DETECTION, states[0])?;
+            let mut found: Vec<DetectionRow> = ledger.read_rows(DETECTION, states[0])?;
+            for row in found.iter_mut() {
+                let Some(c) = averaged.get(row.grain) else {
+                    continue;
+                };
+                row.averaged_pictures = Some(c.pictures);
+                row.rim_spread_px = c.spread_px.is_finite().then_some(c.spread_px);
+            }
             write_csv(&self.dir.join("detection.csv"), &found)?;
             say(detection_summary(&found))?;
             untrusted = Some(found.iter().filter(|r| !r.trusted).count());

@@ -153,6 +153,17 @@ fn spread_ranks_the_error(plain: &Path, averaged: &Path) {
             (r["grain"].clone(), x)
         })
         .collect();
+    let log = std::fs::read_to_string(averaged.join("run.log")).unwrap();
+    let named: Vec<String> = log
+        .split("`rim_spread_px`): ")
+        .nth(1)
+        .expect("run.log names the rims that spread")
+        .lines()
+        .next()
+        .unwrap()
+        .split(' ')
+        .map(String::from)
+        .collect();
     let mut scored: Vec<(f64, f64)> = Vec::new();
     for row in table(averaged, "detection.csv") {
         let pictures: usize = row["averaged_pictures"].parse().unwrap();
@@ -161,6 +172,11 @@ fn spread_ranks_the_error(plain: &Path, averaged: &Path) {
         let Ok(spread) = row["rim_spread_px"].parse::<f64>() else {
             continue;
         };
+        assert_eq!(
+            named.contains(&row["grain"]),
+            spread > 0.1,
+            "{row:?}: {named:?}"
+        );
         let (x, y) = centres[&row["grain"]];
         let error = truth
             .iter()

@@ -34,13 +34,14 @@ pub fn corrections(tracked: &[Vec<Option<Disk>>], fits: &[Vec<Option<Disk>>]) ->
     let grains = tracked.first().map_or(0, Vec::len);
     (0..grains)
         .map(|g| {
-            let (offsets, radii): (Vec<[f64; 2]>, Vec<f64>) = tracked
-                .iter()
-                .zip(fits)
-                .filter_map(|(t, f)| Some((t[g]?, f[g]?)))
-                .map(|(t, f)| ([f.u - t.u, f.v - t.v], f.r))
-                .unzip();
-            let n = offsets.len();
+            // sums of the offsets, their squares and the radii over the pictures with both
+            let (mut du, mut dv, mut sq, mut r, mut n) = (0.0, 0.0, 0.0, 0.0, 0usize);
+            for (t, f) in tracked.iter().zip(fits) {
+                if let (Some(t), Some(f)) = (t[g], f[g]) {
+                    let (u, v) = (f.u - t.u, f.v - t.v);
+                    (du, dv, sq, r, n) = (du + u, dv + v, sq + u * u + v * v, r + f.r, n + 1);
+                }
+            }
             if n == 0 {
                 return Correction {
                     du: 0.0,
@@ -50,19 +51,16 @@ pub fn corrections(tracked: &[Vec<Option<Disk>>], fits: &[Vec<Option<Disk>>]) ->
                     spread_px: f64::NAN,
                 };
             }
-            let mean = |k: usize| offsets.iter().map(|o| o[k]).sum::<f64>() / n as f64;
-            let (du, dv) = (mean(0), mean(1));
-            let spread = offsets
-                .iter()
-                .map(|o| (o[0] - du).powi(2) + (o[1] - dv).powi(2))
-                .sum::<f64>()
-                / n as f64;
+            let k = n as f64;
+            let (du, dv) = (du / k, dv / k);
+            // mean squared distance from the mean offset: mean |o|^2 - |mean o|^2
+            let spread = (sq / k - du * du - dv * dv).max(0.0).sqrt();
             Correction {
                 du,
                 dv,
-                radius: radii.iter().sum::<f64>() / n as f64,
+                radius: r / k,
                 pictures: n,
-                spread_px: if n > 1 { spread.sqrt() } else { f64::NAN },
+                spread_px: if n > 1 { spread } else { f64::NAN },
             }
         })
         .collect()

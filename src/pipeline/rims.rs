@@ -144,8 +144,7 @@ pub(super) fn average_rims(
     Ok((rows, c))
 }
 
-/// The log line of an averaging: how many grains moved, and by how much, and the grains
-/// whose fits disagree over the pictures by more than [`UNSURE_SPREAD_PX`].
+/// The log line of an averaging: how many grains moved, and by how much.
 pub(super) fn summary(c: &[Correction], pictures: usize) -> String {
     let moved: Vec<f64> = c
         .iter()
@@ -153,26 +152,9 @@ pub(super) fn summary(c: &[Correction], pictures: usize) -> String {
         .map(|g| g.du.hypot(g.dv))
         .collect();
     let rms = (moved.iter().map(|m| m * m).sum::<f64>() / moved.len().max(1) as f64).sqrt();
-    let unsure: Vec<String> = c
-        .iter()
-        .enumerate()
-        .filter(|(_, g)| g.spread_px > UNSURE_SPREAD_PX)
-        .map(|(i, _)| i.to_string())
-        .collect();
     format!(
         "detection averaged over up to {pictures} pictures: {} grains corrected, centres moved \
-         by {rms:.4} px RMS; rims whose fits spread over {UNSURE_SPREAD_PX} px (centres less \
-         certain, `rim_spread_px` in detection.csv): {}",
-        moved.len(),
-        if unsure.is_empty() {
-            "none".to_string()
-        } else {
-            unsure.join(" ")
-        }
+         by {rms:.4} px RMS",
+        moved.len()
     )
 }
-
-/// The spread of a rim's fits over the pictures above which run.log names the grain: on the
-/// report's 1852-grain biaxial pictures the 39 grains above it err 0.17 px RMS, against
-/// 0.045 px over all (docs/STAGES.md).
-const UNSURE_SPREAD_PX: f64 = 0.1;

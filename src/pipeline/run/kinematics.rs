@@ -220,7 +220,8 @@ pub(super) const KINEMATICS: &str = "kinematics";
 pub(super) const DETECTION: &str = "detection";
 
 /// What run.log says of detection: the grains whose centre and radius rest on no refined,
-/// fully visible rim, by id.
+/// fully visible rim, by id, and, when detection was averaged, those whose rim fits spread
+/// over the pictures.
 fn detection_summary(found: &[DetectionRow]) -> String {
     let ids = |keep: &dyn Fn(&DetectionRow) -> bool| -> String {
         let ids: Vec<String> = found
@@ -238,12 +239,26 @@ fn detection_summary(found: &[DetectionRow]) -> String {
     format!(
         "detection: {} grains in the first picture, {trusted} on a refined, fully visible rim; \
          coarse estimate only (centre and radius off by up to a few px, see detection.csv): \
-         {}; cut by a wall or the picture border: {}",
+         {}; cut by a wall or the picture border: {}{}",
         found.len(),
         ids(&|r| r.rim == "coarse"),
         ids(&|r| r.cut_by_wall || r.cut_by_border),
+        if found.iter().any(|r| r.averaged_pictures.is_some()) {
+            format!(
+                "; rims whose fits spread over {UNSURE_SPREAD_PX} px over the pictures (centres \
+                 less certain, `rim_spread_px`): {}",
+                ids(&|r| r.rim_spread_px.is_some_and(|s| s > UNSURE_SPREAD_PX))
+            )
+        } else {
+            String::new()
+        },
     )
 }
+
+/// The spread of a rim's fits over the pictures above which run.log names the grain: on the
+/// report's 1852-grain biaxial pictures the 39 grains above it err 0.17 px RMS, against
+/// 0.045 px over all (docs/STAGES.md).
+const UNSURE_SPREAD_PX: f64 = 0.1;
 
 fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, PipelineError> {
     let rows: Vec<GrainRow> = read_csv(path)?;

@@ -137,9 +137,24 @@ fn spread_ranks_the_error(plain: &Path, averaged: &Path) {
             .collect();
         rows
     };
+    let plain_log = std::fs::read_to_string(plain.join("run.log")).unwrap();
+    let uncertain = named_in(&plain_log, "`centre_sigma_px`): ");
     for row in table(plain, "detection.csv") {
         assert!(row["averaged_pictures"].is_empty() && row["rim_spread_px"].is_empty());
+        // every refined rim has its fit's centre uncertainty, and run.log names those over
+        // 0.1 px
+        let sigma: f64 = row["centre_sigma_px"].parse().unwrap();
+        assert_eq!(row["rim"], "refined");
+        assert_eq!(
+            uncertain.contains(&row["grain"]),
+            sigma > 0.1,
+            "{row:?}: {uncertain:?}"
+        );
     }
+    assert!(
+        !uncertain.is_empty(),
+        "the sample's boxed small grains are named"
+    );
     let truth: Vec<(f64, f64)> = table(Path::new("sample_images/truth"), "grains.csv")
         .iter()
         .filter(|r| r["state"] == "0")
@@ -154,16 +169,7 @@ fn spread_ranks_the_error(plain: &Path, averaged: &Path) {
         })
         .collect();
     let log = std::fs::read_to_string(averaged.join("run.log")).unwrap();
-    let named: Vec<String> = log
-        .split("`rim_spread_px`): ")
-        .nth(1)
-        .expect("run.log names the rims that spread")
-        .lines()
-        .next()
-        .unwrap()
-        .split(' ')
-        .map(String::from)
-        .collect();
+    let named = named_in(&log, "`rim_spread_px`): ");
     let mut scored: Vec<(f64, f64)> = Vec::new();
     for row in table(averaged, "detection.csv") {
         let pictures: usize = row["averaged_pictures"].parse().unwrap();
@@ -190,6 +196,24 @@ fn spread_ranks_the_error(plain: &Path, averaged: &Path) {
     let (low, high) = (rms(&scored[..q]), rms(&scored[scored.len() - q..]));
     eprintln!("averaged centre error RMS, lowest-spread quarter {low:.4} px, highest {high:.4} px");
     assert!(scored.len() > 150 && high > 2.5 * low, "{low} {high}");
+}
+
+/// The grain ids run.log's detection line lists after `label` (none: empty).
+fn named_in(log: &str, label: &str) -> Vec<String> {
+    let list = log
+        .split(label)
+        .nth(1)
+        .unwrap_or_else(|| panic!("run.log has no {label}: {log}"))
+        .split(';')
+        .next()
+        .unwrap()
+        .lines()
+        .next()
+        .unwrap();
+    if list == "none" {
+        return Vec::new();
+    }
+    list.split(' ').map(String::from).collect()
 }
 
 /// The parts of the refitted pictures (headerless `grain,u,v,r` rows), in picture order.

@@ -44,7 +44,8 @@ fn every_sample_grain_is_found_to_sub_pixel_accuracy() {
     }
 }
 
-fn check_sample(min_radius_px: f64) {
+/// The sample's first picture detected with `min_radius_px`, and the truth of state 0.
+fn detect_sample(min_radius_px: f64) -> (Vec<DetectedGrain>, Vec<[f64; 3]>) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_images");
     let pic = read_picture(&dir.join("images/IMG_0001.png")).unwrap();
     let machine: Vec<MachineRow> = read_csv(&dir.join("machine.csv")).unwrap();
@@ -61,12 +62,17 @@ fn check_sample(min_radius_px: f64) {
     let det = detect(&pic, Some(&region), &opts).unwrap();
     let truth = truth(&dir);
     assert_eq!(truth.len(), 200);
+    (det.grains, truth)
+}
+
+fn check_sample(min_radius_px: f64) {
+    let (found, truth) = detect_sample(min_radius_px);
     let mut missed = Vec::new();
     let (mut centre, mut radius) = (Vec::new(), Vec::new());
     // the issue's accuracy target is for radii >= 30 px
     let mut big = (Vec::new(), Vec::new());
     for t in &truth {
-        match nearest(t, &det.grains).filter(|(_, d)| *d <= 1.0) {
+        match nearest(t, &found).filter(|(_, d)| *d <= 1.0) {
             Some((g, d)) if g.flags.trusted() => {
                 centre.push(d);
                 radius.push(g.radius - t[2]);
@@ -79,8 +85,7 @@ fn check_sample(min_radius_px: f64) {
             None => missed.push(*t),
         }
     }
-    let spurious: Vec<&DetectedGrain> = det
-        .grains
+    let spurious: Vec<&DetectedGrain> = found
         .iter()
         .filter(|g| !truth.iter().any(|t| (g.u - t[0]).hypot(g.v - t[1]) <= 1.0))
         .collect();
@@ -91,7 +96,7 @@ fn check_sample(min_radius_px: f64) {
         "{} detections, {} missed, {} spurious, {} trusted: centre RMS {centre:.4} px, \
          radius RMS {radius:.4} px; the {} of radius >= 30 px: centre RMS {big_centre:.4} px, \
          radius RMS {big_radius:.4} px",
-        det.grains.len(),
+        found.len(),
         missed.len(),
         spurious.len(),
         trusted,
@@ -117,4 +122,36 @@ fn check_sample(min_radius_px: f64) {
     );
     assert!(centre <= 0.065, "centre RMS {centre} px");
     assert!(radius <= 0.035, "radius RMS {radius} px");
+}
+
+/// Each refined rim's `centre_sigma_px` (the arc jackknife of its fit) against the truth: it
+/// ranks the centres' errors and is of their size. Measured: the highest-sigma quarter errs
+/// 0.094 px RMS, 3.8x the lowest (0.0245 px); over all grains the error RMS is 1.24x the
+/// sigma RMS (the least-squares formula, which takes the edge points as independent, gave
+/// 3x).
+#[test]
+fn each_rims_centre_sigma_ranks_and_sizes_its_error() {
+    let (found, truth) = detect_sample(20.0);
+    let mut scored: Vec<(f64, f64)> = truth
+        .iter()
+        .map(|t| {
+            let (g, error) = nearest(t, &found).unwrap();
+            assert!(g.centre_sigma_px.is_finite(), "{g:?}");
+            (g.centre_sigma_px, error)
+        })
+        .collect();
+    scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let q = scored.len() / 4;
+    let error_rms = |v: &[(f64, f64)]| rms(&v.iter().map(|s| s.1).collect::<Vec<_>>());
+    let (low, high) = (
+        error_rms(&scored[..q]),
+        error_rms(&scored[scored.len() - q..]),
+    );
+    let size = error_rms(&scored) / rms(&scored.iter().map(|s| s.0).collect::<Vec<_>>());
+    eprintln!(
+        "centre error RMS, lowest-sigma quarter {low:.4} px, highest {high:.4} px; \
+         error RMS over sigma RMS {size:.3}"
+    );
+    assert!(high > 3.0 * low, "{low} {high}");
+    assert!((0.7..=2.0).contains(&size), "{size}");
 }

@@ -277,6 +277,8 @@ pub struct DetectedGrain {
     pub edge_points: usize,
     /// RMS distance of those points to the rim (px).
     pub edge_rms_px: f64,
+    /// Standard error of the centre from the rim's fit (px; NaN if unrefined).
+    pub centre_sigma_px: f64,
 }
 
 /// The grains of one picture and the threshold the coarse pass used.
@@ -468,6 +470,7 @@ fn finish(
         flags,
         edge_points: fit.map_or(0, |f| f.points),
         edge_rms_px: fit.map_or(f64::NAN, |f| f.rms),
+        centre_sigma_px: fit.map_or(f64::NAN, |f| f.centre_sigma),
     }
 }
 
@@ -1101,6 +1104,7 @@ mod tests {
             points: 100,
             rays: 150,
             rms: 0.05,
+            centre_sigma: 0.01,
         };
         let opts = DetectOptions {
             diameter_classes_px: vec![50.0],

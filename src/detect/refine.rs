@@ -38,6 +38,8 @@ pub struct EdgeFit {
     pub rays: usize,
     /// RMS distance of the kept edge points to the fitted rim (px).
     pub rms: f64,
+    /// Standard error of the centre from the fit ([`centre_sigma`], px).
+    pub centre_sigma: f64,
 }
 
 /// How rays are cast.
@@ -455,9 +457,16 @@ fn consensus_circle(pts: &[EdgePt], guess: Disk, band: f64) -> Option<Disk> {
     best.map(|(_, c)| c)
 }
 
+/// A robust rim fit: the circle, the points kept and their RMS residual.
+struct RimFit {
+    disk: Disk,
+    kept: Vec<EdgePt>,
+    rms: f64,
+}
+
 /// Least-squares circle on the points within 0.5 px of `init`, then on those within 3 robust
-/// sigma of that fit: (circle, points kept, RMS residual).
-fn robust_fit(pts: &[EdgePt], init: Disk, min_points: usize) -> Option<(Disk, usize, f64)> {
+/// sigma of that fit.
+fn robust_fit(pts: &[EdgePt], init: Disk, min_points: usize) -> Option<RimFit> {
     let near = inliers(pts, &init, 0.5);
     if near.len() < min_points {
         return None;
@@ -480,7 +489,52 @@ fn robust_fit(pts: &[EdgePt], init: Disk, min_points: usize) -> Option<(Disk, us
     let c = fit_circle(&kept, c)?;
     let res = residuals(&kept, &c);
     let rms = (res.iter().map(|e| e * e).sum::<f64>() / res.len() as f64).sqrt();
-    Some((c, kept.len(), rms))
+    Some(RimFit { disk: c, kept, rms })
+}
+
+/// Standard error of a fitted circle's centre (px, sqrt(var u + var v)): the delete-one-arc
+/// jackknife over 16 equal arcs of the rim (each arc's points left out in turn, the circle
+/// fitted again by one Gauss-Newton step from the full fit, which is as good as a full refit
+/// for a shift this small and costs one pass over the points). Whole arcs, not single points, because the edge points' errors are not
+/// independent: a speckle band across the rim or a blurred contact biases a run of
+/// neighbouring points together, and the least-squares formula, which counts every point as
+/// independent, put the centre's error at a third of what the truth shows (docs/STAGES.md). It
+/// grows as the points thin out, scatter, or cover less of the rim (a grain boxed in by its
+/// neighbours shows only arcs of it). Infinite when fewer than three arcs hold points.
+fn centre_sigma(pts: &[EdgePt], c: &Disk) -> f64 {
+    const ARCS: usize = 16;
+    // per arc, the Gauss-Newton normal matrix and gradient of the fit at c
+    let mut normal = [Matrix3::<f64>::zeros(); ARCS];
+    let mut gradient = [Vector3::<f64>::zeros(); ARCS];
+    let mut filled = [false; ARCS];
+    for p in pts {
+        let (dx, dy) = (p.0 - c.u, p.1 - c.v);
+        let d = (dx * dx + dy * dy).sqrt().max(1e-12);
+        let angle = dy.atan2(dx) + std::f64::consts::PI;
+        let k = ((angle / std::f64::consts::TAU * ARCS as f64) as usize).min(ARCS - 1);
+        let j = Vector3::new(-dx / d, -dy / d, -1.0);
+        normal[k] += p.2 * j * j.transpose();
+        gradient[k] += p.2 * (d - c.r) * j;
+        filled[k] = true;
+    }
+    let all_n: Matrix3<f64> = normal.iter().sum();
+    let all_g: Vector3<f64> = gradient.iter().sum();
+    // each arc left out: one Gauss-Newton step from the full fit on the other arcs' points
+    let shifts: Option<Vec<Vector3<f64>>> = (0..ARCS)
+        .filter(|&k| filled[k])
+        .map(|k| (all_n - normal[k]).lu().solve(&(gradient[k] - all_g)))
+        .collect();
+    let shifts = shifts.unwrap_or_default();
+    if shifts.len() < 3 {
+        return f64::INFINITY;
+    }
+    let m = shifts.len() as f64;
+    let mean: Vector3<f64> = shifts.iter().sum::<Vector3<f64>>() / m;
+    let ss: f64 = shifts
+        .iter()
+        .map(|s| (s[0] - mean[0]).powi(2) + (s[1] - mean[1]).powi(2))
+        .sum();
+    ((m - 1.0) / m * ss).sqrt()
 }
 
 /// Refine a grain's rim from the estimate `guess`: a wide pass seeding a consensus circle,
@@ -494,7 +548,7 @@ pub fn refine(
     params: &RayParams,
 ) -> Option<EdgeFit> {
     let (pts, start, min_points, first) = first_pass(pic, guess, others, region, params)?;
-    let (at, _, _) = robust_fit(&pts, start, min_points)?;
+    let at = robust_fit(&pts, start, min_points)?.disk;
     polish(
         pic,
         from_fit_frame(params, at),
@@ -566,19 +620,27 @@ fn polish(
 ) -> Option<EdgeFit> {
     let mut at = start;
     let mut last = None;
-    for (band, spacing) in [(band, sparse(params, &at)), (FINAL_BAND, params.spacing_px)] {
+    let passes = [(band, sparse(params, &at)), (FINAL_BAND, params.spacing_px)];
+    for (pass, (band, spacing)) in passes.into_iter().enumerate() {
         let band = band.min(0.9 * at.r);
         let (pts, rays) = edge_points(pic, &at, band, others, region, params, spacing);
         let min_points = params.min_points.max(rays / 10);
         let (pts, ideal_at) = fit_frame(params, pts, at);
-        let (disk, points, rms) = robust_fit(&pts, ideal_at, min_points)?;
-        let disk = from_fit_frame(params, disk);
+        let fit = robust_fit(&pts, ideal_at, min_points)?;
+        let disk = from_fit_frame(params, fit.disk);
         at = disk;
+        // the centre's error only for the final pass's fit, the one kept
+        let final_pass = pass + 1 == passes.len();
         last = Some(EdgeFit {
             disk,
-            points,
+            points: fit.kept.len(),
             rays,
-            rms,
+            rms: fit.rms,
+            centre_sigma: if final_pass {
+                centre_sigma(&fit.kept, &fit.disk)
+            } else {
+                f64::NAN
+            },
         });
     }
     last
@@ -650,9 +712,118 @@ mod tests {
             r: 37.0,
         };
         let start = consensus_circle(&pts, guess, 8.0).unwrap();
-        let (c, kept, _) = robust_fit(&pts, start, 20).unwrap();
+        let fit = robust_fit(&pts, start, 20).unwrap();
+        let c = fit.disk;
         assert!(c.u.hypot(c.v) < 1e-6 && (c.r - 40.0).abs() < 1e-6, "{c:?}");
-        assert_eq!(kept, 100);
+        assert_eq!(fit.kept.len(), 100);
+    }
+
+    /// `n` points round the arc [from, from + span) of the unit-weight circle (0, 0, 30),
+    /// each off the rim by `off(k)`.
+    fn rim(n: usize, from: f64, span: f64, off: impl Fn(usize) -> f64) -> Vec<EdgePt> {
+        (0..n)
+            .map(|k| {
+                let a = from + span * k as f64 / n as f64;
+                let rho = 30.0 + off(k);
+                (rho * a.cos(), rho * a.sin(), 1.0)
+            })
+            .collect()
+    }
+
+    /// Points off the rim by independent N(0, sigma) errors.
+    fn noisy_rim(n: usize, span: f64, sigma: f64, seed: u64) -> Vec<EdgePt> {
+        use rand_distr::{Distribution, Normal};
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let noise = Normal::new(0.0, sigma).unwrap();
+        let off: Vec<f64> = (0..n).map(|_| noise.sample(&mut rng)).collect();
+        rim(n, 0.3, span, |k| off[k])
+    }
+
+    fn fitted(pts: &[EdgePt]) -> Disk {
+        let guess = Disk {
+            u: 0.2,
+            v: -0.1,
+            r: 29.0,
+        };
+        fit_circle(pts, guess).unwrap()
+    }
+
+    /// The naive reference: each arc left out, the circle fitted again to convergence.
+    fn refit_jackknife(pts: &[EdgePt], c: &Disk) -> f64 {
+        let arc = |p: &EdgePt| {
+            let a = (p.1 - c.v).atan2(p.0 - c.u) + std::f64::consts::PI;
+            ((a / std::f64::consts::TAU * 16.0) as usize).min(15)
+        };
+        let fits: Vec<Disk> = (0..16)
+            .filter(|&k| pts.iter().any(|p| arc(p) == k))
+            .map(|k| {
+                let rest: Vec<EdgePt> = pts.iter().copied().filter(|p| arc(p) != k).collect();
+                fit_circle(&rest, *c).unwrap()
+            })
+            .collect();
+        let m = fits.len() as f64;
+        let (mu, mv) = (
+            fits.iter().map(|d| d.u).sum::<f64>() / m,
+            fits.iter().map(|d| d.v).sum::<f64>() / m,
+        );
+        let ss: f64 = fits
+            .iter()
+            .map(|d| (d.u - mu).powi(2) + (d.v - mv).powi(2))
+            .sum();
+        ((m - 1.0) / m * ss).sqrt()
+    }
+
+    #[test]
+    fn centre_sigma_is_nought_on_an_exact_rim_and_the_centre_error_under_independent_noise() {
+        let exact = rim(120, 0.0, std::f64::consts::TAU, |_| 0.0);
+        assert!(centre_sigma(&exact, &fitted(&exact)) < 1e-9);
+        // independent errors: the centre's error is 2 sigma / sqrt(n) (sqrt(var u + var v)),
+        // and so is the jackknife's mean square over many rims
+        let (n, sigma, rims) = (160, 0.1, 200);
+        let mean_square = (0..rims)
+            .map(|seed| {
+                let pts = noisy_rim(n, std::f64::consts::TAU, sigma, seed);
+                centre_sigma(&pts, &fitted(&pts)).powi(2)
+            })
+            .sum::<f64>()
+            / rims as f64;
+        let expected = 2.0 * sigma / (n as f64).sqrt();
+        let ratio = mean_square.sqrt() / expected;
+        assert!((0.9..1.1).contains(&ratio), "{ratio}");
+    }
+
+    #[test]
+    fn centre_sigma_grows_when_the_rim_is_half_hidden_or_its_errors_run_together() {
+        let full = noisy_rim(160, std::f64::consts::TAU, 0.1, 7);
+        let whole = centre_sigma(&full, &fitted(&full));
+        // a grain boxed in by its neighbours: the same noise on half the rim (measured 1.9x;
+        // half the points alone give sqrt 2)
+        let half = noisy_rim(80, std::f64::consts::PI, 0.1, 7);
+        let hidden = centre_sigma(&half, &fitted(&half));
+        assert!(hidden > 1.5 * whole, "{hidden} against {whole}");
+        // the same size of error, but in runs of 20 neighbouring points (a speckle band
+        // across the rim), so the points are not independent
+        let runs = rim(160, 0.0, std::f64::consts::TAU, |k| {
+            if (k / 20) % 2 == 0 { 0.1 } else { -0.1 }
+        });
+        let together = centre_sigma(&runs, &fitted(&runs));
+        assert!(together > 3.0 * whole, "{together} against {whole}");
+        assert_eq!(centre_sigma(&half[..2], &fitted(&half)), f64::INFINITY);
+    }
+
+    proptest::proptest! {
+        /// The one Gauss-Newton step per left-out arc gives the full refits' jackknife.
+        #[test]
+        fn centre_sigma_matches_the_full_refit_jackknife(
+            seed in 0u64..1000,
+            span in 2.0f64..6.3,
+            sigma in 0.02f64..0.3,
+        ) {
+            let pts = noisy_rim(120, span, sigma, seed);
+            let c = fitted(&pts);
+            let (fast, naive) = (centre_sigma(&pts, &c), refit_jackknife(&pts, &c));
+            proptest::prop_assert!((fast - naive).abs() <= 0.02 * naive + 1e-9, "{} {}", fast, naive);
+        }
     }
 
     #[test]

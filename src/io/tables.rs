@@ -58,6 +58,9 @@ pub struct DetectionRow {
     pub averaged_pictures: Option<usize>,
     #[serde(default)]
     pub rim_spread_px: Option<f64>,
+    /// Standard error of the first picture's centre from its rim fit (px; empty if coarse).
+    #[serde(default)]
+    pub centre_sigma_px: Option<f64>,
 }
 
 impl DetectionRow {
@@ -82,6 +85,7 @@ impl DetectionRow {
             trusted: g.flags.trusted(),
             averaged_pictures: None,
             rim_spread_px: None,
+            centre_sigma_px: g.centre_sigma_px.is_finite().then_some(g.centre_sigma_px),
         }
     }
 }

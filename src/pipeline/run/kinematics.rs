@@ -220,8 +220,8 @@ pub(super) const KINEMATICS: &str = "kinematics";
 pub(super) const DETECTION: &str = "detection";
 
 /// What run.log says of detection: the grains whose centre and radius rest on no refined,
-/// fully visible rim, by id, and, when detection was averaged, those whose rim fits spread
-/// over the pictures.
+/// fully visible rim, by id; those whose rim fit leaves the centre uncertain; and, when
+/// detection was averaged, those whose rim fits spread over the pictures.
 fn detection_summary(found: &[DetectionRow]) -> String {
     let ids = |keep: &dyn Fn(&DetectionRow) -> bool| -> String {
         let ids: Vec<String> = found
@@ -239,15 +239,17 @@ fn detection_summary(found: &[DetectionRow]) -> String {
     format!(
         "detection: {} grains in the first picture, {trusted} on a refined, fully visible rim; \
          coarse estimate only (centre and radius off by up to a few px, see detection.csv): \
-         {}; cut by a wall or the picture border: {}{}",
+         {}; cut by a wall or the picture border: {}; rims whose fit leaves the centre \
+         uncertain by over {UNSURE_CENTRE_PX} px (`centre_sigma_px`): {}{}",
         found.len(),
         ids(&|r| r.rim == "coarse"),
         ids(&|r| r.cut_by_wall || r.cut_by_border),
+        ids(&|r| r.centre_sigma_px.is_some_and(|s| s > UNSURE_CENTRE_PX)),
         if found.iter().any(|r| r.averaged_pictures.is_some()) {
             format!(
-                "; rims whose fits spread over {UNSURE_SPREAD_PX} px over the pictures (centres \
+                "; rims whose fits spread over {UNSURE_CENTRE_PX} px over the pictures (centres \
                  less certain, `rim_spread_px`): {}",
-                ids(&|r| r.rim_spread_px.is_some_and(|s| s > UNSURE_SPREAD_PX))
+                ids(&|r| r.rim_spread_px.is_some_and(|s| s > UNSURE_CENTRE_PX))
             )
         } else {
             String::new()
@@ -255,10 +257,12 @@ fn detection_summary(found: &[DetectionRow]) -> String {
     )
 }
 
-/// The spread of a rim's fits over the pictures above which run.log names the grain: on the
-/// report's 1852-grain biaxial pictures the 39 grains above it err 0.17 px RMS, against
-/// 0.045 px over all (docs/STAGES.md).
-const UNSURE_SPREAD_PX: f64 = 0.1;
+/// The uncertainty of a centre above which run.log names the grain, from its first picture's
+/// rim fit (`centre_sigma_px`) or the spread of its fits over the pictures (`rim_spread_px`).
+/// On the report's 1852-grain biaxial pictures the 51 first-picture centres above it err
+/// 0.25 px RMS, against 0.060 px over all; the 39 averaged centres whose spread is above it
+/// 0.17 px, against 0.045 px (docs/STAGES.md).
+const UNSURE_CENTRE_PX: f64 = 0.1;
 
 fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, PipelineError> {
     let rows: Vec<GrainRow> = read_csv(path)?;

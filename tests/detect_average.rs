@@ -92,10 +92,10 @@ fn each_grain_moves_by_one_correction_in_every_state_and_a_rerun_reuses_the_refi
     let log = std::fs::read_to_string(out.join("s/run.log")).unwrap();
     assert!(log.contains("resuming"), "{log}");
     // ... from the refits it finished, not new ones: a refit moved by 0.3 px in the ledger
-    // moves its grain by 0.3 / n px in every state, n the pictures its mean rests on (the
-    // first and those with a refit)
+    // moves its grain by 0.3 w / W px in every state, w its weight and W the sum of the
+    // weights of the pictures its mean rests on (the first and those with a refit)
     let rims = out.join("s/resume/rims");
-    let refitted = refits_per_grain(&rims);
+    let weights = weights_per_grain(&rims, &out.join("s/detection.csv"));
     let shifted = shift_last_refits(&rims, 0.3);
     let again = rows(&run(&config, &out));
     for (&(state, grain), a) in &averaged {
@@ -103,7 +103,8 @@ fn each_grain_moves_by_one_correction_in_every_state_and_a_rerun_reuses_the_refi
             continue;
         }
         let expected = if shifted.contains(&grain) {
-            0.3 / (1 + refitted[&grain]) as f64
+            let (all, last) = weights[&grain];
+            0.3 * last / all
         } else {
             0.0
         };
@@ -118,8 +119,8 @@ fn each_grain_moves_by_one_correction_in_every_state_and_a_rerun_reuses_the_refi
 
 /// detection.csv's averaging columns: empty without averaging; with it, every grain's count
 /// of pictures and, from two on, the spread of its fits, which ranks the averaged centres'
-/// error against the truth (measured: the highest-spread quarter errs 4.7x as much as the
-/// lowest, 0.107 against 0.023 px RMS).
+/// error against the truth (measured: the highest-spread quarter errs 4.2x as much as the
+/// lowest, 0.094 against 0.0225 px RMS).
 fn spread_ranks_the_error(plain: &Path, averaged: &Path) {
     let table = |dir: &Path, file: &str| {
         let text = std::fs::read_to_string(dir.join(file)).unwrap();
@@ -168,6 +169,7 @@ fn spread_ranks_the_error(plain: &Path, averaged: &Path) {
             (r["grain"].clone(), x)
         })
         .collect();
+    averaging_beats_one_picture(&table(plain, "grains.csv"), &centres, &truth);
     let log = std::fs::read_to_string(averaged.join("run.log")).unwrap();
     let named = named_in(&log, "`rim_spread_px`): ");
     let mut scored: Vec<(f64, f64)> = Vec::new();
@@ -196,6 +198,37 @@ fn spread_ranks_the_error(plain: &Path, averaged: &Path) {
     let (low, high) = (rms(&scored[..q]), rms(&scored[scored.len() - q..]));
     eprintln!("averaged centre error RMS, lowest-spread quarter {low:.4} px, highest {high:.4} px");
     assert!(scored.len() > 150 && high > 2.5 * low, "{low} {high}");
+}
+
+/// The centres averaged over the three pictures lie nearer the truth than the first
+/// picture's (measured 0.0595 against 0.0633 px RMS): the fits weighed by their centre
+/// errors. The plain mean of the same fits is further off than the first picture alone
+/// (0.0648 px), as one picture's poor fit of a boxed-in grain counts fully in it.
+fn averaging_beats_one_picture(
+    first: &[HashMap<String, String>],
+    averaged: &HashMap<String, (f64, f64)>,
+    truth: &[(f64, f64)],
+) {
+    let error_rms = |centres: &mut dyn Iterator<Item = (f64, f64)>| {
+        let e: Vec<f64> = centres
+            .map(|(x, y)| {
+                truth
+                    .iter()
+                    .map(|t| (t.0 - x).hypot(t.1 - y))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
+    };
+    let one = error_rms(
+        &mut first
+            .iter()
+            .filter(|r| r["state"] == "0")
+            .map(|r| (r["x_px"].parse().unwrap(), r["y_px"].parse().unwrap())),
+    );
+    let mean = error_rms(&mut averaged.values().copied());
+    eprintln!("centre error RMS: first picture {one:.4} px, averaged over 3 {mean:.4} px");
+    assert!(mean < 0.97 * one, "{mean} against {one}");
 }
 
 /// The grain ids run.log's detection line lists after `label` (none: empty).
@@ -237,15 +270,38 @@ fn records(part: &Path) -> Vec<Vec<String>> {
         .collect()
 }
 
-/// Per grain, the refitted pictures that gave a fit.
-fn refits_per_grain(rims: &Path) -> HashMap<usize, usize> {
-    let mut n = HashMap::new();
-    for p in parts(rims) {
-        for rec in records(&p).iter().filter(|r| !r[1].is_empty()) {
-            *n.entry(rec[0].parse().unwrap()).or_insert(0) += 1;
+/// The weight of a fit of centre error `sigma` (px), as `detect::average` weighs it.
+fn weight(sigma: f64) -> f64 {
+    1.0 / sigma.max(0.01).powi(2)
+}
+
+/// Per grain, the sum of its fits' weights (the first picture's from `detection.csv`, then
+/// the refits') and the weight of its refit in the last refitted picture.
+fn weights_per_grain(rims: &Path, detection: &Path) -> HashMap<usize, (f64, f64)> {
+    let mut w: HashMap<usize, (f64, f64)> = HashMap::new();
+    let mut r = csv::Reader::from_path(detection).unwrap();
+    let h = r.headers().unwrap().clone();
+    let col = |name: &str| h.iter().position(|c| c == name).unwrap();
+    let (g, s) = (col("grain"), col("centre_sigma_px"));
+    for rec in r.records() {
+        let rec = rec.unwrap();
+        w.insert(
+            rec[g].parse().unwrap(),
+            (weight(rec[s].parse().unwrap()), 0.0),
+        );
+    }
+    let all = parts(rims);
+    for (k, p) in all.iter().enumerate() {
+        for rec in records(p).iter().filter(|r| !r[1].is_empty()) {
+            let e = w.get_mut(&rec[0].parse().unwrap()).unwrap();
+            let x = weight(rec[4].parse().unwrap());
+            e.0 += x;
+            if k + 1 == all.len() {
+                e.1 = x;
+            }
         }
     }
-    n
+    w
 }
 
 /// Shift by `du` px every refit of the last picture whose refits the ledger holds; the grains

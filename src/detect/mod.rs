@@ -730,23 +730,23 @@ pub fn detect(
     Ok(Detection { grains, threshold })
 }
 
-/// Each disk's rim fitted again in another picture of a sequence, from where tracking put it:
-/// the narrow round of [`detect`], the other disks as its neighbours; None where the rim
-/// gives no clean fit. Used to average each grain's detection over the pictures
+/// Each disk's rim fitted again in another picture of a sequence, from where tracking put it
+/// (the fit, with its centre's error): the narrow round of [`detect`], the other disks as its
+/// neighbours; None where the rim gives no clean fit. Used to average each grain's detection over the pictures
 /// ([`average`]).
 pub fn refit(
     pic: &Picture,
     disks: &[Disk],
     region: Option<&Region>,
     opts: &DetectOptions,
-) -> Vec<Option<Disk>> {
+) -> Vec<Option<EdgeFit>> {
     let narrow = narrow_rays(opts);
     let reach = narrow.band_px + narrow.clearance_px + 1.0;
     (0..disks.len())
         .into_par_iter()
         .map(|i| {
             let others = neighbours(disks, i, reach);
-            refine::refine(pic, disks[i], &others, region, &narrow).map(|f| f.disk)
+            refine::refine(pic, disks[i], &others, region, &narrow)
         })
         .collect()
 }
@@ -874,8 +874,11 @@ mod tests {
         let centre = rms(fits
             .iter()
             .zip(&truth)
-            .map(|(f, t)| (f.unwrap().u - t[0]).hypot(f.unwrap().v - t[1])));
-        let radius = rms(fits.iter().zip(&truth).map(|(f, t)| f.unwrap().r - t[2]));
+            .map(|(f, t)| (f.unwrap().disk.u - t[0]).hypot(f.unwrap().disk.v - t[1])));
+        let radius = rms(fits
+            .iter()
+            .zip(&truth)
+            .map(|(f, t)| f.unwrap().disk.r - t[2]));
         assert!(centre <= 0.05, "centre RMS {centre} px");
         assert!(radius <= 0.1, "radius RMS {radius} px");
     }

@@ -1,14 +1,15 @@
 //! Each grain's detection averaged over the pictures of a tracked sequence
 //! ([`crate::detect::average`]): the rims refitted, from where tracking put them, in
 //! `detection.average_pictures` pictures spread over the sequence (the first included), and
-//! every state's centres and radii corrected by the mean offset. The refits of a picture are
+//! every state's centres and radii corrected by the mean offset, each fit weighed by its
+//! centre's error (the first picture's from detection). The refits of a picture are
 //! finished through the ledger, so a re-run refits only the pictures it had not; the tracked
 //! rows in the ledger stay as tracking wrote them.
 
 use super::ledger::Ledger;
 use super::run::{PipelineError, picture_size};
 use crate::config::Experiment;
-use crate::detect::average::{Correction, chosen, corrections};
+use crate::detect::average::{Correction, Refit, chosen, corrections};
 use crate::detect::refine::Disk;
 use crate::detect::{Region, refit};
 use crate::frame::PixelFrame;
@@ -20,13 +21,16 @@ use serde::{Deserialize, Serialize};
 /// The ledger stage of the refits, one part per refitted picture.
 pub(super) const RIMS: &str = "rims";
 
-/// A grain's rim refitted in one picture (image px); empty where it gave no clean fit.
+/// A grain's rim refitted in one picture (image px) and its centre's standard error; empty
+/// where it gave no clean fit (the error also in a ledger written before it was kept).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct RimRow {
     grain: usize,
     u: Option<f64>,
     v: Option<f64>,
     r: Option<f64>,
+    #[serde(default)]
+    centre_sigma_px: Option<f64>,
 }
 
 /// The tracked disk of each grain of state `k` (None where it is lost).
@@ -60,7 +64,7 @@ fn refits(
     q: &Sequence,
     k: usize,
     disks: &[Option<Disk>],
-) -> Result<Vec<Option<Disk>>, PipelineError> {
+) -> Result<Vec<Option<Refit>>, PipelineError> {
     let (e, folder, states, ledger) = (q.e, q.folder, q.states, q.ledger);
     if !ledger.is_done(RIMS, states[k]) {
         let path = &folder.pictures[states[k]];
@@ -76,9 +80,10 @@ fn refits(
             .zip(fits)
             .map(|(&grain, f)| RimRow {
                 grain,
-                u: f.map(|d| d.u),
-                v: f.map(|d| d.v),
-                r: f.map(|d| d.r),
+                u: f.map(|d| d.disk.u),
+                v: f.map(|d| d.disk.v),
+                r: f.map(|d| d.disk.r),
+                centre_sigma_px: f.map(|d| d.centre_sigma),
             })
             .collect();
         ledger.finish_rows(RIMS, states[k], &rows)?;
@@ -86,7 +91,10 @@ fn refits(
     let mut out = vec![None; disks.len()];
     for r in ledger.read_rows::<RimRow>(RIMS, states[k])? {
         if let (Some(u), Some(v), Some(radius), true) = (r.u, r.v, r.r, r.grain < out.len()) {
-            out[r.grain] = Some(Disk { u, v, r: radius });
+            out[r.grain] = Some(Refit {
+                disk: Disk { u, v, r: radius },
+                centre_sigma_px: r.centre_sigma_px.unwrap_or(f64::NAN),
+            });
         }
     }
     Ok(out)
@@ -94,12 +102,15 @@ fn refits(
 
 /// The grain rows with each grain's centre moved by its mean offset and its radius averaged
 /// (kept when radii are snapped to diameter classes), and the per-grain corrections.
+/// `first_sigma_px` is each grain's centre error in the first picture, by grain id (NaN or
+/// missing where not known).
 pub(super) fn average_rims(
     e: &Experiment,
     folder: &ExperimentFolder,
     states: &[usize],
     ledger: &Ledger,
     mut rows: Vec<GrainRow>,
+    first_sigma_px: &[f64],
 ) -> Result<(Vec<GrainRow>, Vec<Correction>), PipelineError> {
     let grains = rows.iter().map(|r| r.grain + 1).max().unwrap_or(0);
     let size = picture_size(&folder.pictures[states[0]], "detection")?;
@@ -117,7 +128,14 @@ pub(super) fn average_rims(
     for &k in &picked {
         let t = tracked(&rows, k, grains);
         let f = if k == 0 {
-            t.clone()
+            (0..grains)
+                .map(|g| {
+                    t[g].map(|disk| Refit {
+                        disk,
+                        centre_sigma_px: first_sigma_px.get(g).copied().unwrap_or(f64::NAN),
+                    })
+                })
+                .collect()
         } else {
             refits(&q, k, &t)?
         };
@@ -157,4 +175,32 @@ pub(super) fn summary(c: &[Correction], pictures: usize) -> String {
          by {rms:.4} px RMS",
         moved.len()
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::RimRow;
+
+    /// A ledger part written before the centre error was kept (four fields) reads with none,
+    /// so its grain takes the plain mean; a part with it reads it back.
+    #[test]
+    fn a_refit_part_without_the_centre_error_still_reads() {
+        let read = |text: &str| -> Vec<RimRow> {
+            csv::ReaderBuilder::new()
+                .has_headers(false)
+                .from_reader(text.as_bytes())
+                .deserialize()
+                .collect::<Result<_, _>>()
+                .unwrap()
+        };
+        let old = read("3,10.5,20.25,30.0\n4,,,\n");
+        assert_eq!(
+            (old[0].grain, old[0].u, old[0].centre_sigma_px),
+            (3, Some(10.5), None)
+        );
+        assert_eq!((old[1].u, old[1].centre_sigma_px), (None, None));
+        let new = read("3,10.5,20.25,30.0,0.02\n4,,,,\n");
+        assert_eq!(new[0].centre_sigma_px, Some(0.02));
+        assert_eq!(new[1].centre_sigma_px, None);
+    }
 }

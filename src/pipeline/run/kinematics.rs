@@ -57,10 +57,15 @@ impl KinematicsStage<'_> {
         let (e, folder, states, ledger) = (self.e, self.folder, self.states, self.ledger);
         let t0 = Instant::now();
         let (rows, mut detect) = self.grain_rows()?;
+        let detected: Option<Vec<DetectionRow>> = ledger
+            .is_done(DETECTION, states[0])
+            .then(|| ledger.read_rows(DETECTION, states[0]))
+            .transpose()?;
         let (rows, averaged) = match e.input {
             Input::Pictures if e.detection.average_pictures > 1 => {
                 let t = Instant::now();
-                let (rows, c) = rims::average_rims(e, folder, states, ledger, rows)?;
+                let sigma = first_sigma_px(detected.as_deref().unwrap_or_default());
+                let (rows, c) = rims::average_rims(e, folder, states, ledger, rows, &sigma)?;
                 detect += t.elapsed().as_secs_f64();
                 say(rims::summary(&c, e.detection.average_pictures))?;
                 (rows, c)
@@ -74,8 +79,7 @@ impl KinematicsStage<'_> {
         }
         write_csv(&self.dir.join("grains.csv"), &rows)?;
         let mut untrusted = None;
-        if ledger.is_done(DETECTION, states[0]) {
-            let mut found: Vec<DetectionRow> = ledger.read_rows(DETECTION, states[0])?;
+        if let Some(mut found) = detected {
             for row in found.iter_mut() {
                 let Some(c) = averaged.get(row.grain) else {
                     continue;
@@ -212,6 +216,16 @@ impl KinematicsStage<'_> {
     }
 }
 
+/// Each grain's centre error in the first picture by grain id (NaN where not known: a coarse
+/// rim, or a ledger written before it was kept).
+fn first_sigma_px(found: &[DetectionRow]) -> Vec<f64> {
+    let mut sigma = vec![f64::NAN; found.iter().map(|r| r.grain + 1).max().unwrap_or(0)];
+    for r in found {
+        sigma[r.grain] = r.centre_sigma_px.unwrap_or(f64::NAN);
+    }
+    sigma
+}
+
 /// The ledger stage of the grain rows, one part per state.
 pub(super) const KINEMATICS: &str = "kinematics";
 
@@ -261,7 +275,7 @@ fn detection_summary(found: &[DetectionRow]) -> String {
 /// rim fit (`centre_sigma_px`) or the spread of its fits over the pictures (`rim_spread_px`).
 /// On the report's 1852-grain biaxial pictures the 51 first-picture centres above it err
 /// 0.25 px RMS, against 0.060 px over all; the 39 averaged centres whose spread is above it
-/// 0.17 px, against 0.045 px (docs/STAGES.md).
+/// 0.107 px, against 0.039 px (docs/STAGES.md).
 const UNSURE_CENTRE_PX: f64 = 0.1;
 
 fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, PipelineError> {

@@ -38,7 +38,7 @@ pub struct EdgeFit {
     pub rays: usize,
     /// RMS distance of the kept edge points to the fitted rim (px).
     pub rms: f64,
-    /// Standard error of the centre from the fit ([`centre_sigma`], px).
+    /// Standard error of the centre from the fit (px): the arc jackknife of `centre_sigma`.
     pub centre_sigma: f64,
 }
 

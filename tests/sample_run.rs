@@ -55,6 +55,28 @@ fn sample_run_writes_every_table_and_plot() {
         index.contains("in the first picture | 0 (see detection.csv) |"),
         "{index}"
     );
+    // index.md counts the centres uncertain by over 0.1 px, by fit or by spread (the sample
+    // config averages over its 6 pictures): a few of the boxed-in small grains
+    let mut table = csv::Reader::from_reader(detection.as_bytes());
+    let h = table.headers().unwrap().clone();
+    let col = |name: &str| h.iter().position(|c| c == name).unwrap();
+    let (sigma, spread) = (col("centre_sigma_px"), col("rim_spread_px"));
+    let over = |r: &csv::StringRecord, k: usize| r[k].parse::<f64>().is_ok_and(|x| x > 0.1);
+    let uncertain = table
+        .records()
+        .map(Result::unwrap)
+        .filter(|r| over(r, sigma) || over(r, spread))
+        .count();
+    assert!(
+        (1..20).contains(&uncertain),
+        "{uncertain} uncertain centres"
+    );
+    assert!(
+        index.contains(&format!(
+            "(`centre_sigma_px`, `rim_spread_px`) | {uncertain} (named in run.log) |"
+        )),
+        "{index}"
+    );
     assert_eq!(detection.lines().count(), 201);
     let grains = rows(&dir.join("grains.csv"));
     assert!(

@@ -129,7 +129,7 @@ mod tests {
             states: 2,
             grains: 10,
             lost_grains: 0,
-            untrusted_detections: None,
+            detections: None,
             mean_contacts: 20.0,
             kn_n_m: None,
             methods: vec![],

@@ -38,6 +38,16 @@ pub struct PlotEntry {
     pub caption: String,
 }
 
+/// How many grains of the first picture detection flagged (`detection.csv`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DetectionCounts {
+    /// Centre and radius on no refined, fully visible rim.
+    pub untrusted: usize,
+    /// Centre uncertain by more than 0.1 px: `centre_sigma_px`, or `rim_spread_px` when the
+    /// detection was averaged.
+    pub uncertain: usize,
+}
+
 /// What one experiment's run produced.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Summary {
@@ -46,9 +56,9 @@ pub struct Summary {
     pub grains: usize,
     /// Grains `lost` by tracking in at least one state.
     pub lost_grains: usize,
-    /// Grains of the first picture whose centre and radius rest on no refined, fully visible
-    /// rim (`detection.csv`); None where no detection ran (kinematics read from a table).
-    pub untrusted_detections: Option<usize>,
+    /// What detection flagged in the first picture (`detection.csv`); None where no
+    /// detection ran (kinematics read from a table).
+    pub detections: Option<DetectionCounts>,
     pub mean_contacts: f64,
     /// k_n used by CEM after calibration (N/m).
     pub kn_n_m: Option<f64>,
@@ -120,10 +130,16 @@ pub fn render_index(s: &Summary) -> String {
         "| grains | {} ({} lost in some state) |",
         s.grains, s.lost_grains
     );
-    if let Some(n) = s.untrusted_detections {
+    if let Some(d) = s.detections {
         let _ = writeln!(
             md,
-            "| grains on no refined, fully visible rim in the first picture | {n} (see detection.csv) |"
+            "| grains on no refined, fully visible rim in the first picture | {} (see detection.csv) |",
+            d.untrusted
+        );
+        let _ = writeln!(
+            md,
+            "| grains whose centre is uncertain by over 0.1 px (`centre_sigma_px`, `rim_spread_px`) | {} (named in run.log) |",
+            d.uncertain
         );
     }
     let _ = writeln!(md, "| contacts per state (mean) | {:.1} |", s.mean_contacts);
@@ -188,7 +204,10 @@ mod tests {
             states: 6,
             grains: 210,
             lost_grains: 1,
-            untrusted_detections: Some(2),
+            detections: Some(DetectionCounts {
+                untrusted: 2,
+                uncertain: 3,
+            }),
             mean_contacts: 401.5,
             kn_n_m: Some(5.1e7),
             methods: vec![
@@ -231,6 +250,7 @@ mod tests {
         assert!(md.starts_with("# sample\n"));
         assert!(md.contains("| grains | 210 (1 lost in some state) |"));
         assert!(md.contains("visible rim in the first picture | 2 (see detection.csv) |"));
+        assert!(md.contains("(`centre_sigma_px`, `rim_spread_px`) | 3 (named in run.log) |"));
         assert!(
             md.contains("| CEM | 1.23 % | 5.000e-2 | 0.9991 | - | 0.9876 | - | - | none |"),
             "{md}"

@@ -177,7 +177,7 @@ pub fn summary(
         states: rows.len(),
         grains,
         lost_grains,
-        untrusted_detections: None,
+        detections: None,
         mean_contacts: mean(&contacts),
         kn_n_m: rows.iter().rev().find_map(|r| r.kn_n_m),
         methods: methods.into_iter().flatten().collect(),

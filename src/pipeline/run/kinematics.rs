@@ -16,6 +16,7 @@ use crate::io::tracker::{read_dic_out as read_dic_file, states_from_dic};
 use crate::pipeline::ledger::Ledger;
 use crate::pipeline::progress::Progress;
 use crate::pipeline::rims;
+use crate::report::index::DetectionCounts;
 use crate::track::sequence::{self, GrainState, track_sequence_from};
 use crate::track::{GrainPx, Kinematics, Status};
 use rayon::prelude::*;
@@ -31,8 +32,8 @@ pub(super) struct KinematicRows {
     pub(super) detect: f64,
     /// Tracking (or reading) time per state (s).
     pub(super) track: f64,
-    /// Grains detected on no refined, fully visible rim; None where no detection ran.
-    pub(super) untrusted: Option<usize>,
+    /// What detection flagged; None where no detection ran.
+    pub(super) detections: Option<DetectionCounts>,
 }
 
 /// What the kinematics stage reads: the experiment, its selected states and where it finishes
@@ -78,7 +79,7 @@ impl KinematicsStage<'_> {
             say("results of a run with other inputs or settings removed".into())?;
         }
         write_csv(&self.dir.join("grains.csv"), &rows)?;
-        let mut untrusted = None;
+        let mut detections = None;
         if let Some(mut found) = detected {
             for row in found.iter_mut() {
                 let Some(c) = averaged.get(row.grain) else {
@@ -89,7 +90,10 @@ impl KinematicsStage<'_> {
             }
             write_csv(&self.dir.join("detection.csv"), &found)?;
             say(detection_summary(&found))?;
-            untrusted = Some(found.iter().filter(|r| !r.trusted).count());
+            detections = Some(DetectionCounts {
+                untrusted: found.iter().filter(|r| !r.trusted).count(),
+                uncertain: found.iter().filter(|r| uncertain_centre(r)).count(),
+            });
         }
         let n = states.len() as f64;
         let track = (t0.elapsed().as_secs_f64() - detect) / n;
@@ -103,7 +107,7 @@ impl KinematicsStage<'_> {
             rows,
             detect,
             track,
-            untrusted,
+            detections,
         })
     }
 
@@ -258,12 +262,12 @@ fn detection_summary(found: &[DetectionRow]) -> String {
         found.len(),
         ids(&|r| r.rim == "coarse"),
         ids(&|r| r.cut_by_wall || r.cut_by_border),
-        ids(&|r| r.centre_sigma_px.is_some_and(|s| s > UNSURE_CENTRE_PX)),
+        ids(&|r| r.centre_sigma_px.is_some_and(above)),
         if found.iter().any(|r| r.averaged_pictures.is_some()) {
             format!(
                 "; rims whose fits spread over {UNSURE_CENTRE_PX} px over the pictures (centres \
                  less certain, `rim_spread_px`): {}",
-                ids(&|r| r.rim_spread_px.is_some_and(|s| s > UNSURE_CENTRE_PX))
+                ids(&|r| r.rim_spread_px.is_some_and(above))
             )
         } else {
             String::new()
@@ -277,6 +281,15 @@ fn detection_summary(found: &[DetectionRow]) -> String {
 /// 0.25 px RMS, against 0.060 px over all; the 39 averaged centres whose spread is above it
 /// 0.107 px, against 0.039 px (docs/STAGES.md).
 const UNSURE_CENTRE_PX: f64 = 0.1;
+
+fn above(sigma: f64) -> bool {
+    sigma > UNSURE_CENTRE_PX
+}
+
+/// A centre run.log names as uncertain, by its fit or by its fits' spread.
+fn uncertain_centre(r: &DetectionRow) -> bool {
+    r.centre_sigma_px.is_some_and(above) || r.rim_spread_px.is_some_and(above)
+}
 
 fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, PipelineError> {
     let rows: Vec<GrainRow> = read_csv(path)?;

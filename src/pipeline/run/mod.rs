@@ -264,7 +264,7 @@ pub fn run_experiment(
         rows,
         detect,
         track,
-        untrusted,
+        detections,
     } = kin.run(&say)?;
 
     let t0 = Instant::now();
@@ -300,7 +300,7 @@ pub fn run_experiment(
     )?);
     let n_grains = geometry.first().map_or(0, |g| g.grains.len());
     let mut summary = summary(&e.name, &state_rows, n_grains, lost_grains(&rows), plots);
-    summary.untrusted_detections = untrusted;
+    summary.detections = detections;
     summarise_fabric(&mut summary, &fabric);
     if folder.folder.join("truth/contacts.csv").is_file() {
         score_against_truth(&folder.folder.join("truth"), dir, &state_rows, &mut summary)?;

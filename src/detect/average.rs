@@ -98,9 +98,8 @@ impl Sums {
 /// The correction of one grain: centre offset (px, image axes) and averaged radius (px), both
 /// means weighted by the fits' centre errors, the number of pictures it rests on (the first
 /// included), and the spread of its fits: the RMS distance of each picture's offset from
-/// their plain mean (px; NaN under two pictures). A rim that
-/// the speckle or its neighbours make hard to fit disagrees with itself from picture to
-/// picture.
+/// their plain mean (px; NaN under two pictures). A rim that the speckle or its neighbours
+/// make hard to fit disagrees with itself from picture to picture.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Correction {
     pub du: f64,

@@ -17,6 +17,7 @@ mod cli_bad_input;
 mod detect_average;
 mod detect_sample;
 mod pipeline_dic_out;
+mod pipeline_jpeg;
 mod pipeline_lens;
 mod pipeline_lighting;
 mod pipeline_resume;

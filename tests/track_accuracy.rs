@@ -1,8 +1,10 @@
 //! Accuracy of the tracker on rendered ground truth: bias and standard deviation of the
 //! displacement and rotation errors over random sub-pixel steps (up to 8 px) and rotations
-//! (up to +-15 degrees), for grain radii 40, 80 and 160 px (issue 3's acceptance figures).
+//! (up to +-15 degrees), for grain radii 40, 80 and 160 px (issue 3's acceptance figures),
+//! and what storing the pictures as JPEG costs.
 
 use crate::track_scenes::{Pose, mean_std, picture};
+use grainforce::io::image::{BitDepth, Encoding, Picture, PictureFormat, read_picture, write_gray};
 use grainforce::synth::render::RenderOptions;
 use grainforce::track::search::Prediction;
 use grainforce::track::{Status, TrackParams, Tracker};
@@ -18,6 +20,24 @@ struct Errors {
 
 /// Track `trials` random steps of one grain of radius `radius`; the errors (found - true).
 fn measure(radius: f64, trials: usize, seed: u64) -> Errors {
+    measure_stored(radius, trials, seed, None)
+}
+
+/// The picture as read back after storing it in `encoding` (a lossy one changes it).
+fn stored(picture: Picture, encoding: Option<Encoding>) -> Picture {
+    let Some(encoding) = encoding else {
+        return picture;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir
+        .path()
+        .join(format!("p.{}", encoding.format.extension()));
+    write_gray(&path, &picture, encoding).unwrap();
+    read_picture(&path).unwrap()
+}
+
+/// [`measure`] with both pictures of each step stored in `encoding` first.
+fn measure_stored(radius: f64, trials: usize, seed: u64, encoding: Option<Encoding>) -> Errors {
     let opts = RenderOptions::default();
     let size = (2.0 * radius + 60.0).ceil() as usize;
     let mut rng = Pcg64::seed_from_u64(seed);
@@ -45,8 +65,14 @@ fn measure(radius: f64, trials: usize, seed: u64) -> Errors {
             theta: before.theta + rot,
             ..before
         };
-        let p0 = picture(size, size, &[before], 2 * k as u64, &opts);
-        let p1 = picture(size, size, &[after], 2 * k as u64 + 1, &opts);
+        let p0 = stored(
+            picture(size, size, &[before], 2 * k as u64, &opts),
+            encoding,
+        );
+        let p1 = stored(
+            picture(size, size, &[after], 2 * k as u64 + 1, &opts),
+            encoding,
+        );
         let r = tracker.track(&p0, &p1, before.grain(), Prediction::default(), &[]);
         assert_eq!(r.status, Status::Ok, "trial {k}: {r:?}");
         e.du.push(r.du - (after.u - before.u));
@@ -107,4 +133,33 @@ fn radius_160_meets_the_displacement_and_rotation_figures() {
         assert!(bias.abs() <= 0.002 && std <= 0.003, "bias {bias} std {std}");
     }
     assert!(t.1 <= 1e-4, "rotation std {}", t.1);
+}
+
+#[test]
+fn jpeg_storage_costs_tracking_accuracy_only_at_low_quality() {
+    let jpeg = |jpeg_quality| Encoding {
+        format: PictureFormat::Jpeg,
+        depth: BitDepth::Eight,
+        jpeg_quality,
+    };
+    let mut seen = Vec::new();
+    for quality in [None, Some(95), Some(50), Some(20)] {
+        let e = measure_stored(80.0, 20, 80, quality.map(jpeg));
+        println!("stored as {quality:?} (None: lossless):");
+        let (u, v, t) = report(80.0, &e);
+        seen.push((0.5 * (u.1 + v.1), u.0.abs().max(v.0.abs()), t.1));
+    }
+    // measured when this was written (displacement std, px): lossless 0.0010, quality 95
+    // 0.0010, 50 0.0015, 20 0.0045 (rotation std 1.9e-5 / 2.1e-5 / 2.7e-5 / 8.1e-5 rad): the
+    // speckle's correlation survives block quantisation that hurts the rims (detection)
+    let lossless = seen[0].0;
+    let (std95, bias95, rot95) = seen[1];
+    assert!(
+        std95 <= 1.25 * lossless && bias95 <= 0.002 && rot95 <= 1e-4,
+        "quality 95: std {std95} px (lossless {lossless}), bias {bias95} px, rotation std {rot95} rad"
+    );
+    assert!(
+        seen[2].0 > std95 && seen[3].0 > 2.0 * lossless,
+        "displacement std lossless / 95 / 50 / 20: {seen:?}"
+    );
 }

@@ -13,7 +13,7 @@ use std::cmp::Ordering;
 use std::path::{Path, PathBuf};
 
 /// File extensions taken as pictures (case-insensitive).
-pub const PICTURE_EXTENSIONS: [&str; 3] = ["png", "tif", "tiff"];
+pub const PICTURE_EXTENSIONS: [&str; 5] = ["png", "tif", "tiff", "jpg", "jpeg"];
 
 /// An experiment folder that cannot be used.
 #[derive(Debug, thiserror::Error)]
@@ -22,7 +22,7 @@ pub enum ExperimentError {
     NoFolder(PathBuf),
     #[error("{}: not found; an experiment folder holds images/ (one picture per state) and machine.csv (one row per picture)", .0.display())]
     Missing(PathBuf),
-    #[error("{}: no pictures (.png, .tif, .tiff); put one picture per state there", .0.display())]
+    #[error("{}: no pictures (.png, .tif, .tiff, .jpg, .jpeg); put one picture per state there", .0.display())]
     NoPictures(PathBuf),
     #[error("{}: line {line}: {message}", path.display())]
     Row {
@@ -402,16 +402,18 @@ mod tests {
     #[test]
     fn opens_in_natural_order_with_rows_matched_by_name() {
         let machine = format!(
-            "{HEADER}{}{}{}",
+            "{HEADER}{}{}{}{}",
             row("IMG_10.tif", "2"),
             row("IMG_2.tif", "1"),
-            row("IMG_1.TIF", "0")
+            row("IMG_1.TIF", "0"),
+            row("IMG_11.JPG", "3")
         );
         let dir = folder(
             &[
                 "IMG_10.tif",
                 "IMG_2.tif",
                 "IMG_1.TIF",
+                "IMG_11.JPG",
                 ".hidden.tif",
                 "notes.txt",
             ],
@@ -420,10 +422,13 @@ mod tests {
         fs::create_dir(dir.path().join("images/sub.png")).unwrap();
         let e = ExperimentFolder::open(dir.path()).unwrap();
         let names: Vec<String> = e.pictures.iter().map(|p| file_name(p)).collect();
-        assert_eq!(names, ["IMG_1.TIF", "IMG_2.tif", "IMG_10.tif"]);
+        assert_eq!(
+            names,
+            ["IMG_1.TIF", "IMG_2.tif", "IMG_10.tif", "IMG_11.JPG"]
+        );
         let times: Vec<f64> = e.machine.iter().map(|r| r.time_s).collect();
-        assert_eq!(times, [0.0, 1.0, 2.0]);
-        assert_eq!(e.len(), 3);
+        assert_eq!(times, [0.0, 1.0, 2.0, 3.0]);
+        assert_eq!(e.len(), 4);
         let g = ExperimentFolder::open_without_pictures(dir.path());
         assert!(g.is_err(), "file order has time going backwards");
     }

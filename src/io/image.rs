@@ -1,14 +1,18 @@
-//! Pictures: read 8/16-bit gray or RGB PNG/TIFF into f32 luma, write 8/16-bit gray PNG/TIFF.
+//! Pictures: read 8/16-bit gray or RGB PNG/TIFF and 8-bit JPEG into f32 luma, write 8/16-bit
+//! gray PNG/TIFF or 8-bit gray JPEG.
 //!
 //! Every stage after this one sees a [`Picture`]: row-major f32 luma in 0..1 with pixel
 //! (c, r) covering [c, c+1) x [r, r+1) (DESIGN.md section 3). Reading lifts the image crate's
 //! default 512 MiB decode cap, because 80-Mpixel 16-bit TIFFs are the normal input. Every error
 //! names the file and what went wrong (missing, corrupt or truncated, unsupported, wrong size).
-//! Writing goes through [`atomic_write`], so a killed run never leaves half a picture.
+//! Writing goes through [`atomic_write`], so a killed run never leaves half a picture. JPEG is
+//! lossy: it is there because cameras write it and labs shoot it, and synth writes it so that
+//! what its 8 x 8 block quantisation costs can be measured (docs/STAGES.md).
 
 use std::io::{Cursor, Write};
 use std::path::{Path, PathBuf};
 
+use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::codecs::tiff::TiffEncoder;
 use image::{ExtendedColorType, ImageEncoder, ImageError, ImageReader};
@@ -81,6 +85,8 @@ impl TryFrom<u32> for BitDepth {
 pub enum PictureFormat {
     Png,
     Tiff,
+    /// Lossy, 8 bits per sample; written at [`Encoding::jpeg_quality`].
+    Jpeg,
 }
 
 impl PictureFormat {
@@ -89,6 +95,27 @@ impl PictureFormat {
         match self {
             PictureFormat::Png => "png",
             PictureFormat::Tiff => "tif",
+            PictureFormat::Jpeg => "jpg",
+        }
+    }
+}
+
+/// How a picture is stored: its format, bits per sample and, for JPEG, the encoder's quality
+/// (1..=100; ignored by the lossless formats).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Encoding {
+    pub format: PictureFormat,
+    pub depth: BitDepth,
+    pub jpeg_quality: u8,
+}
+
+impl Encoding {
+    /// A lossless encoding (PNG or TIFF) at the given depth.
+    pub fn lossless(format: PictureFormat, depth: BitDepth) -> Encoding {
+        Encoding {
+            format,
+            depth,
+            jpeg_quality: 100,
         }
     }
 }
@@ -106,7 +133,9 @@ pub enum PictureError {
     },
     #[error("{path}: corrupt or truncated picture ({message}); re-export or remove it")]
     Corrupt { path: PathBuf, message: String },
-    #[error("{path}: unsupported picture ({message}); use 8/16-bit gray or RGB PNG or TIFF")]
+    #[error(
+        "{path}: unsupported picture ({message}); use 8/16-bit gray or RGB PNG or TIFF, or 8-bit JPEG"
+    )]
     Unsupported { path: PathBuf, message: String },
     #[error(
         "{path}: picture is {found_w} x {found_h} px but the first picture is {expected_w} x {expected_h} px; all pictures of an experiment must have one size (replace the odd one out, which may be the first)"
@@ -124,7 +153,8 @@ pub enum PictureError {
     Write(#[from] IoError),
 }
 
-/// Read a PNG or TIFF (8/16-bit, gray or RGB/RGBA) as f32 luma in 0..1, with no decode cap.
+/// Read a PNG or TIFF (8/16-bit, gray or RGB/RGBA) or a JPEG as f32 luma in 0..1, with no
+/// decode cap.
 pub fn read_picture(path: &Path) -> Result<Picture, PictureError> {
     if !path.exists() {
         return Err(PictureError::Missing {
@@ -196,14 +226,14 @@ fn codes(picture: &Picture, depth: BitDepth) -> impl Iterator<Item = f32> + '_ {
         .map(move |&v| (v.clamp(0.0, 1.0) * max).round())
 }
 
-/// Encode the picture as gray samples in the given format into `w`.
+/// Encode the picture as gray samples in the given encoding into `w`.
 fn encode<W: Write + std::io::Seek>(
     w: W,
     picture: &Picture,
-    depth: BitDepth,
-    format: PictureFormat,
+    encoding: Encoding,
 ) -> Result<(), ImageError> {
     let (pw, ph) = (picture.width as u32, picture.height as u32);
+    let depth = encoding.depth;
     let (bytes, color): (Vec<u8>, ExtendedColorType) = match depth {
         BitDepth::Eight => (
             codes(picture, depth).map(|c| c as u8).collect(),
@@ -216,24 +246,21 @@ fn encode<W: Write + std::io::Seek>(
             ExtendedColorType::L16,
         ),
     };
-    match format {
+    match encoding.format {
         PictureFormat::Png => {
             PngEncoder::new_with_quality(w, CompressionType::Fast, FilterType::Adaptive)
                 .write_image(&bytes, pw, ph, color)
         }
         PictureFormat::Tiff => TiffEncoder::new(w).write_image(&bytes, pw, ph, color),
+        PictureFormat::Jpeg => JpegEncoder::new_with_quality(w, encoding.jpeg_quality)
+            .write_image(&bytes, pw, ph, color),
     }
 }
 
-/// Write the picture as an 8- or 16-bit gray PNG or TIFF, atomically.
-pub fn write_gray(
-    path: &Path,
-    picture: &Picture,
-    depth: BitDepth,
-    format: PictureFormat,
-) -> Result<(), PictureError> {
+/// Write the picture as an 8- or 16-bit gray PNG or TIFF, or an 8-bit gray JPEG, atomically.
+pub fn write_gray(path: &Path, picture: &Picture, encoding: Encoding) -> Result<(), PictureError> {
     let mut buf = Cursor::new(Vec::new());
-    encode(&mut buf, picture, depth, format).map_err(|e| PictureError::Encode {
+    encode(&mut buf, picture, encoding).map_err(|e| PictureError::Encode {
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
@@ -265,7 +292,7 @@ mod tests {
                 let path = dir
                     .path()
                     .join(format!("a{:?}.{}", depth, format.extension()));
-                write_gray(&path, &pic, depth, format).unwrap();
+                write_gray(&path, &pic, Encoding::lossless(format, depth)).unwrap();
                 let back = read_picture(&path).unwrap();
                 assert_eq!((back.width, back.height), (37, 23));
                 let tol = 0.5 / depth.max_code() + 1e-6;
@@ -278,6 +305,57 @@ mod tests {
                 assert!(worst <= tol, "{depth:?} {format:?}: worst {worst}");
             }
         }
+    }
+
+    /// RMS difference of two pictures of one size, in 8-bit codes.
+    fn rms_codes(a: &Picture, b: &Picture) -> f32 {
+        let sq: f32 = a
+            .data
+            .iter()
+            .zip(&b.data)
+            .map(|(x, y)| (x - y).powi(2))
+            .sum();
+        (sq / a.data.len() as f32).sqrt() * 255.0
+    }
+
+    #[test]
+    fn jpeg_round_trip_loses_more_as_the_quality_falls() {
+        let dir = tempfile::tempdir().unwrap();
+        let pic = ramp(40, 24);
+        let mut errors = Vec::new();
+        for quality in [100, 90, 50] {
+            let path = dir.path().join(format!("q{quality}.jpg"));
+            let jpeg = Encoding {
+                format: PictureFormat::Jpeg,
+                depth: BitDepth::Eight,
+                jpeg_quality: quality,
+            };
+            write_gray(&path, &pic, jpeg).unwrap();
+            let back = read_picture(&path).unwrap();
+            assert_eq!((back.width, back.height), (40, 24));
+            errors.push(rms_codes(&pic, &back));
+        }
+        // the ramp's codes jump by 9 from pixel to pixel: the blocks' high frequencies
+        assert!(errors[0] < 3.0, "quality 100: RMS {} codes", errors[0]);
+        assert!(
+            errors[0] < errors[1] && errors[1] < errors[2],
+            "RMS codes at quality 100 / 90 / 50: {errors:?}"
+        );
+    }
+
+    #[test]
+    fn sixteen_bit_jpeg_is_refused_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("deep.jpg");
+        let jpeg16 = Encoding {
+            format: PictureFormat::Jpeg,
+            depth: BitDepth::Sixteen,
+            jpeg_quality: 95,
+        };
+        let e = write_gray(&path, &ramp(8, 8), jpeg16).unwrap_err();
+        assert!(matches!(e, PictureError::Encode { .. }), "{e}");
+        assert!(e.to_string().contains("deep.jpg"), "{e}");
+        assert!(!path.exists());
     }
 
     #[test]
@@ -307,7 +385,8 @@ mod tests {
         assert!(e.to_string().contains("nope.png"));
 
         let good = dir.path().join("good.png");
-        write_gray(&good, &ramp(64, 64), BitDepth::Eight, PictureFormat::Png).unwrap();
+        let png = Encoding::lossless(PictureFormat::Png, BitDepth::Eight);
+        write_gray(&good, &ramp(64, 64), png).unwrap();
         let bytes = std::fs::read(&good).unwrap();
         let cut = dir.path().join("cut.png");
         std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();

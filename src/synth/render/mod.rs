@@ -32,7 +32,7 @@ use std::f64::consts::PI;
 use std::path::Path;
 
 use crate::frame::{PixelFrame, Vec2, Walls};
-use crate::io::image::{BitDepth, Picture, PictureError, PictureFormat, write_gray};
+use crate::io::image::{BitDepth, Encoding, Picture, PictureError, PictureFormat, write_gray};
 use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use serde::Deserialize;
@@ -51,10 +51,12 @@ pub struct RenderOptions {
     pub blur_sigma_px: f64,
     /// Standard deviation of the Gaussian camera noise, in gray levels of 255.
     pub noise_sigma: f64,
-    /// Bits per sample of the written picture: 8 or 16.
+    /// Bits per sample of the written picture: 8 or 16 (JPEG: 8).
     pub bit_depth: BitDepth,
-    /// File format: "png" or "tiff".
+    /// File format: "png", "tiff" or "jpeg" (lossy, as cameras write it).
     pub format: PictureFormat,
+    /// The JPEG encoder's quality, 1..=100 (read only with `format = "jpeg"`).
+    pub jpeg_quality: u8,
     /// Gray level (0..1) of a grain's white face.
     pub grain_level: f64,
     /// Gray level (0..1) of the black speckle blobs.
@@ -88,6 +90,7 @@ impl Default for RenderOptions {
             noise_sigma: 2.0,
             bit_depth: BitDepth::Eight,
             format: PictureFormat::Png,
+            jpeg_quality: 95,
             grain_level: 0.9,
             speckle_level: 0.1,
             void_level: 0.03,
@@ -124,6 +127,18 @@ impl RenderOptions {
     /// Check every value's range; the error names the offending key.
     pub fn validate(&self) -> Result<(), RenderOptionError> {
         let bad = |key, message: String| Err(RenderOptionError { key, message });
+        if self.format == PictureFormat::Jpeg && self.bit_depth != BitDepth::Eight {
+            return bad(
+                "bit_depth",
+                "JPEG stores 8 bits per sample: set bit_depth = 8, or format = \"tiff\"".into(),
+            );
+        }
+        if !(1..=100).contains(&self.jpeg_quality) {
+            return bad(
+                "jpeg_quality",
+                format!("must be 1..=100, got {}", self.jpeg_quality),
+            );
+        }
         if self.supersample < 4 || self.supersample > 32 {
             return bad(
                 "supersample",
@@ -206,7 +221,7 @@ pub struct Scene {
 
 /// Render the scene: supersampled speckle, lit by the lighting options, then blur, camera
 /// noise and quantisation to the bit depth (so the picture equals what [`write_picture`]
-/// stores). `opts` must be valid.
+/// stores, but for JPEG's own losses). `opts` must be valid.
 pub fn render(scene: &Scene, opts: &RenderOptions) -> Picture {
     let prepared = prepare(scene, opts);
     let (w, h) = (scene.width_px, scene.height_px);
@@ -229,7 +244,12 @@ pub fn write_picture(
     picture: &Picture,
     opts: &RenderOptions,
 ) -> Result<(), PictureError> {
-    write_gray(path, picture, opts.bit_depth, opts.format)
+    let encoding = Encoding {
+        format: opts.format,
+        depth: opts.bit_depth,
+        jpeg_quality: opts.jpeg_quality,
+    };
+    write_gray(path, picture, encoding)
 }
 
 /// A random cluster of touching disks `[u, v, r]` (px) for tests and benches of the stages that
@@ -688,5 +708,23 @@ mod tests {
         let parsed: RenderOptions = toml::from_str("format = \"tiff\"\nbit_depth = 16").unwrap();
         assert_eq!(parsed.format, PictureFormat::Tiff);
         assert_eq!(parsed.bit_depth, BitDepth::Sixteen);
+        let parsed: RenderOptions = toml::from_str("format = \"jpeg\"\njpeg_quality = 80").unwrap();
+        assert_eq!(
+            (parsed.format, parsed.jpeg_quality),
+            (PictureFormat::Jpeg, 80)
+        );
+        assert!(parsed.validate().is_ok());
+        let deep = RenderOptions {
+            bit_depth: BitDepth::Sixteen,
+            ..parsed.clone()
+        };
+        let e = deep.validate().unwrap_err();
+        assert_eq!(e.key, "bit_depth");
+        assert!(e.message.contains("8 bits"), "{e}");
+        let worthless = RenderOptions {
+            jpeg_quality: 0,
+            ..parsed
+        };
+        assert_eq!(worthless.validate().unwrap_err().key, "jpeg_quality");
     }
 }

@@ -4,7 +4,7 @@
 //! and what storing the pictures as JPEG costs.
 
 use crate::track_scenes::{Pose, mean_std, picture};
-use grainforce::io::image::{BitDepth, Encoding, Picture, PictureFormat, read_picture, write_gray};
+use grainforce::io::image::{BitDepth, Encoding, Picture, PictureFormat, stored};
 use grainforce::synth::render::RenderOptions;
 use grainforce::track::search::Prediction;
 use grainforce::track::{Status, TrackParams, Tracker};
@@ -24,16 +24,11 @@ fn measure(radius: f64, trials: usize, seed: u64) -> Errors {
 }
 
 /// The picture as read back after storing it in `encoding` (a lossy one changes it).
-fn stored(picture: Picture, encoding: Option<Encoding>) -> Picture {
-    let Some(encoding) = encoding else {
-        return picture;
-    };
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir
-        .path()
-        .join(format!("p.{}", encoding.format.extension()));
-    write_gray(&path, &picture, encoding).unwrap();
-    read_picture(&path).unwrap()
+fn stored_as(picture: Picture, encoding: Option<Encoding>) -> Picture {
+    match encoding {
+        Some(e) => stored(&picture, e).unwrap(),
+        None => picture,
+    }
 }
 
 /// [`measure`] with both pictures of each step stored in `encoding` first.
@@ -65,11 +60,11 @@ fn measure_stored(radius: f64, trials: usize, seed: u64, encoding: Option<Encodi
             theta: before.theta + rot,
             ..before
         };
-        let p0 = stored(
+        let p0 = stored_as(
             picture(size, size, &[before], 2 * k as u64, &opts),
             encoding,
         );
-        let p1 = stored(
+        let p1 = stored_as(
             picture(size, size, &[after], 2 * k as u64 + 1, &opts),
             encoding,
         );

@@ -171,13 +171,29 @@ pub fn read_picture(path: &Path) -> Result<Picture, PictureError> {
         .map_err(open_err)?;
     reader.no_limits();
     let decoded = reader.decode().map_err(|e| decode_error(path, e))?;
+    Ok(luma_picture(decoded))
+}
+
+/// A decoded image as f32 luma.
+fn luma_picture(decoded: image::DynamicImage) -> Picture {
     let luma = decoded.to_luma32f();
     let (w, h) = luma.dimensions();
-    Ok(Picture {
+    Picture {
         width: w as usize,
         height: h as usize,
         data: luma.into_raw(),
-    })
+    }
+}
+
+/// The picture as it reads back once stored in `encoding`, without touching the disk: what a
+/// lossy format (JPEG) does to it, for the validation report and tests.
+pub fn stored(picture: &Picture, encoding: Encoding) -> Result<Picture, ImageError> {
+    let mut buf = Cursor::new(Vec::new());
+    encode(&mut buf, picture, encoding)?;
+    buf.set_position(0);
+    let mut reader = ImageReader::new(buf).with_guessed_format()?;
+    reader.no_limits();
+    Ok(luma_picture(reader.decode()?))
 }
 
 /// Sort an image-crate decode error into the kinds a user can act on.
@@ -341,6 +357,28 @@ mod tests {
             errors[0] < errors[1] && errors[1] < errors[2],
             "RMS codes at quality 100 / 90 / 50: {errors:?}"
         );
+    }
+
+    #[test]
+    fn stored_reads_back_what_the_file_would_hold() {
+        let dir = tempfile::tempdir().unwrap();
+        let pic = ramp(30, 20);
+        for (format, depth) in [
+            (PictureFormat::Jpeg, BitDepth::Eight),
+            (PictureFormat::Png, BitDepth::Sixteen),
+        ] {
+            let encoding = Encoding {
+                format,
+                depth,
+                jpeg_quality: 80,
+            };
+            let path = dir.path().join(format!("s.{}", format.extension()));
+            write_gray(&path, &pic, encoding).unwrap();
+            assert_eq!(
+                stored(&pic, encoding).unwrap(),
+                read_picture(&path).unwrap()
+            );
+        }
     }
 
     #[test]

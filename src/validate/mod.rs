@@ -414,9 +414,10 @@ const GUIDE: &str = "Where to look: the paper's Table 1 is section 1; CEM's stra
     oedometric, Figs. 10-12) section 4; detection and tracking accuracy section 5. Speed against \
     accuracy: tracking in section 5, CDM in section 3. Where methods fail: CEM against \
     displacement noise and contact stiffness in section 2, CDM against contact-detection error \
-    and friction in section 3, tracking against noise, blur and rotation in section 5. The \
-    checks table first lists every number against its threshold: `yes` met, `**no**` a target \
-    not met (reported, not hidden), `**NO (regression)**` a required check that failed.\n\n";
+    and friction in section 3, detection and tracking against JPEG storage, and tracking \
+    against noise, blur and rotation, in section 5. The checks table first lists every number \
+    against its threshold: `yes` met, `**no**` a target not met (reported, not hidden), \
+    `**NO (regression)**` a required check that failed.\n\n";
 
 /// The markdown page.
 fn render(done: &[(String, Result<Section, String>)], quick: bool) -> String {

@@ -6,6 +6,7 @@
 //!   random steps of up to 8 px and +-15 degrees (noise 2/255, 8-bit, default speckle);
 //! - speed against accuracy: a sweep over the pattern ratio, the interpolation's pre-smoothing
 //!   and the refinement tolerance, one thread, written to a CSV and a chart;
+//! - pictures stored as JPEG: detection and tracking against the quality;
 //! - where tracking fails: displacement error and lost fraction against image noise, blur and
 //!   rotation per step, the breakdown point (first level where fewer than 90 % of the grains
 //!   are tracked within 0.05 px) marked, and how many grains were trusted but wrong.
@@ -13,7 +14,7 @@
 use super::{Check, Context, Limit, Section, number};
 use crate::detect::{DetectOptions, DetectedGrain, detect};
 use crate::frame::{Lens, PixelFrame};
-use crate::io::image::Picture;
+use crate::io::image::{BitDepth, Encoding, Picture, PictureFormat, stored};
 use crate::report::plots::{LineChart, Series, line_chart};
 use crate::synth::render::{RenderOptions, Scene, SceneGrain, render, touching_disks};
 use crate::track::search::Prediction;
@@ -97,27 +98,51 @@ fn rms(v: &[f64]) -> f64 {
 /// without the flat field), and score against the disks: a truth disk is found if a detection
 /// lies within 3 px of its centre.
 fn detect_scene(scene: &DetectScene, lighting: &RenderOptions, flat_field: bool) -> DetectScore {
-    detect_through(scene, lighting, None, flat_field, false)
+    let how = Reading {
+        flat_field,
+        ..Reading::default()
+    };
+    detect_through(scene, lighting, how)
 }
 
-/// [`detect_scene`] photographed through `lens` (the cluster's disks are the ideal picture's),
-/// detected with the lens given (`corrected`: rims fitted in the ideal picture, and the
-/// grains scored there) or read as a uniform grid (scored where the picture shows them).
+/// How a detection scene's picture is taken and read: through a lens (given to the detector
+/// if `corrected`), with or without the flat field, stored as JPEG of a quality or lossless.
+#[derive(Clone, Copy)]
+struct Reading {
+    lens: Option<Lens>,
+    corrected: bool,
+    flat_field: bool,
+    jpeg: Option<u8>,
+}
+
+impl Default for Reading {
+    fn default() -> Self {
+        Reading {
+            lens: None,
+            corrected: false,
+            flat_field: true,
+            jpeg: None,
+        }
+    }
+}
+
+/// [`detect_scene`] read as `how` says: photographed through its lens (the cluster's disks
+/// are the ideal picture's), detected with the lens given (`corrected`: rims fitted in the
+/// ideal picture, and the grains scored there) or read as a uniform grid (scored where the
+/// picture shows them), and stored first as JPEG if it says so.
 fn detect_through(
     &(w, h, count, radii, seed): &DetectScene,
     lighting: &RenderOptions,
-    lens: Option<Lens>,
-    flat_field: bool,
-    corrected: bool,
+    how: Reading,
 ) -> DetectScore {
     let truth = touching_disks(w as f64, h as f64, radii, count, 0.1, 6.0, seed);
     let mut scene = Scene::of_pixel_disks(&truth, w, h, PIXEL_M);
-    scene.frame.lens = lens;
-    let pic = render(&scene, lighting);
+    scene.frame.lens = how.lens;
+    let pic = stored_as(render(&scene, lighting), how.jpeg);
     let opts = DetectOptions {
         min_radius_px: 0.8 * radii.0,
-        flat_field,
-        lens: lens.filter(|_| corrected),
+        flat_field: how.flat_field,
+        lens: how.lens.filter(|_| how.corrected),
         ..DetectOptions::default()
     };
     let start = Instant::now();
@@ -279,9 +304,14 @@ fn lens_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
             ..Lens::radial(k1, w.hypot(h) / 2.0, (w, h))
         };
         let lit = RenderOptions::default();
+        let through = |corrected| Reading {
+            lens: Some(lens),
+            corrected,
+            ..Reading::default()
+        };
         let (fixed, plain) = (
-            detect_through(scene, &lit, Some(lens), true, true),
-            detect_through(scene, &lit, Some(lens), true, false),
+            detect_through(scene, &lit, through(true)),
+            detect_through(scene, &lit, through(false)),
         );
         let corner = lens.distort([0.0, 0.0]);
         let shift = corner[0].hypot(corner[1]);
@@ -585,6 +615,145 @@ fn accuracy_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
         }
     }
     md.push('\n');
+}
+
+// ---------------------------------------------------------------------------------------------
+// JPEG.
+
+/// The qualities of the JPEG table (None: lossless, the other tables' pictures).
+const JPEG_QUALITIES: [Option<u8>; 7] = [
+    None,
+    Some(98),
+    Some(95),
+    Some(90),
+    Some(80),
+    Some(50),
+    Some(20),
+];
+/// The lowest JPEG quality checked against the lossless limits.
+const JPEG_CHECKED: u8 = 95;
+
+/// The picture as it reads back stored as 8-bit JPEG of `quality`; unchanged for None.
+fn stored_as(picture: Picture, quality: Option<u8>) -> Picture {
+    let Some(jpeg_quality) = quality else {
+        return picture;
+    };
+    let encoding = Encoding {
+        format: PictureFormat::Jpeg,
+        depth: BitDepth::Eight,
+        jpeg_quality,
+    };
+    stored(&picture, encoding).expect("an 8-bit gray picture encodes as JPEG")
+}
+
+/// Tracking scores of one set of trials: lost, worse displacement bias and std of u and v
+/// (px), rotation std (rad), and the share of the set tracked within [`GOOD_PX`].
+fn tracking_scores(set: &[Trial]) -> (usize, f64, f64, f64, f64) {
+    let errs = track_all(set, &quiet_defaults());
+    let found: Vec<[f64; 3]> = errs.iter().flatten().copied().collect();
+    let col = |i: usize| mean_std(&found.iter().map(|e| e[i]).collect::<Vec<_>>());
+    let (u, v, t) = (col(0), col(1), col(2));
+    let well = found.iter().filter(|e| e[0].hypot(e[1]) <= GOOD_PX).count();
+    (
+        set.len() - found.len(),
+        u.0.abs().max(v.0.abs()),
+        u.1.max(v.1),
+        t.1,
+        well as f64 / set.len() as f64,
+    )
+}
+
+/// Detection (the last, largest detection scene) and tracking (the accuracy trials at R = 80
+/// px) on pictures stored as JPEG of falling quality.
+fn jpeg_part(sizes: &Sizes, md: &mut String, checks: &mut Vec<Check>) {
+    let scene = sizes.detect.last().expect("a detection scene");
+    let _ = write!(
+        md,
+        "### Pictures stored as JPEG\n\nThe last detection scene above ({} x {}, R {}-{} px) and {} tracking trials at R = {PROBE_RADIUS} px (steps up to 8 px, +-15 \
+         degrees), each picture stored as 8-bit JPEG of the quality (the image crate's \
+         encoder) before it is read. Detection as in its table; tracking: worse of u and v, \
+         the share tracked within {GOOD_PX} px. On the shipped sample's dense packing JPEG \
+         costs more: docs/STAGES.md (Detection and tracking, JPEG).\n\n\
+         | stored as | found | spurious | untrusted | centre RMS (px) | radius RMS (px) | lost | \
+         displacement bias (px) | displacement std (px) | rotation std (rad) | tracked well |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|\n",
+        scene.0, scene.1, scene.3.0, scene.3.1, sizes.failure
+    );
+    let lossless = trials(
+        PROBE_RADIUS,
+        sizes.failure,
+        ACCURACY_MOTION,
+        &RenderOptions::default(),
+        70,
+    );
+    for quality in JPEG_QUALITIES {
+        let how = Reading {
+            jpeg: quality,
+            ..Reading::default()
+        };
+        let d = detect_through(scene, &RenderOptions::default(), how);
+        let set: Vec<Trial> = lossless
+            .iter()
+            .map(|t| Trial {
+                p0: stored_as(t.p0.clone(), quality),
+                p1: stored_as(t.p1.clone(), quality),
+                ..*t
+            })
+            .collect();
+        let (lost, bias, std, rotation, well) = tracking_scores(&set);
+        let name = quality.map_or("lossless".to_string(), |q| format!("JPEG {q}"));
+        let _ = writeln!(
+            md,
+            "| {name} | {} / {} | {} | {} | {:.4} | {:.4} | {lost} | {bias:.5} | {std:.5} | \
+             {rotation:.2e} | {:.0} % |",
+            d.found,
+            d.grains,
+            d.spurious,
+            d.untrusted,
+            d.centre_rms,
+            d.radius_rms,
+            100.0 * well
+        );
+        if quality == Some(JPEG_CHECKED) {
+            jpeg_checks(checks, &d, (lost, std, rotation));
+        }
+    }
+    md.push('\n');
+}
+
+/// The lossless limits, checked at [`JPEG_CHECKED`].
+fn jpeg_checks(checks: &mut Vec<Check>, d: &DetectScore, (lost, std, rotation): (usize, f64, f64)) {
+    let at = format!("JPEG {JPEG_CHECKED}");
+    let limits = [
+        (
+            format!("{at}: detection, grains missed or spurious"),
+            (d.grains - d.found + d.spurious) as f64,
+            0.0,
+        ),
+        (
+            format!("{at}: detection, centre error RMS (px)"),
+            d.centre_rms,
+            0.05,
+        ),
+        (
+            format!("{at}: tracking R = {PROBE_RADIUS} px, grains lost"),
+            lost as f64,
+            0.0,
+        ),
+        (
+            format!("{at}: tracking R = {PROBE_RADIUS} px, displacement std (px)"),
+            std,
+            0.003,
+        ),
+        (
+            format!("{at}: tracking R = {PROBE_RADIUS} px, rotation std (rad)"),
+            rotation,
+            1e-4,
+        ),
+    ];
+    for (name, value, limit) in limits {
+        checks.push(Check::required(name, value, Limit::AtMost(limit)));
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1052,6 +1221,7 @@ pub fn section(ctx: &Context) -> anyhow::Result<Section> {
     lighting_part(&sizes, &mut md, &mut checks);
     lens_part(&sizes, &mut md, &mut checks);
     accuracy_part(&sizes, &mut md, &mut checks);
+    jpeg_part(&sizes, &mut md, &mut checks);
     sweep_part(ctx, &sizes, &mut md)?;
     failure_part(ctx, &sizes, &mut md, &mut checks)?;
     Ok(Section {

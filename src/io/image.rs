@@ -1,5 +1,5 @@
 //! Pictures: read 8/16-bit gray or RGB PNG/TIFF and 8-bit JPEG into f32 luma, write 8/16-bit
-//! gray PNG/TIFF or 8-bit gray JPEG.
+//! gray PNG/TIFF or 8-bit gray JPEG. A file's orientation tag (EXIF) is applied on reading.
 //!
 //! Every stage after this one sees a [`Picture`]: row-major f32 luma in 0..1 with pixel
 //! (c, r) covering [c, c+1) x [r, r+1) (DESIGN.md section 3). Reading lifts the image crate's
@@ -9,13 +9,13 @@
 //! lossy: it is there because cameras write it and labs shoot it, and synth writes it so that
 //! what its 8 x 8 block quantisation costs can be measured (docs/STAGES.md).
 
-use std::io::{Cursor, Write};
+use std::io::{BufRead, Cursor, Seek, Write};
 use std::path::{Path, PathBuf};
 
 use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::codecs::tiff::TiffEncoder;
-use image::{ExtendedColorType, ImageEncoder, ImageError, ImageReader};
+use image::{DynamicImage, ExtendedColorType, ImageDecoder, ImageEncoder, ImageError, ImageReader};
 use serde::Deserialize;
 
 use super::{IoError, atomic_write};
@@ -165,17 +165,29 @@ pub fn read_picture(path: &Path) -> Result<Picture, PictureError> {
         path: path.to_path_buf(),
         source,
     };
-    let mut reader = ImageReader::open(path)
+    let reader = ImageReader::open(path)
         .map_err(open_err)?
         .with_guessed_format()
         .map_err(open_err)?;
-    reader.no_limits();
-    let decoded = reader.decode().map_err(|e| decode_error(path, e))?;
+    let decoded = decode_upright(reader).map_err(|e| decode_error(path, e))?;
     Ok(luma_picture(decoded))
 }
 
+/// Decode with no size cap, turned as the file's orientation tag (EXIF, as cameras write it in
+/// JPEG and TIFF) says, so grainforce sees the picture as a viewer shows it.
+fn decode_upright<R: BufRead + Seek>(
+    mut reader: ImageReader<R>,
+) -> Result<DynamicImage, ImageError> {
+    reader.no_limits();
+    let mut decoder = reader.into_decoder()?;
+    let orientation = decoder.orientation()?;
+    let mut image = DynamicImage::from_decoder(decoder)?;
+    image.apply_orientation(orientation);
+    Ok(image)
+}
+
 /// A decoded image as f32 luma.
-fn luma_picture(decoded: image::DynamicImage) -> Picture {
+fn luma_picture(decoded: DynamicImage) -> Picture {
     let luma = decoded.to_luma32f();
     let (w, h) = luma.dimensions();
     Picture {
@@ -191,9 +203,8 @@ pub fn stored(picture: &Picture, encoding: Encoding) -> Result<Picture, ImageErr
     let mut buf = Cursor::new(Vec::new());
     encode(&mut buf, picture, encoding)?;
     buf.set_position(0);
-    let mut reader = ImageReader::new(buf).with_guessed_format()?;
-    reader.no_limits();
-    Ok(luma_picture(reader.decode()?))
+    let reader = ImageReader::new(buf).with_guessed_format()?;
+    Ok(luma_picture(decode_upright(reader)?))
 }
 
 /// Sort an image-crate decode error into the kinds a user can act on.
@@ -379,6 +390,50 @@ mod tests {
                 read_picture(&path).unwrap()
             );
         }
+    }
+
+    /// A minimal little-endian EXIF chunk holding only the orientation tag.
+    fn exif_orientation(value: u16) -> Vec<u8> {
+        let mut exif = b"II*\0".to_vec();
+        exif.extend_from_slice(&8u32.to_le_bytes());
+        exif.extend_from_slice(&1u16.to_le_bytes());
+        for field in [0x0112u16, 3] {
+            exif.extend_from_slice(&field.to_le_bytes());
+        }
+        exif.extend_from_slice(&1u32.to_le_bytes());
+        exif.extend_from_slice(&value.to_le_bytes());
+        exif.extend_from_slice(&[0, 0, 0, 0, 0, 0]);
+        exif
+    }
+
+    #[test]
+    fn a_cameras_orientation_tag_turns_the_picture_as_viewers_show_it() {
+        let dir = tempfile::tempdir().unwrap();
+        // 16 x 8, dark left half, light right half; tagged "rotate 90 clockwise to view"
+        let (w, h) = (16u32, 8u32);
+        let bytes: Vec<u8> = (0..w * h)
+            .map(|i| if i % w < w / 2 { 30 } else { 220 })
+            .collect();
+        let path = dir.path().join("IMG_0001.JPG");
+        let mut file = std::fs::File::create(&path).unwrap();
+        let mut encoder = JpegEncoder::new_with_quality(&mut file, 100);
+        encoder.set_exif_metadata(exif_orientation(6)).unwrap();
+        encoder
+            .write_image(&bytes, w, h, ExtendedColorType::L8)
+            .unwrap();
+        drop(file);
+        let pic = read_picture(&path).unwrap();
+        assert_eq!((pic.width, pic.height), (8, 16));
+        // the left edge is now on top: dark above, light below
+        let mean = |rows: std::ops::Range<usize>| {
+            let n = rows.len() * pic.width;
+            rows.flat_map(|r| pic.row(r).to_vec()).sum::<f32>() / n as f32 * 255.0
+        };
+        let (top, bottom) = (mean(0..8), mean(8..16));
+        assert!(
+            (top - 30.0).abs() < 4.0 && (bottom - 220.0).abs() < 4.0,
+            "top {top}, bottom {bottom}"
+        );
     }
 
     #[test]

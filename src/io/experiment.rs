@@ -199,13 +199,24 @@ fn match_rows(
         .enumerate()
         .find(|(_, r)| !names.contains(&r.image))
     {
+        let images = pictures.first().and_then(|p| p.parent());
+        let message = if images.is_some_and(|d| d.join(&r.image).is_file()) {
+            format!(
+                "{} is in images/ but is not a picture grainforce reads (.{}, any case, not \
+                 hidden); convert it (to 16-bit TIFF to keep a raw file's depth)",
+                r.image,
+                PICTURE_EXTENSIONS.join(", .")
+            )
+        } else {
+            format!(
+                "{} is not in images/; restore the picture or remove the row",
+                r.image
+            )
+        };
         return Err(ExperimentError::Row {
             path: path.to_path_buf(),
             line: k + 2,
-            message: format!(
-                "{} is not in images/; restore the picture or remove the row",
-                r.image
-            ),
+            message,
         });
     }
     names
@@ -490,6 +501,18 @@ mod tests {
         );
         assert!(
             err.contains("line 4") && err.contains("second row"),
+            "{err}"
+        );
+        let raw = ["a.png", "b.CR2"];
+        let err = open_err(
+            &raw,
+            &format!("{HEADER}{}{}", row("a.png", "0"), row("b.CR2", "1")),
+        );
+        assert!(
+            err.contains("line 3")
+                && err.contains("b.CR2 is in images/ but is not a picture")
+                && err.contains(".png, .tif, .tiff, .jpg, .jpeg")
+                && err.contains("16-bit TIFF"),
             "{err}"
         );
         let walls = "a.png,0,1,1,0.5,0.5,0,1,x\n";

@@ -112,6 +112,7 @@ pub struct Encoding {
 impl Encoding {
     /// A lossless encoding (PNG or TIFF) at the given depth.
     pub fn lossless(format: PictureFormat, depth: BitDepth) -> Encoding {
+        debug_assert_ne!(format, PictureFormat::Jpeg, "JPEG is not lossless");
         Encoding {
             format,
             depth,

@@ -131,6 +131,13 @@ fn jpeg_pictures_at_quality_90_keep_every_grain_contact_and_force() {
         "averaged: r_fn {r_fn_averaged}, centre RMS {averaged} px against {single} px"
     );
     check_flags(&dirs[0], &truth.join("grains.csv"));
+    let index = fs::read_to_string(dirs[0].join("index.md")).unwrap();
+    assert!(
+        index.contains("| pictures stored as JPEG (lossy") && index.contains("| 6 of 6 |"),
+        "{index}"
+    );
+    let log = fs::read_to_string(dirs[0].join("run.log")).unwrap();
+    assert!(log.contains("pictures: 6 of 6 are JPEG (lossy)"), "{log}");
 }
 
 /// JPEG's damage falls on a few grains (small ones boxed in by their neighbours, whose rims

@@ -121,6 +121,13 @@ impl Encoding {
     }
 }
 
+/// Whether a picture file is stored lossy, by its name: JPEG (`.jpg`, `.jpeg`, any case).
+pub fn is_lossy(path: &Path) -> bool {
+    path.extension().is_some_and(|e| {
+        ["jpg", "jpeg"].contains(&e.to_string_lossy().to_ascii_lowercase().as_str())
+    })
+}
+
 /// Errors reading or checking a picture; each names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum PictureError {

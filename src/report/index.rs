@@ -46,6 +46,8 @@ pub struct DetectionCounts {
     /// Centre uncertain by more than 0.1 px: `centre_sigma_px`, or `rim_spread_px` when the
     /// detection was averaged.
     pub uncertain: usize,
+    /// Of the selected states' pictures, how many are stored lossy (JPEG), and how many in all.
+    pub lossy_pictures: (usize, usize),
 }
 
 /// What one experiment's run produced.
@@ -141,6 +143,13 @@ pub fn render_index(s: &Summary) -> String {
             "| grains whose centre is uncertain by over 0.1 px (`centre_sigma_px`, `rim_spread_px`) | {} (named in run.log) |",
             d.uncertain
         );
+        if d.lossy_pictures.0 > 0 {
+            let _ = writeln!(
+                md,
+                "| pictures stored as JPEG (lossy: less accurate rims on small boxed grains, flagged above; docs/STAGES.md) | {} of {} |",
+                d.lossy_pictures.0, d.lossy_pictures.1
+            );
+        }
     }
     let _ = writeln!(md, "| contacts per state (mean) | {:.1} |", s.mean_contacts);
     let kn = s
@@ -207,6 +216,7 @@ mod tests {
             detections: Some(DetectionCounts {
                 untrusted: 2,
                 uncertain: 3,
+                lossy_pictures: (0, 6),
             }),
             mean_contacts: 401.5,
             kn_n_m: Some(5.1e7),
@@ -251,6 +261,21 @@ mod tests {
         assert!(md.contains("| grains | 210 (1 lost in some state) |"));
         assert!(md.contains("visible rim in the first picture | 2 (see detection.csv) |"));
         assert!(md.contains("(`centre_sigma_px`, `rim_spread_px`) | 3 (named in run.log) |"));
+        assert!(
+            !md.contains("JPEG"),
+            "lossless pictures are not called lossy: {md}"
+        );
+        let mut jpeg = summary();
+        jpeg.detections = jpeg.detections.map(|d| DetectionCounts {
+            lossy_pictures: (6, 6),
+            ..d
+        });
+        assert!(
+            render_index(&jpeg).contains("| pictures stored as JPEG (lossy"),
+            "{}",
+            render_index(&jpeg)
+        );
+        assert!(render_index(&jpeg).contains("docs/STAGES.md) | 6 of 6 |"));
         assert!(
             md.contains("| CEM | 1.23 % | 5.000e-2 | 0.9991 | - | 0.9876 | - | - | none |"),
             "{md}"

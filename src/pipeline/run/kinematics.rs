@@ -10,7 +10,7 @@ use crate::detect::{self, Region};
 use crate::frame::{Body, Contact, Grain, Walls};
 use crate::io::IoError;
 use crate::io::experiment::{ExperimentFolder, file_name, list_pictures, natural_cmp};
-use crate::io::image::{check_size, read_picture};
+use crate::io::image::{check_size, is_lossy, read_picture};
 use crate::io::tables::{DetectionRow, GrainRow, MachineRow, read_csv, write_csv};
 use crate::io::tracker::{read_dic_out as read_dic_file, states_from_dic};
 use crate::pipeline::ledger::Ledger;
@@ -90,9 +90,22 @@ impl KinematicsStage<'_> {
             }
             write_csv(&self.dir.join("detection.csv"), &found)?;
             say(detection_summary(&found))?;
+            let lossy = states
+                .iter()
+                .filter(|&&s| is_lossy(&folder.pictures[s]))
+                .count();
+            if lossy > 0 {
+                say(format!(
+                    "pictures: {lossy} of {} are JPEG (lossy): rims of small grains boxed in \
+                     by their neighbours are less accurate, and flagged in detection.csv \
+                     (docs/STAGES.md, Detection and tracking, JPEG, gives the cost per quality)",
+                    states.len()
+                ))?;
+            }
             detections = Some(DetectionCounts {
                 untrusted: found.iter().filter(|r| !r.trusted).count(),
                 uncertain: found.iter().filter(|r| uncertain_centre(r)).count(),
+                lossy_pictures: (lossy, states.len()),
             });
         }
         let n = states.len() as f64;

@@ -6,9 +6,9 @@
 
 use std::path::Path;
 
-use grainforce::detect::{DetectOptions, DetectedGrain, Region, detect};
+use grainforce::detect::{DetectOptions, DetectedGrain, Region, detect, sparse_rim};
 use grainforce::frame::PixelFrame;
-use grainforce::io::image::read_picture;
+use grainforce::io::image::{BitDepth, Encoding, PictureFormat, read_picture, stored};
 use grainforce::io::tables::{GrainRow, MachineRow, read_csv};
 
 /// Truth disks of state 0 (x_px, y_px, radius_px).
@@ -46,8 +46,22 @@ fn every_sample_grain_is_found_to_sub_pixel_accuracy() {
 
 /// The sample's first picture detected with `min_radius_px`, and the truth of state 0.
 fn detect_sample(min_radius_px: f64) -> (Vec<DetectedGrain>, Vec<[f64; 3]>) {
+    detect_stored(min_radius_px, None)
+}
+
+/// The sample's first picture, stored as JPEG of the given quality if any, detected with
+/// `min_radius_px`; and the truth of state 0.
+fn detect_stored(min_radius_px: f64, jpeg: Option<u8>) -> (Vec<DetectedGrain>, Vec<[f64; 3]>) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_images");
-    let pic = read_picture(&dir.join("images/IMG_0001.png")).unwrap();
+    let mut pic = read_picture(&dir.join("images/IMG_0001.png")).unwrap();
+    if let Some(quality) = jpeg {
+        let encoding = Encoding {
+            format: PictureFormat::Jpeg,
+            depth: BitDepth::Eight,
+            jpeg_quality: quality,
+        };
+        pic = stored(&pic, encoding).unwrap();
+    }
     let machine: Vec<MachineRow> = read_csv(&dir.join("machine.csv")).unwrap();
     let frame = PixelFrame {
         pixel_size_m: 1.6e-4,
@@ -154,4 +168,43 @@ fn each_rims_centre_sigma_ranks_and_sizes_its_error() {
     );
     assert!(high > 3.0 * low, "{low} {high}");
     assert!((0.7..=2.0).contains(&size), "{size}");
+}
+
+/// A rim fitted on under a quarter of its unblocked rays is flagged (`detect::sparse_rim`):
+/// a boxed grain's few edge points can agree with each other on a wrong circle, which its
+/// centre sigma does not see. On the sample's first picture stored as JPEG 70, every centre
+/// more than 0.3 px off is flagged by its rim (coarse, cut, centre sigma over 0.1 px, or
+/// sparse), and at least one of them by the sparse rim alone.
+#[test]
+fn a_sparse_rim_flags_the_wrong_circle_its_centre_sigma_misses() {
+    let (found, truth) = detect_stored(20.0, Some(70));
+    let error = |g: &DetectedGrain| {
+        truth
+            .iter()
+            .map(|t| (g.u - t[0]).hypot(g.v - t[1]))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let sure = |g: &DetectedGrain| g.flags.trusted() && g.centre_sigma_px <= 0.1;
+    let sparse = |g: &DetectedGrain| sparse_rim(g.edge_points, g.rim_rays);
+    let far: Vec<(f64, bool, bool)> = found
+        .iter()
+        .filter(|g| error(g) > 0.3)
+        .map(|g| (error(g), sure(g), sparse(g)))
+        .collect();
+    let marked = found.iter().filter(|g| sparse(g)).count();
+    eprintln!(
+        "{} grains, {marked} sparse rims; over 0.3 px off (error, sure by the other flags, \
+         sparse): {far:?}",
+        found.len()
+    );
+    assert!(
+        far.iter().all(|&(_, sure, sparse)| !sure || sparse),
+        "{far:?}"
+    );
+    assert!(
+        far.iter().any(|&(_, sure, sparse)| sure && sparse),
+        "{far:?}"
+    );
+    // a few rims only: the flag is not a blanket over the boxed grains
+    assert!(marked <= 10, "{marked} sparse rims");
 }

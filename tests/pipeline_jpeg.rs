@@ -55,15 +55,28 @@ fn rms(v: &[f64]) -> f64 {
     (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt()
 }
 
-/// Whether `detection.csv` warns about each grain: a coarse or untrusted rim, or a centre
-/// uncertain by over 0.1 px (the threshold `run.log` names grains at).
+/// Whether `detection.csv` warns about each grain: a coarse or untrusted rim, a centre
+/// uncertain by over 0.1 px (the threshold `run.log` names grains at), or a sparse rim (fitted
+/// on under a quarter of its unblocked rays).
 fn flagged(detection: &Path) -> Vec<bool> {
     let rim = column(detection, "rim");
     let trusted = column(detection, "trusted");
     let sigma = column(detection, "centre_sigma_px");
+    let count = |name| -> Vec<f64> {
+        column(detection, name)
+            .iter()
+            .map(|x| x.parse().unwrap())
+            .collect()
+    };
+    let (points, rays) = (count("edge_points"), count("rim_rays"));
     let uncertain = |s: &String| s.parse::<f64>().is_ok_and(|s| s > 0.1);
     (0..rim.len())
-        .map(|k| rim[k] != "refined" || trusted[k] != "true" || uncertain(&sigma[k]))
+        .map(|k| {
+            rim[k] != "refined"
+                || trusted[k] != "true"
+                || uncertain(&sigma[k])
+                || points[k] < 0.25 * rays[k]
+        })
         .collect()
 }
 
@@ -142,8 +155,9 @@ fn jpeg_pictures_at_quality_90_keep_every_grain_contact_and_force() {
 
 /// JPEG's damage falls on a few grains (small ones boxed in by their neighbours, whose rims
 /// show few clean rays), and `detection.csv` names them: every grain more than 0.3 px off is
-/// flagged, and the others are as accurate as the PNG sample's (measured: 21 flagged, both
-/// grains beyond 0.3 px among them, the others' RMS 0.047 px; PNG 7 flagged, 0.048 px).
+/// flagged, and the others are as accurate as the PNG sample's (measured: 23 flagged, 2 of
+/// them sparse rims only, both grains beyond 0.3 px among them, the others' RMS 0.046 px;
+/// PNG 7 flagged, 0.048 px).
 fn check_flags(dir: &Path, truth: &Path) {
     let detection = dir.join("detection.csv");
     let errors = centre_errors(&detection, truth);

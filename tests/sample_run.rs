@@ -77,6 +77,25 @@ fn sample_run_writes_every_table_and_plot() {
         )),
         "{index}"
     );
+    // and the sparse rims (fitted on under a quarter of their unblocked rays; none on the
+    // sample's PNG when this was written)
+    let mut table = csv::Reader::from_reader(detection.as_bytes());
+    let h = table.headers().unwrap().clone();
+    let col = |name: &str| h.iter().position(|c| c == name).unwrap();
+    let (points, rays) = (col("edge_points"), col("rim_rays"));
+    let count = |r: &csv::StringRecord, k: usize| r[k].parse::<usize>().unwrap();
+    let sparse = table
+        .records()
+        .map(Result::unwrap)
+        .filter(|r| grainforce::detect::sparse_rim(count(r, points), count(r, rays)))
+        .count();
+    assert!(sparse <= 5, "{sparse} sparse rims");
+    assert!(
+        index.contains(&format!(
+            "may be a wrong circle) | {sparse} (named in run.log) |"
+        )),
+        "{index}"
+    );
     assert_eq!(detection.lines().count(), 201);
     let grains = rows(&dir.join("grains.csv"));
     assert!(

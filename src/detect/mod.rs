@@ -275,10 +275,29 @@ pub struct DetectedGrain {
     pub flags: DetectFlags,
     /// Edge points the refined rim rests on (0 if unrefined).
     pub edge_points: usize,
+    /// Rays the final fit cast across the rim, those its neighbours, the walls and the
+    /// border do not block (0 if unrefined): `edge_points` over it is the share of the
+    /// visible rim the fit rests on.
+    pub rim_rays: usize,
     /// RMS distance of those points to the rim (px).
     pub edge_rms_px: f64,
     /// Standard error of the centre from the rim's fit (px; NaN if unrefined).
     pub centre_sigma_px: f64,
+}
+
+/// The share of a rim's unblocked rays with a clean edge point under which its fit is a
+/// sparse rim. On the report's 1852-grain biaxial pictures stored as JPEG 90 (first picture)
+/// it marks 20 of the 1848 refined rims, 7 of them flagged by nothing else, among those the
+/// one wrong circle (2.4 px off) the other flags missed: the unflagged centres' RMS error goes
+/// from 0.074 to 0.046 px. On the PNG it marks 1 rim, already flagged; the median share is
+/// 0.52 there and 0.44 at JPEG 90, for small and large grains alike (docs/STAGES.md).
+pub const SPARSE_RIM_SHARE: f64 = 0.25;
+
+/// Whether a rim fitted on `points` edge points of `rays` unblocked rays is sparse: so few of
+/// a boxed grain's points can agree with each other on a wrong circle, and its centre sigma
+/// not see it. Never for a coarse estimate (no rays).
+pub fn sparse_rim(points: usize, rays: usize) -> bool {
+    (points as f64) < SPARSE_RIM_SHARE * rays as f64
 }
 
 /// The grains of one picture and the threshold the coarse pass used.
@@ -469,6 +488,7 @@ fn finish(
         radius,
         flags,
         edge_points: fit.map_or(0, |f| f.points),
+        rim_rays: fit.map_or(0, |f| f.rays),
         edge_rms_px: fit.map_or(f64::NAN, |f| f.rms),
         centre_sigma_px: fit.map_or(f64::NAN, |f| f.centre_sigma),
     }

@@ -61,6 +61,10 @@ pub struct DetectionRow {
     /// Standard error of the first picture's centre from its rim fit (px; empty if coarse).
     #[serde(default)]
     pub centre_sigma_px: Option<f64>,
+    /// Rays the first picture's final rim fit cast, those not blocked by neighbours, walls or
+    /// the border (0 if coarse): a fit on under a quarter of them is a sparse rim.
+    #[serde(default)]
+    pub rim_rays: usize,
 }
 
 impl DetectionRow {
@@ -86,6 +90,7 @@ impl DetectionRow {
             averaged_pictures: None,
             rim_spread_px: None,
             centre_sigma_px: g.centre_sigma_px.is_finite().then_some(g.centre_sigma_px),
+            rim_rays: g.rim_rays,
         }
     }
 }

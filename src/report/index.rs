@@ -46,6 +46,8 @@ pub struct DetectionCounts {
     /// Centre uncertain by more than 0.1 px: `centre_sigma_px`, or `rim_spread_px` when the
     /// detection was averaged.
     pub uncertain: usize,
+    /// Rims fitted on under a quarter of their unblocked rays (`edge_points` / `rim_rays`).
+    pub sparse: usize,
     /// Of the selected states' pictures, how many are stored lossy (JPEG), and how many in all.
     pub lossy_pictures: (usize, usize),
 }
@@ -143,6 +145,11 @@ pub fn render_index(s: &Summary) -> String {
             "| grains whose centre is uncertain by over 0.1 px (`centre_sigma_px`, `rim_spread_px`) | {} (named in run.log) |",
             d.uncertain
         );
+        let _ = writeln!(
+            md,
+            "| sparse rims, fitted on under a quarter of their unblocked rays (`edge_points` / `rim_rays`: the centre may be a wrong circle) | {} (named in run.log) |",
+            d.sparse
+        );
         if d.lossy_pictures.0 > 0 {
             let _ = writeln!(
                 md,
@@ -216,6 +223,7 @@ mod tests {
             detections: Some(DetectionCounts {
                 untrusted: 2,
                 uncertain: 3,
+                sparse: 4,
                 lossy_pictures: (0, 6),
             }),
             mean_contacts: 401.5,
@@ -261,6 +269,7 @@ mod tests {
         assert!(md.contains("| grains | 210 (1 lost in some state) |"));
         assert!(md.contains("visible rim in the first picture | 2 (see detection.csv) |"));
         assert!(md.contains("(`centre_sigma_px`, `rim_spread_px`) | 3 (named in run.log) |"));
+        assert!(md.contains("may be a wrong circle) | 4 (named in run.log) |"));
         assert!(
             !md.contains("JPEG"),
             "lossless pictures are not called lossy: {md}"

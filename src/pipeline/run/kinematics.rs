@@ -105,6 +105,7 @@ impl KinematicsStage<'_> {
             detections = Some(DetectionCounts {
                 untrusted: found.iter().filter(|r| !r.trusted).count(),
                 uncertain: found.iter().filter(|r| uncertain_centre(r)).count(),
+                sparse: found.iter().filter(|r| sparse_rim(r)).count(),
                 lossy_pictures: (lossy, states.len()),
             });
         }
@@ -251,8 +252,8 @@ pub(super) const KINEMATICS: &str = "kinematics";
 pub(super) const DETECTION: &str = "detection";
 
 /// What run.log says of detection: the grains whose centre and radius rest on no refined,
-/// fully visible rim, by id; those whose rim fit leaves the centre uncertain; and, when
-/// detection was averaged, those whose rim fits spread over the pictures.
+/// fully visible rim, by id; those whose rim fit leaves the centre uncertain; the sparse rims;
+/// and, when detection was averaged, those whose rim fits spread over the pictures.
 fn detection_summary(found: &[DetectionRow]) -> String {
     let ids = |keep: &dyn Fn(&DetectionRow) -> bool| -> String {
         let ids: Vec<String> = found
@@ -271,11 +272,15 @@ fn detection_summary(found: &[DetectionRow]) -> String {
         "detection: {} grains in the first picture, {trusted} on a refined, fully visible rim; \
          coarse estimate only (centre and radius off by up to a few px, see detection.csv): \
          {}; cut by a wall or the picture border: {}; rims whose fit leaves the centre \
-         uncertain by over {UNSURE_CENTRE_PX} px (`centre_sigma_px`): {}{}",
+         uncertain by over {UNSURE_CENTRE_PX} px (`centre_sigma_px`): {}; sparse rims, \
+         fitted on under {:.0} % of their unblocked rays (a few points of a boxed grain can \
+         agree on a wrong circle, `edge_points` / `rim_rays`): {}{}",
         found.len(),
         ids(&|r| r.rim == "coarse"),
         ids(&|r| r.cut_by_wall || r.cut_by_border),
         ids(&|r| r.centre_sigma_px.is_some_and(above)),
+        100.0 * detect::SPARSE_RIM_SHARE,
+        ids(&sparse_rim),
         if found.iter().any(|r| r.averaged_pictures.is_some()) {
             format!(
                 "; rims whose fits spread over {UNSURE_CENTRE_PX} px over the pictures (centres \
@@ -302,6 +307,12 @@ fn above(sigma: f64) -> bool {
 /// A centre run.log names as uncertain, by its fit or by its fits' spread.
 fn uncertain_centre(r: &DetectionRow) -> bool {
     r.centre_sigma_px.is_some_and(above) || r.rim_spread_px.is_some_and(above)
+}
+
+/// A rim fitted on under `detect::SPARSE_RIM_SHARE` of its unblocked rays (a row written
+/// before `rim_rays` was kept has 0 rays and is not one).
+fn sparse_rim(r: &DetectionRow) -> bool {
+    detect::sparse_rim(r.edge_points, r.rim_rays)
 }
 
 fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, PipelineError> {
@@ -642,6 +653,48 @@ mod tests {
             zncc: None,
             status: status.into(),
         }
+    }
+
+    fn detected(grain: usize, rim: &str, points: usize, rays: usize) -> DetectionRow {
+        DetectionRow {
+            grain,
+            x_px: 100.0,
+            y_px: 100.0,
+            radius_px: 25.0,
+            rim: rim.into(),
+            edge_points: points,
+            edge_rms_px: Some(0.1),
+            cut_by_wall: false,
+            cut_by_border: false,
+            snapped: false,
+            trusted: rim == "refined",
+            averaged_pictures: None,
+            rim_spread_px: None,
+            centre_sigma_px: Some(0.02),
+            rim_rays: rays,
+        }
+    }
+
+    #[test]
+    fn run_log_names_the_rims_fitted_on_under_a_quarter_of_their_unblocked_rays() {
+        let found = [
+            detected(0, "refined", 40, 80),
+            // 20 of 82 rays: the 2.4 px wrong circle of the 1852-grain JPEG 90 pictures
+            detected(1, "refined", 20, 82),
+            detected(2, "refined", 25, 100),
+            detected(3, "coarse", 0, 0),
+            // a row of a ledger written before rim_rays was kept
+            detected(4, "refined", 20, 0),
+        ];
+        let sparse: Vec<usize> = found
+            .iter()
+            .filter(|r| sparse_rim(r))
+            .map(|r| r.grain)
+            .collect();
+        assert_eq!(sparse, [1]);
+        let log = detection_summary(&found);
+        assert!(log.ends_with("`edge_points` / `rim_rays`): 1"), "{log}");
+        assert!(log.contains("under 25 % of their unblocked rays"), "{log}");
     }
 
     #[test]

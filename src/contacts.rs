@@ -166,14 +166,27 @@ fn bounding_box(points: &[[f64; 2]]) -> ([f64; 2], [f64; 2]) {
 
 /// Grain-grain pairs (i < j) whose surface gap is below `threshold_m`, sorted by (i, j).
 pub fn grain_pairs(grains: &[Grain], threshold_m: f64) -> Vec<(usize, usize)> {
+    widened_pairs(grains, threshold_m, &[])
+}
+
+/// Grain `i`'s margin (m): `margin_m[i]`, 0 where the slice ends.
+fn margin(margin_m: &[f64], i: usize) -> f64 {
+    margin_m.get(i).copied().unwrap_or(0.0)
+}
+
+/// Grain-grain pairs (i < j) whose surface gap is below `threshold_m` plus the larger margin
+/// of the two grains, sorted by (i, j).
+fn widened_pairs(grains: &[Grain], threshold_m: f64, margin_m: &[f64]) -> Vec<(usize, usize)> {
     let r_max = grains.iter().map(|g| g.radius).fold(0.0, f64::max);
-    let reach = 2.0 * r_max + threshold_m.max(0.0);
+    let widest = margin_m.iter().copied().fold(0.0, f64::max);
+    let reach = 2.0 * r_max + (threshold_m + widest).max(0.0);
     let centres: Vec<[f64; 2]> = grains.iter().map(|g| g.centre).collect();
     let grid = NeighbourGrid::new(&centres, reach);
     let mut pairs = Vec::new();
     for (i, gi) in grains.iter().enumerate() {
         grid.for_each_near(gi.centre, |j| {
-            if j > i && surface_gap(gi, &grains[j]) < threshold_m {
+            let below = threshold_m + margin(margin_m, i).max(margin(margin_m, j));
+            if j > i && surface_gap(gi, &grains[j]) < below {
                 pairs.push((i, j));
             }
         });
@@ -189,13 +202,28 @@ fn surface_gap(a: &Grain, b: &Grain) -> f64 {
 /// Every contact of a state: grain-grain pairs (i < j) then, per grain, its wall contacts;
 /// sorted by (i, j) with walls after grains.
 pub fn detect_contacts(grains: &[Grain], walls: &Walls, threshold_m: f64) -> Vec<Contact> {
-    let mut contacts: Vec<Contact> = grain_pairs(grains, threshold_m)
+    detect_contacts_widened(grains, walls, threshold_m, &[])
+}
+
+/// Every contact of a state, as [`detect_contacts`], where grain `i`'s gaps are tested
+/// against `threshold_m + margin_m[i]` (a pair against the larger margin of its two grains;
+/// grains past the slice's end have none). The pipeline widens the threshold so about the
+/// grains whose detected disk may be a few px off (`contacts.flagged_margin_px`): a contact
+/// missed costs CDM far more than a spurious one, whose open gap carries little.
+pub fn detect_contacts_widened(
+    grains: &[Grain],
+    walls: &Walls,
+    threshold_m: f64,
+    margin_m: &[f64],
+) -> Vec<Contact> {
+    let mut contacts: Vec<Contact> = widened_pairs(grains, threshold_m, margin_m)
         .into_iter()
         .map(|(i, j)| Contact::between_grains(i, &grains[i], j, &grains[j]))
         .collect();
     for (i, g) in grains.iter().enumerate() {
+        let below = threshold_m + margin(margin_m, i);
         for side in WallSide::ALL {
-            if walls.gap(side, g.centre, g.radius) < threshold_m {
+            if walls.gap(side, g.centre, g.radius) < below {
                 contacts.push(Contact::with_wall(i, g, side, walls));
             }
         }
@@ -306,15 +334,25 @@ mod tests {
     use proptest::prelude::*;
 
     fn naive(grains: &[Grain], walls: &Walls, threshold: f64) -> Vec<Contact> {
+        naive_widened(grains, walls, threshold, &vec![0.0; grains.len()])
+    }
+
+    /// All pairs, each against the threshold plus the larger margin of its grains.
+    fn naive_widened(
+        grains: &[Grain],
+        walls: &Walls,
+        threshold: f64,
+        margin: &[f64],
+    ) -> Vec<Contact> {
         let mut out = Vec::new();
         for i in 0..grains.len() {
             for j in i + 1..grains.len() {
-                if surface_gap(&grains[i], &grains[j]) < threshold {
+                if surface_gap(&grains[i], &grains[j]) < threshold + margin[i].max(margin[j]) {
                     out.push(Contact::between_grains(i, &grains[i], j, &grains[j]));
                 }
             }
             for side in WallSide::ALL {
-                if walls.gap(side, grains[i].centre, grains[i].radius) < threshold {
+                if walls.gap(side, grains[i].centre, grains[i].radius) < threshold + margin[i] {
                     out.push(Contact::with_wall(i, &grains[i], side, walls));
                 }
             }
@@ -347,6 +385,27 @@ mod tests {
         ) {
             let grains: Vec<Grain> = disks.iter().map(|&(x, y, r)| disk(x, y, r)).collect();
             prop_assert_eq!(detect_contacts(&grains, &BOX, threshold), naive(&grains, &BOX, threshold));
+        }
+
+        #[test]
+        fn widened_grid_detection_equals_all_pairs_with_margins(
+            disks in prop::collection::vec(
+                (0.0..1.0f64, 0.0..1.0f64, 0.005..0.04f64, prop::option::of(0.0..0.03f64)),
+                0..300,
+            ),
+            threshold in -0.01..0.02f64,
+        ) {
+            let grains: Vec<Grain> = disks.iter().map(|&(x, y, r, _)| disk(x, y, r)).collect();
+            let margin: Vec<f64> = disks.iter().map(|d| d.3.unwrap_or(0.0)).collect();
+            let widened = detect_contacts_widened(&grains, &BOX, threshold, &margin);
+            prop_assert_eq!(&widened, &naive_widened(&grains, &BOX, threshold, &margin));
+            // a margin only adds contacts, and only about its grains
+            let plain = detect_contacts(&grains, &BOX, threshold);
+            prop_assert!(plain.iter().all(|c| widened.contains(c)));
+            for c in widened.iter().filter(|c| !plain.contains(c)) {
+                let j = match c.j { Body::Grain(j) => margin[j], _ => 0.0 };
+                prop_assert!(margin[c.i].max(j) > 0.0);
+            }
         }
     }
 

@@ -30,7 +30,7 @@ fn mean_fn(spread: &[ContactForce]) -> f64 {
 
 fn ensemble(gap_sigma_px: f64, problem: &CdmProblem) -> Spread {
     let e = experiment(gap_sigma_px);
-    force_spread(&e, problem, &e.cdm.options(), 4, 0, None).unwrap()
+    force_spread(&e, problem, &[], &e.cdm.options(), 4, 0, None).unwrap()
 }
 
 fn spread(gap_sigma_px: f64, problem: &CdmProblem) -> Vec<ContactForce> {

@@ -9,11 +9,15 @@ use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_grainforce");
 
+/// The sample campaign reading `input`. TRACKER's tables carry no detection flags, so the
+/// run from the pictures does not widen the contact threshold about its flagged grains
+/// either (`contacts.flagged_margin_px = 0`): the same grains then give the same contacts.
 fn campaign(dir: &Path, input: &str) -> PathBuf {
     let sample = std::env::current_dir().unwrap().join("sample_images");
     let text = format!(
         "[defaults]\npixel_size_m = 1.6e-4\nkn_guess_n_m = 5e7\nmethods = [\"cem\"]\n\
          cem = {{ normal = \"overlap\" }}\ndetection = {{ min_radius_px = 20.0 }}\n\
+         contacts = {{ flagged_margin_px = 0.0 }}\n\
          [[experiment]]\nname = \"e\"\nfolder = \"{}\"\n{input}",
         sample.display()
     );

@@ -94,19 +94,26 @@ fn jpeg_pictures_at_quality_90_keep_every_grain_contact_and_force() {
         "{names:?}"
     );
     let toml = work.path().join("jpeg.toml");
-    let experiment = |name: &str, average: usize| {
+    let experiment = |name: &str, average: usize, margin_px: f64| {
         format!(
             "[[experiment]]\nname = \"{name}\"\nfolder = \"{}\"\npixel_size_m = 1.6e-4\n\
              kn_guess_n_m = 5.0e7\ncem = {{ normal = \"overlap\" }}\n\
-             detection = {{ min_radius_px = 20.0, average_pictures = {average} }}\n",
+             detection = {{ min_radius_px = 20.0, average_pictures = {average} }}\n\
+             contacts = {{ flagged_margin_px = {margin_px:?} }}\n",
             pictures.display()
         )
     };
-    let campaign = format!("{}\n{}", experiment("single", 1), experiment("averaged", 6));
+    // the third without the wider contact threshold about the flagged grains
+    let campaign = format!(
+        "{}\n{}\n{}",
+        experiment("single", 1, 3.0),
+        experiment("averaged", 6, 3.0),
+        experiment("unwidened", 1, 0.0)
+    );
     fs::write(&toml, campaign).unwrap();
     let out = work.path().join("out");
     let truth = pictures.join("truth");
-    let dirs = run_and_score(&toml, &out, &["single", "averaged"], &truth);
+    let dirs = run_and_score(&toml, &out, &["single", "averaged", "unwidened"], &truth);
     let mut seen = Vec::new();
     for (name, dir) in ["single", "averaged"].iter().zip(&dirs) {
         let grains = column(&dir.join("states.csv"), "grains");
@@ -131,13 +138,19 @@ fn jpeg_pictures_at_quality_90_keep_every_grain_contact_and_force() {
         );
         seen.push((missed, r_fn, centre));
     }
-    // measured when this was written: single 1 of 298 contacts missed per state, r_fn 0.948,
+    // measured when this was written: single 0 of 298 contacts missed per state, r_fn 0.949,
     // centre RMS 0.099 px; averaged 0 missed, r_fn 0.966, 0.061 px (the PNG sample: 0 missed,
-    // r_fn 0.977 / 0.978, 0.057 / 0.053 px)
+    // r_fn 0.977 / 0.978, 0.057 / 0.053 px); without the flagged grains' wider threshold the
+    // single picture missed 1 per state (r_fn 0.948)
     let ((missed, r_fn, single), (_, r_fn_averaged, averaged)) = (seen[0], seen[1]);
     assert!(
-        missed <= 2.0 && r_fn >= 0.93,
+        missed == 0.0 && r_fn >= 0.93,
         "single picture: {missed} missed, r_fn {r_fn}"
+    );
+    let unwidened = mean(&cdm_score(&dirs[2].join("score.csv"), "missed"));
+    assert!(
+        unwidened >= 0.5,
+        "without the wider threshold {unwidened} contacts missed per state"
     );
     assert!(
         r_fn_averaged >= 0.955 && averaged <= 0.8 * single,
@@ -151,6 +164,11 @@ fn jpeg_pictures_at_quality_90_keep_every_grain_contact_and_force() {
     );
     let log = fs::read_to_string(dirs[0].join("run.log")).unwrap();
     assert!(log.contains("pictures: 6 of 6 are JPEG (lossy)"), "{log}");
+    assert!(
+        log.contains("threshold widened by 3 px about the ")
+            && log.contains(" grains detection flagged (`contacts.flagged_margin_px`)"),
+        "{log}"
+    );
 }
 
 /// JPEG's damage falls on a few grains (small ones boxed in by their neighbours, whose rims

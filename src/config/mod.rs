@@ -180,6 +180,11 @@ pub struct Contacts {
     /// Resolved to metres when given in pixels (`{ m = ... }`), or a fraction of the mean
     /// radius.
     pub gap_threshold: GapThreshold,
+    /// The threshold is widened by this much (px) about each grain whose first-picture
+    /// detection `detection.csv` flags (a coarse, cut or sparse rim, or a centre uncertain by
+    /// over 0.1 px): such a disk can be a few px off, and a contact missed costs CDM far more
+    /// than a spurious one. 0 turns it off; runs on a grain table have no flags.
+    pub flagged_margin_px: f64,
 }
 
 /// Contact elasticity method.
@@ -217,6 +222,11 @@ pub const DEFAULT_GAP_SIGMA_PX: f64 = 0.07;
 /// `contacts.gap_threshold` when the TOML gives none: 2 % of the mean radius (report section
 /// 4's threshold study: better than 1 % on the rendered 1852-grain pictures).
 pub const DEFAULT_GAP_THRESHOLD: GapThreshold = GapThreshold::RadiusFraction(0.02);
+
+/// `contacts.flagged_margin_px` when the TOML gives none: on the report's 1852-grain pictures
+/// stored as JPEG 90 and 80 it finds every contact the flagged grains' errors (up to 3.7 px)
+/// hid, for 5-4 % more spurious contacts (docs/STAGES.md).
+pub const DEFAULT_FLAGGED_MARGIN_PX: f64 = 3.0;
 
 /// Start of the CDM solution (default: overlaps).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -611,6 +621,32 @@ pattern_ratio = 0.6
         assert_eq!(a.methods, vec![Method::Cem, Method::Cdm]);
         assert!(c.out.is_absolute() && c.out.ends_with("out"));
         assert_eq!(c.experiment_dir(b), c.out.join("b"));
+    }
+
+    #[test]
+    fn the_flagged_grains_margin_defaults_to_3_px_and_must_be_a_length() {
+        let c = parse(BASE).unwrap();
+        let [a, b] = &c.experiments[..] else {
+            panic!("two experiments")
+        };
+        assert_eq!(a.contacts.flagged_margin_px, DEFAULT_FLAGGED_MARGIN_PX);
+        // b's inline table sets the threshold only: the margin keeps its default
+        assert_eq!(b.contacts.flagged_margin_px, 3.0);
+        let off = format!("{BASE}\n[defaults.contacts]\nflagged_margin_px = 0.0\n");
+        assert_eq!(
+            parse(&off).unwrap().experiments[0]
+                .contacts
+                .flagged_margin_px,
+            0.0
+        );
+        for bad in ["-1.0", "nan", "\"wide\""] {
+            let text = format!(
+                "{BASE}\n[[experiment]]\nname = \"c\"\nfolder = \"c\"\n\
+                 contacts = {{ flagged_margin_px = {bad} }}\n"
+            );
+            let err = parse(&text).unwrap_err();
+            assert!(err.contains("flagged_margin_px"), "{bad}: {err}");
+        }
     }
 
     #[test]

@@ -89,6 +89,7 @@ pub(super) struct RawTracking {
 #[serde(deny_unknown_fields)]
 pub(super) struct RawContacts {
     pub(super) gap_threshold: S<GapThreshold>,
+    pub(super) flagged_margin_px: S<f64>,
 }
 
 #[derive(Deserialize, Default, Clone)]
@@ -180,7 +181,10 @@ overlay!(RawTracking {
     max_iterations,
     reference
 });
-overlay!(RawContacts { gap_threshold });
+overlay!(RawContacts {
+    gap_threshold,
+    flagged_margin_px
+});
 overlay!(RawCem {
     normal,
     strain_window

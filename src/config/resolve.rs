@@ -7,9 +7,9 @@ use super::raw::{
     RawStates, RawTracking, S,
 };
 use super::{
-    Background, Calibration, Campaign, Cdm, Cem, ConfigError, Contacts, DEFAULT_GAP_SIGMA_PX,
-    DEFAULT_GAP_THRESHOLD, Detection, Experiment, GapThreshold, Input, Method, NormalLaw,
-    PatternReference, Report, States, SweepOrder, Tracking, WallMass, WarmStart,
+    Background, Calibration, Campaign, Cdm, Cem, ConfigError, Contacts, DEFAULT_FLAGGED_MARGIN_PX,
+    DEFAULT_GAP_SIGMA_PX, DEFAULT_GAP_THRESHOLD, Detection, Experiment, GapThreshold, Input,
+    Method, NormalLaw, PatternReference, Report, States, SweepOrder, Tracking, WallMass, WarmStart,
 };
 use std::ops::Range;
 use std::path::{Component, Path, PathBuf};
@@ -430,9 +430,16 @@ impl Ctx<'_> {
         r: RawContacts,
         pixel_size_m: f64,
     ) -> Result<Contacts, ConfigError> {
+        let flagged_margin_px = self.num(
+            &r.flagged_margin_px,
+            "contacts.flagged_margin_px",
+            DEFAULT_FLAGGED_MARGIN_PX,
+            Check::NonNegative,
+        )?;
         let Some(g) = r.gap_threshold else {
             return Ok(Contacts {
                 gap_threshold: DEFAULT_GAP_THRESHOLD,
+                flagged_margin_px,
             });
         };
         let (value, gap_threshold) = match *g.get_ref() {
@@ -446,7 +453,10 @@ impl Ctx<'_> {
                 "`contacts.gap_threshold` must be finite (negative: only overlaps count)".into(),
             ));
         }
-        Ok(Contacts { gap_threshold })
+        Ok(Contacts {
+            gap_threshold,
+            flagged_margin_px,
+        })
     }
 
     pub(super) fn cem(&self, r: RawCem) -> Result<Cem, ConfigError> {

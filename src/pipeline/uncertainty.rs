@@ -67,11 +67,13 @@ type Member = (
 );
 
 /// The spread over `runs` members, each solved on a geometry re-drawn within the measurement
-/// error (state `state`, for the seeds); an overlap start keeps the main solve's shrinkage
-/// `overlap_beta`.
+/// error (state `state`, for the seeds), its contacts detected again with the main
+/// network's widening `margin_m` (m, by grain id); an overlap start keeps the main solve's
+/// shrinkage `overlap_beta`.
 pub fn force_spread(
     e: &Experiment,
     problem: &CdmProblem,
+    margin_m: &[f64],
     options: &CdmOptions,
     runs: usize,
     state: usize,
@@ -83,7 +85,7 @@ pub fn force_spread(
         .map(|m| {
             let seed = member_seed(e.cdm.seed, state, m);
             let grains = redraw(problem.grains, noise, seed);
-            let contacts = contacts_of_found(&grains, &problem.walls, e)?;
+            let contacts = contacts_of_found(&grains, &problem.walls, e, margin_m)?;
             let member = CdmProblem {
                 grains: &grains,
                 contacts: &contacts,

@@ -143,6 +143,7 @@ fn solve_state(
         runs => Some(uncertainty::force_spread(
             e,
             &problem,
+            &g.margin_m,
             &options,
             runs,
             k,

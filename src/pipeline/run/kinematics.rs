@@ -5,7 +5,7 @@
 use super::{PipelineError, StateGeometry, stage_error};
 use crate::config::Campaign;
 use crate::config::{Experiment, Input};
-use crate::contacts::detect_contacts;
+use crate::contacts::detect_contacts_widened;
 use crate::detect::{self, Region};
 use crate::frame::{Body, Contact, Grain, Walls};
 use crate::io::IoError;
@@ -34,6 +34,9 @@ pub(super) struct KinematicRows {
     pub(super) track: f64,
     /// What detection flagged; None where no detection ran.
     pub(super) detections: Option<DetectionCounts>,
+    /// By grain id, whether detection flagged the grain (`flagged`); empty where no
+    /// detection ran.
+    pub(super) flagged: Vec<bool>,
 }
 
 /// What the kinematics stage reads: the experiment, its selected states and where it finishes
@@ -79,7 +82,7 @@ impl KinematicsStage<'_> {
             say("results of a run with other inputs or settings removed".into())?;
         }
         write_csv(&self.dir.join("grains.csv"), &rows)?;
-        let mut detections = None;
+        let (mut detections, mut flags) = (None, Vec::new());
         if let Some(mut found) = detected {
             for row in found.iter_mut() {
                 let Some(c) = averaged.get(row.grain) else {
@@ -108,6 +111,7 @@ impl KinematicsStage<'_> {
                 sparse: found.iter().filter(|r| sparse_rim(r)).count(),
                 lossy_pictures: (lossy, states.len()),
             });
+            flags = by_grain(&found, flagged);
         }
         let n = states.len() as f64;
         let track = (t0.elapsed().as_secs_f64() - detect) / n;
@@ -122,6 +126,7 @@ impl KinematicsStage<'_> {
             detect,
             track,
             detections,
+            flagged: flags,
         })
     }
 
@@ -309,10 +314,44 @@ fn uncertain_centre(r: &DetectionRow) -> bool {
     r.centre_sigma_px.is_some_and(above) || r.rim_spread_px.is_some_and(above)
 }
 
+/// A grain whose detected disk may be off by more than the contact threshold: its rim is
+/// coarse or cut (not trusted), its centre uncertain by over 0.1 px, or its rim sparse.
+fn flagged(r: &DetectionRow) -> bool {
+    !r.trusted || uncertain_centre(r) || sparse_rim(r)
+}
+
+/// `test` of each detection row, by grain id (false for ids with no row).
+fn by_grain(found: &[DetectionRow], test: fn(&DetectionRow) -> bool) -> Vec<bool> {
+    let mut out = vec![false; found.iter().map(|r| r.grain + 1).max().unwrap_or(0)];
+    for r in found {
+        out[r.grain] = test(r);
+    }
+    out
+}
+
 /// A rim fitted on under `detect::SPARSE_RIM_SHARE` of its unblocked rays (a row written
 /// before `rim_rays` was kept has 0 rays and is not one).
 fn sparse_rim(r: &DetectionRow) -> bool {
     detect::sparse_rim(r.edge_points, r.rim_rays)
+}
+
+/// What run.log says of the contacts found, and how far the threshold was widened.
+pub(super) fn contacts_line(
+    e: &Experiment,
+    found: usize,
+    states: usize,
+    flagged: &[bool],
+) -> String {
+    let widened = flagged.iter().filter(|&&f| f).count();
+    let margin = e.contacts.flagged_margin_px;
+    if widened > 0 && margin > 0.0 {
+        format!(
+            "contacts: {found} over {states} states; threshold widened by {margin} px about the \
+             {widened} grains detection flagged (`contacts.flagged_margin_px`)"
+        )
+    } else {
+        format!("contacts: {found} over {states} states")
+    }
 }
 
 fn read_grains_csv(path: &Path, states: &[usize]) -> Result<Vec<GrainRow>, PipelineError> {
@@ -565,12 +604,19 @@ fn grain_state_of_row(r: &GrainRow) -> GrainState {
     }
 }
 
-/// Per state: the grains found, the machine's walls and the contact network.
+/// Per state: the grains found, the machine's walls and the contact network, the threshold
+/// widened by `contacts.flagged_margin_px` about the `flagged` grains (by id).
 pub(super) fn geometry(
     e: &Experiment,
     rows: &[GrainRow],
     machine: &[MachineRow],
+    flagged: &[bool],
 ) -> Result<Vec<StateGeometry>, PipelineError> {
+    let widen = e.contacts.flagged_margin_px * e.pixel_size_m;
+    let margin_m: Vec<f64> = flagged
+        .iter()
+        .map(|&f| if f { widen } else { 0.0 })
+        .collect();
     let n_grains = rows.iter().map(|r| r.grain + 1).max().unwrap_or(0);
     let lost = Grain {
         centre: [f64::NAN, f64::NAN],
@@ -589,11 +635,12 @@ pub(super) fn geometry(
                 };
             }
             let walls = machine[k].walls();
-            let contacts = contacts_of_found(&grains, &walls, e)?;
+            let contacts = contacts_of_found(&grains, &walls, e, &margin_m)?;
             Ok(StateGeometry {
                 grains,
                 walls,
                 contacts,
+                margin_m: margin_m.clone(),
             })
         })
         .collect()
@@ -604,11 +651,13 @@ pub(super) fn is_found(g: &Grain) -> bool {
     g.centre[0].is_finite() && g.centre[1].is_finite() && g.radius.is_finite()
 }
 
-/// Contacts among the grains with a position (lost grains are left out), in stable ids.
+/// Contacts among the grains with a position (lost grains are left out), in stable ids; the
+/// threshold widened by `margin_m` (by id, [`detect_contacts_widened`]).
 pub(in crate::pipeline) fn contacts_of_found(
     grains: &[Grain],
     walls: &Walls,
     e: &Experiment,
+    margin_m: &[f64],
 ) -> Result<Vec<Contact>, PipelineError> {
     let ids: Vec<usize> = (0..grains.len())
         .filter(|&g| is_found(&grains[g]))
@@ -619,7 +668,11 @@ pub(in crate::pipeline) fn contacts_of_found(
         .gap_threshold
         .metres(Some(e.pixel_size_m), crate::contacts::mean_radius(&found))
         .map_err(|err| stage_error("contacts")(err.to_string()))?;
-    Ok(detect_contacts(&found, walls, threshold)
+    let margin: Vec<f64> = ids
+        .iter()
+        .map(|&g| margin_m.get(g).copied().unwrap_or(0.0))
+        .collect();
+    Ok(detect_contacts_widened(&found, walls, threshold, &margin)
         .into_iter()
         .map(|mut c| {
             c.i = ids[c.i];
@@ -695,6 +748,31 @@ mod tests {
         let log = detection_summary(&found);
         assert!(log.ends_with("`edge_points` / `rim_rays`): 1"), "{log}");
         assert!(log.contains("under 25 % of their unblocked rays"), "{log}");
+    }
+
+    #[test]
+    fn the_grains_whose_disk_may_be_off_are_flagged_by_id_for_a_wider_threshold() {
+        let mut cut = detected(2, "refined", 40, 80);
+        cut.trusted = false;
+        let mut unsure = detected(4, "refined", 40, 80);
+        unsure.centre_sigma_px = Some(0.15);
+        let mut spread = detected(5, "refined", 40, 80);
+        spread.rim_spread_px = Some(0.12);
+        let found = [
+            detected(0, "refined", 40, 80),
+            detected(1, "refined", 20, 82),
+            cut,
+            detected(3, "coarse", 0, 0),
+            unsure,
+            spread,
+            // ids need not be dense nor in order
+            detected(8, "refined", 40, 80),
+        ];
+        let flags = by_grain(&found, flagged);
+        assert_eq!(
+            flags,
+            [false, true, true, true, true, true, false, false, false]
+        );
     }
 
     #[test]

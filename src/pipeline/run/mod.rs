@@ -55,7 +55,8 @@ pub(super) use forces::warm_start;
 use forces::{cdm_states, cem_with_calibration};
 use grain_stress::grain_stress_rows;
 use kinematics::{
-    DETECTION, KINEMATICS, KinematicRows, KinematicsStage, geometry, kinematics_files,
+    DETECTION, KINEMATICS, KinematicRows, KinematicsStage, contacts_line, geometry,
+    kinematics_files,
 };
 pub(super) use kinematics::{contacts_of_found, picture_size};
 use outputs::{
@@ -93,6 +94,10 @@ struct StateGeometry {
     grains: Vec<Grain>,
     walls: Walls,
     contacts: Vec<Contact>,
+    /// Each grain's widening of the contact threshold (m, by id; empty for none): the
+    /// flagged grains' `contacts.flagged_margin_px`, kept for the re-drawn networks of the
+    /// force spread.
+    margin_m: Vec<f64>,
 }
 
 /// What the CDM stage finished for one state (one part row per contact, then the info).
@@ -265,13 +270,14 @@ pub fn run_experiment(
         detect,
         track,
         detections,
+        flagged,
     } = kin.run(&say)?;
 
     let t0 = Instant::now();
-    let geometry = geometry(e, &rows, &machine)?;
+    let geometry = geometry(e, &rows, &machine, &flagged)?;
     let contacts = t0.elapsed().as_secs_f64() / n;
     let found: usize = geometry.iter().map(|g| g.contacts.len()).sum();
-    say(format!("contacts: {found} over {} states", states.len()))?;
+    say(contacts_line(e, found, states.len(), &flagged))?;
 
     let (forces, cem) = forces_stage(e, &geometry, &machine, &ledger, progress, &say)?;
 

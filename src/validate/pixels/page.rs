@@ -153,14 +153,27 @@ pub(super) fn grain_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run
     md.push('\n');
 }
 
+/// How the threshold is widened about the grains detection flagged (`contacts.flagged_margin_px`).
+fn widening_text(margin_px: f64) -> String {
+    if margin_px > 0.0 {
+        format!(
+            ", widened by {margin_px} px about the grains `detection.csv` flags \
+             (`contacts.flagged_margin_px`)"
+        )
+    } else {
+        String::new()
+    }
+}
+
 pub(super) fn contact_table(md: &mut String, checks: &mut Vec<Check>, runs: &[(Run, Measured)]) {
     let _ = write!(
         md,
-        "**Contacts** (gap below {}, against the truth's touching pairs, summed over \
+        "**Contacts** (gap below {}{}, against the truth's touching pairs, summed over \
          states; the last column is the share of CDM's total normal force, mean over states, that \
          lands on the spurious contacts, whose true force is zero):\n\n\
          | test | truth | found | missed | spurious | CDM fn on spurious |\n|---|---|---|---|---|---|\n",
-        threshold_text(runs[0].0.experiment.contacts.gap_threshold)
+        threshold_text(runs[0].0.experiment.contacts.gap_threshold),
+        widening_text(runs[0].0.experiment.contacts.flagged_margin_px)
     );
     for (run, m) in runs {
         let Some(s) = method(&m.score, "cdm").or(m.score.methods.first()) else {

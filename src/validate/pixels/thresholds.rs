@@ -102,7 +102,8 @@ pub(super) fn threshold_table(md: &mut String, biaxial: &Run, study: &[ScoreSumm
         md,
         "### Contact gap threshold: missed against spurious contacts\n\n\
          CDM alone on the biaxial test's detected and tracked grains (its `grains.csv` as \
-         input), each row with another gap threshold. The measured gap of a true contact \
+         input, which carries no detection flags: no threshold is widened about flagged \
+         grains), each row with another gap threshold. The measured gap of a true contact \
          scatters by about 0.07 px (the detection's centre and radius errors), so a threshold \
          near that misses a few true contacts while a larger one adds near neighbours as \
          spurious contacts. The campaign's own threshold is {campaign}{default}; the table is \

@@ -180,6 +180,12 @@ fn check_flags(dir: &Path, truth: &Path) {
     let detection = dir.join("detection.csv");
     let errors = centre_errors(&detection, truth);
     let flags = flagged(&detection);
+    // the table's own `flagged` column is that union
+    let column_flags: Vec<bool> = column(&detection, "flagged")
+        .iter()
+        .map(|f| f == "true")
+        .collect();
+    assert_eq!(column_flags, flags);
     let far: Vec<usize> = (0..errors.len()).filter(|&k| errors[k] > 0.3).collect();
     assert!(
         far.iter().all(|&k| flags[k]),

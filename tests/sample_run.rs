@@ -90,6 +90,21 @@ fn sample_run_writes_every_table_and_plot() {
         .filter(|r| grainforce::detect::sparse_rim(count(r, points), count(r, rays)))
         .count();
     assert!(sparse <= 5, "{sparse} sparse rims");
+    let mut table = csv::Reader::from_reader(detection.as_bytes());
+    let at = table.headers().unwrap().iter().position(|c| c == "flagged");
+    let at = at.expect("detection.csv has a flagged column");
+    let flagged = table
+        .records()
+        .filter(|r| &r.as_ref().unwrap()[at] == "true")
+        .count();
+    assert!(
+        flagged >= uncertain,
+        "{flagged} flagged, {uncertain} uncertain"
+    );
+    assert!(
+        index.contains(&format!("by `contacts.flagged_margin_px`) | {flagged} |")),
+        "{index}"
+    );
     assert!(
         index.contains(&format!(
             "may be a wrong circle) | {sparse} (named in run.log) |"

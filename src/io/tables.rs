@@ -65,6 +65,11 @@ pub struct DetectionRow {
     /// the border (0 if coarse): a fit on under a quarter of them is a sparse rim.
     #[serde(default)]
     pub rim_rays: usize,
+    /// Any of the above: not trusted, a centre uncertain by over 0.1 px (`centre_sigma_px`
+    /// or `rim_spread_px`) or a sparse rim. The disk may be a few px off, so `run` widens
+    /// the contact threshold about it (`contacts.flagged_margin_px`).
+    #[serde(default)]
+    pub flagged: bool,
 }
 
 impl DetectionRow {
@@ -91,6 +96,7 @@ impl DetectionRow {
             rim_spread_px: None,
             centre_sigma_px: g.centre_sigma_px.is_finite().then_some(g.centre_sigma_px),
             rim_rays: g.rim_rays,
+            flagged: false,
         }
     }
 }

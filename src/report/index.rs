@@ -48,6 +48,9 @@ pub struct DetectionCounts {
     pub uncertain: usize,
     /// Rims fitted on under a quarter of their unblocked rays (`edge_points` / `rim_rays`).
     pub sparse: usize,
+    /// Any of the above (`flagged` in `detection.csv`): the contact threshold is widened
+    /// about them.
+    pub flagged: usize,
     /// Of the selected states' pictures, how many are stored lossy (JPEG), and how many in all.
     pub lossy_pictures: (usize, usize),
 }
@@ -150,6 +153,11 @@ pub fn render_index(s: &Summary) -> String {
             "| sparse rims, fitted on under a quarter of their unblocked rays (`edge_points` / `rim_rays`: the centre may be a wrong circle) | {} (named in run.log) |",
             d.sparse
         );
+        let _ = writeln!(
+            md,
+            "| grains flagged by any of the above (`flagged`: the contact threshold widened about them by `contacts.flagged_margin_px`) | {} |",
+            d.flagged
+        );
         if d.lossy_pictures.0 > 0 {
             let _ = writeln!(
                 md,
@@ -224,6 +232,7 @@ mod tests {
                 untrusted: 2,
                 uncertain: 3,
                 sparse: 4,
+                flagged: 7,
                 lossy_pictures: (0, 6),
             }),
             mean_contacts: 401.5,
@@ -270,6 +279,7 @@ mod tests {
         assert!(md.contains("visible rim in the first picture | 2 (see detection.csv) |"));
         assert!(md.contains("(`centre_sigma_px`, `rim_spread_px`) | 3 (named in run.log) |"));
         assert!(md.contains("may be a wrong circle) | 4 (named in run.log) |"));
+        assert!(md.contains("by `contacts.flagged_margin_px`) | 7 |"));
         assert!(
             !md.contains("JPEG"),
             "lossless pictures are not called lossy: {md}"

@@ -91,6 +91,9 @@ impl KinematicsStage<'_> {
                 row.averaged_pictures = Some(c.pictures);
                 row.rim_spread_px = c.spread_px.is_finite().then_some(c.spread_px);
             }
+            for row in found.iter_mut() {
+                row.flagged = flagged(row);
+            }
             write_csv(&self.dir.join("detection.csv"), &found)?;
             say(detection_summary(&found))?;
             let lossy = states
@@ -109,9 +112,10 @@ impl KinematicsStage<'_> {
                 untrusted: found.iter().filter(|r| !r.trusted).count(),
                 uncertain: found.iter().filter(|r| uncertain_centre(r)).count(),
                 sparse: found.iter().filter(|r| sparse_rim(r)).count(),
+                flagged: found.iter().filter(|r| r.flagged).count(),
                 lossy_pictures: (lossy, states.len()),
             });
-            flags = by_grain(&found, flagged);
+            flags = by_grain(&found, |r| r.flagged);
         }
         let n = states.len() as f64;
         let track = (t0.elapsed().as_secs_f64() - detect) / n;
@@ -725,6 +729,7 @@ mod tests {
             rim_spread_px: None,
             centre_sigma_px: Some(0.02),
             rim_rays: rays,
+            flagged: false,
         }
     }
 

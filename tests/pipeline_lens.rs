@@ -68,14 +68,16 @@ fn the_calibrated_lens_brings_back_the_contacts_a_barrel_distortion_hides() {
     // measured: corrected 2 of 296 contacts missed per state, r_fn 0.959, 6 of 6 converged
     // (the undistorted sample: 1 missed, 0.969; before the refit about the consensus circle
     // of the usual band, 3 missed, r_fn 0.893, and before any refit 4 missed and none
-    // converged); uniform 46 missed, r_fn 0.05, none converged
+    // converged); uniform 46 missed, r_fn 0.05, none converged. With the contact threshold
+    // widened about the flagged grains (2026-12-24): corrected 0 missed, r_fn 0.962; uniform
+    // 21.3 missed, r_fn 0.18, none converged
     let (converged, missed, r_fn) = &seen[0];
     assert!(
         converged.iter().all(|c| c == "true"),
         "corrected: {converged:?}"
     );
     assert!(
-        *missed <= 3.0 && *r_fn >= 0.93,
+        *missed <= 0.5 && *r_fn >= 0.945,
         "corrected: {missed} missed, r_fn {r_fn}"
     );
     check_detection_flags(&dirs[0], &pictures.join("truth/grains.csv"));

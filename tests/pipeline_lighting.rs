@@ -61,7 +61,9 @@ fn the_flat_field_keeps_every_grain_and_force_under_uneven_lighting() {
     }
     // measured when this was written: flat 200 grains, 1 of 298 contacts missed per state,
     // r_fn 0.930 (the evenly lit sample: 0.977, 0 missed; the dark side's noise moves its
-    // rims); raw 176 grains, 62 contacts missed per state, r_fn 0.47, no state converged
+    // rims); raw 176 grains, 62 contacts missed per state, r_fn 0.47, no state converged.
+    // With the contact threshold widened about the flagged grains (2026-12-24): flat 0
+    // missed, r_fn 0.945; raw 60.5 missed, r_fn 0.46
     let (grains, converged, missed, r_fn) = &seen[0];
     assert!(
         grains.iter().all(|g| g == "200"),
@@ -72,7 +74,7 @@ fn the_flat_field_keeps_every_grain_and_force_under_uneven_lighting() {
         "flat field: {converged:?}"
     );
     assert!(
-        *missed <= 2.0 && *r_fn >= 0.91,
+        *missed <= 0.5 && *r_fn >= 0.93,
         "flat field: {missed} missed, r_fn {r_fn}"
     );
     let (grains, converged, missed, _) = &seen[1];

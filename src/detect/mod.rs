@@ -9,7 +9,8 @@
 //!    suppression, minimum radius);
 //! 2. a local pass at full resolution ([`refine`]): a circle fitted to the gray-level rim of
 //!    each candidate, in parallel over grains;
-//! 3. a second look at the candidates left unrefined ([`boxed`]): a grain boxed in by its
+//! 3. a second look at the candidates left unrefined, and at the sparse rims (fitted on under a
+//!    quarter of their unblocked rays, [`sparse_rim`]) ([`boxed`]): a grain boxed in by its
 //!    refined neighbours is the largest disk between them, refined from there.
 //!
 //! Radii may be snapped to known diameter classes. Grains cut by the picture border or by the
@@ -666,6 +667,53 @@ fn rescue_boxed(
         });
 }
 
+/// Sparse rims ([`sparse_rim`]) get the second look of [`boxed`]: refitted from the disk
+/// their neighbours box in, and moved there if that fit rests on a larger share of its rays
+/// and is not sparse. A few edge points of a small grain boxed in by its neighbours can agree
+/// on a wrong circle (on the report's 1852-grain pictures stored as JPEG 90, one 2.4 px off on
+/// 20 of its 82 rays; from the boxed disk its rim shows 29 % of its rays and lies 0.04 px from
+/// the truth).
+fn rescue_sparse(
+    pic: &Picture,
+    mask: &boxed::CoarseMask,
+    kept: &mut [Estimate],
+    region: Option<&Region>,
+    params: &RayParams,
+    opts: &DetectOptions,
+) {
+    let disks: Vec<Disk> = kept.iter().map(Estimate::disk).collect();
+    let share = |f: &EdgeFit| f.points as f64 / f.rays.max(1) as f64;
+    let moved: Vec<Option<Estimate>> = (0..kept.len())
+        .into_par_iter()
+        .map(|i| {
+            let fit = kept[i].fit.filter(|f| sparse_rim(f.points, f.rays))?;
+            let others: Vec<Disk> = (disks.iter().enumerate())
+                .filter(|&(j, _)| j != i)
+                .map(|(_, d)| *d)
+                .collect();
+            let (gap, new) = boxed::boxed_grain(
+                pic,
+                mask,
+                fit.disk,
+                &others,
+                region,
+                params,
+                opts.min_radius_px,
+            )?;
+            let new = new.filter(|n| share(n) > share(&fit) && !sparse_rim(n.points, n.rays))?;
+            Some(Estimate {
+                coarse: gap,
+                fit: Some(new),
+            })
+        })
+        .collect();
+    for (e, m) in kept.iter_mut().zip(moved) {
+        if let Some(m) = m {
+            *e = m;
+        }
+    }
+}
+
 /// Refinement rounds against the refined neighbours: each frees the rays near contacts that
 /// the previous round's rims still blocked or biased (on the shipped sample the second round
 /// takes the centre error RMS from 0.089 to 0.056 px; a third changes it by < 0.001 px).
@@ -688,7 +736,8 @@ fn narrow_rays(opts: &DetectOptions) -> RayParams {
 /// radius whose rim cannot be refined are dropped (necks and pores of the coarse mask) unless
 /// their refined neighbours box a grain in there ([`boxed`]); larger ones are kept, moved to
 /// the disk their refined neighbours box in where its rim can be fitted there, else flagged
-/// `unrefined`. Refinement rounds: the first
+/// `unrefined`; a sparse rim is fitted again from the disk its neighbours box in
+/// (`rescue_sparse`). Refinement rounds: the first
 /// against the coarse neighbours (wide band, wide clearance), then `NARROW_ROUNDS` against
 /// the refined ones (narrow band, 1 px clearance), which free the rays near contacts.
 pub fn detect(
@@ -740,6 +789,7 @@ pub fn detect(
         factor: opts.coarse_factor,
     };
     rescue_boxed(pic, &mask, &mut kept, region, &narrow, opts);
+    rescue_sparse(pic, &mask, &mut kept, region, &narrow, opts);
     let boxed = boxed_in(pic, &mask, &kept, &unrefined, region, &narrow, opts);
     kept.extend(boxed);
     let mut grains: Vec<DetectedGrain> = kept
@@ -1006,6 +1056,141 @@ mod tests {
                 "{g:?} vs {t:?}"
             );
         }
+    }
+
+    #[test]
+    fn a_sparse_wrong_circle_is_fitted_again_from_the_disk_its_neighbours_box_in() {
+        // the neighbourhood of grain 728 (R 26.7 px, boxed in by four neighbours) in the
+        // 1852-grain pixel scene (kappa 1000, state 0): stored as JPEG 90 there, its rim fit
+        // rested on 20 of its 82 unblocked rays and lay 2.4 px off, its radius 1.6 px short.
+        // Here that fit is put in place of the right one, and the second look must find the
+        // grain again from the disk its neighbours box in.
+        let grains: [(u64, [f64; 3]); 49] = [
+            (728, [240.929, 241.676, 26.667]),
+            (47, [254.231, 293.201, 26.667]),
+            (115, [201.039, 277.046, 26.667]),
+            (1385, [176.564, 206.967, 46.667]),
+            (1698, [334.010, 244.812, 66.667]),
+            (524, [290.600, 332.324, 26.667]),
+            (1431, [217.490, 356.520, 46.667]),
+            (855, [140.280, 304.431, 40.000]),
+            (1641, [283.492, 121.689, 66.667]),
+            (446, [111.243, 244.421, 26.667]),
+            (601, [164.343, 134.679, 26.667]),
+            (407, [343.720, 337.702, 26.667]),
+            (330, [195.277, 91.287, 26.667]),
+            (240, [149.211, 383.593, 26.667]),
+            (1256, [308.069, 403.620, 46.667]),
+            (1415, [395.163, 145.807, 46.667]),
+            (1822, [74.211, 158.750, 66.667]),
+            (1063, [46.886, 261.874, 40.000]),
+            (1249, [436.630, 292.025, 46.667]),
+            (1253, [78.045, 364.716, 46.667]),
+            (684, [251.346, 34.323, 26.667]),
+            (1225, [225.917, 449.344, 46.667]),
+            (50, [195.641, 37.984, 26.667]),
+            (1277, [404.088, 379.387, 46.667]),
+            (416, [453.907, 220.824, 26.667]),
+            (1086, [99.545, 54.726, 40.000]),
+            (1275, [133.012, 457.332, 46.667]),
+            (544, [293.671, 1.932, 26.667]),
+            (202, [-6.472, 205.510, 26.667]),
+            (1171, [0.079, 326.900, 40.000]),
+            (1724, [382.860, 29.173, 66.667]),
+            (576, [143.845, 4.699, 26.667]),
+            (3, [450.291, 93.631, 26.667]),
+            (762, [501.188, 255.921, 26.667]),
+            (1351, [488.437, 156.204, 46.667]),
+            (586, [62.818, 436.436, 26.667]),
+            (1400, [376.207, 468.347, 46.667]),
+            (1412, [294.221, 512.828, 46.667]),
+            (846, [-31.340, 143.724, 40.000]),
+            (1562, [8.302, 66.694, 46.667]),
+            (1681, [218.000, -52.601, 66.667]),
+            (578, [61.929, 490.727, 26.667]),
+            (1451, [471.239, 444.274, 46.667]),
+            (1706, [533.910, 349.457, 66.667]),
+            (1556, [78.756, -39.950, 46.667]),
+            (1438, [519.317, 68.150, 46.667]),
+            (1693, [-30.177, 429.727, 66.667]),
+            (1329, [485.518, -18.730, 46.667]),
+            (1074, [-5.209, -18.783, 40.000]),
+        ];
+        let disks: Vec<[f64; 3]> = grains.iter().map(|g| g.1).collect();
+        let mut scene = Scene::of_pixel_disks(&disks, 480, 480, 1.5e-4);
+        for (g, &(id, _)) in scene.grains.iter_mut().zip(&grains) {
+            g.id = id;
+        }
+        let pic = render(&scene, &RenderOptions::default());
+        let opts = DetectOptions {
+            min_radius_px: 20.0,
+            ..DetectOptions::default()
+        };
+        let near = |g: &DetectedGrain, t: [f64; 3]| (g.u - t[0]).hypot(g.v - t[1]) < 1.0;
+        let t = disks[0];
+        let found = detect(&pic, None, &opts).unwrap().grains;
+        let mut kept: Vec<Estimate> = found
+            .iter()
+            .map(|g| {
+                let disk = Disk {
+                    u: g.u,
+                    v: g.v,
+                    r: g.radius,
+                };
+                let fit = EdgeFit {
+                    disk,
+                    points: g.edge_points,
+                    rays: g.rim_rays,
+                    rms: g.edge_rms_px,
+                    centre_sigma: g.centre_sigma_px,
+                };
+                Estimate {
+                    coarse: disk,
+                    fit: Some(fit),
+                }
+            })
+            .collect();
+        let k = found
+            .iter()
+            .position(|g| near(g, t))
+            .expect("grain 728 found");
+        let wrong = Disk {
+            u: t[0] - 1.06,
+            v: t[1] + 2.17,
+            r: t[2] - 1.63,
+        };
+        kept[k].fit = Some(EdgeFit {
+            disk: wrong,
+            points: 20,
+            rays: 82,
+            rms: 0.25,
+            centre_sigma: 0.092,
+        });
+        let (mask, w, _, _) = coarse_mask(&pic, None, &opts).unwrap();
+        let mask = boxed::CoarseMask {
+            data: &mask,
+            width: w,
+            factor: opts.coarse_factor,
+        };
+        rescue_sparse(&pic, &mask, &mut kept, None, &narrow_rays(&opts), &opts);
+        let fixed = kept[k].fit.expect("refitted");
+        let error = (fixed.disk.u - t[0]).hypot(fixed.disk.v - t[1]);
+        assert!(
+            error < 0.3 && (fixed.disk.r - t[2]).abs() < 0.2,
+            "{fixed:?} vs {t:?}"
+        );
+        assert!(!sparse_rim(fixed.points, fixed.rays), "{fixed:?}");
+        // the others are left as they were
+        let moved = (0..kept.len()).filter(|&i| {
+            i != k
+                && kept[i].disk()
+                    != Disk {
+                        u: found[i].u,
+                        v: found[i].v,
+                        r: found[i].radius,
+                    }
+        });
+        assert_eq!(moved.count(), 0);
     }
 
     #[test]

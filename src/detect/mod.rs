@@ -9,9 +9,10 @@
 //!    suppression, minimum radius);
 //! 2. a local pass at full resolution ([`refine`]): a circle fitted to the gray-level rim of
 //!    each candidate, in parallel over grains;
-//! 3. a second look at the candidates left unrefined, and at the sparse rims (fitted on under a
-//!    quarter of their unblocked rays, [`sparse_rim`]) ([`boxed`]): a grain boxed in by its
-//!    refined neighbours is the largest disk between them, refined from there.
+//! 3. a second look at the candidates left unrefined, and at the uncertain rims (fitted on
+//!    under a quarter of their unblocked rays, [`sparse_rim`], or with a centre sigma over
+//!    [`UNSURE_CENTRE_PX`]) ([`boxed`]): a grain boxed in by its refined neighbours is the
+//!    largest disk between them, refined from there.
 //!
 //! Radii may be snapped to known diameter classes. Grains cut by the picture border or by the
 //! walls (the region of interest) are flagged, as are grains whose rim could not be refined;
@@ -293,6 +294,12 @@ pub struct DetectedGrain {
 /// from 0.074 to 0.046 px. On the PNG it marks 1 rim, already flagged; the median share is
 /// 0.52 there and 0.44 at JPEG 90, for small and large grains alike (docs/STAGES.md).
 pub const SPARSE_RIM_SHARE: f64 = 0.25;
+
+/// The standard error of a centre (px) above which a rim is uncertain: `run.log` names the
+/// grain, `detection.csv` flags it, and detection fits it again from the disk its neighbours
+/// box in. On the report's 1852-grain biaxial pictures the 51 first-picture centres above it
+/// erred 0.25 px RMS, against 0.060 px over all (docs/STAGES.md).
+pub const UNSURE_CENTRE_PX: f64 = 0.1;
 
 /// Whether a rim fitted on `points` edge points of `rays` unblocked rays is sparse: so few of
 /// a boxed grain's points can agree with each other on a wrong circle, and its centre sigma
@@ -667,13 +674,14 @@ fn rescue_boxed(
         });
 }
 
-/// Sparse rims ([`sparse_rim`]) get the second look of [`boxed`]: refitted from the disk
-/// their neighbours box in, and moved there if that fit rests on a larger share of its rays
-/// and is not sparse. A few edge points of a small grain boxed in by its neighbours can agree
-/// on a wrong circle (on the report's 1852-grain pictures stored as JPEG 90, one 2.4 px off on
-/// 20 of its 82 rays; from the boxed disk its rim shows 29 % of its rays and lies 0.04 px from
-/// the truth).
-fn rescue_sparse(
+/// Uncertain rims ([`unsure_rim`]) get the second look of [`boxed`]: refitted from the disk
+/// their neighbours box in, and moved there if that fit is [`better`]. A small grain boxed in
+/// by its neighbours shows its rim on few rays, and from a start a block off its few edge
+/// points can agree on a wrong circle (on the report's 1852-grain pictures stored as JPEG 90,
+/// one 2.4 px off on 20 of its 82 rays; from the boxed disk its rim shows 29 % of its rays and
+/// lies 0.04 px from the truth). Over those pictures' first picture it takes the centre RMS
+/// from 0.060 to 0.056 px (PNG) and from 0.126 to 0.060 px (JPEG 90; docs/STAGES.md).
+fn rescue_unsure(
     pic: &Picture,
     mask: &boxed::CoarseMask,
     kept: &mut [Estimate],
@@ -682,11 +690,10 @@ fn rescue_sparse(
     opts: &DetectOptions,
 ) {
     let disks: Vec<Disk> = kept.iter().map(Estimate::disk).collect();
-    let share = |f: &EdgeFit| f.points as f64 / f.rays.max(1) as f64;
     let moved: Vec<Option<Estimate>> = (0..kept.len())
         .into_par_iter()
         .map(|i| {
-            let fit = kept[i].fit.filter(|f| sparse_rim(f.points, f.rays))?;
+            let fit = kept[i].fit.filter(unsure_rim)?;
             let others: Vec<Disk> = (disks.iter().enumerate())
                 .filter(|&(j, _)| j != i)
                 .map(|(_, d)| *d)
@@ -700,7 +707,7 @@ fn rescue_sparse(
                 params,
                 opts.min_radius_px,
             )?;
-            let new = new.filter(|n| share(n) > share(&fit) && !sparse_rim(n.points, n.rays))?;
+            let new = new.filter(|n| better(n, &fit))?;
             Some(Estimate {
                 coarse: gap,
                 fit: Some(new),
@@ -712,6 +719,25 @@ fn rescue_sparse(
             *e = m;
         }
     }
+}
+
+/// A rim fit whose centre is uncertain: a sparse rim, or a centre sigma over
+/// [`UNSURE_CENTRE_PX`].
+fn unsure_rim(f: &EdgeFit) -> bool {
+    sparse_rim(f.points, f.rays) || f.centre_sigma > UNSURE_CENTRE_PX
+}
+
+/// Whether the second look's fit `new` is better than `old`: not sparse, and on a larger
+/// share of its rays than a sparse `old`, or with a smaller centre sigma than another (a
+/// stricter rule, the new fit not uncertain at all, keeps a third of the gain: docs/STAGES.md).
+fn better(new: &EdgeFit, old: &EdgeFit) -> bool {
+    let share = |f: &EdgeFit| f.points as f64 / f.rays.max(1) as f64;
+    !sparse_rim(new.points, new.rays)
+        && if sparse_rim(old.points, old.rays) {
+            share(new) > share(old)
+        } else {
+            new.centre_sigma < old.centre_sigma
+        }
 }
 
 /// Refinement rounds against the refined neighbours: each frees the rays near contacts that
@@ -736,8 +762,8 @@ fn narrow_rays(opts: &DetectOptions) -> RayParams {
 /// radius whose rim cannot be refined are dropped (necks and pores of the coarse mask) unless
 /// their refined neighbours box a grain in there ([`boxed`]); larger ones are kept, moved to
 /// the disk their refined neighbours box in where its rim can be fitted there, else flagged
-/// `unrefined`; a sparse rim is fitted again from the disk its neighbours box in
-/// (`rescue_sparse`). Refinement rounds: the first
+/// `unrefined`; an uncertain rim (sparse, or its centre sigma over 0.1 px) is fitted again
+/// from the disk its neighbours box in (`rescue_unsure`). Refinement rounds: the first
 /// against the coarse neighbours (wide band, wide clearance), then `NARROW_ROUNDS` against
 /// the refined ones (narrow band, 1 px clearance), which free the rays near contacts.
 pub fn detect(
@@ -789,7 +815,7 @@ pub fn detect(
         factor: opts.coarse_factor,
     };
     rescue_boxed(pic, &mask, &mut kept, region, &narrow, opts);
-    rescue_sparse(pic, &mask, &mut kept, region, &narrow, opts);
+    rescue_unsure(pic, &mask, &mut kept, region, &narrow, opts);
     let boxed = boxed_in(pic, &mask, &kept, &unrefined, region, &narrow, opts);
     kept.extend(boxed);
     let mut grains: Vec<DetectedGrain> = kept
@@ -1172,7 +1198,7 @@ mod tests {
             width: w,
             factor: opts.coarse_factor,
         };
-        rescue_sparse(&pic, &mask, &mut kept, None, &narrow_rays(&opts), &opts);
+        rescue_unsure(&pic, &mask, &mut kept, None, &narrow_rays(&opts), &opts);
         let fixed = kept[k].fit.expect("refitted");
         let error = (fixed.disk.u - t[0]).hypot(fixed.disk.v - t[1]);
         assert!(

@@ -303,11 +303,10 @@ fn detection_summary(found: &[DetectionRow]) -> String {
 }
 
 /// The uncertainty of a centre above which run.log names the grain, from its first picture's
-/// rim fit (`centre_sigma_px`) or the spread of its fits over the pictures (`rim_spread_px`).
-/// On the report's 1852-grain biaxial pictures the 51 first-picture centres above it err
-/// 0.25 px RMS, against 0.060 px over all; the 39 averaged centres whose spread is above it
-/// 0.107 px, against 0.039 px (docs/STAGES.md).
-const UNSURE_CENTRE_PX: f64 = 0.1;
+/// rim fit (`centre_sigma_px`) or the spread of its fits over the pictures (`rim_spread_px`):
+/// detection's. On the report's 1852-grain biaxial pictures the 39 averaged centres whose
+/// spread was above it erred 0.107 px, against 0.039 px (docs/STAGES.md).
+const UNSURE_CENTRE_PX: f64 = detect::UNSURE_CENTRE_PX;
 
 fn above(sigma: f64) -> bool {
     sigma > UNSURE_CENTRE_PX

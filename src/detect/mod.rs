@@ -610,113 +610,100 @@ fn deduplicate(mut est: Vec<Estimate>, min_radius: f64) -> Vec<Estimate> {
     kept
 }
 
-/// The grains that the estimates `kept` box in about the unrefined candidates `seeds` (see
-/// [`boxed`]), one per gap.
-fn boxed_in(
-    pic: &Picture,
-    mask: &boxed::CoarseMask,
-    kept: &[Estimate],
-    seeds: &[Estimate],
-    region: Option<&Region>,
-    params: &RayParams,
-    opts: &DetectOptions,
-) -> Vec<Estimate> {
-    let disks: Vec<Disk> = kept.iter().map(Estimate::disk).collect();
-    let found: Vec<Estimate> = seeds
-        .par_iter()
-        .filter_map(|s| {
-            let (coarse, fit) = boxed::boxed_grain(
-                pic,
-                mask,
-                s.coarse,
-                &disks,
-                region,
-                params,
-                opts.min_radius_px,
-            )?;
-            Some(Estimate { coarse, fit })
-        })
-        .collect();
-    deduplicate(found, opts.min_radius_px)
+/// What the second looks of [`boxed`] share: the picture, its coarse grain mask, the region,
+/// the rays and the smallest radius a grain may have.
+struct SecondLook<'a> {
+    pic: &'a Picture,
+    mask: &'a boxed::CoarseMask<'a>,
+    region: Option<&'a Region>,
+    params: &'a RayParams,
+    min_radius: f64,
 }
 
-/// The second look of [`boxed`] at the large candidates left unrefined (kept in any case): one
-/// whose refined neighbours box in a disk whose rim can be fitted (from it, or about its
-/// consensus circle) is moved there. A coarse estimate a block or two off and small leaves
-/// too few clean rays, whatever the grain's size.
-fn rescue_boxed(
-    pic: &Picture,
-    mask: &boxed::CoarseMask,
-    kept: &mut [Estimate],
-    region: Option<&Region>,
-    params: &RayParams,
-    opts: &DetectOptions,
-) {
-    let refined: Vec<Disk> = kept
-        .iter()
-        .filter(|e| e.fit.is_some())
-        .map(Estimate::disk)
-        .collect();
-    let min = opts.min_radius_px;
-    kept.par_iter_mut()
-        .filter(|e| e.fit.is_none())
-        .for_each(|e| {
-            let Some((gap, fit)) =
-                boxed::boxed_grain(pic, mask, e.coarse, &refined, region, params, min)
-            else {
-                return;
-            };
-            let others_of = others_near(&refined);
-            let fit = fit.or_else(|| refine_about_consensus(pic, gap, &others_of, region, params));
-            if fit.is_some() {
-                *e = Estimate { coarse: gap, fit };
-            }
-        });
-}
+impl SecondLook<'_> {
+    /// The disk `others` box in about `seed`, if it is a grain, and its rim fitted from there.
+    fn boxed(&self, seed: Disk, others: &[Disk]) -> Option<(Disk, Option<EdgeFit>)> {
+        let (pic, mask, region) = (self.pic, self.mask, self.region);
+        boxed::boxed_grain(
+            pic,
+            mask,
+            seed,
+            others,
+            region,
+            self.params,
+            self.min_radius,
+        )
+    }
 
-/// Uncertain rims ([`unsure_rim`]) get the second look of [`boxed`]: refitted from the disk
-/// their neighbours box in, and moved there if that fit is [`better`]. A small grain boxed in
-/// by its neighbours shows its rim on few rays, and from a start a block off its few edge
-/// points can agree on a wrong circle (on the report's 1852-grain pictures stored as JPEG 90,
-/// one 2.4 px off on 20 of its 82 rays; from the boxed disk its rim shows 29 % of its rays and
-/// lies 0.04 px from the truth). Over those pictures' first picture it takes the centre RMS
-/// from 0.060 to 0.056 px (PNG) and from 0.126 to 0.060 px (JPEG 90; docs/STAGES.md).
-fn rescue_unsure(
-    pic: &Picture,
-    mask: &boxed::CoarseMask,
-    kept: &mut [Estimate],
-    region: Option<&Region>,
-    params: &RayParams,
-    opts: &DetectOptions,
-) {
-    let disks: Vec<Disk> = kept.iter().map(Estimate::disk).collect();
-    let moved: Vec<Option<Estimate>> = (0..kept.len())
-        .into_par_iter()
-        .map(|i| {
-            let fit = kept[i].fit.filter(unsure_rim)?;
-            let others: Vec<Disk> = (disks.iter().enumerate())
-                .filter(|&(j, _)| j != i)
-                .map(|(_, d)| *d)
-                .collect();
-            let (gap, new) = boxed::boxed_grain(
-                pic,
-                mask,
-                fit.disk,
-                &others,
-                region,
-                params,
-                opts.min_radius_px,
-            )?;
-            let new = new.filter(|n| better(n, &fit))?;
-            Some(Estimate {
-                coarse: gap,
-                fit: Some(new),
+    /// The grains that the estimates `kept` box in about the unrefined candidates `seeds`,
+    /// one per gap.
+    fn boxed_in(&self, kept: &[Estimate], seeds: &[Estimate]) -> Vec<Estimate> {
+        let disks: Vec<Disk> = kept.iter().map(Estimate::disk).collect();
+        let found: Vec<Estimate> = seeds
+            .par_iter()
+            .filter_map(|s| {
+                let (coarse, fit) = self.boxed(s.coarse, &disks)?;
+                Some(Estimate { coarse, fit })
             })
-        })
-        .collect();
-    for (e, m) in kept.iter_mut().zip(moved) {
-        if let Some(m) = m {
-            *e = m;
+            .collect();
+        deduplicate(found, self.min_radius)
+    }
+
+    /// The large candidates left unrefined (kept in any case): one whose refined neighbours
+    /// box in a disk whose rim can be fitted (from it, or about its consensus circle) is moved
+    /// there. A coarse estimate a block or two off and small leaves too few clean rays,
+    /// whatever the grain's size.
+    fn rescue_boxed(&self, kept: &mut [Estimate]) {
+        let refined: Vec<Disk> = kept
+            .iter()
+            .filter(|e| e.fit.is_some())
+            .map(Estimate::disk)
+            .collect();
+        let others_of = others_near(&refined);
+        kept.par_iter_mut()
+            .filter(|e| e.fit.is_none())
+            .for_each(|e| {
+                let Some((gap, fit)) = self.boxed(e.coarse, &refined) else {
+                    return;
+                };
+                let fit = fit.or_else(|| {
+                    refine_about_consensus(self.pic, gap, &others_of, self.region, self.params)
+                });
+                if fit.is_some() {
+                    *e = Estimate { coarse: gap, fit };
+                }
+            });
+    }
+
+    /// Uncertain rims ([`unsure_rim`]): refitted from the disk their neighbours box in, and
+    /// moved there if that fit is [`better`]. A small grain boxed in by its neighbours shows
+    /// its rim on few rays, and from a start a block off its few edge points can agree on a
+    /// wrong circle (on the report's 1852-grain pictures stored as JPEG 90, one 2.4 px off on
+    /// 20 of its 82 rays; from the boxed disk its rim shows 29 % of its rays and lies 0.04 px
+    /// from the truth). Over those pictures' first picture it takes the centre RMS from 0.060
+    /// to 0.056 px (PNG) and from 0.126 to 0.060 px (JPEG 90; docs/STAGES.md).
+    fn rescue_unsure(&self, kept: &mut [Estimate]) {
+        let disks: Vec<Disk> = kept.iter().map(Estimate::disk).collect();
+        let moved: Vec<Option<Estimate>> = (0..kept.len())
+            .into_par_iter()
+            .map(|i| {
+                let fit = kept[i].fit.filter(unsure_rim)?;
+                let others: Vec<Disk> = (disks.iter().enumerate())
+                    .filter(|&(j, _)| j != i)
+                    .map(|(_, d)| *d)
+                    .collect();
+                let (gap, new) = self.boxed(fit.disk, &others)?;
+                let new = new.filter(|n| better(n, &fit))?;
+                Some(Estimate {
+                    coarse: gap,
+                    fit: Some(new),
+                })
+            })
+            .collect();
+        for (e, m) in kept.iter_mut().zip(moved) {
+            if let Some(m) = m {
+                *e = m;
+            }
         }
     }
 }
@@ -763,7 +750,7 @@ fn narrow_rays(opts: &DetectOptions) -> RayParams {
 /// their refined neighbours box a grain in there ([`boxed`]); larger ones are kept, moved to
 /// the disk their refined neighbours box in where its rim can be fitted there, else flagged
 /// `unrefined`; an uncertain rim (sparse, or its centre sigma over 0.1 px) is fitted again
-/// from the disk its neighbours box in (`rescue_unsure`). Refinement rounds: the first
+/// from the disk its neighbours box in (`SecondLook::rescue_unsure`). Refinement rounds: the first
 /// against the coarse neighbours (wide band, wide clearance), then `NARROW_ROUNDS` against
 /// the refined ones (narrow band, 1 px clearance), which free the rays near contacts.
 pub fn detect(
@@ -814,9 +801,16 @@ pub fn detect(
         width: w,
         factor: opts.coarse_factor,
     };
-    rescue_boxed(pic, &mask, &mut kept, region, &narrow, opts);
-    rescue_unsure(pic, &mask, &mut kept, region, &narrow, opts);
-    let boxed = boxed_in(pic, &mask, &kept, &unrefined, region, &narrow, opts);
+    let look = SecondLook {
+        pic,
+        mask: &mask,
+        region,
+        params: &narrow,
+        min_radius: opts.min_radius_px,
+    };
+    look.rescue_boxed(&mut kept);
+    look.rescue_unsure(&mut kept);
+    let boxed = look.boxed_in(&kept, &unrefined);
     kept.extend(boxed);
     let mut grains: Vec<DetectedGrain> = kept
         .iter()
@@ -1198,7 +1192,14 @@ mod tests {
             width: w,
             factor: opts.coarse_factor,
         };
-        rescue_unsure(&pic, &mask, &mut kept, None, &narrow_rays(&opts), &opts);
+        let look = SecondLook {
+            pic: &pic,
+            mask: &mask,
+            region: None,
+            params: &narrow_rays(&opts),
+            min_radius: opts.min_radius_px,
+        };
+        look.rescue_unsure(&mut kept);
         let fixed = kept[k].fit.expect("refitted");
         let error = (fixed.disk.u - t[0]).hypot(fixed.disk.v - t[1]);
         assert!(

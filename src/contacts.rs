@@ -207,7 +207,7 @@ pub fn detect_contacts(grains: &[Grain], walls: &Walls, threshold_m: f64) -> Vec
 
 /// Every contact of a state, as [`detect_contacts`], where grain `i`'s gaps are tested
 /// against `threshold_m + margin_m[i]` (a pair against the larger margin of its two grains;
-/// grains past the slice's end have none). The pipeline widens the threshold so about the
+/// grains past the slice's end have none). The pipeline widens the threshold about the
 /// grains whose detected disk may be a few px off (`contacts.flagged_margin_px`): a contact
 /// missed costs CDM far more than a spurious one, whose open gap carries little.
 pub fn detect_contacts_widened(

@@ -688,10 +688,8 @@ impl SecondLook<'_> {
             .into_par_iter()
             .map(|i| {
                 let fit = kept[i].fit.filter(unsure_rim)?;
-                let others: Vec<Disk> = (disks.iter().enumerate())
-                    .filter(|&(j, _)| j != i)
-                    .map(|(_, d)| *d)
-                    .collect();
+                // those `boxed` looks at: centres within their radius and twice the seed's
+                let others = neighbours(&disks, i, fit.disk.r);
                 let (gap, new) = self.boxed(fit.disk, &others)?;
                 let new = new.filter(|n| better(n, &fit))?;
                 Some(Estimate {

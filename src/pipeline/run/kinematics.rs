@@ -616,7 +616,7 @@ pub(super) fn geometry(
     flagged: &[bool],
 ) -> Result<Vec<StateGeometry>, PipelineError> {
     let widen = e.contacts.flagged_margin_px * e.pixel_size_m;
-    let margin_m: Vec<f64> = flagged
+    let margin_m: std::sync::Arc<[f64]> = flagged
         .iter()
         .map(|&f| if f { widen } else { 0.0 })
         .collect();
@@ -643,7 +643,7 @@ pub(super) fn geometry(
                 grains,
                 walls,
                 contacts,
-                margin_m: margin_m.clone(),
+                margin_m: std::sync::Arc::clone(&margin_m),
             })
         })
         .collect()

@@ -96,8 +96,8 @@ struct StateGeometry {
     contacts: Vec<Contact>,
     /// Each grain's widening of the contact threshold (m, by id; empty for none): the
     /// flagged grains' `contacts.flagged_margin_px`, kept for the re-drawn networks of the
-    /// force spread.
-    margin_m: Vec<f64>,
+    /// force spread (one table shared by every state).
+    margin_m: std::sync::Arc<[f64]>,
 }
 
 /// What the CDM stage finished for one state (one part row per contact, then the info).

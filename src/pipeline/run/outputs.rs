@@ -603,7 +603,7 @@ mod tests {
             grains,
             walls,
             contacts,
-            margin_m: Vec::new(),
+            margin_m: Vec::new().into(),
         };
         let mut f = vec![ContactForce { fn_: 5.0, ft: 0.0 }; 4];
         assert!(contact_equilibrium(&g, &f).iter().all(|&e| e < 1e-12));

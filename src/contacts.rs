@@ -10,6 +10,11 @@
 //! the nearest non-contacts, removes the loosest contacts ([`remove_loosest_contacts`], as a
 //! smaller threshold would) or random ones, to measure how inferred forces react
 //! to a badly detected network.
+//!
+//! [`walls`] checks machine.csv's walls against the grains nearest them (a wall whose zero is
+//! not registered to the pictures loses its contacts) and can place them there.
+
+pub mod walls;
 
 use crate::frame::{Body, Contact, Grain, WallSide, Walls};
 use rand::SeedableRng;

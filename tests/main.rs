@@ -21,6 +21,7 @@ mod pipeline_jpeg;
 mod pipeline_lens;
 mod pipeline_lighting;
 mod pipeline_resume;
+mod pipeline_walls;
 mod sample_run;
 mod synth_config;
 mod synth_run;

@@ -19,6 +19,7 @@ mod raw;
 mod resolve;
 
 pub use crate::contacts::GapThreshold;
+pub use crate::contacts::walls::WallPlacement;
 pub use crate::forces::cem::NormalLaw;
 use raw::RawCampaign;
 use resolve::{Ctx, absolute, normalize};
@@ -397,6 +398,10 @@ pub struct Experiment {
     /// The camera's calibrated lens distortion (OpenCV's model), if given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lens: Option<crate::frame::Lens>,
+    /// Where the walls are: machine.csv's, checked against the grains nearest them, or moved
+    /// against those grains before detection and contacts ([`crate::contacts::walls`]).
+    #[serde(default)]
+    pub walls: WallPlacement,
     pub rod_length_m: f64,
     pub density_kg_m3: f64,
     /// Grain-grain friction coefficient.
@@ -523,6 +528,9 @@ impl Campaign {
     /// The settings detection and tracking read, as TOML: their finished states depend on
     /// these (and the pictures) alone, so a change of any other setting keeps them on resume.
     pub fn kinematics_toml(e: &Experiment) -> String {
+        fn is_machine(w: &WallPlacement) -> bool {
+            *w == WallPlacement::Machine
+        }
         #[derive(Serialize)]
         struct Kinematics<'a> {
             folder: &'a Path,
@@ -530,6 +538,8 @@ impl Campaign {
             pixel_size_m: f64,
             #[serde(skip_serializing_if = "Option::is_none")]
             lens: Option<crate::frame::Lens>,
+            #[serde(skip_serializing_if = "is_machine")]
+            walls: WallPlacement,
             states: &'a States,
             detection: &'a Detection,
             tracking: &'a Tracking,
@@ -539,6 +549,7 @@ impl Campaign {
             input: &e.input,
             pixel_size_m: e.pixel_size_m,
             lens: e.lens,
+            walls: e.walls,
             states: &e.states,
             detection: &e.detection,
             tracking: &e.tracking,
@@ -758,6 +769,24 @@ pattern_ratio = 0.6
             assert!(err.contains(want), "{to}: {err}");
             assert!(err.contains(&format!("line {line}:")), "{to}: {err}");
         }
+    }
+
+    #[test]
+    fn walls_placed_against_the_grains_redo_detection_and_a_bad_value_is_named() {
+        let head = "[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\n\
+                    pixel_size_m = 1e-4\n";
+        let plain = parse(head).unwrap();
+        let e = &plain.experiments[0];
+        assert_eq!(e.walls, WallPlacement::Machine);
+        assert!(!Campaign::kinematics_toml(e).contains("walls"));
+        let placed = parse(&format!("[defaults]\nwalls = \"grains\"\n{head}")).unwrap();
+        let e = &placed.experiments[0];
+        assert_eq!(e.walls, WallPlacement::Grains);
+        assert!(Campaign::kinematics_toml(e).contains("walls = \"grains\""));
+        let again = Campaign::parse(&placed.resolved_toml(e), Path::new("/c/r.toml")).unwrap();
+        assert_eq!(again.experiments[0].walls, WallPlacement::Grains);
+        let err = parse(&format!("{head}walls = \"camera\"\n")).unwrap_err();
+        assert!(err.contains("line 6:") && err.contains("walls"), "{err}");
     }
 
     #[test]

@@ -253,6 +253,7 @@ impl Ctx<'_> {
             input,
             pixel_size_m,
             lens,
+            walls: r.walls.map_or(Default::default(), Spanned::into_inner),
             rod_length_m: self.num(&r.rod_length_m, "rod_length_m", 0.06, Check::Positive)?,
             density_kg_m3: self.num(&r.density_kg_m3, "density_kg_m3", 700.0, Check::Positive)?,
             friction: self.num(&r.friction, "friction", 0.5, Check::NonNegative)?,

@@ -130,6 +130,7 @@ mod tests {
             grains: 10,
             lost_grains: 0,
             detections: None,
+            walls: None,
             mean_contacts: 20.0,
             kn_n_m: None,
             methods: vec![],

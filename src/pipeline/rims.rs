@@ -7,12 +7,13 @@
 //! rows in the ledger stay as tracking wrote them.
 
 use super::ledger::Ledger;
-use super::run::{PipelineError, picture_size};
-use crate::config::Experiment;
+use super::run::{PipelineError, picture_size, walls};
+use crate::config::{Experiment, WallPlacement};
+use crate::contacts::walls::WallCheck;
 use crate::detect::average::{Correction, Refit, chosen, corrections};
 use crate::detect::refine::Disk;
 use crate::detect::{Region, refit};
-use crate::frame::PixelFrame;
+use crate::frame::{Grain, PixelFrame};
 use crate::io::experiment::ExperimentFolder;
 use crate::io::image::{check_size, read_picture};
 use crate::io::tables::GrainRow;
@@ -57,6 +58,9 @@ struct Sequence<'a> {
     /// The first picture's size (w, h) and frame.
     size: (usize, usize),
     frame: PixelFrame,
+    /// With `walls = "grains"`: the walls' offsets from the first picture's grains, by which
+    /// every picture's machine.csv walls are moved before its rims are fitted inside them.
+    placement: Option<WallCheck>,
 }
 
 /// Refit the rims of local state `k` (picture `states[k]`), through the ledger.
@@ -70,7 +74,9 @@ fn refits(
         let path = &folder.pictures[states[k]];
         let pic = read_picture(path)?;
         check_size(path, &pic, q.size)?;
-        let region = Region::from_walls(&folder.machine[states[k]].walls(), &q.frame);
+        let machine = folder.machine[states[k]].walls();
+        let walls = q.placement.as_ref().map_or(machine, |c| c.placed(&machine));
+        let region = Region::from_walls(&walls, &q.frame);
         // lost grains are left out, as neighbours too
         let present: Vec<usize> = (0..disks.len()).filter(|&g| disks[g].is_some()).collect();
         let known: Vec<Disk> = present.iter().filter_map(|&g| disks[g]).collect();
@@ -114,6 +120,10 @@ pub(super) fn average_rims(
 ) -> Result<(Vec<GrainRow>, Vec<Correction>), PipelineError> {
     let grains = rows.iter().map(|r| r.grain + 1).max().unwrap_or(0);
     let size = picture_size(&folder.pictures[states[0]], "detection")?;
+    let placement = match e.walls {
+        WallPlacement::Machine => None,
+        WallPlacement::Grains => Some(first_picture_placement(e, folder, states, &rows)?),
+    };
     let q = Sequence {
         e,
         folder,
@@ -121,6 +131,7 @@ pub(super) fn average_rims(
         ledger,
         size,
         frame: e.pixel_frame(size.1),
+        placement,
     };
     let picked = chosen(states.len(), e.detection.average_pictures);
     let mut all_tracked = Vec::with_capacity(picked.len());
@@ -160,6 +171,27 @@ pub(super) fn average_rims(
         }
     }
     Ok((rows, c))
+}
+
+/// The walls' offsets from the first picture's grains (its tracked rows, as detection found
+/// them), as detection placed its walls.
+fn first_picture_placement(
+    e: &Experiment,
+    folder: &ExperimentFolder,
+    states: &[usize],
+    rows: &[GrainRow],
+) -> Result<WallCheck, PipelineError> {
+    let grains: Vec<Grain> = rows
+        .iter()
+        .filter(|r| r.state == 0)
+        .map(|r| Grain {
+            centre: [r.x_m, r.y_m],
+            radius: r.radius_m,
+            theta: 0.0,
+        })
+        .collect();
+    let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[0];
+    walls::picture_check(e, &grains, folder.machine[states[0]].walls(), loaded)
 }
 
 /// The log line of an averaging: how many grains moved, and by how much.

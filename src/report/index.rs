@@ -66,6 +66,9 @@ pub struct Summary {
     /// What detection flagged in the first picture (`detection.csv`); None where no
     /// detection ran (kinematics read from a table).
     pub detections: Option<DetectionCounts>,
+    /// machine.csv's walls against the grains nearest them (px, each wall's offset and any
+    /// disagreement, `crate::contacts::walls`); None where no state loads a wall.
+    pub walls: Option<String>,
     pub mean_contacts: f64,
     /// k_n used by CEM after calibration (N/m).
     pub kn_n_m: Option<f64>,
@@ -166,6 +169,12 @@ pub fn render_index(s: &Summary) -> String {
             );
         }
     }
+    if let Some(w) = &s.walls {
+        let _ = writeln!(
+            md,
+            "| walls of machine.csv against the grains nearest them (px; + beyond the grains, - inside; run.log) | {w} |"
+        );
+    }
     let _ = writeln!(md, "| contacts per state (mean) | {:.1} |", s.mean_contacts);
     let kn = s
         .kn_n_m
@@ -235,6 +244,7 @@ mod tests {
                 flagged: 7,
                 lossy_pictures: (0, 6),
             }),
+            walls: Some("left +0.12, right -0.08 (inside the grains: check `x_right_m`)".into()),
             mean_contacts: 401.5,
             kn_n_m: Some(5.1e7),
             methods: vec![
@@ -280,6 +290,7 @@ mod tests {
         assert!(md.contains("(`centre_sigma_px`, `rim_spread_px`) | 3 (named in run.log) |"));
         assert!(md.contains("may be a wrong circle) | 4 (named in run.log) |"));
         assert!(md.contains("by `contacts.flagged_margin_px`) | 7 |"));
+        assert!(md.contains("inside; run.log) | left +0.12, right -0.08 (inside the grains"));
         assert!(
             !md.contains("JPEG"),
             "lossless pictures are not called lossy: {md}"

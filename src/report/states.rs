@@ -178,6 +178,7 @@ pub fn summary(
         grains,
         lost_grains,
         detections: None,
+        walls: None,
         mean_contacts: mean(&contacts),
         kn_n_m: rows.iter().rev().find_map(|r| r.kn_n_m),
         methods: methods.into_iter().flatten().collect(),

@@ -2,12 +2,12 @@
 //! tracking, resumable through the ledger), or read from a grains.csv or TRACKER `dic_out`
 //! table and checked row by row; and each state's geometry and contact network from them.
 
-use super::{PipelineError, StateGeometry, stage_error};
+use super::{PipelineError, StateGeometry, stage_error, walls};
 use crate::config::Campaign;
-use crate::config::{Experiment, Input};
+use crate::config::{Experiment, Input, WallPlacement};
 use crate::contacts::detect_contacts_widened;
 use crate::detect::{self, Region};
-use crate::frame::{Body, Contact, Grain, Walls};
+use crate::frame::{Body, Contact, Grain, PixelFrame, Walls};
 use crate::io::IoError;
 use crate::io::experiment::{ExperimentFolder, file_name, list_pictures, natural_cmp};
 use crate::io::image::{check_size, is_lossy, read_picture};
@@ -544,7 +544,7 @@ fn checked_frame(
     path: &Path,
     picture: &crate::track::Picture,
     stage: &'static str,
-) -> Result<crate::frame::PixelFrame, PipelineError> {
+) -> Result<PixelFrame, PipelineError> {
     if let Some(lens) = &e.lens {
         lens.check_picture((picture.width as f64, picture.height as f64))
             .map_err(|err| stage_error(stage)(format!("{}: {err}", path.display())))?;
@@ -562,8 +562,10 @@ pub(in crate::pipeline) fn picture_size(
         .map_err(|err| stage_error(stage)(format!("{}: {err}", path.display())))
 }
 
-/// Grain detection on the first picture (inside the walls of its machine row): the grains,
-/// the picture (tracking starts from it) and the seconds it took.
+/// Grain detection on the first picture (inside the walls of its machine row; with `walls =
+/// "grains"`, inside the walls its grains show, detected again until they stay within
+/// [`PLACED_WITHIN_PX`]): the grains, the picture (tracking starts from it) and the seconds it
+/// took.
 fn detect_first(
     e: &Experiment,
     folder: &ExperimentFolder,
@@ -573,14 +575,50 @@ fn detect_first(
 ) -> Result<(Vec<detect::DetectedGrain>, crate::track::Picture, f64), PipelineError> {
     let first = read_picture(path)?;
     let frame = checked_frame(e, path, &first, "detection")?;
-    let region = Region::from_walls(&folder.machine[states[0]].walls(), &frame);
     let options = e.detect_options();
+    let detect_in = |walls: &Walls| {
+        detect::detect(&first, Some(&Region::from_walls(walls, &frame)), &options)
+            .map(|found| found.grains)
+            .map_err(|err| stage_error("detection")(format!("{}: {err}", path.display())))
+    };
     let bar = progress.stage(&e.name, "detection", 1);
-    let found = detect::detect(&first, Some(&region), &options)
-        .map_err(|err| stage_error("detection")(format!("{}: {err}", path.display())))?;
+    let machine = &folder.machine[states[0]];
+    let mut walls = machine.walls();
+    let mut found = detect_in(&walls)?;
+    if e.walls == WallPlacement::Grains {
+        let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[0];
+        for _ in 0..PLACEMENT_PASSES {
+            let grains = grains_in_metres(&found, &frame);
+            let placed =
+                walls::picture_check(e, &grains, machine.walls(), loaded)?.placed(&machine.walls());
+            if walls::largest_move(&placed, &walls) <= PLACED_WITHIN_PX * e.pixel_size_m {
+                break;
+            }
+            walls = placed;
+            found = detect_in(&walls)?;
+        }
+    }
     bar.finished(1);
     let seconds = bar.done().as_secs_f64();
-    Ok((found.grains, first, seconds))
+    Ok((found, first, seconds))
+}
+
+/// With `walls = "grains"`, detection is run again inside the walls its grains show until they
+/// move by no more than this (px) ...
+const PLACED_WITHIN_PX: f64 = 0.5;
+/// ... or this many times.
+const PLACEMENT_PASSES: usize = 3;
+
+/// Detected disks in the physical frame.
+fn grains_in_metres(found: &[detect::DetectedGrain], frame: &PixelFrame) -> Vec<Grain> {
+    found
+        .iter()
+        .map(|g| Grain {
+            centre: frame.to_metres(g.u, g.v),
+            radius: frame.length_to_metres(g.u, g.v, g.radius),
+            theta: 0.0,
+        })
+        .collect()
 }
 
 /// A finished state's grain, read back from its row (what the tracker needs to continue:

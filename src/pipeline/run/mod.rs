@@ -29,7 +29,7 @@
 //!
 //! This file runs the stages in order ([`run_experiment`]) and holds the types they pass on.
 //! The stages' bodies live beside it: `kinematics` (pictures or tables to grains, geometry and
-//! contacts), `forces` (CEM, calibration, CDM), `outputs` (tables, plots, scores), `fabric`
+//! contacts), `walls` (machine.csv's walls against the grains nearest them), `forces` (CEM, calibration, CDM), `outputs` (tables, plots, scores), `fabric`
 //! (`fabric.csv`, its plots) and `grain_stress` (`grain_stress.csv`, the stress maps).
 
 mod fabric;
@@ -37,6 +37,7 @@ mod forces;
 mod grain_stress;
 mod kinematics;
 mod outputs;
+pub(super) mod walls;
 
 use crate::config::{Campaign, Experiment, Input, Method};
 use crate::frame::{Contact, ContactForce, Grain, Walls};
@@ -274,8 +275,10 @@ pub fn run_experiment(
     } = kin.run(&say)?;
 
     let t0 = Instant::now();
-    let geometry = geometry(e, &rows, &machine, &flagged)?;
+    let mut geometry = geometry(e, &rows, &machine, &flagged)?;
+    let wall_check = walls::place_walls(e, &mut geometry, &machine)?;
     let contacts = t0.elapsed().as_secs_f64() / n;
+    say(walls::walls_line(e, &wall_check))?;
     let found: usize = geometry.iter().map(|g| g.contacts.len()).sum();
     say(contacts_line(e, found, states.len(), &flagged))?;
 
@@ -307,6 +310,7 @@ pub fn run_experiment(
     let n_grains = geometry.first().map_or(0, |g| g.grains.len());
     let mut summary = summary(&e.name, &state_rows, n_grains, lost_grains(&rows), plots);
     summary.detections = detections;
+    summary.walls = walls::offsets_cell(e, &wall_check);
     summarise_fabric(&mut summary, &fabric);
     if folder.folder.join("truth/contacts.csv").is_file() {
         score_against_truth(&folder.folder.join("truth"), dir, &state_rows, &mut summary)?;

@@ -1,0 +1,355 @@
+//! The machine's walls against the grains: is machine.csv's zero registered to the pictures?
+//!
+//! machine.csv gives the walls' inner faces in the physical frame of the pictures (DATA.md). In
+//! a laboratory they come from the machine's own transducers, whose zero has to be registered to
+//! the camera's frame, and an error there of a millimetre is easy to make. A wall put beyond the
+//! grains that touch it loses all its contacts (CDM then finds no static solution: the wall's
+//! load has nothing to go through); a wall put inside them is overlapped by more than any
+//! contact deforms. A wall that carries load is touched by grains, so the grains measure where
+//! it is:
+//! - in each state whose machine stress on the wall is over [`LOADED_SHARE`] of its largest,
+//!   the grains' closest approach to the wall is the median gap of its [`NEAREST`] closest rims
+//!   (a median, so that one grain detected a few px off does not move it);
+//! - the wall's offset is the median of that over those states. A registration error is the
+//!   same in every state (the transducers' motion is trusted), so one number per wall.
+//!
+//! The check: an offset above the contact threshold puts the wall beyond its grains (its
+//! contacts are missed); one more than [`INSIDE_MARGIN_PX`] below the deepest overlaps of the
+//! grains' own contacts (the median of their [`NEAREST`] smallest gaps) puts it inside them.
+//! With `walls = "grains"` every wall with an offset is moved by it in every state, so
+//! that its closest rims just touch it.
+//!
+//! Measured on the sample (docs/STAGES.md): with the walls right the offsets are -0.1 to -0.2 px
+//! (the wall contacts' own overlaps, and detection's error); a camera rolled against the machine
+//! would give offsets that vary along a wall, which one number per wall does not model.
+
+use crate::frame::{Body, Contact, Grain, WallSide, Walls};
+
+/// The rims whose median gap is a wall's (or the grain pairs') closest approach in a state.
+pub const NEAREST: usize = 5;
+
+/// A state loads a wall when its machine stress on it is over this share of the largest over
+/// the states (and positive): an unloaded wall need not be touched.
+pub const LOADED_SHARE: f64 = 0.25;
+
+/// How far (px) a wall may be overlapped beyond the deepest overlaps of the grain pairs before
+/// the check says it is inside the grains.
+pub const INSIDE_MARGIN_PX: f64 = 0.5;
+
+/// Where the walls are put (the experiment's `walls`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WallPlacement {
+    /// Where machine.csv says, checked against the grains (the run says where they disagree).
+    #[default]
+    Machine,
+    /// machine.csv's walls moved by the offset the grains show (each wall's motion kept).
+    Grains,
+}
+
+/// What one state tells about its walls: the grains found in it (a lost grain's NaN centre is
+/// left out), machine.csv's walls, which of them the state loads ([`loaded_walls`]) and its
+/// contacts (the grain pairs' gaps; none needed for the offsets alone).
+pub struct StateWalls<'a> {
+    pub grains: &'a [Grain],
+    pub walls: Walls,
+    /// By [`WallSide`] (as usize).
+    pub loaded: [bool; 4],
+    pub contacts: &'a [Contact],
+}
+
+/// How a wall of machine.csv sits against the grains nearest it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// Within the contact threshold outside and the grain pairs' overlaps inside.
+    Agrees,
+    /// Beyond the grains by more than the contact threshold: its contacts are missed.
+    Beyond,
+    /// Inside the grains, overlapped far deeper than the grain pairs overlap each other.
+    Inside,
+}
+
+/// One wall's offset: the grains' closest approach to it (m; positive: a gap, the wall beyond
+/// them), the median over the `states` that load it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WallOffset {
+    pub side: WallSide,
+    pub offset_m: f64,
+    pub states: usize,
+    pub verdict: Verdict,
+}
+
+/// The walls' offsets (the walls that some state loads) and what they were judged against.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WallCheck {
+    pub walls: Vec<WallOffset>,
+    /// The grain pairs' closest approach (m; negative: their deepest overlaps), the median
+    /// over the states; NaN without grain contacts.
+    pub pairs_m: f64,
+}
+
+/// The median of the [`NEAREST`] smallest finite values (all of them if fewer); None if none.
+fn closest_approach(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let mut v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    let k = NEAREST.min(v.len());
+    if k < v.len() {
+        v.select_nth_unstable_by(k - 1, f64::total_cmp);
+    }
+    let mut nearest = v[..k].to_vec();
+    median(&mut nearest)
+}
+
+/// The median of the values (the mean of the middle two for an even count); None if empty.
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
+}
+
+/// The machine stress of a state on one wall (Pa).
+fn stress_on(side: WallSide, sigma_pa: [f64; 2]) -> f64 {
+    match side {
+        WallSide::Left | WallSide::Right => sigma_pa[0],
+        WallSide::Bottom | WallSide::Top => sigma_pa[1],
+    }
+}
+
+/// Per state (its machine stresses on the lateral walls and on the bottom and top, Pa), the
+/// walls it loads: a positive stress over [`LOADED_SHARE`] of the wall's largest.
+pub fn loaded_walls(sigma_pa: &[[f64; 2]]) -> Vec<[bool; 4]> {
+    let largest = WallSide::ALL.map(|side| {
+        sigma_pa
+            .iter()
+            .map(|&s| stress_on(side, s))
+            .fold(f64::NEG_INFINITY, f64::max)
+    });
+    sigma_pa
+        .iter()
+        .map(|&s| {
+            WallSide::ALL.map(|side| {
+                let (sigma, top) = (stress_on(side, s), largest[side as usize]);
+                top > 0.0 && sigma > LOADED_SHARE * top
+            })
+        })
+        .collect()
+}
+
+/// The grains' closest approach to a wall over the states that load it (m) and how many.
+fn wall_offset(states: &[StateWalls], side: WallSide) -> Option<(f64, usize)> {
+    let mut per_state: Vec<f64> = states
+        .iter()
+        .filter(|s| s.loaded[side as usize])
+        .filter_map(|s| {
+            closest_approach(
+                s.grains
+                    .iter()
+                    .map(|g| s.walls.gap(side, g.centre, g.radius)),
+            )
+        })
+        .collect();
+    let n = per_state.len();
+    median(&mut per_state).map(|m| (m, n))
+}
+
+/// The grain pairs' closest approach (m), the median over the states.
+fn pairs_approach(states: &[StateWalls]) -> f64 {
+    let mut per_state: Vec<f64> = states
+        .iter()
+        .filter_map(|s| {
+            closest_approach(
+                s.contacts
+                    .iter()
+                    .filter(|c| matches!(c.j, Body::Grain(_)))
+                    .map(|c| c.gap),
+            )
+        })
+        .collect();
+    median(&mut per_state).unwrap_or(f64::NAN)
+}
+
+impl WallCheck {
+    /// Measure every loaded wall's offset and judge it: beyond the grains over
+    /// `threshold_m` (the contact threshold), inside them more than `inside_margin_m` deeper
+    /// than the grain pairs' closest approach.
+    pub fn measure(states: &[StateWalls], threshold_m: f64, inside_margin_m: f64) -> WallCheck {
+        let pairs_m = pairs_approach(states);
+        let inside_below = pairs_m.min(0.0) - inside_margin_m;
+        let walls = WallSide::ALL
+            .into_iter()
+            .filter_map(|side| {
+                let (offset_m, n) = wall_offset(states, side)?;
+                let verdict = if offset_m > threshold_m {
+                    Verdict::Beyond
+                } else if offset_m < inside_below {
+                    Verdict::Inside
+                } else {
+                    Verdict::Agrees
+                };
+                Some(WallOffset {
+                    side,
+                    offset_m,
+                    states: n,
+                    verdict,
+                })
+            })
+            .collect();
+        WallCheck { walls, pairs_m }
+    }
+
+    /// Whether some wall disagrees with the grains.
+    pub fn disagrees(&self) -> bool {
+        self.walls.iter().any(|w| w.verdict != Verdict::Agrees)
+    }
+
+    /// The walls moved by their offsets, so that each one's closest rims just touch it (a wall
+    /// with no offset stays where it is).
+    pub fn placed(&self, walls: &Walls) -> Walls {
+        let mut out = *walls;
+        for w in &self.walls {
+            let d = w.offset_m;
+            match w.side {
+                WallSide::Left => out.x_left += d,
+                WallSide::Right => out.x_right -= d,
+                WallSide::Bottom => out.y_bottom += d,
+                WallSide::Top => out.y_top -= d,
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::contacts::detect_contacts;
+    use proptest::prelude::*;
+
+    const BOX: Walls = Walls {
+        x_left: 0.0,
+        x_right: 10.0,
+        y_bottom: 0.0,
+        y_top: 10.0,
+    };
+
+    /// A square lattice of unit disks filling the box, touching each other and the walls.
+    fn lattice() -> Vec<Grain> {
+        (0..5)
+            .flat_map(|i| {
+                (0..5).map(move |j| Grain {
+                    centre: [1.0 + 2.0 * i as f64, 1.0 + 2.0 * j as f64],
+                    radius: 1.0,
+                    theta: 0.0,
+                })
+            })
+            .collect()
+    }
+
+    fn check(grains: &[Grain], walls: Walls, sigma_pa: [f64; 2]) -> WallCheck {
+        let contacts = detect_contacts(grains, &walls, 0.05);
+        let states = [StateWalls {
+            grains,
+            walls,
+            loaded: loaded_walls(&[sigma_pa])[0],
+            contacts: &contacts,
+        }];
+        WallCheck::measure(&states, 0.05, 0.1)
+    }
+
+    #[test]
+    fn right_walls_agree_and_stay_where_they_are() {
+        let c = check(&lattice(), BOX, [1.0, 1.0]);
+        assert_eq!(c.walls.len(), 4);
+        assert!(!c.disagrees(), "{c:?}");
+        assert!(c.walls.iter().all(|w| w.offset_m.abs() < 1e-12));
+        assert_eq!(c.placed(&BOX), BOX);
+    }
+
+    #[test]
+    fn an_unloaded_wall_is_not_judged() {
+        let c = check(&lattice(), BOX, [1.0, 0.0]);
+        let sides: Vec<WallSide> = c.walls.iter().map(|w| w.side).collect();
+        assert_eq!(sides, vec![WallSide::Left, WallSide::Right]);
+    }
+
+    #[test]
+    fn a_wall_is_loaded_in_the_states_that_press_it_hard() {
+        let loaded = loaded_walls(&[[0.0, 1.5], [2.0, 4.0], [4.0, 0.5], [-1.0, 0.0]]);
+        let lateral: Vec<bool> = loaded.iter().map(|l| l[WallSide::Left as usize]).collect();
+        let top: Vec<bool> = loaded.iter().map(|l| l[WallSide::Top as usize]).collect();
+        assert_eq!(lateral, vec![false, true, true, false]);
+        assert_eq!(top, vec![true, true, false, false]);
+        assert_eq!(loaded_walls(&[[0.0, 0.0]]), vec![[false; 4]]);
+    }
+
+    #[test]
+    fn one_grain_far_off_does_not_move_the_wall() {
+        let mut grains = lattice();
+        grains[0].centre[0] -= 0.5; // into the left wall by half a radius
+        let c = check(&grains, BOX, [1.0, 1.0]);
+        assert!(!c.disagrees(), "{c:?}");
+    }
+
+    #[test]
+    fn a_wall_beyond_the_grains_and_one_inside_are_found() {
+        let walls = Walls {
+            x_left: -0.5,
+            y_top: 9.7,
+            ..BOX
+        };
+        let c = check(&lattice(), walls, [1.0, 1.0]);
+        let by = |s| *c.walls.iter().find(|w| w.side == s).unwrap();
+        assert_eq!(by(WallSide::Left).verdict, Verdict::Beyond);
+        assert!((by(WallSide::Left).offset_m - 0.5).abs() < 1e-12);
+        assert_eq!(by(WallSide::Top).verdict, Verdict::Inside);
+        assert!((by(WallSide::Top).offset_m + 0.3).abs() < 1e-12);
+        assert_eq!(by(WallSide::Right).verdict, Verdict::Agrees);
+        assert_eq!(c.placed(&walls), BOX);
+    }
+
+    proptest! {
+        /// Against a naive reference: the closest approach is the median of the NEAREST
+        /// smallest values, found by sorting everything.
+        #[test]
+        fn closest_approach_is_the_median_of_the_nearest(
+            v in prop::collection::vec(-10.0f64..10.0, 1..40)
+        ) {
+            let mut sorted = v.clone();
+            sorted.sort_by(f64::total_cmp);
+            let k = NEAREST.min(sorted.len());
+            let near = &sorted[..k];
+            let want = if k % 2 == 1 { near[k / 2] } else { 0.5 * (near[k / 2 - 1] + near[k / 2]) };
+            prop_assert_eq!(closest_approach(v.into_iter()), Some(want));
+        }
+
+        /// Walls shifted by any offsets are put back where the grains touch them.
+        #[test]
+        fn shifted_walls_are_placed_back(d in prop::array::uniform4(-0.8f64..0.8)) {
+            let walls = Walls {
+                x_left: -d[0],
+                x_right: 10.0 + d[1],
+                y_bottom: -d[2],
+                y_top: 10.0 + d[3],
+            };
+            let c = check(&lattice(), walls, [1.0, 1.0]);
+            let placed = c.placed(&walls);
+            for (a, b) in [
+                (placed.x_left, 0.0),
+                (placed.x_right, 10.0),
+                (placed.y_bottom, 0.0),
+                (placed.y_top, 10.0),
+            ] {
+                prop_assert!((a - b).abs() < 1e-9, "{placed:?}");
+            }
+        }
+    }
+}

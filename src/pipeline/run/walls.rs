@@ -1,0 +1,214 @@
+//! machine.csv's walls checked against the grains nearest them in every state
+//! ([`crate::contacts::walls`]); with `walls = "grains"` moved there: detection fits the first
+//! picture's rims inside the walls its grains show (detected again until they stay within
+//! half a pixel), the averaged refits inside the same, and every state's contacts are found
+//! against the walls its own grains show. run.log and index.md say where the walls stand and,
+//! where they disagree with the grains, which column of machine.csv to check.
+
+use super::kinematics::{contacts_of_found, is_found};
+use super::{PipelineError, StateGeometry, stage_error};
+use crate::config::{Experiment, Input, WallPlacement};
+use crate::contacts::mean_radius;
+use crate::contacts::walls::{
+    INSIDE_MARGIN_PX, NEAREST, StateWalls, Verdict, WallCheck, loaded_walls,
+};
+use crate::frame::{Grain, WallSide, Walls};
+use crate::io::tables::MachineRow;
+use rayon::prelude::*;
+
+/// Which walls each of these states loads (by [`WallSide`]).
+pub(in crate::pipeline) fn loaded<'a>(
+    machine: impl Iterator<Item = &'a MachineRow>,
+) -> Vec<[bool; 4]> {
+    let sigma: Vec<[f64; 2]> = machine.map(|m| [m.sigma_xx_pa, m.sigma_yy_pa]).collect();
+    loaded_walls(&sigma)
+}
+
+/// The contact threshold (m) the check judges a wall beyond its grains by.
+fn threshold(e: &Experiment, grains: &[Grain]) -> Result<f64, PipelineError> {
+    let found: Vec<Grain> = grains.iter().copied().filter(is_found).collect();
+    e.contacts
+        .gap_threshold
+        .metres(Some(e.pixel_size_m), mean_radius(&found))
+        .map_err(|err| stage_error("contacts")(err.to_string()))
+}
+
+/// The offsets of machine.csv's `walls` (the ones `loaded`) from one picture's `grains`: what
+/// detection and the refits, with `walls = "grains"`, fit the rims inside
+/// ([`WallCheck::placed`]).
+pub(in crate::pipeline) fn picture_check(
+    e: &Experiment,
+    grains: &[Grain],
+    walls: Walls,
+    loaded: [bool; 4],
+) -> Result<WallCheck, PipelineError> {
+    let state = StateWalls {
+        grains,
+        walls,
+        loaded,
+        contacts: &[],
+    };
+    Ok(WallCheck::measure(
+        &[state],
+        threshold(e, grains)?,
+        INSIDE_MARGIN_PX * e.pixel_size_m,
+    ))
+}
+
+/// The largest distance (m) between the faces of two sets of walls.
+pub(in crate::pipeline) fn largest_move(a: &Walls, b: &Walls) -> f64 {
+    [
+        a.x_left - b.x_left,
+        a.x_right - b.x_right,
+        a.y_bottom - b.y_bottom,
+        a.y_top - b.y_top,
+    ]
+    .into_iter()
+    .fold(0.0, |m, d| m.max(d.abs()))
+}
+
+/// Measure the walls' offsets over the states; with `walls = "grains"` move every state's
+/// walls by them and detect its contacts again.
+pub(super) fn place_walls(
+    e: &Experiment,
+    geometry: &mut [StateGeometry],
+    machine: &[MachineRow],
+) -> Result<WallCheck, PipelineError> {
+    let check = measure(e, geometry, machine)?;
+    if e.walls == WallPlacement::Grains && !check.walls.is_empty() {
+        geometry.par_iter_mut().try_for_each(|g| {
+            g.walls = check.placed(&g.walls);
+            g.contacts = contacts_of_found(&g.grains, &g.walls, e, &g.margin_m)?;
+            Ok::<_, PipelineError>(())
+        })?;
+    }
+    Ok(check)
+}
+
+fn measure(
+    e: &Experiment,
+    geometry: &[StateGeometry],
+    machine: &[MachineRow],
+) -> Result<WallCheck, PipelineError> {
+    let first = geometry.first().map_or(&[][..], |g| &g.grains[..]);
+    let states: Vec<StateWalls> = geometry
+        .iter()
+        .zip(loaded(machine.iter()))
+        .map(|(g, loaded)| StateWalls {
+            grains: &g.grains,
+            walls: g.walls,
+            loaded,
+            contacts: &g.contacts,
+        })
+        .collect();
+    Ok(WallCheck::measure(
+        &states,
+        threshold(e, first)?,
+        INSIDE_MARGIN_PX * e.pixel_size_m,
+    ))
+}
+
+/// machine.csv's column of a wall.
+fn column(side: WallSide) -> &'static str {
+    match side {
+        WallSide::Left => "x_left_m",
+        WallSide::Right => "x_right_m",
+        WallSide::Bottom => "y_bottom_m",
+        WallSide::Top => "y_top_m",
+    }
+}
+
+/// A wall's short name.
+fn name(side: WallSide) -> &'static str {
+    side.name().trim_start_matches("wall_")
+}
+
+/// Each checked wall's offset in px (+ beyond the grains, - inside), as index.md shows them;
+/// None where no state loads a wall.
+pub(super) fn offsets_cell(e: &Experiment, check: &WallCheck) -> Option<String> {
+    if check.walls.is_empty() {
+        return None;
+    }
+    let walls: Vec<String> = check
+        .walls
+        .iter()
+        .map(|w| {
+            let mark = match w.verdict {
+                Verdict::Agrees => String::new(),
+                Verdict::Beyond => format!(" (beyond the grains: check `{}`)", column(w.side)),
+                Verdict::Inside => format!(" (inside the grains: check `{}`)", column(w.side)),
+            };
+            format!("{} {:+.2}{mark}", name(w.side), w.offset_m / e.pixel_size_m)
+        })
+        .collect();
+    let placed = match (e.walls, &e.input) {
+        (WallPlacement::Machine, _) => "",
+        (WallPlacement::Grains, Input::Pictures) => {
+            "; each loaded wall moved by its offset (`walls = \"grains\"`; detection fitted the \
+             first picture's rims inside the walls its grains show)"
+        }
+        (WallPlacement::Grains, _) => {
+            "; each loaded wall moved by its offset (`walls = \"grains\"`)"
+        }
+    };
+    Some(format!("{}{placed}", walls.join(", ")))
+}
+
+/// run.log's line on the walls: their offsets, and what to do where one disagrees.
+pub(super) fn walls_line(e: &Experiment, check: &WallCheck) -> String {
+    let Some(cell) = offsets_cell(e, check) else {
+        return "walls: no state's machine stress loads a wall, so none is checked against \
+                the grains"
+            .into();
+    };
+    let px = e.pixel_size_m;
+    let mut line = format!(
+        "walls against the grains nearest them (median gap of the {NEAREST} closest rims, median \
+         over the states that load the wall; px, + beyond the grains, - inside; the grain \
+         pairs' own closest approach {:+.2} px): {cell}",
+        check.pairs_m / px
+    );
+    let wrong: Vec<String> = check
+        .walls
+        .iter()
+        .filter(|w| w.verdict != Verdict::Agrees)
+        .map(|w| {
+            let d = w.offset_m.abs();
+            let (where_, cost) = match w.verdict {
+                Verdict::Beyond => ("beyond", " (its contacts are missed)"),
+                _ => (
+                    "inside",
+                    " (they overlap it far more than they overlap each other)",
+                ),
+            };
+            let cost = if e.walls == WallPlacement::Machine {
+                cost
+            } else {
+                ""
+            };
+            format!(
+                "the {} wall (`{}`) stands {:.2} px ({:.3} mm) {where_} the grains that touch \
+                 it{cost}",
+                name(w.side),
+                column(w.side),
+                d / px,
+                d * 1e3
+            )
+        })
+        .collect();
+    if wrong.is_empty() {
+        return line;
+    }
+    line.push_str(&format!(
+        ". machine.csv disagrees with the pictures: {}",
+        wrong.join("; ")
+    ));
+    line.push_str(match e.walls {
+        WallPlacement::Machine => {
+            ". Register the walls' zero to the pictures' frame in machine.csv, or set \
+             `walls = \"grains\"` to move each wall against its grains"
+        }
+        WallPlacement::Grains => ". Each wall was moved against its grains",
+    });
+    line
+}

@@ -1,0 +1,143 @@
+//! The whole pipeline with machine.csv's walls not registered to the pictures, as happens when
+//! a machine's transducer zero and the camera's frame are set up separately: the shipped
+//! sample's pictures with the left wall put 5 px (0.8 mm) beyond the grains that touch it and
+//! the top wall 5 px inside them. Read as machine.csv says, the left wall's contacts are
+//! missed and CDM finds no static solution; run.log and index.md say which wall and column
+//! disagree and by how much. With `walls = "grains"` detection, the averaged refits and the
+//! contacts use the walls the grains show, and the forces are the registered run's.
+
+use std::fs;
+use std::path::Path;
+
+use crate::pipeline_support::{cdm_score, column, mean, run_and_score};
+
+/// The applied offsets (px at the sample's 0.16 mm): left wall moved out, top wall moved in.
+const SHIFT_PX: f64 = 5.0;
+const PIXEL_M: f64 = 1.6e-4;
+
+/// The sample's experiment folder with its left wall moved out and its top wall moved in by
+/// [`SHIFT_PX`].
+fn shifted_sample(dir: &Path) {
+    fs::create_dir_all(dir.join("images")).unwrap();
+    for entry in fs::read_dir("sample_images/images").unwrap() {
+        let path = entry.unwrap().path();
+        fs::copy(&path, dir.join("images").join(path.file_name().unwrap())).unwrap();
+    }
+    let mut rdr = csv::Reader::from_path("sample_images/machine.csv").unwrap();
+    let header = rdr.headers().unwrap().clone();
+    let at = |name| header.iter().position(|h| h == name).unwrap();
+    let (left, top) = (at("x_left_m"), at("y_top_m"));
+    let mut w = csv::Writer::from_path(dir.join("machine.csv")).unwrap();
+    w.write_record(&header).unwrap();
+    for row in rdr.records() {
+        let mut row: Vec<String> = row.unwrap().iter().map(String::from).collect();
+        let moved = |v: &str, by: f64| (v.parse::<f64>().unwrap() + by * PIXEL_M).to_string();
+        row[left] = moved(&row[left], -SHIFT_PX);
+        row[top] = moved(&row[top], -SHIFT_PX);
+        w.write_record(&row).unwrap();
+    }
+    w.flush().unwrap();
+}
+
+fn campaign(shifted: &Path) -> String {
+    let experiment = |name: &str, folder: &Path, walls: &str| {
+        format!(
+            "[[experiment]]\nname = \"{name}\"\nfolder = \"{}\"\npixel_size_m = {PIXEL_M}\n\
+             walls = \"{walls}\"\nmethods = [\"cdm\"]\n\
+             detection = {{ min_radius_px = 20.0, average_pictures = 3 }}\n",
+            folder.display()
+        )
+    };
+    let sample = fs::canonicalize("sample_images").unwrap();
+    [
+        experiment("registered", &sample, "machine"),
+        experiment("machine", shifted, "machine"),
+        experiment("placed", shifted, "grains"),
+    ]
+    .join("\n")
+}
+
+/// A wall's offset (px) as index.md's row gives it (`left +4.81 (beyond ...), right ...`).
+fn offset(index: &str, wall: &str) -> f64 {
+    let row = index
+        .lines()
+        .find(|l| l.starts_with("| walls of machine.csv"))
+        .expect("index.md has no walls row");
+    let cell = row.rsplit(" | ").next().unwrap();
+    let after = cell.split(&format!("{wall} ")).nth(1).unwrap();
+    after
+        .split([' ', ',', ';'])
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
+#[test]
+fn walls_off_the_grains_are_named_and_placed_against_them() {
+    let work = tempfile::tempdir().unwrap();
+    let shifted = work.path().join("shifted");
+    shifted_sample(&shifted);
+    let toml = work.path().join("walls.toml");
+    fs::write(&toml, campaign(&shifted)).unwrap();
+    let out = work.path().join("out");
+    let names = ["registered", "machine", "placed"];
+    let dirs = run_and_score(&toml, &out, &names, Path::new("sample_images/truth"));
+    let read = |d: &Path, f| fs::read_to_string(d.join(f)).unwrap();
+    let score = |d: &Path, name| mean(&cdm_score(&d.join("score.csv"), name));
+    let converged = |d: &Path| {
+        column(&d.join("states.csv"), "cdm_converged")
+            .iter()
+            .filter(|c| *c == "true")
+            .count()
+    };
+    for (name, d) in names.iter().zip(&dirs) {
+        eprintln!(
+            "{name}: CDM r_fn {:.4}, missed per state {:.1}, converged {} of 6; walls: {}",
+            score(d, "r_fn"),
+            score(d, "missed"),
+            converged(d),
+            read(d, "run.log")
+                .lines()
+                .find(|l| l.contains("walls against"))
+                .unwrap_or("")
+        );
+    }
+    let [registered, machine, placed] = [&dirs[0], &dirs[1], &dirs[2]];
+
+    // registered walls agree with their grains (the wall contacts' own overlaps)
+    assert!(!read(registered, "run.log").contains("disagrees"));
+    let index = read(registered, "index.md");
+    for wall in ["left", "right", "bottom", "top"] {
+        let d = offset(&index, wall);
+        assert!(d.abs() < 0.4, "{wall}: {d} px");
+    }
+
+    // the offsets are measured and the columns named
+    let log = read(machine, "run.log");
+    assert!(
+        log.contains("machine.csv disagrees with the pictures"),
+        "{log}"
+    );
+    assert!(log.contains("the left wall (`x_left_m`) stands"), "{log}");
+    assert!(log.contains("beyond the grains that touch it (its contacts are missed)"));
+    assert!(log.contains("the top wall (`y_top_m`) stands"), "{log}");
+    assert!(log.contains("inside the grains that touch it"), "{log}");
+    assert!(log.contains("walls = \"grains\""), "{log}");
+    let index = read(machine, "index.md");
+    let (left, top) = (offset(&index, "left"), offset(&index, "top"));
+    assert!((left - SHIFT_PX).abs() < 0.5, "left {left} px");
+    assert!((top + SHIFT_PX).abs() < 0.5, "top {top} px");
+    assert!(index.contains("(beyond the grains: check `x_left_m`)"));
+    assert!(index.contains("(inside the grains: check `y_top_m`)"));
+    // read as machine.csv says, the left wall's contacts are lost and CDM says so
+    assert!(score(machine, "missed") > 3.0);
+    assert!(converged(machine) < 6);
+
+    // placed against the grains, the run is the registered one's
+    assert!(read(placed, "index.md").contains("each loaded wall moved by its offset"));
+    assert_eq!(converged(placed), 6);
+    assert_eq!(score(placed, "missed"), 0.0);
+    let (r, p) = (score(registered, "r_fn"), score(placed, "r_fn"));
+    assert!(p > r - 0.005, "placed r_fn {p} against {r}");
+}

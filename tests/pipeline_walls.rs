@@ -4,7 +4,9 @@
 //! the top wall 5 px inside them. Read as machine.csv says, the left wall's contacts are
 //! missed and CDM finds no static solution; run.log and index.md say which wall and column
 //! disagree and by how much. With `walls = "grains"` detection, the averaged refits and the
-//! contacts use the walls the grains show, and the forces are the registered run's.
+//! contacts use the walls the grains show, and the forces are the registered run's. A camera
+//! rolled against the machine (the sample's pictures turned by 0.3 degrees) shows every wall
+//! askew, which no offset corrects; run.log gives the turn to undo.
 
 use std::fs;
 use std::path::Path;
@@ -140,4 +142,61 @@ fn walls_off_the_grains_are_named_and_placed_against_them() {
     assert_eq!(score(placed, "missed"), 0.0);
     let (r, p) = (score(registered, "r_fn"), score(placed, "r_fn"));
     assert!(p > r - 0.005, "placed r_fn {p} against {r}");
+}
+
+/// The sample's pictures turned clockwise (on screen) by `degrees` about their centres, as a
+/// camera rolled against the machine takes them; machine.csv as it is.
+fn rolled_sample(dir: &Path, degrees: f32) {
+    fs::create_dir_all(dir.join("images")).unwrap();
+    for entry in fs::read_dir("sample_images/images").unwrap() {
+        let path = entry.unwrap().path();
+        let picture = image::open(&path).unwrap().to_luma8();
+        let turned = imageproc::geometric_transformations::rotate_about_center(
+            &picture,
+            degrees.to_radians(),
+            imageproc::geometric_transformations::Interpolation::Bilinear,
+            imageproc::geometric_transformations::Border::Replicate,
+        );
+        turned
+            .save(dir.join("images").join(path.file_name().unwrap()))
+            .unwrap();
+    }
+    fs::copy("sample_images/machine.csv", dir.join("machine.csv")).unwrap();
+}
+
+#[test]
+fn a_camera_rolled_against_the_machine_shows_every_wall_askew_by_its_angle() {
+    let work = tempfile::tempdir().unwrap();
+    let rolled = work.path().join("rolled");
+    rolled_sample(&rolled, 0.3);
+    let toml = work.path().join("rolled.toml");
+    fs::write(
+        &toml,
+        format!(
+            "[[experiment]]\nname = \"rolled\"\nfolder = \"{}\"\npixel_size_m = {PIXEL_M}\n\
+             methods = [\"cdm\"]\ndetection = {{ min_radius_px = 20.0 }}\n",
+            rolled.display()
+        ),
+    )
+    .unwrap();
+    let out = work.path().join("out");
+    let dirs = run_and_score(&toml, &out, &["rolled"], Path::new("sample_images/truth"));
+    let log = fs::read_to_string(dirs[0].join("run.log")).unwrap();
+    let line = log.lines().find(|l| l.contains("walls against")).unwrap();
+    eprintln!("{line}");
+    assert!(
+        line.contains("The grains show walls askew of machine.csv's"),
+        "{line}"
+    );
+    // clockwise on screen is clockwise in the physical frame too: a turn of -0.3 deg
+    let turn: f64 = line
+        .split("Together the walls turn by about ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((turn + 0.3).abs() < 0.1, "turn {turn} deg");
+    let index = fs::read_to_string(dirs[0].join("index.md")).unwrap();
+    assert_eq!(index.matches("(askew by").count(), 4, "{index}");
 }

@@ -8,25 +8,32 @@
 //! contact deforms. A wall that carries load is touched by grains, so the grains measure where
 //! it is:
 //! - in each state whose machine stress on the wall is over [`LOADED_SHARE`] of its largest,
-//!   the grains' closest approach to the wall is the median gap of its [`NEAREST`] closest rims
-//!   (a median, so that one grain detected a few px off does not move it);
-//! - the wall's offset is the median of that over those states. A registration error is the
-//!   same in every state (the transducers' motion is trusted), so one number per wall.
+//!   each half of the wall (below and above its middle, or left and right) has a closest
+//!   approach: the median gap of its [`NEAREST`] closest rims (a median, so that one grain
+//!   detected a few px off does not move it);
+//! - the wall's offset is the mean of its two halves', its tilt their difference; each the
+//!   median over those states. A registration error is the same in every state (the
+//!   transducers' motion is trusted), so one number per wall.
 //!
 //! The check: an offset above the contact threshold puts the wall beyond its grains (its
 //! contacts are missed); one more than [`INSIDE_MARGIN_PX`] below the deepest overlaps of the
-//! grains' own contacts (the median of their [`NEAREST`] smallest gaps) puts it inside them.
-//! With `walls = "grains"` every wall with an offset is moved by it in every state, so
-//! that its closest rims just touch it.
+//! grains' own contacts (the median of their [`PAIRS_NEAREST`] smallest gaps) puts it inside
+//! them. Halves that differ by more than the contact threshold put the wall askew of the
+//! picture's axes: a camera rolled against the machine turns all four by the same angle
+//! ([`WallOffset::angle_rad`]), which no offset corrects. With `walls = "grains"` every wall
+//! with an offset is moved by it in every state, so that its closest rims just touch it.
 //!
-//! Measured on the sample (docs/STAGES.md): with the walls right the offsets are -0.1 to -0.2 px
-//! (the wall contacts' own overlaps, and detection's error); a camera rolled against the machine
-//! would give offsets that vary along a wall, which one number per wall does not model.
+//! Measured on the sample (docs/STAGES.md): with the walls right the offsets are -0.1 to
+//! -0.3 px (the wall contacts' own overlaps, and detection's error).
 
 use crate::frame::{Body, Contact, Grain, WallSide, Walls};
 
-/// The rims whose median gap is a wall's (or the grain pairs') closest approach in a state.
-pub const NEAREST: usize = 5;
+/// The rims whose median gap is a wall half's closest approach in a state: the second
+/// closest, so that one grain detected a few px off does not move it.
+pub const NEAREST: usize = 3;
+
+/// The grain pairs whose median gap is their closest approach in a state (among hundreds).
+pub const PAIRS_NEAREST: usize = 5;
 
 /// A state loads a wall when its machine stress on it is over this share of the largest over
 /// the states (and positive): an unloaded wall need not be touched.
@@ -70,13 +77,34 @@ pub enum Verdict {
 }
 
 /// One wall's offset: the grains' closest approach to it (m; positive: a gap, the wall beyond
-/// them), the median over the `states` that load it.
+/// them) at its middle, the mean of its two halves' (left and right, or bottom and top), and
+/// how much the second half's exceeds the first's (`tilt_m`, over a lever of half the wall's
+/// `length_m`); each the median over the `states` that load it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WallOffset {
     pub side: WallSide,
     pub offset_m: f64,
+    pub tilt_m: f64,
+    pub length_m: f64,
     pub states: usize,
     pub verdict: Verdict,
+    /// The halves differ by more than the contact threshold: the wall runs askew of the
+    /// picture's axes (a camera rolled against the machine), which no offset corrects.
+    pub tilted: bool,
+}
+
+impl WallOffset {
+    /// The angle (rad) between the wall the grains show and machine.csv's, counter-clockwise
+    /// in the physical frame.
+    pub fn angle_rad(&self) -> f64 {
+        let slope = self.tilt_m / (0.5 * self.length_m);
+        // a gap growing along +y at the left wall, or along +x at the top, is a wall turned
+        // clockwise; at the right and bottom walls, counter-clockwise
+        match self.side {
+            WallSide::Left | WallSide::Top => -slope.atan(),
+            WallSide::Right | WallSide::Bottom => slope.atan(),
+        }
+    }
 }
 
 /// The walls' offsets (the walls that some state loads) and what they were judged against.
@@ -88,13 +116,13 @@ pub struct WallCheck {
     pub pairs_m: f64,
 }
 
-/// The median of the [`NEAREST`] smallest finite values (all of them if fewer); None if none.
-fn closest_approach(values: impl Iterator<Item = f64>) -> Option<f64> {
+/// The median of the `nearest` smallest finite values (all of them if fewer); None if none.
+fn closest_approach(values: impl Iterator<Item = f64>, nearest: usize) -> Option<f64> {
     let mut v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
     if v.is_empty() {
         return None;
     }
-    let k = NEAREST.min(v.len());
+    let k = nearest.min(v.len());
     if k < v.len() {
         v.select_nth_unstable_by(k - 1, f64::total_cmp);
     }
@@ -144,21 +172,41 @@ pub fn loaded_walls(sigma_pa: &[[f64; 2]]) -> Vec<[bool; 4]> {
         .collect()
 }
 
-/// The grains' closest approach to a wall over the states that load it (m) and how many.
-fn wall_offset(states: &[StateWalls], side: WallSide) -> Option<(f64, usize)> {
-    let mut per_state: Vec<f64> = states
+/// Where a grain lies along a wall (m: y along the lateral walls, x along the others) and the
+/// wall's middle.
+fn along(side: WallSide, walls: &Walls, g: &Grain) -> (f64, f64) {
+    match side {
+        WallSide::Left | WallSide::Right => (g.centre[1], 0.5 * (walls.y_bottom + walls.y_top)),
+        WallSide::Bottom | WallSide::Top => (g.centre[0], 0.5 * (walls.x_left + walls.x_right)),
+    }
+}
+
+/// The grains' closest approach to a wall in one state, in each half of it (first half: below
+/// or left of its middle).
+fn halves(s: &StateWalls, side: WallSide) -> Option<[f64; 2]> {
+    let in_half = |second: bool| {
+        closest_approach(
+            s.grains.iter().filter_map(|g| {
+                let (at, middle) = along(side, &s.walls, g);
+                (at.is_finite() && (at >= middle) == second)
+                    .then(|| s.walls.gap(side, g.centre, g.radius))
+            }),
+            NEAREST,
+        )
+    };
+    Some([in_half(false)?, in_half(true)?])
+}
+
+/// A wall's offset and tilt (m) over the states that load it, and how many.
+fn wall_offset(states: &[StateWalls], side: WallSide) -> Option<(f64, f64, usize)> {
+    let (mut mid, mut tilt): (Vec<f64>, Vec<f64>) = states
         .iter()
         .filter(|s| s.loaded[side as usize])
-        .filter_map(|s| {
-            closest_approach(
-                s.grains
-                    .iter()
-                    .map(|g| s.walls.gap(side, g.centre, g.radius)),
-            )
-        })
-        .collect();
-    let n = per_state.len();
-    median(&mut per_state).map(|m| (m, n))
+        .filter_map(|s| halves(s, side))
+        .map(|[a, b]| (0.5 * (a + b), b - a))
+        .unzip();
+    let n = mid.len();
+    Some((median(&mut mid)?, median(&mut tilt)?, n))
 }
 
 /// The grain pairs' closest approach (m), the median over the states.
@@ -171,6 +219,7 @@ fn pairs_approach(states: &[StateWalls]) -> f64 {
                     .iter()
                     .filter(|c| matches!(c.j, Body::Grain(_)))
                     .map(|c| c.gap),
+                PAIRS_NEAREST,
             )
         })
         .collect();
@@ -187,7 +236,8 @@ impl WallCheck {
         let walls = WallSide::ALL
             .into_iter()
             .filter_map(|side| {
-                let (offset_m, n) = wall_offset(states, side)?;
+                let (offset_m, tilt_m, n) = wall_offset(states, side)?;
+                let length_m = states.first().map_or(f64::NAN, |s| s.walls.length(side));
                 let verdict = if offset_m > threshold_m {
                     Verdict::Beyond
                 } else if offset_m < inside_below {
@@ -198,6 +248,9 @@ impl WallCheck {
                 Some(WallOffset {
                     side,
                     offset_m,
+                    tilt_m,
+                    length_m,
+                    tilted: tilt_m.abs() > threshold_m,
                     states: n,
                     verdict,
                 })
@@ -206,9 +259,11 @@ impl WallCheck {
         WallCheck { walls, pairs_m }
     }
 
-    /// Whether some wall disagrees with the grains.
+    /// Whether some wall disagrees with the grains (off them, or askew).
     pub fn disagrees(&self) -> bool {
-        self.walls.iter().any(|w| w.verdict != Verdict::Agrees)
+        self.walls
+            .iter()
+            .any(|w| w.verdict != Verdict::Agrees || w.tilted)
     }
 
     /// The walls moved by their offsets, so that each one's closest rims just touch it (a wall
@@ -316,8 +371,40 @@ mod tests {
         assert_eq!(c.placed(&walls), BOX);
     }
 
+    #[test]
+    fn a_packing_turned_against_the_walls_is_askew_and_its_turn_is_measured() {
+        let phi: f64 = 0.02;
+        let turned: Vec<Grain> = lattice()
+            .into_iter()
+            .map(|g| {
+                let [x, y] = [g.centre[0] - 5.0, g.centre[1] - 5.0];
+                Grain {
+                    centre: [
+                        5.0 + x * phi.cos() - y * phi.sin(),
+                        5.0 + x * phi.sin() + y * phi.cos(),
+                    ],
+                    ..g
+                }
+            })
+            .collect();
+        let c = check(&turned, BOX, [1.0, 1.0]);
+        assert!(c.disagrees());
+        for w in &c.walls {
+            assert!(w.tilted, "{w:?}");
+            let err = (w.angle_rad() - phi).abs();
+            // the lattice's halves hold only two or three rims each
+            assert!(err < 0.3 * phi, "{:?}: {} rad", w.side, w.angle_rad());
+        }
+        assert!(
+            check(&lattice(), BOX, [1.0, 1.0])
+                .walls
+                .iter()
+                .all(|w| !w.tilted)
+        );
+    }
+
     proptest! {
-        /// Against a naive reference: the closest approach is the median of the NEAREST
+        /// Against a naive reference: the closest approach is the median of the few
         /// smallest values, found by sorting everything.
         #[test]
         fn closest_approach_is_the_median_of_the_nearest(
@@ -325,10 +412,10 @@ mod tests {
         ) {
             let mut sorted = v.clone();
             sorted.sort_by(f64::total_cmp);
-            let k = NEAREST.min(sorted.len());
+            let k = PAIRS_NEAREST.min(sorted.len());
             let near = &sorted[..k];
             let want = if k % 2 == 1 { near[k / 2] } else { 0.5 * (near[k / 2 - 1] + near[k / 2]) };
-            prop_assert_eq!(closest_approach(v.into_iter()), Some(want));
+            prop_assert_eq!(closest_approach(v.into_iter(), PAIRS_NEAREST), Some(want));
         }
 
         /// Walls shifted by any offsets are put back where the grains touch them.

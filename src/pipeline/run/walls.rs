@@ -138,7 +138,16 @@ pub(super) fn offsets_cell(e: &Experiment, check: &WallCheck) -> Option<String> 
                 Verdict::Beyond => format!(" (beyond the grains: check `{}`)", column(w.side)),
                 Verdict::Inside => format!(" (inside the grains: check `{}`)", column(w.side)),
             };
-            format!("{} {:+.2}{mark}", name(w.side), w.offset_m / e.pixel_size_m)
+            let askew = if w.tilted {
+                format!(" (askew by {:+.2} deg)", w.angle_rad().to_degrees())
+            } else {
+                String::new()
+            };
+            format!(
+                "{} {:+.2}{mark}{askew}",
+                name(w.side),
+                w.offset_m / e.pixel_size_m
+            )
         })
         .collect();
     let placed = match (e.walls, &e.input) {
@@ -163,9 +172,10 @@ pub(super) fn walls_line(e: &Experiment, check: &WallCheck) -> String {
     };
     let px = e.pixel_size_m;
     let mut line = format!(
-        "walls against the grains nearest them (median gap of the {NEAREST} closest rims, median \
-         over the states that load the wall; px, + beyond the grains, - inside; the grain \
-         pairs' own closest approach {:+.2} px): {cell}",
+        "walls against the grains nearest them (at each wall's middle: the mean over its two \
+         halves of the median gap of their {NEAREST} closest rims, median over the states that \
+         load the wall; px, + beyond the grains, - inside; the grain pairs' own closest \
+         approach {:+.2} px): {cell}",
         check.pairs_m / px
     );
     let wrong: Vec<String> = check
@@ -196,19 +206,58 @@ pub(super) fn walls_line(e: &Experiment, check: &WallCheck) -> String {
             )
         })
         .collect();
-    if wrong.is_empty() {
-        return line;
+    if !wrong.is_empty() {
+        line.push_str(&format!(
+            ". machine.csv disagrees with the pictures: {}",
+            wrong.join("; ")
+        ));
+        line.push_str(match e.walls {
+            WallPlacement::Machine => {
+                ". Register the walls' zero to the pictures' frame in machine.csv, or set \
+                 `walls = \"grains\"` to move each wall against its grains"
+            }
+            WallPlacement::Grains => ". Each wall was moved against its grains",
+        });
     }
-    line.push_str(&format!(
-        ". machine.csv disagrees with the pictures: {}",
-        wrong.join("; ")
-    ));
-    line.push_str(match e.walls {
-        WallPlacement::Machine => {
-            ". Register the walls' zero to the pictures' frame in machine.csv, or set \
-             `walls = \"grains\"` to move each wall against its grains"
-        }
-        WallPlacement::Grains => ". Each wall was moved against its grains",
-    });
+    if let Some(askew) = askew_sentence(check, px) {
+        line.push_str(&askew);
+    }
     line
+}
+
+/// What run.log says of walls the grains show askew of machine.csv's: each one's gaps over its
+/// halves, and the turn they share (the median of every checked wall's angle).
+fn askew_sentence(check: &WallCheck, px: f64) -> Option<String> {
+    let tilted: Vec<String> = check
+        .walls
+        .iter()
+        .filter(|w| w.tilted)
+        .map(|w| {
+            let (first, second) = match w.side {
+                WallSide::Left | WallSide::Right => ("bottom", "top"),
+                _ => ("left", "right"),
+            };
+            format!(
+                "the {} wall's gap changes by {:+.2} px from its {first} half to its {second} \
+                 half ({:+.2} deg)",
+                name(w.side),
+                w.tilt_m / px,
+                w.angle_rad().to_degrees()
+            )
+        })
+        .collect();
+    if tilted.is_empty() {
+        return None;
+    }
+    let mut angles: Vec<f64> = check.walls.iter().map(|w| w.angle_rad()).collect();
+    angles.sort_by(f64::total_cmp);
+    let turn = angles[angles.len() / 2].to_degrees();
+    Some(format!(
+        ". The grains show walls askew of machine.csv's: {}. Together the walls turn by about \
+         {turn:+.2} deg (counter-clockwise positive): a camera rolled against the machine? No \
+         offset corrects that; align the camera with the machine's axes, or turn the pictures \
+         by {:+.2} deg before the run",
+        tilted.join("; "),
+        -turn
+    ))
 }

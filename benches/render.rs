@@ -34,6 +34,7 @@ fn hex_scene(width: usize, height: usize) -> Scene {
             pixel_size_m: s,
             height_px: height as f64,
             lens: None,
+            roll: None,
         },
         width_px: width,
         height_px: height,

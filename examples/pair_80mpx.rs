@@ -153,6 +153,7 @@ fn main() -> anyhow::Result<()> {
         pixel_size_m: s,
         height_px: h as f64,
         lens: None,
+        roll: None,
     };
     let px = |g: &[f64; 4]| {
         let [u, v] = frame.to_pixels([g[0], g[1]]);

@@ -64,6 +64,7 @@ fn main() -> anyhow::Result<()> {
         pixel_size_m: 1e-4,
         height_px: height as f64,
         lens: None,
+        roll: None,
     };
     let opts = RenderOptions::default();
     let mut truth = vec![poses.clone()];

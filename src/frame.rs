@@ -4,7 +4,9 @@
 //! the physical frame is x = u s, y = (H - v) s in metres (DESIGN.md section 3). Angles are
 //! radians, counter-clockwise positive in the physical frame (which is clockwise on screen
 //! because v points down). Where a lens is calibrated ([`lens`]), picture points are first
-//! brought to the ideal (undistorted) pinhole picture, and the scale applies there.
+//! brought to the ideal (undistorted) pinhole picture, and the scale applies there. Where the
+//! camera is rolled against the machine ([`Roll`]), the scaled picture is then turned back
+//! about its centre, so that the physical frame is the machine's.
 
 use std::fmt;
 
@@ -23,6 +25,32 @@ pub struct PixelFrame {
     pub height_px: f64,
     /// The camera's lens distortion, if calibrated; None reads the picture as a uniform grid.
     pub lens: Option<Lens>,
+    /// The camera's roll against the machine, if any.
+    pub roll: Option<Roll>,
+}
+
+/// A camera rolled against the machine: its pictures show the machine's axes turned by
+/// `angle_rad` (counter-clockwise positive in the physical frame) about the picture's centre
+/// `centre_px` (image px, of the ideal picture).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Roll {
+    pub angle_rad: f64,
+    pub centre_px: Vec2,
+}
+
+impl Roll {
+    /// The point p (m, the scaled picture's frame of `frame`) turned by `angle` about the
+    /// centre.
+    fn turn(&self, p: Vec2, angle: f64, frame: &PixelFrame) -> Vec2 {
+        let s = frame.pixel_size_m;
+        let c = [
+            self.centre_px[0] * s,
+            (frame.height_px - self.centre_px[1]) * s,
+        ];
+        let (sin, cos) = angle.sin_cos();
+        let [dx, dy] = [p[0] - c[0], p[1] - c[1]];
+        [c[0] + cos * dx - sin * dy, c[1] + sin * dx + cos * dy]
+    }
 }
 
 impl PixelFrame {
@@ -32,14 +60,22 @@ impl PixelFrame {
             Some(lens) => lens.undistort([u, v]),
             None => [u, v],
         };
-        [
+        let p = [
             u * self.pixel_size_m,
             (self.height_px - v) * self.pixel_size_m,
-        ]
+        ];
+        match &self.roll {
+            Some(roll) => roll.turn(p, -roll.angle_rad, self),
+            None => p,
+        }
     }
 
     /// Image point (u, v) (px) of the physical position (x, y) (m).
     pub fn to_pixels(&self, p: Vec2) -> Vec2 {
+        let p = match &self.roll {
+            Some(roll) => roll.turn(p, roll.angle_rad, self),
+            None => p,
+        };
         let ideal = [
             p[0] / self.pixel_size_m,
             self.height_px - p[1] / self.pixel_size_m,
@@ -62,20 +98,25 @@ impl PixelFrame {
     /// Physical displacement (m) of a point now at image point (u, v) that moved by (du, dv)
     /// (px) in the picture: the difference of the two positions' physical points.
     pub fn displacement_to_metres(&self, u: f64, v: f64, du: f64, dv: f64) -> Vec2 {
-        match &self.lens {
-            Some(_) => {
-                let [x1, y1] = self.to_metres(u, v);
-                let [x0, y0] = self.to_metres(u - du, v - dv);
-                [x1 - x0, y1 - y0]
-            }
-            None => [du * self.pixel_size_m, -dv * self.pixel_size_m],
+        if self.is_uniform() {
+            return [du * self.pixel_size_m, -dv * self.pixel_size_m];
         }
+        let [x1, y1] = self.to_metres(u, v);
+        let [x0, y0] = self.to_metres(u - du, v - dv);
+        [x1 - x0, y1 - y0]
+    }
+
+    /// Whether the picture is the physical frame scaled (no lens, no roll): its walls are
+    /// straight and square with the picture's axes.
+    pub fn is_uniform(&self) -> bool {
+        self.lens.is_none() && self.roll.is_none()
     }
 
     /// The same frame seen through an ideal (distortion-free) lens.
     pub fn ideal(&self) -> PixelFrame {
         PixelFrame {
             lens: None,
+            roll: None,
             ..*self
         }
     }
@@ -283,11 +324,43 @@ mod tests {
             pixel_size_m: 1e-4,
             height_px: 1000.0,
             lens: None,
+            roll: None,
         };
         let p = f.to_metres(10.5, 990.5);
         assert!((p[0] - 1.05e-3).abs() < 1e-15 && (p[1] - 0.95e-3).abs() < 1e-15);
         let q = f.to_pixels(p);
         assert!((q[0] - 10.5).abs() < 1e-9 && (q[1] - 990.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_rolled_frame_turns_the_picture_back_about_its_centre() {
+        let angle: f64 = 0.3_f64.to_radians();
+        let f = PixelFrame {
+            pixel_size_m: 1e-4,
+            height_px: 1000.0,
+            lens: None,
+            roll: Some(Roll {
+                angle_rad: angle,
+                centre_px: [600.0, 500.0],
+            }),
+        };
+        // the centre stays; a point right of it, turned counter-clockwise by the roll in the
+        // picture (up on screen), is back on the centre's row in the physical frame
+        let c = f.to_metres(600.0, 500.0);
+        assert!((c[0] - 0.06).abs() < 1e-15 && (c[1] - 0.05).abs() < 1e-15);
+        let (sin, cos) = angle.sin_cos();
+        let p = f.to_metres(600.0 + 400.0 * cos, 500.0 - 400.0 * sin);
+        assert!(
+            (p[0] - 0.1).abs() < 1e-12 && (p[1] - 0.05).abs() < 1e-12,
+            "{p:?}"
+        );
+        let q = f.to_pixels(p);
+        assert!((q[0] - 600.0 - 400.0 * cos).abs() < 1e-9);
+        assert!((q[1] - 500.0 + 400.0 * sin).abs() < 1e-9);
+        // displacements turn with it, lengths keep
+        let d = f.displacement_to_metres(700.0, 500.0, cos, -sin);
+        assert!((d[0] - 1e-4).abs() < 1e-15 && d[1].abs() < 1e-15, "{d:?}");
+        assert_eq!(f.length_to_metres(700.0, 500.0, 10.0), 1e-3);
     }
 
     #[test]

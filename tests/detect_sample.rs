@@ -67,6 +67,7 @@ fn detect_stored(min_radius_px: f64, jpeg: Option<u8>) -> (Vec<DetectedGrain>, V
         pixel_size_m: 1.6e-4,
         height_px: pic.height as f64,
         lens: None,
+        roll: None,
     };
     let region = Region::from_walls(&machine[0].walls(), &frame);
     let opts = DetectOptions {

@@ -6,7 +6,8 @@
 //! disagree and by how much. With `walls = "grains"` detection, the averaged refits and the
 //! contacts use the walls the grains show, and the forces are the registered run's. A camera
 //! rolled against the machine (the sample's pictures turned by 0.3 degrees) shows every wall
-//! askew, which no offset corrects; run.log gives the turn to undo.
+//! askew, which no offset corrects; run.log gives the turn, and `camera_roll_deg` turns the
+//! positions back.
 
 use std::fs;
 use std::path::Path;
@@ -165,30 +166,46 @@ fn rolled_sample(dir: &Path, degrees: f32) {
 }
 
 #[test]
-fn a_camera_rolled_against_the_machine_shows_every_wall_askew_by_its_angle() {
+fn a_camera_rolled_against_the_machine_is_measured_and_turned_back() {
     let work = tempfile::tempdir().unwrap();
     let rolled = work.path().join("rolled");
     rolled_sample(&rolled, 0.3);
     let toml = work.path().join("rolled.toml");
+    let experiment = |name: &str, roll: f64| {
+        format!(
+            "[[experiment]]\nname = \"{name}\"\nfolder = \"{}\"\npixel_size_m = {PIXEL_M}\n\
+             camera_roll_deg = {roll}\nmethods = [\"cdm\"]\n\
+             detection = {{ min_radius_px = 20.0 }}\n",
+            rolled.display()
+        )
+    };
     fs::write(
         &toml,
-        format!(
-            "[[experiment]]\nname = \"rolled\"\nfolder = \"{}\"\npixel_size_m = {PIXEL_M}\n\
-             methods = [\"cdm\"]\ndetection = {{ min_radius_px = 20.0 }}\n",
-            rolled.display()
-        ),
+        [experiment("rolled", 0.0), experiment("turned", -0.3)].join("\n"),
     )
     .unwrap();
     let out = work.path().join("out");
-    let dirs = run_and_score(&toml, &out, &["rolled"], Path::new("sample_images/truth"));
-    let log = fs::read_to_string(dirs[0].join("run.log")).unwrap();
+    let names = ["rolled", "turned"];
+    let dirs = run_and_score(&toml, &out, &names, Path::new("sample_images/truth"));
+    let read = |d: &Path, f| fs::read_to_string(d.join(f)).unwrap();
+    let score = |d: &Path, name| mean(&cdm_score(&d.join("score.csv"), name));
+    for (name, d) in names.iter().zip(&dirs) {
+        eprintln!(
+            "{name}: CDM r_fn {:.4}, missed per state {:.1}, states {:?}",
+            score(d, "r_fn"),
+            score(d, "missed"),
+            column(&d.join("states.csv"), "cdm_converged")
+        );
+    }
+    let log = read(&dirs[0], "run.log");
     let line = log.lines().find(|l| l.contains("walls against")).unwrap();
     eprintln!("{line}");
     assert!(
         line.contains("The grains show walls askew of machine.csv's"),
         "{line}"
     );
-    // clockwise on screen is clockwise in the physical frame too: a turn of -0.3 deg
+    // clockwise on screen is clockwise in the physical frame too: a turn of -0.3 deg, which
+    // run.log says to set
     let turn: f64 = line
         .split("Together the walls turn by about ")
         .nth(1)
@@ -197,6 +214,18 @@ fn a_camera_rolled_against_the_machine_shows_every_wall_askew_by_its_angle() {
         .parse()
         .unwrap();
     assert!((turn + 0.3).abs() < 0.1, "turn {turn} deg");
-    let index = fs::read_to_string(dirs[0].join("index.md")).unwrap();
-    assert_eq!(index.matches("(askew by").count(), 4, "{index}");
+    assert!(
+        line.contains(&format!("set `camera_roll_deg = {turn:.2}`")),
+        "{line}"
+    );
+    assert_eq!(read(&dirs[0], "index.md").matches("(askew by").count(), 4);
+    assert!(score(&dirs[0], "r_fn") < 0.8);
+
+    // turned back, the walls are square with the grains and CDM converges everywhere; the
+    // pictures' resampling costs what a 0.05 deg turn does (docs/STAGES.md)
+    let turned = &dirs[1];
+    assert!(!read(turned, "run.log").contains("askew"));
+    let converged = column(&turned.join("states.csv"), "cdm_converged");
+    assert!(converged.iter().all(|c| c == "true"), "{converged:?}");
+    assert!(score(turned, "r_fn") > 0.94);
 }

@@ -95,6 +95,7 @@ fn grains_csv_rows_follow_the_data_contract() {
         pixel_size_m: PIXEL_M,
         height_px: 340.0,
         lens: None,
+        roll: None,
     };
     let names = vec!["a.png".to_string(), "b.png".to_string()];
     let rows = kin.grain_rows(&frame, &names);

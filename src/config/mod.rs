@@ -175,6 +175,11 @@ impl Tracking {
     }
 }
 
+/// Whether a setting is zero (left out of the written settings).
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
 /// Contact detection.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Contacts {
@@ -402,6 +407,11 @@ pub struct Experiment {
     /// against those grains before detection and contacts ([`crate::contacts::walls`]).
     #[serde(default)]
     pub walls: WallPlacement,
+    /// The turn (degrees, counter-clockwise positive) by which the pictures show the
+    /// machine's axes: a camera rolled against the machine (run.log's wall check measures
+    /// it). Positions are turned back about the picture's centre; 0 for none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub camera_roll_deg: f64,
     pub rod_length_m: f64,
     pub density_kg_m3: f64,
     /// Grain-grain friction coefficient.
@@ -422,12 +432,18 @@ pub struct Experiment {
 }
 
 impl Experiment {
-    /// The pixel frame of this experiment's pictures, `height_px` high, through its lens.
-    pub fn pixel_frame(&self, height_px: usize) -> crate::frame::PixelFrame {
+    /// The pixel frame of this experiment's pictures, (`width_px`, `height_px`), through its
+    /// lens and its camera's roll (about the picture's centre).
+    pub fn pixel_frame(&self, (width_px, height_px): (usize, usize)) -> crate::frame::PixelFrame {
+        let centre = [0.5 * width_px as f64, 0.5 * height_px as f64];
         crate::frame::PixelFrame {
             pixel_size_m: self.pixel_size_m,
             height_px: height_px as f64,
             lens: self.lens,
+            roll: (self.camera_roll_deg != 0.0).then(|| crate::frame::Roll {
+                angle_rad: self.camera_roll_deg.to_radians(),
+                centre_px: self.lens.map_or(centre, |l| l.undistort(centre)),
+            }),
         }
     }
 
@@ -540,6 +556,8 @@ impl Campaign {
             lens: Option<crate::frame::Lens>,
             #[serde(skip_serializing_if = "is_machine")]
             walls: WallPlacement,
+            #[serde(skip_serializing_if = "is_zero")]
+            camera_roll_deg: f64,
             states: &'a States,
             detection: &'a Detection,
             tracking: &'a Tracking,
@@ -550,6 +568,7 @@ impl Campaign {
             pixel_size_m: e.pixel_size_m,
             lens: e.lens,
             walls: e.walls,
+            camera_roll_deg: e.camera_roll_deg,
             states: &e.states,
             detection: &e.detection,
             tracking: &e.tracking,
@@ -787,6 +806,29 @@ pattern_ratio = 0.6
         assert_eq!(again.experiments[0].walls, WallPlacement::Grains);
         let err = parse(&format!("{head}walls = \"camera\"\n")).unwrap_err();
         assert!(err.contains("line 6:") && err.contains("walls"), "{err}");
+    }
+
+    #[test]
+    fn a_camera_roll_turns_the_frame_about_the_picture_centre_and_is_range_checked() {
+        let head = "[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\n\
+                    pixel_size_m = 1e-4\n";
+        let plain = parse(head).unwrap();
+        let e = &plain.experiments[0];
+        assert_eq!(e.pixel_frame((800, 600)).roll, None);
+        assert!(!Campaign::kinematics_toml(e).contains("camera_roll_deg"));
+        let rolled = parse(&format!("{head}camera_roll_deg = -0.3\n")).unwrap();
+        let e = &rolled.experiments[0];
+        let roll = e.pixel_frame((800, 600)).roll.unwrap();
+        assert_eq!(roll.centre_px, [400.0, 300.0]);
+        assert!((roll.angle_rad + 0.3f64.to_radians()).abs() < 1e-15);
+        assert!(Campaign::kinematics_toml(e).contains("camera_roll_deg = -0.3"));
+        let again = Campaign::parse(&rolled.resolved_toml(e), Path::new("/c/r.toml")).unwrap();
+        assert_eq!(again.experiments[0].camera_roll_deg, -0.3);
+        let err = parse(&format!("{head}camera_roll_deg = 45.0\n")).unwrap_err();
+        assert!(
+            err.contains("line 6:") && err.contains("camera_roll_deg"),
+            "{err}"
+        );
     }
 
     #[test]

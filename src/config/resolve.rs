@@ -254,6 +254,12 @@ impl Ctx<'_> {
             pixel_size_m,
             lens,
             walls: r.walls.map_or(Default::default(), Spanned::into_inner),
+            camera_roll_deg: self.num(
+                &r.camera_roll_deg,
+                "camera_roll_deg",
+                0.0,
+                Check::Between(-10.0, 10.0),
+            )?,
             rod_length_m: self.num(&r.rod_length_m, "rod_length_m", 0.06, Check::Positive)?,
             density_kg_m3: self.num(&r.density_kg_m3, "density_kg_m3", 700.0, Check::Positive)?,
             friction: self.num(&r.friction, "friction", 0.5, Check::NonNegative)?,

@@ -20,7 +20,8 @@
 //! grains' own contacts (the median of their [`PAIRS_NEAREST`] smallest gaps) puts it inside
 //! them. Halves that differ by more than the contact threshold put the wall askew of the
 //! picture's axes: a camera rolled against the machine turns all four by the same angle
-//! ([`WallOffset::angle_rad`]), which no offset corrects. With `walls = "grains"` every wall
+//! ([`WallOffset::angle_rad`]), which no offset corrects (the experiment's `camera_roll_deg`
+//! turns the positions back, [`crate::frame::Roll`]). With `walls = "grains"` every wall
 //! with an offset is moved by it in every state, so that its closest rims just touch it.
 //!
 //! Measured on the sample (docs/STAGES.md): with the walls right the offsets are -0.1 to

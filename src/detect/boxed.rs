@@ -187,7 +187,7 @@ mod tests {
             u_max: 100.0,
             v_min: 0.0,
             v_max: 100.0,
-            bent: None,
+            exact: None,
         };
         let d = Disk {
             u: 20.0,

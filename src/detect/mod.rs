@@ -179,15 +179,15 @@ pub struct Region {
     pub u_max: f64,
     pub v_min: f64,
     pub v_max: f64,
-    /// Walls a lens bends: the lens and the walls' faces in the ideal picture (u_min, u_max,
-    /// v_min, v_max); the box above then bounds the bent faces, and [`Region::contains`]
-    /// tests the ideal point.
-    pub bent: Option<(crate::frame::Lens, [f64; 4])>,
+    /// Walls a lens bends or a rolled camera turns: the frame and the walls' faces (m); the box
+    /// above then bounds the faces as the picture shows them, and [`Region::contains`] and the
+    /// overhang test the physical point.
+    pub exact: Option<(PixelFrame, Walls)>,
 }
 
 impl Region {
     /// The walls' inner faces seen in the picture: through a lens, whose distortion bends
-    /// them, the box around the bent faces.
+    /// them, or a rolled camera, which turns them, the box around the faces.
     pub fn from_walls(walls: &Walls, frame: &PixelFrame) -> Region {
         let [u_min, v_min] = frame.to_pixels([walls.x_left, walls.y_top]);
         let [u_max, v_max] = frame.to_pixels([walls.x_right, walls.y_bottom]);
@@ -196,11 +196,10 @@ impl Region {
             u_max,
             v_min,
             v_max,
-            bent: None,
+            exact: None,
         };
-        if let Some(lens) = frame.lens {
-            let ideal = Region::from_walls(walls, &frame.ideal());
-            region.bent = Some((lens, [ideal.u_min, ideal.u_max, ideal.v_min, ideal.v_max]));
+        if !frame.is_uniform() {
+            region.exact = Some((*frame, *walls));
             const STEPS: usize = 64;
             for k in 0..=STEPS {
                 let t = k as f64 / STEPS as f64;
@@ -225,10 +224,10 @@ impl Region {
 
     pub fn contains(&self, u: f64, v: f64) -> bool {
         let inside_box = u >= self.u_min && u < self.u_max && v >= self.v_min && v < self.v_max;
-        match &self.bent {
-            Some((lens, [u0, u1, v0, v1])) if inside_box => {
-                let [u, v] = lens.undistort([u, v]);
-                u >= *u0 && u < *u1 && v >= *v0 && v < *v1
+        match &self.exact {
+            Some((frame, w)) if inside_box => {
+                let [x, y] = frame.to_metres(u, v);
+                x >= w.x_left && x < w.x_right && y > w.y_bottom && y <= w.y_top
             }
             _ => inside_box,
         }
@@ -236,6 +235,19 @@ impl Region {
 
     /// How far a disk reaches beyond the region (px; <= 0 if inside).
     fn overhang(&self, d: &Disk) -> f64 {
+        if let Some((frame, w)) = &self.exact {
+            let [x, y] = frame.to_metres(d.u, d.v);
+            let r = frame.length_to_metres(d.u, d.v, d.r);
+            let beyond = [
+                w.x_left - (x - r),
+                x + r - w.x_right,
+                w.y_bottom - (y - r),
+                y + r - w.y_top,
+            ]
+            .into_iter()
+            .fold(f64::NEG_INFINITY, f64::max);
+            return beyond / frame.pixel_size_m;
+        }
         [
             self.u_min - (d.u - d.r),
             d.u + d.r - self.u_max,
@@ -1308,7 +1320,7 @@ mod tests {
             u_max: 200.0,
             v_min: 0.0,
             v_max: 10.0,
-            bent: None,
+            exact: None,
         };
         assert_eq!(
             detect(&pic, Some(&off), &DetectOptions::default()).unwrap_err(),
@@ -1352,6 +1364,7 @@ mod tests {
             pixel_size_m: 1e-4,
             height_px: h,
             lens: Some(lens),
+            roll: None,
         };
         let radius_m = frame.length_to_metres(g.u, g.v, g.radius);
         assert!((radius_m - 25.0e-4).abs() < 1e-15, "{radius_m}");

@@ -130,7 +130,7 @@ pub(super) fn average_rims(
         states,
         ledger,
         size,
-        frame: e.pixel_frame(size.1),
+        frame: e.pixel_frame(size),
         placement,
     };
     let picked = chosen(states.len(), e.detection.average_pictures);

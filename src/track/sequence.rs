@@ -506,6 +506,7 @@ mod tests {
             pixel_size_m: 1e-4,
             height_px: 500.0,
             lens: None,
+            roll: None,
         };
         let rows = kin.grain_rows(&frame, &["IMG_1.tif".to_string()]);
         let r = &rows[0];

@@ -432,6 +432,7 @@ fn one_grain(
         pixel_size_m: PIXEL_M,
         height_px: size as f64,
         lens: None,
+        roll: None,
     };
     let scene = Scene {
         grains: vec![SceneGrain {

@@ -43,6 +43,7 @@ pub fn picture(
         pixel_size_m: PIXEL_M,
         height_px: height as f64,
         lens: None,
+        roll: None,
     };
     let grains = poses
         .iter()

@@ -203,7 +203,7 @@ impl KinematicsStage<'_> {
                 (grains, (first.width, first.height), Some(first), seconds)
             }
         };
-        let frame = e.pixel_frame(size.1);
+        let frame = e.pixel_frame(size);
         let params = e.tracking.params(progress.shows_bars());
         let mut first = first;
         let load = |k: usize| {
@@ -549,7 +549,7 @@ fn checked_frame(
         lens.check_picture((picture.width as f64, picture.height as f64))
             .map_err(|err| stage_error(stage)(format!("{}: {err}", path.display())))?;
     }
-    Ok(e.pixel_frame(picture.height))
+    Ok(e.pixel_frame((picture.width, picture.height)))
 }
 
 /// A picture's (width, height) from its header, the error naming the stage and the file.

@@ -313,7 +313,7 @@ pub(super) fn write_plots(
         let picture = backdrop_picture(maps, k)?;
         let backdrop = picture.as_ref().map(|p| plots::Backdrop {
             picture: p,
-            frame: e.pixel_frame(p.height() as usize),
+            frame: e.pixel_frame((p.width() as usize, p.height() as usize)),
         });
         entries.extend(chain_maps(
             e,

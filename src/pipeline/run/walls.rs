@@ -219,7 +219,7 @@ pub(super) fn walls_line(e: &Experiment, check: &WallCheck) -> String {
             WallPlacement::Grains => ". Each wall was moved against its grains",
         });
     }
-    if let Some(askew) = askew_sentence(check, px) {
+    if let Some(askew) = askew_sentence(e, check) {
         line.push_str(&askew);
     }
     line
@@ -227,7 +227,8 @@ pub(super) fn walls_line(e: &Experiment, check: &WallCheck) -> String {
 
 /// What run.log says of walls the grains show askew of machine.csv's: each one's gaps over its
 /// halves, and the turn they share (the median of every checked wall's angle).
-fn askew_sentence(check: &WallCheck, px: f64) -> Option<String> {
+fn askew_sentence(e: &Experiment, check: &WallCheck) -> Option<String> {
+    let px = e.pixel_size_m;
     let tilted: Vec<String> = check
         .walls
         .iter()
@@ -255,9 +256,9 @@ fn askew_sentence(check: &WallCheck, px: f64) -> Option<String> {
     Some(format!(
         ". The grains show walls askew of machine.csv's: {}. Together the walls turn by about \
          {turn:+.2} deg (counter-clockwise positive): a camera rolled against the machine? No \
-         offset corrects that; align the camera with the machine's axes, or turn the pictures \
-         by {:+.2} deg before the run",
+         offset corrects that; set `camera_roll_deg = {:.2}` (positions are turned back about \
+         the picture's centre), or align the camera with the machine's axes",
         tilted.join("; "),
-        -turn
+        e.camera_roll_deg + turn
     ))
 }

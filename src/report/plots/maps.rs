@@ -543,6 +543,7 @@ mod tests {
             pixel_size_m: 5e-4,
             height_px: 200.0,
             lens: None,
+            roll: None,
         };
         let picture = image::GrayImage::from_fn(400, 200, |u, _| {
             image::Luma([if u < 200 { 0 } else { 255 }])

@@ -303,6 +303,7 @@ impl Scene {
             pixel_size_m,
             height_px: height as f64,
             lens: None,
+            roll: None,
         };
         let grains = disks
             .iter()
@@ -339,6 +340,7 @@ mod tests {
                 pixel_size_m: S,
                 height_px: h as f64,
                 lens: None,
+                roll: None,
             },
             width_px: w,
             height_px: h,

@@ -90,6 +90,15 @@ fn the_calibrated_lens_brings_back_the_contacts_a_barrel_distortion_hides() {
         *missed > 20.0 && *r_fn < 0.6,
         "uniform grid: {missed} missed, r_fn {r_fn}"
     );
+    // the wall check sees the barrel: every wall beyond its grains (measured: by 2.4 px), the
+    // grains spanning 99.56 % of the box, and says a lens not calibrated does that
+    let log = fs::read_to_string(dirs[1].join("run.log")).unwrap();
+    assert!(
+        log.contains("All four walls stand beyond the grains") && log.contains("(`lens`)"),
+        "{log}"
+    );
+    let corrected = fs::read_to_string(dirs[0].join("run.log")).unwrap();
+    assert!(!corrected.contains("disagrees"), "{corrected}");
 }
 
 /// The corrected run's `detection.csv` is honest: every grain it gives a refined rim lies

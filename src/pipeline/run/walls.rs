@@ -219,10 +219,41 @@ pub(super) fn walls_line(e: &Experiment, check: &WallCheck) -> String {
             WallPlacement::Grains => ". Each wall was moved against its grains",
         });
     }
+    if let Some(scale) = scale_sentence(check) {
+        line.push_str(&scale);
+    }
     if let Some(askew) = askew_sentence(e, check) {
         line.push_str(&askew);
     }
     line
+}
+
+/// What run.log adds when all four walls stand off the grains the same way: the share of the
+/// walls' width and height the grains span, which a wrong pixel size or an uncalibrated lens
+/// gives as well as four registration errors.
+fn scale_sentence(check: &WallCheck) -> Option<String> {
+    let by = |side| check.walls.iter().find(|w| w.side == side);
+    let [l, r, b, t] = WallSide::ALL.map(by);
+    let (l, r, b, t) = (l?, r?, b?, t?);
+    let verdict = l.verdict;
+    if verdict == Verdict::Agrees || [r, b, t].iter().any(|w| w.verdict != verdict) {
+        return None;
+    }
+    // a lateral wall's length is the box's height, the bottom's its width
+    let width = 1.0 - (l.offset_m + r.offset_m) / b.length_m;
+    let height = 1.0 - (b.offset_m + t.offset_m) / l.length_m;
+    Some(format!(
+        ". All four walls stand {} the grains: the grains span {:.2} % of the walls' width and \
+         {:.2} % of their height; a pixel size off by that much (`pixel_size_m`), or a lens not \
+         calibrated (`lens`), does the same",
+        if verdict == Verdict::Beyond {
+            "beyond"
+        } else {
+            "inside"
+        },
+        100.0 * width,
+        100.0 * height
+    ))
 }
 
 /// What run.log says of walls the grains show askew of machine.csv's: each one's gaps over its

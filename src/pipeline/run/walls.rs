@@ -178,6 +178,23 @@ pub(super) fn walls_line(e: &Experiment, check: &WallCheck) -> String {
          approach {:+.2} px): {cell}",
         check.pairs_m / px
     );
+    for sentence in [
+        offset_sentence(e, check),
+        scale_sentence(check),
+        askew_sentence(e, check),
+    ]
+    .into_iter()
+    .flatten()
+    {
+        line.push_str(&sentence);
+    }
+    line
+}
+
+/// What run.log adds of the walls off their grains: each one's column and distance, and what
+/// to do.
+fn offset_sentence(e: &Experiment, check: &WallCheck) -> Option<String> {
+    let px = e.pixel_size_m;
     let wrong: Vec<String> = check
         .walls
         .iter()
@@ -206,28 +223,21 @@ pub(super) fn walls_line(e: &Experiment, check: &WallCheck) -> String {
             )
         })
         .collect();
-    if !wrong.is_empty() {
-        line.push_str(&format!(
-            ". machine.csv disagrees with the pictures: {}",
-            wrong.join("; ")
-        ));
-        line.push_str(match e.walls {
-            WallPlacement::Machine => {
-                ". Register the walls' zero to the pictures' frame in machine.csv, or set \
-                 `walls = \"grains\"` to move each wall against its grains"
-            }
-            WallPlacement::Grains => ". Each wall was moved against its grains",
-        });
+    if wrong.is_empty() {
+        return None;
     }
-    if let Some(scale) = scale_sentence(check) {
-        line.push_str(&scale);
-    }
-    if let Some(askew) = askew_sentence(e, check) {
-        line.push_str(&askew);
-    }
-    line
+    let what = match e.walls {
+        WallPlacement::Machine => {
+            "Register the walls' zero to the pictures' frame in machine.csv, or set \
+             `walls = \"grains\"` to move each wall against its grains"
+        }
+        WallPlacement::Grains => "Each wall was moved against its grains",
+    };
+    Some(format!(
+        ". machine.csv disagrees with the pictures: {}. {what}",
+        wrong.join("; ")
+    ))
 }
-
 /// What run.log adds when all four walls stand off the grains the same way: the share of the
 /// walls' width and height the grains span, which a wrong pixel size or an uncalibrated lens
 /// gives as well as four registration errors.

@@ -80,14 +80,13 @@ pub enum Verdict {
 /// One wall's offset: the grains' closest approach to it (m; positive: a gap, the wall beyond
 /// them) at its middle, the mean of its two halves' (left and right, or bottom and top), and
 /// how much the second half's exceeds the first's (`tilt_m`, over a lever of half the wall's
-/// `length_m`); each the median over the `states` that load it.
+/// `length_m`); each the median over the states that load it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WallOffset {
     pub side: WallSide,
     pub offset_m: f64,
     pub tilt_m: f64,
     pub length_m: f64,
-    pub states: usize,
     pub verdict: Verdict,
     /// The halves differ by more than the contact threshold: the wall runs askew of the
     /// picture's axes (a camera rolled against the machine), which no offset corrects.
@@ -127,8 +126,7 @@ fn closest_approach(values: impl Iterator<Item = f64>, nearest: usize) -> Option
     if k < v.len() {
         v.select_nth_unstable_by(k - 1, f64::total_cmp);
     }
-    let mut nearest = v[..k].to_vec();
-    median(&mut nearest)
+    median(&mut v[..k])
 }
 
 /// The median of the values (the mean of the middle two for an even count); None if empty.
@@ -198,16 +196,15 @@ fn halves(s: &StateWalls, side: WallSide) -> Option<[f64; 2]> {
     Some([in_half(false)?, in_half(true)?])
 }
 
-/// A wall's offset and tilt (m) over the states that load it, and how many.
-fn wall_offset(states: &[StateWalls], side: WallSide) -> Option<(f64, f64, usize)> {
+/// A wall's offset and tilt (m) over the states that load it.
+fn wall_offset(states: &[StateWalls], side: WallSide) -> Option<(f64, f64)> {
     let (mut mid, mut tilt): (Vec<f64>, Vec<f64>) = states
         .iter()
         .filter(|s| s.loaded[side as usize])
         .filter_map(|s| halves(s, side))
         .map(|[a, b]| (0.5 * (a + b), b - a))
         .unzip();
-    let n = mid.len();
-    Some((median(&mut mid)?, median(&mut tilt)?, n))
+    Some((median(&mut mid)?, median(&mut tilt)?))
 }
 
 /// The grain pairs' closest approach (m), the median over the states.
@@ -237,7 +234,7 @@ impl WallCheck {
         let walls = WallSide::ALL
             .into_iter()
             .filter_map(|side| {
-                let (offset_m, tilt_m, n) = wall_offset(states, side)?;
+                let (offset_m, tilt_m) = wall_offset(states, side)?;
                 let length_m = states.first().map_or(f64::NAN, |s| s.walls.length(side));
                 let verdict = if offset_m > threshold_m {
                     Verdict::Beyond
@@ -252,19 +249,11 @@ impl WallCheck {
                     tilt_m,
                     length_m,
                     tilted: tilt_m.abs() > threshold_m,
-                    states: n,
                     verdict,
                 })
             })
             .collect();
         WallCheck { walls, pairs_m }
-    }
-
-    /// Whether some wall disagrees with the grains (off them, or askew).
-    pub fn disagrees(&self) -> bool {
-        self.walls
-            .iter()
-            .any(|w| w.verdict != Verdict::Agrees || w.tilted)
     }
 
     /// The walls moved by their offsets, so that each one's closest rims just touch it (a wall
@@ -310,6 +299,13 @@ mod tests {
             .collect()
     }
 
+    /// Whether some wall disagrees with the grains (off them, or askew).
+    fn disagrees(c: &WallCheck) -> bool {
+        c.walls
+            .iter()
+            .any(|w| w.verdict != Verdict::Agrees || w.tilted)
+    }
+
     fn check(grains: &[Grain], walls: Walls, sigma_pa: [f64; 2]) -> WallCheck {
         let contacts = detect_contacts(grains, &walls, 0.05);
         let states = [StateWalls {
@@ -325,7 +321,7 @@ mod tests {
     fn right_walls_agree_and_stay_where_they_are() {
         let c = check(&lattice(), BOX, [1.0, 1.0]);
         assert_eq!(c.walls.len(), 4);
-        assert!(!c.disagrees(), "{c:?}");
+        assert!(!disagrees(&c), "{c:?}");
         assert!(c.walls.iter().all(|w| w.offset_m.abs() < 1e-12));
         assert_eq!(c.placed(&BOX), BOX);
     }
@@ -352,7 +348,7 @@ mod tests {
         let mut grains = lattice();
         grains[0].centre[0] -= 0.5; // into the left wall by half a radius
         let c = check(&grains, BOX, [1.0, 1.0]);
-        assert!(!c.disagrees(), "{c:?}");
+        assert!(!disagrees(&c), "{c:?}");
     }
 
     #[test]
@@ -389,7 +385,7 @@ mod tests {
             })
             .collect();
         let c = check(&turned, BOX, [1.0, 1.0]);
-        assert!(c.disagrees());
+        assert!(disagrees(&c));
         for w in &c.walls {
             assert!(w.tilted, "{w:?}");
             let err = (w.angle_rad() - phi).abs();

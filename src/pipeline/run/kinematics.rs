@@ -692,6 +692,15 @@ pub(super) fn is_found(g: &Grain) -> bool {
     g.centre[0].is_finite() && g.centre[1].is_finite() && g.radius.is_finite()
 }
 
+/// The contact gap threshold (m) of these grains (the mean radius over those with a position).
+pub(super) fn contact_threshold(e: &Experiment, grains: &[Grain]) -> Result<f64, PipelineError> {
+    let found: Vec<Grain> = grains.iter().copied().filter(is_found).collect();
+    e.contacts
+        .gap_threshold
+        .metres(Some(e.pixel_size_m), crate::contacts::mean_radius(&found))
+        .map_err(|err| stage_error("contacts")(err.to_string()))
+}
+
 /// Contacts among the grains with a position (lost grains are left out), in stable ids; the
 /// threshold widened by `margin_m` (by id, [`detect_contacts_widened`]).
 pub(in crate::pipeline) fn contacts_of_found(
@@ -704,11 +713,7 @@ pub(in crate::pipeline) fn contacts_of_found(
         .filter(|&g| is_found(&grains[g]))
         .collect();
     let found: Vec<Grain> = ids.iter().map(|&g| grains[g]).collect();
-    let threshold = e
-        .contacts
-        .gap_threshold
-        .metres(Some(e.pixel_size_m), crate::contacts::mean_radius(&found))
-        .map_err(|err| stage_error("contacts")(err.to_string()))?;
+    let threshold = contact_threshold(e, &found)?;
     let margin: Vec<f64> = ids
         .iter()
         .map(|&g| margin_m.get(g).copied().unwrap_or(0.0))

@@ -5,10 +5,9 @@
 //! against the walls its own grains show. run.log and index.md say where the walls stand and,
 //! where they disagree with the grains, which column of machine.csv to check.
 
-use super::kinematics::{contacts_of_found, is_found};
-use super::{PipelineError, StateGeometry, stage_error};
+use super::kinematics::{contact_threshold, contacts_of_found};
+use super::{PipelineError, StateGeometry};
 use crate::config::{Experiment, Input, WallPlacement};
-use crate::contacts::mean_radius;
 use crate::contacts::walls::{
     INSIDE_MARGIN_PX, NEAREST, StateWalls, Verdict, WallCheck, loaded_walls,
 };
@@ -22,15 +21,6 @@ pub(in crate::pipeline) fn loaded<'a>(
 ) -> Vec<[bool; 4]> {
     let sigma: Vec<[f64; 2]> = machine.map(|m| [m.sigma_xx_pa, m.sigma_yy_pa]).collect();
     loaded_walls(&sigma)
-}
-
-/// The contact threshold (m) the check judges a wall beyond its grains by.
-fn threshold(e: &Experiment, grains: &[Grain]) -> Result<f64, PipelineError> {
-    let found: Vec<Grain> = grains.iter().copied().filter(is_found).collect();
-    e.contacts
-        .gap_threshold
-        .metres(Some(e.pixel_size_m), mean_radius(&found))
-        .map_err(|err| stage_error("contacts")(err.to_string()))
 }
 
 /// The offsets of machine.csv's `walls` (the ones `loaded`) from one picture's `grains`: what
@@ -50,7 +40,7 @@ pub(in crate::pipeline) fn picture_check(
     };
     Ok(WallCheck::measure(
         &[state],
-        threshold(e, grains)?,
+        contact_threshold(e, grains)?,
         INSIDE_MARGIN_PX * e.pixel_size_m,
     ))
 }
@@ -103,7 +93,7 @@ fn measure(
         .collect();
     Ok(WallCheck::measure(
         &states,
-        threshold(e, first)?,
+        contact_threshold(e, first)?,
         INSIDE_MARGIN_PX * e.pixel_size_m,
     ))
 }

@@ -7,12 +7,12 @@
 //! contacts use the walls the grains show, and the forces are the registered run's. A camera
 //! rolled against the machine (the sample's pictures turned by 0.3 degrees) shows every wall
 //! askew, which no offset corrects; run.log gives the turn, and `camera_roll_deg` turns the
-//! positions back.
+//! positions back, given or measured on the first picture (`"auto"`).
 
 use std::fs;
 use std::path::Path;
 
-use crate::pipeline_support::{cdm_score, column, mean, run_and_score};
+use crate::pipeline_support::{cdm_score, column, mean, measured_roll, run_and_score};
 
 /// The applied offsets (px at the sample's 0.16 mm): left wall moved out, top wall moved in.
 const SHIFT_PX: f64 = 5.0;
@@ -42,20 +42,22 @@ fn shifted_sample(dir: &Path) {
     w.flush().unwrap();
 }
 
+/// The registered sample, the shifted one read as machine.csv says, and the shifted one
+/// placed against its grains (its roll measured too: shifted walls are not askew).
 fn campaign(shifted: &Path) -> String {
-    let experiment = |name: &str, folder: &Path, walls: &str| {
+    let experiment = |name: &str, folder: &Path, walls: &str, roll: &str| {
         format!(
             "[[experiment]]\nname = \"{name}\"\nfolder = \"{}\"\npixel_size_m = {PIXEL_M}\n\
-             walls = \"{walls}\"\nmethods = [\"cdm\"]\n\
+             walls = \"{walls}\"\ncamera_roll_deg = {roll}\nmethods = [\"cdm\"]\n\
              detection = {{ min_radius_px = 20.0, average_pictures = 3 }}\n",
             folder.display()
         )
     };
     let sample = fs::canonicalize("sample_images").unwrap();
     [
-        experiment("registered", &sample, "machine"),
-        experiment("machine", shifted, "machine"),
-        experiment("placed", shifted, "grains"),
+        experiment("registered", &sample, "machine", "0"),
+        experiment("machine", shifted, "machine", "0"),
+        experiment("placed", shifted, "grains", "\"auto\""),
     ]
     .join("\n")
 }
@@ -137,8 +139,15 @@ fn walls_off_the_grains_are_named_and_placed_against_them() {
     assert!(score(machine, "missed") > 3.0);
     assert!(converged(machine) < 6);
 
-    // placed against the grains, the run is the registered one's
+    // placed against the grains, the run is the registered one's; the walls moved are
+    // square with the machine's, so no roll is turned back
     assert!(read(placed, "index.md").contains("each loaded wall moved by its offset"));
+    let log = read(placed, "run.log");
+    assert!(
+        log.contains("4 walls are square with machine.csv's"),
+        "{log}"
+    );
+    assert!(log.contains("none is turned back"), "{log}");
     assert_eq!(converged(placed), 6);
     assert_eq!(score(placed, "missed"), 0.0);
     let (r, p) = (score(registered, "r_fn"), score(placed, "r_fn"));
@@ -171,7 +180,7 @@ fn a_camera_rolled_against_the_machine_is_measured_and_turned_back() {
     let rolled = work.path().join("rolled");
     rolled_sample(&rolled, 0.3);
     let toml = work.path().join("rolled.toml");
-    let experiment = |name: &str, roll: f64| {
+    let experiment = |name: &str, roll: &str| {
         format!(
             "[[experiment]]\nname = \"{name}\"\nfolder = \"{}\"\npixel_size_m = {PIXEL_M}\n\
              camera_roll_deg = {roll}\nmethods = [\"cdm\"]\n\
@@ -181,11 +190,16 @@ fn a_camera_rolled_against_the_machine_is_measured_and_turned_back() {
     };
     fs::write(
         &toml,
-        [experiment("rolled", 0.0), experiment("turned", -0.3)].join("\n"),
+        [
+            experiment("rolled", "0"),
+            experiment("turned", "-0.3"),
+            experiment("measured", "\"auto\""),
+        ]
+        .join("\n"),
     )
     .unwrap();
     let out = work.path().join("out");
-    let names = ["rolled", "turned"];
+    let names = ["rolled", "turned", "measured"];
     let dirs = run_and_score(&toml, &out, &names, Path::new("sample_images/truth"));
     let read = |d: &Path, f| fs::read_to_string(d.join(f)).unwrap();
     let score = |d: &Path, name| mean(&cdm_score(&d.join("score.csv"), name));
@@ -228,4 +242,18 @@ fn a_camera_rolled_against_the_machine_is_measured_and_turned_back() {
     let converged = column(&turned.join("states.csv"), "cdm_converged");
     assert!(converged.iter().all(|c| c == "true"), "{converged:?}");
     assert!(score(turned, "r_fn") > 0.94);
+
+    // measured on the first picture, the roll is the one given, and so is the run
+    let measured = &dirs[2];
+    let log = read(measured, "run.log");
+    let roll = measured_roll(&log);
+    assert!((roll + 0.3).abs() < 0.05, "measured roll {roll} deg");
+    assert!(!log.contains("askew of machine.csv's:"), "{log}");
+    let converged = column(&measured.join("states.csv"), "cdm_converged");
+    assert!(converged.iter().all(|c| c == "true"), "{converged:?}");
+    let (given, auto) = (score(turned, "r_fn"), score(measured, "r_fn"));
+    assert!(
+        (auto - given).abs() < 0.005,
+        "r_fn {auto} measured, {given} given"
+    );
 }

@@ -175,9 +175,60 @@ impl Tracking {
     }
 }
 
-/// Whether a setting is zero (left out of the written settings).
-fn is_zero(x: &f64) -> bool {
-    *x == 0.0
+/// The experiment's `camera_roll_deg`: the turn (degrees, counter-clockwise positive) by
+/// which the pictures show the machine's axes, or `"auto"`: measured on the first picture,
+/// where the walls its grains show run askew of machine.csv's all the same way
+/// ([`crate::contacts::walls::WallCheck::shared_turn_rad`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum CameraRoll {
+    Degrees(f64),
+    Measured(Auto),
+}
+
+impl<'de> Deserialize<'de> for CameraRoll {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Roll;
+        impl serde::de::Visitor<'_> for Roll {
+            type Value = CameraRoll;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a turn in degrees (a number), or \"auto\" to measure it")
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<CameraRoll, E> {
+                Ok(CameraRoll::Degrees(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<CameraRoll, E> {
+                Ok(CameraRoll::Degrees(v as f64))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<CameraRoll, E> {
+                match v {
+                    "auto" => Ok(CameraRoll::Measured(Auto::Auto)),
+                    _ => Err(E::invalid_value(serde::de::Unexpected::Str(v), &self)),
+                }
+            }
+        }
+        d.deserialize_any(Roll)
+    }
+}
+
+/// The word `"auto"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Auto {
+    Auto,
+}
+
+impl Default for CameraRoll {
+    fn default() -> Self {
+        CameraRoll::Degrees(0.0)
+    }
+}
+
+impl CameraRoll {
+    /// No roll (left out of the written settings).
+    fn is_none(&self) -> bool {
+        *self == CameraRoll::Degrees(0.0)
+    }
 }
 
 /// Contact detection.
@@ -407,11 +458,11 @@ pub struct Experiment {
     /// against those grains before detection and contacts ([`crate::contacts::walls`]).
     #[serde(default)]
     pub walls: WallPlacement,
-    /// The turn (degrees, counter-clockwise positive) by which the pictures show the
-    /// machine's axes: a camera rolled against the machine (run.log's wall check measures
-    /// it). Positions are turned back about the picture's centre; 0 for none.
-    #[serde(default, skip_serializing_if = "is_zero")]
-    pub camera_roll_deg: f64,
+    /// The turn by which the pictures show the machine's axes: a camera rolled against the
+    /// machine (run.log's wall check measures it), given or measured on the first picture.
+    /// Positions are turned back about the picture's centre; none by default.
+    #[serde(default, skip_serializing_if = "CameraRoll::is_none")]
+    pub camera_roll_deg: CameraRoll,
     pub rod_length_m: f64,
     pub density_kg_m3: f64,
     /// Grain-grain friction coefficient.
@@ -440,10 +491,28 @@ impl Experiment {
             pixel_size_m: self.pixel_size_m,
             height_px: height_px as f64,
             lens: self.lens,
-            roll: (self.camera_roll_deg != 0.0).then(|| crate::frame::Roll {
-                angle_rad: self.camera_roll_deg.to_radians(),
+            roll: (self.roll_deg() != 0.0).then(|| crate::frame::Roll {
+                angle_rad: self.roll_deg().to_radians(),
                 centre_px: self.lens.map_or(centre, |l| l.undistort(centre)),
             }),
+        }
+    }
+
+    /// The camera's roll (deg) its frame turns back: the given one; 0 until a measured one is
+    /// known ([`Experiment::with_roll_deg`]).
+    pub fn roll_deg(&self) -> f64 {
+        match self.camera_roll_deg {
+            CameraRoll::Degrees(d) => d,
+            CameraRoll::Measured(_) => 0.0,
+        }
+    }
+
+    /// This experiment with its camera's roll known: `degrees` (the measured one, once the
+    /// first picture gave it).
+    pub fn with_roll_deg(&self, degrees: f64) -> Experiment {
+        Experiment {
+            camera_roll_deg: CameraRoll::Degrees(degrees),
+            ..self.clone()
         }
     }
 
@@ -556,8 +625,8 @@ impl Campaign {
             lens: Option<crate::frame::Lens>,
             #[serde(skip_serializing_if = "is_machine")]
             walls: WallPlacement,
-            #[serde(skip_serializing_if = "is_zero")]
-            camera_roll_deg: f64,
+            #[serde(skip_serializing_if = "CameraRoll::is_none")]
+            camera_roll_deg: CameraRoll,
             states: &'a States,
             detection: &'a Detection,
             tracking: &'a Tracking,
@@ -823,12 +892,37 @@ pattern_ratio = 0.6
         assert!((roll.angle_rad + 0.3f64.to_radians()).abs() < 1e-15);
         assert!(Campaign::kinematics_toml(e).contains("camera_roll_deg = -0.3"));
         let again = Campaign::parse(&rolled.resolved_toml(e), Path::new("/c/r.toml")).unwrap();
-        assert_eq!(again.experiments[0].camera_roll_deg, -0.3);
+        assert_eq!(
+            again.experiments[0].camera_roll_deg,
+            CameraRoll::Degrees(-0.3)
+        );
         let err = parse(&format!("{head}camera_roll_deg = 45.0\n")).unwrap_err();
         assert!(
-            err.contains("line 6:") && err.contains("camera_roll_deg"),
+            err.contains("line 6:") && err.contains("camera_roll_deg") && err.contains("auto"),
             "{err}"
         );
+        // measured: no roll until the first picture gives one, and the setting is kept
+        let auto = parse(&format!("{head}camera_roll_deg = \"auto\"\n")).unwrap();
+        let e = &auto.experiments[0];
+        assert_eq!(e.camera_roll_deg, CameraRoll::Measured(Auto::Auto));
+        assert_eq!(e.pixel_frame((800, 600)).roll, None);
+        assert!(Campaign::kinematics_toml(e).contains("camera_roll_deg = \"auto\""));
+        let again = Campaign::parse(&auto.resolved_toml(e), Path::new("/c/r.toml")).unwrap();
+        assert_eq!(again.experiments[0].camera_roll_deg, e.camera_roll_deg);
+        let measured = e.with_roll_deg(-0.3).pixel_frame((800, 600)).roll.unwrap();
+        assert!((measured.angle_rad + 0.3f64.to_radians()).abs() < 1e-15);
+        for bad in ["\"yes\"", "true"] {
+            let err = parse(&format!("{head}camera_roll_deg = {bad}\n")).unwrap_err();
+            assert!(
+                err.contains("camera_roll_deg") && err.contains("\"auto\""),
+                "{err}"
+            );
+        }
+        // a grains.csv is in metres already: no picture frame to turn
+        let table = format!("{head}input = {{ grains_csv = \"g.csv\" }}\n");
+        let err = parse(&format!("{table}camera_roll_deg = \"auto\"\n")).unwrap_err();
+        assert!(err.contains("grains_csv"), "{err}");
+        assert!(parse(&table).is_ok());
     }
 
     #[test]

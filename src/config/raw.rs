@@ -37,7 +37,7 @@ pub(super) struct RawSettings {
     pub(super) pixel_size_m: S<f64>,
     pub(super) lens: S<crate::frame::Lens>,
     pub(super) walls: S<crate::contacts::walls::WallPlacement>,
-    pub(super) camera_roll_deg: S<f64>,
+    pub(super) camera_roll_deg: S<super::CameraRoll>,
     pub(super) rod_length_m: S<f64>,
     pub(super) density_kg_m3: S<f64>,
     pub(super) friction: S<f64>,

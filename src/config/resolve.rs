@@ -7,9 +7,10 @@ use super::raw::{
     RawStates, RawTracking, S,
 };
 use super::{
-    Background, Calibration, Campaign, Cdm, Cem, ConfigError, Contacts, DEFAULT_FLAGGED_MARGIN_PX,
-    DEFAULT_GAP_SIGMA_PX, DEFAULT_GAP_THRESHOLD, Detection, Experiment, GapThreshold, Input,
-    Method, NormalLaw, PatternReference, Report, States, SweepOrder, Tracking, WallMass, WarmStart,
+    Background, Calibration, CameraRoll, Campaign, Cdm, Cem, ConfigError, Contacts,
+    DEFAULT_FLAGGED_MARGIN_PX, DEFAULT_GAP_SIGMA_PX, DEFAULT_GAP_THRESHOLD, Detection, Experiment,
+    GapThreshold, Input, Method, NormalLaw, PatternReference, Report, States, SweepOrder, Tracking,
+    WallMass, WarmStart,
 };
 use std::ops::Range;
 use std::path::{Component, Path, PathBuf};
@@ -121,6 +122,33 @@ impl Ctx<'_> {
 
     /// The lens table, checked: finite coefficients and positive focal lengths (whether it
     /// maps the pictures one to one is checked on the first picture, whose size it needs).
+    /// `camera_roll_deg`: within +-10 deg, or `"auto"`; neither applies to a grains.csv
+    /// (its positions are in metres already, in no picture's frame).
+    fn camera_roll(&self, v: &S<CameraRoll>, input: &Input) -> Result<CameraRoll, ConfigError> {
+        let Some(s) = v else {
+            return Ok(CameraRoll::default());
+        };
+        let roll = *s.get_ref();
+        if let (Input::GrainsCsv(_), false) = (input, roll == CameraRoll::default()) {
+            return Err(self.error(
+                Some(s.span()),
+                "`camera_roll_deg` turns positions measured on pictures; a grains_csv gives \
+                 them in metres already: turn them there, or leave the key out"
+                    .into(),
+            ));
+        }
+        match roll {
+            CameraRoll::Degrees(d) if !Check::Between(-10.0, 10.0).holds(d) => Err(self.error(
+                Some(s.span()),
+                format!(
+                    "`camera_roll_deg` = {d} must be {}, or \"auto\"",
+                    Check::Between(-10.0, 10.0).wording()
+                ),
+            )),
+            _ => Ok(roll),
+        }
+    }
+
     fn lens(&self, v: &S<crate::frame::Lens>) -> Result<Option<crate::frame::Lens>, ConfigError> {
         let Some(l) = v else {
             return Ok(None);
@@ -247,6 +275,7 @@ impl Ctx<'_> {
             self.num(&r.kn_guess_n_m, "kn_guess_n_m", 0.0, Check::NonNegative)?
         };
         let lens = self.lens(&r.lens)?;
+        let camera_roll_deg = self.camera_roll(&r.camera_roll_deg, &input)?;
         Ok(Experiment {
             name,
             folder,
@@ -254,12 +283,7 @@ impl Ctx<'_> {
             pixel_size_m,
             lens,
             walls: r.walls.map_or(Default::default(), Spanned::into_inner),
-            camera_roll_deg: self.num(
-                &r.camera_roll_deg,
-                "camera_roll_deg",
-                0.0,
-                Check::Between(-10.0, 10.0),
-            )?,
+            camera_roll_deg,
             rod_length_m: self.num(&r.rod_length_m, "rod_length_m", 0.06, Check::Positive)?,
             density_kg_m3: self.num(&r.density_kg_m3, "density_kg_m3", 700.0, Check::Positive)?,
             friction: self.num(&r.friction, "friction", 0.5, Check::NonNegative)?,

@@ -21,7 +21,8 @@
 //! them. Halves that differ by more than the contact threshold put the wall askew of the
 //! picture's axes: a camera rolled against the machine turns all four by the same angle
 //! ([`WallOffset::angle_rad`]), which no offset corrects (the experiment's `camera_roll_deg`
-//! turns the positions back, [`crate::frame::Roll`]). With `walls = "grains"` every wall
+//! turns the positions back, [`crate::frame::Roll`]; `"auto"` takes the turn the walls share
+//! on the first picture, [`WallCheck::shared_turn_rad`]). With `walls = "grains"` every wall
 //! with an offset is moved by it in every state, so that its closest rims just touch it.
 //!
 //! Measured on the sample (docs/STAGES.md): with the walls right the offsets are -0.1 to
@@ -256,6 +257,30 @@ impl WallCheck {
         WallCheck { walls, pairs_m }
     }
 
+    /// The median of every checked wall's angle (rad, counter-clockwise); None without one.
+    pub fn turn_rad(&self) -> Option<f64> {
+        let mut angles: Vec<f64> = self.walls.iter().map(WallOffset::angle_rad).collect();
+        median(&mut angles)
+    }
+
+    /// The turn (rad, counter-clockwise) that the walls share when they run askew of
+    /// machine.csv's as a camera rolled against the machine turns them: at least two walls
+    /// askew, at least half of those checked, all turning the way of the median of every
+    /// checked wall's angle (the turn); None otherwise (walls square, or one wall bent).
+    pub fn shared_turn_rad(&self) -> Option<f64> {
+        let turn = self.turn_rad()?;
+        let askew: Vec<f64> = self
+            .walls
+            .iter()
+            .filter(|w| w.tilted)
+            .map(WallOffset::angle_rad)
+            .collect();
+        let shared = askew.len() >= 2
+            && 2 * askew.len() >= self.walls.len()
+            && askew.iter().all(|a| a.signum() == turn.signum());
+        shared.then_some(turn)
+    }
+
     /// The walls moved by their offsets, so that each one's closest rims just touch it (a wall
     /// with no offset stays where it is).
     pub fn placed(&self, walls: &Walls) -> Walls {
@@ -386,6 +411,8 @@ mod tests {
             .collect();
         let c = check(&turned, BOX, [1.0, 1.0]);
         assert!(disagrees(&c));
+        let shared = c.shared_turn_rad().expect("a roll");
+        assert!((shared - phi).abs() < 0.3 * phi, "{shared} rad");
         for w in &c.walls {
             assert!(w.tilted, "{w:?}");
             let err = (w.angle_rad() - phi).abs();
@@ -398,6 +425,34 @@ mod tests {
                 .iter()
                 .all(|w| !w.tilted)
         );
+    }
+
+    #[test]
+    fn walls_askew_in_different_ways_share_no_turn() {
+        let c = check(&lattice(), BOX, [1.0, 1.0]);
+        assert_eq!(c.shared_turn_rad(), None, "square walls");
+        let lean = |c: &WallCheck, tilts: [f64; 4]| WallCheck {
+            walls: c
+                .walls
+                .iter()
+                .zip(tilts)
+                .map(|(w, t)| WallOffset {
+                    tilt_m: t,
+                    tilted: t.abs() > 0.05,
+                    ..*w
+                })
+                .collect(),
+            pairs_m: c.pairs_m,
+        };
+        // one bent wall: no roll
+        assert_eq!(lean(&c, [0.2, 0.0, 0.0, 0.0]).shared_turn_rad(), None);
+        // two walls askew against each other: no roll
+        assert_eq!(lean(&c, [0.2, 0.2, 0.0, 0.0]).shared_turn_rad(), None);
+        // two walls turned the same way (left and top growing along their axes: clockwise)
+        let two = lean(&c, [0.2, 0.0, 0.0, 0.2])
+            .shared_turn_rad()
+            .expect("a roll");
+        assert!(two < 0.0, "{two}");
     }
 
     proptest! {

@@ -77,3 +77,13 @@ pub fn cdm_score(path: &Path, name: &str) -> Vec<String> {
 pub fn mean(v: &[String]) -> f64 {
     v.iter().map(|x| x.parse::<f64>().unwrap()).sum::<f64>() / v.len() as f64
 }
+
+/// The camera roll (deg) that `camera_roll_deg = "auto"` turned back, as run.log gives it.
+pub fn measured_roll(log: &str) -> f64 {
+    log.split("positions are turned back by ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .unwrap_or_else(|| panic!("no roll measured: {log}"))
+        .parse()
+        .unwrap()
+}

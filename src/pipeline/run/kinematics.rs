@@ -2,9 +2,10 @@
 //! tracking, resumable through the ledger), or read from a grains.csv or TRACKER `dic_out`
 //! table and checked row by row; and each state's geometry and contact network from them.
 
+use super::placement::{self, MeasuredRoll, Placement, ROLL};
 use super::{PipelineError, StateGeometry, stage_error, walls};
 use crate::config::Campaign;
-use crate::config::{Experiment, Input, WallPlacement};
+use crate::config::{CameraRoll, Experiment, Input, WallPlacement};
 use crate::contacts::detect_contacts_widened;
 use crate::detect::{self, Region};
 use crate::frame::{Body, Contact, Grain, PixelFrame, Walls};
@@ -37,6 +38,9 @@ pub(super) struct KinematicRows {
     /// By grain id, whether detection flagged the grain (`flagged`); empty where no
     /// detection ran.
     pub(super) flagged: Vec<bool>,
+    /// With `camera_roll_deg = "auto"`, the roll measured on the first picture (every
+    /// position is in its frame).
+    pub(super) roll: Option<MeasuredRoll>,
 }
 
 /// What the kinematics stage reads: the experiment, its selected states and where it finishes
@@ -61,6 +65,12 @@ impl KinematicsStage<'_> {
         let (e, folder, states, ledger) = (self.e, self.folder, self.states, self.ledger);
         let t0 = Instant::now();
         let (rows, mut detect) = self.grain_rows()?;
+        let roll = self.measured_roll()?;
+        if let Some(roll) = &roll {
+            say(roll.line())?;
+        }
+        let rolled = self.rolled()?;
+        let e = rolled.as_ref().unwrap_or(e);
         let detected: Option<Vec<DetectionRow>> = ledger
             .is_done(DETECTION, states[0])
             .then(|| ledger.read_rows(DETECTION, states[0]))
@@ -131,7 +141,34 @@ impl KinematicsStage<'_> {
             track,
             detections,
             flagged: flags,
+            roll,
         })
+    }
+
+    /// The roll `camera_roll_deg = "auto"` measured on the first picture (finished before any
+    /// state is tracked); None for a given roll.
+    fn measured_roll(&self) -> Result<Option<MeasuredRoll>, PipelineError> {
+        if !matches!(self.e.camera_roll_deg, CameraRoll::Measured(_)) {
+            return Ok(None);
+        }
+        let first = self.states[0];
+        if !self.ledger.is_done(ROLL, first) {
+            return Err(stage_error("tracking")(format!(
+                "the resume ledger in {} holds tracked states but no camera roll measured on \
+                 the first picture; remove {} and run again",
+                self.dir.display(),
+                self.dir.join("resume").display()
+            )));
+        }
+        let rows: Vec<MeasuredRoll> = self.ledger.read_rows(ROLL, first)?;
+        Ok(rows.first().copied())
+    }
+
+    /// The experiment with the roll measured on its first picture; None for a given roll.
+    fn rolled(&self) -> Result<Option<Experiment>, PipelineError> {
+        Ok(self
+            .measured_roll()?
+            .map(|r| self.e.with_roll_deg(r.camera_roll_deg)))
     }
 
     /// Grain kinematics of the selected states: tracked from the pictures, or read from a
@@ -145,7 +182,13 @@ impl KinematicsStage<'_> {
         } else {
             let rows = match &e.input {
                 Input::GrainsCsv(path) => read_grains_csv(path, states)?,
-                Input::DicOut(dir) => read_dic_out(e, folder, dir, states)?,
+                Input::DicOut(dir) => {
+                    let (rows, roll) = read_dic_out(e, folder, dir, states)?;
+                    if let Some(roll) = roll {
+                        ledger.finish_rows(ROLL, states[0], &[roll])?;
+                    }
+                    rows
+                }
                 Input::Pictures => unreachable!("handled above"),
             };
             for (k, &s) in states.iter().enumerate() {
@@ -192,18 +235,23 @@ impl KinematicsStage<'_> {
                 (grains, size, None, 0.0)
             }
             None => {
-                let (found, first, seconds) = detect_first(e, folder, states, paths[0], progress)?;
-                let rows: Vec<DetectionRow> = found
+                let first = detect_first(e, folder, states, paths[0], progress)?;
+                if let Some(roll) = first.roll {
+                    ledger.finish_rows(ROLL, states[0], &[roll])?;
+                }
+                let rows: Vec<DetectionRow> = first
+                    .grains
                     .iter()
                     .enumerate()
                     .map(|(i, g)| DetectionRow::of(i, g))
                     .collect();
                 ledger.finish_rows(DETECTION, states[0], &rows)?;
-                let grains: Vec<GrainPx> = found.iter().map(GrainPx::from).collect();
-                (grains, (first.width, first.height), Some(first), seconds)
+                let grains: Vec<GrainPx> = first.grains.iter().map(GrainPx::from).collect();
+                let size = (first.picture.width, first.picture.height);
+                (grains, size, Some(first.picture), first.seconds)
             }
         };
-        let frame = e.pixel_frame(size);
+        let frame = self.rolled()?.as_ref().unwrap_or(e).pixel_frame(size);
         let params = e.tracking.params(progress.shows_bars());
         let mut first = first;
         let load = |k: usize| {
@@ -504,13 +552,14 @@ fn dic_out_files(dir: &Path) -> Result<Vec<PathBuf>, PipelineError> {
 
 /// Kinematics measured by TRACKER: `dic_out_N.txt` files of `dir` in natural order, one per
 /// state of machine.csv. The picture height (for the physical frame) is read from the first
-/// picture of the experiment's `images/`.
+/// picture of the experiment's `images/`; with `camera_roll_deg = "auto"`, the roll is
+/// measured on the first state's grains (returned with the rows).
 fn read_dic_out(
     e: &Experiment,
     folder: &ExperimentFolder,
     dir: &Path,
     states: &[usize],
-) -> Result<Vec<GrainRow>, PipelineError> {
+) -> Result<(Vec<GrainRow>, Option<MeasuredRoll>), PipelineError> {
     let fail = stage_error("kinematics");
     let files = dic_out_files(dir)?;
     if files.len() < folder.machine.len() {
@@ -523,18 +572,35 @@ fn read_dic_out(
     }
     let pictures = list_pictures(&folder.folder.join("images"))?;
     let first = read_picture(&pictures[0])?;
-    let frame = checked_frame(e, &pictures[0], &first, "tracking")?;
     let mut kin = Kinematics { states: Vec::new() };
     for &s in states {
         let dic = read_dic_file(&files[s])?;
         kin.states
             .push(states_from_dic(&dic, e.tracking.lost_below));
     }
+    let found: Vec<[f64; 3]> = kin.states[0]
+        .iter()
+        .filter(|g| g.status != Status::Lost)
+        .map(|g| [g.u, g.v, g.radius])
+        .collect();
+    let in_frame = |at: &Placement| {
+        let frame = checked_frame(
+            &e.with_roll_deg(at.roll_deg),
+            &pictures[0],
+            &first,
+            "tracking",
+        )?;
+        let grains = in_metres(found.iter().copied(), &frame);
+        Ok((frame, grains))
+    };
+    let machine = folder.machine[states[0]].walls();
+    let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[0];
+    let (frame, _, roll) = placement::place(e, machine, loaded, false, in_frame)?;
     let images: Vec<String> = states
         .iter()
         .map(|&s| folder.machine[s].image.clone())
         .collect();
-    Ok(kin.grain_rows(&frame, &images))
+    Ok((kin.grain_rows(&frame, &images), roll))
 }
 
 /// The pixel frame of `picture` (read from `path`), its lens checked to map the whole picture
@@ -562,63 +628,68 @@ pub(in crate::pipeline) fn picture_size(
         .map_err(|err| stage_error(stage)(format!("{}: {err}", path.display())))
 }
 
-/// Grain detection on the first picture (inside the walls of its machine row; with `walls =
-/// "grains"`, inside the walls its grains show, detected again until they stay within
-/// [`PLACED_WITHIN_PX`]): the grains, the picture (tracking starts from it) and the seconds it
-/// took.
+/// What detection on the first picture gave: the grains, the picture (tracking starts from
+/// it), the seconds it took and, with `camera_roll_deg = "auto"`, the roll it measured.
+struct FirstDetection {
+    grains: Vec<detect::DetectedGrain>,
+    picture: crate::track::Picture,
+    seconds: f64,
+    roll: Option<MeasuredRoll>,
+}
+
+/// Grain detection on the first picture, inside the walls of its machine row; with `walls =
+/// "grains"` inside the walls its grains show, and with `camera_roll_deg = "auto"` in the
+/// frame of the roll they show ([`placement::place`]).
 fn detect_first(
     e: &Experiment,
     folder: &ExperimentFolder,
     states: &[usize],
     path: &Path,
     progress: &Progress,
-) -> Result<(Vec<detect::DetectedGrain>, crate::track::Picture, f64), PipelineError> {
-    let first = read_picture(path)?;
-    let frame = checked_frame(e, path, &first, "detection")?;
+) -> Result<FirstDetection, PipelineError> {
+    let picture = read_picture(path)?;
     let options = e.detect_options();
-    let detect_in = |walls: &Walls| {
-        detect::detect(&first, Some(&Region::from_walls(walls, &frame)), &options)
-            .map(|found| found.grains)
-            .map_err(|err| stage_error("detection")(format!("{}: {err}", path.display())))
+    let detect_in = |at: &Placement| {
+        let frame = checked_frame(&e.with_roll_deg(at.roll_deg), path, &picture, "detection")?;
+        let found = detect::detect(
+            &picture,
+            Some(&Region::from_walls(&at.walls, &frame)),
+            &options,
+        )
+        .map(|found| found.grains)
+        .map_err(|err| stage_error("detection")(format!("{}: {err}", path.display())))?;
+        let grains = grains_in_metres(&found, &frame);
+        Ok((found, grains))
     };
     let bar = progress.stage(&e.name, "detection", 1);
-    let machine = &folder.machine[states[0]];
-    let mut walls = machine.walls();
-    let mut found = detect_in(&walls)?;
-    if e.walls == WallPlacement::Grains {
-        let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[0];
-        for _ in 0..PLACEMENT_PASSES {
-            let grains = grains_in_metres(&found, &frame);
-            let placed =
-                walls::picture_check(e, &grains, machine.walls(), loaded)?.placed(&machine.walls());
-            if walls::largest_move(&placed, &walls) <= PLACED_WITHIN_PX * e.pixel_size_m {
-                break;
-            }
-            walls = placed;
-            found = detect_in(&walls)?;
-        }
-    }
+    let machine = folder.machine[states[0]].walls();
+    let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[0];
+    let move_walls = e.walls == WallPlacement::Grains;
+    let (grains, _, roll) = placement::place(e, machine, loaded, move_walls, detect_in)?;
     bar.finished(1);
     let seconds = bar.done().as_secs_f64();
-    Ok((found, first, seconds))
+    Ok(FirstDetection {
+        grains,
+        picture,
+        seconds,
+        roll,
+    })
 }
 
-/// With `walls = "grains"`, detection is run again inside the walls its grains show until they
-/// move by no more than this (px) ...
-const PLACED_WITHIN_PX: f64 = 0.5;
-/// ... or this many times.
-const PLACEMENT_PASSES: usize = 3;
-
-/// Detected disks in the physical frame.
-fn grains_in_metres(found: &[detect::DetectedGrain], frame: &PixelFrame) -> Vec<Grain> {
+/// Disks found on a picture (u, v, radius in px) in the physical frame.
+fn in_metres(found: impl Iterator<Item = [f64; 3]>, frame: &PixelFrame) -> Vec<Grain> {
     found
-        .iter()
-        .map(|g| Grain {
-            centre: frame.to_metres(g.u, g.v),
-            radius: frame.length_to_metres(g.u, g.v, g.radius),
+        .map(|[u, v, r]| Grain {
+            centre: frame.to_metres(u, v),
+            radius: frame.length_to_metres(u, v, r),
             theta: 0.0,
         })
         .collect()
+}
+
+/// Detected disks in the physical frame.
+fn grains_in_metres(found: &[detect::DetectedGrain], frame: &PixelFrame) -> Vec<Grain> {
+    in_metres(found.iter().map(|g| [g.u, g.v, g.radius]), frame)
 }
 
 /// A finished state's grain, read back from its row (what the tracker needs to continue:

@@ -29,14 +29,17 @@
 //!
 //! This file runs the stages in order ([`run_experiment`]) and holds the types they pass on.
 //! The stages' bodies live beside it: `kinematics` (pictures or tables to grains, geometry and
-//! contacts), `walls` (machine.csv's walls against the grains nearest them), `forces` (CEM, calibration, CDM), `outputs` (tables, plots, scores), `fabric`
-//! (`fabric.csv`, its plots) and `grain_stress` (`grain_stress.csv`, the stress maps).
+//! contacts), `placement` (the first picture's walls and camera roll, before tracking),
+//! `walls` (machine.csv's walls against the grains nearest them), `forces` (CEM,
+//! calibration, CDM), `outputs` (tables, plots, scores), `fabric` (`fabric.csv`, its plots)
+//! and `grain_stress` (`grain_stress.csv`, the stress maps).
 
 mod fabric;
 mod forces;
 mod grain_stress;
 mod kinematics;
 mod outputs;
+mod placement;
 pub(super) mod walls;
 
 use crate::config::{Campaign, Experiment, Input, Method};
@@ -272,7 +275,11 @@ pub fn run_experiment(
         track,
         detections,
         flagged,
+        roll,
     } = kin.run(&say)?;
+    // every position is in the frame of the roll measured on the first picture, if any
+    let rolled = roll.map(|r| e.with_roll_deg(r.camera_roll_deg));
+    let e = rolled.as_ref().unwrap_or(e);
 
     let t0 = Instant::now();
     let mut geometry = geometry(e, &rows, &machine, &flagged)?;
@@ -383,7 +390,7 @@ fn open_ledger(
     let all = experiment_fingerprint(&campaign.resolved_toml(e), folder, &inputs)?;
     let upstream = Upstream {
         fingerprint: &upstream,
-        stages: &[rims::RIMS, KINEMATICS, DETECTION],
+        stages: &[rims::RIMS, KINEMATICS, DETECTION, placement::ROLL],
     };
     Ok(Ledger::open_keeping(dir, &all, Some(upstream))?)
 }

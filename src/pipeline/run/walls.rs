@@ -281,15 +281,13 @@ fn askew_sentence(e: &Experiment, check: &WallCheck) -> Option<String> {
     if tilted.is_empty() {
         return None;
     }
-    let mut angles: Vec<f64> = check.walls.iter().map(|w| w.angle_rad()).collect();
-    angles.sort_by(f64::total_cmp);
-    let turn = angles[angles.len() / 2].to_degrees();
+    let turn = check.turn_rad()?.to_degrees();
     Some(format!(
         ". The grains show walls askew of machine.csv's: {}. Together the walls turn by about \
          {turn:+.2} deg (counter-clockwise positive): a camera rolled against the machine? No \
          offset corrects that; set `camera_roll_deg = {:.2}` (positions are turned back about \
          the picture's centre), or align the camera with the machine's axes",
         tilted.join("; "),
-        e.camera_roll_deg + turn
+        e.roll_deg() + turn
     ))
 }

@@ -5,8 +5,9 @@
 //! the grains' spread of p has CDM solved again.
 //!
 //! The first experiment starts from kinematics (the MD truth's grains.csv) and is killed
-//! during CDM; the second starts from the pictures and is killed during tracking, which
-//! resumes after the last state it had finished.
+//! during CDM; the second starts from pictures a rolled camera took, its roll measured on the
+//! first (`camera_roll_deg = "auto"`), and is killed during tracking, which resumes after the
+//! last state it had finished, in the frame of the roll measured.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -31,12 +32,29 @@ fn synth(dir: &Path) -> PathBuf {
     out
 }
 
-/// A campaign on the pictures of `exp` (rendered at 1.6e-4 m/px by the sample config).
+/// The pictures of `exp` turned clockwise on screen by `degrees`, as a camera rolled against
+/// the machine takes them.
+fn roll_pictures(exp: &Path, degrees: f32) {
+    for entry in std::fs::read_dir(exp.join("images")).unwrap() {
+        let path = entry.unwrap().path();
+        let picture = image::open(&path).unwrap().to_luma8();
+        let turned = imageproc::geometric_transformations::rotate_about_center(
+            &picture,
+            degrees.to_radians(),
+            imageproc::geometric_transformations::Interpolation::Bilinear,
+            imageproc::geometric_transformations::Border::Replicate,
+        );
+        turned.save(&path).unwrap();
+    }
+}
+
+/// A campaign on the pictures of `exp` (rendered at 1.6e-4 m/px by the sample config), the
+/// camera's roll measured on the first picture.
 fn picture_campaign(dir: &Path, exp: &Path) -> PathBuf {
     let text = format!(
         "[campaign]\nmax_pictures_in_flight = 3\n[defaults]\npixel_size_m = 1.6e-4\n\
          kn_guess_n_m = 5e7\nmethods = [\"cem\"]\n\
-         [[experiment]]\nname = \"pics\"\nfolder = \"{}\"\n",
+         [[experiment]]\nname = \"pics\"\nfolder = \"{}\"\ncamera_roll_deg = \"auto\"\n",
         exp.display()
     );
     let path = dir.join("pictures.toml");
@@ -204,6 +222,7 @@ cdm = { uncertainty_runs = 2 }
 fn tracking_killed_mid_sequence_resumes_after_its_last_finished_state() {
     let dir = tempfile::tempdir().unwrap();
     let exp = synth(dir.path());
+    roll_pictures(&exp, 1.0);
     let c = picture_campaign(dir.path(), &exp);
     let whole = dir.path().join("whole");
     let out = run(&c, &whole);
@@ -212,6 +231,11 @@ fn tracking_killed_mid_sequence_resumes_after_its_last_finished_state() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // the roll measured before tracking is the one the resumed run tracks in
+    let log = std::fs::read_to_string(whole.join("pics/run.log")).unwrap();
+    let roll = crate::pipeline_support::measured_roll(&log);
+    eprintln!("measured roll {roll} deg");
+    assert!((roll + 1.0).abs() < 0.1, "measured roll {roll} deg");
 
     let killed = dir.path().join("killed");
     let parts = killed.join("pics/resume/kinematics");
@@ -253,7 +277,7 @@ fn tracking_killed_mid_sequence_resumes_after_its_last_finished_state() {
     };
     let base = std::fs::read_to_string(&c).unwrap();
     let log = log_of_next_run(&base.replace("kn_guess_n_m = 5e7", "kn_guess_n_m = 6e7"));
-    assert!(log.contains("resuming: 22 finished parts kept"), "{log}");
+    assert!(log.contains("resuming: 23 finished parts kept"), "{log}");
     assert!(log.contains("other inputs or settings removed"), "{log}");
     assert_eq!(
         std::fs::read(whole.join("pics/grains.csv")).unwrap(),

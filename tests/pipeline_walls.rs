@@ -249,6 +249,11 @@ fn a_camera_rolled_against_the_machine_is_measured_and_turned_back() {
     let roll = measured_roll(&log);
     assert!((roll + 0.3).abs() < 0.05, "measured roll {roll} deg");
     assert!(!log.contains("askew of machine.csv's:"), "{log}");
+    let index = read(measured, "index.md");
+    assert!(
+        index.contains(&format!("camera roll {roll:+.3} deg measured")),
+        "{index}"
+    );
     let converged = column(&measured.join("states.csv"), "cdm_converged");
     assert!(converged.iter().all(|c| c == "true"), "{converged:?}");
     let (given, auto) = (score(turned, "r_fn"), score(measured, "r_fn"));

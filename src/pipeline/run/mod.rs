@@ -317,7 +317,8 @@ pub fn run_experiment(
     let n_grains = geometry.first().map_or(0, |g| g.grains.len());
     let mut summary = summary(&e.name, &state_rows, n_grains, lost_grains(&rows), plots);
     summary.detections = detections;
-    summary.walls = walls::offsets_cell(e, &wall_check);
+    summary.walls = walls::offsets_cell(e, &wall_check)
+        .map(|cell| cell + &roll.map_or(String::new(), |r| r.cell()));
     summarise_fabric(&mut summary, &fabric);
     if folder.folder.join("truth/contacts.csv").is_file() {
         score_against_truth(&folder.folder.join("truth"), dir, &state_rows, &mut summary)?;

@@ -54,6 +54,19 @@ pub(super) struct MeasuredRoll {
 }
 
 impl MeasuredRoll {
+    /// What index.md's walls row adds of the roll measured.
+    pub(super) fn cell(&self) -> String {
+        if self.camera_roll_deg != 0.0 {
+            format!(
+                "; camera roll {:+.3} deg measured on the first picture and turned back \
+                 (`camera_roll_deg = \"auto\"`)",
+                self.camera_roll_deg
+            )
+        } else {
+            "; no camera roll measured on the first picture (`camera_roll_deg = \"auto\"`)".into()
+        }
+    }
+
     /// run.log's line on the roll measured.
     pub(super) fn line(&self) -> String {
         let head = "camera roll (`camera_roll_deg = \"auto\"`)";
@@ -182,5 +195,11 @@ mod tests {
         assert!(bent.contains("not all the same way"), "{bent}");
         let unloaded = roll(0.0, None, 0).line();
         assert!(unloaded.contains("loads no wall"), "{unloaded}");
+        assert!(
+            roll(-0.3, Some(-0.29), 4)
+                .cell()
+                .contains("camera roll -0.300 deg")
+        );
+        assert!(roll(0.0, Some(0.01), 0).cell().contains("no camera roll"));
     }
 }

@@ -92,41 +92,10 @@ impl KinematicsStage<'_> {
             say("results of a run with other inputs or settings removed".into())?;
         }
         write_csv(&self.dir.join("grains.csv"), &rows)?;
-        let (mut detections, mut flags) = (None, Vec::new());
-        if let Some(mut found) = detected {
-            for row in found.iter_mut() {
-                let Some(c) = averaged.get(row.grain) else {
-                    continue;
-                };
-                row.averaged_pictures = Some(c.pictures);
-                row.rim_spread_px = c.spread_px.is_finite().then_some(c.spread_px);
-            }
-            for row in found.iter_mut() {
-                row.flagged = flagged(row);
-            }
-            write_csv(&self.dir.join("detection.csv"), &found)?;
-            say(detection_summary(&found))?;
-            let lossy = states
-                .iter()
-                .filter(|&&s| is_lossy(&folder.pictures[s]))
-                .count();
-            if lossy > 0 {
-                say(format!(
-                    "pictures: {lossy} of {} are JPEG (lossy): rims of small grains boxed in \
-                     by their neighbours are less accurate, and flagged in detection.csv \
-                     (docs/STAGES.md, Detection and tracking, JPEG, gives the cost per quality)",
-                    states.len()
-                ))?;
-            }
-            detections = Some(DetectionCounts {
-                untrusted: found.iter().filter(|r| !r.trusted).count(),
-                uncertain: found.iter().filter(|r| uncertain_centre(r)).count(),
-                sparse: found.iter().filter(|r| sparse_rim(r)).count(),
-                flagged: found.iter().filter(|r| r.flagged).count(),
-                lossy_pictures: (lossy, states.len()),
-            });
-            flags = by_grain(&found, |r| r.flagged);
-        }
+        let (detections, flags) = match detected {
+            Some(found) => self.write_detections(found, &averaged, say)?,
+            None => (None, Vec::new()),
+        };
         let n = states.len() as f64;
         let track = (t0.elapsed().as_secs_f64() - detect) / n;
         let lost = rows.iter().filter(|r| r.status == "lost").count();
@@ -143,6 +112,47 @@ impl KinematicsStage<'_> {
             flagged: flags,
             roll,
         })
+    }
+
+    /// Write `detection.csv` (the first picture's rows, with what averaging the rims over
+    /// pictures gave) and say what detection flagged; returns the counts index.md shows and
+    /// the flagged grains by id.
+    fn write_detections(
+        &self,
+        mut found: Vec<DetectionRow>,
+        averaged: &[detect::average::Correction],
+        say: &impl Fn(String) -> Result<(), IoError>,
+    ) -> Result<(Option<DetectionCounts>, Vec<bool>), PipelineError> {
+        let (folder, states) = (self.folder, self.states);
+        for row in found.iter_mut() {
+            if let Some(c) = averaged.get(row.grain) {
+                row.averaged_pictures = Some(c.pictures);
+                row.rim_spread_px = c.spread_px.is_finite().then_some(c.spread_px);
+            }
+            row.flagged = flagged(row);
+        }
+        write_csv(&self.dir.join("detection.csv"), &found)?;
+        say(detection_summary(&found))?;
+        let lossy = states
+            .iter()
+            .filter(|&&s| is_lossy(&folder.pictures[s]))
+            .count();
+        if lossy > 0 {
+            say(format!(
+                "pictures: {lossy} of {} are JPEG (lossy): rims of small grains boxed in by \
+                 their neighbours are less accurate, and flagged in detection.csv \
+                 (docs/STAGES.md, Detection and tracking, JPEG, gives the cost per quality)",
+                states.len()
+            ))?;
+        }
+        let counts = DetectionCounts {
+            untrusted: found.iter().filter(|r| !r.trusted).count(),
+            uncertain: found.iter().filter(|r| uncertain_centre(r)).count(),
+            sparse: found.iter().filter(|r| sparse_rim(r)).count(),
+            flagged: found.iter().filter(|r| r.flagged).count(),
+            lossy_pictures: (lossy, states.len()),
+        };
+        Ok((Some(counts), by_grain(&found, |r| r.flagged)))
     }
 
     /// The roll `camera_roll_deg = "auto"` measured on the first picture (finished before any

@@ -43,6 +43,7 @@ mod placement;
 pub(super) mod walls;
 
 use crate::config::{Campaign, Experiment, Input, Method};
+use crate::contacts::walls::WallCheck;
 use crate::frame::{Contact, ContactForce, Grain, Walls};
 use crate::io::IoError;
 use crate::io::experiment::{ExperimentError, ExperimentFolder};
@@ -258,7 +259,6 @@ pub fn run_experiment(
         ))?;
     }
     let machine: Vec<MachineRow> = states.iter().map(|&s| folder.machine[s].clone()).collect();
-    let n = states.len() as f64;
 
     let kin = KinematicsStage {
         campaign,
@@ -269,63 +269,99 @@ pub fn run_experiment(
         dir,
         progress,
     };
-    let KinematicRows {
-        rows,
-        detect,
-        track,
-        detections,
-        flagged,
-        roll,
-    } = kin.run(&say)?;
+    let kin = kin.run(&say)?;
     // every position is in the frame of the roll measured on the first picture, if any
-    let rolled = roll.map(|r| e.with_roll_deg(r.camera_roll_deg));
+    let rolled = kin.roll.map(|r| e.with_roll_deg(r.camera_roll_deg));
     let e = rolled.as_ref().unwrap_or(e);
-
-    let t0 = Instant::now();
-    let mut geometry = geometry(e, &rows, &machine, &flagged)?;
-    let wall_check = walls::place_walls(e, &mut geometry, &machine)?;
-    let contacts = t0.elapsed().as_secs_f64() / n;
-    say(walls::walls_line(e, &wall_check))?;
-    let found: usize = geometry.iter().map(|g| g.contacts.len()).sum();
-    say(contacts_line(e, found, states.len(), &flagged))?;
-
+    let (geometry, wall_check, contacts) = contacts_stage(e, &kin, &machine, &say)?;
     let (forces, cem) = forces_stage(e, &geometry, &machine, &ledger, progress, &say)?;
-
-    write_contacts(dir, &geometry, &forces)?;
-    let fabric = fabric_rows(e, &geometry, &forces);
-    write_csv(&dir.join("fabric.csv"), &fabric)?;
-    write_csv(
-        &dir.join("grain_stress.csv"),
-        &grain_stress_rows(e, &geometry, &forces),
-    )?;
+    let results = Results {
+        e,
+        dir,
+        folder: &folder,
+        range,
+        kin: &kin,
+        machine: &machine,
+        geometry: &geometry,
+        forces: &forces,
+        wall_check: &wall_check,
+    };
     let timing = Timing {
-        detect,
-        track,
+        detect: kin.detect,
+        track: kin.track,
         contacts,
         cem,
     };
-    let state_rows = state_rows(e, &rows, &machine, &geometry, &forces, timing);
-    write_csv(&dir.join("states.csv"), &state_rows)?;
-    let maps = MapStates::of(e, &folder, range);
-    let mut plots = write_plots(e, dir, &maps, &rows, &state_rows, &geometry, &forces)?;
-    plots.push(anisotropy_plot(&dir.join("plots"), &state_rows, &fabric)?);
-    plots.push(force_networks_plot(
-        &dir.join("plots"),
-        &state_rows,
-        &fabric,
-    )?);
-    let n_grains = geometry.first().map_or(0, |g| g.grains.len());
-    let mut summary = summary(&e.name, &state_rows, n_grains, lost_grains(&rows), plots);
-    summary.detections = detections;
-    summary.walls = walls::offsets_cell(e, &wall_check)
-        .map(|cell| cell + &roll.map_or(String::new(), |r| r.cell()));
-    summarise_fabric(&mut summary, &fabric);
-    if folder.folder.join("truth/contacts.csv").is_file() {
-        score_against_truth(&folder.folder.join("truth"), dir, &state_rows, &mut summary)?;
-    }
-    write_index(dir, &summary)?;
+    let summary = results.write(timing)?;
     say(summary.line())?;
     Ok(summary)
+}
+
+/// Each state's geometry and contact network, machine.csv's walls checked against the grains
+/// (and placed with `walls = "grains"`); with the contact stage's time per state (s).
+fn contacts_stage(
+    e: &Experiment,
+    kin: &KinematicRows,
+    machine: &[MachineRow],
+    say: &impl Fn(String) -> Result<(), IoError>,
+) -> Result<(Vec<StateGeometry>, WallCheck, f64), PipelineError> {
+    let t0 = Instant::now();
+    let mut geometry = geometry(e, &kin.rows, machine, &kin.flagged)?;
+    let wall_check = walls::place_walls(e, &mut geometry, machine)?;
+    let seconds = t0.elapsed().as_secs_f64() / machine.len() as f64;
+    say(walls::walls_line(e, &wall_check))?;
+    let found: usize = geometry.iter().map(|g| g.contacts.len()).sum();
+    say(contacts_line(e, found, machine.len(), &kin.flagged))?;
+    Ok((geometry, wall_check, seconds))
+}
+
+/// What an experiment's tables, plots and index are made of.
+struct Results<'a> {
+    e: &'a Experiment,
+    dir: &'a Path,
+    folder: &'a ExperimentFolder,
+    /// The states selected, as indices of machine.csv.
+    range: std::ops::Range<usize>,
+    kin: &'a KinematicRows,
+    machine: &'a [MachineRow],
+    geometry: &'a [StateGeometry],
+    forces: &'a Forces,
+    wall_check: &'a WallCheck,
+}
+
+impl Results<'_> {
+    /// Write `contacts.csv`, `fabric.csv`, `grain_stress.csv`, `states.csv`, the plots and
+    /// `index.md` (scored against the truth where the experiment folder has one).
+    fn write(&self, timing: Timing) -> Result<Summary, PipelineError> {
+        let (e, dir, geometry, forces) = (self.e, self.dir, self.geometry, self.forces);
+        let rows = &self.kin.rows;
+        write_contacts(dir, geometry, forces)?;
+        let fabric = fabric_rows(e, geometry, forces);
+        write_csv(&dir.join("fabric.csv"), &fabric)?;
+        write_csv(
+            &dir.join("grain_stress.csv"),
+            &grain_stress_rows(e, geometry, forces),
+        )?;
+        let state_rows = state_rows(e, rows, self.machine, geometry, forces, timing);
+        write_csv(&dir.join("states.csv"), &state_rows)?;
+        let maps = MapStates::of(e, self.folder, self.range.clone());
+        let mut plots = write_plots(e, dir, &maps, rows, &state_rows, geometry, forces)?;
+        let plots_dir = dir.join("plots");
+        plots.push(anisotropy_plot(&plots_dir, &state_rows, &fabric)?);
+        plots.push(force_networks_plot(&plots_dir, &state_rows, &fabric)?);
+        let n_grains = geometry.first().map_or(0, |g| g.grains.len());
+        let mut summary = summary(&e.name, &state_rows, n_grains, lost_grains(rows), plots);
+        summary.detections = self.kin.detections;
+        let roll = self.kin.roll.map_or(String::new(), |r| r.cell());
+        summary.walls = walls::offsets_cell(e, self.wall_check).map(|cell| cell + &roll);
+        summarise_fabric(&mut summary, &fabric);
+        let truth = self.folder.folder.join("truth");
+        if truth.join("contacts.csv").is_file() {
+            score_against_truth(&truth, dir, &state_rows, &mut summary)?;
+        }
+        write_index(dir, &summary)?;
+        Ok(summary)
+    }
 }
 
 /// CEM with the k_n calibration, then CDM, for the methods the experiment runs; returns the

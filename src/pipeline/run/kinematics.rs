@@ -114,6 +114,29 @@ impl KinematicsStage<'_> {
         })
     }
 
+    /// Detection on the first picture (at `path`), finished through the ledger (the roll
+    /// measured, then the detection rows): the grains tracking starts from, the picture and
+    /// the seconds detection took.
+    fn detect_and_finish(
+        &self,
+        path: &Path,
+    ) -> Result<(Vec<GrainPx>, crate::track::Picture, f64), PipelineError> {
+        let (ledger, first_state) = (self.ledger, self.states[0]);
+        let first = detect_first(self.e, self.folder, self.states, path, self.progress)?;
+        if let Some(roll) = first.roll {
+            ledger.finish_rows(ROLL, first_state, &[roll])?;
+        }
+        let rows: Vec<DetectionRow> = first
+            .grains
+            .iter()
+            .enumerate()
+            .map(|(i, g)| DetectionRow::of(i, g))
+            .collect();
+        ledger.finish_rows(DETECTION, first_state, &rows)?;
+        let grains = first.grains.iter().map(GrainPx::from).collect();
+        Ok((grains, first.picture, first.seconds))
+    }
+
     /// Write `detection.csv` (the first picture's rows, with what averaging the rims over
     /// pictures gave) and say what detection flagged; returns the counts index.md shows and
     /// the flagged grains by id.
@@ -245,20 +268,9 @@ impl KinematicsStage<'_> {
                 (grains, size, None, 0.0)
             }
             None => {
-                let first = detect_first(e, folder, states, paths[0], progress)?;
-                if let Some(roll) = first.roll {
-                    ledger.finish_rows(ROLL, states[0], &[roll])?;
-                }
-                let rows: Vec<DetectionRow> = first
-                    .grains
-                    .iter()
-                    .enumerate()
-                    .map(|(i, g)| DetectionRow::of(i, g))
-                    .collect();
-                ledger.finish_rows(DETECTION, states[0], &rows)?;
-                let grains: Vec<GrainPx> = first.grains.iter().map(GrainPx::from).collect();
-                let size = (first.picture.width, first.picture.height);
-                (grains, size, Some(first.picture), first.seconds)
+                let (grains, picture, seconds) = self.detect_and_finish(paths[0])?;
+                let size = (picture.width, picture.height);
+                (grains, size, Some(picture), seconds)
             }
         };
         let frame = self.rolled()?.as_ref().unwrap_or(e).pixel_frame(size);

@@ -7,8 +7,11 @@
 //! contacts use the walls the grains show, and the forces are the registered run's. A camera
 //! rolled against the machine (the sample's pictures turned by 0.3 degrees) shows every wall
 //! askew, which no offset corrects; run.log gives the turn, and `camera_roll_deg` turns the
-//! positions back, given or measured on the first picture (`"auto"`).
+//! positions back, given or measured on the first picture (`"auto"`). A camera tilted against
+//! the plane of the grains (the pictures warped into a trapezoid) shows two opposite walls
+//! turned against each other, which run.log names as a perspective view, not a roll.
 
+use imageproc::geometric_transformations::{self, Border, Interpolation};
 use std::fs;
 use std::path::Path;
 
@@ -154,24 +157,90 @@ fn walls_off_the_grains_are_named_and_placed_against_them() {
     assert!(p > r - 0.005, "placed r_fn {p} against {r}");
 }
 
-/// The sample's pictures turned clockwise (on screen) by `degrees` about their centres, as a
-/// camera rolled against the machine takes them; machine.csv as it is.
-fn rolled_sample(dir: &Path, degrees: f32) {
+/// The sample's pictures as `camera` takes them (each one changed by it); machine.csv as it is.
+fn sample_seen_by(dir: &Path, camera: impl Fn(&image::GrayImage) -> image::GrayImage) {
     fs::create_dir_all(dir.join("images")).unwrap();
     for entry in fs::read_dir("sample_images/images").unwrap() {
         let path = entry.unwrap().path();
         let picture = image::open(&path).unwrap().to_luma8();
-        let turned = imageproc::geometric_transformations::rotate_about_center(
-            &picture,
-            degrees.to_radians(),
-            imageproc::geometric_transformations::Interpolation::Bilinear,
-            imageproc::geometric_transformations::Border::Replicate,
-        );
-        turned
+        camera(&picture)
             .save(dir.join("images").join(path.file_name().unwrap()))
             .unwrap();
     }
     fs::copy("sample_images/machine.csv", dir.join("machine.csv")).unwrap();
+}
+
+/// The sample's pictures turned clockwise (on screen) by `degrees` about their centres, as a
+/// camera rolled against the machine takes them.
+fn rolled_sample(dir: &Path, degrees: f32) {
+    sample_seen_by(dir, |picture| {
+        geometric_transformations::rotate_about_center(
+            picture,
+            degrees.to_radians(),
+            Interpolation::Bilinear,
+            Border::Replicate,
+        )
+    });
+}
+
+/// The sample's pictures with their top corners moved in by `px` (a projective warp), as a
+/// camera tilted down at the machine's face takes them: the box a trapezoid.
+fn keystoned_sample(dir: &Path, px: f32) {
+    sample_seen_by(dir, |picture| {
+        let (w, h) = (picture.width() as f32, picture.height() as f32);
+        let corners = [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)];
+        let seen = [(px, 0.0), (w - px, 0.0), (w, h), (0.0, h)];
+        let tilt = geometric_transformations::Projection::from_control_points(corners, seen);
+        geometric_transformations::warp(
+            picture,
+            tilt.unwrap(),
+            Interpolation::Bilinear,
+            Border::Replicate,
+        )
+    });
+}
+
+#[test]
+fn a_camera_tilted_against_the_plane_shows_the_lateral_walls_turned_against_each_other() {
+    let work = tempfile::tempdir().unwrap();
+    let seen = work.path().join("keystoned");
+    keystoned_sample(&seen, 4.0);
+    let toml = work.path().join("keystoned.toml");
+    fs::write(
+        &toml,
+        format!(
+            "[[experiment]]\nname = \"keystoned\"\nfolder = \"{}\"\n\
+             pixel_size_m = {PIXEL_M}\ncamera_roll_deg = \"auto\"\nmethods = [\"cdm\"]\n\
+             detection = {{ min_radius_px = 20.0 }}\n",
+            seen.display()
+        ),
+    )
+    .unwrap();
+    let out = work.path().join("out");
+    let dirs = run_and_score(
+        &toml,
+        &out,
+        &["keystoned"],
+        Path::new("sample_images/truth"),
+    );
+    let log = fs::read_to_string(dirs[0].join("run.log")).unwrap();
+    let line = log.lines().find(|l| l.contains("walls against")).unwrap();
+    eprintln!("{line}");
+    assert!(
+        line.contains("The left and right walls turn against each other"),
+        "{line}"
+    );
+    assert!(line.contains("a perspective view"), "{line}");
+    assert!(!line.contains("set `camera_roll_deg"), "{line}");
+    // no roll is measured: the walls do not turn together
+    let roll = log.lines().find(|l| l.contains("camera roll")).unwrap();
+    assert!(roll.contains("not all the same way"), "{roll}");
+    assert!(roll.contains("none is turned back"), "{roll}");
+    let index = fs::read_to_string(dirs[0].join("index.md")).unwrap();
+    assert_eq!(index.matches("(askew by").count(), 2, "{index}");
+    // and CDM says the states are not clean
+    let converged = column(&dirs[0].join("states.csv"), "cdm_converged");
+    assert!(converged.iter().any(|c| c == "false"), "{converged:?}");
 }
 
 #[test]

@@ -281,6 +281,23 @@ impl WallCheck {
         shared.then_some(turn)
     }
 
+    /// Two opposite walls (left and right, or bottom and top) both askew and turned against
+    /// each other, so that they lean together: the box seen as a trapezoid, as a camera whose
+    /// axis is tilted against the plane of the grains sees it (a perspective view), which no
+    /// roll or offset corrects. None when no such pair is askew.
+    pub fn converging_pair(&self) -> Option<[WallOffset; 2]> {
+        let by = |side| self.walls.iter().find(|w| w.side == side && w.tilted);
+        [
+            [WallSide::Left, WallSide::Right],
+            [WallSide::Bottom, WallSide::Top],
+        ]
+        .into_iter()
+        .find_map(|[a, b]| {
+            let (a, b) = (by(a)?, by(b)?);
+            (a.angle_rad().signum() != b.angle_rad().signum()).then_some([*a, *b])
+        })
+    }
+
     /// The walls moved by their offsets, so that each one's closest rims just touch it (a wall
     /// with no offset stays where it is).
     pub fn placed(&self, walls: &Walls) -> Walls {
@@ -453,6 +470,29 @@ mod tests {
             .shared_turn_rad()
             .expect("a roll");
         assert!(two < 0.0, "{two}");
+    }
+
+    #[test]
+    fn a_packing_seen_as_a_trapezoid_has_its_lateral_walls_leaning_together() {
+        // the picture's scale shrinks upward, as a camera tilted down at the box sees it: the
+        // grains' lateral walls lean toward each other
+        let narrowing = 0.02;
+        let seen: Vec<Grain> = lattice()
+            .into_iter()
+            .map(|g| {
+                let [x, y] = g.centre;
+                Grain {
+                    centre: [5.0 + (x - 5.0) * (1.0 - narrowing * y), y],
+                    ..g
+                }
+            })
+            .collect();
+        let c = check(&seen, BOX, [1.0, 1.0]);
+        let [l, r] = c.converging_pair().expect("leaning walls");
+        assert_eq!([l.side, r.side], [WallSide::Left, WallSide::Right]);
+        assert!(l.angle_rad() < 0.0 && r.angle_rad() > 0.0, "{l:?} {r:?}");
+        assert_eq!(c.shared_turn_rad(), None);
+        assert_eq!(check(&lattice(), BOX, [1.0, 1.0]).converging_pair(), None);
     }
 
     proptest! {

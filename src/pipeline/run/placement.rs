@@ -88,8 +88,9 @@ impl MeasuredRoll {
         } else if askew > 0 {
             format!(
                 "{head}: on the first picture {askew} of {checked} walls ran askew of \
-                 machine.csv's, not all the same way (a bent or misplaced wall, which a roll \
-                 does not correct; their median turn {shown:+.3} deg); none is turned back"
+                 machine.csv's, not all the same way (a camera tilted against the plane of the \
+                 grains, or a bent or misplaced wall, which a roll does not correct: the wall \
+                 check says which; their median turn {shown:+.3} deg); none is turned back"
             )
         } else {
             format!(

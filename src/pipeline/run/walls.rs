@@ -257,7 +257,7 @@ fn scale_sentence(check: &WallCheck) -> Option<String> {
 }
 
 /// What run.log says of walls the grains show askew of machine.csv's: each one's gaps over its
-/// halves, and the turn they share (the median of every checked wall's angle).
+/// halves, and what they point to ([`askew_cause`]).
 fn askew_sentence(e: &Experiment, check: &WallCheck) -> Option<String> {
     let px = e.pixel_size_m;
     let tilted: Vec<String> = check
@@ -281,13 +281,39 @@ fn askew_sentence(e: &Experiment, check: &WallCheck) -> Option<String> {
     if tilted.is_empty() {
         return None;
     }
-    let turn = check.turn_rad()?.to_degrees();
     Some(format!(
-        ". The grains show walls askew of machine.csv's: {}. Together the walls turn by about \
-         {turn:+.2} deg (counter-clockwise positive): a camera rolled against the machine? No \
-         offset corrects that; set `camera_roll_deg = {:.2}` (positions are turned back about \
-         the picture's centre), or align the camera with the machine's axes",
+        ". The grains show walls askew of machine.csv's: {}. {}",
         tilted.join("; "),
-        e.roll_deg() + turn
+        askew_cause(e, check)
     ))
+}
+
+/// What walls askew of machine.csv's point to: a camera rolled against the machine (they turn
+/// together), one tilted against the plane of the grains (two opposite walls turn against
+/// each other), or walls that machine.csv misplaces one by one.
+fn askew_cause(e: &Experiment, check: &WallCheck) -> String {
+    if let Some(turn) = check.shared_turn_rad() {
+        let turn = turn.to_degrees();
+        return format!(
+            "Together the walls turn by about {turn:+.2} deg (counter-clockwise positive): a \
+             camera rolled against the machine? No offset corrects that; set \
+             `camera_roll_deg = {:.2}` (positions are turned back about the picture's centre; \
+             `\"auto\"` measures it on the first picture), or align the camera with the \
+             machine's axes",
+            e.roll_deg() + turn
+        );
+    }
+    if let Some([a, b]) = check.converging_pair() {
+        return format!(
+            "The {} and {} walls turn against each other: the pictures show the box as a \
+             trapezoid, as a camera whose axis is tilted against the plane of the grains sees \
+             it (a perspective view). Neither a roll nor an offset corrects that: square the \
+             camera with the machine's face, or rectify the pictures before the run",
+            name(a.side),
+            name(b.side)
+        );
+    }
+    "The walls do not turn together, so no camera roll explains them (a bent wall, or one \
+     misplaced at one end): check those walls in machine.csv"
+        .into()
 }

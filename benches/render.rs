@@ -35,6 +35,7 @@ fn hex_scene(width: usize, height: usize) -> Scene {
             height_px: height as f64,
             lens: None,
             roll: None,
+            perspective: None,
         },
         width_px: width,
         height_px: height,

@@ -18,6 +18,7 @@ fn scene(r: f64, du: f64, dv: f64, theta: f64, index: u64) -> Picture {
         height_px: size as f64,
         lens: None,
         roll: None,
+        perspective: None,
     };
     let c = size as f64 / 2.0 + 0.3;
     let scene = Scene {

@@ -154,6 +154,7 @@ fn main() -> anyhow::Result<()> {
         height_px: h as f64,
         lens: None,
         roll: None,
+        perspective: None,
     };
     let px = |g: &[f64; 4]| {
         let [u, v] = frame.to_pixels([g[0], g[1]]);

@@ -65,6 +65,7 @@ fn main() -> anyhow::Result<()> {
         height_px: height as f64,
         lens: None,
         roll: None,
+        perspective: None,
     };
     let opts = RenderOptions::default();
     let mut truth = vec![poses.clone()];

@@ -6,7 +6,9 @@
 //! because v points down). Where a lens is calibrated ([`lens`]), picture points are first
 //! brought to the ideal (undistorted) pinhole picture, and the scale applies there. Where the
 //! camera is rolled against the machine ([`Roll`]), the scaled picture is then turned back
-//! about its centre, so that the physical frame is the machine's.
+//! about its centre, and where its axis is tilted against the plane of the grains
+//! ([`Perspective`]), the projective map it sees through is undone, so that the physical frame
+//! is the machine's.
 
 use std::fmt;
 
@@ -27,6 +29,86 @@ pub struct PixelFrame {
     pub lens: Option<Lens>,
     /// The camera's roll against the machine, if any.
     pub roll: Option<Roll>,
+    /// The camera's tilt against the plane of the grains (a perspective view), if measured.
+    pub perspective: Option<Perspective>,
+}
+
+/// A camera whose axis is tilted against the plane of the grains sees it through a projective
+/// map (a homography): `h` takes a point of the scaled (and turned back) picture, in metres,
+/// to the machine's frame, x' = (h00 x + h01 y + h02) / (h20 x + h21 y + h22), y' likewise.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Perspective {
+    pub h: [[f64; 3]; 3],
+}
+
+impl Perspective {
+    /// The homography's image of p.
+    pub fn map(&self, p: Vec2) -> Vec2 {
+        let h = &self.h;
+        let w = h[2][0] * p[0] + h[2][1] * p[1] + h[2][2];
+        [
+            (h[0][0] * p[0] + h[0][1] * p[1] + h[0][2]) / w,
+            (h[1][0] * p[0] + h[1][1] * p[1] + h[1][2]) / w,
+        ]
+    }
+
+    /// The inverse map.
+    pub fn inverse(&self) -> Perspective {
+        let m = nalgebra::Matrix3::from_fn(|r, c| self.h[r][c]);
+        let inv = m.try_inverse().expect("a homography is invertible");
+        Perspective {
+            h: std::array::from_fn(|r| std::array::from_fn(|c| inv[(r, c)])),
+        }
+    }
+
+    /// The map's local change of length at p (the square root of its Jacobian's determinant).
+    pub fn local_scale(&self, p: Vec2) -> f64 {
+        let h = &self.h;
+        let w = h[2][0] * p[0] + h[2][1] * p[1] + h[2][2];
+        let [x, y] = self.map(p);
+        let j = [
+            [(h[0][0] - x * h[2][0]) / w, (h[0][1] - x * h[2][1]) / w],
+            [(h[1][0] - y * h[2][0]) / w, (h[1][1] - y * h[2][1]) / w],
+        ];
+        (j[0][0] * j[1][1] - j[0][1] * j[1][0]).abs().sqrt()
+    }
+
+    /// The homography taking the four points `from` to the four points `to` (no three on a
+    /// line); None where they do not determine one.
+    pub fn through(from: [Vec2; 4], to: [Vec2; 4]) -> Option<Perspective> {
+        let mut a = nalgebra::SMatrix::<f64, 8, 8>::zeros();
+        let mut b = nalgebra::SVector::<f64, 8>::zeros();
+        for (k, ([x, y], [u, v])) in from.into_iter().zip(to).enumerate() {
+            let rows = [
+                [x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y],
+                [0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y],
+            ];
+            for (i, row) in rows.into_iter().enumerate() {
+                for (c, value) in row.into_iter().enumerate() {
+                    a[(2 * k + i, c)] = value;
+                }
+            }
+            b[2 * k] = u;
+            b[2 * k + 1] = v;
+        }
+        let x = a.lu().solve(&b)?;
+        let h = [[x[0], x[1], x[2]], [x[3], x[4], x[5]], [x[6], x[7], 1.0]];
+        h.iter()
+            .flatten()
+            .all(|v| v.is_finite())
+            .then_some(Perspective { h })
+    }
+
+    /// This map followed by `then`.
+    pub fn then(&self, then: &Perspective) -> Perspective {
+        let a = nalgebra::Matrix3::from_fn(|r, c| self.h[r][c]);
+        let b = nalgebra::Matrix3::from_fn(|r, c| then.h[r][c]);
+        let m = b * a;
+        let k = m[(2, 2)];
+        Perspective {
+            h: std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)] / k)),
+        }
+    }
 }
 
 /// A camera rolled against the machine: its pictures show the machine's axes turned by
@@ -64,14 +146,22 @@ impl PixelFrame {
             u * self.pixel_size_m,
             (self.height_px - v) * self.pixel_size_m,
         ];
-        match &self.roll {
+        let p = match &self.roll {
             Some(roll) => roll.turn(p, -roll.angle_rad, self),
+            None => p,
+        };
+        match &self.perspective {
+            Some(tilt) => tilt.map(p),
             None => p,
         }
     }
 
     /// Image point (u, v) (px) of the physical position (x, y) (m).
     pub fn to_pixels(&self, p: Vec2) -> Vec2 {
+        let p = match &self.perspective {
+            Some(tilt) => tilt.inverse().map(p),
+            None => p,
+        };
         let p = match &self.roll {
             Some(roll) => roll.turn(p, roll.angle_rad, self),
             None => p,
@@ -87,12 +177,26 @@ impl PixelFrame {
     }
 
     /// Physical length (m) of a short length `len` (px) seen at image point (u, v): the lens's
-    /// local scale there undone (its mean over directions).
+    /// local scale there undone (its mean over directions), and the perspective's applied.
     pub fn length_to_metres(&self, u: f64, v: f64, len: f64) -> f64 {
-        match &self.lens {
+        let scaled = match &self.lens {
             Some(lens) => len * self.pixel_size_m / lens.local_scale(lens.undistort([u, v])),
             None => len * self.pixel_size_m,
+        };
+        match &self.perspective {
+            Some(tilt) => scaled * tilt.local_scale(self.before_perspective(u, v)),
+            None => scaled,
         }
+    }
+
+    /// The point of image point (u, v) in the scaled (and turned back) picture, before the
+    /// perspective.
+    fn before_perspective(&self, u: f64, v: f64) -> Vec2 {
+        PixelFrame {
+            perspective: None,
+            ..*self
+        }
+        .to_metres(u, v)
     }
 
     /// Physical displacement (m) of a point now at image point (u, v) that moved by (du, dv)
@@ -109,7 +213,7 @@ impl PixelFrame {
     /// Whether the picture is the physical frame scaled (no lens, no roll): its walls are
     /// straight and square with the picture's axes.
     pub fn is_uniform(&self) -> bool {
-        self.lens.is_none() && self.roll.is_none()
+        self.lens.is_none() && self.roll.is_none() && self.perspective.is_none()
     }
 
     /// The same frame seen through an ideal (distortion-free) lens.
@@ -117,6 +221,7 @@ impl PixelFrame {
         PixelFrame {
             lens: None,
             roll: None,
+            perspective: None,
             ..*self
         }
     }
@@ -325,6 +430,7 @@ mod tests {
             height_px: 1000.0,
             lens: None,
             roll: None,
+            perspective: None,
         };
         let p = f.to_metres(10.5, 990.5);
         assert!((p[0] - 1.05e-3).abs() < 1e-15 && (p[1] - 0.95e-3).abs() < 1e-15);
@@ -343,6 +449,7 @@ mod tests {
                 angle_rad: angle,
                 centre_px: [600.0, 500.0],
             }),
+            perspective: None,
         };
         // the centre stays; a point right of it, turned counter-clockwise by the roll in the
         // picture (up on screen), is back on the centre's row in the physical frame
@@ -401,5 +508,61 @@ mod tests {
         let w = Contact::with_wall(0, &a, WallSide::Left, &walls);
         assert!((w.gap - 0.05).abs() < 1e-12);
         assert!((w.point[0] + 1.025).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_perspective_through_four_points_maps_them_and_round_trips() {
+        let from = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+        let to = [[0.01, 0.0], [0.99, 0.0], [1.0, 1.0], [0.0, 1.02]];
+        let h = Perspective::through(from, to).unwrap();
+        for (a, b) in from.iter().zip(&to) {
+            let m = h.map(*a);
+            assert!((m[0] - b[0]).abs() < 1e-12 && (m[1] - b[1]).abs() < 1e-12);
+        }
+        let back = h.inverse().map(h.map([0.3, 0.7]));
+        assert!((back[0] - 0.3).abs() < 1e-12 && (back[1] - 0.7).abs() < 1e-12);
+        let both = h.then(&h.inverse());
+        let p = both.map([0.4, 0.2]);
+        assert!((p[0] - 0.4).abs() < 1e-12 && (p[1] - 0.2).abs() < 1e-12);
+        // the local scale against a finite difference of areas
+        let (p, d) = ([0.5, 0.5], 1e-6);
+        let [a, b, c] = [p, [p[0] + d, p[1]], [p[0], p[1] + d]].map(|q| h.map(q));
+        let area = ((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])).abs();
+        assert!((h.local_scale(p) - area.sqrt() / d).abs() < 1e-6);
+        // a similarity's scale is its own
+        let twice = Perspective::through(from, from.map(|[x, y]| [2.0 * x, 2.0 * y])).unwrap();
+        assert!((twice.local_scale([0.2, 0.9]) - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_frame_with_a_perspective_maps_lengths_with_its_local_scale() {
+        let plain = PixelFrame {
+            pixel_size_m: 1e-4,
+            height_px: 1000.0,
+            lens: None,
+            roll: None,
+            perspective: None,
+        };
+        let square = [[0.0, 0.0], [0.1, 0.0], [0.1, 0.1], [0.0, 0.1]];
+        let seen = [[0.0, 0.0], [0.1, 0.0], [0.099, 0.1], [0.001, 0.1]];
+        let tilt = Perspective::through(seen, square).unwrap();
+        let f = PixelFrame {
+            perspective: Some(tilt),
+            ..plain
+        };
+        assert!(!f.is_uniform());
+        // the picture's top corner (0.099, 0.1) is the machine's (0.1, 0.1)
+        let [u, v] = plain.to_pixels([0.099, 0.1]);
+        let p = f.to_metres(u, v);
+        assert!(
+            (p[0] - 0.1).abs() < 1e-12 && (p[1] - 0.1).abs() < 1e-12,
+            "{p:?}"
+        );
+        let q = f.to_pixels(p);
+        assert!((q[0] - u).abs() < 1e-9 && (q[1] - v).abs() < 1e-9);
+        let scale = tilt.local_scale(plain.to_metres(500.0, 100.0));
+        assert!(scale > 1.0);
+        let len = f.length_to_metres(500.0, 100.0, 20.0);
+        assert!((len - 20.0 * 1e-4 * scale).abs() < 1e-15);
     }
 }

@@ -68,6 +68,7 @@ fn detect_stored(min_radius_px: f64, jpeg: Option<u8>) -> (Vec<DetectedGrain>, V
         height_px: pic.height as f64,
         lens: None,
         roll: None,
+        perspective: None,
     };
     let region = Region::from_walls(&machine[0].walls(), &frame);
     let opts = DetectOptions {

@@ -9,7 +9,8 @@
 //! askew, which no offset corrects; run.log gives the turn, and `camera_roll_deg` turns the
 //! positions back, given or measured on the first picture (`"auto"`). A camera tilted against
 //! the plane of the grains (the pictures warped into a trapezoid) shows two opposite walls
-//! turned against each other, which run.log names as a perspective view, not a roll.
+//! turned against each other, which run.log names as a perspective view, not a roll, and
+//! which `perspective = "auto"` measures on the first picture and undoes.
 
 use imageproc::geometric_transformations::{self, Border, Interpolation};
 use std::fs;
@@ -201,28 +202,35 @@ fn keystoned_sample(dir: &Path, px: f32) {
 }
 
 #[test]
-fn a_camera_tilted_against_the_plane_shows_the_lateral_walls_turned_against_each_other() {
+fn a_camera_tilted_against_the_plane_is_named_and_its_perspective_undone() {
     let work = tempfile::tempdir().unwrap();
     let seen = work.path().join("keystoned");
     keystoned_sample(&seen, 4.0);
     let toml = work.path().join("keystoned.toml");
-    fs::write(
-        &toml,
+    let experiment = |name: &str, camera: &str| {
         format!(
-            "[[experiment]]\nname = \"keystoned\"\nfolder = \"{}\"\n\
-             pixel_size_m = {PIXEL_M}\ncamera_roll_deg = \"auto\"\nmethods = [\"cdm\"]\n\
+            "[[experiment]]\nname = \"{name}\"\nfolder = \"{}\"\n\
+             pixel_size_m = {PIXEL_M}\n{camera}\nmethods = [\"cdm\"]\n\
              detection = {{ min_radius_px = 20.0 }}\n",
             seen.display()
-        ),
-    )
-    .unwrap();
+        )
+    };
+    let experiments = [
+        experiment("keystoned", "camera_roll_deg = \"auto\""),
+        experiment("mapped", "perspective = \"auto\""),
+    ];
+    fs::write(&toml, experiments.join("\n")).unwrap();
     let out = work.path().join("out");
-    let dirs = run_and_score(
-        &toml,
-        &out,
-        &["keystoned"],
-        Path::new("sample_images/truth"),
-    );
+    let names = ["keystoned", "mapped"];
+    let dirs = run_and_score(&toml, &out, &names, Path::new("sample_images/truth"));
+    let score = |d: &Path, name| mean(&cdm_score(&d.join("score.csv"), name));
+    for (name, d) in names.iter().zip(&dirs) {
+        eprintln!(
+            "{name}: CDM r_fn {:.4}, missed per state {:.2}",
+            score(d, "r_fn"),
+            score(d, "missed")
+        );
+    }
     let log = fs::read_to_string(dirs[0].join("run.log")).unwrap();
     let line = log.lines().find(|l| l.contains("walls against")).unwrap();
     eprintln!("{line}");
@@ -241,6 +249,20 @@ fn a_camera_tilted_against_the_plane_shows_the_lateral_walls_turned_against_each
     // and CDM says the states are not clean
     let converged = column(&dirs[0].join("states.csv"), "cdm_converged");
     assert!(converged.iter().any(|c| c == "false"), "{converged:?}");
+
+    // the projective map measured on the first picture squares the walls again
+    let mapped = &dirs[1];
+    let log = fs::read_to_string(mapped.join("run.log")).unwrap();
+    let line = log.lines().find(|l| l.contains("perspective (")).unwrap();
+    assert!(line.contains("positions are mapped through"), "{line}");
+    assert!(!log.contains("askew of machine.csv's:"), "{log}");
+    assert!(!log.contains("disagrees"), "{log}");
+    let converged = column(&mapped.join("states.csv"), "cdm_converged");
+    assert!(converged.iter().all(|c| c == "true"), "{converged:?}");
+    assert_eq!(score(mapped, "missed"), 0.0);
+    assert!(score(mapped, "r_fn") > 0.93);
+    let index = fs::read_to_string(mapped.join("index.md")).unwrap();
+    assert!(index.contains("a perspective measured on the first picture"));
 }
 
 #[test]

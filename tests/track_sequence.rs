@@ -96,6 +96,7 @@ fn grains_csv_rows_follow_the_data_contract() {
         height_px: 340.0,
         lens: None,
         roll: None,
+        perspective: None,
     };
     let names = vec!["a.png".to_string(), "b.png".to_string()];
     let rows = kin.grain_rows(&frame, &names);

@@ -212,7 +212,7 @@ impl<'de> Deserialize<'de> for CameraRoll {
 }
 
 /// The word `"auto"`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Auto {
     Auto,
@@ -463,6 +463,14 @@ pub struct Experiment {
     /// Positions are turned back about the picture's centre; none by default.
     #[serde(default, skip_serializing_if = "CameraRoll::is_none")]
     pub camera_roll_deg: CameraRoll,
+    /// `perspective = "auto"`: the projective map that squares the walls the first picture's
+    /// grains show with machine.csv's (a camera tilted against the plane of the grains, or
+    /// rolled) is measured and undone; none by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perspective: Option<Auto>,
+    /// The map measured with `perspective = "auto"`, once the first picture gave it.
+    #[serde(skip)]
+    pub measured_perspective: Option<crate::frame::Perspective>,
     pub rod_length_m: f64,
     pub density_kg_m3: f64,
     /// Grain-grain friction coefficient.
@@ -495,6 +503,7 @@ impl Experiment {
                 angle_rad: self.roll_deg().to_radians(),
                 centre_px: self.lens.map_or(centre, |l| l.undistort(centre)),
             }),
+            perspective: self.measured_perspective,
         }
     }
 
@@ -512,6 +521,14 @@ impl Experiment {
     pub fn with_roll_deg(&self, degrees: f64) -> Experiment {
         Experiment {
             camera_roll_deg: CameraRoll::Degrees(degrees),
+            ..self.clone()
+        }
+    }
+
+    /// This experiment with the perspective measured on its first picture (None: none).
+    pub fn with_perspective(&self, map: Option<crate::frame::Perspective>) -> Experiment {
+        Experiment {
+            measured_perspective: map,
             ..self.clone()
         }
     }
@@ -627,6 +644,8 @@ impl Campaign {
             walls: WallPlacement,
             #[serde(skip_serializing_if = "CameraRoll::is_none")]
             camera_roll_deg: CameraRoll,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            perspective: Option<Auto>,
             states: &'a States,
             detection: &'a Detection,
             tracking: &'a Tracking,
@@ -638,6 +657,7 @@ impl Campaign {
             lens: e.lens,
             walls: e.walls,
             camera_roll_deg: e.camera_roll_deg,
+            perspective: e.perspective,
             states: &e.states,
             detection: &e.detection,
             tracking: &e.tracking,
@@ -923,6 +943,35 @@ pattern_ratio = 0.6
         let err = parse(&format!("{table}camera_roll_deg = \"auto\"\n")).unwrap_err();
         assert!(err.contains("grains_csv"), "{err}");
         assert!(parse(&table).is_ok());
+    }
+
+    #[test]
+    fn a_perspective_is_measured_only_on_pictures_and_holds_the_roll() {
+        let head = "[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\n\
+                    pixel_size_m = 1e-4\n";
+        let plain = parse(head).unwrap();
+        assert_eq!(plain.experiments[0].perspective, None);
+        assert!(!Campaign::kinematics_toml(&plain.experiments[0]).contains("perspective"));
+        let auto = parse(&format!("{head}perspective = \"auto\"\n")).unwrap();
+        let e = &auto.experiments[0];
+        assert_eq!(e.perspective, Some(Auto::Auto));
+        assert!(Campaign::kinematics_toml(e).contains("perspective = \"auto\""));
+        let again = Campaign::parse(&auto.resolved_toml(e), Path::new("/c/r.toml")).unwrap();
+        assert_eq!(again.experiments[0], *e);
+        // the map measured is the frame's
+        let map = crate::frame::Perspective {
+            h: [[1.0, 0.0, 1e-3], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        };
+        let frame = e.with_perspective(Some(map)).pixel_frame((800, 600));
+        assert_eq!(frame.perspective, Some(map));
+        let both = format!("{head}perspective = \"auto\"\ncamera_roll_deg = \"auto\"\n");
+        let err = parse(&both).unwrap_err();
+        assert!(err.contains("measures the camera's roll as well"), "{err}");
+        let table = format!("{head}input = {{ grains_csv = \"g.csv\" }}\n");
+        let err = parse(&format!("{table}perspective = \"auto\"\n")).unwrap_err();
+        assert!(err.contains("grains_csv"), "{err}");
+        let err = parse(&format!("{head}perspective = \"on\"\n")).unwrap_err();
+        assert!(err.contains("perspective"), "{err}");
     }
 
     #[test]

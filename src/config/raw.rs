@@ -38,6 +38,7 @@ pub(super) struct RawSettings {
     pub(super) lens: S<crate::frame::Lens>,
     pub(super) walls: S<crate::contacts::walls::WallPlacement>,
     pub(super) camera_roll_deg: S<super::CameraRoll>,
+    pub(super) perspective: S<super::Auto>,
     pub(super) rod_length_m: S<f64>,
     pub(super) density_kg_m3: S<f64>,
     pub(super) friction: S<f64>,
@@ -161,7 +162,7 @@ macro_rules! overlay {
 }
 
 overlay!(RawSettings {
-    name, folder, input, pixel_size_m, lens, walls, camera_roll_deg, rod_length_m,
+    name, folder, input, pixel_size_m, lens, walls, camera_roll_deg, perspective, rod_length_m,
     density_kg_m3, friction, wall_friction, kn_guess_n_m, kt_ratio, methods, states, calibration
 } tables { detection, tracking, contacts, cem, cdm, report });
 overlay!(RawDetection {

@@ -7,7 +7,7 @@ use super::raw::{
     RawStates, RawTracking, S,
 };
 use super::{
-    Background, Calibration, CameraRoll, Campaign, Cdm, Cem, ConfigError, Contacts,
+    Auto, Background, Calibration, CameraRoll, Campaign, Cdm, Cem, ConfigError, Contacts,
     DEFAULT_FLAGGED_MARGIN_PX, DEFAULT_GAP_SIGMA_PX, DEFAULT_GAP_THRESHOLD, Detection, Experiment,
     GapThreshold, Input, Method, NormalLaw, PatternReference, Report, States, SweepOrder, Tracking,
     WallMass, WarmStart,
@@ -149,6 +149,33 @@ impl Ctx<'_> {
         }
     }
 
+    /// `perspective = "auto"`: measured on pictures (or TRACKER's positions), and with no
+    /// roll measured beside it (the map holds the roll).
+    fn perspective(
+        &self,
+        v: &S<Auto>,
+        input: &Input,
+        roll: CameraRoll,
+    ) -> Result<Option<Auto>, ConfigError> {
+        let Some(s) = v else {
+            return Ok(None);
+        };
+        let fail = |message: &str| Err(self.error(Some(s.span()), message.into()));
+        if let Input::GrainsCsv(_) = input {
+            return fail(
+                "`perspective` maps positions measured on pictures; a grains_csv gives them in \
+                 metres already: leave the key out",
+            );
+        }
+        if let CameraRoll::Measured(_) = roll {
+            return fail(
+                "`perspective = \"auto\"` measures the camera's roll as well: leave \
+                 `camera_roll_deg` out (or give the roll, and the map measures what is left)",
+            );
+        }
+        Ok(Some(*s.get_ref()))
+    }
+
     fn lens(&self, v: &S<crate::frame::Lens>) -> Result<Option<crate::frame::Lens>, ConfigError> {
         let Some(l) = v else {
             return Ok(None);
@@ -276,6 +303,7 @@ impl Ctx<'_> {
         };
         let lens = self.lens(&r.lens)?;
         let camera_roll_deg = self.camera_roll(&r.camera_roll_deg, &input)?;
+        let perspective = self.perspective(&r.perspective, &input, camera_roll_deg)?;
         Ok(Experiment {
             name,
             folder,
@@ -284,6 +312,8 @@ impl Ctx<'_> {
             lens,
             walls: r.walls.map_or(Default::default(), Spanned::into_inner),
             camera_roll_deg,
+            perspective,
+            measured_perspective: None,
             rod_length_m: self.num(&r.rod_length_m, "rod_length_m", 0.06, Check::Positive)?,
             density_kg_m3: self.num(&r.density_kg_m3, "density_kg_m3", 700.0, Check::Positive)?,
             friction: self.num(&r.friction, "friction", 0.5, Check::NonNegative)?,

@@ -22,7 +22,10 @@
 //! picture's axes: a camera rolled against the machine turns all four by the same angle
 //! ([`WallOffset::angle_rad`]), which no offset corrects (the experiment's `camera_roll_deg`
 //! turns the positions back, [`crate::frame::Roll`]; `"auto"` takes the turn the walls share
-//! on the first picture, [`WallCheck::shared_turn_rad`]). With `walls = "grains"` every wall
+//! on the first picture, [`WallCheck::shared_turn_rad`]). Two opposite walls turned against
+//! each other are a camera tilted against the plane of the grains
+//! ([`WallCheck::converging_pair`]); `perspective = "auto"` undoes the projective map that
+//! puts the walls the grains show onto machine.csv's ([`WallCheck::squaring`]). With `walls = "grains"` every wall
 //! with an offset is moved by it in every state, so that its closest rims just touch it.
 //!
 //! Measured on the sample (docs/STAGES.md): with the walls right the offsets are -0.1 to
@@ -298,6 +301,52 @@ impl WallCheck {
         })
     }
 
+    /// The projective map that puts the walls the grains show onto `walls` (machine.csv's):
+    /// each checked wall's line, at its offset from machine.csv's at the middle and with the
+    /// slope its halves give (a wall not checked is taken as machine.csv's), meets its
+    /// neighbours at four corners, which the map takes to machine.csv's. Like
+    /// [`Self::placed`], it leaves the closest rims just touching each wall. None where no
+    /// wall is checked.
+    pub fn squaring(&self, walls: &Walls) -> Option<crate::frame::Perspective> {
+        if self.walls.is_empty() {
+            return None;
+        }
+        let of = |side| self.walls.iter().find(|w| w.side == side);
+        let slope = |side| of(side).map_or(0.0, |w| w.tilt_m / (0.5 * w.length_m));
+        let offset = |side| of(side).map_or(0.0, |w| w.offset_m);
+        let (xm, ym) = (
+            0.5 * (walls.x_left + walls.x_right),
+            0.5 * (walls.y_bottom + walls.y_top),
+        );
+        // each line as a x + b y = c, the gap growing along the wall by its slope
+        let line = |side| {
+            let (k, o) = (slope(side), offset(side));
+            match side {
+                WallSide::Left => [1.0, -k, walls.x_left + o - k * ym],
+                WallSide::Right => [1.0, k, walls.x_right - o + k * ym],
+                WallSide::Bottom => [-k, 1.0, walls.y_bottom + o - k * xm],
+                WallSide::Top => [k, 1.0, walls.y_top - o + k * xm],
+            }
+        };
+        let meet = |p: [f64; 3], q: [f64; 3]| {
+            let det = p[0] * q[1] - p[1] * q[0];
+            [
+                (p[2] * q[1] - p[1] * q[2]) / det,
+                (p[0] * q[2] - p[2] * q[0]) / det,
+            ]
+        };
+        use WallSide::{Bottom, Left, Right, Top};
+        let corners = [[Left, Bottom], [Right, Bottom], [Right, Top], [Left, Top]];
+        let seen = corners.map(|[a, b]| meet(line(a), line(b)));
+        let machine = [
+            [walls.x_left, walls.y_bottom],
+            [walls.x_right, walls.y_bottom],
+            [walls.x_right, walls.y_top],
+            [walls.x_left, walls.y_top],
+        ];
+        crate::frame::Perspective::through(seen, machine)
+    }
+
     /// The walls moved by their offsets, so that each one's closest rims just touch it (a wall
     /// with no offset stays where it is).
     pub fn placed(&self, walls: &Walls) -> Walls {
@@ -337,6 +386,38 @@ mod tests {
                     radius: 1.0,
                     theta: 0.0,
                 })
+            })
+            .collect()
+    }
+
+    /// The lattice turned counter-clockwise by `phi` (rad) about the box's centre.
+    fn turned_lattice(phi: f64) -> Vec<Grain> {
+        lattice()
+            .into_iter()
+            .map(|g| {
+                let [x, y] = [g.centre[0] - 5.0, g.centre[1] - 5.0];
+                Grain {
+                    centre: [
+                        5.0 + x * phi.cos() - y * phi.sin(),
+                        5.0 + x * phi.sin() + y * phi.cos(),
+                    ],
+                    ..g
+                }
+            })
+            .collect()
+    }
+
+    /// The lattice as a picture whose scale shrinks upward shows it (by `narrowing` per unit
+    /// of height; a camera tilted down at the box): its lateral walls lean together.
+    fn leaning_lattice(narrowing: f64) -> Vec<Grain> {
+        lattice()
+            .into_iter()
+            .map(|g| {
+                let [x, y] = g.centre;
+                Grain {
+                    centre: [5.0 + (x - 5.0) * (1.0 - narrowing * y), y],
+                    ..g
+                }
             })
             .collect()
     }
@@ -413,19 +494,7 @@ mod tests {
     #[test]
     fn a_packing_turned_against_the_walls_is_askew_and_its_turn_is_measured() {
         let phi: f64 = 0.02;
-        let turned: Vec<Grain> = lattice()
-            .into_iter()
-            .map(|g| {
-                let [x, y] = [g.centre[0] - 5.0, g.centre[1] - 5.0];
-                Grain {
-                    centre: [
-                        5.0 + x * phi.cos() - y * phi.sin(),
-                        5.0 + x * phi.sin() + y * phi.cos(),
-                    ],
-                    ..g
-                }
-            })
-            .collect();
+        let turned = turned_lattice(phi);
         let c = check(&turned, BOX, [1.0, 1.0]);
         assert!(disagrees(&c));
         let shared = c.shared_turn_rad().expect("a roll");
@@ -476,23 +545,39 @@ mod tests {
     fn a_packing_seen_as_a_trapezoid_has_its_lateral_walls_leaning_together() {
         // the picture's scale shrinks upward, as a camera tilted down at the box sees it: the
         // grains' lateral walls lean toward each other
-        let narrowing = 0.02;
-        let seen: Vec<Grain> = lattice()
-            .into_iter()
-            .map(|g| {
-                let [x, y] = g.centre;
-                Grain {
-                    centre: [5.0 + (x - 5.0) * (1.0 - narrowing * y), y],
-                    ..g
-                }
-            })
-            .collect();
+        let seen = leaning_lattice(0.02);
         let c = check(&seen, BOX, [1.0, 1.0]);
         let [l, r] = c.converging_pair().expect("leaning walls");
         assert_eq!([l.side, r.side], [WallSide::Left, WallSide::Right]);
         assert!(l.angle_rad() < 0.0 && r.angle_rad() > 0.0, "{l:?} {r:?}");
         assert_eq!(c.shared_turn_rad(), None);
         assert_eq!(check(&lattice(), BOX, [1.0, 1.0]).converging_pair(), None);
+    }
+
+    #[test]
+    fn the_squaring_map_makes_leaning_and_turned_walls_square() {
+        for seen in [turned_lattice(0.02), leaning_lattice(0.02)] {
+            let c = check(&seen, BOX, [1.0, 1.0]);
+            assert!(c.walls.iter().any(|w| w.tilted));
+            let before = c.walls.iter().fold(0.0f64, |m, w| m.max(w.tilt_m.abs()));
+            // the lattice's halves hold two or three rims each, so one map leaves up to a
+            // fifth of the tilt; mapped again as the pipeline does, a fiftieth
+            let mut squared = seen.clone();
+            for _ in 0..3 {
+                let map = check(&squared, BOX, [1.0, 1.0]).squaring(&BOX).unwrap();
+                for g in squared.iter_mut() {
+                    g.centre = map.map(g.centre);
+                }
+            }
+            let again = check(&squared, BOX, [1.0, 1.0]);
+            for w in &again.walls {
+                assert!(w.tilt_m.abs() < 0.02 * before, "{w:?} against {before}");
+                assert!(w.offset_m.abs() < 0.01, "{w:?}");
+            }
+        }
+        let square = check(&lattice(), BOX, [1.0, 1.0]).squaring(&BOX).unwrap();
+        let p = square.map([3.0, 7.0]);
+        assert!((p[0] - 3.0).abs() < 1e-12 && (p[1] - 7.0).abs() < 1e-12);
     }
 
     proptest! {

@@ -1365,6 +1365,7 @@ mod tests {
             height_px: h,
             lens: Some(lens),
             roll: None,
+            perspective: None,
         };
         let radius_m = frame.length_to_metres(g.u, g.v, g.radius);
         assert!((radius_m - 25.0e-4).abs() < 1e-15, "{radius_m}");

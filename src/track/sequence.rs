@@ -507,6 +507,7 @@ mod tests {
             height_px: 500.0,
             lens: None,
             roll: None,
+            perspective: None,
         };
         let rows = kin.grain_rows(&frame, &["IMG_1.tif".to_string()]);
         let r = &rows[0];

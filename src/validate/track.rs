@@ -433,6 +433,7 @@ fn one_grain(
         height_px: size as f64,
         lens: None,
         roll: None,
+        perspective: None,
     };
     let scene = Scene {
         grains: vec![SceneGrain {

@@ -44,6 +44,7 @@ pub fn picture(
         height_px: height as f64,
         lens: None,
         roll: None,
+        perspective: None,
     };
     let grains = poses
         .iter()

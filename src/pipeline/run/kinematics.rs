@@ -2,7 +2,7 @@
 //! tracking, resumable through the ledger), or read from a grains.csv or TRACKER `dic_out`
 //! table and checked row by row; and each state's geometry and contact network from them.
 
-use super::placement::{self, MeasuredRoll, Placement, ROLL};
+use super::placement::{self, MeasuredPerspective, MeasuredRoll, PERSPECTIVE, Placement, ROLL};
 use super::{PipelineError, StateGeometry, stage_error, walls};
 use crate::config::Campaign;
 use crate::config::{CameraRoll, Experiment, Input, WallPlacement};
@@ -38,9 +38,32 @@ pub(super) struct KinematicRows {
     /// By grain id, whether detection flagged the grain (`flagged`); empty where no
     /// detection ran.
     pub(super) flagged: Vec<bool>,
-    /// With `camera_roll_deg = "auto"`, the roll measured on the first picture (every
-    /// position is in its frame).
+    /// With `camera_roll_deg = "auto"`, the roll measured on the first picture, and with
+    /// `perspective = "auto"` the perspective (every position is in their frame).
     pub(super) roll: Option<MeasuredRoll>,
+    pub(super) perspective: Option<MeasuredPerspective>,
+}
+
+impl KinematicRows {
+    /// `e` in the frame of the roll and perspective measured on its first picture; None where
+    /// neither was measured.
+    pub(super) fn resolved(&self, e: &Experiment) -> Option<Experiment> {
+        resolved(e, self.roll, self.perspective)
+    }
+}
+
+/// `e` in the frame of a measured roll and perspective; None where neither was measured.
+fn resolved(
+    e: &Experiment,
+    roll: Option<MeasuredRoll>,
+    perspective: Option<MeasuredPerspective>,
+) -> Option<Experiment> {
+    if roll.is_none() && perspective.is_none() {
+        return None;
+    }
+    let roll_deg = roll.map_or(e.roll_deg(), |r| r.camera_roll_deg);
+    let map = perspective.and_then(|p| p.map());
+    Some(e.with_roll_deg(roll_deg).with_perspective(map))
 }
 
 /// What the kinematics stage reads: the experiment, its selected states and where it finishes
@@ -65,12 +88,15 @@ impl KinematicsStage<'_> {
         let (e, folder, states, ledger) = (self.e, self.folder, self.states, self.ledger);
         let t0 = Instant::now();
         let (rows, mut detect) = self.grain_rows()?;
-        let roll = self.measured_roll()?;
+        let (roll, perspective) = (self.measured_roll()?, self.measured_perspective()?);
         if let Some(roll) = &roll {
             say(roll.line())?;
         }
-        let rolled = self.rolled()?;
-        let e = rolled.as_ref().unwrap_or(e);
+        if let Some(p) = &perspective {
+            say(p.line())?;
+        }
+        let resolved = self.resolved()?;
+        let e = resolved.as_ref().unwrap_or(e);
         let detected: Option<Vec<DetectionRow>> = ledger
             .is_done(DETECTION, states[0])
             .then(|| ledger.read_rows(DETECTION, states[0]))
@@ -111,6 +137,7 @@ impl KinematicsStage<'_> {
             detections,
             flagged: flags,
             roll,
+            perspective,
         })
     }
 
@@ -123,9 +150,7 @@ impl KinematicsStage<'_> {
     ) -> Result<(Vec<GrainPx>, crate::track::Picture, f64), PipelineError> {
         let (ledger, first_state) = (self.ledger, self.states[0]);
         let first = detect_first(self.e, self.folder, self.states, path, self.progress)?;
-        if let Some(roll) = first.roll {
-            ledger.finish_rows(ROLL, first_state, &[roll])?;
-        }
+        finish_placed(ledger, first_state, first.roll, first.perspective)?;
         let rows: Vec<DetectionRow> = first
             .grains
             .iter()
@@ -181,27 +206,44 @@ impl KinematicsStage<'_> {
     /// The roll `camera_roll_deg = "auto"` measured on the first picture (finished before any
     /// state is tracked); None for a given roll.
     fn measured_roll(&self) -> Result<Option<MeasuredRoll>, PipelineError> {
-        if !matches!(self.e.camera_roll_deg, CameraRoll::Measured(_)) {
+        let auto = matches!(self.e.camera_roll_deg, CameraRoll::Measured(_));
+        self.measured(ROLL, auto, "camera roll")
+    }
+
+    /// The perspective `perspective = "auto"` measured on the first picture.
+    fn measured_perspective(&self) -> Result<Option<MeasuredPerspective>, PipelineError> {
+        self.measured(PERSPECTIVE, self.e.perspective.is_some(), "perspective")
+    }
+
+    /// The first state's part of a stage that measures the camera (when `auto`), finished
+    /// before any state is tracked.
+    fn measured<T: serde::de::DeserializeOwned + Copy>(
+        &self,
+        stage: &str,
+        auto: bool,
+        what: &str,
+    ) -> Result<Option<T>, PipelineError> {
+        if !auto {
             return Ok(None);
         }
         let first = self.states[0];
-        if !self.ledger.is_done(ROLL, first) {
+        if !self.ledger.is_done(stage, first) {
             return Err(stage_error("tracking")(format!(
-                "the resume ledger in {} holds tracked states but no camera roll measured on \
-                 the first picture; remove {} and run again",
+                "the resume ledger in {} holds tracked states but no {what} measured on the \
+                 first picture; remove {} and run again",
                 self.dir.display(),
                 self.dir.join("resume").display()
             )));
         }
-        let rows: Vec<MeasuredRoll> = self.ledger.read_rows(ROLL, first)?;
+        let rows: Vec<T> = self.ledger.read_rows(stage, first)?;
         Ok(rows.first().copied())
     }
 
-    /// The experiment with the roll measured on its first picture; None for a given roll.
-    fn rolled(&self) -> Result<Option<Experiment>, PipelineError> {
-        Ok(self
-            .measured_roll()?
-            .map(|r| self.e.with_roll_deg(r.camera_roll_deg)))
+    /// The experiment in the frame of the roll and perspective measured on its first
+    /// picture; None where neither is measured.
+    fn resolved(&self) -> Result<Option<Experiment>, PipelineError> {
+        let (roll, perspective) = (self.measured_roll()?, self.measured_perspective()?);
+        Ok(resolved(self.e, roll, perspective))
     }
 
     /// Grain kinematics of the selected states: tracked from the pictures, or read from a
@@ -216,10 +258,8 @@ impl KinematicsStage<'_> {
             let rows = match &e.input {
                 Input::GrainsCsv(path) => read_grains_csv(path, states)?,
                 Input::DicOut(dir) => {
-                    let (rows, roll) = read_dic_out(e, folder, dir, states)?;
-                    if let Some(roll) = roll {
-                        ledger.finish_rows(ROLL, states[0], &[roll])?;
-                    }
+                    let (rows, roll, perspective) = read_dic_out(e, folder, dir, states)?;
+                    finish_placed(ledger, states[0], roll, perspective)?;
                     rows
                 }
                 Input::Pictures => unreachable!("handled above"),
@@ -273,7 +313,7 @@ impl KinematicsStage<'_> {
                 (grains, size, Some(picture), seconds)
             }
         };
-        let frame = self.rolled()?.as_ref().unwrap_or(e).pixel_frame(size);
+        let frame = self.resolved()?.as_ref().unwrap_or(e).pixel_frame(size);
         let params = e.tracking.params(progress.shows_bars());
         let mut first = first;
         let load = |k: usize| {
@@ -574,14 +614,15 @@ fn dic_out_files(dir: &Path) -> Result<Vec<PathBuf>, PipelineError> {
 
 /// Kinematics measured by TRACKER: `dic_out_N.txt` files of `dir` in natural order, one per
 /// state of machine.csv. The picture height (for the physical frame) is read from the first
-/// picture of the experiment's `images/`; with `camera_roll_deg = "auto"`, the roll is
-/// measured on the first state's grains (returned with the rows).
+/// picture of the experiment's `images/`; with `camera_roll_deg = "auto"` (or `perspective =
+/// "auto"`), the roll (or perspective) is measured on the first state's grains (returned with
+/// the rows).
 fn read_dic_out(
     e: &Experiment,
     folder: &ExperimentFolder,
     dir: &Path,
     states: &[usize],
-) -> Result<(Vec<GrainRow>, Option<MeasuredRoll>), PipelineError> {
+) -> Result<DicRows, PipelineError> {
     let fail = stage_error("kinematics");
     let files = dic_out_files(dir)?;
     if files.len() < folder.machine.len() {
@@ -606,23 +647,23 @@ fn read_dic_out(
         .map(|g| [g.u, g.v, g.radius])
         .collect();
     let in_frame = |at: &Placement| {
-        let frame = checked_frame(
-            &e.with_roll_deg(at.roll_deg),
-            &pictures[0],
-            &first,
-            "tracking",
-        )?;
+        let frame = checked_frame(&at.experiment(e), &pictures[0], &first, "tracking")?;
         let grains = in_metres(found.iter().copied(), &frame);
         Ok((frame, grains))
     };
     let machine = folder.machine[states[0]].walls();
     let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[0];
-    let (frame, _, roll) = placement::place(e, machine, loaded, false, in_frame)?;
+    let placed = placement::place(e, machine, loaded, false, in_frame)?;
+    let frame = placed.found;
     let images: Vec<String> = states
         .iter()
         .map(|&s| folder.machine[s].image.clone())
         .collect();
-    Ok((kin.grain_rows(&frame, &images), roll))
+    Ok((
+        kin.grain_rows(&frame, &images),
+        placed.roll,
+        placed.perspective,
+    ))
 }
 
 /// The pixel frame of `picture` (read from `path`), its lens checked to map the whole picture
@@ -651,17 +692,18 @@ pub(in crate::pipeline) fn picture_size(
 }
 
 /// What detection on the first picture gave: the grains, the picture (tracking starts from
-/// it), the seconds it took and, with `camera_roll_deg = "auto"`, the roll it measured.
+/// it), the seconds it took and what `"auto"` settings measured.
 struct FirstDetection {
     grains: Vec<detect::DetectedGrain>,
     picture: crate::track::Picture,
     seconds: f64,
     roll: Option<MeasuredRoll>,
+    perspective: Option<MeasuredPerspective>,
 }
 
 /// Grain detection on the first picture, inside the walls of its machine row; with `walls =
-/// "grains"` inside the walls its grains show, and with `camera_roll_deg = "auto"` in the
-/// frame of the roll they show ([`placement::place`]).
+/// "grains"` inside the walls its grains show, and with `camera_roll_deg = "auto"` or
+/// `perspective = "auto"` in the frame they show ([`placement::place`]).
 fn detect_first(
     e: &Experiment,
     folder: &ExperimentFolder,
@@ -672,7 +714,7 @@ fn detect_first(
     let picture = read_picture(path)?;
     let options = e.detect_options();
     let detect_in = |at: &Placement| {
-        let frame = checked_frame(&e.with_roll_deg(at.roll_deg), path, &picture, "detection")?;
+        let frame = checked_frame(&at.experiment(e), path, &picture, "detection")?;
         let found = detect::detect(
             &picture,
             Some(&Region::from_walls(&at.walls, &frame)),
@@ -687,15 +729,39 @@ fn detect_first(
     let machine = folder.machine[states[0]].walls();
     let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[0];
     let move_walls = e.walls == WallPlacement::Grains;
-    let (grains, _, roll) = placement::place(e, machine, loaded, move_walls, detect_in)?;
+    let placed = placement::place(e, machine, loaded, move_walls, detect_in)?;
     bar.finished(1);
     let seconds = bar.done().as_secs_f64();
     Ok(FirstDetection {
-        grains,
+        grains: placed.found,
         picture,
         seconds,
-        roll,
+        roll: placed.roll,
+        perspective: placed.perspective,
     })
+}
+
+/// TRACKER's rows, with the roll and the perspective measured on the first state.
+type DicRows = (
+    Vec<GrainRow>,
+    Option<MeasuredRoll>,
+    Option<MeasuredPerspective>,
+);
+
+/// Finish what `"auto"` settings measured on the first state through the ledger.
+fn finish_placed(
+    ledger: &Ledger,
+    first_state: usize,
+    roll: Option<MeasuredRoll>,
+    perspective: Option<MeasuredPerspective>,
+) -> Result<(), PipelineError> {
+    if let Some(roll) = roll {
+        ledger.finish_rows(ROLL, first_state, &[roll])?;
+    }
+    if let Some(p) = perspective {
+        ledger.finish_rows(PERSPECTIVE, first_state, &[p])?;
+    }
+    Ok(())
 }
 
 /// Disks found on a picture (u, v, radius in px) in the physical frame.

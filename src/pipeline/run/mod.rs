@@ -29,8 +29,8 @@
 //!
 //! This file runs the stages in order ([`run_experiment`]) and holds the types they pass on.
 //! The stages' bodies live beside it: `kinematics` (pictures or tables to grains, geometry and
-//! contacts), `placement` (the first picture's walls and camera roll, before tracking),
-//! `walls` (machine.csv's walls against the grains nearest them), `forces` (CEM,
+//! contacts), `placement` (the first picture's walls, camera roll and perspective, before
+//! tracking), `walls` (machine.csv's walls against the grains nearest them), `forces` (CEM,
 //! calibration, CDM), `outputs` (tables, plots, scores), `fabric` (`fabric.csv`, its plots)
 //! and `grain_stress` (`grain_stress.csv`, the stress maps).
 
@@ -270,9 +270,10 @@ pub fn run_experiment(
         progress,
     };
     let kin = kin.run(&say)?;
-    // every position is in the frame of the roll measured on the first picture, if any
-    let rolled = kin.roll.map(|r| e.with_roll_deg(r.camera_roll_deg));
-    let e = rolled.as_ref().unwrap_or(e);
+    // every position is in the frame of the roll and perspective measured on the first
+    // picture, if any
+    let resolved = kin.resolved(e);
+    let e = resolved.as_ref().unwrap_or(e);
     let (geometry, wall_check, contacts) = contacts_stage(e, &kin, &machine, &say)?;
     let (forces, cem) = forces_stage(e, &geometry, &machine, &ledger, progress, &say)?;
     let results = Results {
@@ -353,7 +354,8 @@ impl Results<'_> {
         let mut summary = summary(&e.name, &state_rows, n_grains, lost_grains(rows), plots);
         summary.detections = self.kin.detections;
         let roll = self.kin.roll.map_or(String::new(), |r| r.cell());
-        summary.walls = walls::offsets_cell(e, self.wall_check).map(|cell| cell + &roll);
+        let tilt = self.kin.perspective.map_or(String::new(), |p| p.cell());
+        summary.walls = walls::offsets_cell(e, self.wall_check).map(|cell| cell + &roll + &tilt);
         summarise_fabric(&mut summary, &fabric);
         let truth = self.folder.folder.join("truth");
         if truth.join("contacts.csv").is_file() {
@@ -427,7 +429,13 @@ fn open_ledger(
     let all = experiment_fingerprint(&campaign.resolved_toml(e), folder, &inputs)?;
     let upstream = Upstream {
         fingerprint: &upstream,
-        stages: &[rims::RIMS, KINEMATICS, DETECTION, placement::ROLL],
+        stages: &[
+            rims::RIMS,
+            KINEMATICS,
+            DETECTION,
+            placement::ROLL,
+            placement::PERSPECTIVE,
+        ],
     };
     Ok(Ledger::open_keeping(dir, &all, Some(upstream))?)
 }

@@ -544,6 +544,7 @@ mod tests {
             height_px: 200.0,
             lens: None,
             roll: None,
+            perspective: None,
         };
         let picture = image::GrayImage::from_fn(400, 200, |u, _| {
             image::Luma([if u < 200 { 0 } else { 255 }])

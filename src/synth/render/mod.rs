@@ -304,6 +304,7 @@ impl Scene {
             height_px: height as f64,
             lens: None,
             roll: None,
+            perspective: None,
         };
         let grains = disks
             .iter()
@@ -341,6 +342,7 @@ mod tests {
                 height_px: h as f64,
                 lens: None,
                 roll: None,
+                perspective: None,
             },
             width_px: w,
             height_px: h,

@@ -36,7 +36,7 @@ pub struct PixelFrame {
 /// A camera whose axis is tilted against the plane of the grains sees it through a projective
 /// map (a homography): `h` takes a point of the scaled (and turned back) picture, in metres,
 /// to the machine's frame, x' = (h00 x + h01 y + h02) / (h20 x + h21 y + h22), y' likewise.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Perspective {
     pub h: [[f64; 3]; 3],
 }

@@ -154,12 +154,32 @@ fn a_rolled_camera_is_measured_on_tracker_positions_and_turned_back() {
     let roll = measured_roll(&log);
     eprintln!("measured roll {roll} deg");
     assert!((roll + 0.3).abs() < 0.05, "measured roll {roll} deg");
-    let (h, a) = table(&pictures.join("e/grains.csv"));
-    let (_, b) = table(&tracker.join("e/grains.csv"));
-    assert_eq!(a.len(), b.len());
     // 0.05 deg over the picture's half-diagonal (about 825 px) is 0.7 px
     let px = 1.6e-4;
     let tolerance = (roll + 0.3).abs().to_radians() * 825.0 * px + 1e-3 * px;
+    let worst = largest_difference(&pictures, &tracker);
+    eprintln!("largest position difference {:.3} px", worst / px);
+    assert!(worst <= tolerance, "{} px", worst / px);
+
+    // `perspective = "auto"` undoes the roll as a projective map, on the same positions
+    let mapped = dir.path().join("mapped");
+    let input = format!(
+        "input = {{ dic_out = \"{}\" }}\nperspective = \"auto\"\n",
+        dic.display()
+    );
+    run(&campaign(dir.path(), &input), &mapped);
+    let log = std::fs::read_to_string(mapped.join("e/run.log")).unwrap();
+    assert!(log.contains("positions are mapped through"), "{log}");
+    let worst = largest_difference(&pictures, &mapped);
+    eprintln!("mapped: largest position difference {:.3} px", worst / px);
+    assert!(worst <= 0.5 * px, "{} px", worst / px);
+}
+
+/// The largest difference (m) between the positions of two runs' grains.csv.
+fn largest_difference(a: &Path, b: &Path) -> f64 {
+    let (h, a) = table(&a.join("e/grains.csv"));
+    let (_, b) = table(&b.join("e/grains.csv"));
+    assert_eq!(a.len(), b.len());
     let mut worst: f64 = 0.0;
     for name in ["x_m", "y_m"] {
         let c = col(&h, name);
@@ -168,6 +188,5 @@ fn a_rolled_camera_is_measured_on_tracker_positions_and_turned_back() {
             worst = worst.max((x - y).abs());
         }
     }
-    eprintln!("largest position difference {:.3} px", worst / px);
-    assert!(worst <= tolerance, "{} px", worst / px);
+    worst
 }

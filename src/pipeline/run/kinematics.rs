@@ -95,7 +95,7 @@ impl KinematicsStage<'_> {
         if let Some(p) = &perspective {
             say(p.line())?;
         }
-        let resolved = self.resolved()?;
+        let resolved = resolved(e, roll, perspective);
         let e = resolved.as_ref().unwrap_or(e);
         let detected: Option<Vec<DetectionRow>> = ledger
             .is_done(DETECTION, states[0])
@@ -141,9 +141,9 @@ impl KinematicsStage<'_> {
         })
     }
 
-    /// Detection on the first picture (at `path`), finished through the ledger (the roll
-    /// measured, then the detection rows): the grains tracking starts from, the picture and
-    /// the seconds detection took.
+    /// Detection on the first picture (at `path`), finished through the ledger (what `"auto"`
+    /// settings measured, then the detection rows): the grains tracking starts from, the
+    /// picture and the seconds detection took.
     fn detect_and_finish(
         &self,
         path: &Path,

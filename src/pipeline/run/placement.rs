@@ -14,8 +14,8 @@
 //!   against the plane of the grains, or rolled) and undoes it, where it moves the walls'
 //!   corners by over [`PLACED_WITHIN_PX`].
 //!
-//! Either changes the region detection fits rims in, so the first picture is detected again
-//! until neither the walls (by [`PLACED_WITHIN_PX`]) nor the roll move, at most
+//! Each changes the region detection fits rims in, so the first picture is detected again
+//! until neither the walls (by [`PLACED_WITHIN_PX`]), the roll nor the map move, at most
 //! [`PLACEMENT_PASSES`] times. A table of pixel positions (TRACKER's) is placed the same way,
 //! with nothing to detect again. What is measured is finished through the ledger ([`ROLL`],
 //! [`PERSPECTIVE`]), so a resumed run tracks in the same frame.
@@ -34,14 +34,14 @@ pub(super) const ROLL: &str = "camera_roll";
 /// state's; only with `perspective = "auto"`).
 pub(super) const PERSPECTIVE: &str = "perspective";
 
-/// Detection is run again on the first picture until the walls move by no more than this
-/// (px) and the roll does not change ...
+/// Detection is run again on the first picture until the walls (and the map's corners) move
+/// by no more than this (px) and the roll does not change ...
 const PLACED_WITHIN_PX: f64 = 0.5;
 /// ... or this many times.
 const PLACEMENT_PASSES: usize = 3;
 
 /// Where the walls and the camera stand for the first picture's detection.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy)]
 pub(super) struct Placement {
     /// The roll (deg) positions are turned back by.
     pub(super) roll_deg: f64,
@@ -131,8 +131,8 @@ impl MeasuredRoll {
     }
 }
 
-/// What the first picture's grains placed: the last placement's finding, the placement, and
-/// what `"auto"` settings measured.
+/// What the first picture's grains placed: the last placement's finding and what `"auto"`
+/// settings measured.
 pub(super) struct Placed<T> {
     pub(super) found: T,
     pub(super) roll: Option<MeasuredRoll>,

@@ -10,7 +10,10 @@
 //! positions back, given or measured on the first picture (`"auto"`). A camera tilted against
 //! the plane of the grains (the pictures warped into a trapezoid) shows two opposite walls
 //! turned against each other, which run.log names as a perspective view, not a roll, and
-//! which `perspective = "auto"` measures on the first picture and undoes.
+//! which `perspective = "auto"` measures on the first picture and undoes. A camera knocked
+//! during the test (the pictures from the fourth on moved by 2 px and 1 px) drifts every
+//! wall's offset over the states: run.log gives the move, and `walls = "grains_per_state"`
+//! places each state's walls against its own grains.
 
 use imageproc::geometric_transformations::{self, Border, Interpolation};
 use std::fs;
@@ -158,13 +161,18 @@ fn walls_off_the_grains_are_named_and_placed_against_them() {
     assert!(p > r - 0.005, "placed r_fn {p} against {r}");
 }
 
-/// The sample's pictures as `camera` takes them (each one changed by it); machine.csv as it is.
-fn sample_seen_by(dir: &Path, camera: impl Fn(&image::GrayImage) -> image::GrayImage) {
+/// The sample's pictures as `camera` takes them (each one changed by it, given its place in
+/// the sequence); machine.csv as it is.
+fn sample_seen_by(dir: &Path, camera: impl Fn(usize, &image::GrayImage) -> image::GrayImage) {
     fs::create_dir_all(dir.join("images")).unwrap();
-    for entry in fs::read_dir("sample_images/images").unwrap() {
-        let path = entry.unwrap().path();
-        let picture = image::open(&path).unwrap().to_luma8();
-        camera(&picture)
+    let mut paths: Vec<_> = fs::read_dir("sample_images/images")
+        .unwrap()
+        .map(|entry| entry.unwrap().path())
+        .collect();
+    paths.sort();
+    for (k, path) in paths.iter().enumerate() {
+        let picture = image::open(path).unwrap().to_luma8();
+        camera(k, &picture)
             .save(dir.join("images").join(path.file_name().unwrap()))
             .unwrap();
     }
@@ -174,7 +182,7 @@ fn sample_seen_by(dir: &Path, camera: impl Fn(&image::GrayImage) -> image::GrayI
 /// The sample's pictures turned clockwise (on screen) by `degrees` about their centres, as a
 /// camera rolled against the machine takes them.
 fn rolled_sample(dir: &Path, degrees: f32) {
-    sample_seen_by(dir, |picture| {
+    sample_seen_by(dir, |_, picture| {
         geometric_transformations::rotate_about_center(
             picture,
             degrees.to_radians(),
@@ -187,7 +195,7 @@ fn rolled_sample(dir: &Path, degrees: f32) {
 /// The sample's pictures with their top corners moved in by `px` (a projective warp), as a
 /// camera tilted down at the machine's face takes them: the box a trapezoid.
 fn keystoned_sample(dir: &Path, px: f32) {
-    sample_seen_by(dir, |picture| {
+    sample_seen_by(dir, |_, picture| {
         let (w, h) = (picture.width() as f32, picture.height() as f32);
         let corners = [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)];
         let seen = [(px, 0.0), (w - px, 0.0), (w, h), (0.0, h)];
@@ -352,4 +360,85 @@ fn a_camera_rolled_against_the_machine_is_measured_and_turned_back() {
         (auto - given).abs() < 0.005,
         "r_fn {auto} measured, {given} given"
     );
+}
+
+/// The sample's pictures from the fourth on moved by (`du`, `dv`) px, as a camera knocked
+/// between the third and the fourth takes them.
+fn knocked_sample(dir: &Path, du: f32, dv: f32) {
+    sample_seen_by(dir, |k, picture| {
+        if k < 3 {
+            return picture.clone();
+        }
+        geometric_transformations::warp(
+            picture,
+            geometric_transformations::Projection::translate(du, dv),
+            Interpolation::Bilinear,
+            Border::Replicate,
+        )
+    });
+}
+
+#[test]
+fn a_camera_knocked_during_the_test_is_named_and_each_state_placed_against_its_grains() {
+    let work = tempfile::tempdir().unwrap();
+    let seen = work.path().join("knocked");
+    // 2 px right and 1 px up on the screen: +x and +y in the physical frame
+    knocked_sample(&seen, 2.0, -1.0);
+    let toml = work.path().join("knocked.toml");
+    let experiment = |name: &str, walls: &str| {
+        format!(
+            "[[experiment]]\nname = \"{name}\"\nfolder = \"{}\"\n\
+             pixel_size_m = {PIXEL_M}\nwalls = \"{walls}\"\nmethods = [\"cdm\"]\n\
+             detection = {{ min_radius_px = 20.0, average_pictures = 3 }}\n",
+            seen.display()
+        )
+    };
+    let experiments = [
+        experiment("knocked", "machine"),
+        experiment("followed", "grains_per_state"),
+    ];
+    fs::write(&toml, experiments.join("\n")).unwrap();
+    let out = work.path().join("out");
+    let names = ["knocked", "followed"];
+    let dirs = run_and_score(&toml, &out, &names, Path::new("sample_images/truth"));
+    let score = |d: &Path, name| mean(&cdm_score(&d.join("score.csv"), name));
+    let converged = |d: &Path| column(&d.join("states.csv"), "cdm_converged");
+    for (name, d) in names.iter().zip(&dirs) {
+        eprintln!(
+            "{name}: CDM r_fn {:.4}, missed per state {:.2}, states {:?}",
+            score(d, "r_fn"),
+            score(d, "missed"),
+            converged(d)
+        );
+    }
+    let log = fs::read_to_string(dirs[0].join("run.log")).unwrap();
+    let line = log.lines().find(|l| l.contains("walls against")).unwrap();
+    eprintln!("{line}");
+    // the move is measured along both axes, from the fourth picture (state 3) on
+    let moved = |axis: &str| -> f64 {
+        let before = format!(" px along {axis} (beyond the threshold from state 3 on");
+        let head = line.split(&before).next().unwrap();
+        head.rsplit("up to ").next().unwrap().parse().unwrap()
+    };
+    assert!((moved("x") - 2.0).abs() < 0.15, "{line}");
+    assert!((moved("y") - 1.0).abs() < 0.15, "{line}");
+    assert!(line.contains("a camera knocked or creeping"), "{line}");
+    assert!(
+        line.contains("set `walls = \"grains_per_state\"`"),
+        "{line}"
+    );
+    let index = fs::read_to_string(dirs[0].join("index.md")).unwrap();
+    assert_eq!(index.matches("(drifting: ").count(), 4, "{index}");
+    assert!(converged(&dirs[0]).iter().any(|c| c == "false"));
+
+    // each state's walls placed against its own grains: clean again
+    let followed = &dirs[1];
+    let index = fs::read_to_string(followed.join("index.md")).unwrap();
+    assert!(
+        index.contains("moved by that state's own offsets"),
+        "{index}"
+    );
+    assert!(converged(followed).iter().all(|c| c == "true"));
+    assert_eq!(score(followed, "missed"), 0.0);
+    assert!(score(followed, "r_fn") > 0.97);
 }

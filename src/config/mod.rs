@@ -893,6 +893,11 @@ pattern_ratio = 0.6
         assert!(Campaign::kinematics_toml(e).contains("walls = \"grains\""));
         let again = Campaign::parse(&placed.resolved_toml(e), Path::new("/c/r.toml")).unwrap();
         assert_eq!(again.experiments[0].walls, WallPlacement::Grains);
+        let per_state = parse(&format!("{head}walls = \"grains_per_state\"\n")).unwrap();
+        assert_eq!(
+            per_state.experiments[0].walls,
+            WallPlacement::GrainsPerState
+        );
         let err = parse(&format!("{head}walls = \"camera\"\n")).unwrap_err();
         assert!(err.contains("line 6:") && err.contains("walls"), "{err}");
     }

@@ -13,7 +13,12 @@
 //!   detected a few px off does not move it);
 //! - the wall's offset is the mean of its two halves', its tilt their difference; each the
 //!   median over those states. A registration error is the same in every state (the
-//!   transducers' motion is trusted), so one number per wall.
+//!   transducers' motion is trusted), so one number per wall;
+//! - each state's offsets are kept too: a wall whose offsets span more than the contact
+//!   threshold over the states drifts (the pictures and machine.csv move against each other
+//!   during the test: a camera knocked or creeping, or a transducer), and two opposite walls
+//!   whose offsets change by opposite amounts give how far the pictures moved as a whole
+//!   ([`WallCheck::picture_shifts`]).
 //!
 //! The check: an offset above the contact threshold puts the wall beyond its grains (its
 //! contacts are missed); one more than [`INSIDE_MARGIN_PX`] below the deepest overlaps of the
@@ -26,7 +31,8 @@
 //! each other are a camera tilted against the plane of the grains
 //! ([`WallCheck::converging_pair`]); `perspective = "auto"` undoes the projective map that
 //! puts the walls the grains show onto machine.csv's ([`WallCheck::squaring`]). With `walls = "grains"` every wall
-//! with an offset is moved by it in every state, so that its closest rims just touch it.
+//! with an offset is moved by it in every state, so that its closest rims just touch it; with
+//! `walls = "grains_per_state"` by each state's own offset ([`WallCheck::placed_in_state`]).
 //!
 //! Measured on the sample (docs/STAGES.md): with the walls right the offsets are -0.1 to
 //! -0.3 px (the wall contacts' own overlaps, and detection's error).
@@ -57,6 +63,9 @@ pub enum WallPlacement {
     Machine,
     /// machine.csv's walls moved by the offset the grains show (each wall's motion kept).
     Grains,
+    /// Each state's walls moved by the offsets that state's grains show: for walls and
+    /// pictures that move against each other during the test (a camera knocked or creeping).
+    GrainsPerState,
 }
 
 /// What one state tells about its walls: the grains found in it (a lost grain's NaN centre is
@@ -95,6 +104,12 @@ pub struct WallOffset {
     /// The halves differ by more than the contact threshold: the wall runs askew of the
     /// picture's axes (a camera rolled against the machine), which no offset corrects.
     pub tilted: bool,
+    /// The least and the largest of its offsets over the states that load it (m).
+    pub range_m: [f64; 2],
+    /// They differ by more than the contact threshold: the wall and the pictures move against
+    /// each other during the test (a camera knocked or creeping, a transducer drifting),
+    /// which no one offset corrects ([`WallCheck::placed_in_state`] does).
+    pub drifting: bool,
 }
 
 impl WallOffset {
@@ -118,6 +133,11 @@ pub struct WallCheck {
     /// The grain pairs' closest approach (m; negative: their deepest overlaps), the median
     /// over the states; NaN without grain contacts.
     pub pairs_m: f64,
+    /// Each state's offset of each wall (m, by [`WallSide`]; None where the state does not
+    /// load the wall or one of its halves has no rim).
+    pub per_state: Vec<[Option<f64>; 4]>,
+    /// The contact threshold (m) the walls were judged against.
+    pub threshold_m: f64,
 }
 
 /// The median of the `nearest` smallest finite values (all of them if fewer); None if none.
@@ -200,15 +220,25 @@ fn halves(s: &StateWalls, side: WallSide) -> Option<[f64; 2]> {
     Some([in_half(false)?, in_half(true)?])
 }
 
-/// A wall's offset and tilt (m) over the states that load it.
-fn wall_offset(states: &[StateWalls], side: WallSide) -> Option<(f64, f64)> {
-    let (mut mid, mut tilt): (Vec<f64>, Vec<f64>) = states
+/// Each state's closest approach to each wall it loads, in each half (by [`WallSide`]).
+fn state_halves(s: &StateWalls) -> [Option<[f64; 2]>; 4] {
+    WallSide::ALL.map(|side| s.loaded[side as usize].then(|| halves(s, side)).flatten())
+}
+
+/// A wall's offset and tilt (m), the medians over the states that load it, and the least
+/// and largest of its offsets, from each state's halves ([`state_halves`]).
+fn wall_offset(halves: &[[Option<[f64; 2]>; 4]], side: WallSide) -> Option<(f64, f64, [f64; 2])> {
+    let (mut mid, mut tilt): (Vec<f64>, Vec<f64>) = halves
         .iter()
-        .filter(|s| s.loaded[side as usize])
-        .filter_map(|s| halves(s, side))
+        .filter_map(|h| h[side as usize])
         .map(|[a, b]| (0.5 * (a + b), b - a))
         .unzip();
-    Some((median(&mut mid)?, median(&mut tilt)?))
+    let range = mid
+        .iter()
+        .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], &m| {
+            [lo.min(m), hi.max(m)]
+        });
+    Some((median(&mut mid)?, median(&mut tilt)?, range))
 }
 
 /// The grain pairs' closest approach (m), the median over the states.
@@ -235,10 +265,11 @@ impl WallCheck {
     pub fn measure(states: &[StateWalls], threshold_m: f64, inside_margin_m: f64) -> WallCheck {
         let pairs_m = pairs_approach(states);
         let inside_below = pairs_m.min(0.0) - inside_margin_m;
+        let halves: Vec<_> = states.iter().map(state_halves).collect();
         let walls = WallSide::ALL
             .into_iter()
             .filter_map(|side| {
-                let (offset_m, tilt_m) = wall_offset(states, side)?;
+                let (offset_m, tilt_m, range_m) = wall_offset(&halves, side)?;
                 let length_m = states.first().map_or(f64::NAN, |s| s.walls.length(side));
                 let verdict = if offset_m > threshold_m {
                     Verdict::Beyond
@@ -254,10 +285,21 @@ impl WallCheck {
                     length_m,
                     tilted: tilt_m.abs() > threshold_m,
                     verdict,
+                    range_m,
+                    drifting: range_m[1] - range_m[0] > threshold_m,
                 })
             })
             .collect();
-        WallCheck { walls, pairs_m }
+        let per_state = halves
+            .iter()
+            .map(|h| h.map(|h| h.map(|[a, b]| 0.5 * (a + b))))
+            .collect();
+        WallCheck {
+            walls,
+            pairs_m,
+            per_state,
+            threshold_m,
+        }
     }
 
     /// The median of every checked wall's angle (rad, counter-clockwise); None without one.
@@ -352,15 +394,77 @@ impl WallCheck {
     pub fn placed(&self, walls: &Walls) -> Walls {
         let mut out = *walls;
         for w in &self.walls {
-            let d = w.offset_m;
-            match w.side {
-                WallSide::Left => out.x_left += d,
-                WallSide::Right => out.x_right -= d,
-                WallSide::Bottom => out.y_bottom += d,
-                WallSide::Top => out.y_top -= d,
-            }
+            moved(&mut out, w.side, w.offset_m);
         }
         out
+    }
+
+    /// State `k`'s walls moved by that state's own offsets, so that each one's closest rims
+    /// in that state just touch it: a wall the state does not load by the offset of the
+    /// nearest state that does (the earlier of two as near), one no state loads not at all.
+    pub fn placed_in_state(&self, k: usize, walls: &Walls) -> Walls {
+        let mut out = *walls;
+        for w in &self.walls {
+            let d = self.offset_near(k, w.side).unwrap_or(w.offset_m);
+            moved(&mut out, w.side, d);
+        }
+        out
+    }
+
+    /// The offset of a wall in the state nearest `k` that has one (the earlier of two).
+    fn offset_near(&self, k: usize, side: WallSide) -> Option<f64> {
+        self.per_state
+            .iter()
+            .enumerate()
+            .filter_map(|(j, o)| o[side as usize].map(|d| (k.abs_diff(j), j, d)))
+            .min_by_key(|&(distance, j, _)| (distance, j))
+            .map(|(_, _, d)| d)
+    }
+
+    /// How far (m) the pictures move against machine.csv, along x and y, from the first state
+    /// that shows both walls of the pair to each state: half the difference of the two walls'
+    /// offset changes (a rigid shift of the pictures opens one wall's gap as much as it closes
+    /// the opposite one's); with half their sum, how much the box the grains show widens (m).
+    /// None where the state does not show both.
+    pub fn picture_shifts(&self) -> Vec<[Option<PairChange>; 2]> {
+        use WallSide::{Bottom, Left, Right, Top};
+        let pair = |a: WallSide, b: WallSide| {
+            let both = move |o: &[Option<f64>; 4]| Some([o[a as usize]?, o[b as usize]?]);
+            let first = self.per_state.iter().find_map(both);
+            move |o: &[Option<f64>; 4]| {
+                let ([a0, b0], [a1, b1]) = (first?, both(o)?);
+                let (da, db) = (a1 - a0, b1 - b0);
+                Some(PairChange {
+                    shift_m: 0.5 * (da - db),
+                    widening_m: 0.5 * (da + db),
+                })
+            }
+        };
+        let (along_x, along_y) = (pair(Left, Right), pair(Bottom, Top));
+        self.per_state
+            .iter()
+            .map(|o| [along_x(o), along_y(o)])
+            .collect()
+    }
+}
+
+/// How a pair of opposite walls' offsets changed from a first state (m,
+/// [`WallCheck::picture_shifts`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PairChange {
+    /// The pictures' move against machine.csv along the pair's axis (+x or +y).
+    pub shift_m: f64,
+    /// How much wider the gap between the walls the grains show grew than machine.csv's.
+    pub widening_m: f64,
+}
+
+/// Move one wall of `walls` by an offset (m) toward the grains.
+fn moved(walls: &mut Walls, side: WallSide, d: f64) {
+    match side {
+        WallSide::Left => walls.x_left += d,
+        WallSide::Right => walls.x_right -= d,
+        WallSide::Bottom => walls.y_bottom += d,
+        WallSide::Top => walls.y_top -= d,
     }
 }
 
@@ -528,7 +632,7 @@ mod tests {
                     ..*w
                 })
                 .collect(),
-            pairs_m: c.pairs_m,
+            ..c.clone()
         };
         // one bent wall: no roll
         assert_eq!(lean(&c, [0.2, 0.0, 0.0, 0.0]).shared_turn_rad(), None);
@@ -578,6 +682,71 @@ mod tests {
         let square = check(&lattice(), BOX, [1.0, 1.0]).squaring(&BOX).unwrap();
         let p = square.map([3.0, 7.0]);
         assert!((p[0] - 3.0).abs() < 1e-12 && (p[1] - 7.0).abs() < 1e-12);
+    }
+
+    /// The lattice moved by `by` (m), as a camera knocked between two pictures shows it.
+    fn moved_lattice(by: [f64; 2]) -> Vec<Grain> {
+        lattice()
+            .into_iter()
+            .map(|g| Grain {
+                centre: [g.centre[0] + by[0], g.centre[1] + by[1]],
+                ..g
+            })
+            .collect()
+    }
+
+    /// The walls checked over states (each its grains and machine stresses), `BOX` in each.
+    fn check_states(states: &[(Vec<Grain>, [f64; 2])]) -> WallCheck {
+        let sigma: Vec<[f64; 2]> = states.iter().map(|s| s.1).collect();
+        let loaded = loaded_walls(&sigma);
+        let states: Vec<StateWalls> = states
+            .iter()
+            .zip(loaded)
+            .map(|((grains, _), loaded)| StateWalls {
+                grains,
+                walls: BOX,
+                loaded,
+                contacts: &[],
+            })
+            .collect();
+        WallCheck::measure(&states, 0.05, 0.1)
+    }
+
+    #[test]
+    fn pictures_moved_during_the_test_drift_and_each_state_is_placed_against_its_grains() {
+        let same = check_states(&[(lattice(), [1.0, 1.0]), (lattice(), [1.0, 1.0])]);
+        assert!(same.walls.iter().all(|w| !w.drifting), "{same:?}");
+        let by = [0.3, -0.2];
+        // the third state loads only the lateral walls
+        let c = check_states(&[
+            (lattice(), [1.0, 1.0]),
+            (moved_lattice(by), [1.0, 1.0]),
+            (moved_lattice(by), [1.0, 0.0]),
+        ]);
+        assert!(c.walls.iter().all(|w| w.drifting), "{c:?}");
+        let left = c.walls.iter().find(|w| w.side == WallSide::Left).unwrap();
+        assert!((left.range_m[0] - 0.0).abs() < 1e-12 && (left.range_m[1] - 0.3).abs() < 1e-12);
+        assert_eq!(c.per_state[2][WallSide::Top as usize], None);
+        let shifts = c.picture_shifts();
+        assert_eq!(shifts[0][0].unwrap().shift_m, 0.0);
+        for (axis, want) in [(0, by[0]), (1, by[1])] {
+            let moved = shifts[1][axis].unwrap();
+            assert!((moved.shift_m - want).abs() < 1e-12, "{moved:?}");
+            assert!(moved.widening_m.abs() < 1e-12, "{moved:?}");
+        }
+        assert_eq!(shifts[2][1], None);
+        assert_eq!(c.placed_in_state(0, &BOX), BOX);
+        // the unloaded bottom and top walls of the third state follow the second's
+        for k in [1, 2] {
+            let w = c.placed_in_state(k, &BOX);
+            let want = [by[0], 10.0 + by[0], by[1], 10.0 + by[1]];
+            for (a, b) in [w.x_left, w.x_right, w.y_bottom, w.y_top]
+                .into_iter()
+                .zip(want)
+            {
+                assert!((a - b).abs() < 1e-12, "state {k}: {w:?}");
+            }
+        }
     }
 
     proptest! {

@@ -58,16 +58,15 @@ struct Sequence<'a> {
     /// The first picture's size (w, h) and frame.
     size: (usize, usize),
     frame: PixelFrame,
-    /// With `walls = "grains"`: the walls' offsets from the first picture's grains, by which
-    /// every picture's machine.csv walls are moved before its rims are fitted inside them.
-    placement: Option<WallCheck>,
 }
 
-/// Refit the rims of local state `k` (picture `states[k]`), through the ledger.
+/// Refit the rims of local state `k` (picture `states[k]`), through the ledger, inside its
+/// machine.csv walls moved by `placement`'s offsets where there is one.
 fn refits(
     q: &Sequence,
     k: usize,
     disks: &[Option<Disk>],
+    placement: Option<&WallCheck>,
 ) -> Result<Vec<Option<Refit>>, PipelineError> {
     let (e, folder, states, ledger) = (q.e, q.folder, q.states, q.ledger);
     if !ledger.is_done(RIMS, states[k]) {
@@ -75,7 +74,7 @@ fn refits(
         let pic = read_picture(path)?;
         check_size(path, &pic, q.size)?;
         let machine = folder.machine[states[k]].walls();
-        let walls = q.placement.as_ref().map_or(machine, |c| c.placed(&machine));
+        let walls = placement.map_or(machine, |c| c.placed(&machine));
         let region = Region::from_walls(&walls, &q.frame);
         // lost grains are left out, as neighbours too
         let present: Vec<usize> = (0..disks.len()).filter(|&g| disks[g].is_some()).collect();
@@ -120,9 +119,9 @@ pub(super) fn average_rims(
 ) -> Result<(Vec<GrainRow>, Vec<Correction>), PipelineError> {
     let grains = rows.iter().map(|r| r.grain + 1).max().unwrap_or(0);
     let size = picture_size(&folder.pictures[states[0]], "detection")?;
-    let placement = match e.walls {
-        WallPlacement::Machine => None,
-        WallPlacement::Grains => Some(first_picture_placement(e, folder, states, &rows)?),
+    let first_placement = match e.walls {
+        WallPlacement::Grains => Some(picture_placement(e, folder, states, &rows, 0)?),
+        _ => None,
     };
     let q = Sequence {
         e,
@@ -131,7 +130,6 @@ pub(super) fn average_rims(
         ledger,
         size,
         frame: e.pixel_frame(size),
-        placement,
     };
     let picked = chosen(states.len(), e.detection.average_pictures);
     let mut all_tracked = Vec::with_capacity(picked.len());
@@ -148,7 +146,13 @@ pub(super) fn average_rims(
                 })
                 .collect()
         } else {
-            refits(&q, k, &t)?
+            let own = match e.walls {
+                WallPlacement::GrainsPerState => {
+                    Some(picture_placement(e, folder, states, &rows, k)?)
+                }
+                _ => None,
+            };
+            refits(&q, k, &t, own.as_ref().or(first_placement.as_ref()))?
         };
         all_tracked.push(t);
         all_fits.push(f);
@@ -173,25 +177,26 @@ pub(super) fn average_rims(
     Ok((rows, c))
 }
 
-/// The walls' offsets from the first picture's grains (its tracked rows, as detection found
-/// them), as detection placed its walls.
-fn first_picture_placement(
+/// The walls' offsets from the grains of local state `k` (its tracked rows; the first
+/// picture's as detection found them, as detection placed its walls).
+fn picture_placement(
     e: &Experiment,
     folder: &ExperimentFolder,
     states: &[usize],
     rows: &[GrainRow],
+    k: usize,
 ) -> Result<WallCheck, PipelineError> {
     let grains: Vec<Grain> = rows
         .iter()
-        .filter(|r| r.state == 0)
+        .filter(|r| r.state == k && r.status != "lost" && r.x_m.is_finite())
         .map(|r| Grain {
             centre: [r.x_m, r.y_m],
             radius: r.radius_m,
             theta: 0.0,
         })
         .collect();
-    let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[0];
-    walls::picture_check(e, &grains, folder.machine[states[0]].walls(), loaded)
+    let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[k];
+    walls::picture_check(e, &grains, folder.machine[states[k]].walls(), loaded)
 }
 
 /// The log line of an averaging: how many grains moved, and by how much.

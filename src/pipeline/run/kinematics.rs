@@ -702,7 +702,7 @@ struct FirstDetection {
 }
 
 /// Grain detection on the first picture, inside the walls of its machine row; with `walls =
-/// "grains"` inside the walls its grains show, and with `camera_roll_deg = "auto"` or
+/// "grains"` (or `"grains_per_state"`) inside the walls its grains show, and with `camera_roll_deg = "auto"` or
 /// `perspective = "auto"` in the frame they show ([`placement::place`]).
 fn detect_first(
     e: &Experiment,
@@ -728,7 +728,7 @@ fn detect_first(
     let bar = progress.stage(&e.name, "detection", 1);
     let machine = folder.machine[states[0]].walls();
     let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[0];
-    let move_walls = e.walls == WallPlacement::Grains;
+    let move_walls = e.walls != WallPlacement::Machine;
     let placed = placement::place(e, machine, loaded, move_walls, detect_in)?;
     bar.finished(1);
     let seconds = bar.done().as_secs_f64();

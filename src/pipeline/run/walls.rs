@@ -2,8 +2,11 @@
 //! ([`crate::contacts::walls`]); with `walls = "grains"` moved there: detection fits the first
 //! picture's rims inside the walls its grains show (detected again until they stay within
 //! half a pixel), the averaged refits inside the same, and every state's contacts are found
-//! against the walls its own grains show. run.log and index.md say where the walls stand and,
-//! where they disagree with the grains, which column of machine.csv to check.
+//! against the walls its own grains show; with `walls = "grains_per_state"` each state's walls
+//! are moved by that state's own offsets (each averaged refit inside the walls its picture's
+//! tracked grains show). run.log and index.md say where the walls stand and, where they
+//! disagree with the grains, which column of machine.csv to check, and whether the walls'
+//! offsets drift over the states (the pictures moving against the machine).
 
 use super::kinematics::{contact_threshold, contacts_of_found};
 use super::{PipelineError, StateGeometry};
@@ -65,9 +68,12 @@ pub(super) fn place_walls(
     machine: &[MachineRow],
 ) -> Result<WallCheck, PipelineError> {
     let check = measure(e, geometry, machine)?;
-    if e.walls == WallPlacement::Grains && !check.walls.is_empty() {
-        geometry.par_iter_mut().try_for_each(|g| {
-            g.walls = check.placed(&g.walls);
+    if e.walls != WallPlacement::Machine && !check.walls.is_empty() {
+        geometry.par_iter_mut().enumerate().try_for_each(|(k, g)| {
+            g.walls = match e.walls {
+                WallPlacement::GrainsPerState => check.placed_in_state(k, &g.walls),
+                _ => check.placed(&g.walls),
+            };
             g.contacts = contacts_of_found(&g.grains, &g.walls, e, &g.margin_m)?;
             Ok::<_, PipelineError>(())
         })?;
@@ -133,10 +139,20 @@ pub(super) fn offsets_cell(e: &Experiment, check: &WallCheck) -> Option<String> 
             } else {
                 String::new()
             };
+            let px = e.pixel_size_m;
+            let drift = if w.drifting {
+                format!(
+                    " (drifting: {:+.2} to {:+.2} over the states)",
+                    w.range_m[0] / px,
+                    w.range_m[1] / px
+                )
+            } else {
+                String::new()
+            };
             format!(
-                "{} {:+.2}{mark}{askew}",
+                "{} {:+.2}{mark}{askew}{drift}",
                 name(w.side),
-                w.offset_m / e.pixel_size_m
+                w.offset_m / px
             )
         })
         .collect();
@@ -148,6 +164,10 @@ pub(super) fn offsets_cell(e: &Experiment, check: &WallCheck) -> Option<String> 
         }
         (WallPlacement::Grains, _) => {
             "; each loaded wall moved by its offset (`walls = \"grains\"`)"
+        }
+        (WallPlacement::GrainsPerState, _) => {
+            "; each state's loaded walls moved by that state's own offsets (`walls = \
+             \"grains_per_state\"`)"
         }
     };
     Some(format!("{}{placed}", walls.join(", ")))
@@ -172,6 +192,7 @@ pub(super) fn walls_line(e: &Experiment, check: &WallCheck) -> String {
         offset_sentence(e, check),
         scale_sentence(check),
         askew_sentence(e, check),
+        drift_sentence(e, check),
     ]
     .into_iter()
     .flatten()
@@ -216,18 +237,26 @@ fn offset_sentence(e: &Experiment, check: &WallCheck) -> Option<String> {
     if wrong.is_empty() {
         return None;
     }
+    let drifting = check.walls.iter().any(|w| w.drifting);
     let what = match e.walls {
+        WallPlacement::Machine if drifting => {
+            "Their offsets change over the states (below), so no one registration of their \
+             zero puts them right"
+        }
         WallPlacement::Machine => {
             "Register the walls' zero to the pictures' frame in machine.csv, or set \
              `walls = \"grains\"` to move each wall against its grains"
         }
         WallPlacement::Grains => "Each wall was moved against its grains",
+        WallPlacement::GrainsPerState if drifting => "Their offsets change over the states (below)",
+        WallPlacement::GrainsPerState => "Each state's walls were moved against its own grains",
     };
     Some(format!(
         ". machine.csv disagrees with the pictures: {}. {what}",
         wrong.join("; ")
     ))
 }
+
 /// What run.log adds when all four walls stand off the grains the same way: the share of the
 /// walls' width and height the grains span, which a wrong pixel size or an uncalibrated lens
 /// gives as well as four registration errors.
@@ -316,4 +345,156 @@ fn askew_cause(e: &Experiment, check: &WallCheck) -> String {
     "The walls do not turn together, so no camera roll explains them (a bent wall, or one \
      misplaced at one end): check those walls in machine.csv"
         .into()
+}
+
+/// What run.log says of walls whose offsets change over the states: each one's range, and
+/// whether the pictures move against machine.csv as a whole ([`shift_cause`]).
+fn drift_sentence(e: &Experiment, check: &WallCheck) -> Option<String> {
+    let px = e.pixel_size_m;
+    let drifting: Vec<String> = check
+        .walls
+        .iter()
+        .filter(|w| w.drifting)
+        .map(|w| {
+            let at = |d: f64| {
+                let k = check
+                    .per_state
+                    .iter()
+                    .position(|o| o[w.side as usize] == Some(d));
+                k.map_or(String::new(), |k| format!(" (state {k})"))
+            };
+            format!(
+                "the {} wall's from {:+.2} px{} to {:+.2} px{}",
+                name(w.side),
+                w.range_m[0] / px,
+                at(w.range_m[0]),
+                w.range_m[1] / px,
+                at(w.range_m[1])
+            )
+        })
+        .collect();
+    if drifting.is_empty() {
+        return None;
+    }
+    let what = match e.walls {
+        WallPlacement::GrainsPerState => "Each state's walls were moved against its own grains",
+        _ => {
+            "One offset per wall cannot follow that: set `walls = \"grains_per_state\"` to move \
+             each state's walls against its own grains"
+        }
+    };
+    Some(format!(
+        ". The walls' offsets change over the states by more than the contact threshold \
+         ({:.2} px): {}. {}{what}",
+        check.threshold_m / px,
+        drifting.join("; "),
+        shift_cause(e, check)
+    ))
+}
+
+/// What walls drifting over the states point to: the pictures moving as a whole against
+/// machine.csv (two opposite walls' offsets changing by opposite amounts: a camera knocked or
+/// creeping during the test), or machine.csv's walls drifting one by one.
+fn shift_cause(e: &Experiment, check: &WallCheck) -> String {
+    let px = e.pixel_size_m;
+    let shifts = check.picture_shifts();
+    let moved: Vec<String> = [(0, "x"), (1, "y")]
+        .into_iter()
+        .filter_map(|(axis, name)| {
+            let along = || shifts.iter().filter_map(|s| s[axis]);
+            let c = along().max_by(|a, b| a.shift_m.abs().total_cmp(&b.shift_m.abs()))?;
+            let from = shifts
+                .iter()
+                .position(|s| s[axis].is_some_and(|c| c.shift_m.abs() > check.threshold_m))?;
+            (c.widening_m.abs() < 0.5 * c.shift_m.abs()).then(|| {
+                format!(
+                    "up to {:+.2} px along {name} (beyond the threshold from state {from} on; \
+                     the walls they show {:+.2} px further apart there)",
+                    c.shift_m / px,
+                    c.widening_m / px
+                )
+            })
+        })
+        .collect();
+    if moved.is_empty() {
+        return "No pair of opposite walls moves together, so the pictures do not move as a \
+                whole: check those walls' columns in machine.csv (a transducer drifting?). "
+            .into();
+    }
+    format!(
+        "Opposite walls' offsets change by opposite amounts: the pictures move against \
+         machine.csv by {}, as a camera knocked or creeping during the test moves them. ",
+        moved.join(" and ")
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Campaign;
+    use crate::contacts::walls::WallOffset;
+    use std::path::Path;
+
+    /// A check of the lateral walls (1 m pixels) with these per-state offsets (left, right).
+    fn lateral(per_state: &[[f64; 2]]) -> WallCheck {
+        let wall = |side: WallSide, i: usize| {
+            let values = per_state.iter().map(|o| o[i]);
+            let range_m = [
+                values.clone().fold(f64::INFINITY, f64::min),
+                values.fold(f64::NEG_INFINITY, f64::max),
+            ];
+            WallOffset {
+                side,
+                offset_m: 0.0,
+                tilt_m: 0.0,
+                length_m: 100.0,
+                verdict: Verdict::Agrees,
+                tilted: false,
+                range_m,
+                drifting: range_m[1] - range_m[0] > 0.5,
+            }
+        };
+        WallCheck {
+            walls: vec![wall(WallSide::Left, 0), wall(WallSide::Right, 1)],
+            pairs_m: -0.1,
+            per_state: per_state
+                .iter()
+                .map(|&[l, r]| [Some(l), Some(r), None, None])
+                .collect(),
+            threshold_m: 0.5,
+        }
+    }
+
+    #[test]
+    fn run_log_tells_pictures_moving_as_a_whole_from_one_wall_drifting() {
+        let toml = "[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\n\
+                    pixel_size_m = 1.0\n";
+        let campaign = Campaign::parse(toml, Path::new("/c/r.toml")).unwrap();
+        let e = &campaign.experiments[0];
+        let knocked = lateral(&[[0.0, 0.0], [0.1, -0.1], [2.0, -2.0]]);
+        let line = walls_line(e, &knocked);
+        assert!(line.contains("the left wall's from +0.00 px (state 0) to +2.00 px (state 2)"));
+        assert!(
+            line.contains("by up to +2.00 px along x (beyond the threshold from state 2 on"),
+            "{line}"
+        );
+        assert!(
+            line.contains("set `walls = \"grains_per_state\"`"),
+            "{line}"
+        );
+        assert!(
+            offsets_cell(e, &knocked)
+                .unwrap()
+                .contains("(drifting: +0.00 to +2.00")
+        );
+        let one = lateral(&[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]);
+        let line = walls_line(e, &one);
+        assert!(
+            line.contains("No pair of opposite walls moves together"),
+            "{line}"
+        );
+        assert!(!line.contains("right wall's from"), "{line}");
+        let still = lateral(&[[0.0, 0.0], [0.2, -0.2]]);
+        assert!(!walls_line(e, &still).contains("change over the states"));
+    }
 }

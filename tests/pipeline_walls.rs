@@ -11,9 +11,10 @@
 //! the plane of the grains (the pictures warped into a trapezoid) shows two opposite walls
 //! turned against each other, which run.log names as a perspective view, not a roll, and
 //! which `perspective = "auto"` measures on the first picture and undoes. A camera knocked
-//! during the test (the pictures from the fourth on moved by 2 px and 1 px) drifts every
-//! wall's offset over the states: run.log gives the move, and `walls = "grains_per_state"`
-//! places each state's walls against its own grains.
+//! during the test (the pictures from the fourth on moved by 48 px and 3 px, beyond the
+//! tracking's windows) drifts every wall's offset over the states: tracking finds the grains
+//! again from the whole picture's shift, run.log gives the move, and `walls =
+//! "grains_per_state"` registers each state's positions to machine.csv.
 
 use imageproc::geometric_transformations::{self, Border, Interpolation};
 use std::fs;
@@ -382,8 +383,9 @@ fn knocked_sample(dir: &Path, du: f32, dv: f32) {
 fn a_camera_knocked_during_the_test_is_named_and_each_state_placed_against_its_grains() {
     let work = tempfile::tempdir().unwrap();
     let seen = work.path().join("knocked");
-    // 2 px right and 1 px up on the screen: +x and +y in the physical frame
-    knocked_sample(&seen, 2.0, -1.0);
+    // 48 px right and 3 px up on the screen (+x and +y in the physical frame): beyond the
+    // tracking's search and rescue windows (12 and 40 px)
+    knocked_sample(&seen, 48.0, -3.0);
     let toml = work.path().join("knocked.toml");
     let experiment = |name: &str, walls: &str| {
         format!(
@@ -399,19 +401,19 @@ fn a_camera_knocked_during_the_test_is_named_and_each_state_placed_against_its_g
     ];
     fs::write(&toml, experiments.join("\n")).unwrap();
     let out = work.path().join("out");
-    let names = ["knocked", "followed"];
-    let dirs = run_and_score(&toml, &out, &names, Path::new("sample_images/truth"));
+    // the knocked run's positions are 48 px off the truth's from state 3 on: score refuses it
+    let dirs = run_and_score(&toml, &out, &["followed"], Path::new("sample_images/truth"));
+    let (knocked, followed) = (&out.join("knocked"), &dirs[0]);
     let score = |d: &Path, name| mean(&cdm_score(&d.join("score.csv"), name));
     let converged = |d: &Path| column(&d.join("states.csv"), "cdm_converged");
-    for (name, d) in names.iter().zip(&dirs) {
-        eprintln!(
-            "{name}: CDM r_fn {:.4}, missed per state {:.2}, states {:?}",
-            score(d, "r_fn"),
-            score(d, "missed"),
-            converged(d)
-        );
-    }
-    let log = fs::read_to_string(dirs[0].join("run.log")).unwrap();
+    eprintln!(
+        "followed: CDM r_fn {:.4}, missed per state {:.2}; states {:?}, knocked {:?}",
+        score(followed, "r_fn"),
+        score(followed, "missed"),
+        converged(followed),
+        converged(knocked)
+    );
+    let log = fs::read_to_string(knocked.join("run.log")).unwrap();
     let line = log.lines().find(|l| l.contains("walls against")).unwrap();
     eprintln!("{line}");
     // the move is measured along both axes, from the fourth picture (state 3) on
@@ -420,24 +422,33 @@ fn a_camera_knocked_during_the_test_is_named_and_each_state_placed_against_its_g
         let head = line.split(&before).next().unwrap();
         head.rsplit("up to ").next().unwrap().parse().unwrap()
     };
-    assert!((moved("x") - 2.0).abs() < 0.15, "{line}");
-    assert!((moved("y") - 1.0).abs() < 0.15, "{line}");
+    assert!((moved("x") - 48.0).abs() < 0.15, "{line}");
+    assert!((moved("y") - 3.0).abs() < 0.15, "{line}");
     assert!(line.contains("a camera knocked or creeping"), "{line}");
     assert!(
         line.contains("set `walls = \"grains_per_state\"`"),
         "{line}"
     );
-    let index = fs::read_to_string(dirs[0].join("index.md")).unwrap();
+    let index = fs::read_to_string(knocked.join("index.md")).unwrap();
     assert_eq!(index.matches("(drifting: ").count(), 4, "{index}");
-    assert!(converged(&dirs[0]).iter().any(|c| c == "false"));
+    assert!(converged(knocked).iter().any(|c| c == "false"));
+    // tracking found the grains again: the whole picture's shift moved their predictions
+    let tracked = log
+        .lines()
+        .find(|l| l.contains("tracking: in state 3"))
+        .unwrap();
+    assert!(tracked.contains("200 of 200 grains were found only by a wider search"));
+    let lost = column(&knocked.join("grains.csv"), "status");
+    assert!(lost.iter().all(|s| s != "lost"), "{lost:?}");
 
-    // each state's walls placed against its own grains: clean again
-    let followed = &dirs[1];
+    // each state's positions registered to machine.csv: clean again, the grains where the
+    // truth has them
     let index = fs::read_to_string(followed.join("index.md")).unwrap();
-    assert!(
-        index.contains("moved by that state's own offsets"),
-        "{index}"
-    );
+    assert!(index.contains("each state's positions registered to machine.csv"));
+    let log = fs::read_to_string(followed.join("run.log")).unwrap();
+    let line = log.lines().find(|l| l.contains("registered to")).unwrap();
+    assert!(line.contains("up to +48.0"), "{line}");
+    assert!(!log.contains("drifting"), "{log}");
     assert!(converged(followed).iter().all(|c| c == "true"));
     assert_eq!(score(followed, "missed"), 0.0);
     assert!(score(followed, "r_fn") > 0.97);

@@ -154,7 +154,7 @@ fn closest_approach(values: impl Iterator<Item = f64>, nearest: usize) -> Option
 }
 
 /// The median of the values (the mean of the middle two for an even count); None if empty.
-fn median(v: &mut [f64]) -> Option<f64> {
+pub(crate) fn median(v: &mut [f64]) -> Option<f64> {
     if v.is_empty() {
         return None;
     }

@@ -151,7 +151,8 @@ pub fn refine(
         b += step[4];
         let drift = (state.t[0] - t0[0]).hypot(state.t[1] - t0[1]);
         if drift > settings.max_drift_px || !a.is_finite() {
-            break;
+            // escaped: the tile need not hold the pattern there, and no ZNCC is taken
+            return state;
         }
         let size = step[0].hypot(step[1]).max(step[2].abs() * rim);
         if !dense {

@@ -347,7 +347,89 @@ fn track_state(
             },
         )
         .collect();
+    let mut inputs = inputs;
+    let normal = after_a_knock(pictures, target, refs, &mut inputs, normal, params, bar);
     rescue_pass(pictures, target, refs, &inputs, normal, params, bar)
+}
+
+/// Where the normal search found under half the grains it searched, the target is checked
+/// for a camera knocked since the reference picture most of the others refer to: if the
+/// whole picture moved by more than half the search window ([`Tracker::picture_shift`]), the
+/// predictions of those grains move with it, and they are searched again from there
+/// (`rescued` where found, as they were not found where they were; the rescue pass starts
+/// from the moved predictions too).
+fn after_a_knock(
+    pictures: &HashMap<usize, Arc<Picture>>,
+    target: &Picture,
+    refs: &[RefState],
+    inputs: &mut [(GrainPx, Prediction)],
+    mut pairs: Vec<PairTrack>,
+    params: &TrackParams,
+    bar: &ProgressBar,
+) -> Vec<PairTrack> {
+    let searched = (0..pairs.len()).filter(|&i| pictures.contains_key(&refs[i].picture));
+    let missed: Vec<usize> = searched
+        .clone()
+        .filter(|&i| pairs[i].status != Status::Ok)
+        .collect();
+    if 2 * missed.len() <= searched.count() {
+        return pairs;
+    }
+    let Some(reference) = most_common(missed.iter().map(|&i| refs[i].picture)) else {
+        return pairs;
+    };
+    let mut tracker = Tracker::new(params.clone());
+    let Some(shift) = tracker.picture_shift(&pictures[&reference], target) else {
+        return pairs;
+    };
+    if shift.du.hypot(shift.dv) < 0.5 * params.search_px as f64 {
+        return pairs;
+    }
+    let moved: Vec<usize> = missed
+        .into_iter()
+        .filter(|&i| refs[i].picture == reference)
+        .collect();
+    for &i in &moved {
+        inputs[i].1.du += shift.du;
+        inputs[i].1.dv += shift.dv;
+    }
+    let again: Vec<(usize, PairTrack)> = moved
+        .into_par_iter()
+        .map_init(
+            || Tracker::new(params.clone()),
+            |tracker, i| {
+                let (grain, prediction) = inputs[i];
+                (
+                    i,
+                    tracker.track_normal(&pictures[&reference], target, grain, prediction),
+                )
+            },
+        )
+        .collect();
+    for (i, out) in again {
+        if out.status == Status::Ok {
+            bar.inc(1);
+            pairs[i] = PairTrack {
+                status: Status::Rescued,
+                zncc: pairs[i].zncc,
+                zncc_rescue: Some(out.zncc),
+                ..out
+            };
+        }
+    }
+    pairs
+}
+
+/// The value that occurs most often (the smallest of those as frequent); None if none.
+fn most_common(values: impl Iterator<Item = usize>) -> Option<usize> {
+    let mut counts: HashMap<usize, usize> = HashMap::new();
+    for v in values {
+        *counts.entry(v).or_default() += 1;
+    }
+    counts
+        .into_iter()
+        .max_by_key(|&(v, n)| (n, std::cmp::Reverse(v)))
+        .map(|(v, _)| v)
 }
 
 /// The rescue pass: every grain the normal search did not find (and that still has a
@@ -365,7 +447,7 @@ fn rescue_pass(
     let found: Vec<GrainPx> = pairs
         .iter()
         .zip(inputs)
-        .filter(|(p, _)| p.status == Status::Ok)
+        .filter(|(p, _)| p.status.is_found())
         .map(|(p, (g, _))| GrainPx {
             u: g.u + p.du,
             v: g.v + p.dv,
@@ -373,7 +455,7 @@ fn rescue_pass(
         })
         .collect();
     let pending: Vec<usize> = (0..pairs.len())
-        .filter(|&i| pairs[i].status != Status::Ok && refs[i].picture != DROPPED)
+        .filter(|&i| !pairs[i].status.is_found() && refs[i].picture != DROPPED)
         .collect();
     let rescued: Vec<(usize, PairTrack)> = pending
         .into_par_iter()

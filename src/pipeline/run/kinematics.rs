@@ -7,6 +7,7 @@ use super::{PipelineError, StateGeometry, stage_error, walls};
 use crate::config::Campaign;
 use crate::config::{CameraRoll, Experiment, Input, WallPlacement};
 use crate::contacts::detect_contacts_widened;
+use crate::contacts::walls::median;
 use crate::detect::{self, Region};
 use crate::frame::{Body, Contact, Grain, PixelFrame, Walls};
 use crate::io::IoError;
@@ -21,7 +22,7 @@ use crate::report::index::DetectionCounts;
 use crate::track::sequence::{self, GrainState, track_sequence_from};
 use crate::track::{GrainPx, Kinematics, Status};
 use rayon::prelude::*;
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -112,6 +113,15 @@ impl KinematicsStage<'_> {
             }
             _ => (rows, Vec::new()),
         };
+        let rows = if e.walls == WallPlacement::GrainsPerState {
+            let machine: Vec<MachineRow> =
+                states.iter().map(|&s| folder.machine[s].clone()).collect();
+            let (rows, moves) = walls::registered(e, &machine, rows)?;
+            say(walls::registration_line(e, &moves))?;
+            rows
+        } else {
+            rows
+        };
         // The earlier results stay until this run has kinematics of its own (a bad picture
         // loses nothing); from here on they would sit beside results they do not belong with.
         if ledger.afresh() && remove_results(self.dir)? {
@@ -130,6 +140,9 @@ impl KinematicsStage<'_> {
             rows.len(),
             track * n
         ))?;
+        for line in rescued_states(&rows) {
+            say(line)?;
+        }
         Ok(KinematicRows {
             rows,
             detect,
@@ -664,6 +677,52 @@ fn read_dic_out(
         placed.roll,
         placed.perspective,
     ))
+}
+
+/// run.log's lines on the states where tracking found most grains only by a wider search
+/// (`rescued`; after a camera knocked between two pictures, the whole picture's shift moved
+/// their predictions, [`crate::track::sequence`]): how many, and the median step of the
+/// grains from the state before (px).
+fn rescued_states(rows: &[GrainRow]) -> Vec<String> {
+    let states = rows.iter().map(|r| r.state + 1).max().unwrap_or(0);
+    let mut by_state: Vec<Vec<&GrainRow>> = vec![Vec::new(); states];
+    for r in rows {
+        by_state[r.state].push(r);
+    }
+    (1..states)
+        .filter_map(|k| {
+            let found: Vec<&&GrainRow> =
+                by_state[k].iter().filter(|r| r.status != "lost").collect();
+            let rescued = found.iter().filter(|r| r.status == "rescued").count();
+            if 2 * rescued <= found.len() {
+                return None;
+            }
+            let before: HashMap<usize, &GrainRow> = by_state[k - 1]
+                .iter()
+                .filter(|r| r.status != "lost")
+                .map(|r| (r.grain, *r))
+                .collect();
+            let (mut du, mut dv): (Vec<f64>, Vec<f64>) = found
+                .iter()
+                .filter_map(|r| {
+                    before
+                        .get(&r.grain)
+                        .map(|b| (r.x_px - b.x_px, r.y_px - b.y_px))
+                })
+                .unzip();
+            Some(format!(
+                "tracking: in state {k} ({}) {rescued} of {} grains were found only by a wider \
+                 search (`rescued`), their median step from the state before ({:+.2}, {:+.2}) px \
+                 (u, v): where every grain took about the same step, the pictures moved as a \
+                 whole (a camera knocked?); the walls' check says whether they moved against \
+                 machine.csv's walls",
+                by_state[k][0].image,
+                found.len(),
+                median(&mut du).unwrap_or(f64::NAN),
+                median(&mut dv).unwrap_or(f64::NAN)
+            ))
+        })
+        .collect()
 }
 
 /// The pixel frame of `picture` (read from `path`), its lens checked to map the whole picture

@@ -15,7 +15,7 @@ use crate::contacts::walls::{
     INSIDE_MARGIN_PX, NEAREST, StateWalls, Verdict, WallCheck, loaded_walls,
 };
 use crate::frame::{Grain, WallSide, Walls};
-use crate::io::tables::MachineRow;
+use crate::io::tables::{GrainRow, MachineRow};
 use rayon::prelude::*;
 
 /// Which walls each of these states loads (by [`WallSide`]).
@@ -46,6 +46,87 @@ pub(in crate::pipeline) fn picture_check(
         contact_threshold(e, grains)?,
         INSIDE_MARGIN_PX * e.pixel_size_m,
     ))
+}
+
+/// With `walls = "grains_per_state"`, each state's grains registered to machine.csv: the
+/// shift its pictures show against the first state's ([`WallCheck::picture_shifts`], from the
+/// grains of `rows` against `machine`'s walls, one row per state) taken out of its positions
+/// (`x_m`, `y_m`) and the change of it out of its increments (`dx_m`, `dy_m`); the image
+/// columns stay as the pictures show them. A state that does not show both walls of a pair
+/// takes the shift of the nearest state that does (the earlier of two; none: 0). Returns the
+/// rows and each state's shift (m, x and y).
+pub(super) fn registered(
+    e: &Experiment,
+    machine: &[MachineRow],
+    mut rows: Vec<GrainRow>,
+) -> Result<(Vec<GrainRow>, Vec<[f64; 2]>), PipelineError> {
+    let mut grains: Vec<Vec<Grain>> = vec![Vec::new(); machine.len()];
+    for r in rows.iter().filter(|r| r.status != "lost") {
+        grains[r.state].push(Grain {
+            centre: [r.x_m, r.y_m],
+            radius: r.radius_m,
+            theta: 0.0,
+        });
+    }
+    let states: Vec<StateWalls> = grains
+        .iter()
+        .zip(machine)
+        .zip(loaded(machine.iter()))
+        .map(|((grains, m), loaded)| StateWalls {
+            grains,
+            walls: m.walls(),
+            loaded,
+            contacts: &[],
+        })
+        .collect();
+    let first = grains.first().map_or(&[][..], |g| &g[..]);
+    let check = WallCheck::measure(
+        &states,
+        contact_threshold(e, first)?,
+        INSIDE_MARGIN_PX * e.pixel_size_m,
+    );
+    let shifts = check.picture_shifts();
+    let nearest = |k: usize, axis: usize| {
+        (0..shifts.len())
+            .filter_map(|j| shifts[j][axis].map(|c| (k.abs_diff(j), j, c.shift_m)))
+            .min_by_key(|&(distance, j, _)| (distance, j))
+            .map_or(0.0, |(_, _, d)| d)
+    };
+    let moves: Vec<[f64; 2]> = (0..shifts.len())
+        .map(|k| [nearest(k, 0), nearest(k, 1)])
+        .collect();
+    for r in rows.iter_mut() {
+        let [mx, my] = moves[r.state];
+        let [bx, by] = r.state.checked_sub(1).map_or([mx, my], |k| moves[k]);
+        r.x_m -= mx;
+        r.y_m -= my;
+        r.dx_m -= mx - bx;
+        r.dy_m -= my - by;
+    }
+    Ok((rows, moves))
+}
+
+/// run.log's line on the registration of `walls = "grains_per_state"`: the largest shift
+/// taken out of the positions, along each axis, and where.
+pub(super) fn registration_line(e: &Experiment, moves: &[[f64; 2]]) -> String {
+    let px = e.pixel_size_m;
+    let largest = |axis: usize| {
+        // the first state of the largest (max_by takes the last)
+        moves
+            .iter()
+            .enumerate()
+            .rev()
+            .max_by(|a, b| a.1[axis].abs().total_cmp(&b.1[axis].abs()))
+            .map_or((0, 0.0), |(k, m)| (k, m[axis] / px))
+    };
+    let ((kx, x), (ky, y)) = (largest(0), largest(1));
+    format!(
+        "pictures registered to machine.csv state by state (`walls = \"grains_per_state\"`): \
+         each state's shift against the first state (half the difference of the changes of \
+         two opposite walls' offsets) taken out of its positions and increments, up to \
+         {x:+.2} px along x (state {kx}) and {y:+.2} px along y (state {ky}); then each \
+         state's walls moved by what is left of its own offsets"
+    )
 }
 
 /// The largest distance (m) between the faces of two sets of walls.
@@ -166,7 +247,8 @@ pub(super) fn offsets_cell(e: &Experiment, check: &WallCheck) -> Option<String> 
             "; each loaded wall moved by its offset (`walls = \"grains\"`)"
         }
         (WallPlacement::GrainsPerState, _) => {
-            "; each state's loaded walls moved by that state's own offsets (`walls = \
+            "; each state's positions registered to machine.csv by the shift its walls show, \
+             and its loaded walls moved by what is left of its own offsets (`walls = \
              \"grains_per_state\"`)"
         }
     };
@@ -377,10 +459,14 @@ fn drift_sentence(e: &Experiment, check: &WallCheck) -> Option<String> {
         return None;
     }
     let what = match e.walls {
-        WallPlacement::GrainsPerState => "Each state's walls were moved against its own grains",
+        WallPlacement::GrainsPerState => {
+            "Each state's positions were registered to machine.csv and its walls moved against \
+             its own grains"
+        }
         _ => {
-            "One offset per wall cannot follow that: set `walls = \"grains_per_state\"` to move \
-             each state's walls against its own grains"
+            "One offset per wall cannot follow that: set `walls = \"grains_per_state\"` to \
+             register each state's positions to machine.csv and move its walls against its own \
+             grains"
         }
     };
     Some(format!(
@@ -463,6 +549,77 @@ mod tests {
                 .collect(),
             threshold_m: 0.5,
         }
+    }
+
+    /// grains.csv rows of a 5 x 5 lattice of unit disks filling a 10 m box, moved by `by`
+    /// (m) in state `state`.
+    fn lattice_rows(state: usize, by: [f64; 2]) -> Vec<GrainRow> {
+        (0..25)
+            .map(|g| GrainRow {
+                state,
+                image: format!("{state}.png"),
+                grain: g,
+                x_m: 1.0 + 2.0 * (g / 5) as f64 + by[0],
+                y_m: 1.0 + 2.0 * (g % 5) as f64 + by[1],
+                radius_m: 1.0,
+                theta_rad: 0.0,
+                dx_m: by[0],
+                dy_m: by[1],
+                dtheta_rad: 0.0,
+                x_px: f64::NAN,
+                y_px: f64::NAN,
+                radius_px: 1.0,
+                zncc: None,
+                status: "ok".into(),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn registration_takes_a_knocked_cameras_shift_out_of_the_positions() {
+        let toml = "[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\n\
+                    pixel_size_m = 0.01\n";
+        let campaign = Campaign::parse(toml, Path::new("/c/r.toml")).unwrap();
+        let e = &campaign.experiments[0];
+        let machine = |k: usize, sigma_yy_pa: f64| MachineRow {
+            image: format!("{k}.png"),
+            time_s: k as f64,
+            sigma_xx_pa: 1.0,
+            sigma_yy_pa,
+            x_left_m: 0.0,
+            x_right_m: 10.0,
+            y_bottom_m: 0.0,
+            y_top_m: 10.0,
+        };
+        // knocked by (0.3, -0.2) m before state 1; state 2 loads only the lateral walls
+        let by = [0.3, -0.2];
+        let mut rows = lattice_rows(0, [0.0, 0.0]);
+        rows.extend(lattice_rows(1, by));
+        rows.extend(lattice_rows(2, by).into_iter().map(|r| GrainRow {
+            dx_m: 0.0,
+            dy_m: 0.0,
+            ..r
+        }));
+        let machine = [machine(0, 1.0), machine(1, 1.0), machine(2, 0.0)];
+        let (registered, moves) = registered(e, &machine, rows).unwrap();
+        for (k, want) in [(0, [0.0, 0.0]), (1, by), (2, by)] {
+            assert!((moves[k][0] - want[0]).abs() < 1e-12, "{moves:?}");
+            assert!((moves[k][1] - want[1]).abs() < 1e-12, "{moves:?}");
+        }
+        let still = lattice_rows(0, [0.0, 0.0]);
+        for r in &registered {
+            let s = &still[r.grain];
+            assert!(
+                (r.x_m - s.x_m).abs() < 1e-12 && (r.y_m - s.y_m).abs() < 1e-12,
+                "{r:?}"
+            );
+            assert!(r.dx_m.abs() < 1e-12 && r.dy_m.abs() < 1e-12, "{r:?}");
+        }
+        let line = registration_line(e, &moves);
+        assert!(
+            line.contains("+30.00 px along x (state 1) and -20.00 px along y"),
+            "{line}"
+        );
     }
 
     #[test]

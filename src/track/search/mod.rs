@@ -19,10 +19,12 @@
 //! live in one thread (rayon `map_init`): plans are made once per size and reused.
 //!
 //! Files: `fft` (2^a 3^b sizes and the square real 2D FFT), `rotation` (the spectral and the
-//! polar angle), `translation` (masked ZNCC over the window); this one holds the [`Tracker`]
+//! polar angle), `translation` (masked ZNCC over the window), `knock` (a whole picture's
+//! shift, for a camera knocked between two pictures); this one holds the [`Tracker`]
 //! and its passes (normal search, rescue, refinement) and the sampling helpers they share.
 
 mod fft;
+mod knock;
 mod rotation;
 mod translation;
 
@@ -32,6 +34,7 @@ use super::refine::{RefineSettings, Refined, refine};
 use super::{GrainPx, PairTrack, Picture, Status, TrackParams};
 use fft::Fft2;
 pub use fft::fft_size;
+pub use knock::PictureShift;
 use realfft::RealFftPlanner;
 use rustfft::FftPlanner;
 use std::collections::HashMap;

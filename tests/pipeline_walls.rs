@@ -453,3 +453,64 @@ fn a_camera_knocked_during_the_test_is_named_and_each_state_placed_against_its_g
     assert_eq!(score(followed, "missed"), 0.0);
     assert!(score(followed, "r_fn") > 0.97);
 }
+
+#[test]
+fn a_camera_knocked_and_turned_is_registered_state_by_state() {
+    let work = tempfile::tempdir().unwrap();
+    let seen = work.path().join("turned");
+    // from the fourth picture on: turned clockwise on the screen by 0.3 deg (-0.3 deg in the
+    // physical frame) and moved 20 px right
+    sample_seen_by(&seen, |k, picture| {
+        if k < 3 {
+            return picture.clone();
+        }
+        let turned = geometric_transformations::rotate_about_center(
+            picture,
+            0.3f32.to_radians(),
+            Interpolation::Bilinear,
+            Border::Replicate,
+        );
+        geometric_transformations::warp(
+            &turned,
+            geometric_transformations::Projection::translate(20.0, 0.0),
+            Interpolation::Bilinear,
+            Border::Replicate,
+        )
+    });
+    let toml = work.path().join("turned.toml");
+    fs::write(
+        &toml,
+        format!(
+            "[[experiment]]\nname = \"turned\"\nfolder = \"{}\"\npixel_size_m = {PIXEL_M}\n\
+             walls = \"grains_per_state\"\nmethods = [\"cdm\"]\n\
+             detection = {{ min_radius_px = 20.0 }}\n",
+            seen.display()
+        ),
+    )
+    .unwrap();
+    let out = work.path().join("out");
+    let dirs = run_and_score(&toml, &out, &["turned"], Path::new("sample_images/truth"));
+    let score = |name| mean(&cdm_score(&dirs[0].join("score.csv"), name));
+    let converged = column(&dirs[0].join("states.csv"), "cdm_converged");
+    eprintln!(
+        "turned: CDM r_fn {:.4}, missed per state {:.2}, states {converged:?}",
+        score("r_fn"),
+        score("missed")
+    );
+    let log = fs::read_to_string(dirs[0].join("run.log")).unwrap();
+    let line = log.lines().find(|l| l.contains("registered to")).unwrap();
+    eprintln!("{line}");
+    let turn: f64 = line
+        .split("a turn of up to ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((turn + 0.3).abs() < 0.05, "turn {turn} deg");
+    assert!(!log.contains("drifting"), "{log}");
+    assert!(!log.contains("askew of machine.csv's:"), "{log}");
+    assert!(converged.iter().all(|c| c == "true"), "{converged:?}");
+    assert_eq!(score("missed"), 0.0);
+    assert!(score("r_fn") > 0.94);
+}

@@ -116,13 +116,19 @@ impl WallOffset {
     /// The angle (rad) between the wall the grains show and machine.csv's, counter-clockwise
     /// in the physical frame.
     pub fn angle_rad(&self) -> f64 {
-        let slope = self.tilt_m / (0.5 * self.length_m);
-        // a gap growing along +y at the left wall, or along +x at the top, is a wall turned
-        // clockwise; at the right and bottom walls, counter-clockwise
-        match self.side {
-            WallSide::Left | WallSide::Top => -slope.atan(),
-            WallSide::Right | WallSide::Bottom => slope.atan(),
-        }
+        angle_of(self.side, self.tilt_m, self.length_m)
+    }
+}
+
+/// The angle (rad, counter-clockwise) of a wall of `length_m` whose second half's gap exceeds
+/// its first's by `tilt_m`.
+fn angle_of(side: WallSide, tilt_m: f64, length_m: f64) -> f64 {
+    let slope = tilt_m / (0.5 * length_m);
+    // a gap growing along +y at the left wall, or along +x at the top, is a wall turned
+    // clockwise; at the right and bottom walls, counter-clockwise
+    match side {
+        WallSide::Left | WallSide::Top => -slope.atan(),
+        WallSide::Right | WallSide::Bottom => slope.atan(),
     }
 }
 
@@ -136,6 +142,8 @@ pub struct WallCheck {
     /// Each state's offset of each wall (m, by [`WallSide`]; None where the state does not
     /// load the wall or one of its halves has no rim).
     pub per_state: Vec<[Option<f64>; 4]>,
+    /// Each state's tilt of each wall (m, as [`WallOffset::tilt_m`]; None as above).
+    pub per_state_tilt: Vec<[Option<f64>; 4]>,
     /// The contact threshold (m) the walls were judged against.
     pub threshold_m: f64,
 }
@@ -294,12 +302,39 @@ impl WallCheck {
             .iter()
             .map(|h| h.map(|h| h.map(|[a, b]| 0.5 * (a + b))))
             .collect();
+        let per_state_tilt = halves
+            .iter()
+            .map(|h| h.map(|h| h.map(|[a, b]| b - a)))
+            .collect();
         WallCheck {
             walls,
             pairs_m,
             per_state,
+            per_state_tilt,
             threshold_m,
         }
+    }
+
+    /// Each state's turn (rad, counter-clockwise): the median of the angles of the walls it
+    /// shows (None where it shows none).
+    pub fn state_turns(&self) -> Vec<Option<f64>> {
+        let length = |side: WallSide| {
+            self.walls
+                .iter()
+                .find(|w| w.side == side)
+                .map_or(f64::NAN, |w| w.length_m)
+        };
+        self.per_state_tilt
+            .iter()
+            .map(|tilts| {
+                let mut angles: Vec<f64> = WallSide::ALL
+                    .into_iter()
+                    .filter_map(|side| Some(angle_of(side, tilts[side as usize]?, length(side))))
+                    .filter(|a| a.is_finite())
+                    .collect();
+                median(&mut angles)
+            })
+            .collect()
     }
 
     /// The median of every checked wall's angle (rad, counter-clockwise); None without one.

@@ -116,8 +116,8 @@ impl KinematicsStage<'_> {
         let rows = if e.walls == WallPlacement::GrainsPerState {
             let machine: Vec<MachineRow> =
                 states.iter().map(|&s| folder.machine[s].clone()).collect();
-            let (rows, moves) = walls::registered(e, &machine, rows)?;
-            say(walls::registration_line(e, &moves))?;
+            let (rows, registration) = walls::registered(e, &machine, rows)?;
+            say(walls::registration_line(e, &registration))?;
             rows
         } else {
             rows

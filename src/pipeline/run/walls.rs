@@ -17,6 +17,7 @@ use crate::contacts::walls::{
 use crate::frame::{Grain, WallSide, Walls};
 use crate::io::tables::{GrainRow, MachineRow};
 use rayon::prelude::*;
+use std::collections::HashMap;
 
 /// Which walls each of these states loads (by [`WallSide`]).
 pub(in crate::pipeline) fn loaded<'a>(
@@ -48,18 +49,62 @@ pub(in crate::pipeline) fn picture_check(
     ))
 }
 
-/// With `walls = "grains_per_state"`, each state's grains registered to machine.csv: the
-/// shift its pictures show against the first state's ([`WallCheck::picture_shifts`], from the
-/// grains of `rows` against `machine`'s walls, one row per state) taken out of its positions
-/// (`x_m`, `y_m`) and the change of it out of its increments (`dx_m`, `dy_m`); the image
-/// columns stay as the pictures show them. A state that does not show both walls of a pair
-/// takes the shift of the nearest state that does (the earlier of two; none: 0). Returns the
-/// rows and each state's shift (m, x and y).
+/// What `walls = "grains_per_state"` took out of each state's positions: the turn (rad,
+/// counter-clockwise) and the shift (m, x and y) of its pictures against the first state's.
+pub(super) struct Registration {
+    pub(super) turns_rad: Vec<f64>,
+    pub(super) shifts_m: Vec<[f64; 2]>,
+}
+
+/// With `walls = "grains_per_state"`, each state's grains registered to machine.csv (`machine`,
+/// one row per state), from the grains of `rows` against its walls:
+/// - the turn its walls show against the first state's ([`WallCheck::state_turns`]) is turned
+///   back about its box's centre, where the largest turn moves the box's corners by over
+///   [`TURNED_BEYOND_PX`] (below that it is noise, and nothing is turned);
+/// - then the shift ([`WallCheck::picture_shifts`]) is taken out.
+///
+/// Both come out of the positions (`x_m`, `y_m`, `theta_rad`) and their change out of the
+/// increments (`dx_m`, `dy_m`, `dtheta_rad`); the image columns stay as the pictures show
+/// them. A state that shows no wall (or not both walls of a pair) takes the nearest state's
+/// turn (shift) that does (the earlier of two; none: 0).
 pub(super) fn registered(
     e: &Experiment,
     machine: &[MachineRow],
-    mut rows: Vec<GrainRow>,
-) -> Result<(Vec<GrainRow>, Vec<[f64; 2]>), PipelineError> {
+    rows: Vec<GrainRow>,
+) -> Result<(Vec<GrainRow>, Registration), PipelineError> {
+    let turns = state_turns(&state_check(e, machine, &rows)?, machine, e.pixel_size_m);
+    let centre = |k: usize| {
+        let w = machine[k].walls();
+        [0.5 * (w.x_left + w.x_right), 0.5 * (w.y_bottom + w.y_top)]
+    };
+    let rows = moved(rows, &turns, |k, [x, y]| {
+        let [cx, cy] = centre(k);
+        let (sin, cos) = (-turns[k]).sin_cos();
+        let (dx, dy) = (x - cx, y - cy);
+        [cx + cos * dx - sin * dy, cy + sin * dx + cos * dy]
+    });
+    let shifts = state_shifts(&state_check(e, machine, &rows)?);
+    let none = vec![0.0; shifts.len()];
+    let rows = moved(rows, &none, |k, [x, y]| {
+        [x - shifts[k][0], y - shifts[k][1]]
+    });
+    let registration = Registration {
+        turns_rad: turns,
+        shifts_m: shifts,
+    };
+    Ok((rows, registration))
+}
+
+/// A turn that moves the box's corners by less than this (px) is not turned back.
+const TURNED_BEYOND_PX: f64 = 0.5;
+
+/// The walls of each state (`machine`, one row per state) checked against its grains in
+/// `rows`.
+fn state_check(
+    e: &Experiment,
+    machine: &[MachineRow],
+    rows: &[GrainRow],
+) -> Result<WallCheck, PipelineError> {
     let mut grains: Vec<Vec<Grain>> = vec![Vec::new(); machine.len()];
     for r in rows.iter().filter(|r| r.status != "lost") {
         grains[r.state].push(Grain {
@@ -80,52 +125,111 @@ pub(super) fn registered(
         })
         .collect();
     let first = grains.first().map_or(&[][..], |g| &g[..]);
-    let check = WallCheck::measure(
+    Ok(WallCheck::measure(
         &states,
         contact_threshold(e, first)?,
         INSIDE_MARGIN_PX * e.pixel_size_m,
-    );
-    let shifts = check.picture_shifts();
-    let nearest = |k: usize, axis: usize| {
-        (0..shifts.len())
-            .filter_map(|j| shifts[j][axis].map(|c| (k.abs_diff(j), j, c.shift_m)))
-            .min_by_key(|&(distance, j, _)| (distance, j))
-            .map_or(0.0, |(_, _, d)| d)
-    };
-    let moves: Vec<[f64; 2]> = (0..shifts.len())
-        .map(|k| [nearest(k, 0), nearest(k, 1)])
-        .collect();
-    for r in rows.iter_mut() {
-        let [mx, my] = moves[r.state];
-        let [bx, by] = r.state.checked_sub(1).map_or([mx, my], |k| moves[k]);
-        r.x_m -= mx;
-        r.y_m -= my;
-        r.dx_m -= mx - bx;
-        r.dy_m -= my - by;
-    }
-    Ok((rows, moves))
+    ))
 }
 
-/// run.log's line on the registration of `walls = "grains_per_state"`: the largest shift
-/// taken out of the positions, along each axis, and where.
-pub(super) fn registration_line(e: &Experiment, moves: &[[f64; 2]]) -> String {
-    let px = e.pixel_size_m;
-    let largest = |axis: usize| {
-        // the first state of the largest (max_by takes the last)
-        moves
-            .iter()
-            .enumerate()
-            .rev()
-            .max_by(|a, b| a.1[axis].abs().total_cmp(&b.1[axis].abs()))
-            .map_or((0, 0.0), |(k, m)| (k, m[axis] / px))
+/// Per state, the value of the nearest state that has one (the earlier of two; none: 0).
+fn nearest_filled(values: &[Option<f64>]) -> Vec<f64> {
+    (0..values.len())
+        .map(|k| {
+            (0..values.len())
+                .filter_map(|j| values[j].map(|v| (k.abs_diff(j), j, v)))
+                .min_by_key(|&(distance, j, _)| (distance, j))
+                .map_or(0.0, |(_, _, v)| v)
+        })
+        .collect()
+}
+
+/// Each state's turn against the first state's (rad; all 0 where the largest moves the box's
+/// corners by under [`TURNED_BEYOND_PX`]).
+fn state_turns(check: &WallCheck, machine: &[MachineRow], pixel_size_m: f64) -> Vec<f64> {
+    let turns = nearest_filled(&check.state_turns());
+    let first = turns.first().copied().unwrap_or(0.0);
+    let turns: Vec<f64> = turns.iter().map(|t| t - first).collect();
+    let half_diagonal = machine.first().map_or(0.0, |m| {
+        let w = m.walls();
+        0.5 * (w.x_right - w.x_left).hypot(w.y_top - w.y_bottom)
+    });
+    let largest = turns.iter().fold(0.0f64, |m, t| m.max(t.abs()));
+    if largest * half_diagonal < TURNED_BEYOND_PX * pixel_size_m {
+        vec![0.0; turns.len()]
+    } else {
+        turns
+    }
+}
+
+/// Each state's shift against the first state (m, x and y; [`WallCheck::picture_shifts`]).
+fn state_shifts(check: &WallCheck) -> Vec<[f64; 2]> {
+    let shifts = check.picture_shifts();
+    let along = |axis: usize| {
+        let values: Vec<Option<f64>> = shifts.iter().map(|s| s[axis].map(|c| c.shift_m)).collect();
+        nearest_filled(&values)
     };
-    let ((kx, x), (ky, y)) = (largest(0), largest(1));
+    let (x, y) = (along(0), along(1));
+    x.into_iter().zip(y).map(|(x, y)| [x, y]).collect()
+}
+
+/// The rows with each state's positions mapped by `to` (state, position) and turned by
+/// `turns` (rad, taken out of `theta_rad`); the increments lose the change of both from the
+/// state before.
+fn moved(
+    mut rows: Vec<GrainRow>,
+    turns: &[f64],
+    to: impl Fn(usize, [f64; 2]) -> [f64; 2],
+) -> Vec<GrainRow> {
+    let mut moves: HashMap<(usize, usize), [f64; 2]> = HashMap::new();
+    for r in rows.iter_mut() {
+        let [x, y] = to(r.state, [r.x_m, r.y_m]);
+        moves.insert((r.state, r.grain), [x - r.x_m, y - r.y_m]);
+        [r.x_m, r.y_m] = [x, y];
+        r.theta_rad -= turns[r.state];
+    }
+    for r in rows.iter_mut().filter(|r| r.state > 0) {
+        let [mx, my] = moves[&(r.state, r.grain)];
+        let [bx, by] = moves
+            .get(&(r.state - 1, r.grain))
+            .copied()
+            .unwrap_or([f64::NAN; 2]);
+        r.dx_m += mx - bx;
+        r.dy_m += my - by;
+        r.dtheta_rad -= turns[r.state] - turns[r.state - 1];
+    }
+    rows
+}
+
+/// The first state of the largest value in size, and the value ((0, 0) if none).
+fn largest(values: impl Iterator<Item = f64>) -> (usize, f64) {
+    values.enumerate().fold(
+        (0, 0.0),
+        |best, (k, v)| if v.abs() > best.1.abs() { (k, v) } else { best },
+    )
+}
+
+/// run.log's line on the registration of `walls = "grains_per_state"`: the largest turn and
+/// shift taken out of the positions, and where.
+pub(super) fn registration_line(e: &Experiment, r: &Registration) -> String {
+    let px = e.pixel_size_m;
+    let (kt, turn) = largest(r.turns_rad.iter().copied());
+    let (kx, x) = largest(r.shifts_m.iter().map(|s| s[0] / px));
+    let (ky, y) = largest(r.shifts_m.iter().map(|s| s[1] / px));
+    let turned = if turn == 0.0 {
+        format!("no turn (none moves the box's corners by over {TURNED_BEYOND_PX} px)")
+    } else {
+        format!(
+            "a turn of up to {:+.3} deg (state {kt}) turned back",
+            turn.to_degrees()
+        )
+    };
     format!(
-        "pictures registered to machine.csv state by state (`walls = \"grains_per_state\"`): \
-         each state's shift against the first state (half the difference of the changes of \
-         two opposite walls' offsets) taken out of its positions and increments, up to \
-         {x:+.2} px along x (state {kx}) and {y:+.2} px along y (state {ky}); then each \
-         state's walls moved by what is left of its own offsets"
+        "pictures registered to machine.csv state by state (`walls = \"grains_per_state\"`), \
+         against the first state, from the walls its grains show: {turned}; then the shift \
+         (half the difference of the changes of two opposite walls' offsets) taken out of the \
+         positions and increments, up to {x:+.2} px along x (state {kx}) and {y:+.2} px along \
+         y (state {ky}); then each state's walls moved by what is left of its own offsets"
     )
 }
 
@@ -399,10 +503,49 @@ fn askew_sentence(e: &Experiment, check: &WallCheck) -> Option<String> {
     ))
 }
 
+/// What run.log says when the walls' turn changes over the states by more than moves the
+/// box's corners by the contact threshold: the camera turned during the test, which no one
+/// roll corrects; None otherwise.
+fn turning_sentence(check: &WallCheck) -> Option<String> {
+    let length = |sides: [WallSide; 2]| {
+        check
+            .walls
+            .iter()
+            .find(|w| sides.contains(&w.side))
+            .map(|w| w.length_m)
+    };
+    // a lateral wall's length is the box's height, the bottom's its width
+    let height = length([WallSide::Left, WallSide::Right]);
+    let width = length([WallSide::Bottom, WallSide::Top]);
+    let half_diagonal = 0.5 * width.or(height)?.hypot(height.or(width)?);
+    let turns: Vec<(usize, f64)> = check
+        .state_turns()
+        .into_iter()
+        .enumerate()
+        .filter_map(|(k, t)| Some((k, t?)))
+        .collect();
+    let by = |a: &&(usize, f64), b: &&(usize, f64)| a.1.total_cmp(&b.1);
+    let (least, most) = (turns.iter().min_by(by)?, turns.iter().max_by(by)?);
+    ((most.1 - least.1) * half_diagonal > check.threshold_m).then(|| {
+        format!(
+            "The walls' turn changes over the states, from {:+.3} deg (state {}) to {:+.3} deg \
+             (state {}): the camera turned during the test, which no one roll corrects; \
+             `walls = \"grains_per_state\"` turns each state back against the first",
+            least.1.to_degrees(),
+            least.0,
+            most.1.to_degrees(),
+            most.0
+        )
+    })
+}
+
 /// What walls askew of machine.csv's point to: a camera rolled against the machine (they turn
 /// together), one tilted against the plane of the grains (two opposite walls turn against
 /// each other), or walls that machine.csv misplaces one by one.
 fn askew_cause(e: &Experiment, check: &WallCheck) -> String {
+    if let Some(turning) = turning_sentence(check) {
+        return turning;
+    }
     if let Some(turn) = check.shared_turn_rad() {
         let turn = turn.to_degrees();
         return format!(
@@ -547,6 +690,7 @@ mod tests {
                 .iter()
                 .map(|&[l, r]| [Some(l), Some(r), None, None])
                 .collect(),
+            per_state_tilt: vec![[None; 4]; per_state.len()],
             threshold_m: 0.5,
         }
     }
@@ -601,11 +745,13 @@ mod tests {
             ..r
         }));
         let machine = [machine(0, 1.0), machine(1, 1.0), machine(2, 0.0)];
-        let (registered, moves) = registered(e, &machine, rows).unwrap();
+        let (registered, r) = registered(e, &machine, rows).unwrap();
+        let moves = &r.shifts_m;
         for (k, want) in [(0, [0.0, 0.0]), (1, by), (2, by)] {
             assert!((moves[k][0] - want[0]).abs() < 1e-12, "{moves:?}");
             assert!((moves[k][1] - want[1]).abs() < 1e-12, "{moves:?}");
         }
+        assert_eq!(r.turns_rad, vec![0.0; 3]);
         let still = lattice_rows(0, [0.0, 0.0]);
         for r in &registered {
             let s = &still[r.grain];
@@ -615,7 +761,7 @@ mod tests {
             );
             assert!(r.dx_m.abs() < 1e-12 && r.dy_m.abs() < 1e-12, "{r:?}");
         }
-        let line = registration_line(e, &moves);
+        let line = registration_line(e, &r);
         assert!(
             line.contains("+30.00 px along x (state 1) and -20.00 px along y"),
             "{line}"
@@ -651,6 +797,18 @@ mod tests {
             "{line}"
         );
         assert!(!line.contains("right wall's from"), "{line}");
+        // the walls turned by 0.02 rad in the second state: the camera turned
+        let mut turned = lateral(&[[0.0, 0.0], [0.0, 0.0]]);
+        assert_eq!(turning_sentence(&turned), None);
+        turned.per_state_tilt = vec![
+            [Some(0.0), Some(0.0), None, None],
+            [Some(-1.0), Some(1.0), None, None],
+        ];
+        let line = turning_sentence(&turned).unwrap();
+        assert!(
+            line.contains("from +0.000 deg (state 0) to +1.146 deg (state 1)"),
+            "{line}"
+        );
         let still = lateral(&[[0.0, 0.0], [0.2, -0.2]]);
         assert!(!walls_line(e, &still).contains("change over the states"));
     }

@@ -448,12 +448,9 @@ impl WallCheck {
 
     /// The offset of a wall in the state nearest `k` that has one (the earlier of two).
     fn offset_near(&self, k: usize, side: WallSide) -> Option<f64> {
-        self.per_state
-            .iter()
-            .enumerate()
-            .filter_map(|(j, o)| o[side as usize].map(|d| (k.abs_diff(j), j, d)))
-            .min_by_key(|&(distance, j, _)| (distance, j))
-            .map(|(_, _, d)| d)
+        nearest_state(self.per_state.len(), k, |j| {
+            self.per_state[j][side as usize]
+        })
     }
 
     /// How far (m) the pictures move against machine.csv, along x and y, from the first state
@@ -491,6 +488,18 @@ pub struct PairChange {
     pub shift_m: f64,
     /// How much wider the gap between the walls the grains show grew than machine.csv's.
     pub widening_m: f64,
+}
+
+/// The value of the state nearest `k` (of `n`) that has one (the earlier of two as near).
+pub(crate) fn nearest_state(
+    n: usize,
+    k: usize,
+    value: impl Fn(usize) -> Option<f64>,
+) -> Option<f64> {
+    (0..n)
+        .filter_map(|j| value(j).map(|v| (k.abs_diff(j), j, v)))
+        .min_by_key(|&(distance, j, _)| (distance, j))
+        .map(|(_, _, v)| v)
 }
 
 /// Move one wall of `walls` by an offset (m) toward the grains.

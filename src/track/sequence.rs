@@ -313,7 +313,7 @@ fn track_state(
     params: &TrackParams,
     bar: &ProgressBar,
 ) -> Vec<PairTrack> {
-    let inputs: Vec<(GrainPx, Prediction)> = (0..grains.len())
+    let mut inputs: Vec<(GrainPx, Prediction)> = (0..grains.len())
         .map(|i| {
             let r = refs[i];
             let grain = GrainPx {
@@ -347,7 +347,6 @@ fn track_state(
             },
         )
         .collect();
-    let mut inputs = inputs;
     let normal = after_a_knock(pictures, target, refs, &mut inputs, normal, params, bar);
     rescue_pass(pictures, target, refs, &inputs, normal, params, bar)
 }

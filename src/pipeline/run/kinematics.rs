@@ -114,8 +114,7 @@ impl KinematicsStage<'_> {
             _ => (rows, Vec::new()),
         };
         let rows = if e.walls == WallPlacement::GrainsPerState {
-            let machine: Vec<MachineRow> =
-                states.iter().map(|&s| folder.machine[s].clone()).collect();
+            let machine: Vec<&MachineRow> = states.iter().map(|&s| &folder.machine[s]).collect();
             let (rows, registration) = walls::registered(e, &machine, rows)?;
             say(walls::registration_line(e, &registration))?;
             rows
@@ -761,8 +760,9 @@ struct FirstDetection {
 }
 
 /// Grain detection on the first picture, inside the walls of its machine row; with `walls =
-/// "grains"` (or `"grains_per_state"`) inside the walls its grains show, and with `camera_roll_deg = "auto"` or
-/// `perspective = "auto"` in the frame they show ([`placement::place`]).
+/// "grains"` (or `"grains_per_state"`) inside the walls its grains show, and with
+/// `camera_roll_deg = "auto"` or `perspective = "auto"` in the frame they show
+/// ([`placement::place`]).
 fn detect_first(
     e: &Experiment,
     folder: &ExperimentFolder,

@@ -12,7 +12,7 @@ use super::kinematics::{contact_threshold, contacts_of_found};
 use super::{PipelineError, StateGeometry};
 use crate::config::{Experiment, Input, WallPlacement};
 use crate::contacts::walls::{
-    INSIDE_MARGIN_PX, NEAREST, StateWalls, Verdict, WallCheck, loaded_walls,
+    INSIDE_MARGIN_PX, NEAREST, StateWalls, Verdict, WallCheck, loaded_walls, nearest_state,
 };
 use crate::frame::{Grain, WallSide, Walls};
 use crate::io::tables::{GrainRow, MachineRow};
@@ -69,25 +69,28 @@ pub(super) struct Registration {
 /// turn (shift) that does (the earlier of two; none: 0).
 pub(super) fn registered(
     e: &Experiment,
-    machine: &[MachineRow],
+    machine: &[&MachineRow],
     rows: Vec<GrainRow>,
 ) -> Result<(Vec<GrainRow>, Registration), PipelineError> {
-    let turns = state_turns(&state_check(e, machine, &rows)?, machine, e.pixel_size_m);
-    let centre = |k: usize| {
-        let w = machine[k].walls();
-        [0.5 * (w.x_left + w.x_right), 0.5 * (w.y_bottom + w.y_top)]
-    };
-    let rows = moved(rows, &turns, |k, [x, y]| {
-        let [cx, cy] = centre(k);
-        let (sin, cos) = (-turns[k]).sin_cos();
-        let (dx, dy) = (x - cx, y - cy);
-        [cx + cos * dx - sin * dy, cy + sin * dx + cos * dy]
-    });
-    let shifts = state_shifts(&state_check(e, machine, &rows)?);
-    let none = vec![0.0; shifts.len()];
-    let rows = moved(rows, &none, |k, [x, y]| {
-        [x - shifts[k][0], y - shifts[k][1]]
-    });
+    let mut check = state_check(e, machine, &rows)?;
+    let turns = state_turns(&check, machine, e.pixel_size_m);
+    let mut rows = rows;
+    if turns.iter().any(|&t| t != 0.0) {
+        let centre = |k: usize| {
+            let w = machine[k].walls();
+            [0.5 * (w.x_left + w.x_right), 0.5 * (w.y_bottom + w.y_top)]
+        };
+        rows = moved(rows, Some(&turns), |k, [x, y]| {
+            let [cx, cy] = centre(k);
+            let (sin, cos) = (-turns[k]).sin_cos();
+            let (dx, dy) = (x - cx, y - cy);
+            [cx + cos * dx - sin * dy, cy + sin * dx + cos * dy]
+        });
+        // the walls' offsets again, of the turned grains
+        check = state_check(e, machine, &rows)?;
+    }
+    let shifts = state_shifts(&check);
+    let rows = moved(rows, None, |k, [x, y]| [x - shifts[k][0], y - shifts[k][1]]);
     let registration = Registration {
         turns_rad: turns,
         shifts_m: shifts,
@@ -102,7 +105,7 @@ const TURNED_BEYOND_PX: f64 = 0.5;
 /// `rows`.
 fn state_check(
     e: &Experiment,
-    machine: &[MachineRow],
+    machine: &[&MachineRow],
     rows: &[GrainRow],
 ) -> Result<WallCheck, PipelineError> {
     let mut grains: Vec<Vec<Grain>> = vec![Vec::new(); machine.len()];
@@ -116,7 +119,7 @@ fn state_check(
     let states: Vec<StateWalls> = grains
         .iter()
         .zip(machine)
-        .zip(loaded(machine.iter()))
+        .zip(loaded(machine.iter().copied()))
         .map(|((grains, m), loaded)| StateWalls {
             grains,
             walls: m.walls(),
@@ -135,18 +138,13 @@ fn state_check(
 /// Per state, the value of the nearest state that has one (the earlier of two; none: 0).
 fn nearest_filled(values: &[Option<f64>]) -> Vec<f64> {
     (0..values.len())
-        .map(|k| {
-            (0..values.len())
-                .filter_map(|j| values[j].map(|v| (k.abs_diff(j), j, v)))
-                .min_by_key(|&(distance, j, _)| (distance, j))
-                .map_or(0.0, |(_, _, v)| v)
-        })
+        .map(|k| nearest_state(values.len(), k, |j| values[j]).unwrap_or(0.0))
         .collect()
 }
 
 /// Each state's turn against the first state's (rad; all 0 where the largest moves the box's
 /// corners by under [`TURNED_BEYOND_PX`]).
-fn state_turns(check: &WallCheck, machine: &[MachineRow], pixel_size_m: f64) -> Vec<f64> {
+fn state_turns(check: &WallCheck, machine: &[&MachineRow], pixel_size_m: f64) -> Vec<f64> {
     let turns = nearest_filled(&check.state_turns());
     let first = turns.first().copied().unwrap_or(0.0);
     let turns: Vec<f64> = turns.iter().map(|t| t - first).collect();
@@ -173,20 +171,21 @@ fn state_shifts(check: &WallCheck) -> Vec<[f64; 2]> {
     x.into_iter().zip(y).map(|(x, y)| [x, y]).collect()
 }
 
-/// The rows with each state's positions mapped by `to` (state, position) and turned by
-/// `turns` (rad, taken out of `theta_rad`); the increments lose the change of both from the
-/// state before.
+/// The rows with each state's positions mapped by `to` (state, position) and, with `turns`,
+/// turned by them (rad, taken out of `theta_rad`); the increments lose the change of both
+/// from the state before.
 fn moved(
     mut rows: Vec<GrainRow>,
-    turns: &[f64],
+    turns: Option<&[f64]>,
     to: impl Fn(usize, [f64; 2]) -> [f64; 2],
 ) -> Vec<GrainRow> {
+    let turn = |k: usize| turns.map_or(0.0, |t| t[k]);
     let mut moves: HashMap<(usize, usize), [f64; 2]> = HashMap::new();
     for r in rows.iter_mut() {
         let [x, y] = to(r.state, [r.x_m, r.y_m]);
         moves.insert((r.state, r.grain), [x - r.x_m, y - r.y_m]);
         [r.x_m, r.y_m] = [x, y];
-        r.theta_rad -= turns[r.state];
+        r.theta_rad -= turn(r.state);
     }
     for r in rows.iter_mut().filter(|r| r.state > 0) {
         let [mx, my] = moves[&(r.state, r.grain)];
@@ -196,7 +195,7 @@ fn moved(
             .unwrap_or([f64::NAN; 2]);
         r.dx_m += mx - bx;
         r.dy_m += my - by;
-        r.dtheta_rad -= turns[r.state] - turns[r.state - 1];
+        r.dtheta_rad -= turn(r.state) - turn(r.state - 1);
     }
     rows
 }
@@ -745,6 +744,7 @@ mod tests {
             ..r
         }));
         let machine = [machine(0, 1.0), machine(1, 1.0), machine(2, 0.0)];
+        let machine: Vec<&MachineRow> = machine.iter().collect();
         let (registered, r) = registered(e, &machine, rows).unwrap();
         let moves = &r.shifts_m;
         for (k, want) in [(0, [0.0, 0.0]), (1, by), (2, by)] {

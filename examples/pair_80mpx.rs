@@ -10,8 +10,15 @@
 //! every detected grain into picture 2; printed with the accuracy against the truth
 //! (detection centre and radius errors, displacement and rotation errors, grains lost).
 //!
-//! cargo run --release --example pair_80mpx -- [SCENE_DIR [STATE_A STATE_B [PIXEL_SIZE_M]]]
-//! (defaults: out/validation/full/scenes/kappa1000, 0, 25, 5.85e-5; about a minute and 1.4 GB of memory)
+//! With TURN_DEG DU_PX DV_PX the camera is knocked between the two pictures: the second is
+//! drawn with everything turned by TURN_DEG (counter-clockwise in the physical frame) about
+//! the picture's centre and moved by (DU_PX, DV_PX) (u right, v down), without the walls
+//! (which the renderer draws square); the truth moves with it.
+//!
+//! cargo run --release --example pair_80mpx -- [SCENE_DIR [STATE_A STATE_B [PIXEL_SIZE_M
+//! [TURN_DEG DU_PX DV_PX]]]]
+//! (defaults: out/validation/full/scenes/kappa1000, 0, 25, 5.85e-5, no knock; about a minute
+//! and 1.4 GB of memory)
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -89,8 +96,34 @@ fn load_states(
     Ok((states, width, height))
 }
 
-/// The picture of one state.
-fn picture(state: &State, frame: PixelFrame, (w, h): (usize, usize), index: u64) -> Picture {
+/// The state as a camera turned by `turn_deg` about the picture's centre and moved by `by`
+/// px sees it (the grains only).
+fn knocked(
+    state: &mut State,
+    frame: PixelFrame,
+    (w, h): (usize, usize),
+    turn_deg: f64,
+    by: [f64; 2],
+) {
+    let centre = frame.to_metres(0.5 * w as f64, 0.5 * h as f64);
+    let (sin, cos) = turn_deg.to_radians().sin_cos();
+    let s = frame.pixel_size_m;
+    for g in &mut state.grains {
+        let (x, y) = (g[0] - centre[0], g[1] - centre[1]);
+        g[0] = centre[0] + cos * x - sin * y + by[0] * s;
+        g[1] = centre[1] + sin * x + cos * y - by[1] * s;
+        g[3] += turn_deg.to_radians();
+    }
+}
+
+/// The picture of one state, with its walls when `walls` is true.
+fn picture(
+    state: &State,
+    walls: bool,
+    frame: PixelFrame,
+    (w, h): (usize, usize),
+    index: u64,
+) -> Picture {
     let scene = Scene {
         grains: state
             .grains
@@ -103,7 +136,7 @@ fn picture(state: &State, frame: PixelFrame, (w, h): (usize, usize), index: u64)
                 theta: g[3],
             })
             .collect(),
-        walls: Some(state.walls),
+        walls: walls.then_some(state.walls),
         frame,
         width_px: w,
         height_px: h,
@@ -148,7 +181,11 @@ fn main() -> anyhow::Result<()> {
     let a: usize = args.get(1).map_or(Ok(0), |x| x.parse())?;
     let b: usize = args.get(2).map_or(Ok(25), |x| x.parse())?;
     let s: f64 = args.get(3).map_or(Ok(5.85e-5), |x| x.parse())?;
-    let (states, w, h) = load_states(&dir, a, b, s)?;
+    let knock: Option<[f64; 3]> = match args.get(4..7) {
+        Some(k) => Some([k[0].parse()?, k[1].parse()?, k[2].parse()?]),
+        None => None,
+    };
+    let (mut states, w, h) = load_states(&dir, a, b, s)?;
     let frame = PixelFrame {
         pixel_size_m: s,
         height_px: h as f64,
@@ -156,6 +193,10 @@ fn main() -> anyhow::Result<()> {
         roll: None,
         perspective: None,
     };
+    if let Some([turn, du, dv]) = knock {
+        knocked(&mut states[1], frame, (w, h), turn, [du, dv]);
+        println!("second picture knocked: turned by {turn} deg and moved by ({du}, {dv}) px");
+    }
     let px = |g: &[f64; 4]| {
         let [u, v] = frame.to_pixels([g[0], g[1]]);
         [u, v, g[2] / s]
@@ -167,8 +208,8 @@ fn main() -> anyhow::Result<()> {
     let r_max = truth.iter().map(|t| t[0][2]).fold(0.0, f64::max);
     let t = Instant::now();
     let pics = [
-        picture(&states[0], frame, (w, h), 0),
-        picture(&states[1], frame, (w, h), 1),
+        picture(&states[0], true, frame, (w, h), 0),
+        picture(&states[1], knock.is_none(), frame, (w, h), 1),
     ];
     println!(
         "{} grains (R {r_min:.0}-{r_max:.0} px), states {a} and {b}: two {w} x {h} pictures ({:.1} Mpixel) rendered in {:.1} s",
@@ -209,6 +250,11 @@ fn main() -> anyhow::Result<()> {
     // score: each truth grain against the detection within 3 px of it
     let (mut centre, mut radius, mut disp, mut rot) = (vec![], vec![], vec![], vec![]);
     let (mut missed, mut lost, mut rescued, mut untrusted) = (0, 0, 0, 0);
+    // lost grains that the second picture cuts (a knocked camera can turn them out of it)
+    let mut cut = 0;
+    let inside = |t: [f64; 3]| {
+        t[0] > t[2] && t[1] > t[2] && t[0] + t[2] < w as f64 && t[1] + t[2] < h as f64
+    };
     for (i, t) in truth.iter().enumerate() {
         let Some(j) = det
             .grains
@@ -226,6 +272,7 @@ fn main() -> anyhow::Result<()> {
         match k.status {
             Status::Lost => {
                 lost += 1;
+                cut += usize::from(!inside(t[1]));
                 continue;
             }
             Status::Rescued => rescued += 1,
@@ -249,7 +296,7 @@ fn main() -> anyhow::Result<()> {
         rms(&radius)
     );
     println!(
-        "tracking (true displacement RMS {moved:.2} px): {} tracked, {rescued} rescued, {lost} lost; displacement error RMS {:.4} px, max {:.4} px; rotation error RMS {:.2e} rad",
+        "tracking (true displacement RMS {moved:.2} px): {} tracked, {rescued} rescued, {lost} lost ({cut} of them cut by the picture's border); displacement error RMS {:.4} px, max {:.4} px; rotation error RMS {:.2e} rad",
         disp.len(),
         rms(&disp),
         disp.iter().copied().fold(0.0, f64::max),

@@ -455,24 +455,25 @@ fn a_camera_knocked_during_the_test_is_named_and_each_state_placed_against_its_g
 }
 
 #[test]
-fn a_camera_knocked_and_turned_is_registered_state_by_state() {
+fn a_camera_knocked_and_turned_by_degrees_is_followed_and_registered_state_by_state() {
     let work = tempfile::tempdir().unwrap();
     let seen = work.path().join("turned");
-    // from the fourth picture on: turned clockwise on the screen by 0.3 deg (-0.3 deg in the
-    // physical frame) and moved 20 px right
+    // from the fourth picture on: turned clockwise on the screen by 3 deg (-3 deg in the
+    // physical frame) and moved 30 px right: the grains at the top and bottom move 27 px
+    // more or less than those in the middle, which one shift does not follow
     sample_seen_by(&seen, |k, picture| {
         if k < 3 {
             return picture.clone();
         }
         let turned = geometric_transformations::rotate_about_center(
             picture,
-            0.3f32.to_radians(),
+            3f32.to_radians(),
             Interpolation::Bilinear,
             Border::Replicate,
         );
         geometric_transformations::warp(
             &turned,
-            geometric_transformations::Projection::translate(20.0, 0.0),
+            geometric_transformations::Projection::translate(30.0, 0.0),
             Interpolation::Bilinear,
             Border::Replicate,
         )
@@ -507,10 +508,14 @@ fn a_camera_knocked_and_turned_is_registered_state_by_state() {
         .unwrap()
         .parse()
         .unwrap();
-    assert!((turn + 0.3).abs() < 0.05, "turn {turn} deg");
+    // the turn measured again on the grains turned back (the first pass overshoots by 0.1 deg)
+    assert!((turn + 3.0).abs() < 0.02, "turn {turn} deg");
+    // tracking followed the turn: the grains it found moved the others' predictions
+    let status = column(&dirs[0].join("grains.csv"), "status");
+    assert!(status.iter().all(|s| s != "lost"), "{status:?}");
     assert!(!log.contains("drifting"), "{log}");
     assert!(!log.contains("askew of machine.csv's:"), "{log}");
     assert!(converged.iter().all(|c| c == "true"), "{converged:?}");
     assert_eq!(score("missed"), 0.0);
-    assert!(score("r_fn") > 0.94);
+    assert!(score("r_fn") > 0.97);
 }

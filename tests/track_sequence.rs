@@ -112,3 +112,53 @@ fn grains_csv_rows_follow_the_data_contract() {
     let first = rows.iter().find(|r| r.state == 0 && r.grain == 2).unwrap();
     assert_eq!((first.zncc, first.theta_rad, first.dx_m), (None, 0.0, 0.0));
 }
+
+#[test]
+fn a_camera_knocked_and_turned_by_degrees_is_followed_to_every_grain() {
+    // 36 grains of radius 30 px on a 70 px lattice; in the second picture everything turned
+    // by 6 degrees about the middle (clockwise on the screen) and moved (30, 4) px: the
+    // corner grains move 26 px more or less than the middle ones, beyond the rescue window
+    // about the one shift of the whole picture
+    let opts = RenderOptions::default();
+    let first: Vec<Pose> = (0..36)
+        .map(|i| Pose {
+            id: 100 + i as u64,
+            u: 65.3 + 70.0 * (i % 6) as f64,
+            v: 64.8 + 70.0 * (i / 6) as f64,
+            radius: 30.0,
+            theta: 0.1 * i as f64,
+        })
+        .collect();
+    let phi = 6f64.to_radians();
+    let (sin, cos) = phi.sin_cos();
+    let knocked: Vec<Pose> = first
+        .iter()
+        .map(|p| {
+            let (du, dv) = (p.u - 240.0, p.v - 240.0);
+            Pose {
+                u: 240.0 + cos * du - sin * dv + 30.0,
+                v: 240.0 + sin * du + cos * dv + 4.0,
+                theta: p.theta - phi,
+                ..*p
+            }
+        })
+        .collect();
+    let pics = [
+        picture(480, 480, &first, 0, &opts),
+        picture(480, 480, &knocked, 1, &opts),
+    ];
+    let grains: Vec<_> = first.iter().map(|p| p.grain()).collect();
+    let params = TrackParams {
+        rescue_px: 20,
+        progress: false,
+        ..TrackParams::default()
+    };
+    let kin = track_sequence(2, |k| Ok(pics[k].clone()), &grains, &params).unwrap();
+    for (i, g) in kin.states[1].iter().enumerate() {
+        let t = knocked[i];
+        assert!(g.status.is_found(), "grain {i}: {g:?}");
+        let err = (g.u - t.u).hypot(g.v - t.v);
+        assert!(err < 0.05, "grain {i}: {err} px");
+        assert!((g.theta + phi).abs() < 1e-3, "grain {i}: {} rad", g.theta);
+    }
+}

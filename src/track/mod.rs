@@ -28,6 +28,7 @@
 pub mod interp;
 pub mod pattern;
 pub mod refine;
+pub mod rigid;
 pub mod search;
 pub mod sequence;
 

@@ -3,7 +3,9 @@
 //! For each picture k >= 1 every grain is tracked from its reference picture (picture k - 1,
 //! or the first picture with [`Reference::First`]) in parallel over grains (rayon, one
 //! [`Tracker`] with its FFT plans per worker); then the grains the normal search did not find
-//! are rescued, knowing where the well-tracked ones are. A lost grain keeps its last good
+//! are searched again where a knocked camera put them (the whole picture's shift, then the
+//! rigid motion of the grains found), and the rest are rescued, knowing where the
+//! well-tracked ones are. A lost grain keeps its last good
 //! picture as reference, so it can be found again after a dropped frame: only the pictures
 //! some grain still refers to are kept in memory. The progress bar counts finished grains x
 //! pictures and is hidden when stderr is not a terminal.
@@ -16,6 +18,7 @@
 //! oldest references are dropped and those grains stay `lost` (no rescue against a picture
 //! that is no longer in memory).
 
+use super::rigid::{PointPair, Rigid};
 use super::search::Prediction;
 use super::{GrainPx, PairTrack, Picture, Reference, Status, TrackError, TrackParams, Tracker};
 use crate::frame::PixelFrame;
@@ -303,7 +306,65 @@ fn drop_old_references(refs: &mut [RefState], max_pictures: usize) {
     }
 }
 
-/// Both passes of one state: normal search for all grains, then the rescue of the others.
+/// What every pass over one state searches with: the decoded pictures (by index), the target,
+/// each grain's reference and the settings.
+struct StateSearch<'a> {
+    pictures: &'a HashMap<usize, Arc<Picture>>,
+    target: &'a Picture,
+    refs: &'a [RefState],
+    params: &'a TrackParams,
+    bar: &'a ProgressBar,
+}
+
+impl StateSearch<'_> {
+    /// Whether grain `i`'s reference picture is still in memory.
+    fn has_reference(&self, i: usize) -> bool {
+        self.pictures.contains_key(&self.refs[i].picture)
+    }
+
+    /// The normal search of grain `i` from its reference picture.
+    fn normal(&self, tracker: &mut Tracker, grain: GrainPx, i: usize, p: Prediction) -> PairTrack {
+        let reference = &self.pictures[&self.refs[i].picture];
+        tracker.track_normal(reference, self.target, grain, p)
+    }
+
+    /// The grains `moved` searched again from their new predictions (kept in `inputs` for the
+    /// rescue pass); those found are `rescued` (they were not found where they were first
+    /// looked for). Whether any was found.
+    fn again(
+        &self,
+        moved: Vec<(usize, Prediction)>,
+        inputs: &mut [(GrainPx, Prediction)],
+        pairs: &mut [PairTrack],
+    ) -> bool {
+        let again: Vec<(usize, Prediction, PairTrack)> = moved
+            .into_par_iter()
+            .map_init(
+                || Tracker::new(self.params.clone()),
+                |tracker, (i, p)| (i, p, self.normal(tracker, inputs[i].0, i, p)),
+            )
+            .collect();
+        let mut found = false;
+        for (i, prediction, out) in again {
+            inputs[i].1 = prediction;
+            if out.status == Status::Ok {
+                found = true;
+                self.bar.inc(1);
+                pairs[i] = PairTrack {
+                    status: Status::Rescued,
+                    zncc: pairs[i].zncc,
+                    zncc_rescue: Some(out.zncc),
+                    ..out
+                };
+            }
+        }
+        found
+    }
+}
+
+/// Every pass of one state: the normal search for all grains, then the knock search and the
+/// motion of the found grains for the others ([`after_a_knock`], [`follow_the_found`]), then
+/// the rescue of those still missed.
 fn track_state(
     pictures: &HashMap<usize, Arc<Picture>>,
     target: &Picture,
@@ -313,6 +374,13 @@ fn track_state(
     params: &TrackParams,
     bar: &ProgressBar,
 ) -> Vec<PairTrack> {
+    let search = StateSearch {
+        pictures,
+        target,
+        refs,
+        params,
+        bar,
+    };
     let mut inputs: Vec<(GrainPx, Prediction)> = (0..grains.len())
         .map(|i| {
             let r = refs[i];
@@ -329,17 +397,17 @@ fn track_state(
             (grain, prediction)
         })
         .collect();
-    let normal: Vec<PairTrack> = (0..grains.len())
+    let mut pairs: Vec<PairTrack> = (0..grains.len())
         .into_par_iter()
         .map_init(
             || Tracker::new(params.clone()),
             |tracker, i| {
-                let Some(reference) = pictures.get(&refs[i].picture) else {
+                if !search.has_reference(i) {
                     bar.inc(1);
                     return PairTrack::dropped();
-                };
+                }
                 let (grain, prediction) = inputs[i];
-                let out = tracker.track_normal(reference, target, grain, prediction);
+                let out = search.normal(tracker, grain, i, prediction);
                 if out.status == Status::Ok {
                     bar.inc(1);
                 }
@@ -347,76 +415,96 @@ fn track_state(
             },
         )
         .collect();
-    let normal = after_a_knock(pictures, target, refs, &mut inputs, normal, params, bar);
-    rescue_pass(pictures, target, refs, &inputs, normal, params, bar)
+    after_a_knock(&search, &mut inputs, &mut pairs);
+    follow_the_found(&search, last, &mut inputs, &mut pairs);
+    rescue_pass(&search, &inputs, pairs)
 }
 
 /// Where the normal search found under half the grains it searched, the target is checked
 /// for a camera knocked since the reference picture most of the others refer to: if the
 /// whole picture moved by more than half the search window ([`Tracker::picture_shift`]), the
 /// predictions of those grains move with it, and they are searched again from there
-/// (`rescued` where found, as they were not found where they were; the rescue pass starts
-/// from the moved predictions too).
-fn after_a_knock(
-    pictures: &HashMap<usize, Arc<Picture>>,
-    target: &Picture,
-    refs: &[RefState],
-    inputs: &mut [(GrainPx, Prediction)],
-    mut pairs: Vec<PairTrack>,
-    params: &TrackParams,
-    bar: &ProgressBar,
-) -> Vec<PairTrack> {
-    let searched = (0..pairs.len()).filter(|&i| pictures.contains_key(&refs[i].picture));
+/// ([`StateSearch::again`]).
+fn after_a_knock(s: &StateSearch, inputs: &mut [(GrainPx, Prediction)], pairs: &mut [PairTrack]) {
+    let searched = (0..pairs.len()).filter(|&i| s.has_reference(i));
     let missed: Vec<usize> = searched
         .clone()
         .filter(|&i| pairs[i].status != Status::Ok)
         .collect();
     if 2 * missed.len() <= searched.count() {
-        return pairs;
+        return;
     }
-    let Some(reference) = most_common(missed.iter().map(|&i| refs[i].picture)) else {
-        return pairs;
+    let Some(reference) = most_common(missed.iter().map(|&i| s.refs[i].picture)) else {
+        return;
     };
-    let mut tracker = Tracker::new(params.clone());
-    let Some(shift) = tracker.picture_shift(&pictures[&reference], target) else {
-        return pairs;
+    let mut tracker = Tracker::new(s.params.clone());
+    let Some(shift) = tracker.picture_shift(&s.pictures[&reference], s.target) else {
+        return;
     };
-    if shift.du.hypot(shift.dv) < 0.5 * params.search_px as f64 {
-        return pairs;
+    if shift.du.hypot(shift.dv) < 0.5 * s.params.search_px as f64 {
+        return;
     }
-    let moved: Vec<usize> = missed
+    let moved: Vec<(usize, Prediction)> = missed
         .into_iter()
-        .filter(|&i| refs[i].picture == reference)
-        .collect();
-    for &i in &moved {
-        inputs[i].1.du += shift.du;
-        inputs[i].1.dv += shift.dv;
-    }
-    let again: Vec<(usize, PairTrack)> = moved
-        .into_par_iter()
-        .map_init(
-            || Tracker::new(params.clone()),
-            |tracker, i| {
-                let (grain, prediction) = inputs[i];
-                (
-                    i,
-                    tracker.track_normal(&pictures[&reference], target, grain, prediction),
-                )
-            },
-        )
-        .collect();
-    for (i, out) in again {
-        if out.status == Status::Ok {
-            bar.inc(1);
-            pairs[i] = PairTrack {
-                status: Status::Rescued,
-                zncc: pairs[i].zncc,
-                zncc_rescue: Some(out.zncc),
-                ..out
+        .filter(|&i| s.refs[i].picture == reference)
+        .map(|i| {
+            let p = inputs[i].1;
+            let moved = Prediction {
+                du: p.du + shift.du,
+                dv: p.dv + shift.dv,
+                ..p
             };
+            (i, moved)
+        })
+        .collect();
+    s.again(moved, inputs, pairs);
+}
+
+/// At most this many rounds of [`follow_the_found`].
+const FOLLOW_ROUNDS: usize = 3;
+
+/// Where grains are still missed after the normal search and the knock search, the grains
+/// found show how the picture moved: the rigid motion (turn and shift, [`Rigid::fit`]) that
+/// best maps the found grains' last positions onto where they were found puts each missed
+/// grain somewhere too. Those it puts more than half the search window from their prediction
+/// are searched again there ([`StateSearch::again`]), and the motion is fitted again on what
+/// that found, for at most [`FOLLOW_ROUNDS`] rounds. A camera knocked and turned moves the far
+/// grains by the turn times their distance from the middle (0.5 deg: 44 px at 5000 px from
+/// it), which one shift of the whole picture does not follow; grains that take their own
+/// steps (a shear band) are left to the rescue pass, as the motion does not move them far.
+fn follow_the_found(
+    s: &StateSearch,
+    last: &[GrainState],
+    inputs: &mut [(GrainPx, Prediction)],
+    pairs: &mut [PairTrack],
+) {
+    for _ in 0..FOLLOW_ROUNDS {
+        let found: Vec<PointPair> = (0..pairs.len())
+            .filter(|&i| pairs[i].status.is_found())
+            .map(|i| {
+                let now = [s.refs[i].u + pairs[i].du, s.refs[i].v + pairs[i].dv];
+                ([last[i].u, last[i].v], now)
+            })
+            .collect();
+        let Some(motion) = Rigid::fit(&found) else {
+            return;
+        };
+        let moved: Vec<(usize, Prediction)> = (0..pairs.len())
+            .filter(|&i| !pairs[i].status.is_found() && s.has_reference(i))
+            .filter_map(|i| {
+                let (r, p) = (s.refs[i], inputs[i].1);
+                let [u, v] = motion.apply([last[i].u, last[i].v]);
+                let (du, dv) = (u - r.u, v - r.v);
+                let far = (du - p.du).hypot(dv - p.dv) > 0.5 * s.params.search_px as f64;
+                // a turn in (u, v) is clockwise in the physical frame: theta turns by -angle
+                let dtheta = last[i].theta - r.theta - motion.angle;
+                far.then_some((i, Prediction { du, dv, dtheta }))
+            })
+            .collect();
+        if moved.is_empty() || !s.again(moved, inputs, pairs) {
+            return;
         }
     }
-    pairs
 }
 
 /// The value that occurs most often (the smallest of those as frequent); None if none.
@@ -435,13 +523,9 @@ fn most_common(values: impl Iterator<Item = usize>) -> Option<usize> {
 /// reference) is searched again in a wider window, where no candidate may overlap a grain
 /// found around it.
 fn rescue_pass(
-    pictures: &HashMap<usize, Arc<Picture>>,
-    target: &Picture,
-    refs: &[RefState],
+    s: &StateSearch,
     inputs: &[(GrainPx, Prediction)],
     mut pairs: Vec<PairTrack>,
-    params: &TrackParams,
-    bar: &ProgressBar,
 ) -> Vec<PairTrack> {
     let found: Vec<GrainPx> = pairs
         .iter()
@@ -454,29 +538,29 @@ fn rescue_pass(
         })
         .collect();
     let pending: Vec<usize> = (0..pairs.len())
-        .filter(|&i| !pairs[i].status.is_found() && refs[i].picture != DROPPED)
+        .filter(|&i| !pairs[i].status.is_found() && s.refs[i].picture != DROPPED)
         .collect();
     let rescued: Vec<(usize, PairTrack)> = pending
         .into_par_iter()
         .map_init(
-            || Tracker::new(params.clone()),
+            || Tracker::new(s.params.clone()),
             |tracker, i| {
                 let (grain, prediction) = inputs[i];
-                let reach = grain.radius * 3.0 + params.rescue_px as f64;
+                let reach = grain.radius * 3.0 + s.params.rescue_px as f64;
                 let near: Vec<GrainPx> = found
                     .iter()
                     .filter(|n| (n.u - grain.u).hypot(n.v - grain.v) < reach + n.radius)
                     .copied()
                     .collect();
                 let out = tracker.rescue(
-                    &pictures[&refs[i].picture],
-                    target,
+                    &s.pictures[&s.refs[i].picture],
+                    s.target,
                     grain,
                     prediction,
                     &near,
                     pairs[i],
                 );
-                bar.inc(1);
+                s.bar.inc(1);
                 (i, out)
             },
         )

@@ -60,7 +60,8 @@ pub(super) struct Registration {
 /// one row per state), from the grains of `rows` against its walls:
 /// - the turn its walls show against the first state's ([`WallCheck::state_turns`]) is turned
 ///   back about its box's centre, where the largest turn moves the box's corners by over
-///   [`TURNED_BEYOND_PX`] (below that it is noise, and nothing is turned);
+///   [`TURNED_BEYOND_PX`] (below that it is noise, and nothing is turned), and what is left
+///   of it turned back again ([`TURN_SETTLED_PX`]);
 /// - then the shift ([`WallCheck::picture_shifts`]) is taken out.
 ///
 /// Both come out of the positions (`x_m`, `y_m`, `theta_rad`) and their change out of the
@@ -73,21 +74,20 @@ pub(super) fn registered(
     rows: Vec<GrainRow>,
 ) -> Result<(Vec<GrainRow>, Registration), PipelineError> {
     let mut check = state_check(e, machine, &rows)?;
-    let turns = state_turns(&check, machine, e.pixel_size_m);
     let mut rows = rows;
-    if turns.iter().any(|&t| t != 0.0) {
-        let centre = |k: usize| {
-            let w = machine[k].walls();
-            [0.5 * (w.x_left + w.x_right), 0.5 * (w.y_bottom + w.y_top)]
-        };
-        rows = moved(rows, Some(&turns), |k, [x, y]| {
-            let [cx, cy] = centre(k);
-            let (sin, cos) = (-turns[k]).sin_cos();
-            let (dx, dy) = (x - cx, y - cy);
-            [cx + cos * dx - sin * dy, cy + sin * dx + cos * dy]
-        });
-        // the walls' offsets again, of the turned grains
+    let mut turns = vec![0.0; machine.len()];
+    let mut residual = state_turns(&check, machine, e.pixel_size_m, TURNED_BEYOND_PX);
+    for _ in 0..TURN_PASSES {
+        if residual.iter().all(|&t| t == 0.0) {
+            break;
+        }
+        rows = turned_back(rows, &residual, machine);
+        for (t, r) in turns.iter_mut().zip(&residual) {
+            *t += r;
+        }
+        // the walls' offsets again, of the turned grains, and what is left of the turn
         check = state_check(e, machine, &rows)?;
+        residual = state_turns(&check, machine, e.pixel_size_m, TURN_SETTLED_PX);
     }
     let shifts = state_shifts(&check);
     let rows = moved(rows, None, |k, [x, y]| [x - shifts[k][0], y - shifts[k][1]]);
@@ -100,6 +100,31 @@ pub(super) fn registered(
 
 /// A turn that moves the box's corners by less than this (px) is not turned back.
 const TURNED_BEYOND_PX: f64 = 0.5;
+
+/// Once turning back, what is left of the turn is turned back again while it moves the
+/// corners by over this (px), in at most [`TURN_PASSES`] passes: a wall's angle is measured
+/// from the closest rims of its two halves, and which rims are closest changes with the
+/// turn, so one pass is off by a few percent of a large turn (on the sample 3.104 deg for 3,
+/// 1.570 for 1.5: enough to miss wall contacts at the ends) and the next measures the rest
+/// on grains nearly square to the walls.
+const TURN_SETTLED_PX: f64 = 0.05;
+
+/// At most this many passes of turning back.
+const TURN_PASSES: usize = 4;
+
+/// The rows with each state's positions turned back by its turn (rad) about its box's centre.
+fn turned_back(rows: Vec<GrainRow>, turns: &[f64], machine: &[&MachineRow]) -> Vec<GrainRow> {
+    let centre = |k: usize| {
+        let w = machine[k].walls();
+        [0.5 * (w.x_left + w.x_right), 0.5 * (w.y_bottom + w.y_top)]
+    };
+    moved(rows, Some(turns), |k, [x, y]| {
+        let [cx, cy] = centre(k);
+        let (sin, cos) = (-turns[k]).sin_cos();
+        let (dx, dy) = (x - cx, y - cy);
+        [cx + cos * dx - sin * dy, cy + sin * dx + cos * dy]
+    })
+}
 
 /// The walls of each state (`machine`, one row per state) checked against its grains in
 /// `rows`.
@@ -143,8 +168,13 @@ fn nearest_filled(values: &[Option<f64>]) -> Vec<f64> {
 }
 
 /// Each state's turn against the first state's (rad; all 0 where the largest moves the box's
-/// corners by under [`TURNED_BEYOND_PX`]).
-fn state_turns(check: &WallCheck, machine: &[&MachineRow], pixel_size_m: f64) -> Vec<f64> {
+/// corners by under `beyond_px`).
+fn state_turns(
+    check: &WallCheck,
+    machine: &[&MachineRow],
+    pixel_size_m: f64,
+    beyond_px: f64,
+) -> Vec<f64> {
     let turns = nearest_filled(&check.state_turns());
     let first = turns.first().copied().unwrap_or(0.0);
     let turns: Vec<f64> = turns.iter().map(|t| t - first).collect();
@@ -153,7 +183,7 @@ fn state_turns(check: &WallCheck, machine: &[&MachineRow], pixel_size_m: f64) ->
         0.5 * (w.x_right - w.x_left).hypot(w.y_top - w.y_bottom)
     });
     let largest = turns.iter().fold(0.0f64, |m, t| m.max(t.abs()));
-    if largest * half_diagonal < TURNED_BEYOND_PX * pixel_size_m {
+    if largest * half_diagonal < beyond_px * pixel_size_m {
         vec![0.0; turns.len()]
     } else {
         turns
@@ -766,6 +796,73 @@ mod tests {
             line.contains("+30.00 px along x (state 1) and -20.00 px along y"),
             "{line}"
         );
+    }
+
+    #[test]
+    fn a_turn_of_degrees_is_turned_back_to_where_the_walls_are_square() {
+        let toml = "[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\n\
+                    pixel_size_m = 0.001\n";
+        let campaign = Campaign::parse(toml, Path::new("/c/r.toml")).unwrap();
+        let e = &campaign.experiments[0];
+        let machine = |k: usize| MachineRow {
+            image: format!("{k}.png"),
+            time_s: k as f64,
+            sigma_xx_pa: 1.0,
+            sigma_yy_pa: 1.0,
+            x_left_m: 0.0,
+            x_right_m: 1.0,
+            y_bottom_m: 0.0,
+            y_top_m: 1.0,
+        };
+        // a 20 x 20 lattice of disks filling the 1 m box, turned by 3 deg about its centre in
+        // state 1: positions and angles turned back
+        let phi = 3f64.to_radians();
+        let lattice = |state: usize, turn: f64| -> Vec<GrainRow> {
+            let (sin, cos) = turn.sin_cos();
+            (0..400)
+                .map(|g| {
+                    let (x, y) = (
+                        0.025 + 0.05 * (g / 20) as f64,
+                        0.025 + 0.05 * (g % 20) as f64,
+                    );
+                    let (dx, dy) = (x - 0.5, y - 0.5);
+                    GrainRow {
+                        state,
+                        image: format!("{state}.png"),
+                        grain: g,
+                        x_m: 0.5 + cos * dx - sin * dy,
+                        y_m: 0.5 + sin * dx + cos * dy,
+                        radius_m: 0.025,
+                        theta_rad: turn,
+                        dx_m: 0.0,
+                        dy_m: 0.0,
+                        dtheta_rad: turn,
+                        x_px: f64::NAN,
+                        y_px: f64::NAN,
+                        radius_px: 25.0,
+                        zncc: None,
+                        status: "ok".into(),
+                    }
+                })
+                .collect()
+        };
+        let mut rows = lattice(0, 0.0);
+        rows.extend(lattice(1, phi));
+        let machine = [machine(0), machine(1)];
+        let machine: Vec<&MachineRow> = machine.iter().collect();
+        let (registered, r) = registered(e, &machine, rows).unwrap();
+        assert!(
+            (r.turns_rad[1] - phi).abs() < 0.01 * phi,
+            "{:?}",
+            r.turns_rad
+        );
+        let still = lattice(0, 0.0);
+        for row in registered.iter().filter(|r| r.state == 1) {
+            let s = &still[row.grain];
+            let off = (row.x_m - s.x_m).hypot(row.y_m - s.y_m);
+            assert!(off < 2e-4, "{off} m: {row:?}");
+            assert!(row.theta_rad.abs() < 0.01 * phi, "{row:?}");
+        }
     }
 
     #[test]

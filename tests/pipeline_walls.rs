@@ -510,9 +510,22 @@ fn a_camera_knocked_and_turned_by_degrees_is_followed_and_registered_state_by_st
         .unwrap();
     // the turn measured again on the grains turned back (the first pass overshoots by 0.1 deg)
     assert!((turn + 3.0).abs() < 0.02, "turn {turn} deg");
-    // tracking followed the turn: the grains it found moved the others' predictions
+    // tracking followed the turn: the grains it found moved the others' predictions, and
+    // run.log gives the turn of their steps
     let status = column(&dirs[0].join("grains.csv"), "status");
     assert!(status.iter().all(|s| s != "lost"), "{status:?}");
+    let tracked = log
+        .lines()
+        .find(|l| l.contains("tracking: in state 3"))
+        .unwrap();
+    let steps_turn: f64 = tracked
+        .split("turns by ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((steps_turn + 3.0).abs() < 0.05, "{tracked}");
     assert!(!log.contains("drifting"), "{log}");
     assert!(!log.contains("askew of machine.csv's:"), "{log}");
     assert!(converged.iter().all(|c| c == "true"), "{converged:?}");

@@ -19,6 +19,7 @@ use crate::pipeline::ledger::Ledger;
 use crate::pipeline::progress::Progress;
 use crate::pipeline::rims;
 use crate::report::index::DetectionCounts;
+use crate::track::rigid::{PointPair, Rigid};
 use crate::track::sequence::{self, GrainState, track_sequence_from};
 use crate::track::{GrainPx, Kinematics, Status};
 use rayon::prelude::*;
@@ -679,9 +680,10 @@ fn read_dic_out(
 }
 
 /// run.log's lines on the states where tracking found most grains only by a wider search
-/// (`rescued`; after a camera knocked between two pictures, the whole picture's shift moved
-/// their predictions, [`crate::track::sequence`]): how many, and the median step of the
-/// grains from the state before (px).
+/// (`rescued`; after a camera knocked between two pictures, the whole picture's shift and the
+/// rigid motion of the grains found moved their predictions, [`crate::track::sequence`]):
+/// how many, the median step of the grains from the state before (px), and the rigid motion
+/// that fits their steps best ([`Rigid::fit`]): its turn, and the RMS of what it leaves.
 fn rescued_states(rows: &[GrainRow]) -> Vec<String> {
     let states = rows.iter().map(|r| r.state + 1).max().unwrap_or(0);
     let mut by_state: Vec<Vec<&GrainRow>> = vec![Vec::new(); states];
@@ -701,27 +703,54 @@ fn rescued_states(rows: &[GrainRow]) -> Vec<String> {
                 .filter(|r| r.status != "lost")
                 .map(|r| (r.grain, *r))
                 .collect();
-            let (mut du, mut dv): (Vec<f64>, Vec<f64>) = found
+            let steps: Vec<PointPair> = found
                 .iter()
                 .filter_map(|r| {
-                    before
-                        .get(&r.grain)
-                        .map(|b| (r.x_px - b.x_px, r.y_px - b.y_px))
+                    let b = before.get(&r.grain)?;
+                    Some(([b.x_px, b.y_px], [r.x_px, r.y_px]))
                 })
+                .collect();
+            let (mut du, mut dv): (Vec<f64>, Vec<f64>) = steps
+                .iter()
+                .map(|(b, r)| (r[0] - b[0], r[1] - b[1]))
                 .unzip();
             Some(format!(
                 "tracking: in state {k} ({}) {rescued} of {} grains were found only by a wider \
                  search (`rescued`), their median step from the state before ({:+.2}, {:+.2}) px \
-                 (u, v): where every grain took about the same step, the pictures moved as a \
-                 whole (a camera knocked?); the walls' check says whether they moved against \
+                 (u, v){}: where that leaves little of the step, the pictures moved as a whole \
+                 (a camera knocked?); the walls' check says whether they moved against \
                  machine.csv's walls",
                 by_state[k][0].image,
                 found.len(),
                 median(&mut du).unwrap_or(f64::NAN),
-                median(&mut dv).unwrap_or(f64::NAN)
+                median(&mut dv).unwrap_or(f64::NAN),
+                rigid_clause(&steps)
             ))
         })
         .collect()
+}
+
+/// ", and the rigid motion that fits their steps best turns by .. deg (...) and leaves .. px
+/// RMS"; empty where no motion fits.
+fn rigid_clause(steps: &[PointPair]) -> String {
+    let Some(motion) = Rigid::fit(steps) else {
+        return String::new();
+    };
+    let left = steps
+        .iter()
+        .map(|(b, r)| {
+            let m = motion.apply(*b);
+            (m[0] - r[0]).powi(2) + (m[1] - r[1]).powi(2)
+        })
+        .sum::<f64>()
+        / steps.len() as f64;
+    // a turn counter-clockwise in (u right, v down) is clockwise in the physical frame
+    format!(
+        ", and the rigid motion that fits their steps best turns by {:+.3} deg \
+         (counter-clockwise in the physical frame) and leaves {:.2} px RMS",
+        -motion.angle.to_degrees(),
+        left.sqrt()
+    )
 }
 
 /// The pixel frame of `picture` (read from `path`), its lens checked to map the whole picture
@@ -991,6 +1020,38 @@ mod tests {
             rim_rays: rays,
             flagged: false,
         }
+    }
+
+    #[test]
+    fn run_log_gives_the_turn_of_a_knocked_cameras_steps_in_the_physical_frame() {
+        // 9 grains rescued in state 1, all turned by 2 deg clockwise on the screen (positive
+        // in u right, v down) about (50, 50) px and moved 30 px right; one grain lost
+        let (sin, cos) = 2f64.to_radians().sin_cos();
+        let mut rows = Vec::new();
+        for g in 0..10 {
+            let (u, v) = (20.0 * (g % 3) as f64, 20.0 * (g / 3) as f64);
+            let (du, dv) = (u - 50.0, v - 50.0);
+            let status = if g == 9 { "lost" } else { "rescued" };
+            rows.push(GrainRow {
+                x_px: u,
+                y_px: v,
+                ..row(0, g, 0.0, "ok")
+            });
+            rows.push(GrainRow {
+                x_px: 50.0 + cos * du - sin * dv + 30.0,
+                y_px: 50.0 + sin * du + cos * dv,
+                ..row(1, g, 0.0, status)
+            });
+        }
+        let lines = rescued_states(&rows);
+        assert_eq!(lines.len(), 1, "{lines:?}");
+        assert!(
+            lines[0].contains("in state 1 (1.png) 9 of 9 grains"),
+            "{}",
+            lines[0]
+        );
+        assert!(lines[0].contains("turns by -2.000 deg"), "{}", lines[0]);
+        assert!(lines[0].contains("leaves 0.00 px RMS"), "{}", lines[0]);
     }
 
     #[test]

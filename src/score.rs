@@ -368,9 +368,14 @@ pub struct Side<'a> {
     pub grains: &'a BTreeMap<usize, (Vec2, f64)>,
 }
 
-/// Score one method's forces at one state against the truth.
-pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> StateScore {
-    let map = match_grains(result.grains, truth.grains);
+/// The forces of the result's contacts that match a truth contact (by the grains matched in
+/// `map`), each truth contact matched once: (fn, fn_true) and (ft, ft_true) in the same order.
+struct Matched {
+    fn_: [Vec<f64>; 2],
+    ft: [Vec<f64>; 2],
+}
+
+fn matched_forces(result: &Side, truth: &Side, map: &HashMap<usize, usize>) -> Matched {
     let truth_index: HashMap<(usize, Body), usize> = truth
         .contacts
         .iter()
@@ -378,7 +383,10 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
         .map(|(k, c)| (pair_key(c.i, c.j), k))
         .collect();
     let mut matched = vec![false; truth.contacts.len()];
-    let (mut x_n, mut y_n, mut x_t, mut y_t) = (vec![], vec![], vec![], vec![]);
+    let mut out = Matched {
+        fn_: [vec![], vec![]],
+        ft: [vec![], vec![]],
+    };
     for c in result.contacts {
         let i = map.get(&c.i).copied();
         let j = match c.j {
@@ -392,11 +400,31 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
             continue;
         }
         let t = &truth.contacts[*k];
-        x_n.push(c.fn_);
-        y_n.push(t.fn_);
-        x_t.push(c.ft);
-        y_t.push(t.ft);
+        out.fn_[0].push(c.fn_);
+        out.fn_[1].push(t.fn_);
+        out.ft[0].push(c.ft);
+        out.ft[1].push(t.ft);
     }
+    out
+}
+
+/// The relative error of the result's Weber stress (the norm of the difference of the two
+/// stress sums over the truth's norm); None where the truth carries none.
+fn stress_error(result: &Side, truth: &Side) -> Option<f64> {
+    let s = stress_sum(result.contacts, result.grains);
+    let s_true = stress_sum(truth.contacts, truth.grains);
+    let norm = |v: [f64; 4]| v.iter().map(|a| a * a).sum::<f64>().sqrt();
+    let diff = norm(std::array::from_fn(|k| s[k] - s_true[k]));
+    (norm(s_true) > 0.0).then(|| diff / norm(s_true))
+}
+
+/// Score one method's forces at one state against the truth.
+pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> StateScore {
+    let map = match_grains(result.grains, truth.grains);
+    let Matched {
+        fn_: [x_n, y_n],
+        ft: [x_t, y_t],
+    } = matched_forces(result, truth, &map);
     let found = x_n.len();
     let fn_all: f64 = result.contacts.iter().map(|c| c.fn_).sum();
     let fn_found: f64 = x_n.iter().sum();
@@ -411,15 +439,6 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
         Vec::new()
     };
     let (fn_error_mean, fn_error_var) = mean_var(&errors);
-    let s = stress_sum(result.contacts, result.grains);
-    let s_true = stress_sum(truth.contacts, truth.grains);
-    let norm = |v: [f64; 4]| v.iter().map(|a| a * a).sum::<f64>().sqrt();
-    let diff = norm([
-        s[0] - s_true[0],
-        s[1] - s_true[1],
-        s[2] - s_true[2],
-        s[3] - s_true[3],
-    ]);
     let (ours, theirs) = fabric_sets(result, truth);
     let [a_c_error, a_n_error, a_t_error] = anisotropy_errors(&ours, &theirs);
     let [
@@ -443,7 +462,7 @@ pub fn score_state(state: usize, method: &str, result: &Side, truth: &Side) -> S
         r_ft: pearson(&x_t, &y_t),
         fn_error_mean,
         fn_error_var,
-        stress_error: (norm(s_true) > 0.0).then(|| diff / norm(s_true)),
+        stress_error: stress_error(result, truth),
         a_c_error,
         a_n_error,
         a_t_error,

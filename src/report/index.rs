@@ -141,33 +141,7 @@ pub fn render_index(s: &Summary) -> String {
         s.grains, s.lost_grains
     );
     if let Some(d) = s.detections {
-        let _ = writeln!(
-            md,
-            "| grains on no refined, fully visible rim in the first picture | {} (see detection.csv) |",
-            d.untrusted
-        );
-        let _ = writeln!(
-            md,
-            "| grains whose centre is uncertain by over 0.1 px (`centre_sigma_px`, `rim_spread_px`) | {} (named in run.log) |",
-            d.uncertain
-        );
-        let _ = writeln!(
-            md,
-            "| sparse rims, fitted on under a quarter of their unblocked rays (`edge_points` / `rim_rays`: the centre may be a wrong circle) | {} (named in run.log) |",
-            d.sparse
-        );
-        let _ = writeln!(
-            md,
-            "| grains flagged by any of the above (`flagged`: the contact threshold widened about them by `contacts.flagged_margin_px`) | {} |",
-            d.flagged
-        );
-        if d.lossy_pictures.0 > 0 {
-            let _ = writeln!(
-                md,
-                "| pictures stored as JPEG (lossy: less accurate rims on small boxed grains, flagged above; docs/STAGES.md) | {} of {} |",
-                d.lossy_pictures.0, d.lossy_pictures.1
-            );
-        }
+        detection_rows(&mut md, &d);
     }
     if let Some(w) = &s.walls {
         let _ = writeln!(
@@ -180,29 +154,7 @@ pub fn render_index(s: &Summary) -> String {
         .kn_n_m
         .map_or_else(|| "-".to_string(), |k| format!("{k:.4e}"));
     let _ = writeln!(md, "| k_n used (N/m) | {kn} |\n");
-    if !s.methods.is_empty() {
-        let _ = writeln!(md, "## Forces\n");
-        let _ = writeln!(
-            md,
-            "| method | pressure error vs machine | mean distance from equilibrium | Pearson r fn | Pearson r ft | Pearson r grain p | a_c / a_n / a_t (state) | strong network: share of contacts / of p (state) | non-converged states |\n|---|---|---|---|---|---|---|---|---|"
-        );
-        for m in &s.methods {
-            let _ = writeln!(
-                md,
-                "| {} | {:.2} % | {:.3e} | {} | {} | {} | {} | {} | {} |",
-                m.method,
-                100.0 * m.stress_error,
-                m.mean_equilibrium_distance,
-                optional(m.pearson_fn, 4),
-                optional(m.pearson_ft, 4),
-                optional(m.pearson_grain_p, 4),
-                anisotropy_cell(m.anisotropies),
-                strong_network_cell(m.strong_network),
-                state_list(&m.non_converged_states, &m.held_grains)
-            );
-        }
-        md.push('\n');
-    }
+    forces_section(&mut md, &s.methods);
     let _ = writeln!(md, "## Wall time\n\n| stage | s |\n|---|---|");
     for (stage, t) in &s.stage_seconds {
         let _ = writeln!(md, "| {stage} | {t:.2} |");
@@ -219,6 +171,65 @@ pub fn render_index(s: &Summary) -> String {
         }
     }
     md
+}
+
+/// The index's rows on the first picture's detection.
+fn detection_rows(md: &mut String, d: &DetectionCounts) {
+    let _ = writeln!(
+        md,
+        "| grains on no refined, fully visible rim in the first picture | {} (see detection.csv) |",
+        d.untrusted
+    );
+    let _ = writeln!(
+        md,
+        "| grains whose centre is uncertain by over 0.1 px (`centre_sigma_px`, `rim_spread_px`) | {} (named in run.log) |",
+        d.uncertain
+    );
+    let _ = writeln!(
+        md,
+        "| sparse rims, fitted on under a quarter of their unblocked rays (`edge_points` / `rim_rays`: the centre may be a wrong circle) | {} (named in run.log) |",
+        d.sparse
+    );
+    let _ = writeln!(
+        md,
+        "| grains flagged by any of the above (`flagged`: the contact threshold widened about them by `contacts.flagged_margin_px`) | {} |",
+        d.flagged
+    );
+    if d.lossy_pictures.0 > 0 {
+        let _ = writeln!(
+            md,
+            "| pictures stored as JPEG (lossy: less accurate rims on small boxed grains, flagged above; docs/STAGES.md) | {} of {} |",
+            d.lossy_pictures.0, d.lossy_pictures.1
+        );
+    }
+}
+
+/// The index's forces section: one row per method (nothing without a method).
+fn forces_section(md: &mut String, methods: &[MethodSummary]) {
+    if methods.is_empty() {
+        return;
+    }
+    let _ = writeln!(md, "## Forces\n");
+    let _ = writeln!(
+        md,
+        "| method | pressure error vs machine | mean distance from equilibrium | Pearson r fn | Pearson r ft | Pearson r grain p | a_c / a_n / a_t (state) | strong network: share of contacts / of p (state) | non-converged states |\n|---|---|---|---|---|---|---|---|---|"
+    );
+    for m in methods {
+        let _ = writeln!(
+            md,
+            "| {} | {:.2} % | {:.3e} | {} | {} | {} | {} | {} | {} |",
+            m.method,
+            100.0 * m.stress_error,
+            m.mean_equilibrium_distance,
+            optional(m.pearson_fn, 4),
+            optional(m.pearson_ft, 4),
+            optional(m.pearson_grain_p, 4),
+            anisotropy_cell(m.anisotropies),
+            strong_network_cell(m.strong_network),
+            state_list(&m.non_converged_states, &m.held_grains)
+        );
+    }
+    md.push('\n');
 }
 
 /// Write `dir/index.md` atomically.

@@ -166,15 +166,6 @@ where
     if count == 0 {
         return Ok(Kinematics { states: Vec::new() });
     }
-    let mut refs: Vec<RefState> = grains
-        .iter()
-        .map(|g| RefState {
-            picture: 0,
-            u: g.u,
-            v: g.v,
-            theta: 0.0,
-        })
-        .collect();
     let mut states = done;
     let mut pictures: HashMap<usize, Arc<Picture>> = HashMap::new();
     if states.is_empty() {
@@ -183,11 +174,7 @@ where
         finished(0, &initial)?;
         states.push(initial);
     }
-    let mut last_found = states[0].clone();
-    for (k, state) in states.iter().enumerate().skip(1) {
-        advance_refs(k, state, &mut refs, &mut last_found, params.reference);
-        drop_old_references(&mut refs, max_pictures);
-    }
+    let (mut refs, mut last_found) = replayed(grains, &states, params.reference, max_pictures);
     for p in kept_pictures(&refs) {
         if let std::collections::hash_map::Entry::Vacant(slot) = pictures.entry(p) {
             slot.insert(Arc::new(load(p)?));
@@ -200,16 +187,11 @@ where
     );
     for k in states.len()..count {
         let picture = Arc::new(load(k)?);
-        let want = *size.get_or_insert((picture.width, picture.height));
-        if (picture.width, picture.height) != want {
-            return Err(TrackError::SequenceSize {
-                index: k,
-                got_w: picture.width,
-                got_h: picture.height,
-                want_w: want.0,
-                want_h: want.1,
-            });
-        }
+        same_size(
+            k,
+            &picture,
+            *size.get_or_insert((picture.width, picture.height)),
+        )?;
         pictures.insert(k, picture.clone());
         let pairs = track_state(
             &pictures,
@@ -235,6 +217,45 @@ where
     }
     bar.finish_and_clear();
     Ok(Kinematics { states })
+}
+
+/// Each grain's reference and last found state after the finished `states` (state 0 at
+/// least), as the run that tracked them left them.
+fn replayed(
+    grains: &[GrainPx],
+    states: &[Vec<GrainState>],
+    reference: Reference,
+    max_pictures: usize,
+) -> (Vec<RefState>, Vec<GrainState>) {
+    let mut refs: Vec<RefState> = grains
+        .iter()
+        .map(|g| RefState {
+            picture: 0,
+            u: g.u,
+            v: g.v,
+            theta: 0.0,
+        })
+        .collect();
+    let mut last_found = states[0].clone();
+    for (k, state) in states.iter().enumerate().skip(1) {
+        advance_refs(k, state, &mut refs, &mut last_found, reference);
+        drop_old_references(&mut refs, max_pictures);
+    }
+    (refs, last_found)
+}
+
+/// Picture `index` checked to be `want` (width, height) px, the sequence's size.
+fn same_size(index: usize, picture: &Picture, want: (usize, usize)) -> Result<(), TrackError> {
+    if (picture.width, picture.height) == want {
+        return Ok(());
+    }
+    Err(TrackError::SequenceSize {
+        index,
+        got_w: picture.width,
+        got_h: picture.height,
+        want_w: want.0,
+        want_h: want.1,
+    })
 }
 
 /// State 0: the grains as detected.

@@ -86,6 +86,17 @@ fn offset(index: &str, wall: &str) -> f64 {
         .unwrap()
 }
 
+/// The number that follows `marker` in `line` (up to the next space).
+fn number_after(line: &str, marker: &str) -> f64 {
+    let after = line
+        .split(marker)
+        .nth(1)
+        .unwrap_or_else(|| panic!("{marker:?} in {line}"));
+    let word = after.split(' ').next().unwrap();
+    word.parse()
+        .unwrap_or_else(|e| panic!("{word:?} after {marker:?}: {e}"))
+}
+
 #[test]
 fn walls_off_the_grains_are_named_and_placed_against_them() {
     let work = tempfile::tempdir().unwrap();
@@ -320,13 +331,7 @@ fn a_camera_rolled_against_the_machine_is_measured_and_turned_back() {
     );
     // clockwise on screen is clockwise in the physical frame too: a turn of -0.3 deg, which
     // run.log says to set
-    let turn: f64 = line
-        .split("Together the walls turn by about ")
-        .nth(1)
-        .and_then(|t| t.split(' ').next())
-        .unwrap()
-        .parse()
-        .unwrap();
+    let turn = number_after(line, "Together the walls turn by about ");
     assert!((turn + 0.3).abs() < 0.1, "turn {turn} deg");
     assert!(
         line.contains(&format!("set `camera_roll_deg = {turn:.2}`")),
@@ -501,13 +506,7 @@ fn a_camera_knocked_and_turned_by_degrees_is_followed_and_registered_state_by_st
     let log = fs::read_to_string(dirs[0].join("run.log")).unwrap();
     let line = log.lines().find(|l| l.contains("registered to")).unwrap();
     eprintln!("{line}");
-    let turn: f64 = line
-        .split("a turn of up to ")
-        .nth(1)
-        .and_then(|t| t.split(' ').next())
-        .unwrap()
-        .parse()
-        .unwrap();
+    let turn = number_after(line, "a turn of up to ");
     // the turn measured again on the grains turned back (the first pass overshoots by 0.1 deg)
     assert!((turn + 3.0).abs() < 0.02, "turn {turn} deg");
     // tracking followed the turn: the grains it found moved the others' predictions, and
@@ -518,13 +517,7 @@ fn a_camera_knocked_and_turned_by_degrees_is_followed_and_registered_state_by_st
         .lines()
         .find(|l| l.contains("tracking: in state 3"))
         .unwrap();
-    let steps_turn: f64 = tracked
-        .split("turns by ")
-        .nth(1)
-        .and_then(|t| t.split(' ').next())
-        .unwrap()
-        .parse()
-        .unwrap();
+    let steps_turn = number_after(tracked, "turns by ");
     assert!((steps_turn + 3.0).abs() < 0.05, "{tracked}");
     assert!(!log.contains("drifting"), "{log}");
     assert!(!log.contains("askew of machine.csv's:"), "{log}");

@@ -748,22 +748,34 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn registration_takes_a_knocked_cameras_shift_out_of_the_positions() {
-        let toml = "[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\n\
-                    pixel_size_m = 0.01\n";
-        let campaign = Campaign::parse(toml, Path::new("/c/r.toml")).unwrap();
-        let e = &campaign.experiments[0];
-        let machine = |k: usize, sigma_yy_pa: f64| MachineRow {
+    /// A campaign of one CDM experiment with pixels of `pixel_size_m`.
+    fn campaign_of(pixel_size_m: f64) -> Campaign {
+        let toml = format!(
+            "[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\n\
+             pixel_size_m = {pixel_size_m:?}\n"
+        );
+        Campaign::parse(&toml, Path::new("/c/r.toml")).unwrap()
+    }
+
+    /// machine.csv's row of state k: walls of a `side_m` square box at the origin, sigma_xx 1.
+    fn machine_row(k: usize, sigma_yy_pa: f64, side_m: f64) -> MachineRow {
+        MachineRow {
             image: format!("{k}.png"),
             time_s: k as f64,
             sigma_xx_pa: 1.0,
             sigma_yy_pa,
             x_left_m: 0.0,
-            x_right_m: 10.0,
+            x_right_m: side_m,
             y_bottom_m: 0.0,
-            y_top_m: 10.0,
-        };
+            y_top_m: side_m,
+        }
+    }
+
+    #[test]
+    fn registration_takes_a_knocked_cameras_shift_out_of_the_positions() {
+        let campaign = campaign_of(0.01);
+        let e = &campaign.experiments[0];
+        let machine = |k: usize, sigma_yy_pa: f64| machine_row(k, sigma_yy_pa, 10.0);
         // knocked by (0.3, -0.2) m before state 1; state 2 loads only the lateral walls
         let by = [0.3, -0.2];
         let mut rows = lattice_rows(0, [0.0, 0.0]);
@@ -800,20 +812,9 @@ mod tests {
 
     #[test]
     fn a_turn_of_degrees_is_turned_back_to_where_the_walls_are_square() {
-        let toml = "[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\n\
-                    pixel_size_m = 0.001\n";
-        let campaign = Campaign::parse(toml, Path::new("/c/r.toml")).unwrap();
+        let campaign = campaign_of(0.001);
         let e = &campaign.experiments[0];
-        let machine = |k: usize| MachineRow {
-            image: format!("{k}.png"),
-            time_s: k as f64,
-            sigma_xx_pa: 1.0,
-            sigma_yy_pa: 1.0,
-            x_left_m: 0.0,
-            x_right_m: 1.0,
-            y_bottom_m: 0.0,
-            y_top_m: 1.0,
-        };
+        let machine = |k: usize| machine_row(k, 1.0, 1.0);
         // a 20 x 20 lattice of disks filling the 1 m box, turned by 3 deg about its centre in
         // state 1: positions and angles turned back
         let phi = 3f64.to_radians();
@@ -867,9 +868,7 @@ mod tests {
 
     #[test]
     fn run_log_tells_pictures_moving_as_a_whole_from_one_wall_drifting() {
-        let toml = "[[experiment]]\nname = \"a\"\nfolder = \"x\"\nmethods = [\"cdm\"]\n\
-                    pixel_size_m = 1.0\n";
-        let campaign = Campaign::parse(toml, Path::new("/c/r.toml")).unwrap();
+        let campaign = campaign_of(1.0);
         let e = &campaign.experiments[0];
         let knocked = lateral(&[[0.0, 0.0], [0.1, -0.1], [2.0, -2.0]]);
         let line = walls_line(e, &knocked);

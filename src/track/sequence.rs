@@ -442,10 +442,10 @@ fn track_state(
 }
 
 /// Where the normal search found under half the grains it searched, the target is checked
-/// for a camera knocked since the reference picture most of the others refer to: if the
-/// whole picture moved by more than half the search window ([`Tracker::picture_shift`]), the
-/// predictions of those grains move with it, and they are searched again from there
-/// ([`StateSearch::again`]).
+/// for a camera knocked since the reference picture most of the others refer to: the whole
+/// picture's rigid motion (turn and shift, [`Tracker::picture_motion`]) moves the predictions
+/// of those grains, and those it moves by more than half the search window are searched
+/// again from there ([`StateSearch::again`]).
 fn after_a_knock(s: &StateSearch, inputs: &mut [(GrainPx, Prediction)], pairs: &mut [PairTrack]) {
     let searched = (0..pairs.len()).filter(|&i| s.has_reference(i));
     let missed: Vec<usize> = searched
@@ -459,23 +459,20 @@ fn after_a_knock(s: &StateSearch, inputs: &mut [(GrainPx, Prediction)], pairs: &
         return;
     };
     let mut tracker = Tracker::new(s.params.clone());
-    let Some(shift) = tracker.picture_shift(&s.pictures[&reference], s.target) else {
+    let Some(knock) = tracker.picture_motion(&s.pictures[&reference], s.target) else {
         return;
     };
-    if shift.du.hypot(shift.dv) < 0.5 * s.params.search_px as f64 {
-        return;
-    }
     let moved: Vec<(usize, Prediction)> = missed
         .into_iter()
         .filter(|&i| s.refs[i].picture == reference)
-        .map(|i| {
-            let p = inputs[i].1;
-            let moved = Prediction {
-                du: p.du + shift.du,
-                dv: p.dv + shift.dv,
-                ..p
-            };
-            (i, moved)
+        .filter_map(|i| {
+            let (r, p) = (s.refs[i], inputs[i].1);
+            let [u, v] = knock.motion.apply([r.u + p.du, r.v + p.dv]);
+            let (du, dv) = (u - r.u, v - r.v);
+            let far = (du - p.du).hypot(dv - p.dv) > 0.5 * s.params.search_px as f64;
+            // a turn in (u, v) is clockwise in the physical frame: theta turns by -angle
+            let dtheta = p.dtheta - knock.motion.angle;
+            far.then_some((i, Prediction { du, dv, dtheta }))
         })
         .collect();
     s.again(moved, inputs, pairs);

@@ -34,7 +34,7 @@ use super::refine::{RefineSettings, Refined, refine};
 use super::{GrainPx, PairTrack, Picture, Status, TrackParams};
 use fft::Fft2;
 pub use fft::fft_size;
-pub use knock::PictureShift;
+pub use knock::PictureMotion;
 use realfft::RealFftPlanner;
 use rustfft::FftPlanner;
 use std::collections::HashMap;

@@ -45,6 +45,22 @@ impl Rigid {
         })
     }
 
+    /// The root mean square distance (in the points' unit) between where the motion takes
+    /// each pair's first point and its second; 0 without pairs.
+    pub fn rms_left(&self, pairs: &[PointPair]) -> f64 {
+        if pairs.is_empty() {
+            return 0.0;
+        }
+        let sum: f64 = pairs
+            .iter()
+            .map(|(p, q)| {
+                let r = self.apply(*p);
+                (r[0] - q[0]).powi(2) + (r[1] - q[1]).powi(2)
+            })
+            .sum();
+        (sum / pairs.len() as f64).sqrt()
+    }
+
     /// Where the motion takes `p`.
     pub fn apply(&self, p: [f64; 2]) -> [f64; 2] {
         let (sin, cos) = self.angle.sin_cos();
@@ -61,16 +77,6 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    fn residual(m: &Rigid, pairs: &[PointPair]) -> f64 {
-        pairs
-            .iter()
-            .map(|(p, q)| {
-                let r = m.apply(*p);
-                (r[0] - q[0]).powi(2) + (r[1] - q[1]).powi(2)
-            })
-            .sum()
-    }
-
     #[test]
     fn a_turned_and_shifted_cloud_is_recovered() {
         let m = Rigid {
@@ -86,6 +92,7 @@ mod tests {
             assert!((a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9);
         }
         assert!((fit.angle - 0.3).abs() < 1e-12);
+        assert!(fit.rms_left(&pairs) < 1e-9);
     }
 
     #[test]
@@ -105,11 +112,11 @@ mod tests {
             )
         ) {
             let Some(fit) = Rigid::fit(&pairs) else { return Ok(()) };
-            let best = residual(&fit, &pairs);
+            let best = fit.rms_left(&pairs);
             for k in 0..3600 {
                 let angle = -std::f64::consts::PI + k as f64 * std::f64::consts::PI / 1800.0;
                 let trial = Rigid { angle, ..fit };
-                prop_assert!(best <= residual(&trial, &pairs) * (1.0 + 1e-12) + 1e-9);
+                prop_assert!(best <= trial.rms_left(&pairs) * (1.0 + 1e-12) + 1e-9);
             }
         }
     }

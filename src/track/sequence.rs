@@ -3,8 +3,8 @@
 //! For each picture k >= 1 every grain is tracked from its reference picture (picture k - 1,
 //! or the first picture with [`Reference::First`]) in parallel over grains (rayon, one
 //! [`Tracker`] with its FFT plans per worker); then the grains the normal search did not find
-//! are searched again where a knocked camera put them (the whole picture's shift, then the
-//! rigid motion of the grains found), and the rest are rescued, knowing where the
+//! are searched again where a knocked camera put them (the whole picture's turn and shift,
+//! then the rigid motion of the grains found), and the rest are rescued, knowing where the
 //! well-tracked ones are. A lost grain keeps its last good
 //! picture as reference, so it can be found again after a dropped frame: only the pictures
 //! some grain still refers to are kept in memory. The progress bar counts finished grains x
@@ -349,6 +349,26 @@ impl StateSearch<'_> {
         tracker.track_normal(reference, self.target, grain, p)
     }
 
+    /// Grain `i`'s prediction moved by `motion` from `from` (px, with the rotation `dtheta`
+    /// since its reference there), if that puts it more than half the search window from its
+    /// prediction `p`.
+    fn moved(
+        &self,
+        i: usize,
+        motion: &Rigid,
+        from: [f64; 2],
+        dtheta: f64,
+        p: Prediction,
+    ) -> Option<(usize, Prediction)> {
+        let r = self.refs[i];
+        let [u, v] = motion.apply(from);
+        let (du, dv) = (u - r.u, v - r.v);
+        let far = (du - p.du).hypot(dv - p.dv) > 0.5 * self.params.search_px as f64;
+        // a turn in (u, v) is clockwise in the physical frame: theta turns by -angle
+        let dtheta = dtheta - motion.angle;
+        far.then_some((i, Prediction { du, dv, dtheta }))
+    }
+
     /// The grains `moved` searched again from their new predictions (kept in `inputs` for the
     /// rescue pass); those found are `rescued` (they were not found where they were first
     /// looked for). Whether any was found.
@@ -467,12 +487,7 @@ fn after_a_knock(s: &StateSearch, inputs: &mut [(GrainPx, Prediction)], pairs: &
         .filter(|&i| s.refs[i].picture == reference)
         .filter_map(|i| {
             let (r, p) = (s.refs[i], inputs[i].1);
-            let [u, v] = knock.motion.apply([r.u + p.du, r.v + p.dv]);
-            let (du, dv) = (u - r.u, v - r.v);
-            let far = (du - p.du).hypot(dv - p.dv) > 0.5 * s.params.search_px as f64;
-            // a turn in (u, v) is clockwise in the physical frame: theta turns by -angle
-            let dtheta = p.dtheta - knock.motion.angle;
-            far.then_some((i, Prediction { du, dv, dtheta }))
+            s.moved(i, &knock.motion, [r.u + p.du, r.v + p.dv], p.dtheta, p)
         })
         .collect();
     s.again(moved, inputs, pairs);
@@ -510,13 +525,14 @@ fn follow_the_found(
         let moved: Vec<(usize, Prediction)> = (0..pairs.len())
             .filter(|&i| !pairs[i].status.is_found() && s.has_reference(i))
             .filter_map(|i| {
-                let (r, p) = (s.refs[i], inputs[i].1);
-                let [u, v] = motion.apply([last[i].u, last[i].v]);
-                let (du, dv) = (u - r.u, v - r.v);
-                let far = (du - p.du).hypot(dv - p.dv) > 0.5 * s.params.search_px as f64;
-                // a turn in (u, v) is clockwise in the physical frame: theta turns by -angle
-                let dtheta = last[i].theta - r.theta - motion.angle;
-                far.then_some((i, Prediction { du, dv, dtheta }))
+                let l = last[i];
+                s.moved(
+                    i,
+                    &motion,
+                    [l.u, l.v],
+                    l.theta - s.refs[i].theta,
+                    inputs[i].1,
+                )
             })
             .collect();
         if moved.is_empty() || !s.again(moved, inputs, pairs) {

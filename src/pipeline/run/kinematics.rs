@@ -680,8 +680,9 @@ fn read_dic_out(
 }
 
 /// run.log's lines on the states where tracking found most grains only by a wider search
-/// (`rescued`; after a camera knocked between two pictures, the whole picture's shift and the
-/// rigid motion of the grains found moved their predictions, [`crate::track::sequence`]):
+/// (`rescued`; after a camera knocked between two pictures, the whole picture's turn and
+/// shift and the rigid motion of the grains found moved their predictions,
+/// [`crate::track::sequence`]):
 /// how many, the median step of the grains from the state before (px), and the rigid motion
 /// that fits their steps best ([`Rigid::fit`]): its turn, and the RMS of what it leaves.
 fn rescued_states(rows: &[GrainRow]) -> Vec<String> {
@@ -736,20 +737,12 @@ fn rigid_clause(steps: &[PointPair]) -> String {
     let Some(motion) = Rigid::fit(steps) else {
         return String::new();
     };
-    let left = steps
-        .iter()
-        .map(|(b, r)| {
-            let m = motion.apply(*b);
-            (m[0] - r[0]).powi(2) + (m[1] - r[1]).powi(2)
-        })
-        .sum::<f64>()
-        / steps.len() as f64;
     // a turn counter-clockwise in (u right, v down) is clockwise in the physical frame
     format!(
         ", and the rigid motion that fits their steps best turns by {:+.3} deg \
          (counter-clockwise in the physical frame) and leaves {:.2} px RMS",
         -motion.angle.to_degrees(),
-        left.sqrt()
+        motion.rms_left(steps)
     )
 }
 

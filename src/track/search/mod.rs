@@ -20,7 +20,7 @@
 //!
 //! Files: `fft` (2^a 3^b sizes and the square real 2D FFT), `rotation` (the spectral and the
 //! polar angle), `translation` (masked ZNCC over the window), `knock` (a whole picture's
-//! shift, for a camera knocked between two pictures); this one holds the [`Tracker`]
+//! turn and shift, for a camera knocked between two pictures); this one holds the [`Tracker`]
 //! and its passes (normal search, rescue, refinement) and the sampling helpers they share.
 
 mod fft;

@@ -20,6 +20,7 @@ mod pipeline_dic_out;
 mod pipeline_jpeg;
 mod pipeline_lens;
 mod pipeline_lighting;
+mod pipeline_lost;
 mod pipeline_resume;
 mod pipeline_walls;
 mod sample_run;

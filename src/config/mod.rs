@@ -242,6 +242,10 @@ pub struct Contacts {
     /// over 0.1 px): such a disk can be a few px off, and a contact missed costs CDM far more
     /// than a spurious one. 0 turns it off; runs on a grain table have no flags.
     pub flagged_margin_px: f64,
+    /// Place each lost grain where the rigid motion of its neighbours takes its last seen
+    /// position (status `placed`, the threshold widened about it by `flagged_margin_px`), so
+    /// that it leaves no hole in the network; false leaves lost grains out.
+    pub place_lost: bool,
 }
 
 /// Contact elasticity method.
@@ -766,6 +770,16 @@ pattern_ratio = 0.6
             let err = parse(&text).unwrap_err();
             assert!(err.contains("flagged_margin_px"), "{bad}: {err}");
         }
+    }
+
+    #[test]
+    fn lost_grains_are_placed_unless_told_not_to() {
+        let c = parse(BASE).unwrap();
+        assert!(c.experiments.iter().all(|e| e.contacts.place_lost));
+        let off = format!("{BASE}\n[defaults.contacts]\nplace_lost = false\n");
+        assert!(!parse(&off).unwrap().experiments[0].contacts.place_lost);
+        let bad = format!("{BASE}\n[defaults.contacts]\nplace_lost = 1\n");
+        assert!(parse(&bad).unwrap_err().contains("place_lost"));
     }
 
     #[test]

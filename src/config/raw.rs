@@ -93,6 +93,7 @@ pub(super) struct RawTracking {
 pub(super) struct RawContacts {
     pub(super) gap_threshold: S<GapThreshold>,
     pub(super) flagged_margin_px: S<f64>,
+    pub(super) place_lost: S<bool>,
 }
 
 #[derive(Deserialize, Default, Clone)]
@@ -186,7 +187,8 @@ overlay!(RawTracking {
 });
 overlay!(RawContacts {
     gap_threshold,
-    flagged_margin_px
+    flagged_margin_px,
+    place_lost
 });
 overlay!(RawCem {
     normal,

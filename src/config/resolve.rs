@@ -497,10 +497,12 @@ impl Ctx<'_> {
             DEFAULT_FLAGGED_MARGIN_PX,
             Check::NonNegative,
         )?;
+        let place_lost = r.place_lost.is_none_or(Spanned::into_inner);
         let Some(g) = r.gap_threshold else {
             return Ok(Contacts {
                 gap_threshold: DEFAULT_GAP_THRESHOLD,
                 flagged_margin_px,
+                place_lost,
             });
         };
         let (value, gap_threshold) = match *g.get_ref() {
@@ -517,6 +519,7 @@ impl Ctx<'_> {
         Ok(Contacts {
             gap_threshold,
             flagged_margin_px,
+            place_lost,
         })
     }
 

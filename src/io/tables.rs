@@ -26,8 +26,19 @@ pub struct GrainRow {
     pub y_px: f64,
     pub radius_px: f64,
     pub zncc: Option<f64>,
-    /// `ok`, `rescued` or `lost`.
+    /// `ok`, `rescued`, `lost`, or [`PLACED`].
     pub status: String,
+}
+
+/// The status of a grain not seen in its state but placed where its neighbours' motion takes
+/// it, for the force stages (`grainforce run`'s lost grains).
+pub const PLACED: &str = "placed";
+
+impl GrainRow {
+    /// Whether the grain was seen in its state: any status but `lost` and [`PLACED`].
+    pub fn seen(&self) -> bool {
+        self.status != "lost" && self.status != PLACED
+    }
 }
 
 /// A row of `detection.csv` written by `run`: how each grain was found in the first picture

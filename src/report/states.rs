@@ -21,7 +21,11 @@ pub struct StateRow {
     /// Vertical strain since the first state, from the walls, compression positive.
     pub strain_yy: f64,
     pub grains: usize,
+    /// Grains not seen in the state (`lost` or `placed` in grains.csv).
     pub lost_grains: usize,
+    /// Of those, the grains placed by their neighbours' motion (in the network).
+    #[serde(default)]
+    pub placed_grains: usize,
     pub contacts: usize,
     /// Coordination number, rattler fraction, degree of hyperstaticity (eq. 3), packing
     /// fraction.
@@ -231,7 +235,9 @@ mod tests {
         let p = dir.path().join("states.csv");
         write_csv(&p, &rows()).unwrap();
         let text = std::fs::read_to_string(&p).unwrap();
-        assert!(text.starts_with("state,image,time_s,strain_yy,grains,lost_grains,contacts,z,"));
+        assert!(text.starts_with(
+            "state,image,time_s,strain_yy,grains,lost_grains,placed_grains,contacts,z,"
+        ));
         assert_eq!(read_csv::<StateRow>(&p).unwrap(), rows());
     }
 

@@ -3,7 +3,7 @@
 //! table and checked row by row; and each state's geometry and contact network from them.
 
 use super::placement::{self, MeasuredPerspective, MeasuredRoll, PERSPECTIVE, Placement, ROLL};
-use super::{PipelineError, StateGeometry, stage_error, walls};
+use super::{PipelineError, StateGeometry, lost, stage_error, walls};
 use crate::config::Campaign;
 use crate::config::{CameraRoll, Experiment, Input, WallPlacement};
 use crate::contacts::detect_contacts_widened;
@@ -13,7 +13,7 @@ use crate::frame::{Body, Contact, Grain, PixelFrame, Walls};
 use crate::io::IoError;
 use crate::io::experiment::{ExperimentFolder, file_name, list_pictures, natural_cmp};
 use crate::io::image::{check_size, is_lossy, read_picture};
-use crate::io::tables::{DetectionRow, GrainRow, MachineRow, read_csv, write_csv};
+use crate::io::tables::{DetectionRow, GrainRow, MachineRow, PLACED, read_csv, write_csv};
 use crate::io::tracker::{read_dic_out as read_dic_file, states_from_dic};
 use crate::pipeline::ledger::Ledger;
 use crate::pipeline::progress::Progress;
@@ -122,6 +122,11 @@ impl KinematicsStage<'_> {
         } else {
             rows
         };
+        let (rows, placed) = if e.contacts.place_lost {
+            lost::place_lost(rows)
+        } else {
+            (rows, lost::Placed::default())
+        };
         // The earlier results stay until this run has kinematics of its own (a bad picture
         // loses nothing); from here on they would sit beside results they do not belong with.
         if ledger.afresh() && remove_results(self.dir)? {
@@ -134,13 +139,13 @@ impl KinematicsStage<'_> {
         };
         let n = states.len() as f64;
         let track = (t0.elapsed().as_secs_f64() - detect) / n;
-        let lost = rows.iter().filter(|r| r.status == "lost").count();
+        let lost = rows.iter().filter(|r| !r.seen()).count();
         say(format!(
             "kinematics: {} grain rows, {lost} lost, detection {detect:.2} s, tracking {:.2} s",
             rows.len(),
             track * n
         ))?;
-        for line in rescued_states(&rows) {
+        for line in rescued_states(&rows).into_iter().chain(placed.line()) {
             say(line)?;
         }
         Ok(KinematicRows {
@@ -693,15 +698,14 @@ fn rescued_states(rows: &[GrainRow]) -> Vec<String> {
     }
     (1..states)
         .filter_map(|k| {
-            let found: Vec<&&GrainRow> =
-                by_state[k].iter().filter(|r| r.status != "lost").collect();
+            let found: Vec<&&GrainRow> = by_state[k].iter().filter(|r| r.seen()).collect();
             let rescued = found.iter().filter(|r| r.status == "rescued").count();
             if 2 * rescued <= found.len() {
                 return None;
             }
             let before: HashMap<usize, &GrainRow> = by_state[k - 1]
                 .iter()
-                .filter(|r| r.status != "lost")
+                .filter(|r| r.seen())
                 .map(|r| (r.grain, *r))
                 .collect();
             let steps: Vec<PointPair> = found
@@ -885,8 +889,9 @@ fn grain_state_of_row(r: &GrainRow) -> GrainState {
     }
 }
 
-/// Per state: the grains found, the machine's walls and the contact network, the threshold
-/// widened by `contacts.flagged_margin_px` about the `flagged` grains (by id).
+/// Per state: the grains found (or placed, [`lost`]), the machine's walls and the contact
+/// network, the threshold widened by `contacts.flagged_margin_px` about the `flagged` grains
+/// (by id) and the state's placed ones.
 pub(super) fn geometry(
     e: &Experiment,
     rows: &[GrainRow],
@@ -908,23 +913,48 @@ pub(super) fn geometry(
         .into_par_iter()
         .map(|k| {
             let mut grains = vec![lost; n_grains];
+            let mut placed = Vec::new();
             for r in rows.iter().filter(|r| r.state == k) {
                 grains[r.grain] = Grain {
                     centre: [r.x_m, r.y_m],
                     radius: r.radius_m,
                     theta: r.theta_rad,
                 };
+                if r.status == PLACED {
+                    placed.push(r.grain);
+                }
             }
+            let margin_m = widened_about(&margin_m, &placed, widen);
             let walls = machine[k].walls();
             let contacts = contacts_of_found(&grains, &walls, e, &margin_m)?;
             Ok(StateGeometry {
                 grains,
                 walls,
                 contacts,
-                margin_m: std::sync::Arc::clone(&margin_m),
+                margin_m,
             })
         })
         .collect()
+}
+
+/// The threshold's widening per grain id: `flagged`'s, and `widen` about the `placed` grains
+/// (the same table when none is placed).
+fn widened_about(
+    flagged: &std::sync::Arc<[f64]>,
+    placed: &[usize],
+    widen: f64,
+) -> std::sync::Arc<[f64]> {
+    if placed.is_empty() {
+        return std::sync::Arc::clone(flagged);
+    }
+    let n = placed.iter().max().map_or(0, |&g| g + 1).max(flagged.len());
+    let mut margin: Vec<f64> = (0..n)
+        .map(|g| flagged.get(g).copied().unwrap_or(0.0))
+        .collect();
+    for &g in placed {
+        margin[g] = widen;
+    }
+    margin.into()
 }
 
 /// Whether a grain has a position in its state (lost grains have none).

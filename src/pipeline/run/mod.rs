@@ -29,7 +29,7 @@
 //!
 //! This file runs the stages in order ([`run_experiment`]) and holds the types they pass on.
 //! The stages' bodies live beside it: `kinematics` (pictures or tables to grains, geometry and
-//! contacts), `placement` (the first picture's walls, camera roll and perspective, before
+//! contacts), `lost` (lost grains placed by their neighbours' motion), `placement` (the first picture's walls, camera roll and perspective, before
 //! tracking), `walls` (machine.csv's walls against the grains nearest them), `forces` (CEM,
 //! calibration, CDM), `outputs` (tables, plots, scores), `fabric` (`fabric.csv`, its plots)
 //! and `grain_stress` (`grain_stress.csv`, the stress maps).
@@ -38,6 +38,7 @@ mod fabric;
 mod forces;
 mod grain_stress;
 mod kinematics;
+mod lost;
 mod outputs;
 mod placement;
 pub(super) mod walls;
@@ -93,15 +94,17 @@ pub(super) fn stage_error(stage: &'static str) -> impl Fn(String) -> PipelineErr
     move |message| PipelineError::Stage { stage, message }
 }
 
-/// The geometry of one state as the force stages see it: the grains found in it (lost grains
-/// have no position and take part in no contact), the walls and the detected contacts.
+/// The geometry of one state as the force stages see it: the grains found or placed in it
+/// (lost grains left out have no position and take part in no contact), the walls and the
+/// detected contacts.
 struct StateGeometry {
     grains: Vec<Grain>,
     walls: Walls,
     contacts: Vec<Contact>,
     /// Each grain's widening of the contact threshold (m, by id; empty for none): the
-    /// flagged grains' `contacts.flagged_margin_px`, kept for the re-drawn networks of the
-    /// force spread (one table shared by every state).
+    /// flagged grains' and the state's placed grains' `contacts.flagged_margin_px`, kept for
+    /// the re-drawn networks of the force spread (one table shared by the states that place
+    /// none).
     margin_m: std::sync::Arc<[f64]>,
 }
 

@@ -10,7 +10,7 @@ use crate::config::{self, Experiment, Input};
 use crate::frame::{Body, Contact, ContactForce, Grain};
 use crate::io::IoError;
 use crate::io::experiment::ExperimentFolder;
-use crate::io::tables::{ContactRow, GrainRow, MachineRow, write_csv};
+use crate::io::tables::{ContactRow, GrainRow, MachineRow, PLACED, write_csv};
 use crate::mechanics::fabric::{self, anisotropies, direction_bins, load_bearing};
 use crate::mechanics::network::{NetworkStats, network_stats};
 use crate::mechanics::{
@@ -151,9 +151,10 @@ pub(super) fn state_rows(
                 time_s: m.time_s,
                 strain_yy: (h0 - (m.y_top_m - m.y_bottom_m)) / h0,
                 grains: net.grains,
-                lost_grains: rows
+                lost_grains: rows.iter().filter(|r| r.state == k && !r.seen()).count(),
+                placed_grains: rows
                     .iter()
-                    .filter(|r| r.state == k && r.status == "lost")
+                    .filter(|r| r.state == k && r.status == PLACED)
                     .count(),
                 contacts: g.contacts.len(),
                 z: net.z,
@@ -273,13 +274,9 @@ impl MapStates {
     }
 }
 
-/// How many grains were lost in at least one state.
+/// How many grains were lost in at least one state (placed there or not).
 pub(super) fn lost_grains(rows: &[GrainRow]) -> usize {
-    let lost: BTreeSet<usize> = rows
-        .iter()
-        .filter(|r| r.status == "lost")
-        .map(|r| r.grain)
-        .collect();
+    let lost: BTreeSet<usize> = rows.iter().filter(|r| !r.seen()).map(|r| r.grain).collect();
     lost.len()
 }
 
@@ -464,8 +461,13 @@ fn displacement_map(
         .map(|r| plots::FieldGrain {
             centre: [r.x_m, r.y_m],
             radius: r.radius_m,
-            displacement: [r.dx_m, r.dy_m],
-            rotation: r.dtheta_rad,
+            // a placed grain's step is its neighbours': drawn as not measured
+            displacement: if r.seen() {
+                [r.dx_m, r.dy_m]
+            } else {
+                [f64::NAN; 2]
+            },
+            rotation: if r.seen() { r.dtheta_rad } else { f64::NAN },
         })
         .collect();
     let file = format!("displacements_state{k:04}.png");

@@ -102,7 +102,7 @@ pub(super) fn score_grains(result: &[GrainRow], truth: &[GrainRow], s: f64) -> G
     GrainScore {
         truth_grains: tru.get(&0).map_or(0, BTreeMap::len),
         detected: map.len(),
-        lost_rows: result.iter().filter(|r| r.status == "lost").count(),
+        lost_rows: result.iter().filter(|r| !r.seen()).count(),
         detection_outliers: detection.iter().filter(|&&d| d > OUTLIER_PX).count(),
         detection_rms_px: rms(&detection
             .iter()

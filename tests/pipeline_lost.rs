@@ -9,7 +9,9 @@
 use std::fs;
 use std::path::Path;
 
-use crate::pipeline_support::{cdm_score, column, column_where, mean, run_and_score};
+use crate::pipeline_support::{
+    cdm_score, column, column_where, mean, run_and_score, sample_seen_by,
+};
 
 const PIXEL_M: f64 = 1.6e-4;
 /// The first picture (0-based) in which the grain is hidden.
@@ -61,23 +63,13 @@ fn hidden(picture: &image::GrayImage, [u, v, r]: [f64; 3]) -> image::GrayImage {
 
 /// The sample's folder with `grain` hidden from [`HIDDEN_FROM`] on.
 fn sample_hiding(dir: &Path, grain: &str) {
-    fs::create_dir_all(dir.join("images")).unwrap();
-    let mut paths: Vec<_> = fs::read_dir("sample_images/images")
-        .unwrap()
-        .map(|entry| entry.unwrap().path())
-        .collect();
-    paths.sort();
-    for (k, path) in paths.iter().enumerate() {
-        let picture = image::open(path).unwrap().to_luma8();
-        let seen = if k >= HIDDEN_FROM {
-            hidden(&picture, truth_disk(k, grain))
+    sample_seen_by(dir, |k, picture| {
+        if k >= HIDDEN_FROM {
+            hidden(picture, truth_disk(k, grain))
         } else {
-            picture
-        };
-        seen.save(dir.join("images").join(path.file_name().unwrap()))
-            .unwrap();
-    }
-    fs::copy("sample_images/machine.csv", dir.join("machine.csv")).unwrap();
+            picture.clone()
+        }
+    });
 }
 
 #[test]

@@ -20,7 +20,9 @@ use imageproc::geometric_transformations::{self, Border, Interpolation};
 use std::fs;
 use std::path::Path;
 
-use crate::pipeline_support::{cdm_score, column, mean, measured_roll, run_and_score};
+use crate::pipeline_support::{
+    cdm_score, column, mean, measured_roll, run_and_score, sample_seen_by,
+};
 
 /// The applied offsets (px at the sample's 0.16 mm): left wall moved out, top wall moved in.
 const SHIFT_PX: f64 = 5.0;
@@ -171,24 +173,6 @@ fn walls_off_the_grains_are_named_and_placed_against_them() {
     assert_eq!(score(placed, "missed"), 0.0);
     let (r, p) = (score(registered, "r_fn"), score(placed, "r_fn"));
     assert!(p > r - 0.005, "placed r_fn {p} against {r}");
-}
-
-/// The sample's pictures as `camera` takes them (each one changed by it, given its place in
-/// the sequence); machine.csv as it is.
-fn sample_seen_by(dir: &Path, camera: impl Fn(usize, &image::GrayImage) -> image::GrayImage) {
-    fs::create_dir_all(dir.join("images")).unwrap();
-    let mut paths: Vec<_> = fs::read_dir("sample_images/images")
-        .unwrap()
-        .map(|entry| entry.unwrap().path())
-        .collect();
-    paths.sort();
-    for (k, path) in paths.iter().enumerate() {
-        let picture = image::open(path).unwrap().to_luma8();
-        camera(k, &picture)
-            .save(dir.join("images").join(path.file_name().unwrap()))
-            .unwrap();
-    }
-    fs::copy("sample_images/machine.csv", dir.join("machine.csv")).unwrap();
 }
 
 /// The sample's pictures turned clockwise (on screen) by `degrees` about their centres, as a

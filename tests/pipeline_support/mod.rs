@@ -1,7 +1,9 @@
 //! The tests that run the whole pipeline on rendered pictures: running a campaign and scoring
 //! its experiments against the truth, and reading their tables (a column of `states.csv` or
-//! `score.csv`, CDM's rows of a score, a mean).
+//! `score.csv`, CDM's rows of a score, a mean), and copies of the sample as another camera
+//! sees it.
 
+use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -86,4 +88,22 @@ pub fn measured_roll(log: &str) -> f64 {
         .unwrap_or_else(|| panic!("no roll measured: {log}"))
         .parse()
         .unwrap()
+}
+
+/// The sample's pictures as `camera` takes them (each one changed by it, given its place in
+/// the sequence); machine.csv as it is.
+pub fn sample_seen_by(dir: &Path, camera: impl Fn(usize, &image::GrayImage) -> image::GrayImage) {
+    fs::create_dir_all(dir.join("images")).unwrap();
+    let mut paths: Vec<_> = fs::read_dir("sample_images/images")
+        .unwrap()
+        .map(|entry| entry.unwrap().path())
+        .collect();
+    paths.sort();
+    for (k, path) in paths.iter().enumerate() {
+        let picture = image::open(path).unwrap().to_luma8();
+        camera(k, &picture)
+            .save(dir.join("images").join(path.file_name().unwrap()))
+            .unwrap();
+    }
+    fs::copy("sample_images/machine.csv", dir.join("machine.csv")).unwrap();
 }

@@ -932,6 +932,7 @@ pub(super) fn geometry(
                 walls,
                 contacts,
                 margin_m,
+                placed,
             })
         })
         .collect()

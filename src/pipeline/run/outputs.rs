@@ -388,11 +388,20 @@ fn chain_maps(
             .as_ref()
             .filter(|_| name == "cdm")
             .map(|s| (s.forces.as_slice(), s.info.converged));
-        let (title, caption) = chain_labels(&e.name, name, k, g, cdm, &mut segments);
+        let (title, mut caption) = chain_labels(&e.name, name, k, g, cdm, &mut segments);
+        let placed: Vec<Grain> = g.placed.iter().map(|&i| g.grains[i]).collect();
+        if !placed.is_empty() {
+            caption += &format!(
+                "; orange outlines: the {} grains not seen in this picture, placed where their \
+                 neighbours' motion takes them",
+                placed.len()
+            );
+        }
         let map = plots::ChainMap {
             title: &title,
             walls: g.walls,
             grains: &g.grains,
+            placed: &placed,
             segments: &segments,
             backdrop,
             width_px: 900,
@@ -606,6 +615,7 @@ mod tests {
             walls,
             contacts,
             margin_m: Vec::new().into(),
+            placed: Vec::new(),
         };
         let mut f = vec![ContactForce { fn_: 5.0, ft: 0.0 }; 4];
         assert!(contact_equilibrium(&g, &f).iter().all(|&e| e < 1e-12));

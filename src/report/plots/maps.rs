@@ -76,11 +76,11 @@ fn draw_outlines(
     root: &DrawingArea<BitMapBackend<'_>, Shift>,
     map: &BoxMap,
     grains: impl Iterator<Item = (Vec2, f64)>,
-    colour: RGBColor,
+    style: ShapeStyle,
 ) -> DrawResult {
     for (c, r) in grains {
         let radius = (r * map.scale).round().max(1.0) as i32;
-        root.draw(&Circle::new(ipt(map.px(c)), radius, colour.stroke_width(1)))?;
+        root.draw(&Circle::new(ipt(map.px(c)), radius, style))?;
     }
     Ok(())
 }
@@ -98,6 +98,9 @@ pub struct Segment {
 
 /// Colour of the marked segments of a force-chain map.
 pub const MARKED: [u8; 3] = [120, 120, 120];
+
+/// Colour of the outlines of placed grains (not seen) on a force-chain map.
+pub const PLACED: [u8; 3] = [230, 120, 0];
 
 /// The segments of a state: each contact's branch vector (centre to centre, or centre to the
 /// contact point for a wall) with its normal force.
@@ -136,6 +139,9 @@ pub struct ChainMap<'a> {
     pub walls: Walls,
     /// Grain outlines (may be empty).
     pub grains: &'a [Grain],
+    /// Grains not seen in the state's picture but placed where their neighbours' motion takes
+    /// them: outlined in [`PLACED`] (may be empty).
+    pub placed: &'a [Grain],
     pub segments: &'a [Segment],
     /// `None`: on white.
     pub backdrop: Option<Backdrop<'a>>,
@@ -162,8 +168,10 @@ pub fn force_chain_map(path: &Path, m: &ChainMap) -> Result<(), ReportError> {
             root,
             &map,
             m.grains.iter().map(|g| (g.centre, g.radius)),
-            RGBColor(190, 190, 190),
+            RGBColor(190, 190, 190).stroke_width(1),
         )?;
+        let placed = m.placed.iter().map(|g| (g.centre, g.radius));
+        draw_outlines(root, &map, placed, rgb(PLACED).stroke_width(3))?;
         draw_walls(root, &map, &m.walls)?;
         for s in m
             .segments
@@ -379,7 +387,12 @@ fn draw_disks(
         let radius = (r * map.scale).round().max(1.0) as i32;
         root.draw(&Circle::new(ipt(map.px(c)), radius, fill.filled()))?;
     }
-    draw_outlines(root, map, disks.map(|(c, r, _)| (c, r)), outline)
+    draw_outlines(
+        root,
+        map,
+        disks.map(|(c, r, _)| (c, r)),
+        outline.stroke_width(1),
+    )
 }
 
 /// The colour a share `s` of the way from `from` to `to`.
@@ -469,6 +482,7 @@ mod tests {
             title: "state 0, CDM",
             walls: WALLS,
             grains,
+            placed: &grains[..1],
             segments,
             backdrop: None,
             width_px: 840,
@@ -535,6 +549,19 @@ mod tests {
         };
         assert_eq!(at(0.06), CDM);
         assert_eq!(at(0.165), MARKED);
+        // grain 0 is drawn placed: its outline (r 0.01 m, 40 px) is orange where no chain is
+        let (u, v) = map.px([0.05, 0.06]);
+        let outline = (v as u32 - 2..v as u32 + 3).map(|v| img.get_pixel(u as u32, v).0);
+        assert!(
+            outline.clone().any(|p| p == PLACED),
+            "{:?}",
+            outline.collect::<Vec<_>>()
+        );
+        let (u, v) = map.px([0.15, 0.06]);
+        let outline: Vec<_> = (v as u32 - 2..v as u32 + 3)
+            .map(|v| img.get_pixel(u as u32, v).0)
+            .collect();
+        assert!(!outline.contains(&PLACED), "grain 2 is not placed");
     }
 
     #[test]
@@ -556,6 +583,7 @@ mod tests {
             title: "over the picture",
             walls: WALLS,
             grains: &grains,
+            placed: &[],
             segments: &[],
             backdrop: Some(Backdrop {
                 picture: &picture,

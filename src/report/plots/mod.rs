@@ -20,8 +20,8 @@ pub use charts::{
     force_distribution, line_chart, pearson_evolution, stress_evolution,
 };
 pub use maps::{
-    Backdrop, ChainMap, Field, FieldGrain, MARKED, STRESS_MAP_TOP, Segment, StressGrain, StressMap,
-    branch_segments, displacement_field, force_chain_map, grain_stress_map,
+    Backdrop, ChainMap, Field, FieldGrain, MARKED, PLACED, STRESS_MAP_TOP, Segment, StressGrain,
+    StressMap, branch_segments, displacement_field, force_chain_map, grain_stress_map,
 };
 use plotters::prelude::RGBColor;
 pub use rose::{ROSE_BINS, Rose, rose_diagram};

@@ -458,7 +458,7 @@ impl Ctx<'_> {
             tolerance_px: self.num(
                 &r.tolerance_px,
                 "tracking.tolerance_px",
-                2e-5,
+                1e-2,
                 Check::Positive,
             )?,
             max_iterations: self.count(&r.max_iterations, "tracking.max_iterations", 30, 1)?,

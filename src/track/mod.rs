@@ -83,7 +83,9 @@ pub struct TrackParams {
     pub max_sigma_px: f64,
     /// Minimum fraction of the pattern's weight that must stay inside the picture.
     pub min_visible: f64,
-    /// Gauss-Newton stops when the step is below this (px, and px at the pattern's rim).
+    /// Gauss-Newton on every point stops when the step is below this (px, and px at the
+    /// pattern's rim). At 1e-2 it takes one step after the sparse iterations (which end at
+    /// 0.02 px) on most grains, with the errors of a 2e-5 stop (the report's sweep).
     pub tolerance_px: f64,
     /// Gauss-Newton iteration cap.
     pub max_iterations: usize,
@@ -115,7 +117,7 @@ impl Default for TrackParams {
             lost_below: 0.75,
             max_sigma_px: 0.05,
             min_visible: 0.7,
-            tolerance_px: 2e-5,
+            tolerance_px: 1e-2,
             max_iterations: 30,
             reference: Reference::Previous,
             progress: true,

@@ -129,6 +129,7 @@ mod tests {
             states: 2,
             grains: 10,
             lost_grains: 0,
+            placed_rows: 0,
             detections: None,
             walls: None,
             mean_contacts: 20.0,

@@ -63,6 +63,9 @@ pub struct Summary {
     pub grains: usize,
     /// Grains `lost` by tracking in at least one state.
     pub lost_grains: usize,
+    /// Of the lost grains' states, those where the grain was placed by its neighbours' motion
+    /// (`placed` in grains.csv) instead of left out.
+    pub placed_rows: usize,
     /// What detection flagged in the first picture (`detection.csv`); None where no
     /// detection ran (kinematics read from a table).
     pub detections: Option<DetectionCounts>,
@@ -135,9 +138,13 @@ pub fn render_index(s: &Summary) -> String {
     let _ = writeln!(md, "# {}\n", s.experiment);
     let _ = writeln!(md, "| | |\n|---|---|");
     let _ = writeln!(md, "| states | {} |", s.states);
+    let placed = match s.placed_rows {
+        0 => String::new(),
+        n => format!("; placed by their neighbours' motion in {n} grain-states"),
+    };
     let _ = writeln!(
         md,
-        "| grains | {} ({} lost in some state) |",
+        "| grains | {} ({} lost in some state{placed}) |",
         s.grains, s.lost_grains
     );
     if let Some(d) = s.detections {
@@ -248,6 +255,7 @@ mod tests {
             states: 6,
             grains: 210,
             lost_grains: 1,
+            placed_rows: 2,
             detections: Some(DetectionCounts {
                 untrusted: 2,
                 uncertain: 3,
@@ -296,7 +304,10 @@ mod tests {
     fn index_shows_numbers_and_plots() {
         let md = render_index(&summary());
         assert!(md.starts_with("# sample\n"));
-        assert!(md.contains("| grains | 210 (1 lost in some state) |"));
+        assert!(md.contains(
+            "| grains | 210 (1 lost in some state; placed by their neighbours' motion in 2 \
+             grain-states) |"
+        ));
         assert!(md.contains("visible rim in the first picture | 2 (see detection.csv) |"));
         assert!(md.contains("(`centre_sigma_px`, `rim_spread_px`) | 3 (named in run.log) |"));
         assert!(md.contains("may be a wrong circle) | 4 (named in run.log) |"));

@@ -181,6 +181,7 @@ pub fn summary(
         states: rows.len(),
         grains,
         lost_grains,
+        placed_rows: rows.iter().map(|r| r.placed_grains).sum(),
         detections: None,
         walls: None,
         mean_contacts: mean(&contacts),

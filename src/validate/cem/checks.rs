@@ -30,9 +30,18 @@ fn wide_drop_floor(quick: bool) -> f64 {
 }
 
 pub(super) fn checks(ctx: &Context, scenes: &[Scene], st: &Studies) -> Vec<Check> {
-    let f = &st.figures;
+    let mut c = kappa_checks(scenes, st);
+    c.extend(window_checks(ctx, st));
+    c.extend(noise_checks(scenes, st));
+    c.extend(stiffness_checks(st));
+    c
+}
+
+/// Per kappa: CEM with overlaps (r_n, and its shortfall against the MD's damping) and r_t
+/// at the end of loading (paper Fig. 3).
+fn kappa_checks(scenes: &[Scene], st: &Studies) -> Vec<Check> {
     let mut c = Vec::new();
-    for (s, r) in scenes.iter().zip(&f.kappa) {
+    for (s, r) in scenes.iter().zip(&st.figures.kappa) {
         let k = s.kappa;
         c.push(
             Check::required(
@@ -64,41 +73,50 @@ pub(super) fn checks(ctx: &Context, scenes: &[Scene], st: &Studies) -> Vec<Check
             .paper("about 0.9 at large strain"),
         );
     }
+    c
+}
+
+/// kappa 1000: r_t against the strain window and the tangential memory (paper Fig. 2).
+fn window_checks(ctx: &Context, st: &Studies) -> Vec<Check> {
+    let f = &st.figures;
     let one = end_mean(&f.windows[0].r_t);
-    c.push(Check::required(
-        "kappa 1000: CEM r_t, window 1x, end of loading (measured minus a margin)",
-        one,
-        Limit::AtLeast(rt_floor(ctx.quick)),
-    ));
     let ends: Vec<f64> = f.windows.iter().map(|r| end_mean(&r.r_t)).collect();
     let least_drop = ends[..PAPER_WINDOWS]
         .windows(2)
         .map(|w| w[0] - w[1])
         .fold(f64::INFINITY, f64::min);
-    c.push(
+    vec![
+        Check::required(
+            "kappa 1000: CEM r_t, window 1x, end of loading (measured minus a margin)",
+            one,
+            Limit::AtLeast(rt_floor(ctx.quick)),
+        ),
         Check::required(
             "kappa 1000: r_t end of loading, smallest drop from a window to the next (1x to 10x)",
             least_drop,
             Limit::AtLeast(0.0),
         )
         .paper("positive: r_t falls as the window widens (Fig. 2a)"),
-    );
-    c.push(Check::required(
-        format!(
-            "kappa 1000: r_t end of loading, window 1x minus {}x",
-            WINDOWS[WINDOWS.len() - 1]
+        Check::required(
+            format!(
+                "kappa 1000: r_t end of loading, window 1x minus {}x",
+                WINDOWS[WINDOWS.len() - 1]
+            ),
+            ends[0] - ends[ends.len() - 1],
+            Limit::AtLeast(wide_drop_floor(ctx.quick)),
         ),
-        ends[0] - ends[ends.len() - 1],
-        Limit::AtLeast(wide_drop_floor(ctx.quick)),
-    ));
-    c.push(
         Check::required(
             "kappa 1000: r_t end of loading, true memory minus none",
             end_mean(&f.memory.r_t) - one,
             Limit::AtLeast(0.05),
         )
         .paper("positive until eps_yy about 10 % (Fig. 2b)"),
-    );
+    ]
+}
+
+/// Per kappa: CEM incremental f_n without and with the experiments' displacement noise.
+fn noise_checks(scenes: &[Scene], st: &Studies) -> Vec<Check> {
+    let mut c = Vec::new();
     for (s, r) in scenes.iter().zip(&st.noise) {
         let k = s.kappa;
         c.push(Check::required(
@@ -115,6 +133,11 @@ pub(super) fn checks(ctx: &Context, scenes: &[Scene], st: &Studies) -> Vec<Check
             .paper("fails: the error is of the order of the mean force (Section 4.2)"),
         );
     }
+    c
+}
+
+/// kappa 1000: the contact stiffnesses, k_t / k_n and the calibration of a wrong k_n guess.
+fn stiffness_checks(st: &Studies) -> Vec<Check> {
     let kt = &st.kt[FIG2];
     let i = true_kt_index();
     let best_wrong = kt
@@ -123,21 +146,23 @@ pub(super) fn checks(ctx: &Context, scenes: &[Scene], st: &Studies) -> Vec<Check
         .filter(|&(k, _)| k != i)
         .map(|(_, v)| *v)
         .fold(f64::NEG_INFINITY, f64::max);
-    c.push(Check::required(
-        "kappa 1000: r_t end, the MD's k_t / k_n minus the best wrong one",
-        kt[i] - best_wrong,
-        Limit::AtLeast(0.0),
-    ));
     let cal = &st.calibration;
-    c.push(Check::required(
-        "kappa 1000: k_n calibrated from a guess 5x too small (first-cycle peak), relative error",
-        cal.first_peak.abs(),
-        Limit::AtMost(0.01),
-    ));
-    c.push(Check::required(
-        "kappa 1000: largest change of r_t with k_n guessed 5x too small",
-        cal.r_t_change,
-        Limit::AtMost(1e-9),
-    ));
-    c
+    vec![
+        Check::required(
+            "kappa 1000: r_t end, the MD's k_t / k_n minus the best wrong one",
+            kt[i] - best_wrong,
+            Limit::AtLeast(0.0),
+        ),
+        Check::required(
+            "kappa 1000: k_n calibrated from a guess 5x too small (first-cycle peak), relative \
+             error",
+            cal.first_peak.abs(),
+            Limit::AtMost(0.01),
+        ),
+        Check::required(
+            "kappa 1000: largest change of r_t with k_n guessed 5x too small",
+            cal.r_t_change,
+            Limit::AtMost(1e-9),
+        ),
+    ]
 }

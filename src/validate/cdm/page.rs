@@ -261,79 +261,9 @@ pub(super) fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>)
          |---|---|---|---|---|---|---|---|---|---|\n",
     );
     for (k, case) in r.cases.iter().enumerate() {
-        let state = case.isotropic();
-        let mut best: Option<(f64, Start)> = None;
-        for (s, run) in Start::TABLE.iter().zip(&r.starts[k]) {
-            let sc = score_forces(&run.forces, &state.truth);
-            let cells = if run.has_forces() {
-                let (grain_r, grain_error) = score_grains(state, &run.forces);
-                format!(
-                    "{:.3} | {:.3} | {:.3} | {grain_r:.3} | {grain_error:.3}",
-                    sc.r_n, sc.r_t, sc.error_mean
-                )
-            } else {
-                "- | - | - | - | -".into()
-            };
-            let _ = writeln!(
-                md,
-                "| {} | {} | {cells} | {} | {:.0} | {} |",
-                number(case.kappa),
-                s.label(),
-                run.sweeps,
-                run.ms,
-                run.status()
-            );
-            let better = best.is_none_or(|b| sc.error_mean < b.0);
-            if s.competes() && run.solved() && better {
-                best = Some((sc.error_mean, *s));
-            }
-        }
+        let best = start_rows(case, &r.starts[k], md);
         history_row(case, &r.history[k], md);
-        let at = Start::TABLE
-            .iter()
-            .position(|s| *s == Start::Compatible(DEFAULT_RATIO));
-        if let Some(run) = at.map(|i| &r.starts[k][i]) {
-            converged_checks(case, k, "compatible start", run, checks);
-        }
-        let at = Start::TABLE
-            .iter()
-            .position(|s| *s == Start::ZeroAssociated);
-        if let Some(run) = at.map(|i| &r.starts[k][i]) {
-            checks.push(speed_check(case, "zero start, associated flow", run));
-        }
-        if let Some(run) = Start::TABLE
-            .iter()
-            .position(|s| *s == MEASURED_DEFAULT)
-            .map(|i| &r.starts[k][i])
-        {
-            let e = score_forces(&run.forces, &state.truth).error_mean;
-            checks.push(
-                Check::target(
-                    format!(
-                        "kappa {}: overlap start (the default), gaps off by the rendered pictures' error, mean normalised fn error",
-                        number(case.kappa)
-                    ),
-                    if run.solved() { e } else { f64::INFINITY },
-                    Limit::AtMost(TARGET_ERROR[k]),
-                )
-                .paper(number(PAPER_ERROR[k].0)),
-            );
-            checks.push(speed_check(case, "overlap start (the default)", run));
-        }
-        if let Some((e, s)) = best {
-            checks.push(
-                Check::target(
-                    format!(
-                        "kappa {}: best converged start without truth ({}), mean normalised fn error",
-                        number(case.kappa),
-                        s.label()
-                    ),
-                    e,
-                    Limit::AtMost(TARGET_ERROR[k]),
-                )
-                .paper(number(PAPER_ERROR[k].0)),
-            );
-        }
+        start_checks(case, k, &r.starts[k], best, checks);
     }
     md.push_str(
         "\nThe issue's targets (mean error 0.22 / 0.15 / 0.12 without truth) are in the checks \
@@ -350,6 +280,94 @@ pub(super) fn starts_part(r: &Results, md: &mut String, checks: &mut Vec<Check>)
          gap error is what detection measures in section 4; at the 80-Mpixel camera's pixel the \
          same error in pixels is assumed, not measured.\n\n",
     );
+}
+
+/// The starts table's rows of one case (isotropic state), and the start without truth of
+/// least mean normalised fn error that converged, with that error.
+fn start_rows(case: &Case, runs: &[Run], md: &mut String) -> Option<(f64, Start)> {
+    let state = case.isotropic();
+    let mut best: Option<(f64, Start)> = None;
+    for (s, run) in Start::TABLE.iter().zip(runs) {
+        let sc = score_forces(&run.forces, &state.truth);
+        let cells = if run.has_forces() {
+            let (grain_r, grain_error) = score_grains(state, &run.forces);
+            format!(
+                "{:.3} | {:.3} | {:.3} | {grain_r:.3} | {grain_error:.3}",
+                sc.r_n, sc.r_t, sc.error_mean
+            )
+        } else {
+            "- | - | - | - | -".into()
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {} | {cells} | {} | {:.0} | {} |",
+            number(case.kappa),
+            s.label(),
+            run.sweeps,
+            run.ms,
+            run.status()
+        );
+        let better = best.is_none_or(|b| sc.error_mean < b.0);
+        if s.competes() && run.solved() && better {
+            best = Some((sc.error_mean, *s));
+        }
+    }
+    best
+}
+
+/// The run of `start` among a case's `runs` (in [`Start::TABLE`]'s order).
+fn run_of(runs: &[Run], start: Start) -> Option<&Run> {
+    Start::TABLE
+        .iter()
+        .position(|s| *s == start)
+        .map(|i| &runs[i])
+}
+
+/// The starts' checks of case `k`: the compatible start converged, the zero and default
+/// starts' speed, the default start's error and the best start's (`best`) against the
+/// issue's targets.
+fn start_checks(
+    case: &Case,
+    k: usize,
+    runs: &[Run],
+    best: Option<(f64, Start)>,
+    checks: &mut Vec<Check>,
+) {
+    if let Some(run) = run_of(runs, Start::Compatible(DEFAULT_RATIO)) {
+        converged_checks(case, k, "compatible start", run, checks);
+    }
+    if let Some(run) = run_of(runs, Start::ZeroAssociated) {
+        checks.push(speed_check(case, "zero start, associated flow", run));
+    }
+    if let Some(run) = run_of(runs, MEASURED_DEFAULT) {
+        let e = score_forces(&run.forces, &case.isotropic().truth).error_mean;
+        checks.push(
+            Check::target(
+                format!(
+                    "kappa {}: overlap start (the default), gaps off by the rendered pictures' error, mean normalised fn error",
+                    number(case.kappa)
+                ),
+                if run.solved() { e } else { f64::INFINITY },
+                Limit::AtMost(TARGET_ERROR[k]),
+            )
+            .paper(number(PAPER_ERROR[k].0)),
+        );
+        checks.push(speed_check(case, "overlap start (the default)", run));
+    }
+    if let Some((e, s)) = best {
+        checks.push(
+            Check::target(
+                format!(
+                    "kappa {}: best converged start without truth ({}), mean normalised fn error",
+                    number(case.kappa),
+                    s.label()
+                ),
+                e,
+                Limit::AtMost(TARGET_ERROR[k]),
+            )
+            .paper(number(PAPER_ERROR[k].0)),
+        );
+    }
 }
 
 /// The issue's speed target for a start's run on the isotropic state: wall time to a converged

@@ -133,14 +133,14 @@ fn a_hidden_grain_is_placed_by_its_neighbours_and_leaves_no_hole() {
         "left out: CDM r_fn {r_left} in the hidden states"
     );
     // placed, it is where the truth has it, and the states are as good as the others
-    let rows = |state: usize| {
+    let placed_at = |state: usize| {
         let keep = move |r: &csv::StringRecord| r[0] == *state.to_string() && &r[14] == "placed";
         let path = placed.join("grains.csv");
         let px = |name| column_where(&path, name, keep)[0].parse::<f64>().unwrap();
         [px("x_px"), px("y_px")]
     };
     for state in HIDDEN_FROM..6 {
-        let [u, v] = rows(state);
+        let [u, v] = placed_at(state);
         let [tu, tv, _] = truth_disk(state, &grain);
         let off = (u - tu).hypot(v - tv);
         eprintln!("state {state}: placed {off:.3} px from the truth");

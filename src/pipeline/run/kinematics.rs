@@ -924,7 +924,7 @@ pub(super) fn geometry(
                     placed.push(r.grain);
                 }
             }
-            let margin_m = widened_about(&margin_m, &placed, widen);
+            let margin_m = widened_about(&margin_m, &placed, widen, n_grains);
             let walls = machine[k].walls();
             let contacts = contacts_of_found(&grains, &walls, e, &margin_m)?;
             Ok(StateGeometry {
@@ -938,20 +938,21 @@ pub(super) fn geometry(
         .collect()
 }
 
-/// The threshold's widening per grain id: `flagged`'s, and `widen` about the `placed` grains
-/// (the same table when none is placed).
+/// The threshold's widening for each of the `n` grain ids: `flagged`'s, and `widen` about the
+/// `placed` grains (the same table when none is placed).
 fn widened_about(
     flagged: &std::sync::Arc<[f64]>,
     placed: &[usize],
     widen: f64,
+    n: usize,
 ) -> std::sync::Arc<[f64]> {
     if placed.is_empty() {
         return std::sync::Arc::clone(flagged);
     }
-    let n = placed.iter().max().map_or(0, |&g| g + 1).max(flagged.len());
-    let mut margin: Vec<f64> = (0..n)
-        .map(|g| flagged.get(g).copied().unwrap_or(0.0))
-        .collect();
+    let mut margin = vec![0.0; n];
+    for (m, f) in margin.iter_mut().zip(flagged.iter()) {
+        *m = *f;
+    }
     for &g in placed {
         margin[g] = widen;
     }

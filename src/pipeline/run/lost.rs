@@ -8,9 +8,11 @@
 //! Its neighbours still show where it went: over a step of a quasi-static test a grain and the
 //! grains about it move nearly as one rigid body. So a lost grain is placed where the rigid
 //! motion (least squares, [`Rigid::fit`]) of its neighbours takes its last seen position: the
-//! grains within one mean radius of its rim in the state where it was last seen (or, if it
-//! was never seen before, first seen), that are seen in both states; at least
-//! [`MIN_NEIGHBOURS`] of them. Its rotation turns by that motion's turn, its radius is kept.
+//! grains within 1, else 2, else 3 mean radii of its rim ([`REACH_RADII`]) in the state where
+//! it was last seen (or, if it was never seen before, first seen), that are seen in both
+//! states; at least [`MIN_NEIGHBOURS`] of them. A grain whose neighbours are lost too is
+//! placed in a later pass, from those placed before it. Its rotation turns by that motion's
+//! turn, its radius is kept.
 //!
 //! Its row in `grains.csv` says `placed` (not seen; the position is an estimate), the state's
 //! `placed_grains` in `states.csv` counts them, and the contact threshold is widened about it
@@ -25,14 +27,14 @@ use crate::track::rigid::{PointPair, Rigid};
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 /// Fewest neighbours, seen in both states, whose rigid motion places a lost grain.
-pub(super) const MIN_NEIGHBOURS: usize = 3;
+const MIN_NEIGHBOURS: usize = 3;
 
 /// How far from a lost grain's rim (in mean radii) its neighbours are taken: the first reach
 /// that holds [`MIN_NEIGHBOURS`] of them.
-pub(super) const REACH_RADII: [f64; 3] = [1.0, 2.0, 3.0];
+const REACH_RADII: [f64; 3] = [1.0, 2.0, 3.0];
 
 /// Largest share of a state's grains lost for its lost grains to be placed.
-pub(super) const MAX_LOST_SHARE: f64 = 0.1;
+const MAX_LOST_SHARE: f64 = 0.1;
 
 /// What placing did, for run.log.
 #[derive(Debug, Default, Clone, PartialEq)]

@@ -467,16 +467,19 @@ fn displacement_map(
     let field: Vec<plots::FieldGrain> = rows
         .iter()
         .filter(|r| r.state == k)
-        .map(|r| plots::FieldGrain {
-            centre: [r.x_m, r.y_m],
-            radius: r.radius_m,
+        .map(|r| {
             // a placed grain's step is its neighbours': drawn as not measured
-            displacement: if r.seen() {
-                [r.dx_m, r.dy_m]
+            let (displacement, rotation) = if r.seen() {
+                ([r.dx_m, r.dy_m], r.dtheta_rad)
             } else {
-                [f64::NAN; 2]
-            },
-            rotation: if r.seen() { r.dtheta_rad } else { f64::NAN },
+                ([f64::NAN; 2], f64::NAN)
+            };
+            plots::FieldGrain {
+                centre: [r.x_m, r.y_m],
+                radius: r.radius_m,
+                displacement,
+                rotation,
+            }
         })
         .collect();
     let file = format!("displacements_state{k:04}.png");

@@ -820,6 +820,7 @@ mod tests {
             radius_px: 0.0,
             zncc: None,
             status: "ok".into(),
+            placed_sigma_px: None,
         };
         let xs = [1.0, 3.0, 5.0, 7.0];
         let tg: Vec<GrainRow> = (0..4).map(|k| grain_row(10 + k, xs[k])).collect();

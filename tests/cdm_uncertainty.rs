@@ -7,7 +7,7 @@ use crate::cdm_support::hexagonal;
 use grainforce::config::Campaign;
 use grainforce::forces::cdm::CdmProblem;
 use grainforce::frame::ContactForce;
-use grainforce::pipeline::uncertainty::{Spread, force_spread};
+use grainforce::pipeline::uncertainty::{GrainErrors, Spread, force_spread};
 use std::path::Path;
 
 const R: f64 = 0.005;
@@ -30,7 +30,16 @@ fn mean_fn(spread: &[ContactForce]) -> f64 {
 
 fn ensemble(gap_sigma_px: f64, problem: &CdmProblem) -> Spread {
     let e = experiment(gap_sigma_px);
-    force_spread(&e, problem, &[], &e.cdm.options(), 4, 0, None).unwrap()
+    force_spread(
+        &e,
+        problem,
+        GrainErrors::default(),
+        &e.cdm.options(),
+        4,
+        0,
+        None,
+    )
+    .unwrap()
 }
 
 fn spread(gap_sigma_px: f64, problem: &CdmProblem) -> Vec<ContactForce> {

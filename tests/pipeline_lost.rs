@@ -4,7 +4,8 @@
 //! network: its neighbours' contacts with it are missed and CDM finds no static solution in
 //! those states (the grain hidden is the most loaded one: r_n 0.52-0.58 there). Placed where
 //! the rigid motion of its neighbours takes it (the default), it lands within 0.12 px of
-//! where it is, no true contact is missed and every state converges (r_n 0.976-0.979).
+//! where it is, no true contact is missed and every state converges (r_n 0.976-0.979); its
+//! `placed_sigma_px` says how far off it is likely to be.
 
 use std::fs;
 use std::path::Path;
@@ -137,14 +138,20 @@ fn a_hidden_grain_is_placed_by_its_neighbours_and_leaves_no_hole() {
         let keep = move |r: &csv::StringRecord| r[0] == *state.to_string() && &r[14] == "placed";
         let path = placed.join("grains.csv");
         let px = |name| column_where(&path, name, keep)[0].parse::<f64>().unwrap();
-        [px("x_px"), px("y_px")]
+        [px("x_px"), px("y_px"), px("placed_sigma_px")]
     };
     for state in HIDDEN_FROM..6 {
-        let [u, v] = placed_at(state);
+        let [u, v, sigma] = placed_at(state);
         let [tu, tv, _] = truth_disk(state, &grain);
         let off = (u - tu).hypot(v - tv);
-        eprintln!("state {state}: placed {off:.3} px from the truth");
+        eprintln!("state {state}: placed {off:.3} px from the truth, sigma {sigma:.3} px per axis");
         assert!(off < 0.3, "state {state}: placed {off} px off");
+        // its error is of the size its sigma says (a 2D distance: sqrt 2 sigma on average)
+        let ratio = off / (std::f64::consts::SQRT_2 * sigma);
+        assert!(
+            (0.2..3.0).contains(&ratio),
+            "state {state}: {off} px off, sigma {sigma}"
+        );
     }
     assert!(
         missed(placed).iter().all(|m| m == "0"),

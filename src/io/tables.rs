@@ -28,6 +28,11 @@ pub struct GrainRow {
     pub zncc: Option<f64>,
     /// `ok`, `rescued`, `lost`, or [`PLACED`].
     pub status: String,
+    /// A [`PLACED`] row's position error (px, standard deviation per axis) as the spread of
+    /// its neighbours about their rigid motion predicts it; empty for every other row (and
+    /// absent from files written before 2026-12-25).
+    #[serde(default)]
+    pub placed_sigma_px: Option<f64>,
 }
 
 /// The status of a grain not seen in its state but placed where its neighbours' motion takes

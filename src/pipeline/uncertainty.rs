@@ -12,6 +12,8 @@
 //!   N(0, s_r) (`cdm.radius_sigma_px`, the centres taking the rest; by default both
 //!   gap_sigma / 2), so that a gap (two centres along the normal, two radii) scatters by
 //!   gap_sigma, the measured gap uncertainty of detection;
+//! - a grain placed by its neighbours' motion (lost in the state, `placed_sigma_px` in
+//!   grains.csv) moves further by its own placement error, N(0, placed_sigma) per axis;
 //! - contacts are detected again with the experiment's threshold, so pairs near it come and go;
 //! - the member starts as the main solve does (a CEM start, whose forces belong to the main
 //!   network, starts from zero; an overlap start takes its own re-drawn overlaps with the main
@@ -34,10 +36,13 @@ use super::run::{PipelineError, contacts_of_found, stage_error, warm_start};
 use crate::config::Experiment;
 use crate::forces::cdm::overlaps::redraw;
 use crate::forces::cdm::{self, CdmOptions, CdmProblem, SweepOrder};
-use crate::frame::{Body, Contact, ContactForce};
+use crate::frame::{Body, Contact, ContactForce, Grain};
 use crate::mechanics::fabric::{Anisotropies, Harmonic, anisotropies, grain_grain, load_bearing};
 use crate::mechanics::force_networks::{ForceNetworks, force_networks};
 use crate::mechanics::grain_stress::grain_stresses;
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use std::collections::HashMap;
 
@@ -66,14 +71,23 @@ type Member = (
     Vec<f64>,
 );
 
+/// What the main network knows of some grains beyond the measurement error they all share.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct GrainErrors<'a> {
+    /// The contact threshold's widening (m, by grain id; empty for none).
+    pub margin_m: &'a [f64],
+    /// The placed grains' own position errors: (grain id, m per axis).
+    pub placed_m: &'a [(usize, f64)],
+}
+
 /// The spread over `runs` members, each solved on a geometry re-drawn within the measurement
-/// error (state `state`, for the seeds), its contacts detected again with the main
-/// network's widening `margin_m` (m, by grain id); an overlap start keeps the main solve's
+/// error and the placed grains' own (state `state`, for the seeds), its contacts detected
+/// again with the main network's widening; an overlap start keeps the main solve's
 /// shrinkage `overlap_beta`.
 pub fn force_spread(
     e: &Experiment,
     problem: &CdmProblem,
-    margin_m: &[f64],
+    errors: GrainErrors,
     options: &CdmOptions,
     runs: usize,
     state: usize,
@@ -84,8 +98,8 @@ pub fn force_spread(
         .into_par_iter()
         .map(|m| {
             let seed = member_seed(e.cdm.seed, state, m);
-            let grains = redraw(problem.grains, noise, seed);
-            let contacts = contacts_of_found(&grains, &problem.walls, e, margin_m)?;
+            let grains = moved_further(redraw(problem.grains, noise, seed), errors.placed_m, seed);
+            let contacts = contacts_of_found(&grains, &problem.walls, e, errors.margin_m)?;
             let member = CdmProblem {
                 grains: &grains,
                 contacts: &contacts,
@@ -117,6 +131,18 @@ pub fn force_spread(
         networks: networks.as_deref().and_then(network_spread),
         grain_p: grain_spread(&members, problem.grains.len()),
     })
+}
+
+/// `grains` with each of `placed` (grain id, m per axis) moved by N(0, its error) along x and
+/// y, drawn from a stream of `seed`'s own (the others' draws stay as without them).
+fn moved_further(mut grains: Vec<Grain>, placed: &[(usize, f64)], seed: u64) -> Vec<Grain> {
+    let mut rng = Pcg64::seed_from_u64(seed ^ 0x5EED_7A1D_0F9A_CE01);
+    for &(g, sigma) in placed {
+        let mut z = || -> f64 { sigma * Distribution::<f64>::sample(&StandardNormal, &mut rng) };
+        let (dx, dy) = (z(), z());
+        grains[g].centre = [grains[g].centre[0] + dx, grains[g].centre[1] + dy];
+    }
+    grains
 }
 
 /// The standard deviation of each grain's p over the members; None for fewer than two.
@@ -227,6 +253,30 @@ mod tests {
                 .radius
                 .is_nan()
         );
+    }
+
+    #[test]
+    fn a_placed_grain_scatters_by_its_own_error_too() {
+        // grain 1 placed with 3e-5 m per axis on top of the shared 1e-5 m of each centre
+        let base = [disk([0.0, 0.0], 0.01), disk([0.021, 0.0], 0.01)];
+        let noise = GeometryNoise {
+            centre_m: 1e-5,
+            radius_m: 0.0,
+        };
+        let draws = 4000;
+        let (mut shared, mut own) = (0.0, 0.0);
+        for k in 0..draws {
+            let plain = redraw(&base, noise, k);
+            let g = moved_further(plain.clone(), &[(1, 3e-5)], k);
+            assert_eq!(g[0], plain[0], "the others draw as without placed grains");
+            shared += (g[0].centre[0] - base[0].centre[0]).powi(2);
+            own += (g[1].centre[1] - base[1].centre[1]).powi(2);
+        }
+        let rms = |v: f64| (v / draws as f64).sqrt();
+        assert!((rms(shared) / 1e-5 - 1.0).abs() < 0.05, "{}", rms(shared));
+        let both = (1e-5f64.powi(2) + 3e-5f64.powi(2)).sqrt();
+        assert!((rms(own) / both - 1.0).abs() < 0.05, "{}", rms(own));
+        assert_eq!(moved_further(base.to_vec(), &[], 3), base.to_vec());
     }
 
     #[test]

@@ -395,6 +395,7 @@ fn grain_rows(
                 radius_px: g.radius / s,
                 zncc: None,
                 status: "ok".into(),
+                placed_sigma_px: None,
             }
         })
         .collect()

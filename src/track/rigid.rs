@@ -61,6 +61,32 @@ impl Rigid {
         (sum / pairs.len() as f64).sqrt()
     }
 
+    /// The standard error, per coordinate (in the points' unit), of where the fitted motion
+    /// puts `p` as a point that moves with the pairs' points but for a deviation of its own:
+    /// the least-squares prediction error s sqrt(1 + 1/n + d^2 / (2 sum |a_i|^2)), with s^2 the
+    /// residual sum of squares over its 2n - 3 degrees of freedom (two shifts and a turn
+    /// fitted), d the distance of `p` from the first points' centroid and a_i theirs. The 1 is
+    /// the point's own deviation, as large as the pairs' (what moves not as one rigid body);
+    /// 1/n and the lever are the fitted shift's and turn's errors. None with fewer than two
+    /// degrees of freedom (under three pairs would be none or one).
+    pub fn prediction_sigma(&self, pairs: &[PointPair], p: [f64; 2]) -> Option<f64> {
+        let n = pairs.len();
+        if n < 3 {
+            return None;
+        }
+        let residual = self.rms_left(pairs).powi(2) * n as f64;
+        let s2 = residual / (2 * n - 3) as f64;
+        let arm = |q: [f64; 2]| (q[0] - self.from[0]).powi(2) + (q[1] - self.from[1]).powi(2);
+        let spread: f64 = pairs.iter().map(|(a, _)| arm(*a)).sum();
+        // the turn's error, s^2 / sum |a_i|^2, moves p across its arm: half on each axis
+        let lever = if spread > 0.0 {
+            0.5 * arm(p) / spread
+        } else {
+            0.0
+        };
+        Some((s2 * (1.0 + 1.0 / n as f64 + lever)).sqrt())
+    }
+
     /// Where the motion takes `p`.
     pub fn apply(&self, p: [f64; 2]) -> [f64; 2] {
         let (sin, cos) = self.angle.sin_cos();
@@ -99,6 +125,54 @@ mod tests {
     fn no_turn_without_two_distinct_points() {
         assert!(Rigid::fit(&[([1.0, 2.0], [3.0, 4.0])]).is_none());
         assert!(Rigid::fit(&[([1.0, 2.0], [3.0, 4.0]), ([1.0, 2.0], [5.0, 4.0])]).is_none());
+    }
+
+    #[test]
+    fn the_prediction_sigma_is_the_error_of_a_point_that_deviates_like_the_pairs() {
+        // four neighbours about a point that all move rigidly but for N(0, 0.1) per
+        // coordinate: over many draws the prediction's actual error, per coordinate, is the
+        // predicted sigma (RMS over the draws), which the residuals alone would understate
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
+        let mut z = || -> f64 { 0.1 * Distribution::<f64>::sample(&StandardNormal, &mut rng) };
+        let m = Rigid {
+            angle: 0.05,
+            from: [0.0, 0.0],
+            to: [3.0, -1.0],
+        };
+        let about = [[2.0, 0.0], [0.0, 2.1], [-1.9, 0.0], [0.0, -2.0]];
+        // off the centroid, so that the turn's error counts too
+        let p = [2.5, 1.5];
+        let (mut err2, mut sigma2, mut rms2) = (0.0, 0.0, 0.0);
+        let draws = 20000;
+        for _ in 0..draws {
+            let pairs: Vec<PointPair> = about
+                .iter()
+                .map(|&a| {
+                    let b = m.apply(a);
+                    (a, [b[0] + z(), b[1] + z()])
+                })
+                .collect();
+            let fit = Rigid::fit(&pairs).unwrap();
+            let (got, truth) = (fit.apply(p), m.apply(p));
+            let truth = [truth[0] + z(), truth[1] + z()];
+            err2 += 0.5 * ((got[0] - truth[0]).powi(2) + (got[1] - truth[1]).powi(2));
+            sigma2 += fit.prediction_sigma(&pairs, p).unwrap().powi(2);
+            rms2 += 0.5 * fit.rms_left(&pairs).powi(2);
+        }
+        let (err, sigma, rms) = [err2, sigma2, rms2]
+            .map(|v| (v / draws as f64).sqrt())
+            .into();
+        assert!(
+            (sigma / err - 1.0).abs() < 0.03,
+            "sigma {sigma} error {err}"
+        );
+        assert!(rms < 0.7 * err, "the residuals alone {rms} against {err}");
+        assert!(
+            m.prediction_sigma(&[([0.0, 0.0], [1.0, 1.0]); 2], p)
+                .is_none()
+        );
     }
 
     proptest! {

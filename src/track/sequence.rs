@@ -107,6 +107,7 @@ pub fn state_rows(
                 radius_px: g.radius,
                 zncc: g.best_zncc(),
                 status: g.status.name().to_string(),
+                placed_sigma_px: None,
             }
         })
         .collect()

@@ -143,7 +143,10 @@ fn solve_state(
         runs => Some(uncertainty::force_spread(
             e,
             &problem,
-            &g.margin_m,
+            uncertainty::GrainErrors {
+                margin_m: &g.margin_m,
+                placed_m: &g.placed,
+            },
             &options,
             runs,
             k,

@@ -921,7 +921,8 @@ pub(super) fn geometry(
                     theta: r.theta_rad,
                 };
                 if r.status == PLACED {
-                    placed.push(r.grain);
+                    let sigma_px = r.placed_sigma_px.unwrap_or(0.0);
+                    placed.push((r.grain, sigma_px * e.pixel_size_m));
                 }
             }
             let margin_m = widened_about(&margin_m, &placed, widen, n_grains);
@@ -939,10 +940,10 @@ pub(super) fn geometry(
 }
 
 /// The threshold's widening for each of the `n` grain ids: `flagged`'s, and `widen` about the
-/// `placed` grains (the same table when none is placed).
+/// `placed` grains (by id, with their errors; the same table when none is placed).
 fn widened_about(
     flagged: &std::sync::Arc<[f64]>,
-    placed: &[usize],
+    placed: &[(usize, f64)],
     widen: f64,
     n: usize,
 ) -> std::sync::Arc<[f64]> {
@@ -953,7 +954,7 @@ fn widened_about(
     for (m, f) in margin.iter_mut().zip(flagged.iter()) {
         *m = *f;
     }
-    for &g in placed {
+    for &(g, _) in placed {
         margin[g] = widen;
     }
     margin.into()
@@ -1023,6 +1024,7 @@ mod tests {
             radius_px: 10.0,
             zncc: None,
             status: status.into(),
+            placed_sigma_px: None,
         }
     }
 

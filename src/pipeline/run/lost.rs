@@ -14,8 +14,11 @@
 //! placed in a later pass, from those placed before it. Its rotation turns by that motion's
 //! turn, its radius is kept.
 //!
-//! Its row in `grains.csv` says `placed` (not seen; the position is an estimate), the state's
-//! `placed_grains` in `states.csv` counts them, and the contact threshold is widened about it
+//! Its row in `grains.csv` says `placed` (not seen; the position is an estimate) and gives the
+//! estimate's error, `placed_sigma_px` ([`Rigid::prediction_sigma`]: the neighbours' spread
+//! about their rigid motion, which the grain shares, plus the fitted motion's own error; the
+//! force spread re-draws the grain within it), the state's `placed_grains` in `states.csv`
+//! counts them, and the contact threshold is widened about it
 //! as about a grain detection flags (`contacts.flagged_margin_px`), since its gaps are only as
 //! good as the estimate. Where more than [`MAX_LOST_SHARE`] of a state's grains are lost, the
 //! state's network is too broken for local guesses and nothing is placed in it.
@@ -41,6 +44,8 @@ const MAX_LOST_SHARE: f64 = 0.1;
 pub(super) struct Placed {
     /// Rows placed.
     pub placed: usize,
+    /// The placed rows' `placed_sigma_px`, in the order placed.
+    pub sigma_px: Vec<f64>,
     /// Lost rows left lost (too few neighbours seen, or never seen).
     pub left: usize,
     /// States with too many grains lost to place any.
@@ -55,8 +60,10 @@ impl Placed {
         }
         let mut line = format!(
             "lost grains: {} rows placed by the rigid motion of their neighbours (status \
-             `placed`; the contact threshold widened about them), {} left out",
-            self.placed, self.left
+             `placed`; the contact threshold widened about them{}), {} left out",
+            self.placed,
+            self.sigma_line(),
+            self.left
         );
         if !self.broken_states.is_empty() {
             let states: Vec<String> = self.broken_states.iter().map(|s| s.to_string()).collect();
@@ -67,6 +74,21 @@ impl Placed {
             );
         }
         Some(line)
+    }
+}
+
+impl Placed {
+    /// The placed rows' position errors, median and largest, for run.log.
+    fn sigma_line(&self) -> String {
+        let mut sigma = self.sigma_px.clone();
+        sigma.sort_by(f64::total_cmp);
+        match sigma.last() {
+            Some(max) => format!(
+                "; their position error `placed_sigma_px` {:.3} px median, {max:.3} largest",
+                sigma[sigma.len() / 2]
+            ),
+            None => String::new(),
+        }
     }
 }
 
@@ -111,15 +133,25 @@ impl Seen {
     }
 }
 
-/// The rigid motion (in metres, in px) of the grains about the grain's row `last` (seen in
-/// `from`) to their rows `to` (row indices by grain id, in the state to place it in); None
-/// with fewer than [`MIN_NEIGHBOURS`] of them in both.
+/// How a lost grain moves: its neighbours' rigid motion in metres and in px, and the error
+/// of the position it gives (px, per axis).
+struct Move {
+    metres: Rigid,
+    px: Rigid,
+    sigma_px: f64,
+}
+
+/// The rigid motion of the grains about the grain's row `last` (seen in `from`) to their rows
+/// `to` (row indices by grain id, in the state to place it in); None with fewer than
+/// [`MIN_NEIGHBOURS`] of them in both. Its error is [`Rigid::prediction_sigma`] at `last`,
+/// with the mean variance of the neighbours placed by an earlier pass added (their own errors
+/// move the fit as a whole, which its residuals do not see).
 fn motion_of_neighbours(
     rows: &[GrainRow],
     from: &Seen,
     to: &HashMap<usize, usize>,
     last: &GrainRow,
-) -> Option<(Rigid, Rigid)> {
+) -> Option<Move> {
     let near: Vec<(usize, usize, f64)> = from
         .about(rows, [last.x_m, last.y_m], last.radius_m)
         .into_iter()
@@ -130,10 +162,14 @@ fn motion_of_neighbours(
         .iter()
         .map(|f| f * from.mean_radius)
         .find(|&reach| near.iter().filter(|n| n.2 < reach).count() >= MIN_NEIGHBOURS)?;
-    let (metres, px): (Vec<PointPair>, Vec<PointPair>) = near
+    let near: Vec<(usize, usize)> = near
         .iter()
         .filter(|n| n.2 < reach)
-        .map(|&(i, j, _)| {
+        .map(|&(i, j, _)| (i, j))
+        .collect();
+    let (metres, px): (Vec<PointPair>, Vec<PointPair>) = near
+        .iter()
+        .map(|&(i, j)| {
             let (a, b) = (&rows[i], &rows[j]);
             (
                 ([a.x_m, a.y_m], [b.x_m, b.y_m]),
@@ -141,7 +177,18 @@ fn motion_of_neighbours(
             )
         })
         .unzip();
-    Some((Rigid::fit(&metres)?, Rigid::fit(&px)?))
+    let fit = Rigid::fit(&px)?;
+    let placed_var = near
+        .iter()
+        .map(|&(_, j)| rows[j].placed_sigma_px.map_or(0.0, |s| s * s))
+        .sum::<f64>()
+        / near.len() as f64;
+    let sigma = fit.prediction_sigma(&px, [last.x_px, last.y_px])?;
+    Some(Move {
+        metres: Rigid::fit(&metres)?,
+        px: fit,
+        sigma_px: (sigma * sigma + placed_var).sqrt(),
+    })
 }
 
 /// The state where a grain lost in `state` was last seen before it, else first seen after it.
@@ -187,8 +234,8 @@ impl Sequence {
     /// Place the lost grains of `state`, in passes: a pass moves each grain by the grains
     /// about it that are seen in this state or were placed by an earlier pass (a grain whose
     /// neighbours are lost too waits for them). `previous` gives each grain's row in the state
-    /// before. Returns how many were placed and how many left lost.
-    fn place_state(&mut self, state: usize, previous: &HashMap<usize, usize>) -> (usize, usize) {
+    /// before. Returns the placed rows' errors (px) and how many were left lost.
+    fn place_state(&mut self, state: usize, previous: &HashMap<usize, usize>) -> (Vec<f64>, usize) {
         let at = self.of_state[&state].clone();
         let mut lost: Vec<usize> = at
             .iter()
@@ -196,9 +243,9 @@ impl Sequence {
             .filter(|&i| self.rows[i].status == "lost")
             .collect();
         let mut to: HashMap<usize, usize> = self.seen_of(state).by_grain.clone();
-        let mut placed = 0;
+        let mut placed = Vec::new();
         loop {
-            let moves: Vec<(usize, GrainRow, (Rigid, Rigid))> = lost
+            let moves: Vec<(usize, GrainRow, Move)> = lost
                 .iter()
                 .filter_map(|&i| {
                     let grain = self.rows[i].grain;
@@ -216,10 +263,10 @@ impl Sequence {
             for (i, last, motion) in moves {
                 let grain = self.rows[i].grain;
                 let before = previous.get(&grain).map(|&p| self.rows[p].clone());
+                placed.push(motion.sigma_px);
                 place(&mut self.rows[i], &last, motion, before.as_ref());
                 to.insert(grain, i);
                 lost.retain(|&k| k != i);
-                placed += 1;
             }
         }
     }
@@ -240,7 +287,8 @@ pub(super) fn place_lost(rows: Vec<GrainRow>) -> (Vec<GrainRow>, Placed) {
             report.left += lost;
         } else if lost > 0 {
             let (placed, left) = seq.place_state(s, &previous);
-            report.placed += placed;
+            report.placed += placed.len();
+            report.sigma_px.extend(placed);
             report.left += left;
         }
         for &i in &seq.of_state[&s] {
@@ -250,11 +298,12 @@ pub(super) fn place_lost(rows: Vec<GrainRow>) -> (Vec<GrainRow>, Placed) {
     (seq.rows, report)
 }
 
-/// Row `r` (lost) placed where `motion` (in metres, in px) takes the grain's row `last`; its
-/// increments from the row `before` (the state before, seen or placed; NaN without one).
-fn place(r: &mut GrainRow, last: &GrainRow, (m, px): (Rigid, Rigid), before: Option<&GrainRow>) {
+/// Row `r` (lost) placed where `motion` takes the grain's row `last`, with the motion's error;
+/// its increments from the row `before` (the state before, seen or placed; NaN without one).
+fn place(r: &mut GrainRow, last: &GrainRow, motion: Move, before: Option<&GrainRow>) {
+    let m = motion.metres;
     let [x, y] = m.apply([last.x_m, last.y_m]);
-    let [u, v] = px.apply([last.x_px, last.y_px]);
+    let [u, v] = motion.px.apply([last.x_px, last.y_px]);
     r.x_m = x;
     r.y_m = y;
     r.x_px = u;
@@ -267,6 +316,7 @@ fn place(r: &mut GrainRow, last: &GrainRow, (m, px): (Rigid, Rigid), before: Opt
     r.dy_m = step(y, before.map(|b| b.y_m));
     r.dtheta_rad = step(r.theta_rad, before.map(|b| b.theta_rad));
     r.status = PLACED.into();
+    r.placed_sigma_px = Some(motion.sigma_px);
 }
 
 #[cfg(test)]
@@ -297,6 +347,7 @@ mod tests {
             radius_px: 10.0,
             zncc: Some(0.99),
             status: status.into(),
+            placed_sigma_px: None,
         }
     }
 
@@ -343,6 +394,7 @@ mod tests {
             "{r:?}"
         );
         assert!((r.theta_rad - 0.03).abs() < 1e-12);
+        assert!(r.placed_sigma_px.unwrap() < 1e-6, "an exact motion: {r:?}");
         assert!((r.dx_m - (want[0] - was[0])).abs() < 1e-9);
         assert_eq!(r.radius_m, 1.0);
     }
@@ -355,13 +407,62 @@ mod tests {
         assert_placed_by_motion(&rows[36], at[0]);
         assert_eq!(report.placed, 2);
         assert_eq!(report.left, 0);
-        assert!(report.line().unwrap().contains("2 rows placed"));
+        let line = report.line().unwrap();
+        assert!(line.contains("2 rows placed"), "{line}");
+        assert!(
+            line.contains("`placed_sigma_px` 0.000 px median, 0.000 largest"),
+            "{line}"
+        );
         let untouched = two_states(&at, &[]);
         assert_eq!(
             place_lost(untouched.clone()),
             (untouched, Placed::default())
         );
         assert_eq!(Placed::default().line(), None);
+    }
+
+    #[test]
+    fn placed_grains_err_as_much_as_their_sigma_says() {
+        // every grain of state 1 off the rigid motion by N(0, 0.1 px) per axis, the lost ones
+        // too (40 of a 20 x 20 lattice, none next to another): the RMS of the placed
+        // positions' errors is the RMS of their sigmas
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+        let mut z = || -> f64 { 0.01 * Distribution::<f64>::sample(&StandardNormal, &mut rng) };
+        let at = lattice(20);
+        let lost: Vec<usize> = (0..40)
+            .map(|k| 20 * (2 + 4 * (k / 8)) + 1 + 2 * (k % 8))
+            .collect();
+        let mut rows = two_states(&at, &[]);
+        for r in &mut rows[400..] {
+            let (dx, dy) = (z(), z());
+            (r.x_m, r.y_m) = (r.x_m + dx, r.y_m + dy);
+            [r.x_px, r.y_px] = px([r.x_m, r.y_m]);
+        }
+        let truth: Vec<GrainRow> = rows.clone();
+        for &g in &lost {
+            let r = &mut rows[400 + g];
+            (r.x_m, r.y_m, r.x_px, r.y_px) = (f64::NAN, f64::NAN, f64::NAN, f64::NAN);
+            r.status = "lost".into();
+        }
+        let (rows, report) = place_lost(rows);
+        assert_eq!((report.placed, report.left), (40, 0));
+        let mean = |f: &dyn Fn(&GrainRow, &GrainRow) -> f64| {
+            let sum: f64 = lost
+                .iter()
+                .map(|&g| f(&rows[400 + g], &truth[400 + g]))
+                .sum();
+            (sum / lost.len() as f64).sqrt()
+        };
+        let err = mean(&|r, t| 0.5 * ((r.x_px - t.x_px).powi(2) + (r.y_px - t.y_px).powi(2)));
+        let sigma = mean(&|r, _| r.placed_sigma_px.unwrap().powi(2));
+        assert!(
+            (sigma / err - 1.0).abs() < 0.3,
+            "sigma {sigma} px, error {err} px"
+        );
+        assert!((sigma / 0.106 - 1.0).abs() < 0.15, "sigma {sigma} px");
+        assert!(rows[..400].iter().all(|r| r.placed_sigma_px.is_none()));
     }
 
     #[test]

@@ -106,9 +106,9 @@ struct StateGeometry {
     /// the re-drawn networks of the force spread (one table shared by the states that place
     /// none).
     margin_m: std::sync::Arc<[f64]>,
-    /// Ids of the grains placed in this state ([`lost`]: not seen, placed by their
-    /// neighbours' motion).
-    placed: Vec<usize>,
+    /// The grains placed in this state ([`lost`]: not seen, placed by their neighbours'
+    /// motion): their ids and position errors (m per axis, 0 where grains.csv gives none).
+    placed: Vec<(usize, f64)>,
 }
 
 /// What the CDM stage finished for one state (one part row per contact, then the info).

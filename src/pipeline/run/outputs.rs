@@ -389,7 +389,7 @@ fn chain_maps(
             .filter(|_| name == "cdm")
             .map(|s| (s.forces.as_slice(), s.info.converged));
         let (title, mut caption) = chain_labels(&e.name, name, k, g, cdm, &mut segments);
-        let placed: Vec<Grain> = g.placed.iter().map(|&i| g.grains[i]).collect();
+        let placed: Vec<Grain> = g.placed.iter().map(|&(i, _)| g.grains[i]).collect();
         if !placed.is_empty() {
             caption += &format!(
                 "; orange outlines: the {} grains not seen in this picture, placed where their \

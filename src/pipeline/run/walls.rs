@@ -744,6 +744,7 @@ mod tests {
                 radius_px: 1.0,
                 zncc: None,
                 status: "ok".into(),
+                placed_sigma_px: None,
             })
             .collect()
     }
@@ -843,6 +844,7 @@ mod tests {
                         radius_px: 25.0,
                         zncc: None,
                         status: "ok".into(),
+                        placed_sigma_px: None,
                     }
                 })
                 .collect()

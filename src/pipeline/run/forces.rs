@@ -118,21 +118,7 @@ fn solve_state(
     cem: Option<&[ContactForce]>,
     k: usize,
 ) -> Result<CdmState, PipelineError> {
-    let problem = CdmProblem {
-        grains: &g.grains,
-        contacts: &g.contacts,
-        walls: g.walls,
-        stress: WallStress {
-            sigma_xx_pa: machine.sigma_xx_pa,
-            sigma_yy_pa: machine.sigma_yy_pa,
-        },
-        material: Material {
-            density_kg_m3: e.density_kg_m3,
-            rod_length_m: e.rod_length_m,
-            mu: e.friction,
-            mu_wall: e.wall_friction,
-        },
-    };
+    let problem = problem_of(e, g, machine);
     let options = e.cdm.options();
     let t0 = Instant::now();
     let failed = |err: cdm::CdmError| stage_error("cdm")(format!("state {k}: {err}"));
@@ -153,43 +139,69 @@ fn solve_state(
             trust.map(|t| t.beta),
         )?),
     };
-    let spread_of = |k: usize| {
-        uncertainty
-            .as_ref()
-            .and_then(|u| u.anisotropies)
-            .map(|a| a[k])
-    };
-    let network_spread_of = |k: usize| uncertainty.as_ref().and_then(|u| u.networks).map(|a| a[k]);
-    let info = CdmInfo {
+    let info = info_of(
+        &result,
+        trust,
+        uncertainty.as_ref(),
+        t0.elapsed().as_secs_f64(),
+    );
+    let (spread, grain_p_spread) = uncertainty.map(|u| (u.forces, u.grain_p)).unzip();
+    Ok(CdmState {
+        forces: result.forces,
+        spread,
+        grain_p_spread: grain_p_spread.flatten(),
+        info,
+    })
+}
+
+/// The CDM problem of one state: its geometry, loaded by the machine's wall stresses.
+fn problem_of<'a>(e: &Experiment, g: &'a StateGeometry, machine: &MachineRow) -> CdmProblem<'a> {
+    CdmProblem {
+        grains: &g.grains,
+        contacts: &g.contacts,
+        walls: g.walls,
+        stress: WallStress {
+            sigma_xx_pa: machine.sigma_xx_pa,
+            sigma_yy_pa: machine.sigma_yy_pa,
+        },
+        material: Material {
+            density_kg_m3: e.density_kg_m3,
+            rod_length_m: e.rod_length_m,
+            mu: e.friction,
+            mu_wall: e.wall_friction,
+        },
+    }
+}
+
+/// What states.csv and fabric.csv say of one state's solve (`seconds` long): its convergence
+/// and residuals, what the overlap start trusted, the grains it held, and the spreads of its
+/// anisotropies and force networks over the uncertainty members.
+fn info_of(
+    result: &cdm::CdmResult,
+    trust: Option<OverlapTrust>,
+    uncertainty: Option<&uncertainty::Spread>,
+    seconds: f64,
+) -> CdmInfo {
+    let spread_of = |k: usize| uncertainty.and_then(|u| u.anisotropies).map(|a| a[k]);
+    let network_spread_of = |k: usize| uncertainty.and_then(|u| u.networks).map(|a| a[k]);
+    let held: Vec<String> = result.held.iter().map(|g| g.to_string()).collect();
+    CdmInfo {
         converged: result.status == CdmStatus::Converged,
         sweeps: result.sweeps,
         impulse_change: result.residuals.impulse_change,
         equilibrium_mean: result.residuals.equilibrium_mean,
         wall_load_error: result.residuals.wall_load_error,
-        seconds: t0.elapsed().as_secs_f64(),
+        seconds,
         overlap_beta: trust.map(|t| t.beta),
         overlap_kn_n_m: trust.map(|t| t.kn_n_m),
-        held_grains: result
-            .held
-            .iter()
-            .map(|g| g.to_string())
-            .collect::<Vec<_>>()
-            .join(" "),
+        held_grains: held.join(" "),
         a_c_spread: spread_of(0),
         a_n_spread: spread_of(1),
         a_t_spread: spread_of(2),
         strong_contacts_spread: network_spread_of(0),
         strong_p_spread: network_spread_of(1),
         weak_q_spread: network_spread_of(2),
-    };
-    let (spread, grain_p_spread) = uncertainty.map(|u| (u.forces, u.grain_p)).unzip();
-    let grain_p_spread = grain_p_spread.flatten();
-    Ok(CdmState {
-        forces: result.forces,
-        spread,
-        grain_p_spread,
-        info,
-    })
+    }
 }
 
 /// The CDM start of one state, and what the overlap start trusted (that start only; `beta`

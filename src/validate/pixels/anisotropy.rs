@@ -220,32 +220,7 @@ pub(super) fn anisotropy(
     let mut spread_note = None;
     for (run, m) in runs {
         let ev = Evolution::of(run, m)?;
-        let n = ev.strain.len();
-        let mut shown: Vec<usize> = (0..5).map(|q| q * (n - 1) / 4).collect();
-        shown.dedup();
-        for k in shown {
-            let (Some(t), Some(c), Some(net)) =
-                (ev.truth.get(&k), ev.row(k, "cdm"), ev.row(k, "network"))
-            else {
-                continue;
-            };
-            let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
-            let _ = writeln!(
-                md,
-                "| {} | {k} | {:.2} % | {:.3} / {:.3} / {:.3} | {:.3} / {} | {:.3} / {} | {} / {} |",
-                run.experiment.name,
-                100.0 * ev.strain[k],
-                t.fabric.amplitude,
-                c.a_c,
-                net.a_c,
-                t.normal.amplitude,
-                opt(c.a_n),
-                t.tangential.amplitude,
-                opt(c.a_t),
-                opt(c.q_over_p_weber),
-                opt(c.q_over_p_fabric),
-            );
-        }
+        state_rows(md, &run.experiment.name, &ev);
         anisotropy_checks(checks, &run.experiment.name, m, &ev, ctx.quick);
         if let Some(ratio) = error_over_spread(m, &ev) {
             spread_note = Some((run.experiment.name.clone(), ratio, median_spread(&ev)));
@@ -253,9 +228,51 @@ pub(super) fn anisotropy(
         evolutions.push(ev);
     }
     md.push('\n');
+    loaded_note(md, runs, &evolutions);
+    if let Some(note) = spread_note {
+        spread_paragraph(md, checks, note);
+    }
+    figure(ctx, md, &runs[0].0.experiment.name, &evolutions[0])?;
+    roses(ctx, md, &runs[0].0, &evolutions[0])?;
+    Ok(evolutions)
+}
+
+/// The table's rows of one test: five states spread over its strain, truth against CDM (and
+/// the detected network's a_c).
+fn state_rows(md: &mut String, test: &str, ev: &Evolution) {
+    let n = ev.strain.len();
+    let mut shown: Vec<usize> = (0..5).map(|q| q * (n - 1) / 4).collect();
+    shown.dedup();
+    for k in shown {
+        let (Some(t), Some(c), Some(net)) =
+            (ev.truth.get(&k), ev.row(k, "cdm"), ev.row(k, "network"))
+        else {
+            continue;
+        };
+        let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.3}"));
+        let _ = writeln!(
+            md,
+            "| {test} | {k} | {:.2} % | {:.3} / {:.3} / {:.3} | {:.3} / {} | {:.3} / {} | {} / {} |",
+            100.0 * ev.strain[k],
+            t.fabric.amplitude,
+            c.a_c,
+            net.a_c,
+            t.normal.amplitude,
+            opt(c.a_n),
+            t.tangential.amplitude,
+            opt(c.a_t),
+            opt(c.q_over_p_weber),
+            opt(c.q_over_p_fabric),
+        );
+    }
+}
+
+/// Why the detected network's a_c is low, with CDM's largest a_c / a_n errors over every
+/// contact it loads, per test.
+fn loaded_note(md: &mut String, runs: &[(Run, Measured)], evolutions: &[Evolution]) {
     let tests: Vec<String> = runs
         .iter()
-        .zip(&evolutions)
+        .zip(evolutions)
         .map(|((run, _), ev)| {
             let (c, n) = ev.every_loaded_errors();
             format!("{c:.3} / {n:.3} ({})", run.experiment.name)
@@ -269,24 +286,28 @@ pub(super) fn anisotropy(
          against the checks' figures above for the load-bearing ones.\n\n",
         tests.join(", ")
     );
-    if let Some((test, [c, n, t], [sc, sn, st])) = spread_note {
-        let _ = write!(
-            md,
-            "The {test} test's `fabric.csv` also gives each anisotropy's spread over CDM's solves \
-             on re-drawn geometry (`a_c_spread` etc., `cdm.uncertainty_runs`): median {sc:.4} / \
-             {sn:.4} / {st:.4} for a_c / a_n / a_t, and the median state's actual error is \
-             {c:.2} / {n:.2} / {t:.2} times its spread (about 0.8 for an error bar of one \
-             standard deviation).\n\n"
-        );
-        checks.push(Check::target(
-            format!("{test}: CDM a_n error over its spread (fabric.csv), median over the states"),
-            n,
-            Limit::AtMost(2.0),
-        ));
-    }
-    figure(ctx, md, &runs[0].0.experiment.name, &evolutions[0])?;
-    roses(ctx, md, &runs[0].0, &evolutions[0])?;
-    Ok(evolutions)
+}
+
+/// The anisotropies' spread over the uncertainty members of a test (its name, the median
+/// state's error over the spread and the median spread, a_c / a_n / a_t), and its check.
+fn spread_paragraph(
+    md: &mut String,
+    checks: &mut Vec<Check>,
+    (test, [c, n, t], [sc, sn, st]): (String, [f64; 3], [f64; 3]),
+) {
+    let _ = write!(
+        md,
+        "The {test} test's `fabric.csv` also gives each anisotropy's spread over CDM's solves \
+         on re-drawn geometry (`a_c_spread` etc., `cdm.uncertainty_runs`): median {sc:.4} / \
+         {sn:.4} / {st:.4} for a_c / a_n / a_t, and the median state's actual error is \
+         {c:.2} / {n:.2} / {t:.2} times its spread (about 0.8 for an error bar of one \
+         standard deviation).\n\n"
+    );
+    checks.push(Check::target(
+        format!("{test}: CDM a_n error over its spread (fabric.csv), median over the states"),
+        n,
+        Limit::AtMost(2.0),
+    ));
 }
 
 /// The rose diagrams of the biaxial test's last state: the truth's, drawn here, and the

@@ -125,6 +125,10 @@ fn limits(quick: bool) -> [f64; 5] {
     }
 }
 
+/// A test's name, its median state's network errors over their spreads, and the median
+/// spreads (strong contacts, strong p, weak q / p).
+type SpreadNote = (String, [f64; 3], [f64; 3]);
+
 const NAMES: [&str; 5] = [
     "strong network's share of the contacts",
     "strong network's share of p",
@@ -133,6 +137,8 @@ const NAMES: [&str; 5] = [
     "weak network's a_c",
 ];
 
+/// The strong and weak force networks' part of the section, from each test's [`Evolution`]
+/// (the anisotropy part's).
 pub(super) fn force_networks(
     ctx: &Context,
     md: &mut String,
@@ -161,20 +167,7 @@ pub(super) fn force_networks(
             .filter_map(|k| Some((k, cdm_networks(ev.row(k, "cdm")?)?)))
             .collect();
         table_rows(md, &run.experiment.name, ev, &truth, &ours);
-        for ((name, w), limit) in NAMES
-            .iter()
-            .zip(worst(&ours, &truth.all))
-            .zip(limits(ctx.quick))
-        {
-            checks.push(Check::target(
-                format!(
-                    "{}: CDM {name} from pixels, largest difference from the truth's over the states",
-                    run.experiment.name
-                ),
-                w,
-                Limit::AtMost(limit),
-            ));
-        }
+        worst_checks(checks, &run.experiment.name, &ours, &truth, ctx.quick);
         cut_moves.push((run.experiment.name.clone(), worst(&truth.cut, &truth.all)));
         if let Some(ratios) = error_over_spread(ev, &ours, &truth.all) {
             spread_notes.push((run.experiment.name.clone(), ratios, median_spread(ev)));
@@ -182,23 +175,7 @@ pub(super) fn force_networks(
         series.push((truth, ours));
     }
     md.push('\n');
-    for (test, [c, p, q], [sc, sp, sq]) in &spread_notes {
-        let _ = writeln!(
-            md,
-            "The {test} test's `fabric.csv` gives their spread over CDM's solves on re-drawn \
-             geometry (`strong_contacts_spread`, `strong_p_spread`, `weak_q_spread`): median \
-             {sc:.4} / {sp:.4} / {sq:.4}, and the median state's difference from the truth is \
-             {c:.2} / {p:.2} / {q:.2} times it (about 0.8 for an error bar of one standard \
-             deviation).\n"
-        );
-        checks.push(Check::target(
-            format!(
-                "{test}: CDM strong network's share of p, difference from the truth's over its spread (fabric.csv), median over the states"
-            ),
-            *p,
-            Limit::AtMost(2.0),
-        ));
-    }
+    spread_paragraphs(md, checks, &spread_notes);
     for (test, [c, p, q, s, w]) in &cut_moves {
         let _ = writeln!(
             md,
@@ -216,6 +193,47 @@ pub(super) fn force_networks(
         truth,
         ours,
     )
+}
+
+/// The checks of one test: each figure's largest difference from the truth over the states.
+fn worst_checks(
+    checks: &mut Vec<Check>,
+    test: &str,
+    ours: &BTreeMap<usize, ForceNetworks>,
+    truth: &Truth,
+    quick: bool,
+) {
+    for ((name, w), limit) in NAMES.iter().zip(worst(ours, &truth.all)).zip(limits(quick)) {
+        checks.push(Check::target(
+            format!(
+                "{test}: CDM {name} from pixels, largest difference from the truth's over the states"
+            ),
+            w,
+            Limit::AtMost(limit),
+        ));
+    }
+}
+
+/// Per test with uncertainty members: the networks' spread (the median state's difference
+/// from the truth over it, the median spread) and the strong share of p's check.
+fn spread_paragraphs(md: &mut String, checks: &mut Vec<Check>, notes: &[SpreadNote]) {
+    for (test, [c, p, q], [sc, sp, sq]) in notes {
+        let _ = writeln!(
+            md,
+            "The {test} test's `fabric.csv` gives their spread over CDM's solves on re-drawn \
+             geometry (`strong_contacts_spread`, `strong_p_spread`, `weak_q_spread`): median \
+             {sc:.4} / {sp:.4} / {sq:.4}, and the median state's difference from the truth is \
+             {c:.2} / {p:.2} / {q:.2} times it (about 0.8 for an error bar of one standard \
+             deviation).\n"
+        );
+        checks.push(Check::target(
+            format!(
+                "{test}: CDM strong network's share of p, difference from the truth's over its spread (fabric.csv), median over the states"
+            ),
+            *p,
+            Limit::AtMost(2.0),
+        ));
+    }
 }
 
 fn table_rows(

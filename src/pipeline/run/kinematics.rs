@@ -579,6 +579,13 @@ fn check_grain_rows(path: &Path, rows: &[GrainRow], states: &[usize]) -> Result<
                 r.grain, r.state, r.radius_m
             ));
         }
+        if let Some(sigma) = r.placed_sigma_px.filter(|s| !(s.is_finite() && *s >= 0.0)) {
+            return Err(format!(
+                "{file}: line {line}: grain {} of state {} has placed_sigma_px = {sigma}; give \
+                 a finite error of 0 or more, or leave the cell empty",
+                r.grain, r.state
+            ));
+        }
     }
     if let Some(s) = ids.iter().find_map(|(&s, g)| g.is_empty().then_some(s)) {
         return Err(format!(
@@ -1157,6 +1164,15 @@ mod tests {
         let mut flat = good.clone();
         flat[1].radius_m = 0.0;
         fails(&flat, &[0, 1], &["line 3", "radius_m = 0"]);
+        let mut unsure = good.clone();
+        unsure[2].placed_sigma_px = Some(f64::NAN);
+        fails(
+            &unsure,
+            &[0, 1],
+            &["line 4", "placed_sigma_px = NaN", "empty"],
+        );
+        unsure[2].placed_sigma_px = Some(0.1);
+        assert_eq!(check_grain_rows(path, &unsure, &[0, 1]), Ok(()));
         fails(&good[..5], &[0, 1], &["grain 2", "none in state 1"]);
         let mut twice = good.clone();
         twice[5].grain = 1;

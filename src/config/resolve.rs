@@ -531,40 +531,19 @@ impl Ctx<'_> {
     }
 
     pub(super) fn cdm(&self, r: RawCdm) -> Result<Cdm, ConfigError> {
-        let wall_mass = match r.wall_mass {
-            None => WallMass::TouchingGrains(1.0),
-            Some(w) => match *w.get_ref() {
-                WallMass::TouchingGrains(x) | WallMass::Kg(x) if Check::Positive.holds(x) => {
-                    *w.get_ref()
-                }
-                _ => {
-                    return Err(self.error(Some(w.span()), "`cdm.wall_mass` must be > 0".into()));
-                }
-            },
-        };
         let sweeps_per_step = match &r.sweeps_per_step {
             None => None,
             s => Some(self.count(s, "cdm.sweeps_per_step", 1, 1)?),
         };
-        let gap_sigma_px = Some(self.num(
-            &r.gap_sigma_px,
-            "cdm.gap_sigma_px",
-            DEFAULT_GAP_SIGMA_PX,
-            Check::NonNegative,
-        )?)
-        .filter(|px| *px > 0.0);
+        let gap_sigma_px =
+            self.zero_is_none(&r.gap_sigma_px, "cdm.gap_sigma_px", DEFAULT_GAP_SIGMA_PX)?;
         let radius_sigma_px = self.radius_sigma(&r.radius_sigma_px, gap_sigma_px)?;
-        let hold_unbalanced = Some(
-            self.num(
-                &r.hold_unbalanced,
-                "cdm.hold_unbalanced",
-                crate::forces::cdm::CdmOptions::default()
-                    .hold_unbalanced
-                    .unwrap_or(0.0),
-                Check::NonNegative,
-            )?,
-        )
-        .filter(|h| *h > 0.0);
+        let default_hold = crate::forces::cdm::CdmOptions::default().hold_unbalanced;
+        let hold_unbalanced = self.zero_is_none(
+            &r.hold_unbalanced,
+            "cdm.hold_unbalanced",
+            default_hold.unwrap_or(0.0),
+        )?;
         Ok(Cdm {
             impulse_tolerance: self.num(
                 &r.impulse_tolerance,
@@ -601,7 +580,7 @@ impl Ctx<'_> {
                 crate::forces::cdm::FlowRule::Associated,
                 Spanned::into_inner,
             ),
-            wall_mass,
+            wall_mass: self.wall_mass(&r.wall_mass)?,
             warm_start: r
                 .warm_start
                 .map_or(WarmStart::Overlaps, Spanned::into_inner),
@@ -610,6 +589,29 @@ impl Ctx<'_> {
             uncertainty_runs: r.uncertainty_runs.map_or(0, Spanned::into_inner),
             hold_unbalanced,
         })
+    }
+
+    /// A number that is 0 or more (`default` when absent), None for 0 (off).
+    fn zero_is_none(
+        &self,
+        v: &S<f64>,
+        key: &str,
+        default: f64,
+    ) -> Result<Option<f64>, ConfigError> {
+        Ok(Some(self.num(v, key, default, Check::NonNegative)?).filter(|x| *x > 0.0))
+    }
+
+    /// `cdm.wall_mass`, positive (default: the mass of the grains touching the wall).
+    fn wall_mass(&self, w: &S<WallMass>) -> Result<WallMass, ConfigError> {
+        let Some(w) = w else {
+            return Ok(WallMass::TouchingGrains(1.0));
+        };
+        match *w.get_ref() {
+            WallMass::TouchingGrains(x) | WallMass::Kg(x) if Check::Positive.holds(x) => {
+                Ok(*w.get_ref())
+            }
+            _ => Err(self.error(Some(w.span()), "`cdm.wall_mass` must be > 0".into())),
+        }
     }
 }
 

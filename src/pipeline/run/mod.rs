@@ -317,6 +317,9 @@ fn contacts_stage(
     let wall_check = walls::place_walls(e, &mut geometry, machine)?;
     let seconds = t0.elapsed().as_secs_f64() / machine.len() as f64;
     say(walls::walls_line(e, &wall_check))?;
+    if let Some(line) = walls::unloaded_line(&geometry, machine) {
+        say(line)?;
+    }
     let found: usize = geometry.iter().map(|g| g.contacts.len()).sum();
     say(contacts_line(e, found, machine.len(), &kin.flagged))?;
     Ok((geometry, wall_check, seconds))

@@ -328,6 +328,67 @@ fn column(side: WallSide) -> &'static str {
     }
 }
 
+/// run.log's line on the walls that grains touch in states where machine.csv gives them no
+/// stress (None where there are none). CDM loads the network by the wall stresses only, so a
+/// touched wall without one cannot push back: no static force set balances the grains
+/// against it, and those states do not converge.
+pub(super) fn unloaded_line(geometry: &[StateGeometry], machine: &[MachineRow]) -> Option<String> {
+    let touching = geometry.iter().map(|g| {
+        WallSide::ALL.map(|side| {
+            let on = |c: &&crate::frame::Contact| c.j == crate::frame::Body::Wall(side);
+            g.contacts.iter().filter(on).count()
+        })
+    });
+    let sigma = machine.iter().map(|m| [m.sigma_xx_pa, m.sigma_yy_pa]);
+    let unloaded = unloaded_touched(touching.zip(sigma));
+    let sentences: Vec<String> = WallSide::ALL
+        .iter()
+        .zip(unloaded)
+        .filter(|(_, (states, _))| *states > 0)
+        .map(|(&side, (states, contacts))| {
+            let stress = match side {
+                WallSide::Left | WallSide::Right => "sigma_xx_pa",
+                WallSide::Bottom | WallSide::Top => "sigma_yy_pa",
+            };
+            format!(
+                "{} has no stress ({stress} <= 0) in {states} of the {} states, where grains \
+                 touch it ({contacts} contacts)",
+                side.name(),
+                machine.len()
+            )
+        })
+        .collect();
+    (!sentences.is_empty()).then(|| {
+        format!(
+            "walls: machine.csv's {}; CDM is loaded by the wall stresses only, so a touched \
+             wall without one cannot push back and those states find no static solution: give \
+             the measured stress there",
+            sentences.join("; ")
+        )
+    })
+}
+
+/// Per wall, over the states (grain contacts on each wall, machine stresses on the lateral
+/// walls and on the bottom and top, Pa): how many states touch it with no positive stress on
+/// it, and their contacts with it.
+fn unloaded_touched(states: impl Iterator<Item = ([usize; 4], [f64; 2])>) -> [(usize, usize); 4] {
+    let mut out = [(0, 0); 4];
+    for (touching, [xx, yy]) in states {
+        for side in WallSide::ALL {
+            let sigma = match side {
+                WallSide::Left | WallSide::Right => xx,
+                WallSide::Bottom | WallSide::Top => yy,
+            };
+            let n = touching[side as usize];
+            if n > 0 && sigma.is_finite() && sigma <= 0.0 {
+                out[side as usize].0 += 1;
+                out[side as usize].1 += n;
+            }
+        }
+    }
+    out
+}
+
 /// A wall's short name.
 fn name(side: WallSide) -> &'static str {
     side.name().trim_start_matches("wall_")
@@ -770,6 +831,48 @@ mod tests {
             y_bottom_m: 0.0,
             y_top_m: side_m,
         }
+    }
+
+    #[test]
+    fn touched_walls_without_stress_are_counted() {
+        // walls left, right, bottom, top: the lateral ones unloaded in the first state, the
+        // others in the second (the top is touched in the second only); a NaN is no zero
+        let states = [
+            ([2, 3, 4, 0], [0.0, 1e5]),
+            ([1, 1, 4, 5], [2e5, -0.0]),
+            ([1, 1, 1, 1], [f64::NAN, 1e5]),
+        ];
+        let got = unloaded_touched(states.into_iter());
+        assert_eq!(got, [(1, 2), (1, 3), (1, 4), (1, 5)]);
+        // run.log's line: a grain on the bottom wall of a state given no vertical stress
+        let walls = machine_row(0, 0.0, 1.0).walls();
+        let grain = Grain {
+            centre: [0.5, 0.1],
+            radius: 0.1,
+            theta: 0.0,
+        };
+        let state = || StateGeometry {
+            grains: vec![grain],
+            walls,
+            contacts: vec![crate::frame::Contact::with_wall(
+                0,
+                &grain,
+                WallSide::Bottom,
+                &walls,
+            )],
+            margin_m: Vec::new().into(),
+            placed: Vec::new(),
+        };
+        let geometry = [state(), state()];
+        let machine = [machine_row(0, 0.0, 1.0), machine_row(1, 1e5, 1.0)];
+        let line = unloaded_line(&geometry, &machine).unwrap();
+        assert!(
+            line.contains("wall_bottom has no stress (sigma_yy_pa <= 0) in 1 of the 2 states"),
+            "{line}"
+        );
+        assert!(!line.contains("wall_top") && line.contains("give the measured stress"));
+        assert_eq!(unloaded_line(&geometry[1..], &machine[1..]), None);
+        assert_eq!(unloaded_touched(std::iter::empty()), [(0, 0); 4]);
     }
 
     #[test]

@@ -67,8 +67,8 @@ impl Rigid {
     /// residual sum of squares over its 2n - 3 degrees of freedom (two shifts and a turn
     /// fitted), d the distance of `p` from the first points' centroid and a_i theirs. The 1 is
     /// the point's own deviation, as large as the pairs' (what moves not as one rigid body);
-    /// 1/n and the lever are the fitted shift's and turn's errors. None with fewer than two
-    /// degrees of freedom (under three pairs would be none or one).
+    /// 1/n and the lever are the fitted shift's and turn's errors. None under three pairs
+    /// (one degree of freedom or none).
     pub fn prediction_sigma(&self, pairs: &[PointPair], p: [f64; 2]) -> Option<f64> {
         let n = pairs.len();
         if n < 3 {

@@ -75,9 +75,7 @@ impl Placed {
         }
         Some(line)
     }
-}
 
-impl Placed {
     /// The placed rows' position errors, median and largest, for run.log.
     fn sigma_line(&self) -> String {
         let mut sigma = self.sigma_px.clone();

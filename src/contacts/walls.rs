@@ -175,8 +175,9 @@ pub(crate) fn median(v: &mut [f64]) -> Option<f64> {
     })
 }
 
-/// The machine stress of a state on one wall (Pa).
-fn stress_on(side: WallSide, sigma_pa: [f64; 2]) -> f64 {
+/// The machine stress of a state on one wall (Pa), from its stresses on the lateral walls and
+/// on the bottom and top.
+pub fn stress_on(side: WallSide, sigma_pa: [f64; 2]) -> f64 {
     match side {
         WallSide::Left | WallSide::Right => sigma_pa[0],
         WallSide::Bottom | WallSide::Top => sigma_pa[1],

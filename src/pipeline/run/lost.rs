@@ -42,9 +42,7 @@ const MAX_LOST_SHARE: f64 = 0.1;
 /// What placing did, for run.log.
 #[derive(Debug, Default, Clone, PartialEq)]
 pub(super) struct Placed {
-    /// Rows placed.
-    pub placed: usize,
-    /// The placed rows' `placed_sigma_px`, in the order placed.
+    /// The placed rows' `placed_sigma_px`, one per row placed, in the order placed.
     pub sigma_px: Vec<f64>,
     /// Lost rows left lost (too few neighbours seen, or never seen).
     pub left: usize,
@@ -55,13 +53,13 @@ pub(super) struct Placed {
 impl Placed {
     /// run.log's line, or None when nothing was lost.
     pub(super) fn line(&self) -> Option<String> {
-        if self.placed + self.left == 0 {
+        if self.placed() + self.left == 0 {
             return None;
         }
         let mut line = format!(
             "lost grains: {} rows placed by the rigid motion of their neighbours (status \
              `placed`; the contact threshold widened about them{}), {} left out",
-            self.placed,
+            self.placed(),
             self.sigma_line(),
             self.left
         );
@@ -74,6 +72,11 @@ impl Placed {
             );
         }
         Some(line)
+    }
+
+    /// Rows placed.
+    pub(super) fn placed(&self) -> usize {
+        self.sigma_px.len()
     }
 
     /// The placed rows' position errors, median and largest, for run.log.
@@ -285,7 +288,6 @@ pub(super) fn place_lost(rows: Vec<GrainRow>) -> (Vec<GrainRow>, Placed) {
             report.left += lost;
         } else if lost > 0 {
             let (placed, left) = seq.place_state(s, &previous);
-            report.placed += placed.len();
             report.sigma_px.extend(placed);
             report.left += left;
         }
@@ -403,7 +405,7 @@ mod tests {
         let (rows, report) = place_lost(two_states(&at, &[14, 0]));
         assert_placed_by_motion(&rows[36 + 14], at[14]);
         assert_placed_by_motion(&rows[36], at[0]);
-        assert_eq!(report.placed, 2);
+        assert_eq!(report.placed(), 2);
         assert_eq!(report.left, 0);
         let line = report.line().unwrap();
         assert!(line.contains("2 rows placed"), "{line}");
@@ -445,7 +447,7 @@ mod tests {
             r.status = "lost".into();
         }
         let (rows, report) = place_lost(rows);
-        assert_eq!((report.placed, report.left), (40, 0));
+        assert_eq!((report.placed(), report.left), (40, 0));
         let mean = |f: &dyn Fn(&GrainRow, &GrainRow) -> f64| {
             let sum: f64 = lost
                 .iter()
@@ -472,7 +474,7 @@ mod tests {
         for &g in &block {
             assert_placed_by_motion(&rows[400 + g], at[g]);
         }
-        assert_eq!((report.placed, report.left), (25, 0));
+        assert_eq!((report.placed(), report.left), (25, 0));
     }
 
     #[test]
@@ -529,7 +531,7 @@ mod tests {
         let (rows, report) = place_lost(rows);
         assert_eq!(rows[37 + 36].status, "lost");
         assert_eq!(rows[37 + 5].status, "lost");
-        assert_eq!((report.placed, report.left), (0, 3));
+        assert_eq!((report.placed(), report.left), (0, 3));
         // 4 of 36 lost is over a tenth
         let (rows, report) = place_lost(two_states(&lattice(6), &[1, 8, 20, 30]));
         assert!(rows.iter().all(|r| r.status != PLACED));

@@ -13,6 +13,7 @@ use super::{PipelineError, StateGeometry};
 use crate::config::{Experiment, Input, WallPlacement};
 use crate::contacts::walls::{
     INSIDE_MARGIN_PX, NEAREST, StateWalls, Verdict, WallCheck, loaded_walls, nearest_state,
+    stress_on,
 };
 use crate::frame::{Grain, WallSide, Walls};
 use crate::io::tables::{GrainRow, MachineRow};
@@ -373,12 +374,9 @@ pub(super) fn unloaded_line(geometry: &[StateGeometry], machine: &[MachineRow]) 
 /// it, and their contacts with it.
 fn unloaded_touched(states: impl Iterator<Item = ([usize; 4], [f64; 2])>) -> [(usize, usize); 4] {
     let mut out = [(0, 0); 4];
-    for (touching, [xx, yy]) in states {
+    for (touching, sigma_pa) in states {
         for side in WallSide::ALL {
-            let sigma = match side {
-                WallSide::Left | WallSide::Right => xx,
-                WallSide::Bottom | WallSide::Top => yy,
-            };
+            let sigma = stress_on(side, sigma_pa);
             let n = touching[side as usize];
             if n > 0 && sigma.is_finite() && sigma <= 0.0 {
                 out[side as usize].0 += 1;

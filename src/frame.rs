@@ -227,8 +227,11 @@ impl PixelFrame {
     }
 }
 
-/// One of the four rigid walls of the apparatus.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+/// One of the four rigid walls of the apparatus (`left`, ... in the TOML).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "snake_case")]
 pub enum WallSide {
     Left,
     Right,

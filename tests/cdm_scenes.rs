@@ -2,7 +2,7 @@
 //! (hexagonal packings in a box loaded by wall stresses), and on the regimes where it must
 //! flag its result.
 
-use crate::cdm_support::{column, hexagonal};
+use crate::cdm_support::{column, hexagonal, pyramid};
 use grainforce::forces::cdm::ensemble::sample;
 use grainforce::forces::cdm::*;
 use grainforce::frame::ContactForce;
@@ -38,6 +38,71 @@ fn a_column_carries_the_wall_load_through_every_contact() {
         assert!((f.fn_ - want).abs() < 1e-4 * want, "{} vs {want}", f.fn_);
         assert_eq!(f.ft, 0.0);
     }
+}
+
+#[test]
+fn fixed_lateral_walls_take_the_thrust_of_a_pyramid_loaded_from_above() {
+    use grainforce::forces::cdm::compatible::{CompatibleOptions, compatible_forces};
+    use grainforce::forces::cdm::elastic::{ElasticOptions, elastic_network};
+    use grainforce::frame::{Body, WallSide};
+    let alpha = 0.6f64;
+    let s = pyramid(0.01, alpha, 1e5);
+    let p = CdmProblem {
+        fixed_walls: [true, true, false, false],
+        ..s.problem()
+    };
+    let load = 1e5 * s.walls.width() * s.material.rod_length_m;
+    let want = |j: Body| match j {
+        Body::Grain(_) => load / (2.0 * alpha.cos()),
+        Body::Wall(WallSide::Left | WallSide::Right) => 0.5 * load * alpha.tan(),
+        Body::Wall(WallSide::Bottom) => 0.5 * load,
+        Body::Wall(WallSide::Top) => load,
+    };
+    let solved = solve(&p, &zero(s.contacts.len()), &CdmOptions::default()).unwrap();
+    assert_eq!(solved.status, CdmStatus::Converged);
+    assert_eq!(
+        solved.residuals.weber_error[0], 0.0,
+        "the lateral stress is not measured"
+    );
+    let elastic = elastic_network(&p, &ElasticOptions::default())
+        .unwrap()
+        .forces;
+    let compatible = compatible_forces(&p, &CompatibleOptions::default())
+        .unwrap()
+        .forces;
+    assert_eq!(s.contacts.len(), 7);
+    for forces in [&solved.forces, &elastic, &compatible] {
+        for (c, f) in s.contacts.iter().zip(forces.iter()) {
+            let w = want(c.j);
+            assert!((f.fn_ - w).abs() < 1e-4 * w, "{:?}: {} vs {w}", c.j, f.fn_);
+        }
+        // the inferred lateral stress: the thrust over the wall's height
+        let sigma = weber_stress(&s.grains, &s.contacts, forces, &s.walls, 0.06);
+        let lateral = 0.5 * load * alpha.tan() / (s.walls.height() * 0.06);
+        assert!(
+            (sigma[0][0] / lateral - 1.0).abs() < 1e-3,
+            "{sigma:?} vs {lateral}"
+        );
+    }
+    // loaded instead by the stress they are given (none), the lateral walls cannot hold the
+    // thrust: no static solution
+    let free = solve(
+        &s.problem(),
+        &zero(s.contacts.len()),
+        &CdmOptions {
+            max_sweeps: 20_000,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_ne!(free.status, CdmStatus::Converged);
+    // with every wall fixed nothing loads the packing
+    let all = CdmProblem {
+        fixed_walls: [true; 4],
+        ..s.problem()
+    };
+    let err = solve(&all, &zero(s.contacts.len()), &CdmOptions::default()).unwrap_err();
+    assert!(err.to_string().contains("every wall is fixed"), "{err}");
 }
 
 #[test]

@@ -59,6 +59,14 @@ fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
         let contacts = measured(&s, &format!("{test}: true contacts found, fraction"));
         assert!(contacts > 0.95, "{test}: contacts found {contacts}");
     }
+    // The oedometric test with its lateral walls fixed infers the lateral stress (measured
+    // 2.4 % off on this scene) and loses almost nothing of r_n (1.4e-4).
+    let lateral = measured(
+        &s,
+        "oedometric, lateral walls fixed: inferred sigma_xx against the machine's, mean relative \
+         error",
+    );
+    assert!(lateral < 0.05, "lateral stress error {lateral}");
     // The spread over re-drawn geometry ranks the error (measured 1.69 on this scene).
     let ranks = measured(
         &s,

@@ -358,6 +358,11 @@ pub struct Cdm {
     /// state again (`forces::cdm`, module doc); None (0 in the TOML) never holds.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hold_unbalanced: Option<f64>,
+    /// Walls held in place, for walls the machine measures no stress on (ascending, at most
+    /// three): CDM does not load them, they take what their contacts push them with, and the
+    /// stress on them is an output (the CDM Weber stress). Where both walls of an axis are
+    /// fixed, machine.csv's stress on that axis is not used, by CDM or by the k_n calibration.
+    pub fixed_walls: Vec<crate::frame::WallSide>,
 }
 
 impl Cdm {
@@ -371,6 +376,11 @@ impl Cdm {
         self.radius_sigma_px
             .and_then(|px| GeometryNoise::split(gap, px * pixel_size_m))
             .unwrap_or_else(|| GeometryNoise::even(gap))
+    }
+
+    /// Whether each wall (`WallSide as usize`) is held fixed.
+    pub fn fixed(&self) -> [bool; 4] {
+        crate::frame::WallSide::ALL.map(|w| self.fixed_walls.contains(&w))
     }
 
     /// The solver's options.
@@ -811,6 +821,32 @@ pattern_ratio = 0.6
         assert!(parse(&too_big).unwrap_err().contains("cdm.radius_sigma_px"));
         let gone = format!("{BASE}\n[experiment.cdm]\nwarm_start = \"history\"\n");
         assert!(parse(&gone).unwrap_err().contains("history"));
+    }
+
+    #[test]
+    fn fixed_walls_are_read_sorted_and_never_all_four() {
+        use crate::frame::WallSide;
+        assert!(
+            parse(BASE).unwrap().experiments[0]
+                .cdm
+                .fixed_walls
+                .is_empty()
+        );
+        let lateral =
+            format!("{BASE}\n[experiment.cdm]\nfixed_walls = [\"right\", \"left\", \"right\"]\n");
+        let c = &parse(&lateral).unwrap().experiments[1].cdm;
+        assert_eq!(c.fixed_walls, [WallSide::Left, WallSide::Right]);
+        assert_eq!(c.fixed(), [true, true, false, false]);
+        let all = format!(
+            "{BASE}\n[experiment.cdm]\nfixed_walls = [\"left\", \"right\", \"bottom\", \"top\"]\n"
+        );
+        let err = parse(&all).unwrap_err();
+        assert!(
+            err.contains("cdm.fixed_walls") && err.contains("every wall"),
+            "{err}"
+        );
+        let unknown = format!("{BASE}\n[experiment.cdm]\nfixed_walls = [\"front\"]\n");
+        assert!(parse(&unknown).unwrap_err().contains("front"));
     }
 
     #[test]

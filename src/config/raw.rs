@@ -124,6 +124,7 @@ pub(super) struct RawCdm {
     pub(super) radius_sigma_px: S<f64>,
     pub(super) uncertainty_runs: S<usize>,
     pub(super) hold_unbalanced: S<f64>,
+    pub(super) fixed_walls: S<Vec<crate::frame::WallSide>>,
 }
 
 #[derive(Deserialize, Default, Clone)]
@@ -212,7 +213,8 @@ overlay!(RawCdm {
     gap_sigma_px,
     radius_sigma_px,
     uncertainty_runs,
-    hold_unbalanced
+    hold_unbalanced,
+    fixed_walls
 });
 overlay!(RawReport {
     map_states,

@@ -12,6 +12,7 @@ use super::{
     GapThreshold, Input, Method, NormalLaw, PatternReference, Report, States, SweepOrder, Tracking,
     WallMass, WarmStart,
 };
+use crate::frame::WallSide;
 use std::ops::Range;
 use std::path::{Component, Path, PathBuf};
 use toml::Spanned;
@@ -588,7 +589,27 @@ impl Ctx<'_> {
             radius_sigma_px,
             uncertainty_runs: r.uncertainty_runs.map_or(0, Spanned::into_inner),
             hold_unbalanced,
+            fixed_walls: self.fixed_walls(&r.fixed_walls)?,
         })
+    }
+
+    /// `cdm.fixed_walls`, ascending without repeats; not every wall (default: none).
+    fn fixed_walls(&self, w: &S<Vec<WallSide>>) -> Result<Vec<WallSide>, ConfigError> {
+        let Some(w) = w else {
+            return Ok(Vec::new());
+        };
+        let mut walls = w.get_ref().clone();
+        walls.sort();
+        walls.dedup();
+        if walls.len() == WallSide::ALL.len() {
+            return Err(self.error(
+                Some(w.span()),
+                "`cdm.fixed_walls` names every wall, so nothing would load the packing: leave \
+                 at least one wall loaded by its measured stress"
+                    .into(),
+            ));
+        }
+        Ok(walls)
     }
 
     /// A number that is 0 or more (`default` when absent), None for 0 (off).

@@ -92,6 +92,16 @@ pub fn weber_pressure(
     0.5 * (s[0][0] + s[1][1])
 }
 
+/// The mean of a stress's diagonal (sigma_xx, sigma_yy) over the axes the machine measures
+/// (both: the pressure p; one, with the other's walls fixed in CDM: that axis's stress).
+pub fn measured_mean(diagonal: [f64; 2], axes: [bool; 2]) -> f64 {
+    match axes {
+        [true, false] => diagonal[0],
+        [false, true] => diagonal[1],
+        _ => 0.5 * (diagonal[0] + diagonal[1]),
+    }
+}
+
 /// The state at the peak of the first loading cycle: the maximum of `pressure` before it
 /// first falls below 90 % of its running maximum (the unloading), or the global maximum when
 /// it never does. The rule runs on a running median of 5 states, so a transient spike of one
@@ -205,6 +215,14 @@ fn ratio_at(s: usize, cem: &[Option<f64>], machine: &[f64]) -> Result<f64, Calib
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_measured_mean_skips_an_axis_the_machine_does_not_measure() {
+        use super::measured_mean;
+        assert_eq!(measured_mean([1.0, 3.0], [true, true]), 2.0);
+        assert_eq!(measured_mean([1.0, 3.0], [false, true]), 3.0);
+        assert_eq!(measured_mean([1.0, 3.0], [true, false]), 1.0);
+    }
+
     use super::*;
     use crate::forces::cem::{CemParams, CemState, NormalLaw, cem_sequence};
     use crate::frame::WallSide;

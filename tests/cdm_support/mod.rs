@@ -1,5 +1,6 @@
-//! Hand-built scenes for the CDM tests and benchmark: a column of disks between walls and
-//! hexagonal packings in a box, with an O(N^2) gap-threshold contact detection.
+//! Hand-built scenes for the CDM tests and benchmark: a column of disks between walls, a
+//! pyramid of three against its walls and hexagonal packings in a box, with an O(N^2)
+//! gap-threshold contact detection.
 // `benches/cdm.rs` includes this file too and uses only some of it.
 #![allow(dead_code)]
 
@@ -32,6 +33,7 @@ impl Scene {
             walls: self.walls,
             stress: self.stress,
             material: self.material,
+            fixed_walls: [false; 4],
         }
     }
 }
@@ -76,16 +78,49 @@ pub fn column(n: usize, r: f64, sigma_yy: f64) -> Scene {
         y_bottom: 0.0,
         y_top: 2.0 * r * n as f64,
     };
+    loaded_from_above(grains, walls, sigma_yy, MATERIAL)
+}
+
+/// A scene of exactly touching grains (contacts detected to 1e-9 of the first radius) loaded
+/// by `sigma_yy` on the bottom and top walls, none on the lateral ones.
+fn loaded_from_above(grains: Vec<Grain>, walls: Walls, sigma_yy: f64, material: Material) -> Scene {
     Scene {
-        contacts: detect(&grains, &walls, 1e-9 * r),
+        contacts: detect(&grains, &walls, 1e-9 * grains[0].radius),
         grains,
         walls,
         stress: WallStress {
             sigma_xx_pa: 0.0,
             sigma_yy_pa: sigma_yy,
         },
-        material: MATERIAL,
+        material,
     }
+}
+
+/// Three frictionless disks of radius `r` stacked in a pyramid: two on the bottom wall, each
+/// against a lateral wall, and one on them whose contacts lie `alpha` (rad) off the vertical,
+/// under the top wall; loaded by `sigma_yy` on the bottom and top (none on the lateral walls).
+/// Statically determinate: the top contact carries F = sigma_yy x width x rod, the grain
+/// pairs F / (2 cos alpha), the bottom wall F / 2 under each disk, each lateral wall the
+/// thrust F tan(alpha) / 2.
+pub fn pyramid(r: f64, alpha: f64, sigma_yy: f64) -> Scene {
+    let width = 2.0 * r * (1.0 + 2.0 * alpha.sin());
+    let top = r + 2.0 * r * alpha.cos();
+    let grains = vec![
+        disk(r, r, r),
+        disk(width - r, r, r),
+        disk(0.5 * width, top, r),
+    ];
+    let walls = Walls {
+        x_left: 0.0,
+        x_right: width,
+        y_bottom: 0.0,
+        y_top: top + r,
+    };
+    let frictionless = Material {
+        mu: 0.0,
+        ..MATERIAL
+    };
+    loaded_from_above(grains, walls, sigma_yy, frictionless)
 }
 
 /// A hexagonal packing of `nx` x `ny` disks of radius `r` touching a fitted box, radii

@@ -47,11 +47,23 @@ pub struct ElasticNetwork {
     pub relative_residual: f64,
 }
 
-/// One contact's relative-displacement map: dofs of i (3), of j (3 or a wall's 1), geometry.
+/// What the second body of a contact is, in the network.
+#[derive(Clone, Copy, PartialEq)]
+enum Other {
+    /// A grain: three dofs from `j`.
+    Grain,
+    /// A loaded wall: one dof `j`, along its normal.
+    Wall,
+    /// A fixed wall: no dof (`j` names its unused one).
+    Fixed,
+}
+
+/// One contact's relative-displacement map: dofs of i (3), of j (3, a wall's 1 or a fixed
+/// wall's none), geometry.
 pub(super) struct Row {
     i: usize,
     j: usize,
-    j_is_wall: bool,
+    other: Other,
     n: [f64; 2],
     ai: f64,
     aj: f64,
@@ -70,10 +82,10 @@ impl Row {
     /// (delta_n, delta_t) of j relative to i for displacements x.
     pub(super) fn delta(&self, x: &[f64]) -> (f64, f64) {
         let (ui, i) = ([x[self.i], x[self.i + 1]], x[self.i + 2]);
-        let (uj, rj) = if self.j_is_wall {
-            ([x[self.j] * self.n[0], x[self.j] * self.n[1]], 0.0)
-        } else {
-            ([x[self.j], x[self.j + 1]], x[self.j + 2])
+        let (uj, rj) = match self.other {
+            Other::Grain => ([x[self.j], x[self.j + 1]], x[self.j + 2]),
+            Other::Wall => ([x[self.j] * self.n[0], x[self.j] * self.n[1]], 0.0),
+            Other::Fixed => ([0.0, 0.0], 0.0),
         };
         let (dx, dy) = (uj[0] - ui[0], uj[1] - ui[1]);
         let dn = dx * self.n[0] + dy * self.n[1];
@@ -82,15 +94,16 @@ impl Row {
     }
 
     /// The columns of B that can be non-zero: (dof, d delta_n / d dof, d delta_t / d dof).
-    /// A wall has one dof; its two unused entries are zero columns on it.
+    /// A wall has one dof; its two unused entries are zero columns on it (all three on a
+    /// fixed wall's, which no contact then moves).
     pub(super) fn columns(&self) -> [(usize, f64, f64); 6] {
         let [nx, ny] = self.n;
         let (i, j) = (self.i, self.j);
         let grain_i = [(i, -nx, ny), (i + 1, -ny, -nx), (i + 2, 0.0, -self.ai)];
-        let other = if self.j_is_wall {
-            [(j, 1.0, 0.0), (j, 0.0, 0.0), (j, 0.0, 0.0)]
-        } else {
-            [(j, nx, -ny), (j + 1, ny, nx), (j + 2, 0.0, -self.aj)]
+        let other = match self.other {
+            Other::Grain => [(j, nx, -ny), (j + 1, ny, nx), (j + 2, 0.0, -self.aj)],
+            Other::Wall => [(j, 1.0, 0.0), (j, 0.0, 0.0), (j, 0.0, 0.0)],
+            Other::Fixed => [(j, 0.0, 0.0); 3],
         };
         [
             grain_i[0], grain_i[1], grain_i[2], other[0], other[1], other[2],
@@ -103,12 +116,14 @@ impl Row {
         y[self.i] -= fx;
         y[self.i + 1] -= fy;
         y[self.i + 2] -= self.ai * b;
-        if self.j_is_wall {
-            y[self.j] += a;
-        } else {
-            y[self.j] += fx;
-            y[self.j + 1] += fy;
-            y[self.j + 2] -= self.aj * b;
+        match self.other {
+            Other::Grain => {
+                y[self.j] += fx;
+                y[self.j + 1] += fy;
+                y[self.j + 2] -= self.aj * b;
+            }
+            Other::Wall => y[self.j] += a,
+            Other::Fixed => {}
         }
     }
 }
@@ -123,14 +138,21 @@ pub(super) fn rows(problem: &CdmProblem, ratio: f64) -> (Vec<Row>, usize) {
         .contacts
         .iter()
         .map(|c| {
-            let (j, j_is_wall, aj, mu) = match c.j {
-                Body::Grain(j) => (3 * j, false, lever(j, c.point), problem.material.mu),
-                Body::Wall(w) => (n3 + w as usize, true, 0.0, problem.material.mu_wall),
+            let (j, other, aj, mu) = match c.j {
+                Body::Grain(j) => (3 * j, Other::Grain, lever(j, c.point), problem.material.mu),
+                Body::Wall(w) => {
+                    let other = if problem.fixed_walls[w as usize] {
+                        Other::Fixed
+                    } else {
+                        Other::Wall
+                    };
+                    (n3 + w as usize, other, 0.0, problem.material.mu_wall)
+                }
             };
             Row {
                 i: 3 * c.i,
                 j,
-                j_is_wall,
+                other,
                 n: c.normal,
                 ai: lever(c.i, c.point),
                 aj,
@@ -173,7 +195,7 @@ pub(super) fn tangent_diagonal(
     out
 }
 
-/// The external load vector: each wall's load on its dof (grains carry none).
+/// The external load vector: each wall's load on its dof (grains and fixed walls carry none).
 pub(super) fn loads(problem: &CdmProblem, dofs: usize) -> Vec<f64> {
     let n3 = 3 * problem.grains.len();
     let mut f = vec![0.0; dofs];

@@ -11,6 +11,10 @@
 //! stress of the network equals the machine's stress; the solver only has to find the
 //! internal distribution. Fixed walls with one driven wall would instead give forces set by
 //! how far the driven wall is pushed, with no link to the measured load on the other three.
+//! A wall the machine measures no stress on (a lateral wall of an oedometer without a sensor)
+//! can be held fixed instead ([`CdmProblem::fixed_walls`]): it takes whatever its contacts push
+//! it with, and the stress on it is an output. With both lateral walls fixed the vertical
+//! loads alone set the forces, and the network's Weber sigma_xx is the inferred lateral stress.
 //!
 //! While iterating, the local law lets a contact move by one of two flow rules ([`FlowRule`]):
 //! the paper's non-associated Coulomb law, or (the default) the associated one, whose local
@@ -89,17 +93,41 @@ pub struct CdmProblem<'a> {
     pub walls: Walls,
     pub stress: WallStress,
     pub material: Material,
+    /// Walls held in place (indexed by `WallSide as usize`), for a wall the machine measures
+    /// no stress on: it is not loaded but takes whatever its contacts push it with, so the
+    /// stress on it is an output (the network's Weber stress). The others are free along their
+    /// normal, loaded by the measured stress.
+    pub fixed_walls: [bool; 4],
 }
 
 impl CdmProblem<'_> {
-    /// Inward load (N per rod) on one wall: sigma x wall length x rod length.
+    /// Inward load (N per rod) on one wall: sigma x wall length x rod length; 0 on a fixed
+    /// wall (it reacts, it is not loaded).
     pub fn wall_load(&self, side: WallSide) -> f64 {
+        if self.fixed_walls[side as usize] {
+            return 0.0;
+        }
         let sigma = match side {
             WallSide::Left | WallSide::Right => self.stress.sigma_xx_pa,
             WallSide::Bottom | WallSide::Top => self.stress.sigma_yy_pa,
         };
         sigma * self.walls.length(side) * self.material.rod_length_m
     }
+
+    /// Whether the machine's stress on each axis (xx, yy) is used: not where both of the
+    /// axis's walls are fixed ([`measured_axes`]).
+    pub fn measured_axes(&self) -> [bool; 2] {
+        measured_axes(self.fixed_walls)
+    }
+}
+
+/// Whether the machine measures the stress on each axis (xx, yy), given the fixed walls
+/// (indexed by `WallSide as usize`): an axis is measured while one of its walls is loaded.
+pub fn measured_axes(fixed_walls: [bool; 4]) -> [bool; 2] {
+    [
+        !(fixed_walls[WallSide::Left as usize] && fixed_walls[WallSide::Right as usize]),
+        !(fixed_walls[WallSide::Bottom as usize] && fixed_walls[WallSide::Top as usize]),
+    ]
 }
 
 /// Order of the contacts within a Gauss-Seidel sweep.
@@ -265,9 +293,10 @@ pub struct Residuals {
     pub equilibrium_max: f64,
     /// Mean over grains of |T_i| / (<f_n> R_i).
     pub torque_mean: f64,
-    /// Max over walls of |sum of contact normal forces - load| / load.
+    /// Max over the loaded (not fixed) walls of |sum of contact normal forces - load| / load.
     pub wall_load_error: f64,
-    /// Relative error of the Weber stress sigma_xx and sigma_yy against the machine's.
+    /// Relative error of the Weber stress sigma_xx and sigma_yy against the machine's (0 on
+    /// an axis whose walls are both fixed: the machine measures nothing there).
     pub weber_error: [f64; 2],
 }
 
@@ -599,6 +628,11 @@ fn validate_problem(problem: &CdmProblem) -> Result<(), CdmError> {
             problem.grains.iter().all(|g| g.radius > 0.0),
             "every grain radius must be positive",
         ),
+        (
+            problem.fixed_walls.contains(&false),
+            "every wall is fixed, so nothing loads the packing: leave at least one wall loaded \
+             by its measured stress",
+        ),
     ])
 }
 
@@ -607,7 +641,8 @@ pub fn grain_mass(g: &Grain, m: &Material) -> f64 {
     m.density_kg_m3 * std::f64::consts::PI * g.radius * g.radius * m.rod_length_m
 }
 
-/// Masses and inertias of the bodies; a held grain's are infinite (it does not move).
+/// Masses and inertias of the bodies; a held grain's and a fixed wall's are infinite (it
+/// does not move).
 fn inertia(problem: &CdmProblem, options: &CdmOptions, held: &[bool]) -> Inertia {
     let mass: Vec<f64> = problem
         .grains
@@ -636,10 +671,17 @@ fn inertia(problem: &CdmProblem, options: &CdmOptions, held: &[bool]) -> Inertia
         }
     }
     let mean = mass.iter().sum::<f64>() / mass.len().max(1) as f64;
-    let wall_mass = match options.wall_mass {
+    let free_mass = match options.wall_mass {
         WallMass::TouchingGrains(r) => touching.map(|t| r * if t > 0.0 { t } else { mean }),
         WallMass::Kilograms(m) => [m; 4],
     };
+    let wall_mass = WallSide::ALL.map(|w| {
+        if problem.fixed_walls[w as usize] {
+            f64::INFINITY
+        } else {
+            free_mass[w as usize]
+        }
+    });
     let grain_mass = mass
         .iter()
         .zip(held)
@@ -737,6 +779,7 @@ fn residuals_holding(
     }
     let wall_load_error = WallSide::ALL
         .into_iter()
+        .filter(|&w| !problem.fixed_walls[w as usize])
         .map(|w| relative_error(on_wall[w as usize], problem.wall_load(w)))
         .fold(0.0, f64::max);
     let s = weber_stress(
@@ -746,6 +789,14 @@ fn residuals_holding(
         &problem.walls,
         problem.material.rod_length_m,
     );
+    let [xx, yy] = problem.measured_axes();
+    let error_if = |measured: bool, got: f64, want: f64| {
+        if measured {
+            relative_error(got, want)
+        } else {
+            0.0
+        }
+    };
     Residuals {
         impulse_change,
         equilibrium_mean: eq.iter().sum::<f64>() / n,
@@ -753,8 +804,8 @@ fn residuals_holding(
         torque_mean,
         wall_load_error,
         weber_error: [
-            relative_error(s[0][0], problem.stress.sigma_xx_pa),
-            relative_error(s[1][1], problem.stress.sigma_yy_pa),
+            error_if(xx, s[0][0], problem.stress.sigma_xx_pa),
+            error_if(yy, s[1][1], problem.stress.sigma_yy_pa),
         ],
     }
 }

@@ -39,6 +39,7 @@ use super::compatible::{
     linear_self_stress,
 };
 use super::{CdmError, CdmProblem};
+use crate::forces::calibrate::measured_mean;
 use crate::frame::{Body, Contact, ContactForce, Grain, Walls};
 use crate::mechanics::weber_stress;
 use rand::SeedableRng;
@@ -253,7 +254,8 @@ pub fn shrinkage(measured: f64, noise: f64) -> f64 {
 }
 
 /// k_n such that the Weber mean stress of k_n x overlap (normal forces only, a contact whose
-/// measured gap is open carrying none) equals the machine's mean stress; 0 when no contact is
+/// measured gap is open carrying none) equals the machine's mean stress (over the axes it
+/// measures, [`CdmProblem::measured_axes`]); 0 when no contact is
 /// measured closed. Counting the open ones as tension would bias k_n up by the near pairs a
 /// detection threshold adds: on the 1852-grain pictures (1 % threshold, 11.6 % spurious
 /// contacts) 5.8-6.5e7 instead of 5.1e7 against the MD's 5e7.
@@ -272,8 +274,12 @@ pub fn calibrated_stiffness(problem: &CdmProblem, overlaps: &[f64]) -> f64 {
         &problem.walls,
         problem.material.rod_length_m,
     );
-    let weber = 0.5 * (w[0][0] + w[1][1]);
-    let machine = 0.5 * (problem.stress.sigma_xx_pa + problem.stress.sigma_yy_pa);
+    let axes = problem.measured_axes();
+    let weber = measured_mean([w[0][0], w[1][1]], axes);
+    let machine = measured_mean(
+        [problem.stress.sigma_xx_pa, problem.stress.sigma_yy_pa],
+        axes,
+    );
     if weber > 0.0 && machine > 0.0 {
         machine / weber
     } else {

@@ -166,6 +166,7 @@ mod tests {
                 walls,
                 stress: WallStress { sigma_xx_pa: 1.0, sigma_yy_pa: 1.0 },
                 material: Material { density_kg_m3: 1.0, rod_length_m: 1.0, mu: 0.3, mu_wall: 0.0 },
+                fixed_walls: [false; 4],
             };
             let (rows, dofs) = rows(&problem, 0.5);
             // stuck, sliding (rank one) or open contacts, as Newton's modes make them

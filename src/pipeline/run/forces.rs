@@ -7,11 +7,12 @@ use super::{
     StateGeometry, stage_error,
 };
 use crate::config::{self, Experiment};
-use crate::forces::calibrate::{calibrate_kn, weber_pressure};
+use crate::forces::calibrate::{calibrate_kn, measured_mean};
 use crate::forces::cdm::{self, CdmProblem, CdmStatus, Material, Seed, WallStress};
 use crate::forces::cem::{self, CemState};
 use crate::frame::ContactForce;
 use crate::io::tables::MachineRow;
+use crate::mechanics::weber_stress;
 use crate::pipeline::ledger::Ledger;
 use crate::pipeline::progress::Progress;
 use crate::pipeline::uncertainty;
@@ -37,17 +38,21 @@ pub(super) fn cem_with_calibration(
     let Some(target) = e.calibration.target() else {
         return Ok((forces, Some(e.kn_guess_n_m)));
     };
+    // the axes whose stress the machine measures (both unless CDM holds an axis's walls fixed)
+    let axes = cdm::measured_axes(e.cdm.fixed());
     let cem_pressure: Vec<Option<f64>> = geometry
         .iter()
         .zip(&forces)
         .map(|(g, f)| {
-            f.as_ref()
-                .map(|f| weber_pressure(&g.grains, &g.contacts, f, &g.walls, e.rod_length_m))
+            f.as_ref().map(|f| {
+                let s = weber_stress(&g.grains, &g.contacts, f, &g.walls, e.rod_length_m);
+                measured_mean([s[0][0], s[1][1]], axes)
+            })
         })
         .collect();
     let machine_pressure: Vec<f64> = machine
         .iter()
-        .map(|m| 0.5 * (m.sigma_xx_pa + m.sigma_yy_pa))
+        .map(|m| measured_mean([m.sigma_xx_pa, m.sigma_yy_pa], axes))
         .collect();
     let cal = calibrate_kn(
         e.kn_guess_n_m,
@@ -154,7 +159,8 @@ fn solve_state(
     })
 }
 
-/// The CDM problem of one state: its geometry, loaded by the machine's wall stresses.
+/// The CDM problem of one state: its geometry, loaded by the machine's wall stresses (but on
+/// the walls `cdm.fixed_walls` holds).
 fn problem_of<'a>(e: &Experiment, g: &'a StateGeometry, machine: &MachineRow) -> CdmProblem<'a> {
     CdmProblem {
         grains: &g.grains,
@@ -170,6 +176,7 @@ fn problem_of<'a>(e: &Experiment, g: &'a StateGeometry, machine: &MachineRow) ->
             mu: e.friction,
             mu_wall: e.wall_friction,
         },
+        fixed_walls: e.cdm.fixed(),
     }
 }
 

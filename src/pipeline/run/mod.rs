@@ -317,7 +317,13 @@ fn contacts_stage(
     let wall_check = walls::place_walls(e, &mut geometry, machine)?;
     let seconds = t0.elapsed().as_secs_f64() / machine.len() as f64;
     say(walls::walls_line(e, &wall_check))?;
-    if let Some(line) = walls::unloaded_line(&geometry, machine) {
+    for line in [
+        walls::fixed_line(e),
+        walls::unloaded_line(&geometry, machine, e.cdm.fixed()),
+    ]
+    .into_iter()
+    .flatten()
+    {
         say(line)?;
     }
     let found: usize = geometry.iter().map(|g| g.contacts.len()).sum();

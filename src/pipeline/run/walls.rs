@@ -333,7 +333,11 @@ fn column(side: WallSide) -> &'static str {
 /// stress (None where there are none). CDM loads the network by the wall stresses only, so a
 /// touched wall without one cannot push back: no static force set balances the grains
 /// against it, and those states do not converge.
-pub(super) fn unloaded_line(geometry: &[StateGeometry], machine: &[MachineRow]) -> Option<String> {
+pub(super) fn unloaded_line(
+    geometry: &[StateGeometry],
+    machine: &[MachineRow],
+    fixed: [bool; 4],
+) -> Option<String> {
     let touching = geometry.iter().map(|g| {
         WallSide::ALL.map(|side| {
             let on = |c: &&crate::frame::Contact| c.j == crate::frame::Body::Wall(side);
@@ -345,7 +349,7 @@ pub(super) fn unloaded_line(geometry: &[StateGeometry], machine: &[MachineRow]) 
     let sentences: Vec<String> = WallSide::ALL
         .iter()
         .zip(unloaded)
-        .filter(|(_, (states, _))| *states > 0)
+        .filter(|(side, (states, _))| *states > 0 && !fixed[**side as usize])
         .map(|(&side, (states, contacts))| {
             let stress = match side {
                 WallSide::Left | WallSide::Right => "sigma_xx_pa",
@@ -363,10 +367,31 @@ pub(super) fn unloaded_line(geometry: &[StateGeometry], machine: &[MachineRow]) 
         format!(
             "walls: machine.csv's {}; CDM is loaded by the wall stresses only, so a touched \
              wall without one cannot push back and those states find no static solution: give \
-             the measured stress there",
+             the measured stress there, or hold the wall fixed (`cdm.fixed_walls`) to have its \
+             stress inferred",
             sentences.join("; ")
         )
     })
+}
+
+/// run.log's line on the walls `cdm.fixed_walls` holds: what is then not used of machine.csv
+/// and where the stress on them is; None when none is fixed.
+pub(super) fn fixed_line(e: &Experiment) -> Option<String> {
+    if e.cdm.fixed_walls.is_empty() {
+        return None;
+    }
+    let names: Vec<&str> = e.cdm.fixed_walls.iter().map(|w| w.name()).collect();
+    let [xx, yy] = crate::forces::cdm::measured_axes(e.cdm.fixed());
+    let unused = match (xx, yy) {
+        (false, _) => " machine.csv's sigma_xx_pa is not used (CDM, k_n calibration);",
+        (_, false) => " machine.csv's sigma_yy_pa is not used (CDM, k_n calibration);",
+        _ => "",
+    };
+    Some(format!(
+        "walls: CDM holds {} fixed (cdm.fixed_walls):{unused} the stress on them is an output, \
+         states.csv's sigma_xx_cdm_pa and sigma_yy_cdm_pa (the Weber stress of the CDM forces)",
+        names.join(" and ")
+    ))
 }
 
 /// Per wall, over the states (grain contacts on each wall, machine stresses on the lateral
@@ -863,14 +888,38 @@ mod tests {
         };
         let geometry = [state(), state()];
         let machine = [machine_row(0, 0.0, 1.0), machine_row(1, 1e5, 1.0)];
-        let line = unloaded_line(&geometry, &machine).unwrap();
+        let line = unloaded_line(&geometry, &machine, [false; 4]).unwrap();
         assert!(
             line.contains("wall_bottom has no stress (sigma_yy_pa <= 0) in 1 of the 2 states"),
             "{line}"
         );
         assert!(!line.contains("wall_top") && line.contains("give the measured stress"));
-        assert_eq!(unloaded_line(&geometry[1..], &machine[1..]), None);
+        assert_eq!(
+            unloaded_line(&geometry[1..], &machine[1..], [false; 4]),
+            None
+        );
+        // a fixed wall needs no stress
+        let bottom = [false, false, true, false];
+        assert_eq!(unloaded_line(&geometry, &machine, bottom), None);
         assert_eq!(unloaded_touched(std::iter::empty()), [(0, 0); 4]);
+    }
+
+    #[test]
+    fn the_fixed_walls_line_says_which_stress_is_not_used() {
+        let mut e = campaign_of(0.01).experiments[0].clone();
+        assert_eq!(fixed_line(&e), None);
+        e.cdm.fixed_walls = vec![WallSide::Left, WallSide::Right];
+        let line = fixed_line(&e).unwrap();
+        assert!(
+            line.contains("wall_left and wall_right fixed") && line.contains("sigma_xx_pa is not"),
+            "{line}"
+        );
+        e.cdm.fixed_walls = vec![WallSide::Bottom];
+        let line = fixed_line(&e).unwrap();
+        assert!(
+            line.contains("wall_bottom") && !line.contains("not used"),
+            "{line}"
+        );
     }
 
     #[test]

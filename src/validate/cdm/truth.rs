@@ -43,6 +43,7 @@ impl TruthState {
                 sigma_yy_pa: self.machine.sigma_yy_pa,
             },
             material,
+            fixed_walls: [false; 4],
         }
     }
 }

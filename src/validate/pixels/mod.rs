@@ -16,15 +16,18 @@
 //! points each experiment at its scene and takes the pixel size from the scene's camera.
 //!
 //! Beyond the paper too: the fabric and force anisotropies of `fabric.csv` against the truth's,
-//! the strong and weak force networks, and the distribution of the normal forces.
+//! the strong and weak force networks, the distribution of the normal forces, and the
+//! oedometric test with its lateral walls held fixed (the lateral stress inferred).
 //!
 //! Files: `scoring` (grains and spreads against the truth), `thresholds` (CDM on the detected
 //! geometry, the reference row and the gap-threshold study), `page` (text and tables),
-//! `figures`, `anisotropy`, `force_networks`, `distribution`; this one runs the tests and assembles the section.
+//! `figures`, `anisotropy`, `force_networks`, `distribution`, `fixed_walls`; this one runs the
+//! tests and assembles the section.
 
 mod anisotropy;
 mod distribution;
 mod figures;
+mod fixed_walls;
 mod force_networks;
 mod page;
 mod scoring;
@@ -41,6 +44,7 @@ use crate::synth::config::SynthConfig;
 use anisotropy::anisotropy;
 use distribution::distribution;
 use figures::{figures, spread};
+use fixed_walls::{fixed_walls_study, fixed_walls_table};
 use force_networks::force_networks;
 use page::{contact_table, force_table, grain_table, intro, oedometric, reference_row};
 use scoring::{GrainScore, SpreadError, grain_spread_errors, score_grains, spread_errors};
@@ -201,6 +205,11 @@ pub fn section(ctx: &Context) -> anyhow::Result<Section> {
     threshold_table(&mut md, &runs[0].0, &thresholds);
     figures(ctx, &mut md, &runs)?;
     oedometric(&mut md, &mut checks, &runs[1].1, ctx.quick);
+    fixed_walls_table(
+        &mut md,
+        &mut checks,
+        &fixed_walls_study(&campaign, &runs[1].0)?,
+    );
     let evolutions = anisotropy(ctx, &mut md, &mut checks, &runs)?;
     force_networks(ctx, &mut md, &mut checks, &runs, &evolutions)?;
     distribution(ctx, &mut md, &mut checks, &runs[0].0)?;

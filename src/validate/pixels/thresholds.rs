@@ -18,7 +18,7 @@ use std::path::PathBuf;
 /// pictures cost from what the solver costs.
 pub(super) fn md_geometry(campaign: &Campaign, biaxial: &Run) -> anyhow::Result<ScoreSummary> {
     let truth = biaxial.scene.join("truth/grains.csv");
-    cdm_variant(campaign, biaxial, "md_geometry", truth, |_| {})
+    Ok(cdm_variant(campaign, biaxial, "md_geometry", truth, |_| {})?.0)
 }
 
 /// Where [`md_geometry`] puts its results: beside the biaxial test's.
@@ -51,20 +51,21 @@ pub(super) fn threshold_study(
                     e.contacts.gap_threshold = GapThreshold::RadiusFraction(f);
                 },
             )
+            .map(|(score, _)| score)
         })
         .collect()
 }
 
-/// CDM alone on the biaxial test from a grains.csv, with a setting changed, scored against
-/// the truth (results next to the test's, resumed like any run).
-fn cdm_variant(
+/// CDM alone on a test from a grains.csv, with a setting changed, scored against the truth
+/// (results next to the test's, resumed like any run); with the results' folder.
+pub(super) fn cdm_variant(
     campaign: &Campaign,
-    biaxial: &Run,
+    test: &Run,
     suffix: &str,
     grains: PathBuf,
     change: impl FnOnce(&mut Experiment),
-) -> anyhow::Result<ScoreSummary> {
-    let mut e = biaxial.experiment.clone();
+) -> anyhow::Result<(ScoreSummary, PathBuf)> {
+    let mut e = test.experiment.clone();
     e.name = format!("{}_{suffix}", e.name);
     e.input = Input::GrainsCsv(grains);
     e.methods = vec![Method::Cdm];
@@ -76,7 +77,8 @@ fn cdm_variant(
     write_resolved_config(&c, &e)?;
     let results = c.experiment_dir(&e);
     run_experiment(&c, &e, &results, &Progress::new(Verbosity::Quiet))?;
-    Ok(crate::score::score(&results, &biaxial.scene.join("truth"))?)
+    let score = crate::score::score(&results, &test.scene.join("truth"))?;
+    Ok((score, results))
 }
 
 /// A gap threshold as the report states it.

@@ -195,7 +195,7 @@ fn picture_placement(
             theta: 0.0,
         })
         .collect();
-    let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[k];
+    let loaded = walls::loaded(e, states.iter().map(|&s| &folder.machine[s]))[k];
     walls::picture_check(e, &grains, folder.machine[states[k]].walls(), loaded)
 }
 

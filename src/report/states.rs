@@ -9,6 +9,7 @@
 use super::ReportError;
 use super::index::{MethodSummary, PlotEntry, Summary};
 use super::plots::{CDM, CEM, MethodStress, stress_evolution};
+use crate::forces::calibrate::measured_mean;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -33,8 +34,10 @@ pub struct StateRow {
     pub rattler_fraction: f64,
     pub h: f64,
     pub phi: f64,
-    pub sigma_xx_machine_pa: f64,
-    pub sigma_yy_machine_pa: f64,
+    /// The machine's stresses; empty on an axis it does not measure (both of its walls held
+    /// fixed by CDM, `cdm.fixed_walls`).
+    pub sigma_xx_machine_pa: Option<f64>,
+    pub sigma_yy_machine_pa: Option<f64>,
     pub sigma_xx_cem_pa: Option<f64>,
     pub sigma_yy_cem_pa: Option<f64>,
     pub sigma_xx_cdm_pa: Option<f64>,
@@ -76,8 +79,8 @@ pub fn stress_plot(path: &Path, rows: &[StateRow]) -> Result<(), ReportError> {
     };
     let strain = col(|r| Some(r.strain_yy));
     let (mxx, myy) = (
-        col(|r| Some(r.sigma_xx_machine_pa)),
-        col(|r| Some(r.sigma_yy_machine_pa)),
+        col(|r| r.sigma_xx_machine_pa),
+        col(|r| r.sigma_yy_machine_pa),
     );
     let cem = [col(|r| r.sigma_xx_cem_pa), col(|r| r.sigma_yy_cem_pa)];
     let cdm = [col(|r| r.sigma_xx_cdm_pa), col(|r| r.sigma_yy_cdm_pa)];
@@ -109,8 +112,10 @@ fn method_summary(
         .iter()
         .filter_map(|r| {
             let [sxx, syy] = stress(r)?;
-            let machine = 0.5 * (r.sigma_xx_machine_pa + r.sigma_yy_machine_pa);
-            Some((0.5 * (sxx + syy) - machine).abs() / machine.abs())
+            let axes = [r.sigma_xx_machine_pa, r.sigma_yy_machine_pa].map(|m| m.is_some());
+            let machine = [r.sigma_xx_machine_pa, r.sigma_yy_machine_pa].map(|m| m.unwrap_or(0.0));
+            let machine = measured_mean(machine, axes);
+            Some((measured_mean([sxx, syy], axes) - machine).abs() / machine.abs())
         })
         .collect();
     if errors.is_empty() {
@@ -213,8 +218,8 @@ mod tests {
                 strain_yy: 1e-3 * k as f64,
                 grains: 100,
                 contacts: 200 + k,
-                sigma_xx_machine_pa: 1e5,
-                sigma_yy_machine_pa: 1e5 * (1.0 + k as f64),
+                sigma_xx_machine_pa: Some(1e5),
+                sigma_yy_machine_pa: Some(1e5 * (1.0 + k as f64)),
                 sigma_xx_cem_pa: Some(1.1e5),
                 sigma_yy_cem_pa: Some(1.1e5 * (1.0 + k as f64)),
                 sigma_xx_cdm_pa: (k != 2).then_some(1e5),
@@ -270,6 +275,23 @@ mod tests {
             })
             .collect();
         assert_eq!(summary("e", &cem_only, 1, 0, vec![]).methods.len(), 1);
+        // an unmeasured sigma_xx (lateral walls fixed): the error is sigma_yy's alone, so
+        // CDM's sigma_xx, 10x the file's, counts for nothing
+        let lateral_fixed: Vec<StateRow> = rows()
+            .into_iter()
+            .map(|r| StateRow {
+                sigma_xx_machine_pa: None,
+                sigma_xx_cdm_pa: r.sigma_xx_cdm_pa.map(|s| 10.0 * s),
+                ..r
+            })
+            .collect();
+        let s = summary("e", &lateral_fixed, 1, 0, vec![]);
+        assert!(
+            s.methods[1].stress_error < 1e-12,
+            "{}",
+            s.methods[1].stress_error
+        );
+        assert!((s.methods[0].stress_error - 0.1).abs() < 1e-12);
     }
 
     #[test]

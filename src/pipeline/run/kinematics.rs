@@ -677,7 +677,7 @@ fn read_dic_out(
         Ok((frame, grains))
     };
     let machine = folder.machine[states[0]].walls();
-    let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[0];
+    let loaded = walls::loaded(e, states.iter().map(|&s| &folder.machine[s]))[0];
     let placed = placement::place(e, machine, loaded, false, in_frame)?;
     let frame = placed.found;
     let images: Vec<String> = states
@@ -819,7 +819,7 @@ fn detect_first(
     };
     let bar = progress.stage(&e.name, "detection", 1);
     let machine = folder.machine[states[0]].walls();
-    let loaded = walls::loaded(states.iter().map(|&s| &folder.machine[s]))[0];
+    let loaded = walls::loaded(e, states.iter().map(|&s| &folder.machine[s]))[0];
     let move_walls = e.walls != WallPlacement::Machine;
     let placed = placement::place(e, machine, loaded, move_walls, detect_in)?;
     bar.finished(1);

@@ -370,7 +370,9 @@ impl Results<'_> {
         summary.detections = self.kin.detections;
         let roll = self.kin.roll.map_or(String::new(), |r| r.cell());
         let tilt = self.kin.perspective.map_or(String::new(), |p| p.cell());
-        summary.walls = walls::offsets_cell(e, self.wall_check).map(|cell| cell + &roll + &tilt);
+        let fixed = walls::fixed_cell(e);
+        summary.walls =
+            walls::offsets_cell(e, self.wall_check).map(|cell| cell + &roll + &tilt + &fixed);
         summarise_fabric(&mut summary, &fabric);
         let truth = self.folder.folder.join("truth");
         if truth.join("contacts.csv").is_file() {

@@ -133,6 +133,7 @@ pub(super) fn state_rows(
         weber_stress(&g.grains, &g.contacts, f, &g.walls, e.rod_length_m)
     };
     let h0 = machine[0].y_top_m - machine[0].y_bottom_m;
+    let measured = crate::forces::cdm::measured_axes(e.cdm.fixed());
     geometry
         .iter()
         .enumerate()
@@ -161,8 +162,8 @@ pub(super) fn state_rows(
                 rattler_fraction: net.rattler_fraction(),
                 h: net.h_eq3 as f64,
                 phi: net.phi,
-                sigma_xx_machine_pa: m.sigma_xx_pa,
-                sigma_yy_machine_pa: m.sigma_yy_pa,
+                sigma_xx_machine_pa: measured[0].then_some(m.sigma_xx_pa),
+                sigma_yy_machine_pa: measured[1].then_some(m.sigma_yy_pa),
                 sigma_xx_cem_pa: cem_s.map(|s| s[0][0]),
                 sigma_yy_cem_pa: cem_s.map(|s| s[1][1]),
                 sigma_xx_cdm_pa: cdm_s.map(|s| s[0][0]),

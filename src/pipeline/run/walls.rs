@@ -20,12 +20,19 @@ use crate::io::tables::{GrainRow, MachineRow};
 use rayon::prelude::*;
 use std::collections::HashMap;
 
-/// Which walls each of these states loads (by [`WallSide`]).
+/// Which walls each of these states loads (by [`WallSide`]); a wall CDM holds fixed
+/// (`cdm.fixed_walls`, no stress measured on it) counts as loaded in every state, so it is
+/// checked against the grains pressed on it.
 pub(in crate::pipeline) fn loaded<'a>(
+    e: &Experiment,
     machine: impl Iterator<Item = &'a MachineRow>,
 ) -> Vec<[bool; 4]> {
     let sigma: Vec<[f64; 2]> = machine.map(|m| [m.sigma_xx_pa, m.sigma_yy_pa]).collect();
+    let fixed = e.cdm.fixed();
     loaded_walls(&sigma)
+        .into_iter()
+        .map(|l| WallSide::ALL.map(|w| l[w as usize] || fixed[w as usize]))
+        .collect()
 }
 
 /// The offsets of machine.csv's `walls` (the ones `loaded`) from one picture's `grains`: what
@@ -145,7 +152,7 @@ fn state_check(
     let states: Vec<StateWalls> = grains
         .iter()
         .zip(machine)
-        .zip(loaded(machine.iter().copied()))
+        .zip(loaded(e, machine.iter().copied()))
         .map(|((grains, m), loaded)| StateWalls {
             grains,
             walls: m.walls(),
@@ -304,7 +311,7 @@ fn measure(
     let first = geometry.first().map_or(&[][..], |g| &g.grains[..]);
     let states: Vec<StateWalls> = geometry
         .iter()
-        .zip(loaded(machine.iter()))
+        .zip(loaded(e, machine.iter()))
         .map(|(g, loaded)| StateWalls {
             grains: &g.grains,
             walls: g.walls,
@@ -410,6 +417,23 @@ fn unloaded_touched(states: impl Iterator<Item = ([usize; 4], [f64; 2])>) -> [(u
         }
     }
     out
+}
+
+/// index.md's note on the walls CDM holds fixed, to follow the offsets cell ("" for none).
+pub(super) fn fixed_cell(e: &Experiment) -> String {
+    if e.cdm.fixed_walls.is_empty() {
+        return String::new();
+    }
+    let names: Vec<&str> = e.cdm.fixed_walls.iter().map(|&w| name(w)).collect();
+    let error = match crate::forces::cdm::measured_axes(e.cdm.fixed()) {
+        [false, _] => "; the pressure error below is sigma_yy's",
+        [_, false] => "; the pressure error below is sigma_xx's",
+        _ => "",
+    };
+    format!(
+        "; held fixed by CDM: {} (their stress inferred, states.csv's sigma_*_cdm_pa{error})",
+        names.join(", ")
+    )
 }
 
 /// A wall's short name.
@@ -907,7 +931,7 @@ mod tests {
     #[test]
     fn the_fixed_walls_line_says_which_stress_is_not_used() {
         let mut e = campaign_of(0.01).experiments[0].clone();
-        assert_eq!(fixed_line(&e), None);
+        assert_eq!((fixed_line(&e), fixed_cell(&e)), (None, String::new()));
         e.cdm.fixed_walls = vec![WallSide::Left, WallSide::Right];
         let line = fixed_line(&e).unwrap();
         assert!(

@@ -178,7 +178,7 @@ pub struct MethodStress<'a> {
 
 /// Stress evolution (paper Fig. 10): machine sigma_xx (dashed) and sigma_yy (solid), wide,
 /// against each method's Weber stresses (thin, with markers), in kPa, over `x` (strain, time
-/// or state).
+/// or state); a machine component that is NaN throughout (not measured) is left out.
 pub fn stress_evolution(
     path: &Path,
     x_label: &str,
@@ -195,15 +195,18 @@ pub fn stress_evolution(
         .collect();
     let mut series = Vec::new();
     for (k, comp) in ["xx", "yy"].into_iter().enumerate() {
-        series.push(Series {
-            label: format!("machine σ{comp}"),
-            x,
-            y: &machine[k],
-            colour: MACHINE,
-            width: 4,
-            dashed: k == 0,
-            markers: false,
-        });
+        // an axis the machine does not measure (its walls fixed) has no machine curve
+        if machine[k].iter().any(|v| v.is_finite()) {
+            series.push(Series {
+                label: format!("machine σ{comp}"),
+                x,
+                y: &machine[k],
+                colour: MACHINE,
+                width: 4,
+                dashed: k == 0,
+                markers: false,
+            });
+        }
         for (m, w) in methods.iter().zip(&weber) {
             series.push(Series {
                 label: format!("{} σ{comp}", m.method),

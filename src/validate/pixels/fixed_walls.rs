@@ -9,7 +9,7 @@ use super::page::method;
 use super::thresholds::cdm_variant;
 use crate::config::{Campaign, WarmStart};
 use crate::frame::WallSide;
-use crate::io::tables::read_csv;
+use crate::io::tables::{MachineRow, read_csv};
 use crate::report::states::StateRow;
 use crate::score::ScoreSummary;
 use crate::validate::{Check, Limit, number};
@@ -67,6 +67,8 @@ pub(super) fn fixed_walls_study(
     oedometric: &Run,
 ) -> anyhow::Result<Vec<Variant>> {
     let grains = oedometric.results.join("grains.csv");
+    // the machine's sigma_xx, which states.csv leaves empty where the lateral walls are fixed
+    let machine: Vec<MachineRow> = read_csv(&oedometric.scene.join("machine.csv"))?;
     let run = |&(_, start, fixed): &(&str, WarmStart, bool)| -> anyhow::Result<Variant> {
         let suffix = format!(
             "lateral_{}_{start:?}",
@@ -81,7 +83,10 @@ pub(super) fn fixed_walls_study(
         let states: Vec<StateRow> = read_csv(&results.join("states.csv"))?;
         let lateral = states
             .iter()
-            .map(|s| (s.sigma_xx_cdm_pa.unwrap_or(f64::NAN), s.sigma_xx_machine_pa))
+            .map(|s| {
+                let given = machine.get(s.state).map_or(f64::NAN, |m| m.sigma_xx_pa);
+                (s.sigma_xx_cdm_pa.unwrap_or(f64::NAN), given)
+            })
             .collect();
         let converged = states
             .iter()

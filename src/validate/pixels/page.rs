@@ -23,7 +23,8 @@ fn stress_curve_error(states: &[crate::report::states::StateRow], cdm: bool) -> 
             } else {
                 s.sigma_yy_cem_pa
             }?;
-            Some((yy - s.sigma_yy_machine_pa).abs() / s.sigma_yy_machine_pa)
+            let machine = s.sigma_yy_machine_pa?;
+            Some((yy - machine).abs() / machine)
         })
         .collect();
     e.iter().sum::<f64>() / e.len().max(1) as f64

@@ -3,8 +3,8 @@
 //! size), relative paths anchored at the file's folder; every error quotes the key and line.
 
 use super::raw::{
-    Overlay, RawCampaign, RawCampaignTable, RawCdm, RawCem, RawContacts, RawDetection, RawSettings,
-    RawStates, RawTracking, S,
+    Overlay, RawCampaign, RawCampaignTable, RawCdm, RawCem, RawContacts, RawDetection, RawReport,
+    RawSettings, RawStates, RawTracking, S,
 };
 use super::{
     Auto, Background, Calibration, CameraRoll, Campaign, Cdm, Cem, ConfigError, Contacts,
@@ -275,21 +275,8 @@ impl Ctx<'_> {
         base: &Path,
     ) -> Result<Experiment, ConfigError> {
         let name = self.name(&r.name, table.clone())?;
-        let folder = match &r.folder {
-            Some(f) => normalize(&base.join(f.get_ref())),
-            None => {
-                return Err(self.error(
-                    Some(table),
-                    "`folder` is missing: the experiment folder with images/ and machine.csv"
-                        .into(),
-                ));
-            }
-        };
-        let input = match r.input.map(Spanned::into_inner) {
-            None | Some(Input::Pictures) => Input::Pictures,
-            Some(Input::GrainsCsv(p)) => Input::GrainsCsv(normalize(&base.join(p))),
-            Some(Input::DicOut(p)) => Input::DicOut(normalize(&base.join(p))),
-        };
+        let folder = self.folder(&r.folder, table.clone(), base)?;
+        let input = input(r.input, base);
         let methods = self.methods(&r.methods)?;
         let pixel_size_m = self.required(
             &r.pixel_size_m,
@@ -331,18 +318,24 @@ impl Ctx<'_> {
             calibration: r
                 .calibration
                 .map_or(Calibration::FirstCyclePeak, Spanned::into_inner),
-            report: Report {
-                map_states: r
-                    .report
-                    .as_ref()
-                    .and_then(|x| x.map_states.clone())
-                    .map(Spanned::into_inner),
-                background: r
-                    .report
-                    .and_then(|x| x.background)
-                    .map_or(Background::White, Spanned::into_inner),
-            },
+            report: report(r.report),
         })
+    }
+
+    /// `folder`, required, anchored at the file's folder.
+    fn folder(
+        &self,
+        f: &S<PathBuf>,
+        table: Range<usize>,
+        base: &Path,
+    ) -> Result<PathBuf, ConfigError> {
+        match f {
+            Some(f) => Ok(normalize(&base.join(f.get_ref()))),
+            None => Err(self.error(
+                Some(table),
+                "`folder` is missing: the experiment folder with images/ and machine.csv".into(),
+            )),
+        }
     }
 
     pub(super) fn name(&self, v: &S<String>, table: Range<usize>) -> Result<String, ConfigError> {
@@ -633,6 +626,28 @@ impl Ctx<'_> {
             }
             _ => Err(self.error(Some(w.span()), "`cdm.wall_mass` must be > 0".into())),
         }
+    }
+}
+
+/// `input` (default: the pictures), a file or folder anchored at the file's folder.
+fn input(input: S<Input>, base: &Path) -> Input {
+    match input.map(Spanned::into_inner) {
+        None | Some(Input::Pictures) => Input::Pictures,
+        Some(Input::GrainsCsv(p)) => Input::GrainsCsv(normalize(&base.join(p))),
+        Some(Input::DicOut(p)) => Input::DicOut(normalize(&base.join(p))),
+    }
+}
+
+/// The `[report]` table, defaults filled.
+fn report(r: Option<RawReport>) -> Report {
+    Report {
+        map_states: r
+            .as_ref()
+            .and_then(|x| x.map_states.clone())
+            .map(Spanned::into_inner),
+        background: r
+            .and_then(|x| x.background)
+            .map_or(Background::White, Spanned::into_inner),
     }
 }
 

@@ -446,6 +446,62 @@ fn hold_more(problem: &CdmProblem, forces: &[ContactForce], limit: f64, held: &m
     true
 }
 
+/// The Gauss-Seidel sweeps of one solve: the system and the order it sweeps in.
+struct Sweeper {
+    system: System,
+    order: Vec<usize>,
+    /// The random order's generator; None for an ordered sweep.
+    rng: Option<Pcg64>,
+}
+
+impl Sweeper {
+    fn new(problem: &CdmProblem, seed: &Seed, options: &CdmOptions, held: &[bool]) -> Sweeper {
+        let (threads, rng) = match options.order {
+            SweepOrder::Ordered { threads } => (threads, None),
+            SweepOrder::Random { seed } => (1, Some(Pcg64::seed_from_u64(seed))),
+        };
+        let system = System::build(
+            &specs(problem, seed),
+            &inertia(problem, options, held),
+            options.relaxation,
+            threads,
+            options.flow == FlowRule::Associated,
+        );
+        Sweeper {
+            system,
+            order: (0..problem.contacts.len()).collect(),
+            rng,
+        }
+    }
+
+    /// One sweep; the relative quadratic change of impulses it made.
+    fn sweep(&mut self) -> f64 {
+        let (dp2, p2) = match self.rng.as_mut() {
+            Some(r) => self.system.sweep_random(&mut self.order, r),
+            None => self.system.sweep(),
+        };
+        if p2 > 0.0 { (dp2 / p2).sqrt() } else { 0.0 }
+    }
+}
+
+/// Whether a check of the residuals `r` ends the solve, and as what: `converged` (Converged,
+/// or Held with grains held) when every criterion holds, Stalled when the static residuals
+/// have stopped improving.
+fn verdict(
+    r: &Residuals,
+    options: &CdmOptions,
+    stall: &mut Stall,
+    sweeps: usize,
+    converged: CdmStatus,
+) -> Option<CdmStatus> {
+    if r.meets(&options.stop) {
+        return Some(converged);
+    }
+    stall
+        .stalled(r.distance(&options.stop), sweeps, options.stall_sweeps)
+        .then_some(CdmStatus::Stalled)
+}
+
 /// One solve from the seed with the `held` grains in place.
 fn solve_holding(
     problem: &CdmProblem,
@@ -453,22 +509,7 @@ fn solve_holding(
     options: &CdmOptions,
     held: &[bool],
 ) -> CdmResult {
-    let threads = match options.order {
-        SweepOrder::Ordered { threads } => threads,
-        SweepOrder::Random { .. } => 1,
-    };
-    let mut system = System::build(
-        &specs(problem, seed),
-        &inertia(problem, options, held),
-        options.relaxation,
-        threads,
-        options.flow == FlowRule::Associated,
-    );
-    let mut order: Vec<usize> = (0..problem.contacts.len()).collect();
-    let mut rng = match options.order {
-        SweepOrder::Random { seed } => Some(Pcg64::seed_from_u64(seed)),
-        SweepOrder::Ordered { .. } => None,
-    };
+    let mut sweeper = Sweeper::new(problem, seed, options, held);
     let mut out = CdmResult {
         forces: Vec::new(),
         status: CdmStatus::NotConverged,
@@ -486,29 +527,23 @@ fn solve_holding(
     let mut impulse_change = f64::INFINITY;
     let mut stall = Stall::default();
     'steps: while out.sweeps < options.max_sweeps {
-        system.begin_step(options.theta);
+        sweeper.system.begin_step(options.theta);
         out.steps += 1;
         for _ in 0..options.sweeps_per_step {
-            let (dp2, p2) = match rng.as_mut() {
-                Some(r) => system.sweep_random(&mut order, r),
-                None => system.sweep(),
-            };
+            impulse_change = sweeper.sweep();
             out.sweeps += 1;
-            impulse_change = if p2 > 0.0 { (dp2 / p2).sqrt() } else { 0.0 };
-            if impulse_change <= options.stop.impulse && out.impulse_met_at.is_none() {
+            let step_done = impulse_change <= options.stop.impulse;
+            if step_done && out.impulse_met_at.is_none() {
                 out.impulse_met_at = Some(out.sweeps);
             }
             let last = out.sweeps >= options.max_sweeps;
-            let step_done = impulse_change <= options.stop.impulse;
             if out.sweeps.is_multiple_of(options.check_every) || last || step_done {
-                let r = residuals_holding(problem, &forces_of(&system), impulse_change, held);
-                out.residuals = r;
-                if r.meets(&options.stop) {
-                    out.status = converged;
-                    break 'steps;
-                }
-                if stall.stalled(r.distance(&options.stop), out.sweeps, options.stall_sweeps) {
-                    out.status = CdmStatus::Stalled;
+                let forces = forces_of(&sweeper.system);
+                out.residuals = residuals_holding(problem, &forces, impulse_change, held);
+                if let Some(status) =
+                    verdict(&out.residuals, options, &mut stall, out.sweeps, converged)
+                {
+                    out.status = status;
                     break 'steps;
                 }
             }
@@ -520,7 +555,7 @@ fn solve_holding(
             }
         }
     }
-    out.forces = forces_of(&system);
+    out.forces = forces_of(&sweeper.system);
     out.residuals = residuals_holding(problem, &out.forces, impulse_change, held);
     out
 }

@@ -67,14 +67,26 @@ pub(super) fn paper_figures(
     scenes: &[Scene],
     f: &FigureRuns,
 ) -> anyhow::Result<String> {
-    let s = &scenes[FIG2];
-    let strain_axes = |title, legend| Axes {
+    let mut md = windows_figure(ctx, &scenes[FIG2], f)?;
+    md += &memory_figure(ctx, &scenes[FIG2], f)?;
+    md += &kappa_figure(ctx, scenes, f)?;
+    md += &strain_table(scenes, f);
+    Ok(md)
+}
+
+/// The axes of a chart of CEM's r_t against the strain.
+fn strain_axes(title: &str, legend: SeriesLabelPosition) -> Axes<'_> {
+    Axes {
         title,
         x_label: "vertical strain eps_yy (%)",
         y_label: "Pearson r of f_t",
         log_x: false,
         legend,
-    };
+    }
+}
+
+/// Fig. 2a: r_t per strain window (the paper's windows solid, the wider ones dashed).
+fn windows_figure(ctx: &Context, s: &Scene, f: &FigureRuns) -> anyhow::Result<String> {
     let windows: Vec<Curve> = WINDOWS
         .iter()
         .zip(&f.windows)
@@ -89,7 +101,7 @@ pub(super) fn paper_figures(
             }
         })
         .collect();
-    let mut md = draw(
+    draw(
         ctx,
         "cem_windows.png",
         "CEM r_t against strain per strain window (paper Fig. 2a)",
@@ -98,7 +110,11 @@ pub(super) fn paper_figures(
             SeriesLabelPosition::LowerRight,
         ),
         &windows,
-    )?;
+    )
+}
+
+/// Fig. 2b: r_t with and without the isotropic phase's tangential memory, and the difference.
+fn memory_figure(ctx: &Context, s: &Scene, f: &FigureRuns) -> anyhow::Result<String> {
     let difference: Vec<f64> = f
         .memory
         .r_t
@@ -111,7 +127,7 @@ pub(super) fn paper_figures(
         Curve::against_strain("1x, true isotropic memory", s, &f.memory.r_t, COLOURS[1]),
         Curve::against_strain("difference", s, &difference, BLACK).dashed(),
     ];
-    md += &draw(
+    draw(
         ctx,
         "cem_memory.png",
         "CEM r_t with and without the isotropic phase's tangential memory (paper Fig. 2b)",
@@ -120,14 +136,18 @@ pub(super) fn paper_figures(
             SeriesLabelPosition::MiddleRight,
         ),
         &memory,
-    )?;
+    )
+}
+
+/// Fig. 3: r_t at the smallest window for the three kappa.
+fn kappa_figure(ctx: &Context, scenes: &[Scene], f: &FigureRuns) -> anyhow::Result<String> {
     let kappa: Vec<Curve> = scenes
         .iter()
         .zip(&f.kappa)
         .zip(COLOURS)
         .map(|((sc, r), c)| Curve::against_strain(kappa_label(sc.kappa), sc, &r.r_t, c))
         .collect();
-    md += &draw(
+    draw(
         ctx,
         "cem_kappa.png",
         "CEM r_t against strain for the three kappa (paper Fig. 3)",
@@ -136,9 +156,7 @@ pub(super) fn paper_figures(
             SeriesLabelPosition::LowerRight,
         ),
         &kappa,
-    )?;
-    md += &strain_table(scenes, f);
-    Ok(md)
+    )
 }
 
 /// r_t at a few strains, r at the end and r_n over the run, per run, beside the paper's.

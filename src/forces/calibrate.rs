@@ -215,17 +215,16 @@ fn ratio_at(s: usize, cem: &[Option<f64>], machine: &[f64]) -> Result<f64, Calib
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+    use crate::forces::cem::{CemParams, CemState, NormalLaw, cem_sequence};
+    use crate::frame::WallSide;
+
     #[test]
     fn the_measured_mean_skips_an_axis_the_machine_does_not_measure() {
-        use super::measured_mean;
         assert_eq!(measured_mean([1.0, 3.0], [true, true]), 2.0);
         assert_eq!(measured_mean([1.0, 3.0], [false, true]), 3.0);
         assert_eq!(measured_mean([1.0, 3.0], [true, false]), 1.0);
     }
-
-    use super::*;
-    use crate::forces::cem::{CemParams, CemState, NormalLaw, cem_sequence};
-    use crate::frame::WallSide;
 
     #[test]
     fn first_cycle_peak_ignores_spikes_and_stops_at_unloading() {

@@ -112,9 +112,9 @@ fn method_summary(
         .iter()
         .filter_map(|r| {
             let [sxx, syy] = stress(r)?;
-            let axes = [r.sigma_xx_machine_pa, r.sigma_yy_machine_pa].map(|m| m.is_some());
-            let machine = [r.sigma_xx_machine_pa, r.sigma_yy_machine_pa].map(|m| m.unwrap_or(0.0));
-            let machine = measured_mean(machine, axes);
+            let given = [r.sigma_xx_machine_pa, r.sigma_yy_machine_pa];
+            let axes = given.map(|m| m.is_some());
+            let machine = measured_mean(given.map(|m| m.unwrap_or(0.0)), axes);
             Some((measured_mean([sxx, syy], axes) - machine).abs() / machine.abs())
         })
         .collect();

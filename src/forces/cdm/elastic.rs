@@ -48,7 +48,7 @@ pub struct ElasticNetwork {
 }
 
 /// What the second body of a contact is, in the network.
-#[derive(Clone, Copy, PartialEq)]
+#[derive(Clone, Copy)]
 enum Other {
     /// A grain: three dofs from `j`.
     Grain,

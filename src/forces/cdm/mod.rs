@@ -710,11 +710,11 @@ fn inertia(problem: &CdmProblem, options: &CdmOptions, held: &[bool]) -> Inertia
         WallMass::TouchingGrains(r) => touching.map(|t| r * if t > 0.0 { t } else { mean }),
         WallMass::Kilograms(m) => [m; 4],
     };
-    let wall_mass = WallSide::ALL.map(|w| {
-        if problem.fixed_walls[w as usize] {
+    let wall_mass: [f64; 4] = std::array::from_fn(|w| {
+        if problem.fixed_walls[w] {
             f64::INFINITY
         } else {
-            free_mass[w as usize]
+            free_mass[w]
         }
     });
     let grain_mass = mass

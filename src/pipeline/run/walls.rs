@@ -31,7 +31,7 @@ pub(in crate::pipeline) fn loaded<'a>(
     let fixed = e.cdm.fixed();
     loaded_walls(&sigma)
         .into_iter()
-        .map(|l| WallSide::ALL.map(|w| l[w as usize] || fixed[w as usize]))
+        .map(|l| std::array::from_fn(|w| l[w] || fixed[w]))
         .collect()
 }
 
@@ -388,12 +388,9 @@ pub(super) fn fixed_line(e: &Experiment) -> Option<String> {
         return None;
     }
     let names: Vec<&str> = e.cdm.fixed_walls.iter().map(|w| w.name()).collect();
-    let [xx, yy] = crate::forces::cdm::measured_axes(e.cdm.fixed());
-    let unused = match (xx, yy) {
-        (false, _) => " machine.csv's sigma_xx_pa is not used (CDM, k_n calibration);",
-        (_, false) => " machine.csv's sigma_yy_pa is not used (CDM, k_n calibration);",
-        _ => "",
-    };
+    let unused = unmeasured(e).map_or(String::new(), |(unused, _)| {
+        format!(" machine.csv's sigma_{unused}_pa is not used (CDM, k_n calibration);")
+    });
     Some(format!(
         "walls: CDM holds {} fixed (cdm.fixed_walls):{unused} the stress on them is an output, \
          states.csv's sigma_xx_cdm_pa and sigma_yy_cdm_pa (the Weber stress of the CDM forces)",
@@ -419,17 +416,25 @@ fn unloaded_touched(states: impl Iterator<Item = ([usize; 4], [f64; 2])>) -> [(u
     out
 }
 
+/// The axis whose walls are both fixed, so machine.csv's stress on it is not used, and the
+/// one that is ("xx", "yy"); None when both are measured.
+fn unmeasured(e: &Experiment) -> Option<(&'static str, &'static str)> {
+    match crate::forces::cdm::measured_axes(e.cdm.fixed()) {
+        [false, _] => Some(("xx", "yy")),
+        [_, false] => Some(("yy", "xx")),
+        _ => None,
+    }
+}
+
 /// index.md's note on the walls CDM holds fixed, to follow the offsets cell ("" for none).
 pub(super) fn fixed_cell(e: &Experiment) -> String {
     if e.cdm.fixed_walls.is_empty() {
         return String::new();
     }
     let names: Vec<&str> = e.cdm.fixed_walls.iter().map(|&w| name(w)).collect();
-    let error = match crate::forces::cdm::measured_axes(e.cdm.fixed()) {
-        [false, _] => "; the pressure error below is sigma_yy's",
-        [_, false] => "; the pressure error below is sigma_xx's",
-        _ => "",
-    };
+    let error = unmeasured(e).map_or(String::new(), |(_, used)| {
+        format!("; the pressure error below is sigma_{used}'s")
+    });
     format!(
         "; held fixed by CDM: {} (their stress inferred, states.csv's sigma_*_cdm_pa{error})",
         names.join(", ")

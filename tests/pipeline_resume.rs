@@ -2,7 +2,7 @@
 //! as an uninterrupted run; a failed experiment does not stop the others, and a failed re-run
 //! with other settings leaves no stale results beside its own; a change of force settings
 //! keeps the finished tracking, a change of tracking settings does not; a ledger from before
-//! the grains' spread of p has CDM solved again.
+//! the grains' spread of p or the Weber stress's has CDM solved again.
 //!
 //! The first experiment starts from kinematics (the MD truth's grains.csv) and is killed
 //! during CDM; the second starts from pictures a rolled camera took, its roll measured on the
@@ -172,12 +172,17 @@ fn killed_run_resumes_to_the_same_tables() {
 
 /// The `p_cdm_spread_pa` column of `grain_stress.csv`.
 fn grain_p_spread(dir: &Path) -> Vec<String> {
-    let mut rdr = csv::Reader::from_path(dir.join("grain_stress.csv")).unwrap();
+    column(&dir.join("grain_stress.csv"), "p_cdm_spread_pa")
+}
+
+/// The cells of column `name` of the table at `path`.
+fn column(path: &Path, name: &str) -> Vec<String> {
+    let mut rdr = csv::Reader::from_path(path).unwrap();
     let k = rdr
         .headers()
         .unwrap()
         .iter()
-        .position(|h| h == "p_cdm_spread_pa")
+        .position(|h| h == name)
         .unwrap();
     rdr.records().map(|r| r.unwrap()[k].to_string()).collect()
 }
@@ -216,6 +221,24 @@ cdm = { uncertainty_runs = 2 }
     std::fs::remove_dir_all(md.join("resume/cdm_grains")).unwrap();
     assert!(run(&c, &out_dir).status.success());
     assert_eq!(grain_p_spread(&md), fresh);
+    // the info written before the Weber stress's spread (its last two fields): solved again
+    let stress = column(&md.join("states.csv"), "sigma_xx_cdm_spread_pa");
+    assert!(
+        stress
+            .iter()
+            .all(|v| v.parse::<f64>().is_ok_and(|s| s > 0.0))
+    );
+    for entry in std::fs::read_dir(md.join("resume/cdm_info")).unwrap() {
+        let path = entry.unwrap().path();
+        let row = std::fs::read_to_string(&path).unwrap();
+        let fields: Vec<&str> = row.trim_end().split(',').collect();
+        std::fs::write(&path, fields[..fields.len() - 2].join(",") + "\n").unwrap();
+    }
+    assert!(run(&c, &out_dir).status.success());
+    assert_eq!(
+        column(&md.join("states.csv"), "sigma_xx_cdm_spread_pa"),
+        stress
+    );
 }
 
 #[test]

@@ -67,6 +67,17 @@ fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
          error",
     );
     assert!(lateral < 0.05, "lateral stress error {lateral}");
+    // and its spread over re-drawn geometry (states.csv) has the error's size (measured: the
+    // error 0.95 spreads, the median over the states)
+    let over = measured(
+        &s,
+        "oedometric, lateral walls fixed: inferred sigma_xx error over its spread (states.csv), \
+         median over the states",
+    );
+    assert!(
+        over > 0.3 && over < 3.0,
+        "lateral stress error over spread {over}"
+    );
     // The spread over re-drawn geometry ranks the error (measured 1.69 on this scene).
     let ranks = measured(
         &s,

@@ -27,7 +27,8 @@
 //! that of its strong and weak force networks ([`crate::mechanics::force_networks`]: the strong
 //! network's share of the contacts and of p, the weak network's q / p), and that of each
 //! grain's mean stress ([`crate::mechanics::grain_stress`], on the member's own radii and
-//! contacts).
+//! contacts), and that of the state's Weber stress ([`crate::mechanics::weber_stress`]): where
+//! CDM holds walls fixed, the spread of the stress it infers on them.
 //!
 //! With `gap_sigma_px = 0` the geometry is not moved and only the sweep order varies, which
 //! samples the indeterminacy of a hyperstatic network from a zero start.
@@ -40,6 +41,7 @@ use crate::frame::{Body, Contact, ContactForce, Grain};
 use crate::mechanics::fabric::{Anisotropies, Harmonic, anisotropies, grain_grain, load_bearing};
 use crate::mechanics::force_networks::{ForceNetworks, force_networks};
 use crate::mechanics::grain_stress::grain_stresses;
+use crate::mechanics::weber_stress;
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64;
@@ -60,16 +62,23 @@ pub struct Spread {
     /// the members, each on its own geometry and contacts; by grain index (None for fewer
     /// than two members).
     pub grain_p: Option<Vec<f64>>,
+    /// Standard deviation of the Weber sigma_xx and sigma_yy (Pa) over the members (None for
+    /// fewer than two).
+    pub weber: Option<[f64; 2]>,
 }
 
-/// What one member gives: its forces on the main network, the anisotropies and force
-/// networks of its own load-bearing grain-grain contacts, and its grains' mean stresses.
-type Member = (
-    Vec<ContactForce>,
-    Option<Anisotropies>,
-    Option<ForceNetworks>,
-    Vec<f64>,
-);
+/// What one member gives.
+struct Member {
+    /// Its forces on the main network.
+    forces: Vec<ContactForce>,
+    /// The anisotropies and force networks of its own load-bearing grain-grain contacts.
+    anisotropies: Option<Anisotropies>,
+    networks: Option<ForceNetworks>,
+    /// Its grains' mean stresses (Pa, by grain index).
+    grain_p: Vec<f64>,
+    /// Its Weber sigma_xx and sigma_yy (Pa).
+    weber: [f64; 2],
+}
 
 /// What the main network knows of some grains beyond the measurement error they all share.
 #[derive(Debug, Clone, Copy, Default)]
@@ -114,22 +123,31 @@ pub fn force_spread(
             let result = cdm::solve(&member, &start, &o).map_err(fail)?;
             let loaded = load_bearing(&grain_grain(&grains, &contacts, &result.forces));
             let stresses = grain_stresses(&grains, &contacts, &result.forces, e.rod_length_m);
-            Ok((
-                on_network(problem.contacts, &contacts, &result.forces),
-                anisotropies(&loaded),
-                force_networks(&loaded),
-                stresses.iter().map(|s| s.p()).collect(),
-            ))
+            let s = weber_stress(
+                &grains,
+                &contacts,
+                &result.forces,
+                &problem.walls,
+                e.rod_length_m,
+            );
+            Ok(Member {
+                forces: on_network(problem.contacts, &contacts, &result.forces),
+                anisotropies: anisotropies(&loaded),
+                networks: force_networks(&loaded),
+                grain_p: stresses.iter().map(|s| s.p()).collect(),
+                weber: [s[0][0], s[1][1]],
+            })
         })
         .collect::<Result<_, PipelineError>>()?;
-    let solutions: Vec<&[ContactForce]> = members.iter().map(|m| m.0.as_slice()).collect();
-    let anisotropies: Option<Vec<Anisotropies>> = members.iter().map(|m| m.1).collect();
-    let networks: Option<Vec<ForceNetworks>> = members.iter().map(|m| m.2).collect();
+    let solutions: Vec<&[ContactForce]> = members.iter().map(|m| m.forces.as_slice()).collect();
+    let anisotropies: Option<Vec<Anisotropies>> = members.iter().map(|m| m.anisotropies).collect();
+    let networks: Option<Vec<ForceNetworks>> = members.iter().map(|m| m.networks).collect();
     Ok(Spread {
         forces: cdm::ensemble::moments(&solutions, problem.contacts.len()).1,
         anisotropies: anisotropies.as_deref().and_then(anisotropy_spread),
         networks: networks.as_deref().and_then(network_spread),
         grain_p: grain_spread(&members, problem.grains.len()),
+        weber: weber_spread(&members),
     })
 }
 
@@ -149,9 +167,16 @@ fn moved_further(mut grains: Vec<Grain>, placed: &[(usize, f64)], seed: u64) -> 
 fn grain_spread(members: &[Member], grains: usize) -> Option<Vec<f64>> {
     (members.len() >= 2).then(|| {
         (0..grains)
-            .map(|g| std_dev(&members.iter().map(|m| m.3[g]).collect::<Vec<_>>()))
+            .map(|g| std_dev(&members.iter().map(|m| m.grain_p[g]).collect::<Vec<_>>()))
             .collect()
     })
+}
+
+/// The standard deviation of the Weber sigma_xx and sigma_yy over the members; None for fewer
+/// than two.
+fn weber_spread(members: &[Member]) -> Option<[f64; 2]> {
+    (members.len() >= 2)
+        .then(|| [0, 1].map(|a| std_dev(&members.iter().map(|m| m.weber[a]).collect::<Vec<_>>())))
 }
 
 /// The sample standard deviation of `v` (at least two values).
@@ -295,6 +320,22 @@ mod tests {
         let f = |x: f64| ContactForce { fn_: x, ft: -x };
         let mapped = on_network(&main, &member, &[f(3.0), f(5.0)]);
         assert_eq!(mapped, vec![f(5.0), ContactForce::default(), f(3.0)]);
+    }
+
+    #[test]
+    fn the_weber_spread_is_the_members_sample_deviation_per_axis() {
+        let member = |sxx: f64, syy: f64| Member {
+            forces: Vec::new(),
+            anisotropies: None,
+            networks: None,
+            grain_p: Vec::new(),
+            weber: [sxx, syy],
+        };
+        // sxx 1, 3: mean 2, sample deviation sqrt(2); syy alike
+        let spread = weber_spread(&[member(1.0, 5.0), member(3.0, 5.0)]).unwrap();
+        assert!((spread[0] - 2f64.sqrt()).abs() < 1e-12, "{spread:?}");
+        assert_eq!(spread[1], 0.0);
+        assert_eq!(weber_spread(&[member(1.0, 5.0)]), None);
     }
 
     #[test]

@@ -42,6 +42,12 @@ pub struct StateRow {
     pub sigma_yy_cem_pa: Option<f64>,
     pub sigma_xx_cdm_pa: Option<f64>,
     pub sigma_yy_cdm_pa: Option<f64>,
+    /// Standard deviation of the CDM Weber stresses over the `cdm.uncertainty_runs` solves on
+    /// re-drawn geometry (two or more; empty otherwise).
+    #[serde(default)]
+    pub sigma_xx_cdm_spread_pa: Option<f64>,
+    #[serde(default)]
+    pub sigma_yy_cdm_spread_pa: Option<f64>,
     /// k_n CEM used (N/m).
     pub kn_n_m: Option<f64>,
     pub cdm_sweeps: Option<usize>,
@@ -72,7 +78,8 @@ pub struct StateRow {
     pub seconds_cdm: f64,
 }
 
-/// The stress-evolution plot of a run (paper Fig. 10) over the vertical strain.
+/// The stress-evolution plot of a run (paper Fig. 10) over the vertical strain, CDM's band of
+/// two spreads where states.csv has its stress's spread.
 pub fn stress_plot(path: &Path, rows: &[StateRow]) -> Result<(), ReportError> {
     let col = |f: fn(&StateRow) -> Option<f64>| -> Vec<f64> {
         rows.iter().map(|r| f(r).unwrap_or(f64::NAN)).collect()
@@ -84,15 +91,21 @@ pub fn stress_plot(path: &Path, rows: &[StateRow]) -> Result<(), ReportError> {
     );
     let cem = [col(|r| r.sigma_xx_cem_pa), col(|r| r.sigma_yy_cem_pa)];
     let cdm = [col(|r| r.sigma_xx_cdm_pa), col(|r| r.sigma_yy_cdm_pa)];
+    let cdm_spread = [
+        col(|r| r.sigma_xx_cdm_spread_pa),
+        col(|r| r.sigma_yy_cdm_spread_pa),
+    ];
+    let none = [vec![f64::NAN; rows.len()], vec![f64::NAN; rows.len()]];
     let ran = |c: &[Vec<f64>; 2]| c[0].iter().any(|v| v.is_finite());
     let mut methods = Vec::new();
-    for (name, colour, c) in [("CEM", CEM, &cem), ("CDM", CDM, &cdm)] {
+    for (name, colour, c, spread) in [("CEM", CEM, &cem, &none), ("CDM", CDM, &cdm, &cdm_spread)] {
         if ran(c) {
             methods.push(MethodStress {
                 method: name,
                 colour,
                 sigma_xx_pa: &c[0],
                 sigma_yy_pa: &c[1],
+                spread_pa: [&spread[0], &spread[1]],
             });
         }
     }

@@ -81,7 +81,8 @@ pub(super) fn cdm_states(
     const STAGE: &str = "cdm";
     const INFO: &str = "cdm_info";
     // the grains' spread of p, with two or more uncertainty members: a ledger written
-    // before it lacks it, and the state is solved again
+    // before it lacks it (or the Weber stress's spread in its info), and the state is solved
+    // again
     const GRAINS: &str = "cdm_grains";
     let spread = e.cdm.uncertainty_runs >= 2;
     let bar = progress.stage(&e.name, "cdm", geometry.len() as u64);
@@ -90,12 +91,14 @@ pub(super) fn cdm_states(
         .map(|k| {
             let done = |stage| ledger.is_done(stage, k);
             if done(STAGE) && done(INFO) && (!spread || done(GRAINS)) {
-                let parts: Vec<CdmPart> = ledger.read_rows(STAGE, k)?;
                 let info: Vec<CdmInfo> = ledger.read_rows(INFO, k)?;
-                let grains: Option<Vec<GrainSpreadPart>> =
-                    spread.then(|| ledger.read_rows(GRAINS, k)).transpose()?;
-                bar.finished(1);
-                return Ok(parts_to_result(parts, info, grains));
+                if !spread || info.iter().all(|i| i.sigma_xx_spread_pa.is_some()) {
+                    let parts: Vec<CdmPart> = ledger.read_rows(STAGE, k)?;
+                    let grains: Option<Vec<GrainSpreadPart>> =
+                        spread.then(|| ledger.read_rows(GRAINS, k)).transpose()?;
+                    bar.finished(1);
+                    return Ok(parts_to_result(parts, info, grains));
+                }
             }
             let state = solve_state(e, &geometry[k], &machine[k], cem_forces[k].as_deref(), k)?;
             ledger.finish_rows(STAGE, k, &state.parts())?;
@@ -182,7 +185,7 @@ fn problem_of<'a>(e: &Experiment, g: &'a StateGeometry, machine: &MachineRow) ->
 
 /// What states.csv and fabric.csv say of one state's solve (`seconds` long): its convergence
 /// and residuals, what the overlap start trusted, the grains it held, and the spreads of its
-/// anisotropies and force networks over the uncertainty members.
+/// anisotropies, force networks and Weber stress over the uncertainty members.
 fn info_of(
     result: &cdm::CdmResult,
     trust: Option<OverlapTrust>,
@@ -191,6 +194,7 @@ fn info_of(
 ) -> CdmInfo {
     let spread_of = |k: usize| uncertainty.and_then(|u| u.anisotropies).map(|a| a[k]);
     let network_spread_of = |k: usize| uncertainty.and_then(|u| u.networks).map(|a| a[k]);
+    let weber_spread_of = |k: usize| uncertainty.and_then(|u| u.weber).map(|a| a[k]);
     let held: Vec<String> = result.held.iter().map(|g| g.to_string()).collect();
     CdmInfo {
         converged: result.status == CdmStatus::Converged,
@@ -208,6 +212,8 @@ fn info_of(
         strong_contacts_spread: network_spread_of(0),
         strong_p_spread: network_spread_of(1),
         weak_q_spread: network_spread_of(2),
+        sigma_xx_spread_pa: weber_spread_of(0),
+        sigma_yy_spread_pa: weber_spread_of(1),
     }
 }
 

@@ -160,6 +160,12 @@ struct CdmInfo {
     strong_p_spread: Option<f64>,
     #[serde(default)]
     weak_q_spread: Option<f64>,
+    /// Standard deviation of the Weber sigma_xx and sigma_yy over the members (Pa;
+    /// `states.csv`'s; None as the anisotropies').
+    #[serde(default)]
+    sigma_xx_spread_pa: Option<f64>,
+    #[serde(default)]
+    sigma_yy_spread_pa: Option<f64>,
 }
 
 impl CdmInfo {

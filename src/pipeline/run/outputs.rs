@@ -168,6 +168,8 @@ pub(super) fn state_rows(
                 sigma_yy_cem_pa: cem_s.map(|s| s[1][1]),
                 sigma_xx_cdm_pa: cdm_s.map(|s| s[0][0]),
                 sigma_yy_cdm_pa: cdm_s.map(|s| s[1][1]),
+                sigma_xx_cdm_spread_pa: cdm.and_then(|s| s.info.sigma_xx_spread_pa),
+                sigma_yy_cdm_spread_pa: cdm.and_then(|s| s.info.sigma_yy_spread_pa),
                 kn_n_m: cem.and(forces.kn),
                 cdm_sweeps: cdm.map(|s| s.info.sweeps),
                 cdm_impulse_change: cdm.map(|s| s.info.impulse_change),

@@ -391,9 +391,16 @@ pub(super) fn fixed_line(e: &Experiment) -> Option<String> {
     let unused = unmeasured(e).map_or(String::new(), |(unused, _)| {
         format!(" machine.csv's sigma_{unused}_pa is not used (CDM, k_n calibration);")
     });
+    let spread = if e.cdm.uncertainty_runs >= 2 {
+        "; its spread over the solves on re-drawn geometry in sigma_*_cdm_spread_pa, a lower \
+         bound on its error (docs/STAGES.md)"
+    } else {
+        "; cdm.uncertainty_runs = 8 gives its spread"
+    };
     Some(format!(
         "walls: CDM holds {} fixed (cdm.fixed_walls):{unused} the stress on them is an output, \
-         states.csv's sigma_xx_cdm_pa and sigma_yy_cdm_pa (the Weber stress of the CDM forces)",
+         states.csv's sigma_xx_cdm_pa and sigma_yy_cdm_pa (the Weber stress of the CDM \
+         forces){spread}",
         names.join(" and ")
     ))
 }
@@ -435,8 +442,14 @@ pub(super) fn fixed_cell(e: &Experiment) -> String {
     let error = unmeasured(e).map_or(String::new(), |(_, used)| {
         format!("; the pressure error below is sigma_{used}'s")
     });
+    let spread = if e.cdm.uncertainty_runs >= 2 {
+        ", its spread sigma_*_cdm_spread_pa"
+    } else {
+        ""
+    };
     format!(
-        "; held fixed by CDM: {} (their stress inferred, states.csv's sigma_*_cdm_pa{error})",
+        "; held fixed by CDM: {} (their stress inferred, states.csv's \
+         sigma_*_cdm_pa{spread}{error})",
         names.join(", ")
     )
 }
@@ -934,7 +947,7 @@ mod tests {
     }
 
     #[test]
-    fn the_fixed_walls_line_says_which_stress_is_not_used() {
+    fn the_fixed_walls_line_says_which_stress_is_not_used_and_where_its_spread_is() {
         let mut e = campaign_of(0.01).experiments[0].clone();
         assert_eq!((fixed_line(&e), fixed_cell(&e)), (None, String::new()));
         e.cdm.fixed_walls = vec![WallSide::Left, WallSide::Right];
@@ -949,6 +962,13 @@ mod tests {
             line.contains("wall_bottom") && !line.contains("not used"),
             "{line}"
         );
+        // the stress's spread, where the members give one
+        assert!(line.contains("uncertainty_runs = 8 gives"), "{line}");
+        assert!(!fixed_cell(&e).contains("spread"));
+        e.cdm.uncertainty_runs = 2;
+        let line = fixed_line(&e).unwrap();
+        assert!(line.contains("sigma_*_cdm_spread_pa"), "{line}");
+        assert!(fixed_cell(&e).contains("sigma_*_cdm_spread_pa"));
     }
 
     #[test]

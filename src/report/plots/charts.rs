@@ -12,6 +12,7 @@ use std::path::Path;
 /// One curve of a chart; points with a non-finite coordinate are gaps.
 #[derive(Debug, Clone)]
 pub struct Series<'a> {
+    /// The legend's text; "" leaves the curve out of the legend.
     pub label: String,
     pub x: &'a [f64],
     pub y: &'a [f64],
@@ -141,7 +142,7 @@ pub fn line_chart(path: &Path, c: &LineChart) -> Result<(), ReportError> {
                 } else {
                     chart.draw_series(LineSeries::new(run.iter().copied(), style))?
                 };
-                if k == 0 {
+                if k == 0 && !s.label.is_empty() {
                     let dashed = s.dashed;
                     drawn.label(s.label.clone()).legend(move |(x, y)| {
                         let end = if dashed { x + 10 } else { x + 24 };
@@ -174,11 +175,15 @@ pub struct MethodStress<'a> {
     pub colour: [u8; 3],
     pub sigma_xx_pa: &'a [f64],
     pub sigma_yy_pa: &'a [f64],
+    /// The standard deviations of sigma_xx and sigma_yy over the uncertainty members (Pa;
+    /// NaN where there are none).
+    pub spread_pa: [&'a [f64]; 2],
 }
 
 /// Stress evolution (paper Fig. 10): machine sigma_xx (dashed) and sigma_yy (solid), wide,
-/// against each method's Weber stresses (thin, with markers), in kPa, over `x` (strain, time
-/// or state); a machine component that is NaN throughout (not measured) is left out.
+/// against each method's Weber stresses (thin, with markers) and, where a method has a
+/// spread, its band of two spreads either side (thin, no markers), in kPa, over `x` (strain,
+/// time or state); a machine component that is NaN throughout (not measured) is left out.
 pub fn stress_evolution(
     path: &Path,
     x_label: &str,
@@ -192,6 +197,22 @@ pub fn stress_evolution(
     let weber: Vec<[Vec<f64>; 2]> = methods
         .iter()
         .map(|m| [kpa(m.sigma_xx_pa), kpa(m.sigma_yy_pa)])
+        .collect();
+    // per method and axis, the band's upper and lower edges (kPa)
+    let bands: Vec<[[Vec<f64>; 2]; 2]> = weber
+        .iter()
+        .zip(methods)
+        .map(|(w, m)| {
+            [0, 1].map(|k| {
+                let edge = |sign: f64| {
+                    w[k].iter()
+                        .zip(m.spread_pa[k])
+                        .map(|(s, d)| s + sign * 2.0 * d / 1e3)
+                        .collect()
+                };
+                [edge(1.0), edge(-1.0)]
+            })
+        })
         .collect();
     let mut series = Vec::new();
     for (k, comp) in ["xx", "yy"].into_iter().enumerate() {
@@ -207,7 +228,7 @@ pub fn stress_evolution(
                 markers: false,
             });
         }
-        for (m, w) in methods.iter().zip(&weber) {
+        for (m, (w, band)) in methods.iter().zip(weber.iter().zip(&bands)) {
             series.push(Series {
                 label: format!("{} σ{comp}", m.method),
                 x,
@@ -217,6 +238,23 @@ pub fn stress_evolution(
                 dashed: k == 0,
                 markers: true,
             });
+            if !band[k][0].iter().any(|v| v.is_finite()) {
+                continue;
+            }
+            for (edge, label) in band[k]
+                .iter()
+                .zip([format!("{} σ{comp} ± 2 spread", m.method), String::new()])
+            {
+                series.push(Series {
+                    label,
+                    x,
+                    y: edge,
+                    colour: m.colour,
+                    width: 1,
+                    dashed: k == 0,
+                    markers: false,
+                });
+            }
         }
     }
     line_chart(
@@ -434,12 +472,14 @@ mod tests {
                     colour: CEM,
                     sigma_xx_pa: &[1e5, 1e5, 1e5, 1e5],
                     sigma_yy_pa: &[1e5, 2e5, 3e5, 4e5],
+                    spread_pa: [&[nan; 4]; 2],
                 },
                 MethodStress {
                     method: "CDM",
                     colour: CDM,
                     sigma_xx_pa: &[nan; 4],
                     sigma_yy_pa: &[nan; 4],
+                    spread_pa: [&[nan; 4]; 2],
                 },
             ],
         )
@@ -462,6 +502,28 @@ mod tests {
         )
         .unwrap();
         assert!(count_colour(&read_png(&p), CEM) > 300);
+    }
+
+    #[test]
+    fn a_methods_spread_draws_its_band() {
+        let dir = tempfile::tempdir().unwrap();
+        let x = [0.0, 0.01, 0.02, 0.03];
+        let sigma = [1e5, 2e5, 3e5, 4e5];
+        let red = |spread: &[f64; 4]| {
+            let p = dir.path().join("stress.png");
+            let cdm = MethodStress {
+                method: "CDM",
+                colour: CDM,
+                sigma_xx_pa: &sigma,
+                sigma_yy_pa: &sigma,
+                spread_pa: [spread, spread],
+            };
+            stress_evolution(&p, "strain", &x, &sigma, &sigma, &[cdm]).unwrap();
+            count_colour(&read_png(&p), CDM)
+        };
+        let (without, with) = (red(&[f64::NAN; 4]), red(&[2e4; 4]));
+        // two more curves per axis, and one legend entry each
+        assert!(with > 2 * without, "{without} -> {with}");
     }
 
     #[test]

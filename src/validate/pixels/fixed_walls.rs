@@ -15,11 +15,24 @@ use crate::score::ScoreSummary;
 use crate::validate::{Check, Limit, number};
 use std::fmt::Write as _;
 
-/// One variant's score and its states' inferred (CDM) against measured sigma_xx.
+/// One state's lateral stress: the CDM Weber sigma_xx, its spread over the uncertainty members
+/// (where the variant has members) and the machine's, Pa.
+struct Lateral {
+    inferred: f64,
+    spread: Option<f64>,
+    given: f64,
+}
+
+impl Lateral {
+    fn relative_error(&self) -> f64 {
+        (self.inferred - self.given).abs() / self.given.abs()
+    }
+}
+
+/// One variant's score and its states' inferred against measured sigma_xx.
 pub(super) struct Variant {
     score: ScoreSummary,
-    /// Per state: (CDM Weber sigma_xx, machine sigma_xx), Pa.
-    lateral: Vec<(f64, f64)>,
+    lateral: Vec<Lateral>,
     /// States whose CDM solve converged.
     converged: usize,
 }
@@ -27,37 +40,63 @@ pub(super) struct Variant {
 impl Variant {
     /// Mean and largest relative error of the inferred sigma_xx against the machine's.
     fn lateral_error(&self) -> (f64, f64) {
-        let e: Vec<f64> = self
-            .lateral
-            .iter()
-            .map(|(got, want)| (got - want).abs() / want.abs())
-            .collect();
+        let e: Vec<f64> = self.lateral.iter().map(Lateral::relative_error).collect();
         let mean = e.iter().sum::<f64>() / e.len().max(1) as f64;
         (mean, e.iter().copied().fold(0.0, f64::max))
     }
+
+    /// Medians over the states of the inferred sigma_xx's spread over the machine's and of
+    /// its error over its spread; None without members.
+    fn lateral_spread(&self) -> Option<(f64, f64)> {
+        let relative: Option<Vec<f64>> = self
+            .lateral
+            .iter()
+            .map(|l| Some(l.spread? / l.given.abs()))
+            .collect();
+        let over: Option<Vec<f64>> = self
+            .lateral
+            .iter()
+            .map(|l| Some((l.inferred - l.given).abs() / l.spread?))
+            .collect();
+        Some((median(relative?)?, median(over?)?))
+    }
 }
 
-/// The study's runs: (name, start, lateral walls fixed).
-const VARIANTS: [(&str, WarmStart, bool); 4] = [
+/// The median of `v` (the upper one of an even count); None if empty.
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied()
+}
+
+/// Uncertainty members of the default fixed-walls run (`cdm.uncertainty_runs`): the spread
+/// of its inferred sigma_xx, against that sigma_xx's actual error.
+const MEMBERS: usize = 8;
+
+/// The study's runs: (name, start, lateral walls fixed, uncertainty members).
+const VARIANTS: [(&str, WarmStart, bool, usize); 4] = [
     (
         "loaded by the measured sigma_xx, overlap start (default)",
         WarmStart::Overlaps,
         false,
+        0,
     ),
     (
         "fixed, sigma_xx inferred, overlap start (default)",
         WarmStart::Overlaps,
         true,
+        MEMBERS,
     ),
     (
         "fixed, sigma_xx inferred, zero start",
         WarmStart::Zero,
         true,
+        0,
     ),
     (
         "fixed, sigma_xx inferred, compatible start",
         WarmStart::Compatible,
         true,
+        0,
     ),
 ];
 
@@ -69,13 +108,14 @@ pub(super) fn fixed_walls_study(
     let grains = oedometric.results.join("grains.csv");
     // the machine's sigma_xx, which states.csv leaves empty where the lateral walls are fixed
     let machine: Vec<MachineRow> = read_csv(&oedometric.scene.join("machine.csv"))?;
-    let run = |&(_, start, fixed): &(&str, WarmStart, bool)| -> anyhow::Result<Variant> {
+    let run = |&(_, start, fixed, members): &(&str, WarmStart, bool, usize)| {
         let suffix = format!(
             "lateral_{}_{start:?}",
             if fixed { "fixed" } else { "given" }
         );
         let (score, results) = cdm_variant(campaign, oedometric, &suffix, grains.clone(), |e| {
             e.cdm.warm_start = start;
+            e.cdm.uncertainty_runs = members;
             if fixed {
                 e.cdm.fixed_walls = vec![WallSide::Left, WallSide::Right];
             }
@@ -83,16 +123,17 @@ pub(super) fn fixed_walls_study(
         let states: Vec<StateRow> = read_csv(&results.join("states.csv"))?;
         let lateral = states
             .iter()
-            .map(|s| {
-                let given = machine.get(s.state).map_or(f64::NAN, |m| m.sigma_xx_pa);
-                (s.sigma_xx_cdm_pa.unwrap_or(f64::NAN), given)
+            .map(|s| Lateral {
+                inferred: s.sigma_xx_cdm_pa.unwrap_or(f64::NAN),
+                spread: s.sigma_xx_cdm_spread_pa,
+                given: machine.get(s.state).map_or(f64::NAN, |m| m.sigma_xx_pa),
             })
             .collect();
         let converged = states
             .iter()
             .filter(|s| s.cdm_converged == Some(true))
             .count();
-        Ok(Variant {
+        anyhow::Ok(Variant {
             score,
             lateral,
             converged,
@@ -112,11 +153,16 @@ pub(super) fn fixed_walls_table(md: &mut String, checks: &mut Vec<Check>, study:
          carry no sensor: the vertical loads alone set the forces, and the lateral stress is \
          inferred (the Weber sigma_xx of the CDM forces) instead of given. The static admissible \
          set alone does not fix the lateral stress: which solution the solver returns does, \
-         and so the start (rows 2-4).\n\n\
-         | lateral walls | CDM r_n | CDM r_t | mean normalised fn error | sigma_xx inferred: mean / largest relative error over the states | states converged |\n|---|---|---|---|---|---|\n"
+         and so the start (rows 2-4). The default fixed-walls run also solves each state \
+         {MEMBERS} more times on geometry re-drawn within its measurement error \
+         (`cdm.uncertainty_runs`), whose spread of the inferred sigma_xx goes to states.csv \
+         (`sigma_xx_cdm_spread_pa`): a user's error bar, set here against the actual error \
+         (over 1 the error is larger than the spread says; the spread samples the geometry's \
+         error, not the choice among admissible solutions).\n\n\
+         | lateral walls | CDM r_n | CDM r_t | mean normalised fn error | sigma_xx inferred: mean / largest relative error over the states | its spread over the machine's / error over spread (medians over the states) | states converged |\n|---|---|---|---|---|---|---|\n"
     );
     let show = |x: Option<f64>| x.map_or("-".into(), |v| format!("{v:.4}"));
-    for (&(name, _, inferred), v) in VARIANTS.iter().zip(study) {
+    for (&(name, _, inferred, _), v) in VARIANTS.iter().zip(study) {
         let Some(m) = method(&v.score, "cdm") else {
             continue;
         };
@@ -126,9 +172,12 @@ pub(super) fn fixed_walls_table(md: &mut String, checks: &mut Vec<Check>, study:
         } else {
             "(given)".into()
         };
+        let spread = v.lateral_spread().map_or("-".into(), |(s, over)| {
+            format!("{} / {}", number(s), number(over))
+        });
         let _ = writeln!(
             md,
-            "| {name} | {} | {} | {} | {lateral} | {} of {} |",
+            "| {name} | {} | {} | {} | {lateral} | {spread} | {} of {} |",
             show(m.r_fn),
             show(m.r_ft),
             show(m.fn_error_mean),
@@ -152,5 +201,14 @@ pub(super) fn fixed_walls_table(md: &mut String, checks: &mut Vec<Check>, study:
          error",
         study.get(1).map_or(f64::NAN, |v| v.lateral_error().0),
         Limit::AtMost(0.1),
+    ));
+    checks.push(Check::target(
+        "oedometric, lateral walls fixed: inferred sigma_xx error over its spread (states.csv), \
+         median over the states",
+        study
+            .get(1)
+            .and_then(Variant::lateral_spread)
+            .map_or(f64::NAN, |s| s.1),
+        Limit::AtMost(2.0),
     ));
 }

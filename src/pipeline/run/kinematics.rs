@@ -87,49 +87,22 @@ impl KinematicsStage<'_> {
         &self,
         say: &impl Fn(String) -> Result<(), IoError>,
     ) -> Result<KinematicRows, PipelineError> {
-        let (e, folder, states, ledger) = (self.e, self.folder, self.states, self.ledger);
         let t0 = Instant::now();
-        let (rows, mut detect) = self.grain_rows()?;
-        let (roll, perspective) = (self.measured_roll()?, self.measured_perspective()?);
-        if let Some(roll) = &roll {
-            say(roll.line())?;
-        }
-        if let Some(p) = &perspective {
-            say(p.line())?;
-        }
-        let resolved = resolved(e, roll, perspective);
-        let e = resolved.as_ref().unwrap_or(e);
-        let detected: Option<Vec<DetectionRow>> = ledger
-            .is_done(DETECTION, states[0])
-            .then(|| ledger.read_rows(DETECTION, states[0]))
+        let (rows, detect) = self.grain_rows()?;
+        let (roll, perspective) = self.measured_frame(say)?;
+        let resolved = resolved(self.e, roll, perspective);
+        let e = resolved.as_ref().unwrap_or(self.e);
+        let detected: Option<Vec<DetectionRow>> = self
+            .ledger
+            .is_done(DETECTION, self.states[0])
+            .then(|| self.ledger.read_rows(DETECTION, self.states[0]))
             .transpose()?;
-        let (rows, averaged) = match e.input {
-            Input::Pictures if e.detection.average_pictures > 1 => {
-                let t = Instant::now();
-                let sigma = first_sigma_px(detected.as_deref().unwrap_or_default());
-                let (rows, c) = rims::average_rims(e, folder, states, ledger, rows, &sigma)?;
-                detect += t.elapsed().as_secs_f64();
-                say(rims::summary(&c, e.detection.average_pictures))?;
-                (rows, c)
-            }
-            _ => (rows, Vec::new()),
-        };
-        let rows = if e.walls == WallPlacement::GrainsPerState {
-            let machine: Vec<&MachineRow> = states.iter().map(|&s| &folder.machine[s]).collect();
-            let (rows, registration) = walls::registered(e, &machine, rows)?;
-            say(walls::registration_line(e, &registration))?;
-            rows
-        } else {
-            rows
-        };
-        let (rows, placed) = if e.contacts.place_lost {
-            lost::place_lost(rows)
-        } else {
-            (rows, lost::Placed::default())
-        };
+        let (rows, averaged, averaging) = self.averaged(e, rows, detected.as_deref(), say)?;
+        let detect = detect + averaging;
+        let (rows, placed) = self.registered_and_placed(e, rows, say)?;
         // The earlier results stay until this run has kinematics of its own (a bad picture
         // loses nothing); from here on they would sit beside results they do not belong with.
-        if ledger.afresh() && remove_results(self.dir)? {
+        if self.ledger.afresh() && remove_results(self.dir)? {
             say("results of a run with other inputs or settings removed".into())?;
         }
         write_csv(&self.dir.join("grains.csv"), &rows)?;
@@ -137,7 +110,7 @@ impl KinematicsStage<'_> {
             Some(found) => self.write_detections(found, &averaged, say)?,
             None => (None, Vec::new()),
         };
-        let n = states.len() as f64;
+        let n = self.states.len() as f64;
         let track = (t0.elapsed().as_secs_f64() - detect) / n;
         let lost = rows.iter().filter(|r| !r.seen()).count();
         say(format!(
@@ -156,6 +129,69 @@ impl KinematicsStage<'_> {
             flagged: flags,
             roll,
             perspective,
+        })
+    }
+
+    /// The camera's roll and perspective measured on the first picture (where `"auto"`),
+    /// each said in the log.
+    fn measured_frame(
+        &self,
+        say: &impl Fn(String) -> Result<(), IoError>,
+    ) -> Result<(Option<MeasuredRoll>, Option<MeasuredPerspective>), PipelineError> {
+        let (roll, perspective) = (self.measured_roll()?, self.measured_perspective()?);
+        if let Some(roll) = &roll {
+            say(roll.line())?;
+        }
+        if let Some(p) = &perspective {
+            say(p.line())?;
+        }
+        Ok((roll, perspective))
+    }
+
+    /// `rows` with every grain's rim averaged over `detection.average_pictures` pictures (from
+    /// pictures only; `detected`, the first picture's detections, weigh the fits), with what
+    /// the averaging found per grain and the seconds it took.
+    fn averaged(
+        &self,
+        e: &Experiment,
+        rows: Vec<GrainRow>,
+        detected: Option<&[DetectionRow]>,
+        say: &impl Fn(String) -> Result<(), IoError>,
+    ) -> Result<(Vec<GrainRow>, Vec<detect::average::Correction>, f64), PipelineError> {
+        if e.input != Input::Pictures || e.detection.average_pictures <= 1 {
+            return Ok((rows, Vec::new(), 0.0));
+        }
+        let t = Instant::now();
+        let sigma = first_sigma_px(detected.unwrap_or_default());
+        let (rows, c) = rims::average_rims(e, self.folder, self.states, self.ledger, rows, &sigma)?;
+        say(rims::summary(&c, e.detection.average_pictures))?;
+        Ok((rows, c, t.elapsed().as_secs_f64()))
+    }
+
+    /// `rows` registered to each state's walls (`walls = "grains_per_state"`) and with the
+    /// lost grains placed by their neighbours' motion (`contacts.place_lost`).
+    fn registered_and_placed(
+        &self,
+        e: &Experiment,
+        rows: Vec<GrainRow>,
+        say: &impl Fn(String) -> Result<(), IoError>,
+    ) -> Result<(Vec<GrainRow>, lost::Placed), PipelineError> {
+        let rows = if e.walls == WallPlacement::GrainsPerState {
+            let machine: Vec<&MachineRow> = self
+                .states
+                .iter()
+                .map(|&s| &self.folder.machine[s])
+                .collect();
+            let (rows, registration) = walls::registered(e, &machine, rows)?;
+            say(walls::registration_line(e, &registration))?;
+            rows
+        } else {
+            rows
+        };
+        Ok(if e.contacts.place_lost {
+            lost::place_lost(rows)
+        } else {
+            (rows, lost::Placed::default())
         })
     }
 

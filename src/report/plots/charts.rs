@@ -192,27 +192,15 @@ pub fn stress_evolution(
     machine_yy_pa: &[f64],
     methods: &[MethodStress],
 ) -> Result<(), ReportError> {
-    let kpa = |v: &[f64]| v.iter().map(|s| s / 1e3).collect::<Vec<f64>>();
     let machine = [kpa(machine_xx_pa), kpa(machine_yy_pa)];
     let weber: Vec<[Vec<f64>; 2]> = methods
         .iter()
         .map(|m| [kpa(m.sigma_xx_pa), kpa(m.sigma_yy_pa)])
         .collect();
-    // per method and axis, the band's upper and lower edges (kPa)
     let bands: Vec<[[Vec<f64>; 2]; 2]> = weber
         .iter()
         .zip(methods)
-        .map(|(w, m)| {
-            [0, 1].map(|k| {
-                let edge = |sign: f64| {
-                    w[k].iter()
-                        .zip(m.spread_pa[k])
-                        .map(|(s, d)| s + sign * 2.0 * d / 1e3)
-                        .collect()
-                };
-                [edge(1.0), edge(-1.0)]
-            })
-        })
+        .map(|(w, m)| [0, 1].map(|k| band(&w[k], m.spread_pa[k])))
         .collect();
     let mut series = Vec::new();
     for (k, comp) in ["xx", "yy"].into_iter().enumerate() {
@@ -229,31 +217,20 @@ pub fn stress_evolution(
             });
         }
         for (m, (w, band)) in methods.iter().zip(weber.iter().zip(&bands)) {
-            series.push(Series {
-                label: format!("{} σ{comp}", m.method),
+            let curve = |label: String, y, markers| Series {
+                label,
                 x,
-                y: &w[k],
+                y,
                 colour: m.colour,
                 width: 1,
                 dashed: k == 0,
-                markers: true,
-            });
-            if !band[k][0].iter().any(|v| v.is_finite()) {
-                continue;
-            }
-            for (edge, label) in band[k]
-                .iter()
-                .zip([format!("{} σ{comp} ± 2 spread", m.method), String::new()])
-            {
-                series.push(Series {
-                    label,
-                    x,
-                    y: edge,
-                    colour: m.colour,
-                    width: 1,
-                    dashed: k == 0,
-                    markers: false,
-                });
+                markers,
+            };
+            series.push(curve(format!("{} σ{comp}", m.method), &w[k], true));
+            if band[k][0].iter().any(|v| v.is_finite()) {
+                let label = format!("{} σ{comp} ± 2 spread", m.method);
+                series.push(curve(label, &band[k][0], false));
+                series.push(curve(String::new(), &band[k][1], false));
             }
         }
     }
@@ -270,6 +247,22 @@ pub fn stress_evolution(
             legend: SeriesLabelPosition::UpperLeft,
         },
     )
+}
+
+/// Pa to kPa.
+fn kpa(v: &[f64]) -> Vec<f64> {
+    v.iter().map(|s| s / 1e3).collect()
+}
+
+/// The upper and lower edges (kPa) of a band of two spreads (Pa) about `centre_kpa`.
+fn band(centre_kpa: &[f64], spread_pa: &[f64]) -> [Vec<f64>; 2] {
+    [2.0, -2.0].map(|k| {
+        centre_kpa
+            .iter()
+            .zip(spread_pa)
+            .map(|(c, d)| c + k * d / 1e3)
+            .collect()
+    })
 }
 
 /// One method's values of a per-grain or per-state quantity.

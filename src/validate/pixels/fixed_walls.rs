@@ -186,6 +186,12 @@ pub(super) fn fixed_walls_table(md: &mut String, checks: &mut Vec<Check>, study:
         );
     }
     md.push('\n');
+    fixed_walls_checks(checks, study);
+}
+
+/// The study's checks: r_n lost and the inferred sigma_xx's error, against the lateral stress
+/// given, and that error over its spread.
+fn fixed_walls_checks(checks: &mut Vec<Check>, study: &[Variant]) {
     let r_n = |v: &Variant| {
         method(&v.score, "cdm")
             .and_then(|m| m.r_fn)

@@ -78,6 +78,23 @@ fn quick_pixels_section_scores_the_pipeline_against_the_truth() {
         over > 0.3 && over < 3.0,
         "lateral stress error over spread {over}"
     );
+    // The overlaps' sigma_xx (states.csv) is within its gap-noise sd, which is large on 200
+    // grains (measured: 2.1 % off, 0.48 sds, the median; the sd 3.5-6 %).
+    let overlaps = measured(
+        &s,
+        "oedometric, lateral walls fixed: sigma_xx from the measured overlaps (states.csv), mean \
+         relative error",
+    );
+    assert!(overlaps < 0.05, "overlaps' lateral stress error {overlaps}");
+    let over = measured(
+        &s,
+        "oedometric, lateral walls fixed: sigma_xx from the measured overlaps, error over its sd, \
+         median over the states",
+    );
+    assert!(
+        over > 0.05 && over < 2.0,
+        "overlaps' lateral stress error over sd {over}"
+    );
     // The spread over re-drawn geometry ranks the error (measured 1.69 on this scene).
     let ranks = measured(
         &s,

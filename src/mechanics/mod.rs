@@ -1,7 +1,8 @@
 //! The mechanics that judge a set of contact forces: Weber stress, per-grain distance from
 //! equilibrium, the distribution of the normalised normal forces, the network statistics of
 //! the paper's Table 1 (z, rattlers, h), the fabric and force anisotropies, the strong and
-//! weak force networks and the per-grain stress (beyond the paper).
+//! weak force networks, the per-grain stress and the stress on fixed walls from the measured
+//! overlaps (beyond the paper).
 //!
 //! These functions take plain geometry and forces, so the same code scores the MD ground
 //! truth, CEM and CDM alike.
@@ -10,6 +11,7 @@ pub mod fabric;
 pub mod force_networks;
 pub mod grain_stress;
 pub mod network;
+pub mod overlap_stress;
 
 use crate::frame::{Body, Contact, ContactForce, Grain, Vec2, Walls};
 

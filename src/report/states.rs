@@ -48,6 +48,18 @@ pub struct StateRow {
     pub sigma_xx_cdm_spread_pa: Option<f64>,
     #[serde(default)]
     pub sigma_yy_cdm_spread_pa: Option<f64>,
+    /// On an axis whose walls CDM holds fixed while the other is loaded, its stress from the
+    /// measured overlaps and CDM's tangential part, and that estimate's standard deviation from
+    /// the gap noise (`mechanics::overlap_stress`; empty on other axes, and the sd without
+    /// `cdm.gap_sigma_px`).
+    #[serde(default)]
+    pub sigma_xx_overlaps_pa: Option<f64>,
+    #[serde(default)]
+    pub sigma_xx_overlaps_sd_pa: Option<f64>,
+    #[serde(default)]
+    pub sigma_yy_overlaps_pa: Option<f64>,
+    #[serde(default)]
+    pub sigma_yy_overlaps_sd_pa: Option<f64>,
     /// k_n CEM used (N/m).
     pub kn_n_m: Option<f64>,
     pub cdm_sweeps: Option<usize>,

@@ -13,6 +13,7 @@ use crate::io::experiment::ExperimentFolder;
 use crate::io::tables::{ContactRow, GrainRow, MachineRow, PLACED, write_csv};
 use crate::mechanics::fabric::{self, anisotropies, direction_bins, load_bearing};
 use crate::mechanics::network::{NetworkStats, network_stats};
+use crate::mechanics::overlap_stress::{OverlapStress, overlap_stress};
 use crate::mechanics::{
     UNBALANCED_MARK, contact_distance_from_equilibrium, distance_from_equilibrium,
     normalised_normal_forces, weber_stress,
@@ -134,6 +135,7 @@ pub(super) fn state_rows(
     };
     let h0 = machine[0].y_top_m - machine[0].y_bottom_m;
     let measured = crate::forces::cdm::measured_axes(e.cdm.fixed());
+    let gap_sigma_m = e.cdm.gap_sigma_px.map(|px| px * e.pixel_size_m);
     geometry
         .iter()
         .enumerate()
@@ -145,6 +147,9 @@ pub(super) fn state_rows(
             let cdm_s = cdm.map(|s| weber(g, &s.forces));
             let cem_eq = cem.map(|f| mean_max(&equilibrium(g, f)));
             let cdm_eq = cdm.map(|s| mean_max(&equilibrium(g, &s.forces)));
+            let overlaps = cdm.map_or([None; 2], |s| {
+                on_fixed_axis(g, &s.forces, measured, e.rod_length_m, gap_sigma_m)
+            });
             let m = &machine[k];
             StateRow {
                 state: k,
@@ -170,6 +175,10 @@ pub(super) fn state_rows(
                 sigma_yy_cdm_pa: cdm_s.map(|s| s[1][1]),
                 sigma_xx_cdm_spread_pa: cdm.and_then(|s| s.info.sigma_xx_spread_pa),
                 sigma_yy_cdm_spread_pa: cdm.and_then(|s| s.info.sigma_yy_spread_pa),
+                sigma_xx_overlaps_pa: overlaps[0].map(|o| o.sigma_pa),
+                sigma_xx_overlaps_sd_pa: overlaps[0].and_then(|o| o.sd_pa),
+                sigma_yy_overlaps_pa: overlaps[1].map(|o| o.sigma_pa),
+                sigma_yy_overlaps_sd_pa: overlaps[1].and_then(|o| o.sd_pa),
                 kn_n_m: cem.and(forces.kn),
                 cdm_sweeps: cdm.map(|s| s.info.sweeps),
                 cdm_impulse_change: cdm.map(|s| s.info.impulse_change),
@@ -190,6 +199,33 @@ pub(super) fn state_rows(
             }
         })
         .collect()
+}
+
+/// Per axis, the stress from the measured overlaps ([`overlap_stress`]) on an axis whose
+/// walls are both fixed while the other's are loaded (`measured`, by axis); None elsewhere.
+fn on_fixed_axis(
+    g: &StateGeometry,
+    cdm: &[ContactForce],
+    measured: [bool; 2],
+    rod_length_m: f64,
+    gap_sigma_m: Option<f64>,
+) -> [Option<OverlapStress>; 2] {
+    let (grains, contacts, walls) = (&g.grains, &g.contacts, &g.walls);
+    [0, 1].map(|axis| {
+        (!measured[axis] && measured[1 - axis])
+            .then(|| {
+                overlap_stress(
+                    grains,
+                    contacts,
+                    cdm,
+                    walls,
+                    rod_length_m,
+                    axis,
+                    gap_sigma_m,
+                )
+            })
+            .flatten()
+    })
 }
 
 /// Mark the segments whose contact is further than [`UNBALANCED_MARK`] from equilibrium under
@@ -593,6 +629,17 @@ mod tests {
     use super::*;
     use crate::frame::{WallSide, Walls};
 
+    /// A state of these grains, walls and contacts, no grain widened or placed.
+    fn geometry(grains: Vec<Grain>, walls: Walls, contacts: Vec<Contact>) -> StateGeometry {
+        StateGeometry {
+            grains,
+            walls,
+            contacts,
+            margin_m: Vec::new().into(),
+            placed: Vec::new(),
+        }
+    }
+
     #[test]
     fn a_contact_is_marked_by_the_unbalance_of_its_grains() {
         // three disks in a row squeezed between the left and right walls
@@ -616,13 +663,7 @@ mod tests {
             Contact::between_grains(1, &grains[1], 2, &grains[2]),
             Contact::with_wall(2, &grains[2], WallSide::Right, &walls),
         ];
-        let g = StateGeometry {
-            grains,
-            walls,
-            contacts,
-            margin_m: Vec::new().into(),
-            placed: Vec::new(),
-        };
+        let g = geometry(grains, walls, contacts);
         let mut f = vec![ContactForce { fn_: 5.0, ft: 0.0 }; 4];
         assert!(contact_equilibrium(&g, &f).iter().all(|&e| e < 1e-12));
         // the middle contact carries nothing: grains 1 and 2 are out of balance, grain 0 is not
@@ -650,5 +691,61 @@ mod tests {
             "{title} {caption}"
         );
         assert!(segments.iter().all(|s| !s.marked));
+    }
+
+    #[test]
+    fn the_overlaps_estimate_only_an_axis_fixed_against_a_loaded_one() {
+        // a 2 x 2 square of unit disks pressed 0.02 together along x, 0.05 along y
+        let disk = |x: f64, y: f64| Grain {
+            centre: [x, y],
+            radius: 1.0,
+            theta: 0.0,
+        };
+        let grains = vec![
+            disk(1.0, 1.0),
+            disk(2.98, 1.0),
+            disk(1.0, 2.95),
+            disk(2.98, 2.95),
+        ];
+        let walls = Walls {
+            x_left: 0.01,
+            x_right: 3.97,
+            y_bottom: 0.025,
+            y_top: 3.925,
+        };
+        let mut contacts = vec![
+            Contact::between_grains(0, &grains[0], 1, &grains[1]),
+            Contact::between_grains(2, &grains[2], 3, &grains[3]),
+            Contact::between_grains(0, &grains[0], 2, &grains[2]),
+            Contact::between_grains(1, &grains[1], 3, &grains[3]),
+        ];
+        for (k, side) in [
+            (0, WallSide::Left),
+            (1, WallSide::Right),
+            (0, WallSide::Bottom),
+        ] {
+            contacts.push(Contact::with_wall(k, &grains[k], side, &walls));
+        }
+        let f: Vec<ContactForce> = contacts
+            .iter()
+            .map(|c| ContactForce {
+                fn_: 1e3 * -c.gap,
+                ft: 0.0,
+            })
+            .collect();
+        let g = geometry(grains, walls, contacts);
+        let s = weber_stress(&g.grains, &g.contacts, &f, &g.walls, 1.0);
+        let [xx, yy] = on_fixed_axis(&g, &f, [false, true], 1.0, Some(0.01));
+        let xx = xx.unwrap();
+        assert!((xx.sigma_pa / s[0][0] - 1.0).abs() < 1e-9, "{xx:?} {s:?}");
+        assert!(xx.sd_pa.is_some_and(|sd| sd > 0.0) && yy.is_none());
+        let [xx, yy] = on_fixed_axis(&g, &f, [true, false], 1.0, None);
+        assert!(xx.is_none() && yy.unwrap().sd_pa.is_none());
+        for measured in [[true, true], [false, false]] {
+            assert_eq!(
+                on_fixed_axis(&g, &f, measured, 1.0, Some(0.01)),
+                [None, None]
+            );
+        }
     }
 }

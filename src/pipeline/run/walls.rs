@@ -391,6 +391,17 @@ pub(super) fn fixed_line(e: &Experiment) -> Option<String> {
     let unused = unmeasured(e).map_or(String::new(), |(unused, _)| {
         format!(" machine.csv's sigma_{unused}_pa is not used (CDM, k_n calibration);")
     });
+    let overlaps = match crate::forces::cdm::measured_axes(e.cdm.fixed()) {
+        [false, true] => Some("xx"),
+        [true, false] => Some("yy"),
+        _ => None,
+    }
+    .map_or(String::new(), |a| {
+        format!(
+            "; the same stress from the measured overlaps in sigma_{a}_overlaps_pa, its \
+             gap-noise sd in sigma_{a}_overlaps_sd_pa"
+        )
+    });
     let spread = if e.cdm.uncertainty_runs >= 2 {
         "; its spread over the solves on re-drawn geometry in sigma_*_cdm_spread_pa, a lower \
          bound on its error (docs/STAGES.md)"
@@ -400,7 +411,7 @@ pub(super) fn fixed_line(e: &Experiment) -> Option<String> {
     Some(format!(
         "walls: CDM holds {} fixed (cdm.fixed_walls):{unused} the stress on them is an output, \
          states.csv's sigma_xx_cdm_pa and sigma_yy_cdm_pa (the Weber stress of the CDM \
-         forces){spread}",
+         forces){spread}{overlaps}",
         names.join(" and ")
     ))
 }
@@ -956,10 +967,13 @@ mod tests {
             line.contains("wall_left and wall_right fixed") && line.contains("sigma_xx_pa is not"),
             "{line}"
         );
+        assert!(line.contains("sigma_xx_overlaps_sd_pa"), "{line}");
         e.cdm.fixed_walls = vec![WallSide::Bottom];
         let line = fixed_line(&e).unwrap();
         assert!(
-            line.contains("wall_bottom") && !line.contains("not used"),
+            line.contains("wall_bottom")
+                && !line.contains("not used")
+                && !line.contains("overlaps"),
             "{line}"
         );
         // the stress's spread, where the members give one

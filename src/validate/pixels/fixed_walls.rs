@@ -16,10 +16,13 @@ use crate::validate::{Check, Limit, number};
 use std::fmt::Write as _;
 
 /// One state's lateral stress: the CDM Weber sigma_xx, its spread over the uncertainty members
-/// (where the variant has members) and the machine's, Pa.
+/// (where the variant has members), the estimate from the measured overlaps and its standard
+/// deviation (where the lateral walls are fixed) and the machine's, Pa.
 struct Lateral {
     inferred: f64,
     spread: Option<f64>,
+    overlaps: Option<f64>,
+    overlaps_sd: Option<f64>,
     given: f64,
 }
 
@@ -27,6 +30,12 @@ impl Lateral {
     fn relative_error(&self) -> f64 {
         (self.inferred - self.given).abs() / self.given.abs()
     }
+}
+
+/// Mean and largest of `e` (0 for none).
+fn mean_largest(e: &[f64]) -> (f64, f64) {
+    let mean = e.iter().sum::<f64>() / e.len().max(1) as f64;
+    (mean, e.iter().copied().fold(0.0, f64::max))
 }
 
 /// One variant's score and its states' inferred against measured sigma_xx.
@@ -41,8 +50,25 @@ impl Variant {
     /// Mean and largest relative error of the inferred sigma_xx against the machine's.
     fn lateral_error(&self) -> (f64, f64) {
         let e: Vec<f64> = self.lateral.iter().map(Lateral::relative_error).collect();
-        let mean = e.iter().sum::<f64>() / e.len().max(1) as f64;
-        (mean, e.iter().copied().fold(0.0, f64::max))
+        mean_largest(&e)
+    }
+
+    /// The overlaps' sigma_xx: mean and largest relative error against the machine's, and the
+    /// median over the states of its error over its standard deviation; None where a state
+    /// has no estimate (or no sd).
+    fn overlaps_error(&self) -> Option<(f64, f64, f64)> {
+        let relative: Option<Vec<f64>> = self
+            .lateral
+            .iter()
+            .map(|l| Some((l.overlaps? - l.given).abs() / l.given.abs()))
+            .collect();
+        let over: Option<Vec<f64>> = self
+            .lateral
+            .iter()
+            .map(|l| Some((l.overlaps? - l.given).abs() / l.overlaps_sd?))
+            .collect();
+        let (mean, largest) = mean_largest(&relative?);
+        Some((mean, largest, median(over?)?))
     }
 
     /// Medians over the states of the inferred sigma_xx's spread over the machine's and of
@@ -126,6 +152,8 @@ pub(super) fn fixed_walls_study(
             .map(|s| Lateral {
                 inferred: s.sigma_xx_cdm_pa.unwrap_or(f64::NAN),
                 spread: s.sigma_xx_cdm_spread_pa,
+                overlaps: s.sigma_xx_overlaps_pa,
+                overlaps_sd: s.sigma_xx_overlaps_sd_pa,
                 given: machine.get(s.state).map_or(f64::NAN, |m| m.sigma_xx_pa),
             })
             .collect();
@@ -158,8 +186,12 @@ pub(super) fn fixed_walls_table(md: &mut String, checks: &mut Vec<Check>, study:
          (`cdm.uncertainty_runs`), whose spread of the inferred sigma_xx goes to states.csv \
          (`sigma_xx_cdm_spread_pa`): a user's error bar, set here against the actual error \
          (over 1 the error is larger than the spread says; the spread samples the geometry's \
-         error, not the choice among admissible solutions).\n\n\
-         | lateral walls | CDM r_n | CDM r_t | mean normalised fn error | sigma_xx inferred: mean / largest relative error over the states | its spread over the machine's / error over spread (medians over the states) | states converged |\n|---|---|---|---|---|---|---|\n"
+         error, not the choice among admissible solutions). Where the lateral walls are \
+         fixed, states.csv also gives sigma_xx from the measured overlaps \
+         (`sigma_xx_overlaps_pa`, `mechanics::overlap_stress`: the overlaps' ratio of the two \
+         axes' normal parts, scaled on the loaded axis, plus CDM's tangential part) with its \
+         standard deviation from the gap noise (`sigma_xx_overlaps_sd_pa`).\n\n\
+         | lateral walls | CDM r_n | CDM r_t | mean normalised fn error | sigma_xx inferred: mean / largest relative error over the states | its spread over the machine's / error over spread (medians over the states) | sigma_xx from the overlaps: mean / largest relative error / error over its sd (median) | states converged |\n|---|---|---|---|---|---|---|---|\n"
     );
     let show = |x: Option<f64>| x.map_or("-".into(), |v| format!("{v:.4}"));
     for (&(name, _, inferred, _), v) in VARIANTS.iter().zip(study) {
@@ -175,9 +207,14 @@ pub(super) fn fixed_walls_table(md: &mut String, checks: &mut Vec<Check>, study:
         let spread = v.lateral_spread().map_or("-".into(), |(s, over)| {
             format!("{} / {}", number(s), number(over))
         });
+        let overlaps = v
+            .overlaps_error()
+            .map_or("-".into(), |(mean, largest, over)| {
+                format!("{} / {} / {}", number(mean), number(largest), number(over))
+            });
         let _ = writeln!(
             md,
-            "| {name} | {} | {} | {} | {lateral} | {spread} | {} of {} |",
+            "| {name} | {} | {} | {} | {lateral} | {spread} | {overlaps} | {} of {} |",
             show(m.r_fn),
             show(m.r_ft),
             show(m.fn_error_mean),
@@ -190,7 +227,8 @@ pub(super) fn fixed_walls_table(md: &mut String, checks: &mut Vec<Check>, study:
 }
 
 /// The study's checks: r_n lost and the inferred sigma_xx's error, against the lateral stress
-/// given, and that error over its spread.
+/// given, and that error over its spread; the overlaps' sigma_xx's error and its error over
+/// its sd.
 fn fixed_walls_checks(checks: &mut Vec<Check>, study: &[Variant]) {
     let r_n = |v: &Variant| {
         method(&v.score, "cdm")
@@ -215,6 +253,19 @@ fn fixed_walls_checks(checks: &mut Vec<Check>, study: &[Variant]) {
             .get(1)
             .and_then(Variant::lateral_spread)
             .map_or(f64::NAN, |s| s.1),
+        Limit::AtMost(2.0),
+    ));
+    let overlaps = study.get(1).and_then(Variant::overlaps_error);
+    checks.push(Check::target(
+        "oedometric, lateral walls fixed: sigma_xx from the measured overlaps (states.csv), mean \
+         relative error",
+        overlaps.map_or(f64::NAN, |o| o.0),
+        Limit::AtMost(0.02),
+    ));
+    checks.push(Check::target(
+        "oedometric, lateral walls fixed: sigma_xx from the measured overlaps, error over its sd, \
+         median over the states",
+        overlaps.map_or(f64::NAN, |o| o.2),
         Limit::AtMost(2.0),
     ));
 }

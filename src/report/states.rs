@@ -8,7 +8,7 @@
 
 use super::ReportError;
 use super::index::{MethodSummary, PlotEntry, Summary};
-use super::plots::{CDM, CEM, MethodStress, stress_evolution};
+use super::plots::{CDM, CEM, MethodStress, OVERLAPS, stress_evolution};
 use crate::forces::calibrate::measured_mean;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -91,7 +91,8 @@ pub struct StateRow {
 }
 
 /// The stress-evolution plot of a run (paper Fig. 10) over the vertical strain, CDM's band of
-/// two spreads where states.csv has its stress's spread.
+/// two spreads where states.csv has its stress's spread, and the stress on fixed walls from
+/// the measured overlaps with its band of two sds where states.csv has it.
 pub fn stress_plot(path: &Path, rows: &[StateRow]) -> Result<(), ReportError> {
     let col = |f: fn(&StateRow) -> Option<f64>| -> Vec<f64> {
         rows.iter().map(|r| f(r).unwrap_or(f64::NAN)).collect()
@@ -107,10 +108,22 @@ pub fn stress_plot(path: &Path, rows: &[StateRow]) -> Result<(), ReportError> {
         col(|r| r.sigma_xx_cdm_spread_pa),
         col(|r| r.sigma_yy_cdm_spread_pa),
     ];
+    let overlaps = [
+        col(|r| r.sigma_xx_overlaps_pa),
+        col(|r| r.sigma_yy_overlaps_pa),
+    ];
+    let overlaps_sd = [
+        col(|r| r.sigma_xx_overlaps_sd_pa),
+        col(|r| r.sigma_yy_overlaps_sd_pa),
+    ];
     let none = [vec![f64::NAN; rows.len()], vec![f64::NAN; rows.len()]];
-    let ran = |c: &[Vec<f64>; 2]| c[0].iter().any(|v| v.is_finite());
+    let ran = |c: &[Vec<f64>; 2]| c.iter().flatten().any(|v| v.is_finite());
     let mut methods = Vec::new();
-    for (name, colour, c, spread) in [("CEM", CEM, &cem, &none), ("CDM", CDM, &cdm, &cdm_spread)] {
+    for (name, colour, c, spread) in [
+        ("CEM", CEM, &cem, &none),
+        ("CDM", CDM, &cdm, &cdm_spread),
+        ("overlaps", OVERLAPS, &overlaps, &overlaps_sd),
+    ] {
         if ran(c) {
             methods.push(MethodStress {
                 method: name,
@@ -326,5 +339,17 @@ mod tests {
         stress_plot(&p, &rows()).unwrap();
         let img = read_png(&p);
         assert!(count_colour(&img, CEM) > 300 && count_colour(&img, CDM) > 300);
+        assert_eq!(count_colour(&img, OVERLAPS), 0);
+        // lateral walls fixed: the overlaps' sigma_xx and its band
+        let fixed: Vec<StateRow> = rows()
+            .into_iter()
+            .map(|r| StateRow {
+                sigma_xx_overlaps_pa: r.sigma_xx_cdm_pa.map(|s| 1.1 * s),
+                sigma_xx_overlaps_sd_pa: r.sigma_xx_cdm_pa.map(|s| 0.05 * s),
+                ..r
+            })
+            .collect();
+        stress_plot(&p, &fixed).unwrap();
+        assert!(count_colour(&read_png(&p), OVERLAPS) > 300);
     }
 }

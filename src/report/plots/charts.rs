@@ -228,7 +228,7 @@ pub fn stress_evolution(
             };
             series.push(curve(format!("{} σ{comp}", m.method), &w[k], true));
             if band[k][0].iter().any(|v| v.is_finite()) {
-                let label = format!("{} σ{comp} ± 2 spread", m.method);
+                let label = format!("{} σ{comp} ± 2 sd", m.method);
                 series.push(curve(label, &band[k][0], false));
                 series.push(curve(String::new(), &band[k][1], false));
             }

@@ -30,6 +30,8 @@ pub use rose::{ROSE_BINS, Rose, rose_diagram};
 pub const MACHINE: [u8; 3] = [0, 0, 0];
 pub const CEM: [u8; 3] = [31, 119, 180];
 pub const CDM: [u8; 3] = [214, 39, 40];
+/// The stress on fixed walls from the measured overlaps (`mechanics::overlap_stress`).
+pub const OVERLAPS: [u8; 3] = [148, 103, 189];
 pub const TRUTH: [u8; 3] = [44, 160, 44];
 
 /// Size of the charts (px).

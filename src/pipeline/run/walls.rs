@@ -391,12 +391,7 @@ pub(super) fn fixed_line(e: &Experiment) -> Option<String> {
     let unused = unmeasured(e).map_or(String::new(), |(unused, _)| {
         format!(" machine.csv's sigma_{unused}_pa is not used (CDM, k_n calibration);")
     });
-    let overlaps = match crate::forces::cdm::measured_axes(e.cdm.fixed()) {
-        [false, true] => Some("xx"),
-        [true, false] => Some("yy"),
-        _ => None,
-    }
-    .map_or(String::new(), |a| {
+    let overlaps = overlaps_axis(e).map_or(String::new(), |a| {
         format!(
             "; the same stress from the measured overlaps in sigma_{a}_overlaps_pa, its \
              gap-noise sd in sigma_{a}_overlaps_sd_pa"
@@ -444,6 +439,16 @@ fn unmeasured(e: &Experiment) -> Option<(&'static str, &'static str)> {
     }
 }
 
+/// The axis whose walls are both fixed while the other's are loaded, which states.csv's
+/// overlaps columns estimate (`mechanics::overlap_stress`); None for any other choice.
+fn overlaps_axis(e: &Experiment) -> Option<&'static str> {
+    match crate::forces::cdm::measured_axes(e.cdm.fixed()) {
+        [false, true] => Some("xx"),
+        [true, false] => Some("yy"),
+        _ => None,
+    }
+}
+
 /// index.md's note on the walls CDM holds fixed, to follow the offsets cell ("" for none).
 pub(super) fn fixed_cell(e: &Experiment) -> String {
     if e.cdm.fixed_walls.is_empty() {
@@ -458,9 +463,12 @@ pub(super) fn fixed_cell(e: &Experiment) -> String {
     } else {
         ""
     };
+    let overlaps = overlaps_axis(e).map_or(String::new(), |a| {
+        format!(", from the overlaps sigma_{a}_overlaps_pa ± sigma_{a}_overlaps_sd_pa")
+    });
     format!(
         "; held fixed by CDM: {} (their stress inferred, states.csv's \
-         sigma_*_cdm_pa{spread}{error})",
+         sigma_*_cdm_pa{spread}{overlaps}{error})",
         names.join(", ")
     )
 }
@@ -968,6 +976,7 @@ mod tests {
             "{line}"
         );
         assert!(line.contains("sigma_xx_overlaps_sd_pa"), "{line}");
+        assert!(fixed_cell(&e).contains("sigma_xx_overlaps_pa ± sigma_xx_overlaps_sd_pa"));
         e.cdm.fixed_walls = vec![WallSide::Bottom];
         let line = fixed_line(&e).unwrap();
         assert!(
@@ -976,6 +985,7 @@ mod tests {
                 && !line.contains("overlaps"),
             "{line}"
         );
+        assert!(!fixed_cell(&e).contains("overlaps"));
         // the stress's spread, where the members give one
         assert!(line.contains("uncertainty_runs = 8 gives"), "{line}");
         assert!(!fixed_cell(&e).contains("spread"));

@@ -8,10 +8,11 @@
 //! Weber stress is the sum of a normal part, sum f_n |l| n_a^2, and a tangential one, and
 //! with f_n = k_n x overlap the ratio of the two axes' normal parts needs no k_n at all. So
 //! the estimate here is
-//!   sigma_a = (c N_a + T_a) / V,  c = (S_b - T_b) / N_b,
+//!   sigma_a = (c N_a + T_a) / V,  c = F_b / N_b,
 //! with N the overlap sums (overlap = max(-gap, 0) over the detected network, walls included),
-//! S_b the CDM forces' Weber sum on the loaded axis b (which equilibrium ties to the
-//! machine's), T the CDM forces' tangential part, V the volume. Its standard deviation is
+//! F_b the CDM forces' normal part on the loaded axis b (whose Weber stress equilibrium ties
+//! to the machine's), T_a the CDM forces' tangential part on axis a (their Weber sum less
+//! their normal part), V the volume. Its standard deviation is
 //! the gap error propagated through N_a / N_b (independent gaps, each off by `gap_sigma`):
 //!   (sd / c N_a)^2 = sigma^2 (sum a_k^2 / N_a^2 + sum b_k^2 / N_b^2 - 2 sum a_k b_k / N_a N_b),
 //! with a_k = |l| n_a^2, b_k = |l| n_b^2. It leaves out what CDM's tangential part misses (the
@@ -19,6 +20,17 @@
 
 use super::{branch_vector, weber_stress};
 use crate::frame::{Contact, ContactForce, Grain, Walls};
+
+/// The axis whose walls are both fixed while the other's are loaded (`measured`, by axis,
+/// as [`crate::forces::cdm::measured_axes`] gives it), the one this module estimates; None
+/// for any other choice.
+pub fn estimated_axis(measured: [bool; 2]) -> Option<usize> {
+    match measured {
+        [false, true] => Some(0),
+        [true, false] => Some(1),
+        _ => None,
+    }
+}
 
 /// The estimate on one axis (Pa).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -54,15 +66,10 @@ pub fn overlap_stress(
     if !(sums.overlap[0] > 0.0 && sums.overlap[1] > 0.0) {
         return None;
     }
-    // CDM's tangential part per axis: its Weber sum less its normal part
-    let tangential = [
-        weber[axis][axis] * volume - sums.cdm_normal[0],
-        weber[other][other] * volume - sums.cdm_normal[1],
-    ];
-    let c = (weber[other][other] * volume - tangential[1]) / sums.overlap[1];
-    let normal = c * sums.overlap[0];
+    let tangential = weber[axis][axis] * volume - sums.cdm_normal[0];
+    let normal = sums.cdm_normal[1] / sums.overlap[1] * sums.overlap[0];
     Some(OverlapStress {
-        sigma_pa: (normal + tangential[0]) / volume,
+        sigma_pa: (normal + tangential) / volume,
         sd_pa: gap_sigma_m.map(|s| normal * s * sums.relative_sd() / volume),
     })
 }
@@ -113,10 +120,9 @@ mod tests {
         }
     }
 
-    /// A column of grains in a box: each pressed on its neighbours and the walls with the
-    /// overlaps given, the forces k_n x overlap.
+    /// A 2 x 2 square of disks in a box, each pressed on its neighbours and the walls by the
+    /// overlaps given along x and along y.
     fn scene(overlap_x: f64, overlap_y: f64) -> (Vec<Grain>, Vec<Contact>, Walls) {
-        // a 2 x 2 square of disks, radius 0.01, spacing 0.02 less the overlaps
         let (dx, dy) = (0.02 - overlap_x, 0.02 - overlap_y);
         let grains = vec![
             disk([0.0, 0.0]),

@@ -13,7 +13,7 @@ use crate::io::experiment::ExperimentFolder;
 use crate::io::tables::{ContactRow, GrainRow, MachineRow, PLACED, write_csv};
 use crate::mechanics::fabric::{self, anisotropies, direction_bins, load_bearing};
 use crate::mechanics::network::{NetworkStats, network_stats};
-use crate::mechanics::overlap_stress::{OverlapStress, overlap_stress};
+use crate::mechanics::overlap_stress::{OverlapStress, estimated_axis, overlap_stress};
 use crate::mechanics::{
     UNBALANCED_MARK, contact_distance_from_equilibrium, distance_from_equilibrium,
     normalised_normal_forces, weber_stress,
@@ -201,8 +201,8 @@ pub(super) fn state_rows(
         .collect()
 }
 
-/// Per axis, the stress from the measured overlaps ([`overlap_stress`]) on an axis whose
-/// walls are both fixed while the other's are loaded (`measured`, by axis); None elsewhere.
+/// Per axis, the stress from the measured overlaps ([`overlap_stress`]) on the axis
+/// [`estimated_axis`] picks from `measured`; None elsewhere.
 fn on_fixed_axis(
     g: &StateGeometry,
     cdm: &[ContactForce],
@@ -211,19 +211,10 @@ fn on_fixed_axis(
     gap_sigma_m: Option<f64>,
 ) -> [Option<OverlapStress>; 2] {
     let (grains, contacts, walls) = (&g.grains, &g.contacts, &g.walls);
-    [0, 1].map(|axis| {
-        (!measured[axis] && measured[1 - axis])
-            .then(|| {
-                overlap_stress(
-                    grains,
-                    contacts,
-                    cdm,
-                    walls,
-                    rod_length_m,
-                    axis,
-                    gap_sigma_m,
-                )
-            })
+    let axis = estimated_axis(measured);
+    [0, 1].map(|a| {
+        (axis == Some(a))
+            .then(|| overlap_stress(grains, contacts, cdm, walls, rod_length_m, a, gap_sigma_m))
             .flatten()
     })
 }

@@ -17,6 +17,7 @@ use crate::contacts::walls::{
 };
 use crate::frame::{Grain, WallSide, Walls};
 use crate::io::tables::{GrainRow, MachineRow};
+use crate::mechanics::overlap_stress::estimated_axis;
 use rayon::prelude::*;
 use std::collections::HashMap;
 
@@ -439,14 +440,10 @@ fn unmeasured(e: &Experiment) -> Option<(&'static str, &'static str)> {
     }
 }
 
-/// The axis whose walls are both fixed while the other's are loaded, which states.csv's
-/// overlaps columns estimate (`mechanics::overlap_stress`); None for any other choice.
+/// The name of the axis whose stress states.csv's overlaps columns estimate
+/// ([`estimated_axis`]); None for none.
 fn overlaps_axis(e: &Experiment) -> Option<&'static str> {
-    match crate::forces::cdm::measured_axes(e.cdm.fixed()) {
-        [false, true] => Some("xx"),
-        [true, false] => Some("yy"),
-        _ => None,
-    }
+    estimated_axis(crate::forces::cdm::measured_axes(e.cdm.fixed())).map(|a| ["xx", "yy"][a])
 }
 
 /// index.md's note on the walls CDM holds fixed, to follow the offsets cell ("" for none).
